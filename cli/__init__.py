@@ -1,0 +1,1 @@
+"""The ``mocapfit`` command line: thin wrappers over the core and the formats."""

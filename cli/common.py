@@ -1,0 +1,85 @@
+"""Options and helpers shared by the subcommands."""
+
+import json
+import sys
+
+import click
+
+from mocapfit.errors import MocapfitError
+
+# Length of one file unit in metres, by the names users give on --units.
+UNITS = {
+    "m": 1.0, "meters": 1.0, "metres": 1.0,
+    "cm": 0.01, "centimeters": 0.01, "centimetres": 0.01,
+    "mm": 0.001, "millimeters": 0.001, "millimetres": 0.001,
+    "in": 0.0254, "inches": 0.0254, "ft": 0.3048, "feet": 0.3048,
+    # CMU's ASF length unit: 1/0.45 inch (the ASF "length 0.45" header).
+    "cmu": 0.0254 / 0.45,
+}
+
+
+def parse_units(text):
+    """Metres per file unit from a name in UNITS or a number; None for None."""
+    if text is None:
+        return None
+    key = text.strip().lower()
+    if key in UNITS:
+        return UNITS[key]
+    try:
+        value = float(key)
+    except ValueError:
+        raise click.BadParameter(
+            f"'{text}' is neither a unit ({', '.join(sorted(set(UNITS)))}) nor metres per unit as a number",
+            param_hint="--units",
+        ) from None
+    if not value > 0:
+        raise click.BadParameter("metres per unit must be positive", param_hint="--units")
+    return value
+
+
+units_option = click.option(
+    "--units", "units", default=None, metavar="UNIT",
+    help="Length of one file unit: m, cm, mm, in, ft, cmu (CMU's 1/0.45 in), or metres per unit "
+         "as a number. BVH files carry no units; without this, USD output assumes centimetres.",
+)
+
+
+def load(path, **options):
+    from mocapfit.formats import load_motion
+
+    return load_motion(path, **options)
+
+
+def with_units(motion, metres_per_unit):
+    """The motion with ``--units`` applied (the option wins over what the file said)."""
+    return motion if metres_per_unit is None else motion.replace(meters_per_unit=metres_per_unit)
+
+
+def emit_json(data, path=None):
+    """Write a JSON report to ``path`` atomically, or to stdout when path is None or '-'."""
+    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
+    if path in (None, "-"):
+        sys.stdout.write(text)
+    else:
+        from mocapfit.formats.io import write_text_atomic
+
+        write_text_atomic(path, text)
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def log(message):
+    """Progress and summaries go to stderr; stdout is for data."""
+    click.echo(message, err=True)
+
+
+def fail(message):
+    raise MocapfitError(message)

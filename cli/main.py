@@ -1,0 +1,52 @@
+"""The ``mocapfit`` click group. Subcommands live one per module and load lazily,
+so ``mocapfit info`` never pays for importing pxr or pyvista."""
+
+import importlib
+import sys
+
+import click
+
+from mocapfit import __version__
+from mocapfit.errors import MocapfitError
+
+# name -> "module:function"; a command's module is imported only when it runs.
+COMMANDS = {
+    "info": "mocapfit.cli.info:info",
+    "convert": "mocapfit.cli.convert:convert",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module, attr = COMMANDS[name].split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except MocapfitError as e:
+            # One line, no traceback: bad input and failed jobs exit 1.
+            click.echo(f"mocapfit: error: {e}", err=True)
+            ctx.exit(1)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="mocapfit")
+def cli():
+    """Fit, stitch, retarget and convert motion capture (BVH and USD).
+
+    Exit codes: 0 ok, 1 bad input or failed job, 2 usage error.
+    """
+
+
+def main(argv=None):
+    try:
+        cli.main(args=argv, prog_name="mocapfit", standalone_mode=True)
+    except KeyboardInterrupt:
+        click.echo("mocapfit: interrupted", err=True)
+        sys.exit(130)

@@ -1,0 +1,401 @@
+"""BVH reader and writer.
+
+Reading: the HIERARCHY is tokenised (keywords case-insensitive, any whitespace, line
+endings CR/LF/CRLF/mixed); the MOTION block is converted to floats in one numpy call
+and checked for shape with byte-level array operations, never a Python loop per line.
+Position channels on a joint replace its OFFSET for that frame, as Blender reads them.
+
+Writing: each joint keeps its channel order and End Sites; numbers get six decimals
+(half a millionth of a unit at most); Euler triples follow ``Motion.euler_hint`` where
+the reader left one, else stay continuous over frames. Output is deterministic.
+"""
+
+import re
+import warnings
+from bisect import bisect_right
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from mocapfit import quat
+from mocapfit.errors import InputError
+from mocapfit.motion import Motion
+from mocapfit.skeleton import Skeleton
+
+from .io import write_text_atomic
+
+CHANNEL_NAMES = {
+    name.lower(): name
+    for name in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+}
+_TOKEN = re.compile(rb"[{}]|[^\s{}]+")
+_NEWLINE = re.compile(rb"\r\n|\r|\n")
+
+
+class _Tokens:
+    """Header tokens with their line numbers."""
+
+    def __init__(self, data, path):
+        self.path = path
+        self.data = data
+        self.header_end = _motion_end(data)
+        self.items = [(m.group(), m.start(), m.end()) for m in _TOKEN.finditer(data, 0, self.header_end)]
+        self.newlines = [m.start() for m in _NEWLINE.finditer(data, 0, self.header_end + 2)]
+        self.pos = 0
+
+    def line_of(self, offset):
+        return bisect_right(self.newlines, offset - 1) + 1 if offset >= 0 else 1
+
+    def error(self, message, offset=None):
+        if offset is None:
+            offset = self.items[self.pos][1] if self.pos < len(self.items) else len(self.data)
+        raise InputError(message, self.path, self.line_of(offset))
+
+    def peek(self):
+        return self.items[self.pos][0].decode("utf-8", "replace") if self.pos < len(self.items) else None
+
+    def next(self, expected):
+        if self.pos >= len(self.items):
+            self.error(f"file ends early, expected {expected}")
+        tok = self.items[self.pos]
+        self.pos += 1
+        return tok[0].decode("utf-8", "replace"), tok[1]
+
+    def expect(self, word, what=None):
+        tok, off = self.next(what or f"'{word}'")
+        if tok.lower() != word.lower():
+            self.error(f"expected {what or repr(word)}, found '{tok}'", off)
+        return off
+
+    def number(self, what):
+        tok, off = self.next(what)
+        try:
+            value = float(tok)
+        except ValueError:
+            self.error(f"expected {what} (a number), found '{tok}'", off)
+        if not np.isfinite(value):
+            self.error(f"{what} is {tok}, expected a finite number", off)
+        return value, tok
+
+
+def _motion_end(data):
+    """Byte offset where the header ends: just past the Frame Time value's line."""
+    m = re.search(rb"frame\s+time\s*:?\s*\S+", data, re.IGNORECASE)
+    return m.end() if m else len(data)
+
+
+def read_bvh(path):
+    """Read a BVH file into a Motion (units as in the file; ``meters_per_unit`` None)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"cannot read file: {e.strerror}", path) from None
+    return parse_bvh(data, path)
+
+
+def parse_bvh(data, path="<bvh>"):
+    """Parse BVH bytes (or text) into a Motion; InputError names the line of a fault."""
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    if not data.strip():
+        raise InputError("file is empty, expected a BVH 'HIERARCHY'", path, 1)
+    if b"\x00" in data[:4096]:
+        raise InputError("file is binary, expected BVH text", path, 1)
+    tokens = _Tokens(data, path)
+    skel = _parse_hierarchy(tokens)
+    frames, frame_time = _parse_motion_header(tokens)
+    values = _parse_motion_block(data, tokens, skel, frames)
+    return _build_motion(skel, values, frame_time)
+
+
+def _parse_hierarchy(tk):
+    tok, off = tk.next("'HIERARCHY'")
+    if tok.lower() != "hierarchy":
+        tk.error(f"expected 'HIERARCHY' at the start of a BVH file, found '{tok[:40]}'", off)
+    tok, off = tk.next("'ROOT'")
+    if tok.lower() != "root":
+        tk.error(f"expected 'ROOT', found '{tok}'", off)
+    names, parents, offsets, channels = [], [], [], []
+    es_parents, es_offsets = [], []
+
+    def joint_name():
+        parts = []
+        while tk.peek() is not None and tk.peek() != "{":
+            parts.append(tk.next("a joint name")[0])
+        if not parts:
+            tk.error("expected a joint name before '{'")
+        return " ".join(parts)
+
+    def offset_triple():
+        tk.expect("OFFSET")
+        return [tk.number("an OFFSET value")[0] for _ in range(3)]
+
+    def parse_joint(parent):
+        name = joint_name()
+        if name in names:
+            tk.error(f"joint name '{name}' appears twice")
+        tk.expect("{")
+        index = len(names)
+        names.append(name)
+        parents.append(parent)
+        offsets.append(offset_triple())
+        tk.expect("CHANNELS")
+        n_tok, n_off = tk.next("a channel count")
+        if not n_tok.isdigit() or int(n_tok) > 6:
+            tk.error(f"expected a channel count from 0 to 6, found '{n_tok}'", n_off)
+        chans = []
+        for _ in range(int(n_tok)):
+            c, c_off = tk.next("a channel name")
+            if c.lower() not in CHANNEL_NAMES:
+                tk.error(f"expected a channel name (Xposition ... Zrotation), found '{c}' "
+                         f"(CHANNELS says {n_tok})", c_off)
+            chans.append(CHANNEL_NAMES[c.lower()])
+        rot = [c for c in chans if c.endswith("rotation")]
+        pos = [c for c in chans if c.endswith("position")]
+        if len(rot) not in (0, 3) or len(pos) not in (0, 3) or len(set(chans)) != len(chans):
+            tk.error(f"joint '{name}' has channels {' '.join(chans)}, expected 0 or 3 distinct "
+                     "position and 0 or 3 distinct rotation channels", n_off)
+        channels.append(tuple(chans))
+        while True:
+            tok, off = tk.next("'JOINT', 'End Site' or '}'")
+            low = tok.lower()
+            if low == "}":
+                return
+            if low == "joint":
+                parse_joint(index)
+            elif low == "end":
+                tk.expect("Site", "'Site' after 'End'")
+                tk.expect("{")
+                es_parents.append(index)
+                es_offsets.append(offset_triple())
+                tk.expect("}")
+            else:
+                tk.error(f"unknown keyword '{tok}' in joint '{name}', expected 'JOINT', 'End Site' or '}}'", off)
+
+    parse_joint(-1)
+    return Skeleton(names, parents, offsets, es_parents, es_offsets, channels)
+
+
+def _parse_motion_header(tk):
+    tok, off = tk.next("'MOTION'")
+    if tok.lower() != "motion":
+        tk.error(f"expected 'MOTION' after the hierarchy, found '{tok}'", off)
+    # "Frames:" may come as "Frames:", "Frames :" or "Frames" ":" (tokens split).
+    tok, off = tk.next("'Frames:'")
+    if tok.lower().rstrip(":") != "frames":
+        tk.error(f"expected 'Frames:', found '{tok}'", off)
+    if not tok.endswith(":") and tk.peek() == ":":
+        tk.next("':'")
+    n_tok, n_off = tk.next("the frame count")
+    if not n_tok.isdigit():
+        tk.error(f"expected a whole frame count after 'Frames:', found '{n_tok}'", n_off)
+    tk.expect("Frame", "'Frame Time:'")
+    tok, off = tk.next("'Time:'")
+    if tok.lower().rstrip(":") != "time":
+        tk.error(f"expected 'Frame Time:', found 'Frame {tok}'", off)
+    if not tok.endswith(":") and tk.peek() == ":":
+        tk.next("':'")
+    ft, ft_tok = tk.number("the frame time")
+    if ft <= 0:
+        tk.error(f"frame time is {ft_tok}, expected a positive number of seconds")
+    if tk.pos != len(tk.items):
+        tk.error(f"unexpected '{tk.peek()}' after the frame time")
+    return int(n_tok), Fraction(ft_tok)
+
+
+def _parse_motion_block(data, tk, skel, frames):
+    """(F, C) channel values from the bytes after the header, checked per line."""
+    start = tk.header_end
+    nl = data.find(b"\n", start)
+    cr = data.find(b"\r", start)
+    ends = [i for i in (nl, cr) if i >= 0]
+    start = min(ends) if ends else len(data)
+    header_lines = tk.line_of(start) - 1 if ends else tk.line_of(start)
+    block = data[start:]
+    C = sum(len(c) for c in skel.channels)
+    arr = np.frombuffer(block, dtype=np.uint8)
+    # Lines end at LF, or at a CR not followed by LF (old Mac endings).
+    if block.count(b"\r") != block.count(b"\r\n"):
+        breaks = np.flatnonzero((arr == 10) | ((arr == 13) & np.append(arr[1:] != 10, True)))
+    else:
+        breaks = np.flatnonzero(arr == 10)
+    solid = arr > 32  # BVH numbers are ASCII: every byte <= 32 is whitespace or control
+    tok_start = np.flatnonzero(solid[1:] & ~solid[:-1]) + 1
+    if len(arr) and solid[0]:
+        tok_start = np.insert(tok_start, 0, 0)
+    # Tokens per line: how many token starts fall between consecutive line breaks.
+    before_break = np.searchsorted(tok_start, breaks)
+    counts = np.diff(np.concatenate([[0], before_break, [len(tok_start)]]))
+    data_lines = np.flatnonzero(counts)
+    first_line = header_lines + 1  # file line number of block line 0
+
+    def err(block_line, message):
+        raise InputError(message, tk.path, first_line + int(block_line))
+
+    bad = data_lines[counts[data_lines] != C]
+    if len(bad):
+        b = bad[0]
+        last = b == data_lines[-1]
+        hint = " (truncated last frame?)" if last and counts[b] < C else ""
+        err(b, f"expected {C} channel values on a frame line, found {counts[b]}{hint}")
+    if len(data_lines) != frames:
+        where = data_lines[-1] if len(data_lines) else 0
+        kind = "truncated?" if len(data_lines) < frames else "extra lines?"
+        err(where if len(data_lines) else 0,
+            f"'Frames: {frames}' but the file has {len(data_lines)} frame lines ({kind})")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        values = np.fromstring(block, dtype=np.float64, sep=" ") if len(block) else np.zeros(0)
+    def line_of_token(i):
+        return np.searchsorted(breaks, tok_start[i])
+
+    if len(values) != len(tok_start):
+        i = len(values)
+        s = tok_start[i]
+        word = block[s:s + 40].split()[0].decode("utf-8", "replace")
+        err(line_of_token(i), f"expected a number, found '{word}'")
+    finite = np.isfinite(values)
+    if not finite.all():
+        i = int(np.argmin(finite))
+        err(line_of_token(i), f"value {values[i]} in channel {i % C + 1}, expected a finite number")
+    return values.reshape(frames, C)
+
+
+def _build_motion(skel, values, frame_time):
+    F, J = values.shape[0], skel.num_joints
+    translations = np.broadcast_to(skel.offsets, (F, J, 3)).copy()
+    rotations = quat.identity((F, J))
+    hint = np.full((F, J, 3), np.nan)
+    col = 0
+    by_order = {}
+    for j, chans in enumerate(skel.channels):
+        pos_cols = [col + i for i, c in enumerate(chans) if c.endswith("position")]
+        rot_cols = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
+        if pos_cols:
+            order = [chans[c - col][0] for c in pos_cols]
+            translations[:, j, ["XYZ".index(a) for a in order]] = values[:, pos_cols]
+        if rot_cols:
+            order = "".join(chans[c - col][0] for c in rot_cols)
+            by_order.setdefault(order, ([], []))
+            by_order[order][0].append(j)
+            by_order[order][1].append(rot_cols)
+        col += len(chans)
+    for order, (joints, cols) in by_order.items():
+        angles = values[:, np.array(cols)]  # (F, Jg, 3) in channel order
+        rotations[:, joints] = quat.from_euler(angles, order)
+        hint[:, joints] = angles
+    return Motion(skel, translations, rotations, frame_time, euler_hint=hint)
+
+
+# ---------------------------------------------------------------------------- writing
+def format_frame_time(ft):
+    """Exact decimal text for a Fraction with a finite expansion, else 10 significant."""
+    ft = Fraction(ft)
+    d = ft.denominator
+    while d % 2 == 0:
+        d //= 2
+    while d % 5 == 0:
+        d //= 5
+    if d == 1:
+        digits = 0
+        while (ft * 10**digits).denominator != 1:
+            digits += 1
+        return f"{float(ft):.{max(digits, 1)}f}" if digits <= 17 else f"{float(ft):.10g}"
+    return f"{float(ft):.10g}"
+
+
+def channel_values(motion):
+    """(F, C) BVH channel values of a motion, joints in depth-first file order.
+
+    Returns the values and the joint indices in the order they are written.
+    """
+    skel = motion.skeleton
+    order = dfs_order(skel)
+    F = motion.num_frames
+    cols = []
+    euler = {}
+    groups = {}
+    for j in order:
+        rot = "".join(c[0] for c in skel.channels[j] if c.endswith("rotation"))
+        if rot:
+            groups.setdefault(rot, []).append(j)
+    for rot, joints in groups.items():
+        hint = None if motion.euler_hint is None else motion.euler_hint[:, joints]
+        e = quat.to_euler(motion.rotations[:, joints], rot, hint)
+        for k, j in enumerate(joints):
+            euler[j] = e[:, k]
+    for j in order:
+        ri = 0
+        for c in skel.channels[j]:
+            axis = "XYZ".index(c[0])
+            if c.endswith("position"):
+                cols.append(motion.translations[:, j, axis])
+            else:
+                cols.append(euler[j][:, ri])
+                ri += 1
+    values = np.stack(cols, axis=1) if cols else np.zeros((F, 0))
+    return values, order
+
+
+def dfs_order(skel):
+    """Joint indices in depth-first pre-order, children in index order."""
+    kids = [[] for _ in range(skel.num_joints)]
+    for j in range(1, skel.num_joints):
+        kids[skel.parents[j]].append(j)
+    out, stack = [], [0]
+    while stack:
+        j = stack.pop()
+        out.append(j)
+        stack.extend(reversed(kids[j]))
+    return out
+
+
+def _fmt(x):
+    s = f"{x:.6f}"
+    return "0.000000" if s == "-0.000000" else s
+
+
+def format_bvh(motion):
+    """The BVH text of a motion (LF line endings, tab indentation)."""
+    skel = motion.skeleton
+    kids = [[] for _ in range(skel.num_joints)]
+    for j in range(1, skel.num_joints):
+        kids[skel.parents[j]].append(j)
+    lines = ["HIERARCHY"]
+
+    def emit(j, depth):
+        ind = "\t" * depth
+        lines.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {skel.names[j]}")
+        lines.append(f"{ind}{{")
+        lines.append(f"{ind}\tOFFSET {' '.join(_fmt(v) for v in skel.offsets[j])}")
+        ch = skel.channels[j]
+        lines.append(f"{ind}\tCHANNELS {len(ch)}{''.join(' ' + c for c in ch)}")
+        for c in kids[j]:
+            emit(c, depth + 1)
+        for e in np.flatnonzero(skel.end_site_parents == j):
+            lines.append(f"{ind}\tEnd Site")
+            lines.append(f"{ind}\t{{")
+            lines.append(f"{ind}\t\tOFFSET {' '.join(_fmt(v) for v in skel.end_site_offsets[e])}")
+            lines.append(f"{ind}\t}}")
+        lines.append(f"{ind}}}")
+
+    emit(0, 0)
+    values, _ = channel_values(motion)
+    values = np.round(values, 6) + 0.0  # +0.0 turns -0.0 into 0.0
+    lines.append("MOTION")
+    lines.append(f"Frames: {motion.num_frames}")
+    lines.append(f"Frame Time: {format_frame_time(motion.frame_time)}")
+    if values.shape[1]:
+        row = " ".join(["%.6f"] * values.shape[1])
+        body = "\n".join(row % tuple(r) for r in values.tolist())
+        lines.append(body)
+    else:
+        lines.extend([""] * motion.num_frames)
+    return "\n".join(lines) + "\n"
+
+
+def write_bvh(motion, path):
+    """Write ``motion`` to ``path`` as BVH, atomically."""
+    write_text_atomic(path, format_bvh(motion))

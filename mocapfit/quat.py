@@ -1,0 +1,237 @@
+"""Quaternion helpers, vectorised over any leading shape.
+
+Layout: ``(..., 4)`` unit quaternions, scalar last ``(x, y, z, w)`` (scipy's).
+``exp``/``log`` use full-angle rotation vectors ``(..., 3)`` in radians.
+"""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+_EPS = 1e-12
+
+
+def identity(shape=()):
+    """Identity quaternions of the given leading shape, ``shape + (4,)``."""
+    q = np.zeros(tuple(np.atleast_1d(shape)) + (4,) if shape != () else (4,))
+    q[..., 3] = 1.0
+    return q
+
+
+def normalize(q):
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def conj(q):
+    """Conjugate; the inverse of a unit quaternion."""
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+inv = conj
+
+
+def mul(a, b):
+    """Hamilton product ``a * b`` (apply b, then a), broadcasting leading shapes."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def rotate(q, v):
+    """Rotate vectors ``v (..., 3)`` by quaternions ``q (..., 4)``."""
+    u = q[..., :3]
+    w = q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def exp(v):
+    """Rotation vectors ``(..., 3)`` (radians, full angle) -> unit quaternions."""
+    v = np.asarray(v, dtype=float)
+    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(a/2)/a -> 1/2 - a^2/48 for small a
+    small = angle < 1e-6
+    scale = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([v * scale, np.cos(half)], axis=-1)
+
+
+def log(q):
+    """Unit quaternions ``(..., 4)`` -> rotation vectors ``(..., 3)``, angle in [0, pi]."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., 3:4] < 0, -q, q)
+    u = q[..., :3]
+    s = np.linalg.norm(u, axis=-1, keepdims=True)
+    w = q[..., 3:4]
+    angle = 2.0 * np.arctan2(s, w)
+    small = s < 1e-9
+    # angle/s -> 2/w (w ~ 1) as s -> 0
+    scale = np.where(small, 2.0 / np.where(small, w, 1.0), angle / np.where(small, 1.0, s))
+    return u * scale
+
+
+def align(q, ref):
+    """Flip ``q`` to the hemisphere of ``ref`` (so that ``dot(q, ref) >= 0``)."""
+    d = np.sum(q * ref, axis=-1, keepdims=True)
+    return np.where(d < 0, -q, q)
+
+
+def make_continuous(q, axis=0):
+    """Flip signs along ``axis`` (frames) so consecutive quaternions share a hemisphere."""
+    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
+    if len(q) > 1:
+        d = np.sum(q[1:] * q[:-1], axis=-1) < 0
+        flips = np.cumsum(d, axis=0) % 2 == 1
+        q[1:][flips] *= -1.0
+    return np.moveaxis(q, 0, axis)
+
+
+def angle_between(a, b):
+    """Rotation angle (radians) of ``a^-1 b``."""
+    d = np.abs(np.sum(a * b, axis=-1))
+    return 2.0 * np.arccos(np.clip(d, -1.0, 1.0))
+
+
+def slerp(a, b, t):
+    """Spherical interpolation from ``a`` to ``b`` at ``t`` (broadcast ``(...)``)."""
+    b = align(b, a)
+    t = np.asarray(t, dtype=float)[..., None]
+    return normalize(mul(a, exp(t * log(mul(conj(a), b)))))
+
+
+def to_matrix(q):
+    """``(..., 4)`` -> ``(..., 3, 3)`` rotation matrices."""
+    x, y, z, w = np.moveaxis(np.asarray(q), -1, 0)
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape(np.shape(q)[:-1] + (3, 3))
+
+
+def from_matrix(m):
+    m = np.asarray(m)
+    lead = m.shape[:-2]
+    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
+
+
+def from_euler(angles_deg, order):
+    """Intrinsic Euler angles ``(..., 3)`` in degrees, axes as in ``order`` (e.g. "ZYX",
+    meaning R = Rz·Ry·Rx as BVH channels list them) -> quaternions ``(..., 4)``.
+
+    Equals scipy's ``Rotation.from_euler(order.upper(), ..., degrees=True)`` (a test
+    checks it) at a fraction of its cost: the product of three axis quaternions, which
+    matters when a BVH parse converts 10^5 rotations.
+    """
+    half = np.radians(np.asarray(angles_deg, dtype=float)) * 0.5
+    s, c = np.sin(half), np.cos(half)
+    comp = None  # [x, y, z, w] component arrays of the running product
+    for k, axis in enumerate(order.upper()):
+        a = "XYZ".index(axis)
+        sk, ck = s[..., k], c[..., k]
+        if comp is None:
+            comp = [np.zeros_like(sk) for _ in range(3)] + [ck]
+            comp[a] = sk
+            continue
+        # (v, w) * (sk e_a, ck) = (ck v + w sk e_a + sk (v x e_a), w ck - sk v_a)
+        v, w = comp[:3], comp[3]
+        b, d = (a + 1) % 3, (a + 2) % 3  # v x e_a has +v_d on axis b, -v_b on axis d
+        new = [None] * 3
+        new[a] = ck * v[a] + w * sk
+        new[b] = ck * v[b] + sk * v[d]
+        new[d] = ck * v[d] - sk * v[b]
+        comp = new + [w * ck - sk * v[a]]
+    return np.stack(comp, axis=-1)
+
+
+def _other_branch(e):
+    """The second Tait-Bryan triple of the same rotation: (a+180, 180-b, c+180)."""
+    o = e + np.array([180.0, 0.0, 180.0])
+    o[..., 1] = 180.0 - e[..., 1]
+    return o
+
+
+def _nearest(canon, ref):
+    """Of the triples equivalent to ``canon`` (two branches, each angle modulo 360),
+    the one nearest ``ref`` (same shape)."""
+    c0 = canon + 360.0 * np.round((ref - canon) / 360.0)
+    other = _other_branch(canon)
+    c1 = other + 360.0 * np.round((ref - other) / 360.0)
+    d0 = np.abs(c0 - ref).sum(axis=-1, keepdims=True)
+    d1 = np.abs(c1 - ref).sum(axis=-1, keepdims=True)
+    return np.where(d1 < d0 - 1e-9, c1, c0)
+
+
+def _continuous(canon):
+    """Euler triples ``(F, ..., 3)`` made continuous over axis 0: the branch toggles
+    where the other branch is nearer the previous frame, then angles are unwrapped."""
+    if len(canon) < 2:
+        return canon.copy()
+    other = _other_branch(canon)
+
+    def wrapdist(a, b):
+        d = (a - b + 180.0) % 360.0 - 180.0
+        return np.abs(d).sum(axis=-1)
+
+    keep = wrapdist(canon[1:], canon[:-1])
+    toggle = wrapdist(canon[1:], other[:-1]) < keep - 1e-9
+    # The branch of frame f, relative to canonical, is the parity of the toggles so far.
+    branch = np.concatenate([np.zeros_like(toggle[:1]), np.cumsum(toggle, axis=0) % 2 == 1])
+    chosen = np.where(branch[..., None], other, canon)
+    steps = np.round(np.diff(chosen, axis=0) / 360.0)
+    chosen[1:] -= 360.0 * np.cumsum(steps, axis=0)
+    return chosen
+
+
+def to_euler(q, order, hint_deg=None):
+    """Quaternions ``(F, ..., 4)`` -> intrinsic Euler angles ``(F, ..., 3)`` in degrees.
+
+    Rows (axis 0, frames) are chosen continuous over frames: no +-180 flips, angles
+    unwrapped past +-180 where the motion goes there; the first row is scipy's
+    canonical triple. Where ``hint_deg`` (same shape, NaN = no hint) is given, the
+    triple nearest the hint is taken instead, and rows without one continue from the
+    row before them. This is how a BVH read keeps its source's exact channel values.
+    """
+    import warnings
+
+    q = np.asarray(q, dtype=float)
+    lead = q.shape[:-1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gimbal-lock warning: the triple is still valid
+        canon = Rotation.from_quat(q.reshape(-1, 4)).as_euler(order.upper(), degrees=True)
+    canon = canon.reshape(lead + (3,))
+    if canon.ndim == 1:
+        return canon if hint_deg is None else _nearest(canon, np.asarray(hint_deg, float))
+    cont = _continuous(canon)
+    if hint_deg is None:
+        return cont
+    hint = np.asarray(hint_deg, dtype=float)
+    have = ~np.isnan(hint).any(axis=-1)
+    out = np.where(have[..., None], _nearest(canon, np.where(have[..., None], hint, canon)), cont)
+    # Re-anchor each run of unhinted frames (per trailing index) on the frame before it.
+    flat_have = have.reshape(len(have), -1)
+    flat_out = out.reshape(len(out), -1, 3)
+    for col in np.flatnonzero(~flat_have.all(axis=0)):
+        h = flat_have[:, col]
+        starts = np.flatnonzero(~h & np.concatenate([[True], h[:-1]]))
+        for s in starts:
+            if s == 0:
+                continue
+            e = s + np.argmax(h[s:]) if h[s:].any() else len(h)
+            run = flat_out[s:e, col]
+            first = _nearest(run[0], flat_out[s - 1, col])
+            if np.abs((first - run[0] + 180.0) % 360.0 - 180.0).max() > 1e-6:
+                run = _other_branch(run)
+            run = run + 360.0 * np.round((first - run[0]) / 360.0)
+            flat_out[s:e, col] = run
+    return flat_out.reshape(out.shape)

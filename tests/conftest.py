@@ -1,0 +1,24 @@
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = ROOT / "fixtures"
+CORPUS = Path(os.environ.get("MOCAPFIT_CORPUS", ROOT.parent / "shared" / "corpus"))
+
+
+def corpus_files(sub, pattern="*"):
+    """Files of ../shared/corpus/SUB, or [] where the corpus is absent."""
+    d = CORPUS / sub
+    return sorted(d.glob(pattern)) if d.is_dir() else []
+
+
+def need_corpus():
+    if not CORPUS.is_dir():
+        pytest.skip("../shared/corpus is absent (a user's clone); corpus-wide test skipped")
+
+
+@pytest.fixture
+def fixture_path():
+    return lambda name: FIXTURES / name
