@@ -83,3 +83,19 @@ def log(message):
 
 def fail(message):
     raise MocapfitError(message)
+
+
+output_option = click.option(
+    "-o", "--output", "outputs", multiple=True, required=True, type=click.Path(dir_okay=False),
+    help="Output motion file; repeat to write several formats (by extension: .bvh, .usda, .usdc, .usdz).",
+)
+
+
+def save_outputs(motion, paths, metres_per_unit=None):
+    """Write ``motion`` to every path (format by extension), atomically; logs each."""
+    from mocapfit.formats import save_motion
+
+    motion = with_units(motion, metres_per_unit)
+    for p in paths:
+        save_motion(motion, p)
+        log(f"wrote {p}")
