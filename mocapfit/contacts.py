@@ -1,0 +1,186 @@
+"""Foot-plant detection: a foot or toe point is planted while it is near its floor level
+and slow, with thresholds relative to body height, hysteresis and a minimum duration.
+
+Points are columns of ``motion.world_positions(include_end_sites=True)``.
+"""
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .analysis import body_height, up_axis_index
+
+# Names of foot and toe joints in the common conventions: CMU (LeftFoot, LeftToeBase),
+# 3ds Max / cgspeed (LeftAnkle, LeftToe), Mixamo (LeftToe_End), SMPL-ish (l_foot, L_Ankle).
+_FOOT_NAME = re.compile(r"(foot|ankle|toe|heel|ball)", re.IGNORECASE)
+_NOT_FOOT = re.compile(r"(hand|finger|thumb|index)", re.IGNORECASE)
+
+# Default thresholds (fractions of body height; seconds). Chosen on CMU walks, runs and
+# stand/step clips at 30 and 120 fps: stance toes sit within 0.03 h of their lowest level
+# and move below 0.1 h/s; swing feet pass 0.5 h/s within a few frames of lift-off.
+DEFAULTS = dict(
+    height_enter=0.04,   # enter a plant below floor + 0.04 h ...
+    height_exit=0.07,    # ... stay in it up to floor + 0.07 h (hysteresis)
+    speed_enter=0.15,    # enter below 0.15 h per second ...
+    speed_exit=0.30,     # ... stay up to 0.30 h per second
+    min_duration=0.05,   # seconds; shorter candidate plants are dropped
+    floor_percentile=5.0,  # a point's floor level: this percentile of its height
+    smooth_seconds=1 / 30,  # speed is averaged over about this window (mocap jitter)
+)
+
+
+@dataclass
+class Contact:
+    """A foot plant: ``point`` (column of world_positions(include_end_sites=True)) is
+    planted over frames ``start`` .. ``end - 1`` (end exclusive) at the world
+    ``position`` (3,), the mean of its positions over those frames (file units)."""
+
+    point: int
+    start: int
+    end: int
+    position: np.ndarray = field(repr=False)
+
+    @property
+    def frames(self):
+        return np.arange(self.start, self.end)
+
+    def to_dict(self):
+        return {"point": int(self.point), "start": int(self.start), "end": int(self.end),
+                "position": [float(x) for x in self.position]}
+
+
+def point_names(skeleton):
+    """Names of every point column: the joints, then End Sites as "<parent>/End"."""
+    ends = [f"{skeleton.names[p]}/End" for p in skeleton.end_site_parents]
+    return list(skeleton.names) + ends
+
+
+def foot_points(skeleton):
+    """Columns of ``world_positions(include_end_sites=True)`` for the feet and toes.
+
+    By name first (CMU "LeftFoot"/"LeftToeBase", 3ds Max "LeftAnkle"/"LeftToe", and
+    similar), plus the End Site below the last of them on each chain (the toe tip). When
+    no joint is named like a foot, the hierarchy decides: the two lowest End Sites of
+    the rest pose that are not on the root's highest chain, and their parent joints.
+    Returns a sorted list of ints.
+    """
+    J = skeleton.num_joints
+    named = [j for j, n in enumerate(skeleton.names) if _FOOT_NAME.search(n) and not _NOT_FOOT.search(n)]
+    points = set(named)
+    if named:
+        for j in named:
+            e = skeleton.end_site_of(j)
+            # The toe tip: an End Site under a foot joint with no foot-named child.
+            if e is not None and not any(c in points for c in skeleton.children(j)):
+                points.add(J + e)
+        return sorted(points)
+    # No names: pick by the rest pose. The lowest End Sites (along the axis of the
+    # largest rest extent, signed so the head is up) are the feet.
+    from .motion import Motion
+
+    rest = Motion.rest(skeleton).world_positions(include_end_sites=True)[0]
+    if len(skeleton.end_site_parents) < 2:
+        return []
+    axis = int(np.argmax(rest.max(0) - rest.min(0)))
+    ends = rest[J:, axis]
+    root_h = rest[0, axis]
+    # The head is the End Site farthest from the root along the axis; feet are opposite.
+    sign = 1.0 if (ends.max() - root_h) > (root_h - ends.min()) else -1.0
+    low = np.argsort(sign * ends)[:2]
+    for e in low:
+        points.add(J + int(e))
+        points.add(int(skeleton.end_site_parents[e]))
+    return sorted(points)
+
+
+def _runs(mask):
+    """Start and end (exclusive) of the runs of True in each column of ``mask (F, K)``.
+    Returns a list (per column) of (starts, ends) int arrays."""
+    F, K = mask.shape
+    padded = np.zeros((F + 2, K), dtype=np.int8)
+    padded[1:-1] = mask
+    d = np.diff(padded, axis=0)  # (F+1, K): +1 at a run start, -1 after its end
+    out = []
+    for k in range(K):  # loop over points only (a handful), not frames
+        out.append((np.flatnonzero(d[:, k] == 1), np.flatnonzero(d[:, k] == -1)))
+    return out
+
+
+def contact_mask(motion, points=None, up=None, height=None, positions=None, **thresholds):
+    """Per-frame plant state ``(F, K) bool`` of the K ``points`` and the points list.
+
+    A frame is in a plant when it lies in a run of frames that meet the loose (exit)
+    condition and that contains at least one frame meeting the strict (enter) condition
+    (hysteresis, computed run-wise so it is vectorised), and the run lasts at least
+    ``min_duration`` seconds. ``thresholds`` override DEFAULTS.
+    """
+    unknown = set(thresholds) - set(DEFAULTS)
+    if unknown:
+        raise TypeError(f"unknown contact thresholds: {', '.join(sorted(unknown))}")
+    th = {**DEFAULTS, **thresholds}
+    pos_all = motion.world_positions(include_end_sites=True) if positions is None else positions
+    up = up_axis_index(motion, pos_all) if up is None else up
+    height = body_height(motion, pos_all, up) if height is None else float(height)
+    points = foot_points(motion.skeleton) if points is None else [int(p) for p in points]
+    F = pos_all.shape[0]
+    if not points or F == 0:
+        return np.zeros((F, len(points)), dtype=bool), points, pos_all
+    P = pos_all[:, points]  # (F, K, 3)
+    dt = float(motion.frame_time) or 1.0
+    vel = np.gradient(P, axis=0) / dt if F > 1 else np.zeros_like(P)
+    speed = np.linalg.norm(vel, axis=-1)  # (F, K) units/s
+    w = max(1, int(round(th["smooth_seconds"] / dt)))
+    if w > 1 and F >= w:
+        # Box filter along frames for all points at once (edge values repeated).
+        pad = np.pad(speed, ((w // 2, w - 1 - w // 2), (0, 0)), mode="edge")
+        c = np.cumsum(np.vstack([np.zeros((1, speed.shape[1])), pad]), axis=0)
+        speed = (c[w:] - c[:-w]) / w
+    y = P[..., up]
+    floor = np.percentile(y, th["floor_percentile"], axis=0)  # (K,)
+    rel_h = (y - floor) / height
+    rel_v = speed / height
+    strict = (rel_h <= th["height_enter"]) & (rel_v <= th["speed_enter"])
+    loose = (rel_h <= th["height_exit"]) & (rel_v <= th["speed_exit"])
+    min_len = max(1, int(np.ceil(th["min_duration"] / dt - 1e-9)))
+    mask = np.zeros_like(loose)
+    cs = np.vstack([np.zeros((1, len(points)), dtype=int), np.cumsum(strict, axis=0)])
+    for k, (starts, ends) in enumerate(_runs(loose)):
+        has_strict = cs[ends, k] - cs[starts, k] > 0
+        keep = has_strict & (ends - starts >= min_len)
+        for s, e in zip(starts[keep], ends[keep]):
+            mask[s:e, k] = True
+    return mask, points, pos_all
+
+
+def contacts_from_mask(mask, points, positions):
+    """Contacts for the runs of a plant mask ``(F, K)``; ``positions (F, P, 3)`` world.
+    Each contact's position is the mean of its point's positions over the run."""
+    out = []
+    for k, (starts, ends) in enumerate(_runs(np.asarray(mask, dtype=bool))):
+        p = int(points[k])
+        for s, e in zip(starts, ends):
+            out.append(Contact(p, int(s), int(e), positions[s:e, p].mean(axis=0)))
+    out.sort(key=lambda c: (c.start, c.point))
+    return out
+
+
+def detect_contacts(motion, points=None, up=None, height=None, **thresholds):
+    """Foot plants of ``motion``: a list of Contact sorted by start frame, then point.
+
+    points: columns of ``world_positions(include_end_sites=True)`` to examine (default
+        ``foot_points(motion.skeleton)``); up: vertical axis index (default estimated);
+    height: body height in file units (default estimated); thresholds: see DEFAULTS.
+    """
+    mask, points, pos = contact_mask(motion, points, up, height, **thresholds)
+    return contacts_from_mask(mask, points, pos)
+
+
+def contact_positions_mask(contacts, num_frames, points):
+    """The (F, K) bool mask of a list of contacts over ``points`` (inverse of
+    contacts_from_mask's grouping)."""
+    index = {int(p): k for k, p in enumerate(points)}
+    mask = np.zeros((num_frames, len(points)), dtype=bool)
+    for c in contacts:
+        mask[c.start:c.end, index[c.point]] = True
+    return mask
