@@ -2,6 +2,7 @@
 
 import click
 
+from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
 
 from .common import load, log, parse_units, units_option, with_units
@@ -14,7 +15,20 @@ from .common import load, log, parse_units, units_option, with_units
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
 def convert(src, dst, units, skeleton):
     """Convert SRC to DST; formats by extension (.bvh, .usda, .usdc, .usdz)."""
+    parse_units(units)  # a bad --units is a usage error (exit 2) before any work
+    report = run_convert(src, dst, units=units, skeleton=skeleton)
+    log(f"wrote {dst} ({report['frames']} frames, {report['joints']} joints)")
+
+
+def run_convert(src, dst, units=None, skeleton=None):
+    """Convert ``src`` to ``dst`` (formats by extension); ``units``: a --units name or
+    metres per unit. Returns a JSON-ready summary of what was written."""
+    try:
+        mpu = parse_units(None if units is None else str(units))
+    except click.BadParameter as e:
+        raise MocapfitError(f"units: {e.message}") from None
     options = {"skeleton": skeleton} if skeleton else {}
-    motion = with_units(load(src, **options), parse_units(units))
+    motion = with_units(load(src, **options), mpu)
     save_motion(motion, dst)
-    log(f"wrote {dst} ({motion.num_frames} frames, {motion.num_joints} joints)")
+    return {"input": str(src), "output": str(dst), "frames": motion.num_frames,
+            "joints": motion.num_joints, "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
