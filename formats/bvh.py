@@ -206,15 +206,46 @@ def _parse_motion_header(tk):
 
 
 def _parse_motion_block(data, tk, skel, frames):
-    """(F, C) channel values from the bytes after the header, checked per line."""
-    start = tk.header_end
-    nl = data.find(b"\n", start)
-    cr = data.find(b"\r", start)
-    ends = [i for i in (nl, cr) if i >= 0]
-    start = min(ends) if ends else len(data)
-    header_lines = tk.line_of(start) - 1 if ends else tk.line_of(start)
-    block = data[start:]
+    """(F, C) channel values from the bytes after the header.
+
+    Fast path: numpy's C loadtxt over the block's lines. Anything it rejects, or a
+    shape or value it returns wrongly, goes to the checked path, which finds and
+    names the offending line.
+    """
+    block = data[_block_start(data, tk):]
     C = sum(len(c) for c in skel.channels)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            values = np.loadtxt(block.decode("ascii").splitlines(), dtype=np.float64,
+                                comments=None, ndmin=2)
+        if values.shape == (frames, C) and np.isfinite(values).all():
+            return values
+    except (ValueError, UnicodeDecodeError):
+        pass
+    return _parse_motion_block_checked(data, tk, C, frames)
+
+
+def _is_float(word):
+    try:
+        float(word)
+        return True
+    except ValueError:
+        return False
+
+
+def _block_start(data, tk):
+    """Offset of the line break that ends the Frame Time line."""
+    ends = [i for i in (data.find(b"\n", tk.header_end), data.find(b"\r", tk.header_end)) if i >= 0]
+    return min(ends) if ends else len(data)
+
+
+def _parse_motion_block_checked(data, tk, C, frames):
+    """(F, C) channel values, checked line by line with byte-level array operations;
+    raises InputError naming the first bad line."""
+    start = _block_start(data, tk)
+    header_lines = tk.line_of(start) - 1 if start < len(data) else tk.line_of(start)
+    block = data[start:]
     arr = np.frombuffer(block, dtype=np.uint8)
     # Lines end at LF, or at a CR not followed by LF (old Mac endings).
     if block.count(b"\r") != block.count(b"\r\n"):
@@ -245,17 +276,16 @@ def _parse_motion_block(data, tk, skel, frames):
         kind = "truncated?" if len(data_lines) < frames else "extra lines?"
         err(where if len(data_lines) else 0,
             f"'Frames: {frames}' but the file has {len(data_lines)} frame lines ({kind})")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        values = np.fromstring(block, dtype=np.float64, sep=" ") if len(block) else np.zeros(0)
     def line_of_token(i):
         return np.searchsorted(breaks, tok_start[i])
 
-    if len(values) != len(tok_start):
-        i = len(values)
-        s = tok_start[i]
-        word = block[s:s + 40].split()[0].decode("utf-8", "replace")
-        err(line_of_token(i), f"expected a number, found '{word}'")
+    words = block.split()
+    try:
+        values = np.array(words, dtype=np.float64)
+    except ValueError:
+        # Error path only: find the first word that is not a number.
+        i = next(k for k, w in enumerate(words) if not _is_float(w))
+        err(line_of_token(i), f"expected a number, found '{words[i][:40].decode('utf-8', 'replace')}'")
     finite = np.isfinite(values)
     if not finite.all():
         i = int(np.argmin(finite))
@@ -291,19 +321,15 @@ def _build_motion(skel, values, frame_time):
 
 # ---------------------------------------------------------------------------- writing
 def format_frame_time(ft):
-    """Exact decimal text for a Fraction with a finite expansion, else 10 significant."""
+    """Exact decimal text of a frame time whose expansion ends within 30 digits (every
+    time a BVH file wrote), else 17 significant digits."""
     ft = Fraction(ft)
-    d = ft.denominator
-    while d % 2 == 0:
-        d //= 2
-    while d % 5 == 0:
-        d //= 5
-    if d == 1:
-        digits = 0
-        while (ft * 10**digits).denominator != 1:
-            digits += 1
-        return f"{float(ft):.{max(digits, 1)}f}" if digits <= 17 else f"{float(ft):.10g}"
-    return f"{float(ft):.10g}"
+    for digits in range(1, 31):
+        scaled = ft * 10**digits
+        if scaled.denominator == 1:
+            whole, frac = divmod(int(scaled), 10**digits)
+            return f"{whole}.{frac:0{digits}d}"
+    return f"{float(ft):.17g}"
 
 
 def channel_values(motion):

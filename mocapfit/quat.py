@@ -133,14 +133,16 @@ def from_euler(angles_deg, order):
     checks it) at a fraction of its cost: the product of three axis quaternions, which
     matters when a BVH parse converts 10^5 rotations.
     """
-    half = np.radians(np.asarray(angles_deg, dtype=float)) * 0.5
+    # Axis-major contiguous half angles: every elementwise step below runs on flat arrays.
+    half = np.radians(np.moveaxis(np.asarray(angles_deg, dtype=float), -1, 0)) * 0.5
     s, c = np.sin(half), np.cos(half)
     comp = None  # [x, y, z, w] component arrays of the running product
     for k, axis in enumerate(order.upper()):
         a = "XYZ".index(axis)
-        sk, ck = s[..., k], c[..., k]
+        sk, ck = s[k], c[k]
         if comp is None:
-            comp = [np.zeros_like(sk) for _ in range(3)] + [ck]
+            zero = np.zeros_like(sk)
+            comp = [zero, zero, zero, ck]
             comp[a] = sk
             continue
         # (v, w) * (sk e_a, ck) = (ck v + w sk e_a + sk (v x e_a), w ck - sk v_a)

@@ -1,0 +1,118 @@
+"""BVH parse and parse+FK speed against the Python peers from PyPI, in one run.
+
+Run by hand:  python3 bench/bench_bvh.py [FILE]   (default: the longest corpus clip,
+cmu_01_01, 2752 frames x 31 joints). Prints best-of-N seconds and ratios to mocapfit;
+the floor is numpy's own text-to-float conversion of the MOTION block alone.
+Peers missing from the environment are skipped: pip install bvhio upc-pymotion pybvh.
+"""
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmotion.bvh"
+
+
+def best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def motion_block(path):
+    data = Path(path).read_bytes()
+    i = data.find(b"Frame Time")
+    return data[data.find(b"\n", i) + 1:]
+
+
+def floor_fromstring(path):
+    block = motion_block(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return np.fromstring(block, dtype=np.float64, sep=" ")
+
+
+def floor_loadtxt(path):
+    return np.loadtxt(motion_block(path).decode("ascii").splitlines(), ndmin=2)
+
+
+def ours(path, with_fk):
+    from mocapfit.formats.bvh import read_bvh
+
+    m = read_bvh(path)
+    return m.world_positions() if with_fk else m
+
+
+def pymotion(path, with_fk):
+    from pymotion.io.bvh import BVH
+    from pymotion.ops.skeleton_np import fk
+
+    bvh = BVH()
+    bvh.load(str(path))
+    if not with_fk:
+        return bvh
+    rots, pos, parents, offsets, _, _ = bvh.get_data()
+    return fk(rots, pos[:, 0], offsets, parents)[0]
+
+
+def pybvh(path, with_fk):
+    import pybvh as pb
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        b = pb.read_bvh_file(path)
+        return pb.frames_to_node_positions(b) if with_fk else b
+
+
+def bvhio(path, with_fk):
+    import bvhio as bi
+
+    if not with_fk:
+        return bi.readAsBvh(str(path))
+    root = bi.readAsHierarchy(str(path))
+    joints = root.layout()
+    frames = len(root.Keyframes) if hasattr(root, "Keyframes") else None
+    out = []
+    for f in range(frames or 0):
+        root.loadPose(f)
+        out.append([j.PositionWorld for j, _, _ in joints])
+    return out
+
+
+def main():
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT
+    if not path.exists():
+        sys.exit(f"bench_bvh: {path} not found (needs ../shared/corpus or a path argument)")
+    print(f"file: {path.name} ({path.stat().st_size / 1e6:.2f} MB)")
+    floors = [("floor: np.loadtxt of MOTION block", best_of(lambda: floor_loadtxt(path), 7)),
+              ("floor: np.fromstring of MOTION block", best_of(lambda: floor_fromstring(path), 7))]
+    peers = [("mocapfit", ours, 7), ("pymotion (upc-pymotion)", pymotion, 3), ("pybvh", pybvh, 3), ("bvhio", bvhio, 1)]
+    results = {}
+    for name, fn, reps in peers:
+        try:
+            fn(path, False)  # warm imports
+            results[name] = (best_of(lambda: fn(path, False), reps), best_of(lambda: fn(path, True), reps))
+        except ImportError as e:
+            print(f"  skip {name}: {e}")
+    base_parse, base_fk = results["mocapfit"]
+    print(f"{'':42s} {'parse s':>9s} {'x ours':>8s} {'parse+FK s':>11s} {'x ours':>8s}")
+    for name, fl in floors:
+        print(f"{name:42s} {fl:9.4f} {fl / base_parse:8.2f}")
+    fl = min(f for _, f in floors)
+    for name, (p, pf) in results.items():
+        print(f"{name:42s} {p:9.4f} {p / base_parse:8.2f} {pf:11.4f} {pf / base_fk:8.2f}")
+    print(f"mocapfit parse / fastest numpy floor = {base_parse / fl:.2f}  (target <= 2)")
+    for name, (p, pf) in results.items():
+        if name != "mocapfit":
+            print(f"mocapfit vs {name}: parse {p / base_parse:.2f}x faster, parse+FK {pf / base_fk:.2f}x faster")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+import subprocess
+import sys
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from mocapfit import analysis
+from mocapfit.errors import InputError
+from mocapfit.formats.bvh import channel_values, format_bvh, parse_bvh, read_bvh, write_bvh
+
+from conftest import FIXTURES, corpus_files, need_corpus
+from rawbvh import raw_fk, read_raw
+
+CORPUS_BVH = corpus_files("bvh", "*.bvh")
+
+
+def all_bvh():
+    return CORPUS_BVH or sorted(FIXTURES.glob("*.bvh"))
+
+
+@pytest.mark.parametrize("path", all_bvh(), ids=lambda p: p.name)
+def test_read_matches_raw_and_round_trips(path, tmp_path):
+    m = read_bvh(path)
+    names, parents, offsets, channels, ends, raw_values = read_raw(path)
+    assert list(m.skeleton.names) == names
+    assert list(m.skeleton.parents) == parents
+    assert np.array_equal(m.skeleton.offsets, offsets)
+    assert [list(c) for c in m.skeleton.channels] == channels
+    assert list(m.skeleton.end_site_parents) == [e[0] for e in ends]
+    values, order = channel_values(m)
+    assert order == list(range(m.num_joints))
+    assert np.abs(values - raw_values).max() <= 1e-9
+
+    out = tmp_path / "out.bvh"
+    write_bvh(m, out)
+    m2 = read_bvh(out)
+    assert m2.skeleton.names == m.skeleton.names
+    assert np.array_equal(m2.skeleton.parents, m.skeleton.parents)
+    assert np.abs(m2.skeleton.offsets - m.skeleton.offsets).max() <= 1e-6
+    assert np.allclose(m2.skeleton.end_site_offsets, m.skeleton.end_site_offsets, rtol=0, atol=1e-6)
+    assert m2.skeleton.channels == m.skeleton.channels
+    assert m2.num_frames == m.num_frames
+    assert m2.frame_time == m.frame_time
+    v2, _ = channel_values(m2)
+    assert np.abs(v2 - raw_values).max() <= 1e-6
+    h = analysis.body_height(m)
+    assert np.abs(m2.world_positions(True) - m.world_positions(True)).max() <= 1e-6 * h
+    # Deterministic, and stable under a second write.
+    assert format_bvh(m) == out.read_text()
+    assert format_bvh(m2) == out.read_text()
+
+
+def test_frame_time_kept_exactly():
+    m = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    assert m.frame_time == Fraction("0.0083333")
+    assert m.nominal_fps == 120.0
+    assert "Frame Time: 0.0083333\n" in format_bvh(m)
+    # Slicing 100 frames keeps the exact frame time (no float drift).
+    assert m[1:101].duration == float(99 * Fraction("0.0083333"))
+
+
+@pytest.mark.parametrize("name", ["eyesjapan_sample_6ch_all_joints.bvh", "cmu_131_01_startwalkstop_max.bvh",
+                                  "cmu_02_01_walk_mb_bartekk.bvh"])
+def test_fk_matches_independent_matrices(name):
+    path = FIXTURES / name
+    m = read_bvh(path)
+    ours = m.world_positions()
+    ref = raw_fk(path)
+    scale = np.abs(ref).max()
+    assert np.abs(ours - ref).max() <= 1e-9 * scale
+
+
+def test_writer_keeps_angles_continuous_without_hint():
+    # Without the reader's hint (e.g. a motion from USD or a fit), the writer chooses
+    # continuous angles; on a clip that is continuous at the source they are the source's.
+    src = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    m = src.replace(euler_hint=None)
+    values, _ = channel_values(m)
+    assert np.abs(values - channel_values(src)[0]).max() < 1e-9
+    assert np.abs(np.diff(values[1:], axis=0)).max() < 30.0
+    # A clip through gimbal lock and past +-180: every frame-to-frame step is the
+    # smallest of the equivalent triples (both branches, any multiple of 360).
+    m = read_bvh(FIXTURES / "cmu_131_03_starthopstop_max.bvh").replace(euler_hint=None)
+    values, _ = channel_values(m)
+    e = values[:, 3:].reshape(len(values), -1, 3)
+    step = np.abs(np.diff(e, axis=0)).sum(-1)
+    other = e[1:] + np.array([180.0, 0, 180.0])
+    other[..., 1] = 180.0 - e[1:, :, 1]
+    alt = np.abs((other - e[:-1] + 180.0) % 360.0 - 180.0).sum(-1)
+    same = np.abs((e[1:] - e[:-1] + 180.0) % 360.0 - 180.0).sum(-1)
+    assert np.all(step <= np.minimum(alt, same) + 1e-6)
+    again = parse_bvh(format_bvh(m))
+    h = analysis.body_height(m)
+    assert np.abs(again.world_positions() - m.world_positions()).max() <= 1e-6 * h
+
+
+LENIENT = dict(
+    crlf_tabs_blank=b"HIERARCHY\r\n\r\nROOT Hips\r\n{\r\n\tOFFSET 0 0 0\r\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\r\n"
+    b"\tJOINT mixamorig:Spine\r\n\t{\r\n\t\tOFFSET 0 1e1 0\r\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r\n\t\tEnd Site\r\n\t\t{\r\n\t\t\tOFFSET 0 5 0\r\n\t\t}\r\n\t}\r\n}\r\n"
+    b"MOTION\r\nFrames:\t 2\r\nFrame Time:\t0.033333\r\n1 2 3 10 20 30 1 2 3\r\n\r\n4 5 6 -10 -20 -30 4e0 5 6\r\n",
+)
+
+
+def test_lenient_inputs():
+    m = parse_bvh(LENIENT["crlf_tabs_blank"], "mem.bvh")
+    assert m.skeleton.names == ("Hips", "mixamorig:Spine")
+    assert m.num_frames == 2 and m.frame_time == Fraction("0.033333")
+    assert np.allclose(m.skeleton.offsets[1], [0, 10, 0])
+    assert np.allclose(m.root_positions, [[1, 2, 3], [4, 5, 6]])
+    assert np.allclose(channel_values(m)[0][1], [4, 5, 6, -10, -20, -30, 4, 5, 6])
+
+
+GOOD = LENIENT["crlf_tabs_blank"].replace(b"\r\n", b"\n")
+# name -> (bytes, expected line, text in the message)
+MALFORMED = {
+    "truncated_last_frame": (GOOD.rsplit(b" ", 3)[0] + b"\n", 22, "found 6 (truncated last frame?)"),
+    "wrong_count_line": (GOOD.replace(b"1 2 3 10 20 30 1 2 3", b"1 2 3 10 20 30 1 2"), 20, "expected 9 channel values"),
+    "frames_disagree": (GOOD.replace(b"Frames:\t 2", b"Frames: 3"), 22, "'Frames: 3' but the file has 2"),
+    "nan_value": (GOOD.replace(b"-20 -30", b"nan -30"), 22, "expected a finite number"),
+    "not_a_number": (GOOD.replace(b"-20 -30", b"x7 -30"), 22, "expected a number, found 'x7'"),
+    "unknown_keyword": (GOOD.replace(b"\t\tEnd Site", b"\t\tBONE Site"), 11, "unknown keyword 'BONE'"),
+    "bad_channel": (GOOD.replace(b"Zrotation Xrotation Yrotation\n\t\tEnd", b"Zrotation Xrotation Wrotation\n\t\tEnd"), 10, "found 'Wrotation'"),
+    "empty": (b"", 1, "file is empty"),
+    "binary": (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(range(256)), 1, "file is binary"),
+    "no_motion": (GOOD.split(b"MOTION")[0], 17, "expected 'MOTION'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_errors_name_the_line(case, tmp_path):
+    data, line, text = MALFORMED[case]
+    path = tmp_path / f"{case}.bvh"
+    path.write_bytes(data)
+    with pytest.raises(InputError) as info:
+        read_bvh(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}:{line}: "), msg
+    assert text in msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("path", corpus_files("bvh_malformed", "*.bvh"), ids=lambda p: p.name)
+def test_corpus_malformed_files_rejected_with_line(path):
+    expected = {"bvhanim_nonstandard_formatting.bvh": 46, "bvhio_hist_a_motion_only_no_hierarchy.bvh": 1,
+                "bvhio_hist_bar_header_only_no_motion.bvh": 134}
+    with pytest.raises(InputError) as info:
+        read_bvh(path)
+    assert info.value.line == expected[path.name]
+
+
+@pytest.mark.parametrize("case", ["truncated_last_frame", "nan_value", "binary"])
+def test_cli_bad_input_one_line_exit_1_no_output(case, tmp_path):
+    data, line, text = MALFORMED[case]
+    src = tmp_path / "in.bvh"
+    src.write_bytes(data)
+    out = tmp_path / "out.bvh"
+    r = subprocess.run([sys.executable, "-m", "mocapfit", "convert", str(src), str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"in.bvh:{line}:" in lines[0] and "Traceback" not in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.bvh"]  # no output, no temp file
+
+
+def test_corpus_present_in_ci():
+    need_corpus()
+    assert len(CORPUS_BVH) >= 15

@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mocapfit import quat
+
+rng = np.random.default_rng(7)
+
+
+def random_quats(n):
+    return Rotation.random(n, random_state=3).as_quat()
+
+
+def test_mul_matches_scipy_composition():
+    a, b = random_quats(50), random_quats(50)[::-1]
+    expect = (Rotation.from_quat(a) * Rotation.from_quat(b)).as_quat()
+    got = quat.mul(a, b)
+    assert np.allclose(quat.align(got, expect), expect, atol=1e-14)
+
+
+def test_exp_log_round_trip_and_scipy_convention():
+    v = rng.normal(size=(40, 3)) * 1.2
+    v[0] = 0.0
+    v[1] = [1e-9, 0, 0]
+    q = quat.exp(v)
+    assert np.allclose(quat.align(q, Rotation.from_rotvec(v).as_quat()), Rotation.from_rotvec(v).as_quat(), atol=1e-14)
+    # log returns the angle in [0, pi]; inside that range exp/log are inverse.
+    inside = np.linalg.norm(v, axis=1) < np.pi
+    assert np.allclose(quat.log(q)[inside], v[inside], atol=1e-12)
+    assert np.allclose(quat.log(-q)[inside], v[inside], atol=1e-12)
+
+
+def test_rotate_and_matrix_agree_with_scipy():
+    q = random_quats(20)
+    p = rng.normal(size=(20, 3))
+    assert np.allclose(quat.rotate(q, p), Rotation.from_quat(q).apply(p), atol=1e-13)
+    assert np.allclose(quat.to_matrix(q), Rotation.from_quat(q).as_matrix(), atol=1e-14)
+
+
+@pytest.mark.parametrize("order", ["ZYX", "ZXY", "XYZ", "YXZ", "XZY", "YZX"])
+def test_from_euler_equals_scipy(order):
+    a = rng.uniform(-400, 400, size=(30, 4, 3))
+    got = quat.from_euler(a, order)
+    expect = Rotation.from_euler(order, a.reshape(-1, 3), degrees=True).as_quat().reshape(got.shape)
+    assert np.allclose(quat.align(got, expect), expect, atol=1e-14)
+
+
+@pytest.mark.parametrize("order", ["ZYX", "ZXY", "XYZ"])
+def test_to_euler_is_continuous_without_hint(order):
+    # A rotation spinning 3 full turns about the first axis, with wobble on the others.
+    t = np.linspace(0, 1, 400)
+    angles = np.stack([1080 * t, 20 * np.sin(9 * t), 30 * np.cos(5 * t)], axis=-1)
+    q = quat.from_euler(angles, order)
+    e = quat.to_euler(q, order)
+    assert np.abs(np.diff(e, axis=0)).max() < 15.0  # no +-180 / 360 jumps
+    assert np.allclose(quat.align(quat.from_euler(e, order), q), q, atol=1e-12)
+    assert e[-1, 0] > 1000.0  # unwrapped past 180 as the motion goes
+
+
+def test_to_euler_follows_hint_branch_and_unhinted_rows_continue():
+    order = "ZYX"
+    src = np.array([[190.0, 100.0, -30.0], [191.0, 101.0, -29.0], [370.0, 10.0, 5.0]])
+    q = quat.from_euler(src, order)
+    assert np.allclose(quat.to_euler(q, order, src), src, atol=1e-9)
+    hint = src.copy()
+    hint[1:] = np.nan  # rows 1, 2 continue from row 0's branch
+    e = quat.to_euler(q, order, hint)
+    assert np.allclose(e[0], src[0], atol=1e-9)
+    assert np.allclose(quat.align(quat.from_euler(e, order), q), q, atol=1e-12)
+    assert np.abs(e[1] - src[1]).max() < 1e-9
+
+
+def test_slerp_and_make_continuous():
+    a, b = random_quats(2)
+    mid = quat.slerp(a, b, 0.5)
+    assert np.isclose(quat.angle_between(a, mid), quat.angle_between(mid, b), atol=1e-12)
+    seq = np.array([a, -a, a, -a])
+    c = quat.make_continuous(seq)
+    assert np.all(np.sum(c[1:] * c[:-1], axis=-1) > 0)
