@@ -55,6 +55,20 @@ def with_units(motion, metres_per_unit):
     return motion if metres_per_unit is None else motion.replace(meters_per_unit=metres_per_unit)
 
 
+def ensure_units(motion, paths):
+    """The motion with ``meters_per_unit`` set when any of ``paths`` is USD."""
+    from mocapfit import analysis
+    from mocapfit.formats import USD_EXTENSIONS
+
+    if motion.meters_per_unit is not None or not any(str(p).lower().endswith(USD_EXTENSIONS) for p in paths):
+        return motion
+    height = analysis.body_height(motion)
+    mpu, name = analysis.guess_meters_per_unit(height)
+    log(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
+        f"{height * mpu:.2f} m tall; pass --units to set it")
+    return motion.replace(meters_per_unit=mpu)
+
+
 def emit_json(data, path=None):
     """Write a JSON report to ``path`` atomically, or to stdout when path is None or '-'."""
     text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
@@ -92,10 +106,14 @@ output_option = click.option(
 
 
 def save_outputs(motion, paths, metres_per_unit=None):
-    """Write ``motion`` to every path (format by extension), atomically; logs each."""
+    """Write ``motion`` to every path (format by extension), atomically; logs each.
+
+    USD needs metersPerUnit; where neither --units nor the source says it, the unit is
+    guessed from the body height and the guess is logged.
+    """
     from mocapfit.formats import save_motion
 
-    motion = with_units(motion, metres_per_unit)
+    motion = ensure_units(with_units(motion, metres_per_unit), paths)
     for p in paths:
         save_motion(motion, p)
         log(f"wrote {p}")

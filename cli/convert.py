@@ -5,7 +5,7 @@ import click
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
 
-from .common import load, log, parse_units, units_option, with_units
+from .common import ensure_units, load, log, parse_units, units_option, with_units
 
 
 @click.command()
@@ -28,7 +28,7 @@ def run_convert(src, dst, units=None, skeleton=None):
     except click.BadParameter as e:
         raise MocapfitError(f"units: {e.message}") from None
     options = {"skeleton": skeleton} if skeleton else {}
-    motion = with_units(load(src, **options), mpu)
+    motion = ensure_units(with_units(load(src, **options), mpu), [dst])
     save_motion(motion, dst)
     return {"input": str(src), "output": str(dst), "frames": motion.num_frames,
             "joints": motion.num_joints, "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
