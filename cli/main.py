@@ -13,6 +13,8 @@ from mocapfit.errors import MocapfitError
 COMMANDS = {
     "info": "mocapfit.cli.info:info",
     "convert": "mocapfit.cli.convert:convert",
+    "diff": "mocapfit.cli.diff:diff",
+    "batch": "mocapfit.cli.batch:batch",
 }
 
 

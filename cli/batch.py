@@ -1,0 +1,84 @@
+"""``mocapfit batch``: many convert/fit/stitch/retarget/render jobs from one plan."""
+
+import json
+import sys
+
+import click
+
+from .common import _json_default, emit_json, log
+from .jobs import run_batch
+
+
+def _line(r):
+    outs = ", ".join(r["outputs"]) or "-"
+    if r["status"] == "failed":
+        return f"failed  {r['id']}: {r['error']}"
+    if r["status"] == "planned":
+        return f"would run  {r['id']} -> {outs}"
+    if r["status"] == "skipped":
+        return f"skipped {r['id']} (outputs exist: {outs})"
+    return f"ok      {r['id']} -> {outs} ({r['seconds']:.2f} s)"
+
+
+@click.command()
+@click.argument("plan", type=click.Path(dir_okay=False, allow_dash=True))
+@click.option("--jobs", "-j", "processes", type=click.IntRange(min=1), default=None,
+              help="Worker processes on this machine (default: the CPU count).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run the jobs on a Dask cluster (e.g. tcp://farm-head:8786) instead of local processes; "
+                   "needs mocapfit[distributed] and the plan's paths visible to the workers.")
+@click.option("--skip-existing", is_flag=True, help="Skip jobs whose outputs all exist (resume a run).")
+@click.option("--dry-run", is_flag=True, help="List the jobs that would run; run nothing.")
+@click.option("--json", "as_json", is_flag=True,
+              help="One JSON line per job on stdout (plan order), then a summary line.")
+@click.option("--report", "report_path", default=None, type=click.Path(dir_okay=False),
+              help="Write the whole batch report (version, options, every job, summary) as JSON.")
+@click.option("--tasks-per-worker", type=click.IntRange(min=1), default=None,
+              help="Restart a local worker after this many jobs (default: never; memory per job is "
+                   "bounded either way, one job per task).")
+@click.pass_context
+def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, report_path, tasks_per_worker):
+    """Run the jobs described in PLAN (.json or .toml; - for JSON on stdin).
+
+    Each plan entry has a "type" (convert, fit, stitch, retarget, render, diff), an
+    "input" path or glob (stitch: "clips", a list of paths or of lists), an "output"
+    template such as "out/{stem}.usda" and the command's options. A failed job does not
+    stop the others; the exit code is 1 if any job failed.
+    """
+    state = {"bar": None}
+    show_bar = sys.stderr.isatty() and not dry_run
+
+    def on_plan(total):
+        if show_bar and total:
+            state["bar"] = click.progressbar(length=total, label="batch", file=sys.stderr, show_pos=True)
+            state["bar"].__enter__()
+
+    def on_result(r):
+        bar = state["bar"]
+        if as_json:
+            sys.stdout.write(json.dumps(r, default=_json_default, sort_keys=False) + "\n")
+            sys.stdout.flush()
+        else:
+            click.echo(_line(r))
+        if r["status"] == "failed":
+            log(f"mocapfit: job {r['index']} {r['id']}: {r['error']}")
+        if bar is not None:
+            bar.update(1)
+
+    report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,
+                       dry_run=dry_run, on_result=on_result, on_plan=on_plan,
+                       tasks_per_worker=tasks_per_worker)
+    if state["bar"] is not None:
+        state["bar"].__exit__(None, None, None)
+    s = report["summary"]
+    if as_json:
+        sys.stdout.write(json.dumps({"summary": s, "mocapfit_version": report["mocapfit_version"],
+                                     "options": report["options"]}) + "\n")
+    if report_path:
+        emit_json(report, report_path)
+    where = f"scheduler {scheduler}" if scheduler else f"--jobs {report['options']['jobs']}"
+    rate = f", {s['jobs_per_second']:g} jobs/s" if s["jobs_per_second"] else ""
+    log(f"mocapfit {report['mocapfit_version']} batch {plan} ({where}): {s['total']} jobs, {s['ok']} ok, "
+        f"{s['failed']} failed, {s['skipped']} skipped" + (f", {s['planned']} planned" if dry_run else "")
+        + f" in {s['seconds']:g} s{rate}")
+    ctx.exit(1 if s["failed"] else 0)

@@ -1,0 +1,416 @@
+"""The batch job runner behind ``mocapfit batch``: plans, jobs, local and Dask executors.
+
+A plan (JSON or TOML) lists entries; each entry expands to jobs::
+
+    {"defaults": {"units": "cm"},
+     "jobs": [
+       {"type": "convert", "input": "clips/*.bvh", "output": "out/{stem}.usda"},
+       {"type": "stitch", "clips": [["walk.bvh", "run.bvh"]], "output": "out/{stems}.bvh",
+        "report": "out/{stems}.json"}]}
+
+A job is a plain dict (picklable and JSON-ready) naming the same ``run_<command>``
+function the CLI command calls, with its keyword arguments. ``run_job`` runs one job
+and never raises: a failure becomes ``{"status": "failed", "error": "<one line>"}`` and
+the outputs the job wrote (atomically, so always whole files) are removed, so that
+``--skip-existing`` runs it again. Jobs are independent processes' work: a pool with
+one job per task (the local machine) or a Dask cluster.
+"""
+
+import glob
+import importlib
+import importlib.util
+import inspect
+import json
+import os
+import resource
+import signal
+import sys
+import time
+from pathlib import Path
+
+from mocapfit import __version__
+from mocapfit.errors import InputError, MocapfitError
+
+# type -> (function, name of its input parameter(s), whether it takes several clips).
+# The functions are the ones the CLI commands call; a type whose module is not there
+# yet is reported as unavailable when a plan uses it.
+JOB_TYPES = {
+    "convert": "mocapfit.cli.convert:run_convert",
+    "fit": "mocapfit.cli.fit:run_fit",
+    "stitch": "mocapfit.cli.stitch:run_stitch",
+    "retarget": "mocapfit.cli.retarget:run_retarget",
+    "render": "mocapfit.cli.render:run_render",
+    "diff": "mocapfit.cli.diff:run_diff",
+}
+MULTI_INPUT = {"stitch"}
+# Parameter names, in order of preference, that take the job's input(s) and output(s).
+INPUT_PARAMS = ("src", "input", "inputs", "clips", "paths", "a", "file", "path")
+OUTPUT_PARAMS = ("dst", "output", "outputs", "out", "output_path")
+# Other parameters that name files the job writes (templates like outputs).
+WRITTEN_PARAMS = ("report", "thumbnail", "picture", "image", "sheet", "video")
+RESERVED = {"type", "input", "inputs", "clips", "output", "name"}
+
+
+# ------------------------------------------------------------------------- planning
+def load_plan(path):
+    """The plan dict from a .json or .toml file ("-": JSON on stdin)."""
+    if str(path) == "-":
+        text, suffix = sys.stdin.read(), ".json"
+    else:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as e:
+            raise InputError(e.strerror or str(e), path) from None
+        suffix = Path(path).suffix.lower()
+    if suffix == ".toml":
+        import tomllib
+
+        try:
+            plan = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(str(e), path) from None
+    else:
+        try:
+            plan = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InputError(e.msg, path, e.lineno) from None
+    if isinstance(plan, list):
+        plan = {"jobs": plan}
+    if not isinstance(plan, dict) or not isinstance(plan.get("jobs"), list):
+        raise InputError('expected {"jobs": [ ... ]}', path, field="jobs")
+    return plan
+
+
+def _signature(type_, where):
+    if type_ not in JOB_TYPES:
+        raise InputError(f"unknown job type '{type_}', expected one of {', '.join(JOB_TYPES)}", *where)
+    module, attr = JOB_TYPES[type_].split(":")
+    try:
+        fn = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError):
+        raise InputError(f"job type '{type_}' is not available in this mocapfit ({JOB_TYPES[type_]} is missing)",
+                         *where) from None
+    return fn, inspect.signature(fn)
+
+
+def _pick(params, names):
+    return next((n for n in names if n in params), None)
+
+
+def _template_vars(inputs, index, type_):
+    stems = [Path(p).stem for p in inputs]
+    v = {"stem": stems[0] if stems else "", "stems": "_".join(stems), "index": index, "type": type_,
+         "name": Path(inputs[0]).name if inputs else "", "ext": Path(inputs[0]).suffix.lstrip(".") if inputs else "",
+         "dir": str(Path(inputs[0]).parent) if inputs else ""}
+    for k, s in enumerate(stems):
+        v[f"stem{k}"] = s
+    return v
+
+
+def _fill(template, variables, where):
+    try:
+        return str(template).format_map(variables)
+    except (KeyError, IndexError, ValueError) as e:
+        raise InputError(f"bad template '{template}' ({e}); known: {{{'}, {'.join(sorted(variables))}}}",
+                         *where) from None
+
+
+def _resolve(base, p):
+    p = Path(os.path.expanduser(str(p)))
+    return str(p if p.is_absolute() else base / p)
+
+
+def expand_plan(plan, plan_path):
+    """Jobs (dicts) of a plan, in plan order. Relative paths are relative to the plan's
+    folder (the working folder for a plan on stdin). Raises InputError naming the entry
+    for an unknown type or option, a missing output, a bad template or two jobs writing
+    the same file. An input glob matching nothing becomes one failed job."""
+    base = Path.cwd() if str(plan_path) == "-" else Path(plan_path).resolve().parent
+    defaults = plan.get("defaults", {}) or {}
+    jobs, written = [], {}
+    for e, entry in enumerate(plan["jobs"]):
+        where = (plan_path, None, f"jobs[{e}]")
+        if not isinstance(entry, dict) or "type" not in entry:
+            raise InputError('each job needs a "type"', *where)
+        type_ = entry["type"]
+        fn, sig = _signature(type_, where)
+        params = sig.parameters
+        in_param = _pick(params, INPUT_PARAMS)
+        out_param = _pick(params, OUTPUT_PARAMS)
+        if in_param is None or out_param is None:
+            raise InputError(f"job type '{type_}' has no input/output parameter in {JOB_TYPES[type_]}", *where)
+        if "output" not in entry:
+            raise InputError('needs "output" (a path template such as "out/{stem}.bvh")', *where)
+        options = {k: v for k, v in defaults.items() if k in params and k not in RESERVED}
+        for k, v in entry.items():
+            if k in RESERVED:
+                continue
+            if k not in params or k in (in_param, out_param):
+                allowed = sorted(set(params) - {in_param, out_param})
+                raise InputError(f"unknown option '{k}' for {type_} (options: {', '.join(allowed)})", *where)
+            options[k] = v
+        # Input groups: one job per file (globs expanded, sorted), or per clip list.
+        if type_ in MULTI_INPUT:
+            groups = entry.get("clips", entry.get("inputs", entry.get("input")))
+            if not isinstance(groups, list) or not groups:
+                raise InputError('needs "clips": a list of clip paths, or a list of such lists', *where)
+            if all(isinstance(g, str) for g in groups):
+                groups = [groups]
+            groups = [[_resolve(base, p) for p in g] for g in groups]
+        else:
+            pats = entry.get("input", entry.get("inputs"))
+            if pats is None:
+                raise InputError('needs "input": a path or glob (or a list of them)', *where)
+            groups = []
+            for pat in [pats] if isinstance(pats, str) else pats:
+                full = _resolve(base, pat)
+                if glob.has_magic(full):
+                    hits = sorted(glob.glob(full))
+                    if not hits:
+                        jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{pat}", "type": type_,
+                                     "inputs": [], "outputs": [], "kwargs": {},
+                                     "error": f"{plan_path}: jobs[{e}].input: no file matches '{pat}'"})
+                    groups.extend([h] for h in hits)
+                else:
+                    groups.append([full])
+        for k, inputs in enumerate(groups):
+            v = _template_vars(inputs, k, type_)
+            outs = entry["output"] if isinstance(entry["output"], list) else [entry["output"]]
+            outs = [_resolve(base, _fill(t, v, where)) for t in outs]
+            kwargs = dict(options)
+            writes = list(outs)
+            for wp in WRITTEN_PARAMS:
+                if wp in kwargs and isinstance(kwargs[wp], str):
+                    kwargs[wp] = _resolve(base, _fill(kwargs[wp], v, where))
+                    writes.append(kwargs[wp])
+            plural = out_param.endswith("s")
+            if not plural and len(outs) != 1:
+                raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
+            kwargs[out_param] = outs if plural else outs[0]
+            multi_in = in_param.endswith("s") or type_ in MULTI_INPUT
+            kwargs[in_param] = inputs if multi_in else inputs[0]
+            for w in writes:
+                if w in written:
+                    raise InputError(f"'{w}' is written by two jobs (also {written[w]})", *where)
+                written[w] = f"jobs[{e}] #{k}"
+            jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{'+'.join(Path(p).name for p in inputs)}",
+                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs})
+    return jobs
+
+
+# ------------------------------------------------------------------------- one job
+def _stat(p):
+    try:
+        s = os.stat(p)
+        return (s.st_ino, s.st_size, s.st_mtime_ns)
+    except FileNotFoundError:
+        return None
+
+
+def _one_line(e):
+    text = str(e) if isinstance(e, MocapfitError) else f"internal error: {type(e).__name__}: {e}"
+    return " ".join(text.split())
+
+
+def key_metrics(report):
+    """The scalar facts of a run function's report worth a column in a batch log."""
+    out = {}
+    if not isinstance(report, dict):
+        return out
+    for k, v in report.items():
+        if isinstance(v, (bool, int, float)):
+            out[k] = v
+    levels = report.get("levels")
+    if isinstance(levels, list) and levels and isinstance(levels[-1], dict):
+        out["levels"] = len(levels)
+        for k in ("max_error", "max_error_pct_height"):
+            if k in levels[-1]:
+                out[k] = levels[-1][k]
+    for name in ("metrics", "summary"):
+        sub = report.get(name)
+        if isinstance(sub, dict):
+            for k, v in sub.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool):
+                    out[f"{name}.{k}"] = v
+    return out
+
+
+def _peak_rss_mb():
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(kb / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)
+
+
+def run_job(job):
+    """Run one job; returns its result dict (never raises for the job's own failure)."""
+    t0 = time.perf_counter()
+    result = {"index": job["index"], "id": job["id"], "type": job["type"], "inputs": job["inputs"],
+              "outputs": job["outputs"]}
+    if job.get("error"):
+        return {**result, "status": "failed", "error": job["error"], "seconds": 0.0}
+    before = {p: _stat(p) for p in job["outputs"]}
+    try:
+        module, attr = JOB_TYPES[job["type"]].split(":")
+        fn = getattr(importlib.import_module(module), attr)
+        report = fn(**job["kwargs"])
+        result.update(status="ok", metrics=key_metrics(report))
+    except Exception as e:  # noqa: BLE001 - a job's failure is data, not a crash
+        # Outputs this job wrote are whole files (atomic writes) but belong to a failed
+        # job: remove them so that the job counts as not done.
+        for p, s in before.items():
+            if _stat(p) != s:
+                try:
+                    os.unlink(p)
+                except OSError:
+                    pass
+        result.update(status="failed", error=_one_line(e))
+    result["seconds"] = round(time.perf_counter() - t0, 4)
+    result["worker_peak_rss_mb"] = _peak_rss_mb()
+    result["pid"] = os.getpid()
+    return result
+
+
+def outputs_exist(job):
+    return bool(job["outputs"]) and all(os.path.exists(p) for p in job["outputs"])
+
+
+# ------------------------------------------------------------------------- executors
+def _worker_init():
+    # Ctrl-C is the parent's to handle (it terminates the pool); SIGTERM unwinds the job
+    # so that atomic_output removes its temporary file: no stray partial files.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def _term(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, _term)
+
+
+def _preload_modules(jobs):
+    mods = {"numpy", "scipy.spatial.transform", "mocapfit.cli.jobs", "mocapfit.formats.bvh"}
+    for j in jobs:
+        mods.add(JOB_TYPES[j["type"]].split(":")[0])
+        if any(str(p).lower().endswith((".usd", ".usda", ".usdc", ".usdz")) for p in j["inputs"] + j["outputs"]):
+            mods.add("mocapfit.formats.usd")
+    found = []
+    for m in sorted(mods):
+        try:
+            if importlib.util.find_spec(m) is not None:
+                found.append(m)
+        except ImportError:
+            pass
+    return found
+
+
+def run_local(jobs, processes, tasks_per_worker=None):
+    """Yield results as jobs finish, on a process pool of ``processes`` workers, one job
+    per task. ``tasks_per_worker``: restart a worker after that many jobs (None: never);
+    workers fork from a server that has already imported mocapfit (POSIX), so a restart
+    costs milliseconds."""
+    import multiprocessing as mp
+
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if ctx.get_start_method() == "forkserver":
+        ctx.set_forkserver_preload(_preload_modules(jobs))
+    pool = ctx.Pool(processes, initializer=_worker_init, maxtasksperchild=tasks_per_worker)
+    try:
+        yield from pool.imap_unordered(run_job, jobs, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+def run_dask(jobs, scheduler):
+    """Yield results as jobs finish on the Dask cluster at ``scheduler`` (an address
+    like tcp://host:8786, or a ``distributed.Client``); the workers need mocapfit
+    installed and the plan's paths visible (a shared file system)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        from mocapfit.errors import MissingExtraError
+
+        raise MissingExtraError("--scheduler", "distributed", "distributed") from None
+    own = not hasattr(scheduler, "submit")
+    try:
+        client = Client(scheduler, set_as_default=False) if own else scheduler
+    except OSError as e:
+        raise MocapfitError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    try:
+        token = f"{os.getpid()}-{time.time_ns()}"
+        futures = client.map(run_job, jobs, pure=False, key=[f"mocapfit-job-{token}-{j['index']}" for j in jobs])
+        index_of = {f.key: j for f, j in zip(futures, jobs)}
+        for fut in as_completed(futures):
+            job = index_of[fut.key]
+            try:
+                yield fut.result()
+            except Exception as e:  # noqa: BLE001 - e.g. the worker died: that job failed
+                yield {"index": job["index"], "id": job["id"], "type": job["type"], "inputs": job["inputs"],
+                       "outputs": job["outputs"], "status": "failed", "error": _one_line(e), "seconds": 0.0}
+            fut.release()
+    finally:
+        if own:
+            client.close()
+
+
+# ------------------------------------------------------------------------- the batch
+def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
+              on_plan=None, tasks_per_worker=None):
+    """Run a plan (a path, "-" or an already loaded dict with ``"_path"``).
+
+    jobs: local worker processes (default: the CPU count); scheduler: a Dask scheduler
+    address (the local pool when None). on_result(result): called for each job in plan
+    order as soon as it and every job before it are done (for streaming JSON lines);
+    on_plan(count): called once the plan is expanded.
+    Returns the batch report: version, options, every job's result, a summary.
+    """
+    t0 = time.perf_counter()
+    if isinstance(plan, dict):
+        plan_path = plan.get("_path", "-")
+        data = plan
+    else:
+        plan_path, data = str(plan), load_plan(plan)
+    todo = expand_plan(data, plan_path)
+    if on_plan:
+        on_plan(len(todo))
+    processes = jobs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()) or 1
+    options = {"jobs": None if scheduler else processes, "scheduler": str(scheduler) if scheduler else None,
+               "skip_existing": skip_existing, "dry_run": dry_run, "tasks_per_worker": tasks_per_worker}
+    results = [None] * len(todo)
+    pending = []
+    for j in todo:
+        if skip_existing and not j.get("error") and outputs_exist(j):
+            results[j["index"]] = {"index": j["index"], "id": j["id"], "type": j["type"], "inputs": j["inputs"],
+                                   "outputs": j["outputs"], "status": "skipped", "seconds": 0.0}
+        elif dry_run:
+            results[j["index"]] = {"index": j["index"], "id": j["id"], "type": j["type"], "inputs": j["inputs"],
+                                   "outputs": j["outputs"], "status": "planned" if not j.get("error") else "failed",
+                                   "kwargs": j["kwargs"], **({"error": j["error"]} if j.get("error") else {})}
+        else:
+            pending.append(j)
+    emitted = 0
+
+    def flush():
+        nonlocal emitted
+        while emitted < len(results) and results[emitted] is not None:
+            if on_result:
+                on_result(results[emitted])
+            emitted += 1
+
+    flush()
+    if pending:
+        for d in {str(Path(p).parent) for j in pending for p in j["outputs"]}:
+            os.makedirs(d, exist_ok=True)
+        stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
+                                                                          tasks_per_worker)
+        for r in stream:
+            results[r["index"]] = r
+            flush()
+    seconds = time.perf_counter() - t0
+    counts = {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped", "planned")}
+    ran = counts["ok"] + counts["failed"]
+    summary = {"total": len(results), **counts, "seconds": round(seconds, 3),
+               "jobs_per_second": round(ran / seconds, 3) if ran and seconds > 0 else None,
+               "max_worker_peak_rss_mb": max((r.get("worker_peak_rss_mb", 0) for r in results), default=None)}
+    return {"mocapfit_version": __version__, "plan": str(plan_path), "options": options,
+            "jobs": results, "summary": summary}
