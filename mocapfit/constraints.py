@@ -1,0 +1,222 @@
+"""Type-2 (task) constraints: world position and/or orientation of a point at a frame.
+
+A *point* is a column of ``motion.world_positions(include_end_sites=True)``: joints
+``0..J-1``, then End Sites ``J..J+E-1`` in skeleton order. End Sites are named
+``"<Joint>_End"`` after the joint they hang from.
+
+The JSON constraint document (``mocapfit fit --constraints C.json``)::
+
+    {"constraints": [
+      {"joint": "LeftFoot",  "frames": [90, 130], "hold": true},
+      {"joint": "RightHand", "frame": 200, "offset": [1.5, 0, 0]},
+      {"joint": "Head",      "frame": 50, "position": [0.0, 17.2, 3.1], "weight": 2.0}
+    ]}
+
+Per entry: ``joint`` (name, or ``"<Joint>_End"``); ``frame`` (0-based) or ``frames``
+``[first, last]`` (inclusive); at most one of ``hold: true`` (the source world position
+at ``first``), ``offset: [dx, dy, dz]`` (the source world position at each frame plus
+that vector) and ``position: [x, y, z]`` (absolute); optional ``orientation``: a world
+quaternion ``[x, y, z, w]`` or the string ``"hold"`` (the source world rotation at
+``first``), joints only; optional ``weight`` > 0 (default 1). All in file units.
+Optional ``"comment"`` / ``"note"`` / ``"name"`` strings are ignored.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quat
+from .errors import InputError, MocapfitError
+
+END_SUFFIX = "_End"
+_KNOWN_KEYS = {"joint", "frame", "frames", "hold", "offset", "position", "orientation", "weight",
+               "comment", "note", "name"}
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One constrained point at one frame.
+
+    point: column of ``motion.world_positions(include_end_sites=True)``.
+    frame: 0-based frame of the motion being fitted.
+    position: (3,) world target in file units, or None (orientation only).
+    orientation: (4,) world quaternion (x, y, z, w) of a joint, or None.
+    weight: relative importance (> 0) when constraints of a frame conflict.
+    """
+
+    point: int
+    frame: int
+    position: np.ndarray | None
+    orientation: np.ndarray | None = None
+    weight: float = 1.0
+
+
+def num_points(skeleton):
+    return skeleton.num_joints + len(skeleton.end_site_parents)
+
+
+def point_name(skeleton, index):
+    """Name of point ``index``: the joint name, or ``"<Joint>_End"`` for an End Site."""
+    J = skeleton.num_joints
+    index = int(index)
+    if 0 <= index < J:
+        return skeleton.names[index]
+    if J <= index < num_points(skeleton):
+        parent = int(skeleton.end_site_parents[index - J])
+        name = skeleton.names[parent] + END_SUFFIX
+        # A joint with two End Sites (rare) gets a numeric suffix on the second.
+        siblings = np.flatnonzero(skeleton.end_site_parents == parent)
+        k = int(np.flatnonzero(siblings == index - J)[0])
+        return name if k == 0 else f"{name}{k + 1}"
+    raise MocapfitError(f"point index {index} out of range 0..{num_points(skeleton) - 1}")
+
+
+def point_index(skeleton, name):
+    """Column of the point called ``name`` (joint name, or ``"<Joint>_End"``).
+
+    Raises MocapfitError naming ``name`` if the skeleton has no such point."""
+    if name in skeleton.names:
+        return skeleton.names.index(name)
+    for e in range(len(skeleton.end_site_parents)):
+        if point_name(skeleton, skeleton.num_joints + e) == name:
+            return skeleton.num_joints + e
+    raise MocapfitError(f"unknown joint '{name}' (joints are {', '.join(skeleton.names)}; "
+                        f"End Sites are named '<Joint>{END_SUFFIX}')")
+
+
+def point_owner(skeleton, index):
+    """The joint whose frame a point's position is fixed in, and the offset there:
+    a joint's own position is fixed in its parent's frame (None for the root)."""
+    J = skeleton.num_joints
+    if index < J:
+        return int(skeleton.parents[index])
+    return int(skeleton.end_site_parents[index - J])
+
+
+def _vector(value, n, field, source):
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"expected a list of {n} numbers, got {value!r}", source, field=field) from None
+    if a.shape != (n,) or isinstance(value, (str, bytes)):
+        raise InputError(f"expected a list of {n} numbers, got {value!r}", source, field=field)
+    if not np.all(np.isfinite(a)):
+        raise InputError("values must be finite numbers", source, field=field)
+    return a
+
+
+def _frame(value, num_frames, field, source):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise InputError(f"frame must be an integer, got {value!r}", source, field=field)
+    if not 0 <= value < num_frames:
+        raise InputError(f"frame {value} is out of range 0..{num_frames - 1}", source, field=field)
+    return int(value)
+
+
+def from_spec(motion, spec, source="constraints"):
+    """Constraints of the parsed JSON document ``spec`` on ``motion`` (the source motion
+    that ``hold``/``offset`` refer to), one per (entry, frame), in document order.
+
+    Raises InputError naming ``source`` and the entry's field (e.g.
+    ``constraints[2].joint``) for unknown joints, out-of-range frames and wrong shapes.
+    """
+    if not isinstance(spec, dict) or "constraints" not in spec:
+        raise InputError('expected a JSON object {"constraints": [...]}', source)
+    entries = spec["constraints"]
+    if not isinstance(entries, list):
+        raise InputError("expected a list", source, field="constraints")
+    skel = motion.skeleton
+    F = motion.num_frames
+    J = skel.num_joints
+    world_pos = None
+    world_rot = None
+    out = []
+    for i, entry in enumerate(entries):
+        where = f"constraints[{i}]"
+        if not isinstance(entry, dict):
+            raise InputError("each constraint must be a JSON object", source, field=where)
+        unknown = sorted(set(entry) - _KNOWN_KEYS)
+        if unknown:
+            raise InputError(f"unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})",
+                             source, field=where)
+        if "joint" not in entry or not isinstance(entry["joint"], str):
+            raise InputError("missing joint name", source, field=f"{where}.joint")
+        try:
+            point = point_index(skel, entry["joint"])
+        except MocapfitError as e:
+            raise InputError(str(e), source, field=f"{where}.joint") from None
+        if ("frame" in entry) == ("frames" in entry):
+            raise InputError('give exactly one of "frame" or "frames": [first, last]', source, field=where)
+        if "frame" in entry:
+            first = last = _frame(entry["frame"], F, f"{where}.frame", source)
+        else:
+            fr = entry["frames"]
+            if not isinstance(fr, list) or len(fr) != 2:
+                raise InputError(f"expected [first, last], got {fr!r}", source, field=f"{where}.frames")
+            first = _frame(fr[0], F, f"{where}.frames[0]", source)
+            last = _frame(fr[1], F, f"{where}.frames[1]", source)
+            if last < first:
+                raise InputError(f"last frame {last} is before first frame {first}", source, field=f"{where}.frames")
+        kinds = [k for k in ("hold", "offset", "position") if k in entry]
+        if len(kinds) > 1:
+            raise InputError(f"give at most one of hold, offset, position (got {', '.join(kinds)})", source, field=where)
+        if "hold" in entry and entry["hold"] is not True:
+            raise InputError(f"hold must be true, got {entry['hold']!r}", source, field=f"{where}.hold")
+        weight = entry.get("weight", 1.0)
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not np.isfinite(weight) or weight <= 0:
+            raise InputError(f"weight must be a positive number, got {weight!r}", source, field=f"{where}.weight")
+        orient = entry.get("orientation")
+        if orient is not None and point >= J:
+            raise InputError("an End Site has no orientation; constrain its joint instead", source,
+                             field=f"{where}.orientation")
+        frames = range(first, last + 1)
+        need_source = kinds and kinds[0] in ("hold", "offset") or orient == "hold"
+        if need_source and world_pos is None:
+            # One FK of the source motion serves every hold/offset entry.
+            world_pos = motion.world_positions(include_end_sites=True)
+            _, world_rot = motion.fk()
+        if not kinds:
+            positions = [None] * len(frames)
+            if orient is None:
+                raise InputError("nothing to constrain: give hold, offset, position or orientation", source, field=where)
+        elif kinds[0] == "hold":
+            positions = [world_pos[first, point].copy()] * len(frames)
+        elif kinds[0] == "offset":
+            off = _vector(entry["offset"], 3, f"{where}.offset", source)
+            positions = list(world_pos[first:last + 1, point] + off)
+        else:
+            p = _vector(entry["position"], 3, f"{where}.position", source)
+            positions = [p] * len(frames)
+        if orient is None:
+            q = None
+        elif orient == "hold":
+            q = world_rot[first, point].copy()
+        else:
+            q = _vector(orient, 4, f"{where}.orientation", source)
+            n = np.linalg.norm(q)
+            if n < 1e-9:
+                raise InputError("orientation quaternion must be nonzero", source, field=f"{where}.orientation")
+            q = quat.normalize(q)
+        for f, p in zip(frames, positions):
+            out.append(Constraint(point=point, frame=f, position=None if p is None else np.array(p, dtype=float),
+                                  orientation=None if q is None else np.array(q), weight=float(weight)))
+    return out
+
+
+def to_spec(skeleton, constraints):
+    """A JSON-ready document (absolute positions, one entry per constraint) for ``constraints``;
+    ``from_spec`` reads it back to the same constraints."""
+    entries = []
+    for c in constraints:
+        e = {"joint": point_name(skeleton, c.point), "frame": int(c.frame)}
+        if c.position is not None:
+            e["position"] = [float(x) for x in c.position]
+        if c.orientation is not None:
+            e["orientation"] = [float(x) for x in c.orientation]
+        if c.weight != 1.0:
+            e["weight"] = float(c.weight)
+        entries.append(e)
+    return {"constraints": entries}
