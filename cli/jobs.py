@@ -16,6 +16,7 @@ the outputs the job wrote (atomically, so always whole files) are removed, so th
 one job per task (the local machine) or a Dask cluster.
 """
 
+import contextlib
 import glob
 import importlib
 import importlib.util
@@ -354,6 +355,26 @@ def run_dask(jobs, scheduler):
 
 
 # ------------------------------------------------------------------------- the batch
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """Treat SIGTERM (a farm's or a build system's cancel) like Ctrl-C while the jobs
+    run, so that the workers are terminated and clean up rather than orphaned."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
               on_plan=None, tasks_per_worker=None):
     """Run a plan (a path, "-" or an already loaded dict with ``"_path"``).
@@ -403,9 +424,13 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
             os.makedirs(d, exist_ok=True)
         stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
                                                                           tasks_per_worker)
-        for r in stream:
-            results[r["index"]] = r
-            flush()
+        with _sigterm_interrupts():
+            try:
+                for r in stream:
+                    results[r["index"]] = r
+                    flush()
+            finally:
+                stream.close()  # on an interrupt: terminate the workers before returning
     seconds = time.perf_counter() - t0
     counts = {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped", "planned")}
     ran = counts["ok"] + counts["failed"]
