@@ -15,21 +15,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis
+from .constraints import num_points, point_name
 from .errors import MocapfitError
-
-END_SITE_SUFFIX = " End Site"
-
 
 def point_names(skeleton):
     """Names of the points of ``world_positions(include_end_sites=True)``: the joint
-    names, then ``"<parent> End Site"`` per End Site (``#k`` appended for a second one)."""
-    names = list(skeleton.names)
-    seen = {}
-    for p in skeleton.end_site_parents:
-        k = seen.get(int(p), 0)
-        seen[int(p)] = k + 1
-        names.append(skeleton.names[p] + END_SITE_SUFFIX + (f" #{k + 1}" if k else ""))
-    return names
+    names, then ``"<Joint>_End"`` per End Site (``constraints.point_name``)."""
+    return [point_name(skeleton, i) for i in range(num_points(skeleton))]
 
 
 def _normal(name):

@@ -50,14 +50,14 @@ def test_head_rotation_moves_only_its_end_site(walk):
     # rotations keep lengths, so the point moves by |R(v) e - e| on every edited frame.
     e = walk.skeleton.end_site_offsets[walk.skeleton.end_site_of(walk.skeleton.index("Head"))]
     expected = np.linalg.norm(Rotation.from_rotvec(v).apply(e) - e)
-    assert c.worst_joint == "Head End Site"
+    assert c.worst_joint == "Head_End"
     assert c.max_diff == pytest.approx(expected, rel=1e-9)
     assert c.first_differing_frame == 100
     assert 100 <= c.worst_frame <= 120
     per = {j["joint"]: j for j in c.joints}
-    assert per["Head End Site"]["max"] == pytest.approx(expected, rel=1e-9)
-    assert per["Head End Site"]["mean"] == pytest.approx(expected * 21 / 344, rel=1e-9)
-    assert max(j["max"] for n, j in per.items() if n != "Head End Site") < 1e-9
+    assert per["Head_End"]["max"] == pytest.approx(expected, rel=1e-9)
+    assert per["Head_End"]["mean"] == pytest.approx(expected * 21 / 344, rel=1e-9)
+    assert max(j["max"] for n, j in per.items() if n != "Head_End") < 1e-9
     assert c.max_diff_pct_height == pytest.approx(100 * expected / c.body_height)
     assert not c.within_tolerance
     assert compare_motions(walk, b, tolerance=expected * 1.001).within_tolerance
@@ -131,8 +131,8 @@ def test_partial_name_match_reports_unmatched(walk):
     ia, ib, how = match_points(sk, b.skeleton)
     assert how == "names" and len(ia) == 30 + 6  # Head and its End Site lost their partners
     c = compare_motions(walk, b)
-    assert c.unmatched == (("Head", "Head End Site"), ("Skull", "Skull End Site"))
-    assert point_names(b.skeleton)[-5] == "Skull End Site"
+    assert c.unmatched == (("Head", "Head_End"), ("Skull", "Skull_End"))
+    assert point_names(b.skeleton)[-5] == "Skull_End"
 
 
 def test_no_common_joint_is_an_error(walk):
