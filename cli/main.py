@@ -13,6 +13,7 @@ from mocapfit.errors import MocapfitError
 COMMANDS = {
     "info": "mocapfit.cli.info:info",
     "convert": "mocapfit.cli.convert:convert",
+    "render": "mocapfit.cli.render:render",
     "diff": "mocapfit.cli.diff:diff",
     "batch": "mocapfit.cli.batch:batch",
 }

@@ -140,7 +140,7 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
     chosen = np.minimum(lo + np.round(np.arange(n_out) * src_fps / out_fps).astype(int), hi - 1)
     stage = Stage(motions, size, labels=labels, contacts=contacts, highlight=highlight,
                   trajectories=trajectories, camera=camera, fit_frames=chosen[:: max(1, len(chosen) // 200)],
-                  trail_frames=int(round(0.5 * src_fps)))
+                  trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False)
     from mocapfit.formats.io import atomic_output
 
     try:

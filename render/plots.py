@@ -95,7 +95,8 @@ def plot_curves(curves, path, *, title, ylabel, highlight=None, xlabel="frame", 
     if highlight is not None:
         hs, he = float(highlight[0]), float(highlight[1]) - 1
         top = ymax + 0.05 * (ymax - ymin or 1.0)
-        ch.area([hs, he], [ymin, ymin], [top, top], color=HIGHLIGHT_BACKGROUND, label="transition")
+        # (VTK draws no area through only two x values.)
+        ch.area([hs, (hs + he) / 2, he], [ymin] * 3, [top] * 3, color=HIGHLIGHT_BACKGROUND, label="transition")
     for i, (name, y) in enumerate(arrays.items()):
         x = np.arange(len(y), dtype=float)
         ok = np.isfinite(y)

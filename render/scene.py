@@ -222,12 +222,15 @@ class Stage:
     frames. highlight: (start, end) frames, end exclusive, drawn with a tinted
     background. camera: "follow" (centred on the root each frame, fixed distance and
     direction) or "fixed" (framing the whole motion). fit_frames: frames whose poses
-    the follow camera must fit (default all).
+    the follow camera must fit (default all). centre_on: "pose" (the middle of the
+    pose on screen: steady panels) or "root" (smooth camera paths for animations).
+    trail_frames: how many frames of End Site trails to draw before (and, with
+    future_trails, after) the shown frame.
     """
 
     def __init__(self, motions, size, *, labels=None, contacts=None, highlight=None,
                  trajectories=True, camera="follow", fit_frames=None, trail_frames=None,
-                 frame_labels=True):
+                 frame_labels=True, centre_on="pose", future_trails=True):
         pv = pyvista()
         if not motions:
             raise MocapfitError("nothing to render: no motions given")
@@ -245,6 +248,8 @@ class Stage:
         self.contacts = list(contacts or [])
         self.trajectories = trajectories
         self.frame_labels = frame_labels
+        self.centre_on = centre_on
+        self.future_trails = future_trails
         fps = self.motions[0].fps or 30.0
         self.trail = int(round(0.5 * fps)) if trail_frames is None else int(trail_frames)
         H = fr.height
@@ -368,10 +373,13 @@ class Stage:
     def _follow_centre(self, f, pts=None):
         fr = self.framing
         pts = self._pose_points(f) if pts is None else pts
-        # Centre on the middle of the pose along the screen's horizontal axis.
-        s = pts @ fr.right
-        centre = pts.mean(axis=0)
-        centre += ((s.max() + s.min()) / 2 - centre @ fr.right) * fr.right
+        if self.centre_on == "root":
+            roots = [c.pos[f, 0] for c in self.clips if f < c.F] or [self.clips[0].pos[-1, 0]]
+            centre = np.mean(roots, axis=0)
+        else:  # the middle of the pose along the screen's horizontal axis
+            s = pts @ fr.right
+            centre = pts.mean(axis=0)
+            centre += ((s.max() + s.min()) / 2 - centre @ fr.right) * fr.right
         centre[fr.up] = self.centre_height
         return centre
 
@@ -405,7 +413,8 @@ class Stage:
                 mesh.point_data.active_normals_name = "Normals"
         if self.trajectories:
             for c, (tm, ta) in zip(self.clips, self.trail_meshes):
-                lo, hi = max(0, f - self.trail), min(c.F, f + self.trail + 1)
+                lo = max(0, f - self.trail)
+                hi = min(c.F, f + (self.trail if self.future_trails else 0) + 1)
                 if f >= c.F or hi - lo < 2 or len(c.end_sites) == 0:
                     ta.SetVisibility(False)
                     continue
