@@ -16,6 +16,7 @@ COMMANDS = {
     "render": "mocapfit.cli.render:render",
     "diff": "mocapfit.cli.diff:diff",
     "batch": "mocapfit.cli.batch:batch",
+    "stitch": "mocapfit.cli.stitch:stitch",
 }
 
 

@@ -50,12 +50,6 @@ class Contact:
                 "position": [float(x) for x in self.position]}
 
 
-def point_names(skeleton):
-    """Names of every point column: the joints, then End Sites as "<parent>/End"."""
-    ends = [f"{skeleton.names[p]}/End" for p in skeleton.end_site_parents]
-    return list(skeleton.names) + ends
-
-
 def foot_points(skeleton):
     """Columns of ``world_positions(include_end_sites=True)`` for the feet and toes.
 

@@ -1,0 +1,160 @@
+"""``mocapfit stitch``: natural transitions between clips (the main job).
+
+    mocapfit stitch A.bvh B.bvh [C.bvh …] -o OUT.bvh [-o OUT.usda] [--report R.json]
+        [--at A_FRAME:B_FRAME …] [--blend SECONDS] [--method warp|crossfade]
+        [--trim-start N] [--fps F] [--units U] [--levels N] [--tolerance T]
+        [--thumbnail T.png] [--json]
+"""
+
+import click
+
+from mocapfit.errors import InputError, MocapfitError
+
+from .common import emit_json, load, log, output_option, parse_units, save_outputs, units_option
+
+
+def parse_at(values, junctions):
+    """``--at`` values ("A:B" or "auto", one per junction in order) -> list of
+    (a_frame, b_frame) or None per junction."""
+    if not values:
+        return None
+    if len(values) != junctions:
+        raise click.BadParameter(f"give one --at per junction: {junctions} for {junctions + 1} clips, "
+                                 f"got {len(values)}", param_hint="--at")
+    out = []
+    for v in values:
+        if v.strip().lower() == "auto":
+            out.append(None)
+            continue
+        parts = v.split(":")
+        try:
+            a, b = (int(p) for p in parts)
+        except ValueError:
+            raise click.BadParameter(f"'{v}' is not A_FRAME:B_FRAME (two integers) or 'auto'",
+                                     param_hint="--at") from None
+        if a < 0 or b < 0:
+            raise click.BadParameter(f"'{v}': frames are 0-based, not negative", param_hint="--at")
+        out.append((a, b))
+    return out
+
+
+def _metres_per_unit(motion, units_text, height):
+    """(metres per unit, how it was decided) for the stitch."""
+    from mocapfit.analysis import guess_meters_per_unit
+
+    given = parse_units(units_text) if isinstance(units_text, str) else units_text
+    if given is not None:
+        return given, f"--units {units_text}"
+    if motion.meters_per_unit:
+        return motion.meters_per_unit, "from the input file"
+    mpu, name = guess_meters_per_unit(height)
+    return mpu, f"guessed '{name}' from the body height ({height:.3g} units = {height * mpu:.2f} m)"
+
+
+def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="warp", trim_start=0,
+               fps=None, units=None, levels=5, tolerance=None, thumbnail=None, search=1.5):
+    """The whole job: load ``inputs`` (paths), stitch, write every output (by extension),
+    the JSON report and an optional thumbnail PNG. Returns the report dict.
+
+    at: None, or per junction None / (a_frame, b_frame) in file frames. units: a name
+    or number as for --units (None: the files' own, else guessed from body height and
+    said in the report).
+    """
+    from mocapfit.analysis import body_height
+    from mocapfit.stitch import stitch
+
+    if len(inputs) < 2:
+        raise MocapfitError("stitch needs at least two input clips")
+    clips = [load(p) for p in inputs]
+    first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
+    height = body_height(first)
+    mpu, how = _metres_per_unit(clips[0], units, height)
+    log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
+        f"{'given' if tolerance is not None else '1 mm'}")
+    for k, (p, c) in enumerate(zip(inputs, clips)):
+        if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
+            raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
+    res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
+                 meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search)
+    rep = res.to_dict()
+    rep["inputs"] = [str(p) for p in inputs]
+    rep["units"]["assumed"] = how
+    for t in res.transitions:
+        log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
+            f"{t['b_frame']}: output frames {t['out_start']}..{t['out_end'] - 1} "
+            f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
+    for lv in res.levels:
+        log(f"level {lv.get('level')}: {lv.get('frames_per_knot')} frames/knot, {lv.get('samples')} samples, "
+            f"max error {lv.get('max_error_pct_height', float('nan')):.3f}% of body height, "
+            f"{lv.get('seconds', 0.0):.3f} s")
+    mo = rep["metrics"]["output"]
+    line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
+            f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "
+            f"transition acceleration {mo['acceleration_ratio']:.2f}x the sources' peak, "
+            f"foot sliding in the transition {mo['foot_sliding_transition_pct_height_per_s']:.2f}% height/s")
+    if "crossfade" in rep["metrics"]:
+        line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
+    log(line)
+    if outputs:
+        save_outputs(res.motion, outputs, mpu)
+        rep["outputs"] = [str(p) for p in outputs]
+    if thumbnail:
+        rep["thumbnail"] = _thumbnail(res, thumbnail)
+    if report:
+        emit_json(rep, report)
+        log(f"wrote {report}")
+    return rep
+
+
+def _thumbnail(res, path):
+    """A filmstrip of the output around the first transition, plants drawn."""
+    from mocapfit.contacts import Contact
+    import numpy as np
+
+    from mocapfit import render
+
+    t = res.transitions[0]
+    held = [Contact(c["point"], c["start"], c["end"], np.asarray(c["position"]))
+            for c in res.contacts if c["kind"] == "held"]
+    hi = (t["out_start"], max(t["out_end"], t["out_start"] + 1))
+    out = render.thumbnail([res.motion], path, labels=[f"stitch ({res.method})"], highlight=hi, contacts=held)
+    log(f"wrote {path}")
+    return out
+
+
+@click.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@output_option
+@click.option("--report", default=None, type=click.Path(dir_okay=False),
+              help="Write the JSON report (segments, transitions, constraints, levels, metrics) here.")
+@click.option("--at", "at", multiple=True, metavar="A_FRAME:B_FRAME",
+              help="Transition frames per junction (file frames, 0-based): A plays to A_FRAME where the "
+                   "blend starts with B's B_FRAME. Repeat per junction; 'auto' searches. Default: search.")
+@click.option("--blend", default=0.25, show_default=True, type=click.FloatRange(min=0.0), metavar="SECONDS",
+              help="Length of the blend window at each junction (0: a cut).")
+@click.option("--method", type=click.Choice(["warp", "crossfade"]), default="warp", show_default=True,
+              help="warp: crossfade corrected by the multilevel warp holding the foot plants; "
+                   "crossfade: the plain aligned slerp blend.")
+@click.option("--trim-start", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
+              help="Drop the first N frames of every clip (CMU files start with a T-pose frame: use 1).")
+@click.option("--fps", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Output frame rate; clips are resampled to it (default: the first clip's).")
+@units_option
+@click.option("--levels", default=5, show_default=True, type=click.IntRange(min=1), help="Maximum fitter levels.")
+@click.option("--tolerance", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Constraint tolerance in file units (default 1 mm).")
+@click.option("--search", default=1.5, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+              metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
+@click.option("--thumbnail", default=None, type=click.Path(dir_okay=False),
+              help="Write a PNG filmstrip of the transition with the held plants.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
+def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
+           thumbnail, as_json):
+    """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions."""
+    if len(inputs) < 2:
+        raise click.UsageError("give at least two input clips")
+    rep = run_stitch(inputs, outputs, report=report, at=parse_at(at, len(inputs) - 1), blend=blend,
+                     method=method, trim_start=trim_start, fps=fps, units=units, levels=levels,
+                     tolerance=tolerance, thumbnail=thumbnail, search=search)
+    if as_json:
+        emit_json(rep)

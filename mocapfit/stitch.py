@@ -1,0 +1,553 @@
+"""Transitions between clips: ``stitch(clips, …)`` joins two or more clips on the same
+skeleton into one motion whose junctions are smooth and whose planted feet stay planted
+(ALGORITHM.md §7).
+
+Per junction (clip A into clip B):
+1. Transition frames ``(i, j)``: given, or the best pair with ``i`` near the end of A
+   and ``j`` near the start of B, found as in Kovar et al.'s motion graphs: joint
+   positions over a window starting at ``i`` (resp. ``j``), compared after the best
+   ground-plane alignment, plus their velocities (``align.pairwise_alignment``, all
+   pairs at once).
+2. Alignment: B is moved onto A's path by that window's ground transform (a rotation
+   about the vertical and a translation on the floor); where a foot is planted across
+   the junction in both clips, the translation is nudged so both plants coincide.
+3. The initial motion: A's frames up to ``i``, then ``n`` blend frames (A[i+p] and the
+   aligned B[j+p] slerped with a C2 smootherstep weight, so pose and velocity are
+   continuous), then B from ``j+n``. This is the ``crossfade`` result.
+4. ``warp``: foot plants detected in each source (``contacts``) are carried into the
+   output timeline in world space; plants touching a junction become position
+   constraints holding one world point (the feet of a plant that spans the junction
+   stay put), neighbouring plants are pinned where they are, and the multilevel warp
+   fitter (``fitter.fit``) corrects the initial motion so that every one holds. The
+   B-spline displacement is smooth (C2), so the junction stays continuous.
+
+Frames: output frames are 0-based; a clip's "source" frames are 0-based frames of that
+clip at the output frame rate counted from the file's first frame (the file's own
+numbering when no resampling happens). Ends are exclusive.
+"""
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+import time
+
+import numpy as np
+
+from . import quat
+from .align import GroundTransform, pairwise_alignment, transform_from
+from .analysis import body_height, up_axis_index
+from .contacts import contact_mask, foot_points
+from .errors import MocapfitError
+from .metrics import foot_sliding, joint_accelerations
+from .resample import resample, source_frame_time
+
+METHODS = ("warp", "crossfade")
+
+
+@dataclass
+class StitchResult:
+    """The stitched motion and its report.
+
+    segments: [{"clip", "src_start", "src_end", "out_start", "out_end"}] source stretches
+        copied (aligned) into the output; transitions: [{"from_clip", "to_clip",
+        "out_start", "out_end", "a_frame", "b_frame", ...}] blend windows; constraints:
+        [{"joint", "frame", "target", "achieved", "error"}] (file units); levels: the
+        fitter's per-level report (empty for crossfade); metrics: {"output": …,
+        "crossfade": …, "cut": …} (see ``motion_metrics``).
+    """
+
+    motion: object
+    method: str
+    segments: list
+    transitions: list
+    constraints: list
+    levels: list
+    metrics: dict
+    body_height: float
+    units: dict
+    contacts: list = field(default_factory=list)  # [{"point", "joint", "start", "end", "position", "kind"}]
+    crossfade: object = None  # the crossfade motion on the same cut points
+    timings: dict = field(default_factory=dict)
+    clips: list = field(default_factory=list)
+
+    def to_dict(self):
+        return {
+            "method": self.method,
+            "frames": int(self.motion.num_frames),
+            "frame_time": str(self.motion.frame_time),
+            "fps": self.motion.nominal_fps,
+            "body_height": self.body_height,
+            "units": self.units,
+            "clips": self.clips,
+            "segments": self.segments,
+            "transitions": self.transitions,
+            "contacts": self.contacts,
+            "constraints": self.constraints,
+            "levels": self.levels,
+            "metrics": self.metrics,
+            "timings": self.timings,
+        }
+
+
+# -- helpers ------------------------------------------------------------------------
+
+def smootherstep(x):
+    """6x^5 − 15x^4 + 10x^3 on [0, 1]: zero first and second derivatives at both ends."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def prepare(motion, trim_start=0, frame_time=None):
+    """A clip as stitched: resampled to ``frame_time`` (Fraction; None keeps it), then
+    its first ``trim_start`` file frames dropped (at the new rate: ceil(trim·src/dst)).
+    Returns (clip, first) where ``first`` is the clip's frame 0 in the file's frame
+    numbering at the clip's rate."""
+    src = source_frame_time(motion)
+    if frame_time is not None and Fraction(frame_time) != src:
+        m = resample(motion, frame_time=frame_time)
+        first = int(np.ceil(trim_start * src / Fraction(frame_time) - Fraction(1, 10**9)))
+    else:
+        m = motion
+        first = int(trim_start)
+    if first >= m.num_frames - 1:
+        raise MocapfitError(f"trimming {trim_start} frames leaves fewer than 2 of {motion.num_frames}")
+    return m[first:], first
+
+
+def _blend(a_t, a_r, b_t, b_r, beta):
+    """Blend (n, J, 3)/(n, J, 4) A and B frames with B's weights ``beta (n,)``."""
+    t = a_t * (1.0 - beta)[:, None, None] + b_t * beta[:, None, None]
+    r = quat.slerp(a_r, b_r, np.broadcast_to(beta[:, None], a_r.shape[:2]))
+    return t, r
+
+
+def _window_features(pos, starts, length, samples, frame_time):
+    """Joint positions (Ns, N, 3) and velocities over windows ``pos[s : s+length]`` at
+    ``samples`` evenly spaced frames of each window, flattened to N = samples·P points."""
+    offs = np.unique(np.round(np.linspace(0, length - 1, samples)).astype(int))
+    rows = np.asarray(starts)[:, None] + offs[None]  # (Ns, S)
+    vel = np.gradient(pos, axis=0) / float(frame_time)
+    P = pos.shape[1]
+    return (pos[rows].reshape(len(starts), len(offs) * P, 3),
+            vel[rows].reshape(len(starts), len(offs) * P, 3))
+
+
+def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samples=8,
+                    velocity_seconds=0.1):
+    """Best transition pair: A frame ``i`` in ``a_range`` and B frame ``j`` in ``b_range``
+    (inclusive (lo, hi) pairs) whose windows ``[i, i+length)`` and ``[j, j+length)`` of
+    joint positions ``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)`` match best after ground
+    alignment, with velocities weighted by ``velocity_seconds`` squared.
+
+    Returns ``(i, j, rms, GroundTransform)``; rms is the matched window's root mean
+    square point distance (file units, velocity term included).
+    """
+    ia = np.arange(a_range[0], a_range[1] + 1)
+    jb = np.arange(b_range[0], b_range[1] + 1)
+    if len(ia) == 0 or len(jb) == 0:
+        raise MocapfitError("no room to search for a transition: the clips are too short for the blend")
+    fa, va = _window_features(pos_a, ia, length, samples, frame_time)
+    fb, vb = _window_features(pos_b, jb, length, samples, frame_time)
+    cost, theta, shift = pairwise_alignment(fa, fb, up, velocities_a=va, velocities_b=vb,
+                                            velocity_weight=velocity_seconds ** 2)
+    k = int(np.argmin(cost))
+    a, b = np.unravel_index(k, cost.shape)
+    return int(ia[a]), int(jb[b]), float(np.sqrt(cost[a, b])), transform_from(theta[a, b], shift[a, b], up)
+
+
+def window_alignment(pos_a, pos_b, up, frame_time, i, j, length, samples=8, velocity_seconds=0.1):
+    """The ground transform of B's window at ``j`` onto A's at ``i`` and its rms."""
+    i2, j2, rms, T = find_transition(pos_a, pos_b, up, frame_time, length, (i, i), (j, j), samples,
+                                     velocity_seconds)
+    return rms, T
+
+
+def _runs_1d(mask):
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
+                   constraints=None, margin=None):
+    """Quality of a stitched motion.
+
+    mask: (F, K) output-timeline plant mask of the foot points ``foot_cols``; windows:
+    [(out_start, out_end)] transitions; source_peak: the largest peak joint acceleration
+    of the (prepared) source clips. Returns sliding in % of body height per second over
+    all plant steps and over the transition windows (each widened by ``margin``
+    frames), peak joint acceleration in the windows relative to ``source_peak``, and the
+    max constraint error (file units and % of body height).
+    """
+    F = motion.num_frames
+    margin = max(2, int(round(0.1 / float(frame_time)))) if margin is None else margin
+    pos = motion.world_positions(include_end_sites=True)
+    joints = pos[:, :motion.num_joints]
+    acc = joint_accelerations(joints, frame_time)  # (F-2, J), row r is frame r+1
+    win = np.zeros(F, dtype=bool)
+    for s, e in windows:
+        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
+    frames = np.flatnonzero(win)
+    rows = frames - 1
+    rows = rows[(rows >= 0) & (rows < len(acc))]
+    peak = float(acc[rows].max()) if len(rows) else 0.0
+    fpos = pos[:, foot_cols]
+    out = {
+        "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
+        "foot_sliding_transition_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height, frames),
+        "peak_acceleration_transition": peak,
+        "peak_acceleration_sources": float(source_peak),
+        "acceleration_ratio": float(peak / source_peak) if source_peak > 0 else float("inf"),
+        "transition_frames_measured": [int(frames.min()), int(frames.max()) + 1] if len(frames) else [],
+    }
+    if constraints:
+        pts = np.array([c.point for c in constraints])
+        fr = np.array([c.frame for c in constraints])
+        tgt = np.array([c.position for c in constraints])
+        err = np.linalg.norm(pos[fr, pts] - tgt, axis=-1)
+        out["max_constraint_error"] = float(err.max())
+        out["max_constraint_error_pct_height"] = float(100.0 * err.max() / height)
+        out["mean_constraint_error"] = float(err.mean())
+    return out
+
+
+def constraint_rows(motion, constraints, names):
+    """The report rows {"joint", "frame", "target", "achieved", "error"} of constraints
+    on ``motion`` (file units)."""
+    if not constraints:
+        return []
+    pos = motion.world_positions(include_end_sites=True)
+    pts = np.array([c.point for c in constraints])
+    fr = np.array([c.frame for c in constraints])
+    tgt = np.array([c.position for c in constraints])
+    ach = pos[fr, pts]
+    err = np.linalg.norm(ach - tgt, axis=-1)
+    return [{"joint": names[p], "frame": int(f), "target": t.tolist(), "achieved": a.tolist(), "error": float(e)}
+            for p, f, t, a, e in zip(pts, fr, tgt, ach, err)]
+
+
+# -- the stitch ---------------------------------------------------------------------
+
+def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_start=0,
+           up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
+           max_levels=5, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
+           contact_thresholds=None, compare=True, fit_options=None):
+    """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
+
+    at: None (search every junction) or a list with one entry per junction, each None
+        (search) or ``(a_frame, b_frame)`` in file frames of the two clips (0-based, at
+        the file's own rate): A plays up to a_frame, the blend starts there and B's
+        frame b_frame is the first blended B frame.
+    blend_seconds: length of each blend window (0: a cut).
+    method: "warp" (crossfade then the multilevel warp fitter holding the plants) or
+        "crossfade" (the plain aligned slerp blend).
+    fps: output frame rate (clips are resampled to it; default the first clip's).
+    trim_start: leading file frames to drop from each clip (an int, or one per clip;
+        CMU files begin with a T-pose calibration frame: 1).
+    up: vertical axis index (default estimated from the first clip).
+    meters_per_unit: length of a file unit (default the clips' own, else unknown; the
+        fitter then uses 0.05 % of body height as its tolerance).
+    search_seconds: how far from A's end / B's start to look for transition frames.
+    min_keep_seconds: at least this much of each clip is kept outside the blends.
+    max_levels, tolerance, coarsest_frames_per_knot: passed to the fitter.
+    pin_seconds: neighbouring plants within this distance of the constrained ones are
+        pinned at their own positions (default: two coarsest knot spans).
+    contact_thresholds: overrides of ``contacts.DEFAULTS``.
+    compare: also compute the crossfade's and a plain cut's metrics on the same frames.
+    Returns a StitchResult.
+    """
+    t_start = time.perf_counter()
+    if method not in METHODS:
+        raise MocapfitError(f"unknown stitch method '{method}' (use {' or '.join(METHODS)})")
+    clips = list(clips)
+    if len(clips) < 2:
+        raise MocapfitError("stitch needs at least two clips")
+    base = clips[0]
+    for k, c in enumerate(clips[1:], 1):
+        if not base.skeleton.same_hierarchy(c.skeleton):
+            raise MocapfitError(f"clip {k} has a different joint hierarchy from clip 0: stitch needs one skeleton")
+    trims = list(trim_start) if isinstance(trim_start, (list, tuple)) else [int(trim_start)] * len(clips)
+    if len(trims) != len(clips):
+        raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
+    if fps is None:
+        ft = source_frame_time(base)
+    else:
+        ft = 1 / Fraction(fps).limit_denominator(1000000)
+    prepared, firsts, src_fts = [], [], []
+    for c, tr in zip(clips, trims):
+        m, first = prepare(c, tr, ft)
+        prepared.append(m.replace(frame_time=ft))
+        firsts.append(first)
+        src_fts.append(source_frame_time(c))
+    skel = base.skeleton
+    J = skel.num_joints
+    pos0 = prepared[0].world_positions(include_end_sites=True)
+    up = up_axis_index(prepared[0], pos0) if up is None else int(up)
+    height = body_height(prepared[0], pos0, up)
+    if meters_per_unit is None:
+        meters_per_unit = base.meters_per_unit
+    n = int(round(float(blend_seconds) / float(ft)))
+    L = max(n, int(round(0.1 / float(ft))), 2)  # matching window (frames)
+    search = max(int(round(search_seconds / float(ft))), 1)
+    keep = max(int(round(min_keep_seconds / float(ft))), 1)
+    at = [None] * (len(clips) - 1) if at is None else list(at)
+    if len(at) != len(clips) - 1:
+        raise MocapfitError(f"--at needs one A:B pair per junction ({len(clips) - 1}), got {len(at)}")
+    feet = foot_points(skel)
+    if not feet:
+        raise MocapfitError("no foot joints found (by name or hierarchy): cannot detect plants")
+    th = dict(contact_thresholds or {})
+
+    # Per clip: world positions in its own frame and its plant mask (F_k, K).
+    raw_pos, masks = [], []
+    for m in prepared:
+        mk, _, p = contact_mask(m, feet, up, height, **th)
+        raw_pos.append(p)
+        masks.append(mk)
+
+    transforms = [GroundTransform(0.0, np.zeros(3), up)]
+    cuts = []  # per junction: (i, j, rms)
+    cur_start = 0
+    for k in range(len(clips) - 1):
+        A, B = prepared[k], prepared[k + 1]
+        TA = transforms[k]
+        posA = TA.apply_points(raw_pos[k][:, :J])
+        posB = raw_pos[k + 1][:, :J]
+        Fa, Fb = A.num_frames, B.num_frames
+        later = k + 1 < len(clips) - 1  # B must leave room for the next junction
+        hi_a = Fa - max(n, L)
+        lo_a = max(cur_start + keep, hi_a - search)
+        hi_b = min(search, Fb - max(n, L) - keep * (2 if later else 1))
+        if at[k] is not None:
+            a_file, b_file = at[k]
+            i = int(round(Fraction(a_file) * src_fts[k] / ft)) - firsts[k]
+            j = int(round(Fraction(b_file) * src_fts[k + 1] / ft)) - firsts[k + 1]
+            if not (cur_start < i <= Fa - max(n, 1)) or not (0 <= j <= Fb - max(n, 1) - 1):
+                raise MocapfitError(
+                    f"--at {a_file}:{b_file} for junction {k}: frames out of range for a blend of {n} frames "
+                    f"(clip {k} has frames {firsts[k] + cur_start + 1}..{firsts[k] + Fa - max(n, 1)} usable at the "
+                    f"output rate, clip {k + 1} {firsts[k + 1]}..{firsts[k + 1] + Fb - max(n, 1) - 1})")
+            ii, jj = min(i, Fa - L), min(j, Fb - L)
+            rms, T = window_alignment(posA, posB, up, ft, ii, jj, L)
+        else:
+            if hi_a < lo_a or hi_b < 0:
+                raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
+            i, j, rms, T = find_transition(posA, posB, up, ft, L, (lo_a, hi_a), (0, hi_b))
+        # T maps B's frame onto A's aligned world: compose with A's transform.
+        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up)
+        transforms.append(T)
+        cuts.append((i, j, rms))
+        cur_start = j + n
+
+    # -- assemble the initial motion (the crossfade) and the output plant mask -------
+    aligned = [transforms[k].apply(m) for k, m in enumerate(prepared)]
+    apos = [transforms[k].apply_points(raw_pos[k]) for k in range(len(prepared))]
+    trans_parts, rot_parts, mask_parts, src_parts, hint_parts = [], [], [], [], []
+    segments, transitions, windows = [], [], []
+    out = 0
+    s = 0
+    beta = smootherstep((np.arange(n) + 1.0) / (n + 1.0))
+    use_hint = all(m.euler_hint is not None for m in prepared)
+    for k, m in enumerate(aligned):
+        e = cuts[k][0] if k < len(cuts) else m.num_frames
+        segments.append({"clip": k, "src_start": int(s + firsts[k]), "src_end": int(e + firsts[k]),
+                         "out_start": int(out), "out_end": int(out + e - s)})
+        trans_parts.append(m.translations[s:e])
+        rot_parts.append(m.rotations[s:e])
+        mask_parts.append(masks[k][s:e])
+        src_parts.append(apos[k][s:e][:, feet])
+        if use_hint:
+            h = m.euler_hint[s:e].copy()
+            if transforms[k].theta != 0.0:
+                h[:, 0] = np.nan  # the root's angles changed with the alignment
+            hint_parts.append(h)
+        out += e - s
+        if k < len(cuts):
+            i, j, rms = cuts[k]
+            B = aligned[k + 1]
+            t_b, r_b = _blend(m.translations[i:i + n], m.rotations[i:i + n],
+                              B.translations[j:j + n], B.rotations[j:j + n], beta)
+            trans_parts.append(t_b)
+            rot_parts.append(r_b)
+            ma, mb = masks[k][i:i + n], masks[k + 1][j:j + n]
+            bdom = (beta >= 0.5)[:, None]
+            mask_parts.append((ma & mb) | (ma & ~bdom) | (mb & bdom))
+            src_parts.append(np.where(bdom[..., None], apos[k + 1][j:j + n][:, feet], apos[k][i:i + n][:, feet]))
+            if use_hint:
+                hint_parts.append(np.full((n, J, 3), np.nan))
+            transitions.append({
+                "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + n),
+                "a_frame": int(i + firsts[k]), "b_frame": int(j + firsts[k + 1]),
+                "match_rms": rms, "match_rms_pct_height": 100.0 * rms / height,
+                "alignment": transforms[k + 1].to_dict(),
+            })
+            windows.append((out, out + n))
+            out += n
+            s = j + n
+    m0 = base.replace(
+        skeleton=skel, translations=np.concatenate(trans_parts), rotations=np.concatenate(rot_parts),
+        frame_time=ft, euler_hint=np.concatenate(hint_parts) if use_hint else None,
+        meters_per_unit=meters_per_unit, up_axis=base.up_axis)
+    out_mask = np.concatenate(mask_parts)
+    src_feet = np.concatenate(src_parts)  # (F, K, 3) the shown source's foot positions
+
+    # -- constraints: plants at the junctions held at one point, neighbours pinned ------
+    spacing = coarsest_frames_per_knot or _default_spacing(m0)
+    pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(2 * spacing)
+    cons, contacts = _plant_constraints(m0, out_mask, src_feet, feet, windows, pin)
+    names = _point_names(skel)
+    for c in contacts:
+        c["joint"] = names[c["point"]]
+    units = {"meters_per_unit": meters_per_unit,
+             "assumed": "given" if meters_per_unit is not None else "unknown"}
+    source_peak = max(float(joint_accelerations(m.world_positions()[:, :J], ft).max()) for m in aligned)
+
+    timings = {"prepare_seconds": time.perf_counter() - t_start}
+    levels = []
+    if method == "warp":
+        from .fitter import fit
+
+        t0 = time.perf_counter()
+        res = fit(m0, cons, max_levels=max_levels, tolerance=tolerance,
+                  coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
+                  **(fit_options or {}))
+        timings["fit_seconds"] = time.perf_counter() - t0
+        motion = res.motion
+        rep = res.to_dict()
+        levels = rep.get("levels", [])
+        crows = rep.get("constraints") or constraint_rows(motion, cons, names)
+        if rep.get("units"):
+            units["fitter"] = rep["units"]
+    else:
+        motion = m0
+        crows = constraint_rows(motion, cons, names)
+    metrics = {"output": motion_metrics(motion, out_mask, feet, windows, source_peak, height, ft, cons)}
+    if compare:
+        if method != "crossfade":
+            metrics["crossfade"] = motion_metrics(m0, out_mask, feet, windows, source_peak, height, ft, cons)
+        cut = _cut_motion(aligned, cuts, n, ft, base, skel)
+        cut_windows = [(seg["out_start"], seg["out_start"]) for seg in segments[1:]]
+        metrics["cut"] = motion_metrics(cut, np.zeros((cut.num_frames, len(feet)), bool), feet, cut_windows,
+                                        source_peak, height, ft)
+        metrics["cut"]["note"] = ("aligned clips joined at the same frames with no blend "
+                                  "(A up to the blend start, B from its first blended frame)")
+    if meters_per_unit:
+        for v in metrics.values():
+            if "max_constraint_error" in v:
+                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * meters_per_unit
+    timings["total_seconds"] = time.perf_counter() - t_start
+    clip_info = [{"clip": k, "frames": int(p.num_frames), "first_file_frame_at_output_rate": int(firsts[k]),
+                  "source_fps": float(1 / src_fts[k])} for k, p in enumerate(prepared)]
+    return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
+                        constraints=crows, levels=levels, metrics=metrics, body_height=height,
+                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info)
+
+
+def _default_spacing(motion):
+    from .warp import default_coarsest_spacing
+
+    return default_coarsest_spacing(motion.num_frames, motion.fps)
+
+
+def _point_names(skel):
+    from .constraints import num_points, point_name
+
+    return [point_name(skel, p) for p in range(num_points(skel))]
+
+
+def _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up):
+    """Shift B's ground transform so feet planted across the junction in both clips
+    land on the same spot (mean ground difference of those plants' positions)."""
+    ma = masks[k]
+    mb = masks[k + 1]
+    ia = min(max(i + n // 2, 0), len(ma) - 1)
+    jb = min(max(j + n // 2, 0), len(mb) - 1)
+    both = np.flatnonzero(ma[ia] & mb[jb])
+    if len(both) == 0:
+        return T
+    diffs = []
+    for q in both:
+        ra0, ra1 = _runs_around(ma[:, q], ia)
+        rb0, rb1 = _runs_around(mb[:, q], jb)
+        pa = TA.apply_points(raw_pos[k][ra0:ra1, feet[q]].mean(axis=0))
+        pb = T.apply_points(raw_pos[k + 1][rb0:rb1, feet[q]].mean(axis=0))
+        diffs.append(pa - pb)
+    d = np.mean(diffs, axis=0)
+    d[up] = 0.0
+    return GroundTransform(T.theta, T.offset + d, T.up)
+
+
+def _runs_around(col, f):
+    s = f
+    while s > 0 and col[s - 1]:
+        s -= 1
+    e = f
+    while e < len(col) and col[e]:
+        e += 1
+    return s, e
+
+
+def _plant_constraints(m0, out_mask, src_feet, feet, windows, pin):
+    """Constraints for the fitter on the initial motion's timeline.
+
+    Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held at
+    one world point: the mean over their frames shown from the first source they come
+    from (for a plant that spans the junction, A's spot). Other plants within ``pin``
+    frames of those are pinned frame by frame at the initial motion's own positions.
+    Returns (constraints, contact report rows)."""
+    from .constraints import Constraint
+
+    F = m0.num_frames
+    pos = m0.world_positions(include_end_sites=True)
+    in_win = np.zeros(F, dtype=bool)
+    win_id = np.full(F, -1)
+    for w, (s, e) in enumerate(windows):
+        lo, hi = max(0, s - 1), min(F, e + 1)
+        in_win[lo:hi] = True
+        win_id[s:e] = w
+    held, others = [], []
+    for q in range(len(feet)):
+        starts, ends = _runs_1d(out_mask[:, q])
+        for s, e in zip(starts, ends):
+            (held if in_win[s:e].any() else others).append((q, int(s), int(e)))
+    cons, rows = [], []
+    lo_all = []
+    for q, s, e in held:
+        fr = np.arange(s, e)
+        outside = fr[win_id[fr] < 0]
+        if len(outside):
+            # The first source the plant is shown from: frames before the first window gap.
+            first = outside[0]
+            w_after = win_id[first:e]
+            nxt = np.flatnonzero(w_after >= 0)
+            first_part = outside[outside < first + nxt[0]] if len(nxt) else outside
+            target = src_feet[first_part, q].mean(axis=0)
+        else:
+            target = src_feet[fr, q].mean(axis=0)
+        for f in fr:
+            cons.append(Constraint(int(feet[q]), int(f), target.copy()))
+        rows.append({"point": int(feet[q]), "start": s, "end": e, "position": target.tolist(), "kind": "held"})
+        lo_all.append((s, e))
+    if lo_all:
+        zone_lo = min(s for s, _ in lo_all) - pin
+        zone_hi = max(e for _, e in lo_all) + pin
+        for q, s, e in others:
+            if e > zone_lo and s < zone_hi:
+                for f in range(s, e):
+                    cons.append(Constraint(int(feet[q]), int(f), pos[f, feet[q]].copy()))
+                rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
+    rows.sort(key=lambda r: (r["start"], r["point"]))
+    return cons, rows
+
+
+def _cut_motion(aligned, cuts, n, ft, base, skel):
+    """The naive cut on the same frames: A up to i, then aligned B from j (no blend)."""
+    t, r = [], []
+    s = 0
+    for k, m in enumerate(aligned):
+        e = cuts[k][0] if k < len(cuts) else m.num_frames
+        t.append(m.translations[s:e])
+        r.append(m.rotations[s:e])
+        if k < len(cuts):
+            s = cuts[k][1]
+    return base.replace(skeleton=skel, translations=np.concatenate(t), rotations=np.concatenate(r),
+                        frame_time=ft, euler_hint=None)
