@@ -25,7 +25,7 @@ DEFAULTS = dict(
     speed_enter=0.15,    # enter below 0.15 h per second ...
     speed_exit=0.30,     # ... stay up to 0.30 h per second
     min_duration=0.05,   # seconds; shorter candidate plants are dropped
-    floor_percentile=5.0,  # a point's floor level: this percentile of its height
+    floor_percentile=1.0,  # a point's floor level: this percentile of its height
     smooth_seconds=1 / 30,  # speed is averaged over about this window (mocap jitter)
 )
 
@@ -55,8 +55,9 @@ def foot_points(skeleton):
 
     By name first (CMU "LeftFoot"/"LeftToeBase", 3ds Max "LeftAnkle"/"LeftToe", and
     similar), plus the End Site below the last of them on each chain (the toe tip). When
-    no joint is named like a foot, the hierarchy decides: the two lowest End Sites of
-    the rest pose that are not on the root's highest chain, and their parent joints.
+    no joint is named like a foot, the hierarchy decides: in each of the root's child
+    subtrees that holds exactly one End Site (a leg), that End Site, its joint and the
+    joint above (toe tip, toe, ankle).
     Returns a sorted list of ints.
     """
     J = skeleton.num_joints
@@ -69,22 +70,27 @@ def foot_points(skeleton):
             if e is not None and not any(c in points for c in skeleton.children(j)):
                 points.add(J + e)
         return sorted(points)
-    # No names: pick by the rest pose. The lowest End Sites (along the axis of the
-    # largest rest extent, signed so the head is up) are the feet.
-    from .motion import Motion
-
-    rest = Motion.rest(skeleton).world_positions(include_end_sites=True)[0]
-    if len(skeleton.end_site_parents) < 2:
+    # No names: the hierarchy. Legs are the root's child subtrees holding exactly one
+    # End Site (the spine's subtree holds head and hands); their toe tip, toe and ankle
+    # (the End Site, its parent and grandparent) are the foot points.
+    if len(skeleton.end_site_parents) == 0:
         return []
-    axis = int(np.argmax(rest.max(0) - rest.min(0)))
-    ends = rest[J:, axis]
-    root_h = rest[0, axis]
-    # The head is the End Site farthest from the root along the axis; feet are opposite.
-    sign = 1.0 if (ends.max() - root_h) > (root_h - ends.min()) else -1.0
-    low = np.argsort(sign * ends)[:2]
-    for e in low:
-        points.add(J + int(e))
-        points.add(int(skeleton.end_site_parents[e]))
+    sub = np.full(J, -1)
+    for j in range(1, J):  # topological order: parents first
+        sub[j] = j if skeleton.parents[j] == 0 else sub[skeleton.parents[j]]
+    owners = sub[skeleton.end_site_parents]
+    legs = [e for e in range(len(owners))
+            if owners[e] >= 0 and np.count_nonzero(owners == owners[e]) == 1]
+    if len(legs) < 2:
+        return []
+    for e in legs:
+        points.add(J + e)
+        j = int(skeleton.end_site_parents[e])
+        for _ in range(2):  # toe and ankle, stopping at the root
+            if j <= 0:
+                break
+            points.add(j)
+            j = int(skeleton.parents[j])
     return sorted(points)
 
 
