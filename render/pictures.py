@@ -85,14 +85,13 @@ def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight
     edges = np.linspace(0, width, n + 1).round().astype(int)
     panel_w = int(np.diff(edges).max())
     spacing = int(np.diff(chosen).min()) if n > 1 else 2 * int(round(motions[0].fps or 30))
-    stage = Stage(motions, (panel_w, height), labels=labels, contacts=contacts, highlight=highlight,
+    stage = Stage(motions, (panel_w, height), labels=None, contacts=contacts, highlight=highlight,
                   trajectories=trajectories, camera=camera, fit_frames=chosen,
                   trail_frames=max(1, min(spacing // 2, int(round(0.4 * (motions[0].fps or 30))))))
     image = np.empty((height, width, 3), dtype=np.uint8)
     try:
         for i, f in enumerate(chosen):
             stage.show(f)
-            stage.show_labels(i == 0)  # the clips' names once, in the first panel
             shot = stage.snapshot()
             w = edges[i + 1] - edges[i]
             off = (panel_w - w) // 2
@@ -102,9 +101,35 @@ def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight
     sep = (np.array(SEPARATOR) * 255).astype(np.uint8)
     for x in edges[1:-1]:
         image[:, x - 1:x + 1] = sep
+    if labels:
+        image = _draw_labels(image, labels)
     _write_png(path, image)
     return {"path": str(path), "frames": [int(f) for f in chosen], "size": [width, height],
             "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _draw_labels(image, labels):
+    """The clips' names top left, across panels, each in its clip's colour."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    from .scene import BACKGROUND, colour, darker
+
+    im = Image.fromarray(image)
+    draw = ImageDraw.Draw(im)
+    size = max(11, min(16, image.shape[0] // 30))
+    try:
+        font = ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: a fixed bitmap font
+        font = ImageFont.load_default()
+    lines = [str(t) for t in labels]
+    widths = [draw.textlength(t, font=font) for t in lines]
+    pad, step = 4, size + 3
+    box = (2, 2, 2 + 2 * pad + int(max(widths)), 2 + 2 * pad + step * len(lines))
+    draw.rectangle(box, fill=tuple(int(255 * c) for c in BACKGROUND), outline=(160, 160, 160))
+    for i, t in enumerate(lines):
+        rgb = tuple(int(255 * c) for c in darker(colour(i), 0.1))
+        draw.text((2 + pad, 2 + pad + step * i), t, font=font, fill=rgb)
+    return np.asarray(im)
 
 
 def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts=None, highlight=None,

@@ -33,7 +33,7 @@ TEXT = (0.15, 0.15, 0.15)
 # Sizes as fractions of the body height, so every clip looks alike whatever its units.
 BONE_RADIUS = 0.014
 JOINT_RADIUS = 0.022
-CONTACT_RADIUS = 0.05
+CONTACT_RADIUS = 0.06
 TUBE_SIDES = 10
 VIEW_ANGLE = 30.0  # degrees, vertical
 YAW = np.radians(25.0)  # turn from a pure side view, so depth shows
