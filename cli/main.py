@@ -17,6 +17,7 @@ COMMANDS = {
     "diff": "mocapfit.cli.diff:diff",
     "batch": "mocapfit.cli.batch:batch",
     "stitch": "mocapfit.cli.stitch:stitch",
+    "fit": "mocapfit.cli.fit:fit",
 }
 
 

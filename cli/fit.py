@@ -1,0 +1,92 @@
+"""``mocapfit fit``: warp a motion to meet constraints (hierarchical B-spline fitting)."""
+
+import json
+
+import click
+
+from mocapfit.errors import InputError
+
+from .common import emit_json, load, log, parse_units, units_option, with_units
+
+
+def read_constraints_file(path):
+    """The parsed JSON document of a constraints file; InputError naming it if bad."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as e:
+        raise InputError(f"cannot read constraints: {e.strerror}", path) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"invalid JSON: {e.msg}", path, line=e.lineno) from None
+
+
+def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=None, units=None,
+            coarsest_frames_per_knot=None, skeleton=None, quiet=False):
+    """Do the whole ``fit`` job: read ``input`` and the ``constraints`` JSON file, fit,
+    write every output motion and the report (if ``report``), and return the report
+    dict. ``units``: metres per file unit (float) or a unit name, or None."""
+    from mocapfit import constraints as C
+    from mocapfit import limits as L
+    from mocapfit.fitter import fit
+    from mocapfit.formats import save_motion
+
+    mpu = parse_units(units) if isinstance(units, str) else units
+    options = {"skeleton": skeleton} if skeleton else {}
+    motion = with_units(load(input, **options), mpu)
+    spec = read_constraints_file(constraints)
+    cons = C.from_spec(motion, spec, source=constraints)
+    lim = L.from_spec(motion, spec, source=constraints)
+    result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
+                 coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim)
+    if not quiet:
+        log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames, "
+            f"tolerance {result.tolerance:.4g}, initial max error {result.initial['max_error']:.4g}")
+        for lv in result.levels:
+            log(f"  level {lv['level']}: {lv['frames_per_knot']:g} frames/knot, {lv['samples']} samples, "
+                f"max error {lv['max_error']:.4g} ({lv['max_error_pct_height']:.3f} % of height), "
+                f"mean {lv['mean_error']:.4g}, {lv['seconds']:.3f} s")
+        unmet = sum(not c["satisfied"] for c in result.constraints)
+        log(f"  {'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'}"
+            f" in {result.seconds:.3f} s")
+    for p in outputs:
+        save_motion(result.motion, p)
+        if not quiet:
+            log(f"wrote {p}")
+    data = result.to_dict()
+    data["input"] = str(input)
+    data["outputs"] = [str(p) for p in outputs]
+    if report:
+        emit_json(data, report)
+        if not quiet:
+            log(f"wrote {report}")
+    return data
+
+
+@click.command()
+@click.argument("input", type=click.Path(dir_okay=False))
+@click.option("--constraints", "-c", "constraints", required=True, type=click.Path(dir_okay=False),
+              help="JSON constraint file (see README: hold / offset / position / orientation / weight).")
+@click.option("-o", "--output", "outputs", multiple=True, required=True, type=click.Path(dir_okay=False),
+              help="Output motion (.bvh, or .usda/.usdc/.usdz); repeat for several.")
+@click.option("--report", default=None, type=click.Path(dir_okay=False),
+              help="Write the JSON report here ('-' for stdout).")
+@click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 12), help="Maximum number of levels.")
+@click.option("--tolerance", default=None, type=click.FloatRange(min=0, min_open=True),
+              help="Position error (file units) that counts as met. Default: 1 mm with --units, "
+                   "else 0.05 % of the body height.")
+@click.option("--frames-per-knot", "coarsest", default=None, type=click.FloatRange(min=1),
+              help="Knot spacing of the coarsest level (default: about 0.5 s).")
+@units_option
+@click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, as_json):
+    """Warp INPUT so that the constraints hold, keeping the motion's detail.
+
+    Levels of B-spline displacement maps, coarse to fine (Lee & Shin 1999), with
+    per-frame IK at the constrained frames. One summary line per level on stderr."""
+    data = run_fit(input, constraints, outputs, report=report, levels=levels, tolerance=tolerance,
+                   units=parse_units(units), coarsest_frames_per_knot=coarsest, skeleton=skeleton)
+    if as_json:
+        emit_json(data)

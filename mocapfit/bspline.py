@@ -1,0 +1,154 @@
+"""Uniform cubic B-splines over a frame range and the BA fit (ALGORITHM.md §2–§3).
+
+A curve over frames ``0 .. num_frames-1`` with knot spacing ``h`` (frames per knot,
+any positive number, need not be an integer) has ``m = ceil((num_frames-1)/h)``
+intervals and ``m + 3`` control points ``b_-1 .. b_m+1``, stored as array rows
+``0 .. m+2``. At frame t, with ``i = floor(t/h) - 1`` and ``s = t/h - floor(t/h)``::
+
+    w(t) = B0(s) b_i + B1(s) b_{i+1} + B2(s) b_{i+2} + B3(s) b_{i+3}
+
+Control points and values may carry any trailing shape (e.g. ``(J+1, 3)`` for a whole
+displacement), so one call handles every joint's 3-vector at once.
+
+Public primitives:
+
+* ``evaluate(control, spacing, num_frames)`` -> ``(F, ...)`` values at every frame;
+* ``fit_ba(sample_frames, sample_values, spacing, num_frames)`` -> control points by the
+  paper's BA rule (local, linear, exact for one isolated sample);
+* ``fit_lsq(...)`` -> control points by (damped) global least squares;
+* ``fit_multilevel(...)`` -> coarse-to-fine BA of the residual (Lee, Wolberg & Shin).
+"""
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+def num_control(spacing, num_frames):
+    """Control point count ``m + 3`` of a curve over ``num_frames`` frames."""
+    if not spacing > 0:
+        raise ValueError(f"knot spacing must be positive, got {spacing}")
+    m = max(1, math.ceil((max(num_frames, 1) - 1) / spacing - 1e-9))
+    return m + 3
+
+
+def basis(s):
+    """The four cubic B-spline weights ``(..., 4)`` at local parameters ``s`` in [0, 1]."""
+    s = np.asarray(s, dtype=float)
+    s2 = s * s
+    s3 = s2 * s
+    return np.stack([(1 - s) ** 3, 3 * s3 - 6 * s2 + 4, -3 * s3 + 3 * s2 + 3 * s + 1, s3], axis=-1) / 6.0
+
+
+def locate(frames, spacing, num_frames):
+    """Row of the first control point (``i + 1`` in the §2 indexing, shape like
+    ``frames``) and the basis weights ``(..., 4)`` for each (possibly fractional) frame."""
+    t = np.asarray(frames, dtype=float) / spacing
+    m = num_control(spacing, num_frames) - 3
+    cell = np.clip(np.floor(t), 0, m - 1)  # the last frame (t = m) uses cell m-1 at s = 1
+    return cell.astype(int), basis(t - cell)
+
+
+def basis_matrix(frames, spacing, num_frames):
+    """Sparse ``(len(frames), n_control)`` matrix A with ``A @ control = values``."""
+    frames = np.asarray(frames, dtype=float).reshape(-1)
+    first, w = locate(frames, spacing, num_frames)
+    rows = np.repeat(np.arange(len(frames)), 4)
+    cols = (first[:, None] + np.arange(4)).reshape(-1)
+    return sp.csr_matrix((w.reshape(-1), (rows, cols)), shape=(len(frames), num_control(spacing, num_frames)))
+
+
+def evaluate(control, spacing, num_frames, frames=None):
+    """Curve values at ``frames`` (default every frame ``0 .. num_frames-1``).
+
+    control: ``(n_control, ...)``; returns ``(len(frames), ...)``."""
+    control = np.asarray(control, dtype=float)
+    if frames is None:
+        frames = np.arange(num_frames)
+    first, w = locate(frames, spacing, num_frames)
+    out = w[..., 0, None] * control[first].reshape(first.shape + (-1,))
+    for k in range(1, 4):
+        out = out + w[..., k, None] * control[first + k].reshape(first.shape + (-1,))
+    return out.reshape(np.shape(first) + control.shape[1:])
+
+
+def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
+    """Control points ``(n_control, ...)`` fitted to scattered samples by BA (§3).
+
+    sample_frames: (S,) frames (repeats allowed); sample_values: (S, ...) values;
+    weights: optional sample confidences, (S,) or broadcastable to ``sample_values``
+    (e.g. (S, J+1, 1): per sample and joint slot; 0 = this sample says nothing about
+    that channel). Each sample proposes ``phi_ck = w_ck x_c / sum_a w_ca^2`` for its four
+    control points and each control point takes the confidence-weighted mean
+    ``b_j = sum_c conf_c w_cj^2 phi_cj / sum_c conf_c w_cj^2`` (0 where no sample
+    touches it). Vectorised: two sparse products over all samples and channels."""
+    sample_frames = np.asarray(sample_frames, dtype=float).reshape(-1)
+    values = np.asarray(sample_values, dtype=float)
+    S = len(sample_frames)
+    n = num_control(spacing, num_frames)
+    trail = values.shape[1:]
+    if S == 0:
+        return np.zeros((n,) + trail)
+    X = values.reshape(S, -1)
+    first, w = locate(sample_frames, spacing, num_frames)
+    norm2 = np.sum(w * w, axis=1)
+    cols = (first[:, None] + np.arange(4)).reshape(-1)
+    rows = np.repeat(np.arange(S), 4)
+    phi_w = sp.csr_matrix(((w * w * w / norm2[:, None]).reshape(-1), (cols, rows)), shape=(n, S))
+    w2 = sp.csr_matrix(((w * w).reshape(-1), (cols, rows)), shape=(n, S))
+    if weights is None:
+        num = phi_w @ X
+        den = np.asarray(w2.sum(axis=1))  # (n, 1)
+    else:
+        conf = np.asarray(weights, dtype=float)
+        conf = conf.reshape(conf.shape + (1,) * (values.ndim - conf.ndim))
+        conf = np.broadcast_to(conf, values.shape).reshape(S, -1)
+        num = phi_w @ (conf * X)
+        den = w2 @ conf
+    good = den > 0
+    control = np.where(good, num / np.where(good, den, 1.0), 0.0)
+    return control.reshape((n,) + trail)
+
+
+def fit_lsq(sample_frames, sample_values, spacing, num_frames, damping=1e-9, weights=None):
+    """Control points minimising ``sum_c conf_c |w(t_c) - x_c|^2 + damping |b|^2``
+    (global least squares; the damping keeps untouched control points at 0)."""
+    sample_frames = np.asarray(sample_frames, dtype=float).reshape(-1)
+    values = np.asarray(sample_values, dtype=float)
+    S = len(sample_frames)
+    n = num_control(spacing, num_frames)
+    if S == 0:
+        return np.zeros((n,) + values.shape[1:])
+    A = basis_matrix(sample_frames, spacing, num_frames)
+    conf = np.ones(S) if weights is None else np.asarray(weights, dtype=float).reshape(S)
+    AtW = A.T.multiply(conf[None, :]).tocsr()
+    M = (AtW @ A + damping * sp.identity(n)).tocsc()
+    rhs = AtW @ values.reshape(S, -1)
+    return spla.splu(M).solve(rhs).reshape((n,) + values.shape[1:])
+
+
+def fit_multilevel(sample_frames, sample_values, coarsest_spacing, num_frames, levels):
+    """Coarse-to-fine BA: level k (spacing ``coarsest / 2^k``) fits the residual left by
+    the levels before it. Returns a list of ``(spacing, control)`` whose evaluations sum
+    to the approximation (for vector data, where levels simply add)."""
+    frames = np.asarray(sample_frames, dtype=float)
+    resid = np.array(sample_values, dtype=float)
+    out = []
+    for k in range(levels):
+        h = coarsest_spacing / 2 ** k
+        c = fit_ba(frames, resid, h, num_frames)
+        resid = resid - evaluate(c, h, num_frames, frames)
+        out.append((h, c))
+    return out
+
+
+def support(control_rows, spacing, num_frames):
+    """Frames (bool mask ``(num_frames,)``) whose value depends on any of the given
+    control rows (nonzero control points): the frames a sparse warp can change."""
+    rows = np.asarray(control_rows, dtype=int).reshape(-1)
+    first, _ = locate(np.arange(num_frames), spacing, num_frames)
+    touched = np.zeros(num_control(spacing, num_frames), dtype=bool)
+    touched[rows] = True
+    return touched[first] | touched[first + 1] | touched[first + 2] | touched[first + 3]

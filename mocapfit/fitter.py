@@ -1,0 +1,278 @@
+"""The hierarchical motion fitting algorithm (ALGORITHM.md §5; Lee & Shin 1999).
+
+``fit(motion, constraints)`` runs levels k = 1, 2, … with knot spacing halving per
+level. At each level, every constrained frame whose constraints are not yet met is
+solved by IK starting from (and staying near) the current motion m_{k-1}; its sample is
+``IK pose ⊖ m_{k-1}`` at that frame, while constrained frames already met contribute a
+zero sample (pinning the curve there). One BA fit of all samples gives w_k, and
+m_k = m_{k-1} ⊕ w_k. It stops once every constraint holds within the tolerance, or
+after ``max_levels``. Control points that no sample touches stay zero, so frames more
+than two knot spans of the coarsest level from every constrained frame are left exactly
+as they were.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import analysis, bspline, ik, quat
+from .constraints import point_name
+from .errors import MocapfitError
+from .limits import default_limits
+from .warp import Warp, default_coarsest_spacing, level_spacings
+
+ORIENTATION_TOLERANCE_DEG = 0.1
+
+
+@dataclass
+class FitResult:
+    """motion: the fitted motion; levels: per level ``{"level", "frames_per_knot",
+    "samples", "max_error", "mean_error", "max_error_pct_height", "seconds"}``;
+    constraints: per constraint ``{"joint", "frame", "target", "achieved", "error"}``
+    (plus orientation fields where an orientation is constrained); errors in file units."""
+
+    motion: object
+    levels: list
+    constraints: list
+    body_height: float
+    units: str | None
+    tolerance: float = None
+    warp: Warp = None
+    initial: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def max_error(self):
+        return max((c["error"] for c in self.constraints), default=0.0)
+
+    @property
+    def satisfied(self):
+        return all(c["satisfied"] for c in self.constraints)
+
+    def to_dict(self):
+        """The JSON report."""
+        return {
+            "levels": self.levels,
+            "constraints": self.constraints,
+            "body_height": self.body_height,
+            "units": self.units,
+            "tolerance": self.tolerance,
+            "initial": self.initial,
+            "max_error": self.max_error,
+            "satisfied": self.satisfied,
+            "seconds": self.seconds,
+        }
+
+
+def _units_name(mpu):
+    if mpu is None:
+        return None
+    names = {1.0: "m", 0.01: "cm", 0.001: "mm", 0.0254: "in", 0.3048: "ft"}
+    for v, n in names.items():
+        if abs(mpu - v) <= 1e-12 * v:
+            return n
+    return f"{mpu:g} m"
+
+
+def default_tolerance(motion, body_height=None, meters_per_unit=None):
+    """1 mm in file units when the unit is known, else 0.05 % of the body height."""
+    mpu = meters_per_unit if meters_per_unit is not None else motion.meters_per_unit
+    if mpu:
+        return 0.001 / mpu
+    h = analysis.body_height(motion) if body_height is None else body_height
+    return 0.0005 * h
+
+
+def _joint_weights(skel, joint_weights, length):
+    """(J+1,) weights: slot 0 root translation, 1+j joint j. Default: 1 for rotations
+    and 1/(length/4)^2 for the root translation, so that moving the root a quarter of
+    the body height costs like turning a joint by one radian."""
+    w = np.ones(skel.num_joints + 1)
+    w[0] = 1.0 / (0.25 * length) ** 2
+    if joint_weights is None:
+        return w
+    if isinstance(joint_weights, dict):
+        for name, v in joint_weights.items():
+            if name in ("root_translation", "_root"):
+                w[0] = w[0] * float(v)
+            else:
+                w[1 + skel.index(name)] = float(v)
+        return w
+    arr = np.asarray(joint_weights, dtype=float)
+    if arr.shape != (skel.num_joints + 1,):
+        raise MocapfitError(f"joint_weights has shape {arr.shape}, expected ({skel.num_joints + 1},)")
+    return arr
+
+
+class _Targets:
+    """Constraints as arrays for fast error evaluation: frames (N,), points (N,),
+    positions (N, 3) (NaN: none), orientations (N, 4) (NaN: none)."""
+
+    def __init__(self, constraints, motion):
+        F = motion.num_frames
+        P = motion.num_joints + len(motion.skeleton.end_site_parents)
+        for c in constraints:
+            if not 0 <= c.frame < F:
+                raise MocapfitError(f"constraint frame {c.frame} out of range 0..{F - 1}")
+            if not 0 <= c.point < P:
+                raise MocapfitError(f"constraint point {c.point} out of range 0..{P - 1}")
+        self.list = list(constraints)
+        self.frame = np.array([c.frame for c in constraints], dtype=int)
+        self.point = np.array([c.point for c in constraints], dtype=int)
+        self.pos = np.array([c.position if c.position is not None else [np.nan] * 3 for c in constraints], float).reshape(-1, 3)
+        self.ori = np.array([c.orientation if c.orientation is not None else [np.nan] * 4 for c in constraints], float).reshape(-1, 4)
+        self.frames = np.unique(self.frame)
+        self.row = np.searchsorted(self.frames, self.frame)  # constraint -> row among frames
+        self.by_frame = [[] for _ in self.frames]
+        skel = motion.skeleton
+        # Channels (displacement slots) each constrained frame speaks for: the root
+        # translation and the rotations that move its constrained points. Other
+        # channels get no sample there, so constraints on one limb do not pin another.
+        self.channels = np.zeros((len(self.frames), skel.num_joints + 1), dtype=bool)
+        for c, r in zip(self.list, self.row):
+            self.by_frame[r].append(c)
+            chain = ik.rotation_chain(skel, c.point)
+            if c.position is not None:
+                self.channels[r, 0] = True
+                self.channels[r, 1 + np.asarray(chain, dtype=int)] = True
+            if c.orientation is not None:
+                self.channels[r, 1 + np.asarray(list(chain) + [c.point], dtype=int)] = True
+
+    def errors(self, motion):
+        """Achieved positions (N, 3), position errors (N,), orientation errors (N,) radians."""
+        sub = motion[self.frames]
+        pts = sub.world_positions(include_end_sites=True)
+        got = pts[self.row, self.point]
+        pe = np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
+        oe = np.zeros(len(pe))
+        has_o = ~np.isnan(self.ori[:, 0])
+        if has_o.any():
+            _, wq = sub.fk()
+            oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
+        return got, pe, oe
+
+
+def frame_distance(num_frames, frames):
+    """(F,) distance in frames from each frame to the nearest of ``frames`` (sorted)."""
+    t = np.arange(num_frames)
+    if len(frames) == 0:
+        return np.full(num_frames, np.inf)
+    i = np.clip(np.searchsorted(frames, t), 1, len(frames)) if len(frames) > 1 else np.ones(num_frames, int)
+    lo = frames[np.maximum(i - 1, 0)]
+    hi = frames[np.minimum(i, len(frames) - 1)]
+    return np.minimum(np.abs(t - lo), np.abs(t - hi)).astype(float)
+
+
+def locality_window(distance, spacing):
+    """1 within two knot spans of a constrained frame, 0 beyond three, a C² ramp
+    (smootherstep) between: a level's B-spline reaches up to four spans from a sample
+    but is tiny past two, and this keeps frames further than three spans exactly as
+    they were."""
+    x = np.clip(3.0 - np.asarray(distance, dtype=float) / spacing, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
+        joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
+        method="ba"):
+    """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
+
+    max_levels: at most this many levels. tolerance: position error (file units) that
+    counts as met; None: 1 mm when ``meters_per_unit`` (or ``motion.meters_per_unit``) is
+    known, else 0.05 % of the estimated body height. coarsest_frames_per_knot: knot
+    spacing of level 1 (default: about 0.5 s, a power of two). joint_weights: None, a
+    dict {joint name: weight, "root_translation": factor} or a (J+1,) array (see
+    ``_joint_weights``); larger moves less. limits: a ``limits.JointLimits`` (default:
+    knees and elbows are hinges that never bend backwards), or False for none.
+    method: "ba" (the paper's) or "lsq" for each level's B-spline fit."""
+    t_start = time.perf_counter()
+    skel = motion.skeleton
+    F = motion.num_frames
+    height = analysis.body_height(motion)
+    mpu = meters_per_unit if meters_per_unit is not None else motion.meters_per_unit
+    tol = default_tolerance(motion, height, mpu) if tolerance is None else float(tolerance)
+    if not tol > 0:
+        raise MocapfitError(f"tolerance must be positive, got {tol}")
+    ori_tol = np.radians(orientation_tolerance_deg)
+    h0 = float(coarsest_frames_per_knot) if coarsest_frames_per_knot else default_coarsest_spacing(F, motion.fps)
+    if limits is None:
+        limits = default_limits(motion)
+    elif limits is False:
+        limits = None
+    hinges = {} if limits is None else {(h.upper, h.mid, h.end): h.axis for h in limits.hinges}
+    settings = ik.Settings(tolerance=0.1 * tol, length=height, orientation_tolerance=0.1 * ori_tol,
+                           joint_weights=_joint_weights(skel, joint_weights, height), limits=limits)
+    targets = _Targets(constraints, motion)
+    # Limits measured from the source pose refer to the source at the same frame.
+    source_rot = motion.rotations
+    current = motion
+    warp = Warp()
+    levels = []
+    got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+    initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
+    dist = frame_distance(F, targets.frames)
+    for k, h in enumerate(level_spacings(h0, max_levels)):
+        if not len(targets.list):
+            break
+        met = (pe <= tol) & (oe <= ori_tol)
+        if met.all():
+            break
+        t0 = time.perf_counter()
+        frame_met = np.ones(len(targets.frames), dtype=bool)
+        np.logical_and.at(frame_met, targets.row, met)
+        todo = np.flatnonzero(~frame_met)
+        sub = current[targets.frames[todo]]
+        T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], settings,
+                           source_rotations=source_rot[targets.frames[todo]], hinges=hinges)
+        solved = sub.replace(translations=T, rotations=R)
+        samples = np.zeros((len(targets.frames), skel.num_joints + 1, 3))
+        samples[todo] = solved.ominus(sub)
+        if method == "ba":
+            control = bspline.fit_ba(targets.frames, samples, h, F, weights=targets.channels[:, :, None])
+        else:
+            control = bspline.fit_lsq(targets.frames, samples, h, F)
+        warp.add(h, control)
+        # Only frames the level's nonzero control points reach change (exactly none else).
+        rows = np.flatnonzero(np.any(control.reshape(len(control), -1) != 0, axis=1))
+        reach = np.flatnonzero(bspline.support(rows, h, F)) if len(rows) else np.zeros(0, int)
+        if len(reach):
+            disp = bspline.evaluate(control, h, F, reach) * locality_window(dist[reach], h)[:, None, None]
+            part = current[reach].oplus(disp)
+            t_new = current.translations.copy()
+            r_new = current.rotations.copy()
+            t_new[reach] = part.translations
+            r_new[reach] = part.rotations
+            current = current.replace(translations=t_new, rotations=r_new)
+        got, pe, oe = targets.errors(current)
+        levels.append({
+            "level": k + 1,
+            "frames_per_knot": float(h),
+            "samples": int(len(todo)),
+            "zero_samples": int(len(targets.frames) - len(todo)),
+            "max_error": float(pe.max()),
+            "mean_error": float(pe.mean()),
+            "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
+            "max_orientation_error_deg": float(np.degrees(oe.max())),
+            "frames_changed": int(len(reach)),
+            "seconds": time.perf_counter() - t0,
+        })
+    report = []
+    for c, g, e, o in zip(targets.list, got, pe, oe):
+        d = {
+            "joint": point_name(skel, c.point),
+            "frame": int(c.frame),
+            "target": None if c.position is None else [float(x) for x in c.position],
+            "achieved": [float(x) for x in g],
+            "error": float(e),
+            "satisfied": bool(e <= tol and o <= ori_tol),
+        }
+        if c.orientation is not None:
+            d["target_orientation"] = [float(x) for x in c.orientation]
+            d["orientation_error_deg"] = float(np.degrees(o))
+        if c.weight != 1.0:
+            d["weight"] = float(c.weight)
+        report.append(d)
+    return FitResult(motion=current, levels=levels, constraints=report, body_height=float(height),
+                     units=_units_name(mpu), tolerance=float(tol), warp=warp, initial=initial,
+                     seconds=time.perf_counter() - t_start)
