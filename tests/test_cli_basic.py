@@ -1,0 +1,78 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mocapfit import __version__, analysis
+from mocapfit.formats.bvh import read_bvh
+
+from conftest import FIXTURES
+
+WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
+
+
+def run(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "mocapfit", *map(str, args)], capture_output=True, text=True, **kw)
+
+
+def test_version_and_help():
+    r = run("--version")
+    assert r.returncode == 0 and __version__ in r.stdout
+    r = run("-h")
+    assert r.returncode == 0 and "convert" in r.stdout and "info" in r.stdout
+
+
+def test_usage_error_exits_2():
+    r = run("info", "--no-such-option", WALK)
+    assert r.returncode == 2
+
+
+def test_info_json_reports_layout_and_estimates():
+    r = run("info", WALK, "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["frames"] == 344 and d["num_joints"] == 31 and d["num_end_sites"] == 7
+    assert d["fps"] == 120.0 and d["frame_time"] == "83333/10000000"
+    assert d["up_axis"] == "Y" and d["up_axis_source"] == "estimated"
+    assert d["num_channels"] == 96 and d["rotation_orders"] == ["ZYX"]
+    m = read_bvh(WALK)
+    assert d["body_height"] == pytest.approx(analysis.body_height(m))
+    assert d["joints"][1] == {"name": "LHipJoint", "parent": "Hips", "channels": ["Zrotation", "Yrotation", "Xrotation"]}
+
+
+def test_body_height_and_up_axis_on_known_pose():
+    # A 2-joint rest pose standing 10 units up Z: height 10, up Z.
+    from mocapfit import Motion, Skeleton
+
+    skel = Skeleton(["root", "head"], [-1, 0], [[0, 0, 0], [0, 0, 10.0]])
+    m = Motion.rest(skel, frames=3)
+    assert analysis.up_axis_index(m) == 2
+    assert analysis.body_height(m) == pytest.approx(10.0)
+    assert analysis.guess_meters_per_unit(170.0) == (0.01, "cm")
+    assert analysis.guess_meters_per_unit(1.7) == (1.0, "m")
+
+
+def test_convert_bvh_to_bvh_keeps_values(tmp_path):
+    out = tmp_path / "walk.bvh"
+    r = run("convert", WALK, out)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == ""  # logs go to stderr
+    a, b = read_bvh(WALK), read_bvh(out)
+    assert np.abs(a.world_positions() - b.world_positions()).max() < 1e-5
+
+
+def test_missing_extra_names_it(tmp_path):
+    # Simulate an install without usd-core: importing pxr fails.
+    code = ("import sys; sys.modules['pxr'] = None; from mocapfit.cli.main import main; "
+            f"main(['convert', {str(WALK)!r}, {str(tmp_path / 'w.usda')!r}])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert "pip install 'mocapfit[usd]'" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "w.usda").exists()
+
+
+def test_unknown_extension_is_clear_error(tmp_path):
+    r = run("convert", WALK, tmp_path / "walk.fbx")
+    assert r.returncode == 1 and "unknown file type '.fbx'" in r.stderr
