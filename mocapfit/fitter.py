@@ -173,9 +173,34 @@ def locality_window(distance, spacing):
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
 
+def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges):
+    """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
+    the motion, new achieved/errors and the number of frames changed."""
+    # A margin below the tolerance, so that met means met by a clear amount.
+    met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
+    small = pe <= limit
+    frame_met = np.ones(len(targets.frames), dtype=bool)
+    np.logical_and.at(frame_met, targets.row, met)
+    frame_small = np.ones(len(targets.frames), dtype=bool)
+    np.logical_and.at(frame_small, targets.row, small)
+    todo = np.flatnonzero(~frame_met & frame_small)
+    if not len(todo):
+        return current, *targets.errors(current), 0
+    fr = targets.frames[todo]
+    T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
+                       source_rotations=source_rot[fr], hinges=hinges)
+    t_new = current.translations.copy()
+    r_new = current.rotations.copy()
+    t_new[fr] = T
+    r_new[fr] = quat.align(R, current.rotations[fr])
+    out = current.replace(translations=t_new, rotations=r_new)
+    got, pe2, oe2 = targets.errors(out)
+    return out, got, pe2, oe2, int(len(todo))
+
+
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba"):
+        method="ba", exact_pass=True, exact_pass_limit=0.005):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -185,7 +210,12 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     dict {joint name: weight, "root_translation": factor} or a (J+1,) array (see
     ``_joint_weights``); larger moves less. limits: a ``limits.JointLimits`` (default:
     knees and elbows are hinges that never bend backwards), or False for none.
-    method: "ba" (the paper's) or "lsq" for each level's B-spline fit."""
+    method: "ba" (the paper's) or "lsq" for each level's B-spline fit.
+    exact_pass: after the last level, constrained frames still off by at most
+    ``exact_pass_limit`` × body height are set to their IK pose (ALGORITHM.md §5's
+    optional last per-frame pass): the capture's frame-to-frame jitter (about 1 mm at
+    120 fps) is finer than any knot spacing, so a strict hold needs it; the change is
+    at most that small residual, so it cannot pop."""
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -212,7 +242,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
     dist = frame_distance(F, targets.frames)
-    for k, h in enumerate(level_spacings(h0, max_levels)):
+    spacings = level_spacings(h0, max_levels)
+    for k, h in enumerate(spacings):
         if not len(targets.list):
             break
         met = (pe <= tol) & (oe <= ori_tol)
@@ -245,7 +276,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
             r_new[reach] = part.rotations
             current = current.replace(translations=t_new, rotations=r_new)
         got, pe, oe = targets.errors(current)
-        levels.append({
+        record = {
             "level": k + 1,
             "frames_per_knot": float(h),
             "samples": int(len(todo)),
@@ -255,8 +286,21 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
             "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
             "max_orientation_error_deg": float(np.degrees(oe.max())),
             "frames_changed": int(len(reach)),
-            "seconds": time.perf_counter() - t0,
-        })
+        }
+        if exact_pass and k == len(spacings) - 1:
+            current, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol,
+                                                        exact_pass_limit * height, settings, source_rot, hinges)
+            if n_exact:
+                record.update({
+                    "spline_max_error": record["max_error"],
+                    "exact_pass_frames": n_exact,
+                    "max_error": float(pe.max()),
+                    "mean_error": float(pe.mean()),
+                    "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
+                    "max_orientation_error_deg": float(np.degrees(oe.max())),
+                })
+        record["seconds"] = time.perf_counter() - t0
+        levels.append(record)
     report = []
     for c, g, e, o in zip(targets.list, got, pe, oe):
         d = {
