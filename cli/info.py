@@ -3,6 +3,7 @@
 import click
 
 from mocapfit import analysis
+from mocapfit.formats import USD_EXTENSIONS
 
 from .common import emit_json, load
 
@@ -43,6 +44,10 @@ def info(file, as_json, skeleton):
     """Show joints, frames, frame rate, channel layout, up axis and body height of FILE."""
     options = {"skeleton": skeleton} if skeleton else {}
     d = describe(load(file, **options), file)
+    if str(file).lower().endswith(USD_EXTENSIONS):
+        from mocapfit.formats.usd import list_skeletons
+
+        d["skeletons"] = list_skeletons(file, skeleton)
     if as_json:
         emit_json(d)
         return
@@ -52,5 +57,8 @@ def info(file, as_json, skeleton):
     click.echo(f"  joints      {d['num_joints']} ({d['num_end_sites']} End Sites), {d['num_channels']} channels, rotation orders {', '.join(d['rotation_orders']) or '-'}")
     click.echo(f"  up axis     {d['up_axis']} ({d['up_axis_source']})")
     click.echo(f"  body height {d['body_height']:.4g} file units; {units}")
+    for sk in d.get("skeletons", []):
+        anim = f"animation {sk['animation']} ({sk['time_samples']} samples)" if sk["animation"] else "no animation"
+        click.echo(f"  skeleton  {'*' if sk['selected'] else ' '} {sk['path']}: {sk['joints']} joints, {anim}")
     for j in d["joints"]:
         click.echo(f"    {j['name']:<24} parent {str(j['parent']):<24} {' '.join(j['channels'])}")

@@ -168,7 +168,6 @@ def build_stage(motion, lossless=True):
         "endSiteParents": Vt.IntArray([int(p) for p in skel.end_site_parents]),
         "endSiteOffsets": Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(skel.end_site_offsets)),
         "frameTime": str(motion.frame_time),
-        "metersPerUnitAssumed": motion.meters_per_unit is None,
         "upAxisAssumed": motion.up_axis is None,
     }
     usd_skel.GetPrim().SetCustomDataByKey(CUSTOM_KEY, custom)
@@ -576,6 +575,10 @@ def _read_generic(query, names, parents, times, frame_time, world, custom, skel_
     if len(roots) > 1:
         rest_world = np.concatenate([np.eye(4)[None, None], rest_world], axis=1)
     rest_trans, _, _ = _locals_from_world(parents, rest_world)
+    # A joint held at its rest translation takes it from restTransforms (double
+    # precision) rather than from the float32 animation.
+    at_rest = np.abs(trans - rest_trans).max(axis=(0, 2)) <= 1e-6 * size
+    trans = np.where(at_rest[None, :, None], rest_trans, trans)
     J = len(names)
     channels = []
     offsets = trans[0].copy()
