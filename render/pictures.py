@@ -44,7 +44,7 @@ def _write_png(path, image):
     from mocapfit.formats.io import atomic_output
 
     with atomic_output(path) as tmp:
-        iio.imwrite(tmp, image, extension=".png")
+        iio.imwrite(tmp, image, extension=".png", compress_level=9)
 
 
 def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight=None, contacts=None,
@@ -109,7 +109,7 @@ def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight
 
 
 def _draw_labels(image, labels):
-    """The clips' names top left, across panels, each in its clip's colour."""
+    """The clips' names bottom left, across panels, each in its clip's colour."""
     from PIL import Image, ImageDraw, ImageFont
 
     from .scene import BACKGROUND, colour, darker
@@ -124,11 +124,12 @@ def _draw_labels(image, labels):
     lines = [str(t) for t in labels]
     widths = [draw.textlength(t, font=font) for t in lines]
     pad, step = 4, size + 3
-    box = (2, 2, 2 + 2 * pad + int(max(widths)), 2 + 2 * pad + step * len(lines))
+    top = image.shape[0] - 3 - 2 * pad - step * len(lines)
+    box = (2, top, 2 + 2 * pad + int(max(widths)), image.shape[0] - 3)
     draw.rectangle(box, fill=tuple(int(255 * c) for c in BACKGROUND), outline=(160, 160, 160))
     for i, t in enumerate(lines):
         rgb = tuple(int(255 * c) for c in darker(colour(i), 0.1))
-        draw.text((2 + pad, 2 + pad + step * i), t, font=font, fill=rgb)
+        draw.text((2 + pad, top + pad + step * i), t, font=font, fill=rgb)
     return np.asarray(im)
 
 
@@ -165,7 +166,7 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
     chosen = np.minimum(lo + np.round(np.arange(n_out) * src_fps / out_fps).astype(int), hi - 1)
     stage = Stage(motions, size, labels=labels, contacts=contacts, highlight=highlight,
                   trajectories=trajectories, camera=camera, fit_frames=chosen[:: max(1, len(chosen) // 200)],
-                  trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False)
+                  trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False, margin=1.2)
     from mocapfit.formats.io import atomic_output
 
     try:
@@ -190,7 +191,7 @@ def _write_gif(path, images, fps):
     from PIL import Image
 
     # Pillow keeps every frame until it writes; a palette image is a third of RGB.
-    frames = [Image.fromarray(img).quantize(colors=255, method=Image.Quantize.MEDIANCUT) for img in images]
+    frames = [Image.fromarray(img).quantize(colors=255, method=Image.Quantize.FASTOCTREE) for img in images]
     if not frames:
         raise MocapfitError("no frames to write")
     frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], loop=0,

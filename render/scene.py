@@ -202,10 +202,11 @@ class Framing:
         self.view_up = np.cross(self.right, f)
         self.u = u
 
-    def fit_distance(self, half_w, half_h, aspect):
-        """Camera distance at which a box of half extents (right, up) fills the view."""
+    def fit_distance(self, half_w, half_h, aspect, margin=1.08):
+        """Camera distance at which a box of half extents (right, up) fills the view,
+        times ``margin``."""
         t = np.tan(np.radians(VIEW_ANGLE) / 2)
-        return max(half_h / t, half_w / (t * aspect)) * 1.08
+        return max(half_h / t, half_w / (t * aspect)) * margin
 
     def extents(self, pts, centre):
         """Half extents of points (N, 3) around ``centre`` along right and view-up."""
@@ -230,7 +231,7 @@ class Stage:
 
     def __init__(self, motions, size, *, labels=None, contacts=None, highlight=None,
                  trajectories=True, camera="follow", fit_frames=None, trail_frames=None,
-                 frame_labels=True, centre_on="pose", future_trails=True):
+                 frame_labels=True, centre_on="pose", future_trails=True, margin=1.08):
         pv = pyvista()
         if not motions:
             raise MocapfitError("nothing to render: no motions given")
@@ -250,6 +251,7 @@ class Stage:
         self.frame_labels = frame_labels
         self.centre_on = centre_on
         self.future_trails = future_trails
+        self.margin = float(margin)
         fps = self.motions[0].fps or 30.0
         self.trail = int(round(0.5 * fps)) if trail_frames is None else int(trail_frames)
         H = fr.height
@@ -261,8 +263,11 @@ class Stage:
         # Ground and grid over the whole horizontal range of every clip, plus a margin.
         horiz = [k for k in range(3) if k != up]
         allp = np.concatenate([c.pos.reshape(-1, 3) for c in self.clips])
-        lo = allp[:, horiz].min(axis=0) - 1.5 * H
-        hi = allp[:, horiz].max(axis=0) + 1.5 * H
+        # (Wide enough that the near edge stays out of view of the camera, which may
+        # stand several body heights away when two clips are far apart.)
+        reach = 2.0 * H + 1.5 * np.ptp(allp[:, horiz], axis=0).max()
+        lo = allp[:, horiz].min(axis=0) - reach
+        hi = allp[:, horiz].max(axis=0) + reach
         step = H / 2
         lo = np.floor(lo / step) * step
         hi = np.ceil(hi / step) * step
@@ -307,8 +312,9 @@ class Stage:
                 path = c.pos[:, 0].copy()
                 path[:, up] = fr.ground + 2 * eps
                 pp, pc = polylines([path])
-                pl.add_mesh(pv.PolyData(pp, lines=pc), color=darker(lighter(c.colour, 0.3), 0.1),
-                            line_width=2, lighting=False, reset_camera=False)
+                if len(pp):
+                    pl.add_mesh(pv.PolyData(pp, lines=pc), color=darker(lighter(c.colour, 0.3), 0.1),
+                                line_width=2, lighting=False, reset_camera=False)
                 tm = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
                 ta = pl.add_mesh(tm, color=lighter(c.colour, 0.35), line_width=2, lighting=False,
                                  reset_camera=False)
@@ -329,13 +335,14 @@ class Stage:
                 meshes.append((m, a))
             self.contact_meshes = meshes
 
-        # Text: the frame number below, the clips' labels top left in their colours.
-        self.text = pl.add_text("", position="lower_edge", font_size=9, color=TEXT) if frame_labels else None
+        # Text: the frame number and time, the clips' labels bottom left in their colours.
+        # (At the top: feet and ground fill the bottom of a panel, the sky is mostly empty.)
+        self.text = pl.add_text("", position="upper_edge", font_size=9, color=TEXT) if frame_labels else None
         self.label_actors = []
         if labels:
             h = self.size[1]
             for i, lab in enumerate(labels):
-                self.label_actors.append(pl.add_text(str(lab), position=(6, h - 18 - 15 * i), font_size=8,
+                self.label_actors.append(pl.add_text(str(lab), position=(6, 6 + 15 * (len(labels) - 1 - i)), font_size=8,
                                                      color=darker(colour(i), 0.1)))
 
         # Camera.
@@ -353,7 +360,7 @@ class Stage:
             centre = (lo + hi) / 2
             hw, hh = fr.extents(np.array(np.meshgrid(*zip(lo, hi))).T.reshape(-1, 3), centre)
             self.fixed_centre = centre
-            self.distance = fr.fit_distance(hw, hh, self.aspect)
+            self.distance = fr.fit_distance(hw, hh, self.aspect, self.margin)
             return
         # Follow: the focal point rides on the root horizontally; its height and the
         # distance are fixed so that every pose of fit_frames fits.
@@ -365,7 +372,7 @@ class Stage:
             w, h = fr.extents(pts, self._follow_centre(f, pts))
             hw, hh = max(hw, w), max(hh, h)
         hh = max(hh, 0.5 * (top - fr.ground) + 0.05 * H)
-        self.distance = fr.fit_distance(hw + 0.05 * H, hh, self.aspect)
+        self.distance = fr.fit_distance(hw + 0.05 * H, hh, self.aspect, self.margin)
 
     def _pose_points(self, f):
         return np.concatenate([c.pos[min(f, c.F - 1)] for c in self.clips if f < c.F] or [self.clips[0].pos[-1]])
@@ -434,7 +441,7 @@ class Stage:
         if self.text is not None:
             t = f * float(self.motions[0].frame_time)
             label = f"{f}  {t:.2f}s" + note
-            self.text.SetInput(label) if hasattr(self.text, "SetInput") else self.text.set_text("lower_edge", label)
+            self.text.SetInput(label) if hasattr(self.text, "SetInput") else self.text.set_text("upper_edge", label)
         if aim:
             self._aim(f)
 
