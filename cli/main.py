@@ -18,6 +18,7 @@ COMMANDS = {
     "batch": "mocapfit.cli.batch:batch",
     "stitch": "mocapfit.cli.stitch:stitch",
     "fit": "mocapfit.cli.fit:fit",
+    "retarget": "mocapfit.cli.retarget:retarget",
 }
 
 

@@ -1,0 +1,145 @@
+"""``mocapfit retarget``: carry a motion onto a differently built and named skeleton.
+
+    mocapfit retarget SRC --to TARGET -o OUT.bvh [-o OUT.usda] [--map MAP.json]
+        [--report R.json] [--thumbnail T.png] [--show-map]
+        [--source-rest-frame N | --source-rest FILE] [--target-rest-frame N | --target-rest FILE]
+        [--levels N] [--tolerance T] [--no-plants] [--no-align] [--units U] [--json]
+"""
+
+from collections import namedtuple
+
+import click
+
+from mocapfit.errors import InputError, MocapfitError
+
+from .common import emit_json, load, log, parse_units, save_outputs, units_option
+from .render import thumbnail_option
+
+_Plant = namedtuple("_Plant", "point start end position")
+
+
+def _rest(skeleton, label, frame, path, own_motion):
+    """The RestPose for one side: offsets, a frame of the file itself, or a frame
+    (default 0) of another file with the same joint names."""
+    from mocapfit.retarget import rest_pose
+
+    if path is not None:
+        other = load(path)
+        try:
+            return rest_pose(skeleton, other, frame or 0, label=f"{path} frame {frame or 0}")
+        except MocapfitError as e:
+            raise InputError(str(e).replace(f"rest pose {path} frame {frame or 0}: ", ""), path) from None
+    if frame is not None:
+        if own_motion is None:
+            raise MocapfitError(f"--{label}-rest-frame needs a {label} file with frames")
+        return rest_pose(skeleton, own_motion, frame, label=f"frame {frame}")
+    return rest_pose(skeleton)
+
+
+def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=None, show_map=False,
+                 source_rest_frame=None, target_rest_frame=None, source_rest=None, target_rest=None,
+                 levels=7, tolerance=None, plants=True, align=True, units=None):
+    """The whole job: load SRC and the target character TO (BVH or USD), build the
+    joint map (automatic, or ``map_path`` over it), retarget, write every output (by
+    extension), the JSON report and an optional thumbnail. With ``show_map`` only the
+    map is computed and returned. Returns the report dict."""
+    from mocapfit.mapping import build_map
+    from mocapfit.retarget import report as make_report, retarget
+
+    source = load(src)
+    target = load(to)
+    jmap = build_map(source.skeleton, target.skeleton, map_path,
+                     target_label=f"target '{to}'", source_label=f"source '{src}'")
+    if show_map:
+        return {"source": str(src), "target": str(to), **jmap.to_dict(), "text": jmap.format()}
+    if not outputs:
+        raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")
+    srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source)
+    trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target)
+    res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
+                   fit_plants=plants, max_levels=levels, tolerance=tolerance)
+    mpu = parse_units(units) if isinstance(units, str) else units
+    save_outputs(res.motion, outputs, mpu)
+    rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
+           **make_report(res, source)}
+    if res.fit is not None:
+        for lv in rep.get("levels", []):
+            log(f"level {lv['level']}: {lv['frames_per_knot']:g} frames/knot, {lv['samples']} samples, "
+                f"max error {lv['max_error']:.4g} ({lv['max_error_pct_height']:.3g} % of height)")
+    log(f"scale {res.scale:.4g} (leg length ratio); {rep['plants_used']} source plants -> "
+        f"{rep['constraints']} constraints; aligned bones within {rep['bone_direction_deg']['max_aligned']:.2f} deg; "
+        f"plant sliding {rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
+        f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
+    if thumbnail:
+        from .render import write_thumbnail
+
+        plants = {}
+        for c in res.constraints:
+            plants.setdefault(c.point, []).append(c)
+        held = []
+        for point, cs in plants.items():
+            cs.sort(key=lambda c: c.frame)
+            run = [cs[0]]
+            for c in cs[1:] + [None]:
+                if c is not None and c.frame == run[-1].frame + 1:
+                    run.append(c)
+                    continue
+                pos = sum(r.position for r in run) / len(run)
+                held.append(_Plant(point, run[0].frame, run[-1].frame + 1, pos))
+                if c is not None:
+                    run = [c]
+        rep["thumbnail"] = write_thumbnail(thumbnail, [res.motion], labels=[f"retargeted onto {to}"],
+                                           contacts=held)
+    if report:
+        emit_json(rep, report)
+        log(f"wrote {report}")
+    return rep
+
+
+@click.command()
+@click.argument("src", type=click.Path(dir_okay=False))
+@click.option("--to", "to", required=True, type=click.Path(dir_okay=False), metavar="TARGET",
+              help="BVH or USD whose hierarchy and rest offsets define the character.")
+@click.option("-o", "--output", "outputs", multiple=True, type=click.Path(dir_okay=False),
+              help="Output motion file; repeat for several formats (by extension: .bvh, .usda, .usdc, "
+                   ".usdz). Required unless --show-map.")
+@click.option("--map", "map_path", default=None, type=click.Path(dir_okay=False), metavar="MAP.json",
+              help='Joint map override: {"map": {"SourceJoint": "TargetJoint" | null}, "auto": true}.')
+@click.option("--report", default=None, type=click.Path(dir_okay=False), metavar="R.json",
+              help="Write the JSON report (map, scale, plants, levels, measured errors).")
+@thumbnail_option
+@click.option("--show-map", is_flag=True, help="Print the joint map and the unmapped joints, then stop.")
+@click.option("--source-rest-frame", type=int, default=None, metavar="N",
+              help="Take the source's rest pose from its frame N (CMU: 0, the T-pose) instead of its offsets.")
+@click.option("--target-rest-frame", type=int, default=None, metavar="N",
+              help="Take the target's rest pose from frame N of TARGET (or of --target-rest).")
+@click.option("--source-rest", default=None, type=click.Path(dir_okay=False), metavar="FILE",
+              help="Take the source's rest pose from FILE (same joint names), frame --source-rest-frame or 0.")
+@click.option("--target-rest", default=None, type=click.Path(dir_okay=False), metavar="FILE",
+              help="Take the target's rest pose from FILE (same joint names), frame --target-rest-frame or 0.")
+@click.option("--levels", default=7, show_default=True, type=click.IntRange(1, 12),
+              help="At most this many fitter levels for the foot plants.")
+@click.option("--tolerance", default=None, type=float,
+              help="Plant constraint tolerance in target file units (default: the fitter's).")
+@click.option("--plants/--no-plants", default=True, show_default=True,
+              help="Enforce the source's foot plants on the target with the fitter.")
+@click.option("--align/--no-align", default=True, show_default=True,
+              help="Align the rest poses bone by bone (T-pose source onto A-pose target); "
+                   "--no-align copies world rotation changes only.")
+@units_option
+@click.option("--json", "as_json", is_flag=True, help="Print the report (or the map) as JSON on stdout.")
+def retarget(src, to, outputs, map_path, report, thumbnail, show_map, source_rest_frame, target_rest_frame,
+             source_rest, target_rest, levels, tolerance, plants, align, units, as_json):
+    """Retarget SRC onto the skeleton of TARGET; write OUT in TARGET's layout."""
+    rep = run_retarget(src, to, outputs, map_path=map_path, report=report, thumbnail=thumbnail,
+                       show_map=show_map, source_rest_frame=source_rest_frame,
+                       target_rest_frame=target_rest_frame, source_rest=source_rest, target_rest=target_rest,
+                       levels=levels, tolerance=tolerance, plants=plants, align=align, units=units)
+    if show_map:
+        if as_json:
+            emit_json({k: v for k, v in rep.items() if k != "text"})
+        else:
+            click.echo(rep["text"])
+        return
+    if as_json:
+        emit_json(rep)
