@@ -290,7 +290,9 @@ def solve_limb(state, limb, point, target, hinge_axis=None, passes=2):
             n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
         n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
         n_ref, _ = _unit(n_ref)
-        use_cur = (s > 1e-3) & (np.sum(n_cur * n_ref, axis=-1) > 0)
+        use_cur = s > 1e-3
+        if hinge_axis is not None:
+            use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
         n = np.where(use_cur[:, None], n_cur, n_ref)
         phi_cur = np.arctan2(np.sum(np.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
         knee = quat.exp((phi_target - phi_cur)[:, None] * n)
@@ -474,6 +476,8 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
     lists of (position error, orientation error) per constraint)."""
     skel = motion.skeleton
     limbs = find_limbs(skel)
+    if hinges is None and settings.limits is not None:
+        hinges = {(h.upper, h.mid, h.end): h.axis for h in settings.limits.hinges}
     T = motion.translations.copy()
     R = motion.rotations.copy()
     errs = [None] * len(frame_constraints)
