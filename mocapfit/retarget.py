@@ -376,8 +376,10 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
                      up_axis=source.up_axis)
     tpos = initial.world_positions(include_end_sites=True)
     floor_t = scale * floor_s
+    contacts = detect_contacts(source, points=sfeet, up=up, **(contact_thresholds or {}))
     shift = np.zeros(3)
-    shift[up] = floor_t - foot_floor(tpos, tfeet, up)
+    shift[up] = _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, source.skeleton, tskel,
+                           floor_s, floor_t, scale, up, tfeet)
     if abs(shift[up]) > 0:
         translations[:, 0] += shift
         initial = initial.replace(translations=translations)
@@ -385,9 +387,9 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     result = RetargetResult(initial, initial, jmap, float(scale), shift, [], [], None, floor_s, floor_t, up,
                             source_rest.source, target_rest.source)
     if not fit_plants:
+        result.contacts = contacts
         return result
 
-    contacts = detect_contacts(source, points=sfeet, up=up, **(contact_thresholds or {}))
     pmap = point_map(jmap)
     anchors = foot_anchors(tskel, tfeet + [q for q in pmap.values() if q not in tfeet], ess)
     _, trot = initial.fk()
@@ -409,6 +411,41 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     result.motion = fitted
     result.fit = fit_result
     return result
+
+
+def _subtree_points(skeleton, j):
+    """Point columns of joint j, the joints below it and their End Sites."""
+    J = skeleton.num_joints
+    below = [j]
+    for k in range(j + 1, J):
+        if skeleton.parents[k] in below:
+            below.append(k)
+    ends = [J + e for e, p in enumerate(skeleton.end_site_parents) if p in below]
+    return below + ends
+
+
+def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel, floor_s, floor_t, scale, up,
+               tfeet):
+    """Vertical root offset (target units) after scaling: during the source's ankle
+    plants the target's ankles stand as high above their own soles (the ankle's rest
+    height over the lowest point of its foot) as the source's did over theirs, scaled.
+    A clip on its own skeleton gets 0. Without ankle plants: the target's lowest foot
+    level is put on the scaled floor."""
+    feet = {ess[(side, "foot")][0]: ess[(side, "foot")][1] for side in ("L", "R")}
+    frames_s, frames_t = [], []
+    hs, ht = [], []
+    for c in contacts:
+        if int(c.point) in feet:
+            a_s, a_t = int(c.point), feet[int(c.point)]
+            frames_s.append(spos[c.start:c.end, a_s, up])
+            frames_t.append(tpos[c.start:c.end, a_t, up])
+            hs.append(source_rest.points[a_s, up] - source_rest.points[_subtree_points(sskel, a_s), up].min())
+            ht.append(target_rest.points[a_t, up] - target_rest.points[_subtree_points(tskel, a_t), up].min())
+    if not frames_s:
+        return floor_t - foot_floor(tpos, tfeet, up)
+    a_s = np.median(np.concatenate(frames_s))
+    a_t = np.median(np.concatenate(frames_t))
+    return float((floor_t + np.mean(ht) - a_t) - scale * (floor_s + np.mean(hs) - a_s))
 
 
 def _fit(motion, constraints, max_levels, tolerance):
@@ -542,6 +579,80 @@ def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=No
     return ang, pairs
 
 
+def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True):
+    """Per mapped bone, how far its world direction is from the source's.
+
+    Returns a list of dicts: ``bone`` ("Joint->Child" in target names), ``source_bone``,
+    ``kind`` and ``max_deg``/``mean_deg`` over frames of the measure that fits it:
+
+    * "aligned": the target bone points like the source's in the rest poses; measure =
+      the angle between the two world directions.
+    * "built differently" (e.g. Eyes Japan's level hip joints against CMU's, which sit
+      below the hips): ``rest_deg`` is the angle the two rest poses already differ by
+      after the best alignment of the joint's frame; measure = how far the angle moves
+      from it (|angle − rest_deg|).
+    * "spans": the source bone runs through joints the target lacks (CMU's LowerBack
+      under Eyes Japan's rigid Hips->Chest) on a joint with several bones, which follow
+      the joint and cannot follow that extra rotation; ``through`` names them and
+      ``through_max_deg`` is their largest rotation, the deviation it explains.
+    """
+    from .constraints import point_name
+
+    source_rest = source_rest or rest_pose(jmap.source)
+    target_rest = target_rest or rest_pose(jmap.target)
+    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest)
+    # The angles when the source stands in its own rest pose.
+    rest_motion = Motion(jmap.source, np.broadcast_to(jmap.source.offsets, (1, jmap.source.num_joints, 3)),
+                         source_rest.local[None], source.frame_time)
+    rest_t = Motion(jmap.target, jmap.target.offsets[None],
+                    transfer_rotations(rest_motion, jmap, source_rest, target_rest, align_bones),
+                    source.frame_time)
+    ang_rest, _ = bone_direction_errors(rest_motion, rest_t, jmap, source_rest, target_rest)
+    nbones = {}
+    for t, *_ in pairs:
+        nbones[t] = nbones.get(t, 0) + 1
+    Js = jmap.source.num_joints
+    out = []
+    for k, (t, te, s, se) in enumerate(pairs):
+        end_joint = se if se < Js else int(jmap.source.end_site_parents[se - Js])
+        chain = jmap.source.chain(end_joint)
+        through = chain[chain.index(s) + 1:] if se < Js else chain[chain.index(s) + 1:]
+        if se < Js:
+            through = through[:-1]  # the end joint's own rotation does not move it
+        moving = [j for j in through
+                  if np.degrees(quat.angle_between(source.rotations[:, j], source_rest.local[j])).max() > 1e-6]
+        row = {"bone": f"{jmap.target.names[t]}->{point_name(jmap.target, te)}",
+               "source_bone": f"{jmap.source.names[s]}->{point_name(jmap.source, se)}"}
+        rest_deg = float(ang_rest[0, k])
+        if rest_deg > 1.0:
+            m = np.abs(ang[:, k] - rest_deg)
+            row.update(kind="built differently", rest_deg=rest_deg)
+        elif moving and nbones[t] > 1:
+            m = ang[:, k]
+            rot = np.degrees(np.max([quat.angle_between(source.rotations[:, j], source_rest.local[j])
+                                     for j in moving], axis=0))
+            row.update(kind="spans", through=[jmap.source.names[j] for j in moving],
+                       through_max_deg=float(rot.max()))
+        else:
+            m = ang[:, k]
+            row.update(kind="aligned")
+        row.update(max_deg=float(m.max()), mean_deg=float(m.mean()))
+        out.append(row)
+    return out
+
+
+def floor_excess(source, target, floor_s, floor_t, scale, up, height_t):
+    """Per frame, how far (target units, >= 0) the target's lowest foot point is below
+    the floor beyond what the source's own lowest foot point does at that frame,
+    scaled: 0 where the target stays on or above it."""
+    from .contacts import foot_points
+
+    sl = source.world_positions(include_end_sites=True)[:, foot_points(source.skeleton), up].min(axis=1)
+    tl = target.world_positions(include_end_sites=True)[:, foot_points(target.skeleton), up].min(axis=1)
+    allowed = floor_t + scale * np.minimum(sl - floor_s, 0.0)
+    return np.maximum(allowed - tl, 0.0)
+
+
 def plant_sliding(positions, contacts, frame_time, height, up, pmap=None):
     """Per plant, the mean horizontal speed of its point over the plant, in % of body
     height per second. ``pmap`` maps source point columns to the columns of
@@ -589,19 +700,15 @@ def report(result, source):
     spos = source.world_positions(include_end_sites=True)
     tpos = motion.world_positions(include_end_sites=True)
     hs, ht = body_height(source, spos, up), body_height(motion, tpos, up)
-    ang, pairs = bone_direction_errors(source, motion, jmap)
+    bones = bone_table(source, motion, jmap)
     ang0, _ = bone_direction_errors(source, result.initial, jmap)
     pmap = point_map(jmap)
     used = [c for c in result.contacts if int(c.point) in pmap]
     slide_s = plant_sliding(spos, used, source.frame_time, hs, up)
     slide_t = plant_sliding(tpos, used, source.frame_time, ht, up, pmap)
-    tfeet = foot_points(motion.skeleton)
-    sfeet = foot_points(source.skeleton)
-    low_t = tpos[:, tfeet, up].min(axis=1) - result.floor_target
-    low_s = spos[:, sfeet, up].min(axis=1) - result.floor_source
+    excess = floor_excess(source, motion, result.floor_source, result.floor_target, result.scale, up, ht)
     stride_s = stride_lengths(spos, used, up)
     stride_t = stride_lengths(tpos, used, up, pmap)
-    tnames = motion.skeleton
     out = {
         "map": jmap.to_dict(),
         "source_rest": result.source_rest,
@@ -615,20 +722,19 @@ def report(result, source):
         "constraints": len(result.constraints),
         "floor_constraints": result.floor_constraints,
         "bone_direction_deg": {
-            "transfer_max": float(ang0.max()) if ang0.size else 0.0,
-            "max": float(ang.max()) if ang.size else 0.0,
-            "p95": float(np.percentile(ang, 95)) if ang.size else 0.0,
-            "per_bone_max": {f"{tnames.names[t]}->{point_name(tnames, te)}": float(ang[:, k].max())
-                             for k, (t, te, s, se) in enumerate(pairs)},
+            "transfer_max_aligned": float(max([ang0[:, k].max() for k, b in enumerate(bones)
+                                                if b["kind"] == "aligned"], default=0.0)),
+            "max_aligned": float(max([b["max_deg"] for b in bones if b["kind"] == "aligned"], default=0.0)),
+            "bones": bones,
         },
         "sliding_pct_height_per_s": {
             "source_mean": float(np.nanmean(slide_s)) if len(slide_s) else 0.0,
             "target_mean": float(np.nanmean(slide_t)) if len(slide_t) else 0.0,
             "worst_excess": float(np.nanmax(slide_t - slide_s)) if len(slide_t) else 0.0,
         },
-        "lowest_foot_below_floor_pct_height": {
-            "source": float(-100.0 * min(low_s.min(), 0.0) / hs),
-            "target": float(-100.0 * min(low_t.min(), 0.0) / ht),
+        "below_floor_pct_height": {
+            "max_beyond_source": float(100.0 * excess.max() / ht) if excess.size else 0.0,
+            "frames_beyond_source": int(np.count_nonzero(excess > 5e-4 * ht)),
         },
         "stride": {
             "source_mean": float(stride_s.mean()) if stride_s.size else None,
