@@ -28,8 +28,10 @@ stored channel values are used and the motion equals the one written.
 
 from fractions import Fraction
 from pathlib import Path
+import os
 import re
 import tempfile
+import time
 import warnings
 
 import numpy as np
@@ -164,6 +166,7 @@ def build_stage(motion, lossless=True):
 
     custom = {
         "version": FORMAT_VERSION,
+        "joints": Vt.StringArray(list(tokens)),
         "bvhChannels": Vt.StringArray([" ".join(c) for c in skel.channels]),
         "endSiteParents": Vt.IntArray([int(p) for p in skel.end_site_parents]),
         "endSiteOffsets": Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(skel.end_site_offsets)),
@@ -219,6 +222,10 @@ def write_usd(motion, path, lossless=True):
             with tempfile.TemporaryDirectory() as d:
                 inner = Path(d) / (pxr.Tf.MakeValidIdentifier(path.stem) + ".usdc")
                 _export(layer, inner, path)
+                # The zip entry records the file's mtime: a fixed one keeps output deterministic.
+                # (zip stores local time, so 2000-01-01 00:00 in the local zone)
+                stamp = time.mktime((2000, 1, 1, 0, 0, 0, 0, 0, -1))
+                os.utime(inner, (stamp, stamp))
                 zw = pxr.Sdf.ZipFileWriter.CreateNew(str(tmp))
                 zw.AddFile(str(inner), inner.name)
                 zw.Save()
@@ -443,13 +450,13 @@ def _names(usd_skel, tokens):
     return out
 
 
-def _custom(usd_skel, J):
-    """Our customData if present and of the right joint count, else None."""
+def _custom(usd_skel, tokens):
+    """Our customData if present and written for these joints in this order, else None."""
     data = usd_skel.GetPrim().GetCustomDataByKey(CUSTOM_KEY)
     if not data or "bvhChannels" not in data:
         return None
     chans = [tuple(str(c).split()) for c in data["bvhChannels"]]
-    if len(chans) != J:
+    if len(chans) != len(tokens) or [str(t) for t in data.get("joints", [])] != [str(t) for t in tokens]:
         return None
     return {
         "channels": chans,
@@ -485,7 +492,7 @@ def read_usd(path, skeleton=None):
     up = str(UsdGeom.GetStageUpAxis(stage)).upper()
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
     names = _names(usd_skel, tokens)
-    custom = _custom(usd_skel, J)
+    custom = _custom(usd_skel, tokens)
 
     if custom is not None and custom["frame_time"]:
         try:

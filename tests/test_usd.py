@@ -5,7 +5,7 @@ Precisions measured on the corpus (and asserted below):
   writer's 6 decimals; 0 where the source has <= 6 decimals), same channel layout,
   names, End Sites and exact frame time.
 * USD data alone (``lossless=False``, float32 quatf/float3 by schema): rotations within
-  2e-5 degrees, translations within 1e-6 relative; Euler channels then agree only up to
+  1e-5 degrees (tested at 2e-5), translations within 6e-8 relative; Euler channels then agree only up to
   equivalent triples (the source's +-180 flips are not recoverable) and to ~1e-5 degrees.
 * Our FK against UsdSkel.Cache world joint transforms of what we write: <= 1e-5 x body
   height (measured <= 1.3e-7).
@@ -162,9 +162,9 @@ def test_float32_route_precision(path, tmp_path):
     U.write_usd(m, usd, lossless=False)
     back = U.read_usd(usd)
     assert_same_layout(m, back)
-    assert rot_error_deg(back.rotations, m.rotations) <= 2e-5
+    assert rot_error_deg(back.rotations, m.rotations) <= 2e-5  # measured <= 1e-5 on the corpus
     scale = np.abs(m.translations).max()
-    assert np.abs(back.translations - m.translations).max() <= 1e-6 * scale
+    assert np.abs(back.translations - m.translations).max() <= 1e-7 * scale  # float32: 6e-8
     # Channels: ~1e-5 degrees off, and where the source flips by 180 or passes 180 the
     # continuous triple differs from the source's own by whole turns/branches.
     out = tmp_path / "back.bvh"
@@ -233,6 +233,11 @@ def test_formats_validate_and_are_deterministic(ext, tmp_path):
     head = a.read_bytes()[:8]
     assert head.startswith({".usda": b"#usda", ".usdc": b"PXR-USDC", ".usd": b"PXR-USDC", ".usdz": b"PK"}[ext])
     assert not list(tmp_path.glob(".*"))  # no temporary files left behind
+    if ext == ".usdz":  # the package entry carries a fixed date, not the time of writing
+        import zipfile
+
+        (entry,) = zipfile.ZipFile(a).infolist()
+        assert (entry.filename, entry.date_time, entry.compress_type) == ("a.usdc", (2000, 1, 1, 0, 0, 0), 0)
 
 
 def motion_numbers_from(motion):
@@ -549,3 +554,41 @@ def test_stitch_usd_inputs(tmp_path):
     assert rep_usd["transitions"][0]["a_frame"] == rep_bvh["transitions"][0]["a_frame"]
     assert rep_usd["transitions"][0]["b_frame"] == rep_bvh["transitions"][0]["b_frame"]
     assert np.abs(motion_numbers(a) - motion_numbers(b)).max() <= 1e-6
+
+
+def test_custom_data_ignored_when_joints_were_changed(tmp_path):
+    """Another tool renaming or reordering joints leaves our customData stale: it is
+    not applied, and the skeleton is read as any UsdSkel skeleton."""
+    m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
+    path = tmp_path / "m.usda"
+    U.write_usd(m, path)
+    stage = Usd.Stage.Open(str(path))
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath(U.SKELETON_PATH))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(U.ANIMATION_PATH))
+    tokens = [t.replace("child", "kid") for t in skel.GetJointsAttr().Get()]
+    for a in (skel.GetJointsAttr(), anim.GetJointsAttr()):
+        a.Set(Vt.TokenArray(tokens))
+    stage.GetRootLayer().Save()
+    back = U.read_usd(path)
+    assert back.skeleton.names == m.skeleton.names  # jointNames still hold the names
+    assert back.skeleton.channels[1] == ("Zrotation", "Yrotation", "Xrotation")  # not the file's XYZ
+    assert m.skeleton.channels[1] == ("Xrotation", "Yrotation", "Zrotation")
+    assert back.frame_time == Fraction(1, 60)  # nominal rate from the stage, not the exact customData
+    assert rot_error_deg(back.rotations, m.rotations) <= 2e-5
+    h = analysis.body_height(m)
+    assert np.abs(back.world_positions() - m.world_positions()).max() <= 1e-6 * h
+
+
+def test_animation_source_inherited_from_the_skel_root(tmp_path):
+    path = tmp_path / "inherit.usda"
+    stage = new_stage(path)
+    root, skel, anim = add_skeleton(stage, "/R", ["a", "a/b"], [[0, 0, 0], [0, 1, 0]])
+    skel.GetPrim().RemoveProperty("skel:animationSource")
+    UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    for t, deg in ((0, 30), (1, 60)):
+        set_pose(anim, t, [[0, 0, 0], [0, 1, 0]], [rx(0), rx(deg)])
+    stage.GetRootLayer().Save()
+    assert U.list_skeletons(path)[0]["animation"] == "/R/Skel/Anim"
+    m = U.read_usd(path)
+    ang = np.degrees(np.linalg.norm(quat.log(m.rotations[:, 1]), axis=-1))
+    assert np.abs(ang - [30, 60]).max() <= 1e-5
