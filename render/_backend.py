@@ -37,14 +37,18 @@ def pyvista():
     return pv
 
 
-def new_plotter(size):
+def new_plotter(size, multi_samples=None):
     """An off-screen Plotter of ``size`` (width, height) pixels; a MocapfitError that
-    says what to install when no OpenGL context can be made."""
+    says what to install when no OpenGL context can be made. multi_samples: MSAA
+    samples (None: pyvista's default; 1 turns it off, about twice as fast with Mesa's
+    software rasteriser)."""
     pv = pyvista()
     try:
         pl = pv.Plotter(off_screen=True, window_size=[int(size[0]), int(size[1])])
     except Exception as e:  # pragma: no cover - depends on the machine
         raise MocapfitError(f"cannot open an off-screen OpenGL window ({e}); {_HINT}") from None
+    if multi_samples is not None:  # before the first render, which makes the window
+        pl.ren_win.SetMultiSamples(0 if multi_samples <= 1 else int(multi_samples))
     return pl
 
 

@@ -38,13 +38,18 @@ def strip_frames(num_frames, count, *, around=None, highlight=None, fps=30.0):
     return np.unique(np.linspace(start, start + span, count).round().astype(int))
 
 
-def _write_png(path, image):
-    import imageio.v3 as iio
+def _write_png(path, image, palette=True):
+    """Write an RGB image as PNG, atomically; palette=True stores it as 255 colours
+    (a third of the bytes, no visible change on these flat-shaded pictures)."""
+    from PIL import Image
 
     from mocapfit.formats.io import atomic_output
 
+    im = Image.fromarray(np.ascontiguousarray(image[..., :3]))
+    if palette:
+        im = im.quantize(colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
     with atomic_output(path) as tmp:
-        iio.imwrite(tmp, image, extension=".png", compress_level=9)
+        im.save(tmp, format="PNG", optimize=True)
 
 
 def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight=None, contacts=None,
@@ -166,7 +171,8 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
     chosen = np.minimum(lo + np.round(np.arange(n_out) * src_fps / out_fps).astype(int), hi - 1)
     stage = Stage(motions, size, labels=labels, contacts=contacts, highlight=highlight,
                   trajectories=trajectories, camera=camera, fit_frames=chosen[:: max(1, len(chosen) // 200)],
-                  trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False, margin=1.2)
+                  trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False, margin=1.2,
+                  multi_samples=1)  # a GIF's palette hides what MSAA would smooth; twice the speed
     from mocapfit.formats.io import atomic_output
 
     try:

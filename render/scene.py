@@ -226,12 +226,13 @@ class Stage:
     the follow camera must fit (default all). centre_on: "pose" (the middle of the
     pose on screen: steady panels) or "root" (smooth camera paths for animations).
     trail_frames: how many frames of End Site trails to draw before (and, with
-    future_trails, after) the shown frame.
+    future_trails, after) the shown frame. multi_samples: MSAA samples (1: off).
     """
 
     def __init__(self, motions, size, *, labels=None, contacts=None, highlight=None,
                  trajectories=True, camera="follow", fit_frames=None, trail_frames=None,
-                 frame_labels=True, centre_on="pose", future_trails=True, margin=1.08):
+                 frame_labels=True, centre_on="pose", future_trails=True, margin=1.08,
+                 multi_samples=None):
         pv = pyvista()
         if not motions:
             raise MocapfitError("nothing to render: no motions given")
@@ -256,7 +257,7 @@ class Stage:
         self.trail = int(round(0.5 * fps)) if trail_frames is None else int(trail_frames)
         H = fr.height
 
-        pl = self.plotter = new_plotter(self.size)
+        pl = self.plotter = new_plotter(self.size, multi_samples)
         pl.set_background(BACKGROUND)
         self.renderer = pl.renderer
 
