@@ -520,8 +520,8 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
     """The motion from our stored channel values, if they agree with the animation."""
     from .bvh import _build_motion
 
-    prim = pxr.UsdSkel.Animation(query.GetAnimQuery().GetPrim()).GetPrim() if query.GetAnimQuery() else None
-    attr = prim.GetAttribute(VALUES_ATTR) if prim else None
+    anim_query = query.GetAnimQuery()
+    attr = anim_query.GetPrim().GetAttribute(VALUES_ATTR) if anim_query else None
     if not attr or not attr.HasAuthoredValue():
         return None
     rest = np.array(usd_skel.GetRestTransformsAttr().Get() or [])
