@@ -6,6 +6,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
 
 from .common import ensure_units, load, log, parse_units, units_option, with_units
+from .render import thumbnail_option, write_thumbnail
 
 
 @click.command()
@@ -13,16 +14,18 @@ from .common import ensure_units, load, log, parse_units, units_option, with_uni
 @click.argument("dst", type=click.Path(dir_okay=False))
 @units_option
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
-def convert(src, dst, units, skeleton):
+@thumbnail_option
+def convert(src, dst, units, skeleton, thumbnail):
     """Convert SRC to DST; formats by extension (.bvh, .usda, .usdc, .usdz)."""
     parse_units(units)  # a bad --units is a usage error (exit 2) before any work
-    report = run_convert(src, dst, units=units, skeleton=skeleton)
+    report = run_convert(src, dst, units=units, skeleton=skeleton, thumbnail=thumbnail)
     log(f"wrote {dst} ({report['frames']} frames, {report['joints']} joints)")
 
 
-def run_convert(src, dst, units=None, skeleton=None):
+def run_convert(src, dst, units=None, skeleton=None, thumbnail=None):
     """Convert ``src`` to ``dst`` (formats by extension); ``units``: a --units name or
-    metres per unit. Returns a JSON-ready summary of what was written."""
+    metres per unit; ``thumbnail``: also write a filmstrip PNG there. Returns a
+    JSON-ready summary of what was written."""
     try:
         mpu = parse_units(None if units is None else str(units))
     except click.BadParameter as e:
@@ -30,5 +33,8 @@ def run_convert(src, dst, units=None, skeleton=None):
     options = {"skeleton": skeleton} if skeleton else {}
     motion = ensure_units(with_units(load(src, **options), mpu), [dst])
     save_motion(motion, dst)
-    return {"input": str(src), "output": str(dst), "frames": motion.num_frames,
-            "joints": motion.num_joints, "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
+    report = {"input": str(src), "output": str(dst), "frames": motion.num_frames,
+              "joints": motion.num_joints, "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
+    if thumbnail:
+        report["thumbnail"] = write_thumbnail(thumbnail, [motion], labels=[str(dst)])["path"]
+    return report

@@ -110,8 +110,15 @@ def render(inputs, output, frames, around, highlight, size, fps, camera, no_traj
 
 
 # -- for other commands' --thumbnail ------------------------------------------------------
+def _check_png(ctx, param, value):
+    if value is not None and Path(value).suffix.lower() != ".png":
+        raise click.BadParameter(f"'{value}': the thumbnail is a PNG; name it .png", param_hint="--thumbnail")
+    return value
+
+
 thumbnail_option = click.option(
     "--thumbnail", "thumbnail", default=None, type=click.Path(dir_okay=False), metavar="OUT.png",
+    callback=_check_png,
     help="Also write a filmstrip PNG of the result (needs the render extra: pyvista).",
 )
 

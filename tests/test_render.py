@@ -349,3 +349,19 @@ def test_synthetic_two_joint_motion_renders(tmp_path):
     s = thumbnail(m, tmp_path / "s.png", frames=3, size=(300, 200))
     assert s["frames"] == [0, 4, 9]
     assert is_colour(iio.imread(tmp_path / "s.png")[..., :3], sc.colour(0)).sum() > 50
+
+
+def test_convert_writes_a_thumbnail_and_checks_its_name_first(tmp_path):
+    from click.testing import CliRunner
+
+    from mocapfit.cli.main import cli
+
+    out, thumb = tmp_path / "run.bvh", tmp_path / "run.png"
+    r = CliRunner().invoke(cli, ["convert", str(RUN), str(out), "--thumbnail", str(thumb)])
+    assert r.exit_code == 0, r.output
+    img = iio.imread(thumb)[..., :3]
+    assert img.shape == (480, 1280, 3) and is_colour(img, sc.colour(0)).sum() > 2000
+    # A wrong thumbnail name is a usage error before anything is written.
+    out2 = tmp_path / "run2.bvh"
+    r = CliRunner().invoke(cli, ["convert", str(RUN), str(out2), "--thumbnail", str(tmp_path / "run.gif")])
+    assert r.exit_code == 2 and not out2.exists()
