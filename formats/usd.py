@@ -72,9 +72,7 @@ def joint_paths(skeleton):
     Each name is made a valid identifier (``Tf.MakeValidIdentifier``: ``mixamorig:Hips``
     -> ``mixamorig_Hips``) and, where two siblings would collide, suffixed ``_2``, ``_3``...
     """
-    from pxr import Tf
-
-    _pxr()
+    Tf = _pxr().Tf
     paths = []
     taken = {}
     for j, name in enumerate(skeleton.names):

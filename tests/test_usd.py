@@ -30,7 +30,7 @@ from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
 from mocapfit.formats.bvh import read_bvh, write_bvh  # noqa: E402
 from mocapfit.motion import Motion  # noqa: E402
-from mocapfit.skeleton import Skeleton  # noqa: E402
+from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS as DEFAULT_ROOT, Skeleton  # noqa: E402
 
 from conftest import FIXTURES, corpus_files, need_corpus  # noqa: E402
 
@@ -461,7 +461,8 @@ def test_hik_export_humanoid():
     from conftest import CORPUS
 
     m = U.read_usd(CORPUS / "usd" / "mayausd_HIK_Export.usda")
-    assert (m.num_joints, m.num_frames, m.frame_time, m.up_axis, m.meters_per_unit) == (70, 101, Fraction(1, 24), "Z", 0.01)
+    got = (m.num_joints, m.num_frames, m.frame_time, m.up_axis, m.meters_per_unit)
+    assert got == (70, 101, Fraction(1, 24), "Z", 0.01)
     assert m.skeleton.names[0] == "Fight_Hips"
     assert analysis.up_axis_index(m.replace(up_axis=None)) == 2  # the data is Z-up, as the stage says
 
@@ -592,3 +593,28 @@ def test_animation_source_inherited_from_the_skel_root(tmp_path):
     m = U.read_usd(path)
     ang = np.degrees(np.linalg.norm(quat.log(m.rotations[:, 1]), axis=-1))
     assert np.abs(ang - [30, 60]).max() <= 1e-5
+
+
+def test_joint_order_other_than_depth_first(tmp_path):
+    """Joints in breadth-first order (as a USD file may list them): the stored channel
+    values follow the skeleton's order, the BVH writer's depth-first one is rebuilt."""
+    skel = Skeleton(["r", "a", "b", "a1", "b1"], [-1, 0, 0, 1, 2],
+                    [[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, 2, 0]],
+                    channels=[DEFAULT_ROOT,
+                              ("Xrotation", "Yrotation", "Zrotation"),
+                              ("Zrotation", "Xrotation", "Yrotation"),
+                              ("Yrotation", "Xrotation", "Zrotation"),
+                              ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")])
+    F = 6
+    rng = np.random.default_rng(5)
+    t = np.broadcast_to(skel.offsets, (F, 5, 3)).copy()
+    t[:, 0] = rng.normal(size=(F, 3))
+    t[:, 4] = rng.normal(size=(F, 3))
+    m = Motion(skel, t, quat.from_euler(rng.uniform(-179, 179, (F, 5, 3)), "XYZ"), Fraction(1, 50))
+    direct, via = tmp_path / "direct.bvh", tmp_path / "via.bvh"
+    write_bvh(m, direct)
+    U.write_usd(m, tmp_path / "m.usda")
+    back = U.read_usd(tmp_path / "m.usda")
+    assert back.skeleton.channels == skel.channels
+    write_bvh(back, via)
+    assert via.read_text() == direct.read_text()
