@@ -365,3 +365,20 @@ def test_convert_writes_a_thumbnail_and_checks_its_name_first(tmp_path):
     out2 = tmp_path / "run2.bvh"
     r = CliRunner().invoke(cli, ["convert", str(RUN), str(out2), "--thumbnail", str(tmp_path / "run.gif")])
     assert r.exit_code == 2 and not out2.exists()
+
+
+def test_one_plotter_serves_every_panel_and_every_gif_frame(walk, tmp_path, monkeypatch):
+    from mocapfit.render import _backend
+
+    made = []
+    real = _backend.new_plotter
+
+    def counting(*a, **k):
+        made.append(a)
+        return real(*a, **k)
+
+    monkeypatch.setattr(sc, "new_plotter", counting)
+    thumbnail(walk, tmp_path / "s.png", frames=8, size=(640, 200))
+    assert len(made) == 1
+    animation(walk[:60], tmp_path / "a.gif", fps=30, size=(120, 90))
+    assert len(made) == 2
