@@ -33,6 +33,8 @@ def strip_frames(num_frames, count, *, around=None, highlight=None, fps=30.0):
     else:
         centre = float(around)
         span = max(int(round(fps)), count - 1)
+    if count == 1:
+        return np.array([int(np.clip(round(centre), 0, F - 1))])
     span = min(span, F - 1)
     start = int(round(np.clip(centre - span / 2, 0, F - 1 - span)))
     return np.unique(np.linspace(start, start + span, count).round().astype(int))

@@ -177,6 +177,8 @@ def test_strip_frames():
     # Near the end the window slides inside the clip.
     assert strip_frames(344, 5, around=340, fps=120).tolist() == [223, 253, 283, 313, 343]
     # A transition 100..140 (end exclusive): its span again, half on each side.
+    assert strip_frames(344, 1, around=200).tolist() == [200]
+    assert strip_frames(344, 1, highlight=(100, 141)).tolist() == [120]
     fr = strip_frames(344, 9, highlight=(100, 140))
     assert fr[0] == 80 and fr[-1] == 160 and len(fr) == 9
 
