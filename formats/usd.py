@@ -169,6 +169,9 @@ def build_stage(motion, lossless=True):
         "endSiteParents": Vt.IntArray([int(p) for p in skel.end_site_parents]),
         "endSiteOffsets": Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(skel.end_site_offsets)),
         "frameTime": str(motion.frame_time),
+        # The source stated no units / up axis (BVH): the stage's values are our defaults,
+        # and reading the stage back gives "unknown" again while they are unchanged.
+        "metersPerUnitAssumed": motion.meters_per_unit is None,
         "upAxisAssumed": motion.up_axis is None,
     }
     usd_skel.GetPrim().SetCustomDataByKey(CUSTOM_KEY, custom)
@@ -461,6 +464,8 @@ def _custom(usd_skel, tokens):
         "end_site_parents": np.array(list(data.get("endSiteParents", [])), dtype=int),
         "end_site_offsets": np.array(list(data.get("endSiteOffsets", [])), dtype=float).reshape(-1, 3),
         "frame_time": data.get("frameTime"),
+        "mpu_assumed": bool(data.get("metersPerUnitAssumed", False)),
+        "up_assumed": bool(data.get("upAxisAssumed", False)),
     }
 
 
@@ -469,7 +474,9 @@ def read_usd(path, skeleton=None):
 
     skeleton: prim path of the Skeleton to read (see ``list_skeletons``); default the
     first Skeleton, in stage order, that has joints and a bound animation.
-    The Motion's ``meters_per_unit`` and ``up_axis`` are the stage's.
+    The Motion's ``meters_per_unit`` and ``up_axis`` are the stage's, except that a
+    stage we wrote from a source that stated none (BVH) reads back as None while it
+    still holds our defaults (0.01, "Y").
     """
     pxr = _pxr()
     UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
@@ -505,6 +512,10 @@ def read_usd(path, skeleton=None):
         motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr)
     if motion is None:
         motion = _read_generic(query, names, parents, times, frame_time, world, custom, entry["path"], path, pxr)
+    if custom is not None and custom["mpu_assumed"] and mpu == DEFAULT_METERS_PER_UNIT:
+        mpu = None
+    if custom is not None and custom["up_assumed"] and up == "Y":
+        up = None
     return motion.replace(meters_per_unit=mpu, up_axis=up if up in ("Y", "Z") else None)
 
 

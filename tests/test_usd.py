@@ -144,7 +144,10 @@ def test_bvh_usd_bvh_reproduces_channels(path, tmp_path):
     # The motion read from USD is the one written, to double precision.
     assert rot_error_deg(back.rotations, m.rotations) <= 1e-9
     assert np.abs(back.translations - m.translations).max() <= 1e-12
-    assert back.up_axis == "Y" and back.meters_per_unit == 0.01
+    # The stage says Y-up and 0.01 m (USD's defaults), and remembers they were assumed.
+    stage = Usd.Stage.Open(str(usd))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    assert back.up_axis is None and back.meters_per_unit is None
 
     # UsdSkel's world joint transforms of our stage against our FK, every frame.
     ref = usd_world(usd, U.SKELETON_PATH, range(m.num_frames))
@@ -618,3 +621,22 @@ def test_joint_order_other_than_depth_first(tmp_path):
     assert back.skeleton.channels == skel.channels
     write_bvh(back, via)
     assert via.read_text() == direct.read_text()
+
+
+# ------------------------------------------------------------------------------ fit
+def test_fit_usd_input_and_output(tmp_path):
+    fitcli = pytest.importorskip("mocapfit.cli.fit")
+    walk = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
+    cons = FIXTURES / "fit_walk_constraints.json"
+    if not cons.exists():
+        pytest.skip("fit constraint fixture absent")
+    src = tmp_path / "walk.usdc"
+    U.write_usd(read_bvh(walk), src)
+    out_usd, out_bvh = tmp_path / "fit.usda", tmp_path / "fit_from_bvh.bvh"
+    a = fitcli.run_fit(src, cons, outputs=[out_usd], skeleton=U.SKELETON_PATH, quiet=True)
+    b = fitcli.run_fit(walk, cons, outputs=[out_bvh], quiet=True)
+    assert [c["satisfied"] for c in a["constraints"]] == [c["satisfied"] for c in b["constraints"]]
+    assert validation_errors(out_usd) == []
+    via = tmp_path / "fit_via_usd.bvh"
+    write_bvh(U.read_usd(out_usd), via)
+    assert np.abs(motion_numbers(via) - motion_numbers(out_bvh)).max() <= 1e-6
