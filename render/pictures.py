@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapfit.errors import MissingExtraError, MocapfitError
+from mocapfit.errors import MocapfitError
 
 from .scene import Stage
 
@@ -159,7 +159,8 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
         try:
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
-            raise MissingExtraError("MP4 output", "render", "imageio-ffmpeg") from None
+            raise MocapfitError(f"{path}: MP4 output needs the 'imageio-ffmpeg' package "
+                                "(pip install imageio-ffmpeg), or write a .gif") from None
     src = motions[0]
     src_fps = src.fps or 30.0
     out_fps = float(fps) if fps else min(src_fps, 25.0 if kind == ".gif" else 30.0)

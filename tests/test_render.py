@@ -257,7 +257,7 @@ def test_mp4_needs_imageio_ffmpeg(walk, tmp_path):
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
-        with pytest.raises(MissingExtraError, match="imageio-ffmpeg"):
+        with pytest.raises(MocapfitError, match="pip install imageio-ffmpeg"):
             animation(walk[:10], tmp_path / "x.mp4")
     else:
         s = animation(walk[:40], tmp_path / "x.mp4", fps=30, size=(160, 120))
