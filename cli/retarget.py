@@ -3,7 +3,7 @@
     mocapfit retarget SRC --to TARGET -o OUT.bvh [-o OUT.usda] [--map MAP.json]
         [--report R.json] [--thumbnail T.png] [--show-map]
         [--source-rest-frame N | --source-rest FILE] [--target-rest-frame N | --target-rest FILE]
-        [--levels N] [--tolerance T] [--no-plants] [--no-align] [--units U] [--json]
+        [--levels N] [--tolerance T] [--no-plants] [--no-align] [--hands] [--units U] [--json]
 """
 
 from collections import namedtuple
@@ -38,7 +38,7 @@ def _rest(skeleton, label, frame, path, own_motion):
 
 def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=None, show_map=False,
                  source_rest_frame=None, target_rest_frame=None, source_rest=None, target_rest=None,
-                 levels=7, tolerance=None, plants=True, align=True, units=None):
+                 levels=7, tolerance=None, plants=True, align=True, units=None, hands=False):
     """The whole job: load SRC and the target character TO (BVH or USD), build the
     joint map (automatic, or ``map_path`` over it), retarget, write every output (by
     extension), the JSON report and an optional thumbnail. With ``show_map`` only the
@@ -57,7 +57,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source)
     trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target)
     res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
-                   fit_plants=plants, max_levels=levels, tolerance=tolerance)
+                   fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands)
     mpu = parse_units(units) if isinstance(units, str) else units
     save_outputs(res.motion, outputs, mpu)
     rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
@@ -126,15 +126,18 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
 @click.option("--align/--no-align", default=True, show_default=True,
               help="Align the rest poses bone by bone (T-pose source onto A-pose target); "
                    "--no-align copies world rotation changes only.")
+@click.option("--hands", is_flag=True,
+              help="Also hold both hands at the source's hand positions relative to the hips, scaled "
+                   "(arms of other proportions bend to reach).")
 @units_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report (or the map) as JSON on stdout.")
 def retarget(src, to, outputs, map_path, report, thumbnail, show_map, source_rest_frame, target_rest_frame,
-             source_rest, target_rest, levels, tolerance, plants, align, units, as_json):
+             source_rest, target_rest, levels, tolerance, plants, align, hands, units, as_json):
     """Retarget SRC onto the skeleton of TARGET; write OUT in TARGET's layout."""
     rep = run_retarget(src, to, outputs, map_path=map_path, report=report, thumbnail=thumbnail,
                        show_map=show_map, source_rest_frame=source_rest_frame,
                        target_rest_frame=target_rest_frame, source_rest=source_rest, target_rest=target_rest,
-                       levels=levels, tolerance=tolerance, plants=plants, align=align, units=units)
+                       levels=levels, tolerance=tolerance, plants=plants, align=align, units=units, hands=hands)
     if show_map:
         if as_json:
             emit_json({k: v for k, v in rep.items() if k != "text"})

@@ -333,7 +333,7 @@ class RetargetResult:
 
 def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, align_bones=True,
              fit_plants=True, max_levels=7, tolerance=None, contact_thresholds=None, floor_pass=True,
-             map_path=None):
+             map_path=None, hands=False):
     """Retarget ``source`` (Motion) onto ``target`` (a Skeleton, or a Motion whose
     skeleton defines the character). Returns a :class:`RetargetResult`.
 
@@ -342,7 +342,10 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     fit_plants: enforce the source's foot plants with the multilevel fitter;
     max_levels, tolerance: passed to the fitter; contact_thresholds: overrides for
     :func:`contacts.detect_contacts`; floor_pass: refit with extra constraints where a
-    target foot point sinks below the floor more than the source's did.
+    target foot point sinks below the floor more than the source's did;
+    hands: also constrain both hands (wrists) at every frame to the source's hand
+    positions relative to the hips, scaled (for contact with props or the body; arms
+    of other proportions then bend to reach).
     """
     from .contacts import detect_contacts, foot_points
 
@@ -386,21 +389,25 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         tpos = tpos + shift
     result = RetargetResult(initial, initial, jmap, float(scale), shift, [], [], None, floor_s, floor_t, up,
                             source_rest.source, target_rest.source)
-    if not fit_plants:
-        result.contacts = contacts
+    result.contacts = contacts
+    if not fit_plants and not hands:
         return result
 
     pmap = point_map(jmap)
     anchors = foot_anchors(tskel, tfeet + [q for q in pmap.values() if q not in tfeet], ess)
     _, trot = initial.fk()
-    constraints = plant_constraints(contacts, pmap, spos, tpos, trot, scale, anchors, source.skeleton)
-    result.contacts = contacts
+    constraints = []
+    if fit_plants:
+        constraints = plant_constraints(contacts, pmap, spos, tpos, trot, scale, anchors, source.skeleton)
+        if not constraints:
+            result.notes.append("no foot plants found in the source: nothing to fit")
+    if hands:
+        constraints = constraints + hand_constraints(jmap, spos, tpos, scale)
     result.constraints = constraints
     if not constraints:
-        result.notes.append("no foot plants found in the source: nothing to fit")
         return result
     fitted, fit_result = _fit(initial, constraints, max_levels, tolerance)
-    if floor_pass:
+    if floor_pass and fit_plants:
         more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t, scale, up,
                                           anchors)
         if changed:
@@ -446,6 +453,26 @@ def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel
     a_s = np.median(np.concatenate(frames_s))
     a_t = np.median(np.concatenate(frames_t))
     return float((floor_t + np.mean(ht) - a_t) - scale * (floor_s + np.mean(hs) - a_s))
+
+
+def hand_constraints(jmap, spos, tpos, scale):
+    """Per-frame position constraints on the target's hands (the joints mapped from the
+    source's "hand" joints): ``T_hips(f) + scale · (S_hand(f) − S_hips(f))``."""
+    from .constraints import Constraint
+
+    rs = joint_roles(jmap.source)
+    target_of = jmap.target_of()
+    out = []
+    for side in ("L", "R"):
+        s = next((j for j, r in enumerate(rs) if r and r[0] == side and r[1] == "hand"), None)
+        if s is None or target_of[s] < 0:
+            continue
+        t = int(target_of[s])
+        x = tpos[:, 0] + scale * (spos[:, s] - spos[:, 0])
+        out.extend(Constraint(point=t, frame=f, position=x[f].copy()) for f in range(len(x)))
+    if not out:
+        raise MocapfitError("hand constraints asked for, but no hand joint of the source drives the target")
+    return out
 
 
 def _fit(motion, constraints, max_levels, tolerance):

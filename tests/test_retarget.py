@@ -297,3 +297,20 @@ def test_cli_missing_leg_joint_exits_1(tmp_path):
     assert r.exit_code == 1
     assert f"target '{path}' skeleton has no left knee (lower leg) joint for source joint 'LeftLeg'" in r.stderr
     assert not (tmp_path / "o.bvh").exists()
+
+
+def test_optional_hand_constraints(source):
+    """--hands: the longer-armed character's hands are pulled toward the source's hand
+    positions relative to the hips, scaled (a demanding reach: the fitter's residual is
+    reported, and it falls well below the unfitted distance)."""
+    target = proportioned(source.skeleton)
+    res = retarget(source, target, fit_plants=False, hands=True)
+    hands = [target.index("LeftHand"), target.index("RightHand")]
+    assert len(res.constraints) == 2 * source.num_frames
+    assert {c.point for c in res.constraints} == set(hands)
+    goal = np.array([c.position for c in res.constraints])
+    pts = np.array([c.point for c in res.constraints])
+    frames = np.array([c.frame for c in res.constraints])
+    before = np.linalg.norm(res.initial.world_positions()[frames, pts] - goal, axis=1)
+    after = np.linalg.norm(res.motion.world_positions()[frames, pts] - goal, axis=1)
+    assert after.max() < 0.5 * before.max() and after.mean() < 0.1 * before.mean()
