@@ -45,11 +45,12 @@ def parse_range(text, option="--highlight"):
 def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None, highlight=None,
                camera="follow", trajectories=True, labels=None, load_options=None):
     """Render the motion files ``inputs`` (one: a filmstrip; several: overlaid in
-    contrasting colours) to ``output``: .png filmstrip, .gif or .mp4 animation.
-    size: (width, height) or None for the default of the kind. Returns the summary."""
+    contrasting colours; a single path is one input) to ``output``: .png filmstrip,
+    .gif or .mp4 animation. size: (width, height) or None for the default of the kind;
+    highlight: (start, end). Returns the JSON-ready summary."""
     from mocapfit import render
 
-    inputs = [str(p) for p in inputs]
+    inputs = [str(inputs)] if isinstance(inputs, (str, Path)) else [str(p) for p in inputs]
     if not inputs:
         raise MocapfitError("render needs at least one input motion")
     kind = Path(output).suffix.lower()
