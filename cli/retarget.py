@@ -18,7 +18,7 @@ from .render import thumbnail_option
 _Plant = namedtuple("_Plant", "point start end position")
 
 
-def _rest(skeleton, label, frame, path, own_motion):
+def _rest(skeleton, label, frame, path, own_motion, own_path):
     """The RestPose for one side: offsets, a frame of the file itself, or a frame
     (default 0) of another file with the same joint names."""
     from mocapfit.retarget import rest_pose
@@ -28,11 +28,12 @@ def _rest(skeleton, label, frame, path, own_motion):
         try:
             return rest_pose(skeleton, other, frame or 0, label=f"{path} frame {frame or 0}")
         except MocapfitError as e:
-            raise InputError(str(e).replace(f"rest pose {path} frame {frame or 0}: ", ""), path) from None
+            raise InputError(str(e), path, field=f"--{label}-rest") from None
     if frame is not None:
-        if own_motion is None:
-            raise MocapfitError(f"--{label}-rest-frame needs a {label} file with frames")
-        return rest_pose(skeleton, own_motion, frame, label=f"frame {frame}")
+        try:
+            return rest_pose(skeleton, own_motion, frame, label=f"frame {frame}")
+        except MocapfitError as e:
+            raise InputError(str(e), own_path, field=f"--{label}-rest-frame") from None
     return rest_pose(skeleton)
 
 
@@ -54,8 +55,8 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
         return {"source": str(src), "target": str(to), **jmap.to_dict(), "text": jmap.format()}
     if not outputs:
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")
-    srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source)
-    trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target)
+    srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
+    trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
     res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
                    fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands)
     mpu = parse_units(units) if isinstance(units, str) else units

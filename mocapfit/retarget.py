@@ -69,13 +69,12 @@ def rest_pose(skeleton, motion=None, frame=None, label=None):
         label = label or "offsets"
     else:
         frame = 0 if frame is None else int(frame)
-        if not -motion.num_frames <= frame < motion.num_frames:
-            raise MocapfitError(f"rest frame {frame} is out of range: {label or 'the motion'} has "
-                                f"{motion.num_frames} frames")
+        if not 0 <= frame < motion.num_frames:
+            raise MocapfitError(f"rest frame {frame} is out of range 0..{motion.num_frames - 1}")
         names = motion.skeleton.names
         missing = [n for n in skeleton.names if n not in names]
         if missing:
-            raise MocapfitError(f"rest pose {label or ''}: has no joint '{missing[0]}'".replace("  ", " "))
+            raise MocapfitError(f"the rest pose has no joint '{missing[0]}'")
         idx = [names.index(n) for n in skeleton.names]
         local = quat.normalize(motion.rotations[frame, idx])
         label = label or f"frame {frame}"
@@ -353,6 +352,11 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     tskel = target.skeleton if tmotion is not None else target
     if jmap is None:
         jmap = build_map(source.skeleton, tskel, map_path)
+    if tmotion is not None and tmotion.up_axis:  # stated by the file (USD), not guessed
+        tup, sup = up_axis_index(tmotion), up_axis_index(source)
+        if tup != sup:
+            raise MocapfitError(f"the target is {'XYZ'[tup]}-up and the source {'XYZ'[sup]}-up: "
+                                "convert one of them to the other's up axis first")
     source_rest = source_rest or rest_pose(source.skeleton)
     target_rest = target_rest or rest_pose(tskel)
     F = source.num_frames

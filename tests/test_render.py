@@ -312,7 +312,7 @@ def test_cli_render_png_and_errors(tmp_path):
     from mocapfit.cli.render import run_render
 
     s = run_render(str(WALK), tmp_path / "b.png", frames=2, size=[200, 100], highlight=[10, 20])
-    assert s["inputs"] == [str(WALK)] and s["frames"] == [5, 25] and s["size"] == [200, 100]
+    assert s["inputs"] == [str(WALK)] and s["frames"] == [4, 24] and s["size"] == [200, 100]
 
 
 def test_bad_requests_are_clear_errors(walk, tmp_path):

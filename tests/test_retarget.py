@@ -238,7 +238,7 @@ def test_rest_from_frame_and_from_file(tmp_path, source):
     a = transfer_rotations(source, jm, srest, trest)
     b = transfer_rotations(source, jm, srest, trest_file)
     assert np.degrees(quat.angle_between(a, b)).max() < 1e-4
-    with pytest.raises(MocapfitError, match="rest frame 999 is out of range"):
+    with pytest.raises(MocapfitError, match=r"rest frame 999 is out of range 0\.\.742"):
         rest_pose(ej.skeleton, ej, 999)
 
 
@@ -314,3 +314,16 @@ def test_optional_hand_constraints(source):
     before = np.linalg.norm(res.initial.world_positions()[frames, pts] - goal, axis=1)
     after = np.linalg.norm(res.motion.world_positions()[frames, pts] - goal, axis=1)
     assert after.max() < 0.5 * before.max() and after.mean() < 0.1 * before.mean()
+
+
+def test_cli_rest_errors_name_the_file(tmp_path):
+    r = CliRunner().invoke(cli, ["retarget", str(SRC), "--to", str(EJ), "-o", str(tmp_path / "o.bvh"),
+                                 "--source-rest-frame", "400"])
+    assert r.exit_code == 1
+    assert f"{SRC}: --source-rest-frame: rest frame 400 is out of range 0..343" in r.stderr
+    other = tmp_path / "other.bvh"
+    save_motion(load_motion(SRC)[:1], other)
+    r = CliRunner().invoke(cli, ["retarget", str(SRC), "--to", str(EJ), "-o", str(tmp_path / "o.bvh"),
+                                 "--target-rest", str(other)])
+    assert r.exit_code == 1
+    assert f"{other}: --target-rest: the rest pose has no joint 'LeftHip'" in r.stderr
