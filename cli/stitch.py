@@ -11,6 +11,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 
 from .common import emit_json, load, log, output_option, parse_units, save_outputs, units_option
+from .render import thumbnail_option
 
 
 def parse_at(values, junctions):
@@ -111,15 +112,13 @@ def _thumbnail(res, path):
     from mocapfit.contacts import Contact
     import numpy as np
 
-    from mocapfit import render
+    from .render import write_thumbnail
 
     t = res.transitions[0]
     held = [Contact(c["point"], c["start"], c["end"], np.asarray(c["position"]))
             for c in res.contacts if c["kind"] == "held"]
     hi = (t["out_start"], max(t["out_end"], t["out_start"] + 1))
-    out = render.thumbnail([res.motion], path, labels=[f"stitch ({res.method})"], highlight=hi, contacts=held)
-    log(f"wrote {path}")
-    return out
+    return write_thumbnail(path, [res.motion], labels=[f"stitch ({res.method})"], highlight=hi, contacts=held)
 
 
 @click.command()
@@ -145,8 +144,7 @@ def _thumbnail(res, path):
               help="Constraint tolerance in file units (default 1 mm).")
 @click.option("--search", default=1.5, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
               metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
-@click.option("--thumbnail", default=None, type=click.Path(dir_okay=False),
-              help="Write a PNG filmstrip of the transition with the held plants.")
+@thumbnail_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
            thumbnail, as_json):

@@ -174,9 +174,10 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     mask: (F, K) output-timeline plant mask of the foot points ``foot_cols``; windows:
     [(out_start, out_end)] transitions; source_peak: the largest peak joint acceleration
     of the (prepared) source clips. Returns sliding in % of body height per second over
-    all plant steps and over the transition windows (each widened by ``margin``
-    frames), peak joint acceleration in the windows relative to ``source_peak``, and the
-    max constraint error (file units and % of body height).
+    all plant steps and over the blend windows' frames (a cut: the two frames around
+    it), peak joint acceleration in the windows widened by ``margin`` frames (default
+    0.1 s) relative to ``source_peak``, and the max constraint error (file units and %
+    of body height).
     """
     F = motion.num_frames
     margin = max(2, int(round(0.1 / float(frame_time)))) if margin is None else margin
@@ -184,8 +185,10 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     joints = pos[:, :motion.num_joints]
     acc = joint_accelerations(joints, frame_time)  # (F-2, J), row r is frame r+1
     win = np.zeros(F, dtype=bool)
+    blend = np.zeros(F, dtype=bool)
     for s, e in windows:
         win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
+        blend[max(0, s - 1 if e == s else s):min(F, e if e > s else s + 1)] = True
     frames = np.flatnonzero(win)
     rows = frames - 1
     rows = rows[(rows >= 0) & (rows < len(acc))]
@@ -193,7 +196,8 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     fpos = pos[:, foot_cols]
     out = {
         "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
-        "foot_sliding_transition_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height, frames),
+        "foot_sliding_transition_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height,
+                                                                 np.flatnonzero(blend)),
         "peak_acceleration_transition": peak,
         "peak_acceleration_sources": float(source_peak),
         "acceleration_ratio": float(peak / source_peak) if source_peak > 0 else float("inf"),
@@ -230,7 +234,8 @@ def constraint_rows(motion, constraints, names):
 def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_start=0,
            up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
            max_levels=5, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
-           contact_thresholds=None, compare=True, fit_options=None):
+           contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.04,
+           fit_options=None):
     """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
 
     at: None (search every junction) or a list with one entry per junction, each None
@@ -252,6 +257,12 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     pin_seconds: neighbouring plants within this distance of the constrained ones are
         pinned at their own positions (default: two coarsest knot spans).
     contact_thresholds: overrides of ``contacts.DEFAULTS``.
+    merge_fraction: a plant of A and one of B meeting at a junction become one held
+        plant when their spots are within this fraction of body height; farther apart,
+        the foot is released for 0.1 s around the switch so it can step across.
+    joint_weights: the fitter's IK weights (default ``{"root_translation": 0.1}``: the
+        pelvis moves ten times more freely than the fitter's default, so a held foot is
+        kept within the leg's reach by shifting the body, as a person would).
     compare: also compute the crossfade's and a plain cut's metrics on the same frames.
     Returns a StitchResult.
     """
@@ -333,7 +344,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                 raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
             i, j, rms, T = find_transition(posA, posB, up, ft, L, (lo_a, hi_a), (0, hi_b))
         # T maps B's frame onto A's aligned world: compose with A's transform.
-        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up)
+        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=max(1, int(round(0.1 / float(ft)))))
         transforms.append(T)
         cuts.append((i, j, rms))
         cur_start = j + n
@@ -387,13 +398,16 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         skeleton=skel, translations=np.concatenate(trans_parts), rotations=np.concatenate(rot_parts),
         frame_time=ft, euler_hint=np.concatenate(hint_parts) if use_hint else None,
         meters_per_unit=meters_per_unit, up_axis=base.up_axis)
-    out_mask = np.concatenate(mask_parts)
-    src_feet = np.concatenate(src_parts)  # (F, K, 3) the shown source's foot positions
+    # The shown source's foot positions (F, K, 3): A's or B's (aligned), the dominant
+    # one inside a blend window.
+    src_feet = np.concatenate(src_parts)
+    out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, beta,
+                                max(1, int(round(0.1 / float(ft)))), merge_fraction * height)
 
     # -- constraints: plants at the junctions held at one point, neighbours pinned ------
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(2 * spacing)
-    cons, contacts = _plant_constraints(m0, out_mask, src_feet, feet, windows, pin)
+    cons, contacts = _plant_constraints(m0, out_mask, feet, windows, pin, merge_fraction * height)
     names = _point_names(skel)
     for c in contacts:
         c["joint"] = names[c["point"]]
@@ -409,6 +423,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         t0 = time.perf_counter()
         res = fit(m0, cons, max_levels=max_levels, tolerance=tolerance,
                   coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
+                  joint_weights={"root_translation": 0.1} if joint_weights is None else joint_weights,
                   **(fit_options or {}))
         timings["fit_seconds"] = time.perf_counter() - t0
         motion = res.motion
@@ -454,44 +469,37 @@ def _point_names(skel):
     return [point_name(skel, p) for p in range(num_points(skel))]
 
 
-def _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up):
-    """Shift B's ground transform so feet planted across the junction in both clips
-    land on the same spot (mean ground difference of those plants' positions)."""
-    ma = masks[k]
-    mb = masks[k + 1]
-    ia = min(max(i + n // 2, 0), len(ma) - 1)
-    jb = min(max(j + n // 2, 0), len(mb) - 1)
-    both = np.flatnonzero(ma[ia] & mb[jb])
-    if len(both) == 0:
-        return T
+def _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=0):
+    """Shift B's ground transform so that feet planted at the junction in both clips
+    land on the same spot: for every foot point with a plant of A touching A's blend
+    frames ``[i, i+n)`` (within ``gap`` frames) and a plant of B touching B's
+    ``[j, j+n)``, the difference of the two plants' mean positions; B moves on the
+    floor by the mean of those differences."""
+    ma, mb = masks[k], masks[k + 1]
     diffs = []
-    for q in both:
-        ra0, ra1 = _runs_around(ma[:, q], ia)
-        rb0, rb1 = _runs_around(mb[:, q], jb)
-        pa = TA.apply_points(raw_pos[k][ra0:ra1, feet[q]].mean(axis=0))
-        pb = T.apply_points(raw_pos[k + 1][rb0:rb1, feet[q]].mean(axis=0))
+    for q in range(len(feet)):
+        sa, ea = _runs_1d(ma[:, q])
+        sb, eb = _runs_1d(mb[:, q])
+        ta = [(s, e) for s, e in zip(sa, ea) if s < i + max(n, 1) + gap and e > i - gap]
+        tb = [(s, e) for s, e in zip(sb, eb) if s < j + max(n, 1) + gap and e > j - gap]
+        if not ta or not tb:
+            continue
+        (a0, a1), (b0, b1) = ta[-1], tb[0]  # A's last and B's first plant there
+        pa = TA.apply_points(raw_pos[k][a0:a1, feet[q]].mean(axis=0))
+        pb = T.apply_points(raw_pos[k + 1][b0:b1, feet[q]].mean(axis=0))
         diffs.append(pa - pb)
+    if not diffs:
+        return T
     d = np.mean(diffs, axis=0)
     d[up] = 0.0
     return GroundTransform(T.theta, T.offset + d, T.up)
 
 
-def _runs_around(col, f):
-    s = f
-    while s > 0 and col[s - 1]:
-        s -= 1
-    e = f
-    while e < len(col) and col[e]:
-        e += 1
-    return s, e
-
-
-def _plant_constraints(m0, out_mask, src_feet, feet, windows, pin):
+def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf):
     """Constraints for the fitter on the initial motion's timeline.
 
     Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held at
-    one world point: the mean over their frames shown from the first source they come
-    from (for a plant that spans the junction, A's spot). Other plants within ``pin``
+    one world point each (see ``_rigid_targets``). Other plants within ``pin``
     frames of those are pinned frame by frame at the initial motion's own positions.
     Returns (constraints, contact report rows)."""
     from .constraints import Constraint
@@ -504,39 +512,254 @@ def _plant_constraints(m0, out_mask, src_feet, feet, windows, pin):
         lo, hi = max(0, s - 1), min(F, e + 1)
         in_win[lo:hi] = True
         win_id[s:e] = w
-    held, others = [], []
+    runs = []
     for q in range(len(feet)):
         starts, ends = _runs_1d(out_mask[:, q])
-        for s, e in zip(starts, ends):
-            (held if in_win[s:e].any() else others).append((q, int(s), int(e)))
-    cons, rows = [], []
-    lo_all = []
-    for q, s, e in held:
-        fr = np.arange(s, e)
-        outside = fr[win_id[fr] < 0]
-        if len(outside):
-            # The first source the plant is shown from: frames before the first window gap.
-            first = outside[0]
-            w_after = win_id[first:e]
-            nxt = np.flatnonzero(w_after >= 0)
-            first_part = outside[outside < first + nxt[0]] if len(nxt) else outside
-            target = src_feet[first_part, q].mean(axis=0)
-        else:
-            target = src_feet[fr, q].mean(axis=0)
-        for f in fr:
-            cons.append(Constraint(int(feet[q]), int(f), target.copy()))
+        runs += [(q, int(s), int(e)) for s, e in zip(starts, ends)]
+    # A plant touching a window is held, and so is every plant of the same foot that
+    # overlaps it in time (transitively): one rigid foot gets one set of targets.
+    group = _foot_groups(feet, m0.skeleton)
+    hold = [bool(in_win[s:e].any()) for q, s, e in runs]
+    changed = True
+    while changed:
+        changed = False
+        for a, (qa, sa, ea) in enumerate(runs):
+            if hold[a]:
+                continue
+            for b, (qb, sb, eb) in enumerate(runs):
+                if hold[b] and group[qa] == group[qb] and sa < eb and sb < ea:
+                    hold[a] = changed = True
+                    break
+    held = [r for r, h in zip(runs, hold) if h]
+    others = [r for r, h in zip(runs, hold) if not h]
+    rows = []
+    targets, refs = _rigid_targets(held, pos[:, feet], feet, m0.skeleton, merge_distance)
+    spans = []
+    for (q, s, e), target in zip(held, targets):
         rows.append({"point": int(feet[q]), "start": s, "end": e, "position": target.tolist(), "kind": "held"})
-        lo_all.append((s, e))
-    if lo_all:
-        zone_lo = min(s for s, _ in lo_all) - pin
-        zone_hi = max(e for _, e in lo_all) + pin
-        for q, s, e in others:
-            if e > zone_lo and s < zone_hi:
-                for f in range(s, e):
-                    cons.append(Constraint(int(feet[q]), int(f), pos[f, feet[q]].copy()))
-                rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
+        spans.append((s, e))
+    pinned = []
+    if spans:
+        zone_lo = min(s for s, _ in spans) - pin
+        zone_hi = max(e for _, e in spans) + pin
+        pinned = [(q, s, e) for q, s, e in others if e > zone_lo and s < zone_hi]
+        for q, s, e in pinned:
+            rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
+    cons = _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned)
     rows.sort(key=lambda r: (r["start"], r["point"]))
     return cons, rows
+
+
+def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
+    """Per-frame constraints that pose each constrained foot rigidly.
+
+    For every frame where some point of a foot is held or pinned, every point of that
+    foot gets a position constraint and every joint of it an orientation constraint, all
+    from one rigid foot pose, so the targets never disagree with the bone lengths: the
+    highest held point sits on its target; a segment with a held point below its joint
+    keeps its orientation at the plant's reference frame (the foot flat as it landed);
+    other segments keep the initial motion's orientation at that frame (the heel rolls
+    as captured). Pinned frames take the initial motion's own pose (already met).
+    A foot whose points are not a parent-child chain falls back to position-only
+    constraints of the planted points."""
+    from .constraints import Constraint
+
+    skel = m0.skeleton
+    J = skel.num_joints
+    F = m0.num_frames
+    _, wq = m0.fk()
+    cons = []
+    for g in sorted(set(int(x) for x in group)):
+        ks = [k for k in range(len(feet)) if group[k] == g]
+        chain = sorted(ks, key=lambda k: len(skel.chain(feet[k] if feet[k] < J else int(skel.end_site_parents[feet[k] - J]))) + (feet[k] >= J))
+        pts = [int(feet[k]) for k in chain]
+        parent = [int(skel.parents[p]) if p < J else int(skel.end_site_parents[p - J]) for p in pts]
+        direct = all(parent[i + 1] == pts[i] for i in range(len(pts) - 1)) and all(p < J for p in pts[:-1])
+        offs = [skel.offsets[p] if p < J else skel.end_site_offsets[p - J] for p in pts]
+        held_at = np.zeros((F, len(pts)), dtype=bool)
+        tgt = np.full((F, len(pts), 3), np.nan)
+        ref = np.full(F, -1)
+        for (q, s, e), x, r in zip(held, targets, refs):
+            if q in chain:
+                i = chain.index(q)
+                held_at[s:e, i] = True
+                tgt[s:e, i] = x
+                ref[s:e] = r
+        pin_at = np.zeros(F, dtype=bool)
+        for q, s, e in pinned:
+            if q in chain:
+                pin_at[s:e] = True
+        pin_at &= ~held_at.any(axis=1)
+        # flat[t, i]: segment i lies on the floor at t (a held point at or below its joint
+        # and one strictly below it).
+        first_held = np.where(held_at.any(axis=1), np.argmax(held_at, axis=1), len(pts))
+        below = np.zeros_like(held_at)
+        for i in range(len(pts)):
+            below[:, i] = held_at[:, i + 1:].any(axis=1)
+        flat = (first_held[:, None] <= np.arange(len(pts))[None]) & below
+        # Reference frames must be known wherever a flat frame is used.
+        for t in np.flatnonzero(held_at.any(axis=1) | pin_at):
+            if pin_at[t]:
+                P = pos[t, pts]
+                Q = [wq[t, p] for p in pts[:-1]] + ([wq[t, pts[-1]]] if pts[-1] < J else [])
+            elif not direct:
+                for i in np.flatnonzero(held_at[t]):
+                    cons.append(Constraint(pts[i], int(t), tgt[t, i].copy()))
+                continue
+            else:
+                H = np.flatnonzero(held_at[t])
+                h = int(H[0])
+                r = int(ref[t])
+                Q = []
+                for i in range(len(pts)):
+                    if pts[i] >= J:
+                        continue
+                    if i >= h and (H > i).any():
+                        # Flat on the floor (a held point lies below the joint): as at the
+                        # reference frame.
+                        Q.append(wq[r, pts[i]])
+                        continue
+                    # Rolling (heel strike, heel off): the captured rotation since the
+                    # nearest flat frame, applied to the reference orientation, so the
+                    # orientation is continuous where the foot stops or starts rolling.
+                    f = _nearest_flat(flat[:, i], t)
+                    if f is None:
+                        Q.append(wq[t, pts[i]])
+                    else:
+                        delta = quat.mul(quat.conj(wq[f, pts[i]]), wq[t, pts[i]])
+                        Q.append(quat.normalize(quat.mul(wq[int(ref[f]), pts[i]], delta)))
+                P = np.empty((len(pts), 3))
+                P[h] = tgt[t, h]
+                for i in range(h, len(pts) - 1):
+                    P[i + 1] = P[i] + quat.rotate(Q[i], offs[i + 1])
+                for i in range(h - 1, -1, -1):
+                    P[i] = P[i + 1] - quat.rotate(Q[i], offs[i + 1])
+            for i, p in enumerate(pts):
+                ori = Q[i] if (i < len(Q) and p < J) else None
+                cons.append(Constraint(p, int(t), np.array(P[i], dtype=float),
+                                       None if ori is None else np.array(ori, dtype=float)))
+    cons.sort(key=lambda c: (c.frame, c.point))
+    return cons
+
+
+def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance):
+    """The output plant mask around the junctions, so that every plant has one spot.
+
+    mask (F, K): plants from the sources (inside a window: the dominant source's, or
+    both's); src_feet (F, K, 3): the shown source's foot positions. Where A's plant and
+    B's meet at a window (a run through the dominance switch, or two runs at most
+    ``gap`` frames apart near it), they become one plant when their spots are within
+    ``merge_distance`` (the gap is filled); otherwise the foot is released for ``gap``
+    frames around the switch, so it steps from A's spot to B's instead of being held
+    at one of them against the other clip."""
+    F, K = mask.shape
+    out = mask.copy()
+    for s, e in windows:
+        n = e - s
+        c = s + (int(np.argmax(beta >= 0.5)) if n else 0)  # first B-dominant frame
+        lo, hi = max(0, s - gap), min(F, e + gap)
+        for q in range(K):
+            starts, ends = _runs_1d(out[lo:hi, q])
+            starts, ends = starts + lo, ends + lo
+            a_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r0 < c]
+            b_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r1 > c]
+            if not a_runs or not b_runs:
+                continue
+            a0, a1 = a_runs[-1]
+            b0, b1 = b_runs[0]
+            if (a0, a1) == (b0, b1):  # one run through the switch
+                pa, pb = src_feet[max(a0, c - 1), q], src_feet[min(a1 - 1, c), q]
+                if np.linalg.norm(pa - pb) > merge_distance:
+                    out[max(0, c - gap // 2 - 1):min(F, c + (gap + 1) // 2), q] = False
+            elif b0 - a1 <= gap:
+                pa, pb = src_feet[a1 - 1, q], src_feet[b0, q]
+                if np.linalg.norm(pa - pb) <= merge_distance:
+                    out[a1:b0, q] = True
+    return out
+
+
+def _nearest_flat(col, t):
+    """The frame nearest ``t`` in the run of ``col``'s flat/non-flat structure: the
+    closest frame where ``col`` is True, searching the contiguous constrained stretch
+    around t; None if there is none."""
+    idx = np.flatnonzero(col)
+    if len(idx) == 0:
+        return None
+    return int(idx[np.argmin(np.abs(idx - t))])
+
+
+def _foot_groups(feet, skeleton):
+    """(K,) group id per foot point: points on one foot (ankle, toe, toe tip: each an
+    ancestor of the next) share the id of the topmost of them."""
+    J = skeleton.num_joints
+    fset = {int(p): k for k, p in enumerate(feet)}
+    group = np.arange(len(feet))
+    for k, p in enumerate(feet):
+        j = int(p) if p < J else int(skeleton.end_site_parents[p - J])
+        top = k
+        if p >= J and j in fset:
+            top = fset[j]
+        while j >= 0:
+            if j in fset and j != p:
+                top = fset[j]
+            j = int(skeleton.parents[j])
+        group[k] = top
+    return group
+
+
+def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf):
+    """One world target (3,) and one reference frame per held plant ``(q, start, end)``,
+    consistent with one rigid foot: the points of a foot whose plants overlap in time
+    all take their positions at one reference frame, the middle one of the frames where
+    most of them are planted. A plant not planted at that frame takes its position at
+    its own frame nearest to it. ``foot_pos (F, K, 3)``."""
+    group = _foot_groups(feet, skeleton)
+    out = [None] * len(held)
+    refs = [None] * len(held)
+    by_group = {}
+    for n, (q, s, e) in enumerate(held):
+        by_group.setdefault(int(group[q]), []).append(n)
+    F = len(foot_pos)
+    for members in by_group.values():
+        members.sort(key=lambda n: held[n][1])
+        comp, end = [], -1
+        comps = []
+        for n in members:  # components of plants overlapping in time
+            q, s, e = held[n]
+            if comp and s >= end:
+                comps.append(comp)
+                comp, end = [], -1
+            comp.append(n)
+            end = max(end, e)
+        if comp:
+            comps.append(comp)
+        while comps:
+            comp = comps.pop(0)
+            count = np.zeros(F, dtype=int)
+            for n in comp:
+                count[held[n][1]:held[n][2]] += 1
+            # The middle of the frames where most of the foot is planted: holding the
+            # foot there departs least from the captured (slightly drifting) plant, so
+            # the leg stays within reach at both ends.
+            best = np.flatnonzero(count == count.max())
+            r = int(best[len(best) // 2])
+            keep, split = [], []
+            for n in comp:
+                q, s, e = held[n]
+                spot = foot_pos[min(max(r, s), e - 1), q]
+                far = np.linalg.norm(foot_pos[s:e, q] - spot, axis=-1).max() > merge_distance
+                (split if far and len(comp) > 1 else keep).append(n)
+            if not keep:  # every plant strays: the longest keeps the reference
+                longest = max(comp, key=lambda n: held[n][2] - held[n][1])
+                keep, split = [longest], [n for n in comp if n != longest]
+            for n in keep:
+                q, s, e = held[n]
+                out[n] = foot_pos[min(max(r, s), e - 1), q].copy()
+                refs[n] = r
+            # Plants that stray from this spot (the foot pivoted or stepped while
+            # another of its points stayed down) get their own reference each.
+            comps = [[n] for n in split] + comps
+    return out, refs
 
 
 def _cut_motion(aligned, cuts, n, ft, base, skel):
