@@ -1,6 +1,8 @@
 """``mocapfit batch``: many convert/fit/stitch/retarget/render jobs from one plan."""
 
+import contextlib
 import json
+import logging
 import sys
 
 import click
@@ -18,6 +20,21 @@ def _line(r):
     if r["status"] == "skipped":
         return f"skipped {r['id']} (outputs exist: {outs})"
     return f"ok      {r['id']} -> {outs} ({r['seconds']:.2f} s)"
+
+
+@contextlib.contextmanager
+def _quiet_distributed():
+    """distributed logs every connection at INFO to stderr; a batch user wants the
+    progress and the failures, so only its warnings and errors pass while we run."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "dask")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(lg.getEffectiveLevel(), logging.WARNING))
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 @click.command()
@@ -65,9 +82,10 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         if bar is not None:
             bar.update(1)
 
-    report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,
-                       dry_run=dry_run, on_result=on_result, on_plan=on_plan,
-                       tasks_per_worker=tasks_per_worker)
+    with _quiet_distributed() if scheduler else contextlib.nullcontext():
+        report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,
+                           dry_run=dry_run, on_result=on_result, on_plan=on_plan,
+                           tasks_per_worker=tasks_per_worker)
     if state["bar"] is not None:
         state["bar"].__exit__(None, None, None)
     s = report["summary"]

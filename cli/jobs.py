@@ -341,7 +341,8 @@ def run_dask(jobs, scheduler):
         token = f"{os.getpid()}-{time.time_ns()}"
         futures = client.map(run_job, jobs, pure=False, key=[f"mocapfit-job-{token}-{j['index']}" for j in jobs])
         index_of = {f.key: j for f, j in zip(futures, jobs)}
-        for fut in as_completed(futures):
+        # The client is not the default one: as_completed needs its event loop.
+        for fut in as_completed(futures, loop=client.loop):
             job = index_of[fut.key]
             try:
                 yield fut.result()

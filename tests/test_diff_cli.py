@@ -88,8 +88,9 @@ def test_bvh_and_its_usd_conversion_exit_0(fixture_path, tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("mocapfit.fitter") is None, reason="mocapfit/fitter.py not there yet")
 def test_fitted_vs_unfitted_exit_1_names_the_constrained_joint(fixture_path, tmp_path):
-    # A hand moved by about 6 % of body height at one frame: the hand (or a point it
-    # carries) is the worst joint, and the difference is about that offset.
+    # A hand moved by 6 % of body height at one frame. The fit spreads that over the arm
+    # (and a little over the body) through smooth displacement splines, so the right hand
+    # chain is what differs most, and a point of it is the worst one named.
     from mocapfit.analysis import body_height
     from mocapfit.cli.fit import run_fit
 
@@ -98,13 +99,26 @@ def test_fitted_vs_unfitted_exit_1_names_the_constrained_joint(fixture_path, tmp
     cons = tmp_path / "c.json"
     cons.write_text(json.dumps({"constraints": [{"joint": "RightHand", "frame": 200, "offset": [0.06 * h, 0, 0]}]}))
     out = tmp_path / "fitted.bvh"
-    run_fit(str(fixture_path(WALK)), constraints=str(cons), output=str(out))
+    run_fit(str(fixture_path(WALK)), str(cons), outputs=[str(out)], quiet=True)
     code, text = run("diff", fixture_path(WALK), out, "--json")
     d = json.loads(text)
-    assert code == 1
+    assert code == 1 and d["within_tolerance"] is False
+    # Independently: FK of both files, distance per point and frame.
+    fitted = load_motion(out)
+    dist = np.linalg.norm(fitted.world_positions(include_end_sites=True) - m.world_positions(include_end_sites=True),
+                          axis=-1)
+    hand = m.skeleton.index("RightHand")
+    assert np.linalg.norm(fitted.world_positions()[200, hand] - m.world_positions()[200, hand]) == \
+        pytest.approx(0.06 * h, rel=1e-3)  # the fit did move the hand by the offset
+    names = [p["joint"] for p in d["joints"]]
+    assert d["worst_joint"] == names[int(np.argmax(dist.max(axis=0)))]
     assert d["worst_joint"] in ("RightHand", "RightFingerBase", "RightHandIndex1", "RThumb",
                                 "RightHandIndex1_End", "RThumb_End")
+    assert d["max_diff"] == pytest.approx(dist.max(), abs=1e-6)
     per = {j["joint"]: j for j in d["joints"]}
-    assert per["RightHand"]["max"] == pytest.approx(0.06 * h, rel=0.05)
-    assert per["RightHand"]["frame"] == 200
-    assert per["LeftFoot"]["max"] < 0.01 * per["RightHand"]["max"]
+    assert per["RightHand"]["max"] == pytest.approx(dist[:, hand].max(), abs=1e-6)
+    assert per["RightHand"]["frame"] == int(np.argmax(dist[:, hand]))
+    assert per["RightHand"]["max"] >= 0.06 * h * (1 - 1e-3)
+    # The far foot barely moves: under a tenth of the hand's change.
+    assert per["LeftFoot"]["max"] < 0.1 * per["RightHand"]["max"]
+    assert per["LeftFoot"]["max"] == pytest.approx(dist[:, m.skeleton.index("LeftFoot")].max(), abs=1e-6)

@@ -1,0 +1,212 @@
+"""``mocapfit batch``: good and bad jobs, resuming after a kill, byte-identical outputs
+for any --jobs, and the Dask backend on a LocalCluster."""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from mocapfit import __version__
+from mocapfit.cli.main import cli
+from mocapfit.testing import assert_motion_close
+
+from conftest import FIXTURES
+
+CLIPS = ["cmu_02_01_walk_mb_bartekk.bvh", "cmu_02_03_run_mb.bvh", "eyesjapan_sample_6ch_all_joints.bvh",
+         "fairmotion_sinusoidal.bvh", "bartekk_example_wisc_classic.bvh"]
+HAVE_USD = importlib.util.find_spec("mocapfit.formats.usd") is not None
+
+
+def write_plan(folder, jobs, name="plan.json", **extra):
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
+    p.write_text(json.dumps({"jobs": jobs, **extra}))
+    return p
+
+
+def batch(*args):
+    r = CliRunner().invoke(cli, ["batch", *[str(a) for a in args]])
+    return r.exit_code, r.stdout, r.stderr
+
+
+def json_lines(out):
+    lines = [json.loads(line) for line in out.splitlines() if line.strip()]
+    return [x for x in lines if "summary" not in x], next((x for x in lines if "summary" in x), None)
+
+
+def stray_files(folder):
+    """Hidden temporaries (atomic_output's .NAME.XXXX.ext) left behind, if any."""
+    return sorted(p.name for p in Path(folder).rglob(".*") if p.is_file())
+
+
+def bad_inputs(folder):
+    folder.mkdir(parents=True, exist_ok=True)
+    text = (FIXTURES / "cmu_02_03_run_mb.bvh").read_bytes()
+    (folder / "truncated.bvh").write_bytes(text[: len(text) // 2])
+    (folder / "garbage.bvh").write_text("this is not a BVH file\n")
+    return [folder / "truncated.bvh", folder / "garbage.bvh", folder / "missing.bvh"]
+
+
+def test_good_and_bad_inputs(tmp_path):
+    bad = bad_inputs(tmp_path / "in")
+    plan = write_plan(tmp_path, [
+        {"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS], "output": "out/{stem}.bvh"},
+        {"type": "convert", "input": [str(p) for p in bad], "output": "out/{stem}.bvh"},
+        {"type": "convert", "input": str(FIXTURES / "fairmotion_sinusoidal.bvh"), "output": "out/sinus.txt"},
+    ])
+    code, out, err = batch(plan, "--jobs", "2", "--json")
+    assert code == 1
+    results, summary = json_lines(out)
+    assert [r["index"] for r in results] == list(range(9))  # plan order
+    assert summary["summary"]["ok"] == 5 and summary["summary"]["failed"] == 4
+    assert summary["mocapfit_version"] == __version__ and summary["options"]["jobs"] == 2
+    for c, r in zip(CLIPS, results[:5]):
+        assert r["id"] == f"convert:{c}"
+        assert r["status"] == "ok" and r["metrics"]["frames"] > 0 and r["seconds"] >= 0
+        assert_motion_close(FIXTURES / c, r["outputs"][0], tolerance=1e-5)
+    assert [r["status"] for r in results[5:]] == ["failed"] * 4
+    errors = dict(zip(("truncated.bvh", "garbage.bvh", "missing.bvh", "fairmotion_sinusoidal.bvh"),
+                      (r["error"] for r in results[5:])))
+    assert "truncated.bvh:" in errors["truncated.bvh"] and "frame" in errors["truncated.bvh"]
+    assert "garbage.bvh:1:" in errors["garbage.bvh"] and "HIERARCHY" in errors["garbage.bvh"]
+    assert "missing.bvh" in errors["missing.bvh"]
+    assert "sinus.txt" in errors["fairmotion_sinusoidal.bvh"] and "unknown file type" in errors["fairmotion_sinusoidal.bvh"]
+    assert all("\n" not in e for e in errors.values())
+    # Each failure is also one log line on stderr; no partial or stray files anywhere.
+    assert sum(1 for line in err.splitlines() if line.startswith("mocapfit: job ")) == 4
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(CLIPS)
+    assert stray_files(tmp_path) == []
+
+
+def test_dry_run_toml_and_plan_errors(tmp_path):
+    (tmp_path / "plan.toml").write_text(
+        '[[jobs]]\ntype = "convert"\ninput = "%s/cmu_02_0*.bvh"\noutput = "out/{index}_{stem}.bvh"\n' % FIXTURES)
+    code, out, _ = batch(tmp_path / "plan.toml", "--dry-run", "--json")
+    results, summary = json_lines(out)
+    assert code == 0 and [r["status"] for r in results] == ["planned", "planned"]
+    assert [Path(r["outputs"][0]).name for r in results] == ["0_cmu_02_01_walk_mb_bartekk.bvh", "1_cmu_02_03_run_mb.bvh"]
+    assert not (tmp_path / "out").exists()
+    code, out, _ = batch(tmp_path / "plan.toml")
+    assert code == 0 and sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "0_cmu_02_01_walk_mb_bartekk.bvh", "1_cmu_02_03_run_mb.bvh"]
+    code, out, _ = batch(tmp_path / "plan.toml", "--dry-run", "--skip-existing")
+    assert code == 0 and out.count("skipped") == 2
+
+    f = str(FIXTURES / CLIPS[0])
+    for jobs, message in [
+        ([{"type": "juggle", "input": f, "output": "x.bvh"}], "unknown job type 'juggle'"),
+        ([{"type": "convert", "input": f, "output": "x.bvh", "colour": 1}], "unknown option 'colour'"),
+        ([{"type": "convert", "input": f}], 'needs "output"'),
+        ([{"type": "convert", "input": f, "output": "{nope}.bvh"}], "bad template"),
+        ([{"type": "convert", "input": [f, f], "output": "same.bvh"}], "written by two jobs"),
+    ]:
+        p = subprocess.run([sys.executable, "-m", "mocapfit", "batch", str(write_plan(tmp_path, jobs, "bad.json"))],
+                           capture_output=True, text=True)
+        assert p.returncode == 1 and message in p.stderr and "bad.json: jobs[0]" in p.stderr, p.stderr
+        assert p.stderr.count("\n") == 1
+
+
+def _determinism_plan(folder):
+    jobs = [{"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS], "output": "out/{stem}.bvh"}]
+    if HAVE_USD:
+        jobs.append({"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS[:3]],
+                     "output": "out/{stem}.usda", "units": "cm"})
+        jobs.append({"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS[:2]],
+                     "output": "out/{stem}.usdc", "units": "cm"})
+    return write_plan(folder, jobs)
+
+
+def _contents(folder):
+    return {p.name: p.read_bytes() for p in sorted((folder / "out").iterdir())}
+
+
+def test_byte_identical_outputs_for_runs_and_job_counts(tmp_path):
+    runs = {}
+    for name, j in [("a", "1"), ("b", "2"), ("c", "2")]:
+        code, _, _ = batch(_determinism_plan(tmp_path / name), "--jobs", j)
+        assert code == 0
+        runs[name] = _contents(tmp_path / name)
+    assert len(runs["a"]) == len(CLIPS) + (5 if HAVE_USD else 0)
+    assert runs["a"] == runs["b"] == runs["c"]
+
+
+def test_skip_existing_after_kill_completes_exactly_the_missing_jobs(tmp_path):
+    clip = str(FIXTURES / "cmu_131_03_starthopstop_max.bvh")
+    n = 40
+    plan = write_plan(tmp_path, [{"type": "convert", "input": [clip] * n, "output": "out/hop_{index:02d}.bvh"}])
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "mocapfit", "batch", str(plan), "--jobs", "1", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and (not out.is_dir() or len([p for p in out.glob("hop_*.bvh")]) < 4):
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=30)
+    assert proc.returncode != 0
+    done = sorted(p.name for p in out.glob("hop_*.bvh"))
+    assert 4 <= len(done) < n, "the run was not interrupted part-way"
+    assert stray_files(tmp_path) == []  # the killed job's temporary was removed
+    reference = (tmp_path / "ref.bvh")
+    from mocapfit.cli.convert import run_convert
+
+    run_convert(clip, str(reference))
+    ref = reference.read_bytes()
+    assert all((out / d).read_bytes() == ref for d in done)  # whole files only
+
+    code, stdout, _ = batch(plan, "--jobs", "2", "--json", "--skip-existing")
+    results, summary = json_lines(stdout)
+    assert code == 0
+    ran = sorted(Path(r["outputs"][0]).name for r in results if r["status"] == "ok")
+    skipped = sorted(Path(r["outputs"][0]).name for r in results if r["status"] == "skipped")
+    assert skipped == done
+    assert ran == sorted(set(f"hop_{k:02d}.bvh" for k in range(n)) - set(done))
+    assert summary["summary"]["ok"] == n - len(done) and summary["summary"]["skipped"] == len(done)
+    assert all(p.read_bytes() == ref for p in out.glob("hop_*.bvh")) and len(list(out.iterdir())) == n
+
+
+def test_dask_local_cluster_matches_local_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    bad = bad_inputs(tmp_path / "in")
+    for name in ("local", "dask"):
+        plan = _determinism_plan(tmp_path / name)
+        data = json.loads(plan.read_text())
+        data["jobs"].append({"type": "convert", "input": str(bad[0]), "output": "out/bad_{stem}.bvh"})
+        plan.write_text(json.dumps(data))
+    code, out_local, _ = batch(tmp_path / "local" / "plan.json", "--jobs", "2", "--json")
+    assert code == 1
+    # Worker processes behind a TCP scheduler, as on a farm: jobs and results are
+    # pickled over the wire, and each job runs in another process than the client.
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, protocol="tcp://",
+                                  dashboard_address=":0") as cluster:
+        code, out_dask, _ = batch(tmp_path / "dask" / "plan.json", "--scheduler", cluster.scheduler_address,
+                                  "--json")
+    assert code == 1
+    local, _ = json_lines(out_local)
+    dask, summary = json_lines(out_dask)
+    assert summary["options"]["scheduler"] == cluster.scheduler_address and summary["options"]["jobs"] is None
+    assert summary["options"]["scheduler"].startswith("tcp://")
+    assert os.getpid() not in {r["pid"] for r in dask if "pid" in r}
+    assert [(r["id"], r["status"]) for r in local] == [(r["id"], r["status"]) for r in dask]
+    assert [r.get("error") for r in local] == [r.get("error") for r in dask]
+    assert _contents(tmp_path / "local") == _contents(tmp_path / "dask")
+    assert "bad_truncated.bvh" not in _contents(tmp_path / "dask")
+    assert stray_files(tmp_path) == []
+
+
+def test_batch_report_file(tmp_path):
+    plan = write_plan(tmp_path, [{"type": "convert", "input": str(FIXTURES / CLIPS[3]), "output": "out/{stem}.bvh"}])
+    code, _, _ = batch(plan, "--jobs", "1", "--report", tmp_path / "report.json")
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert code == 0 and rep["mocapfit_version"] == __version__
+    assert rep["options"] == {"jobs": 1, "scheduler": None, "skip_existing": False, "dry_run": False,
+                              "tasks_per_worker": None}
+    assert rep["jobs"][0]["metrics"] == {"frames": 120, "joints": 4, "fps": 60.0} or \
+        rep["jobs"][0]["metrics"]["frames"] == 120
+    assert os.path.getsize(tmp_path / "out" / "fairmotion_sinusoidal.bvh") > 0
