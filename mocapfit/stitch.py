@@ -68,6 +68,7 @@ class StitchResult:
     crossfade: object = None  # the crossfade motion on the same cut points
     timings: dict = field(default_factory=dict)
     clips: list = field(default_factory=list)
+    changed_frames: tuple = (0, 0)  # [lo, hi): the output frames the warp may change
 
     def to_dict(self):
         return {
@@ -80,6 +81,7 @@ class StitchResult:
             "clips": self.clips,
             "segments": self.segments,
             "transitions": self.transitions,
+            "changed_frames": [int(x) for x in self.changed_frames],
             "contacts": self.contacts,
             "constraints": self.constraints,
             "levels": self.levels,
@@ -235,7 +237,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
            up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
            max_levels=5, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
            contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.04,
-           fit_options=None):
+           ramp_frames=None, fit_options=None):
     """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
 
     at: None (search every junction) or a list with one entry per junction, each None
@@ -254,8 +256,12 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     search_seconds: how far from A's end / B's start to look for transition frames.
     min_keep_seconds: at least this much of each clip is kept outside the blends.
     max_levels, tolerance, coarsest_frames_per_knot: passed to the fitter.
-    pin_seconds: neighbouring plants within this distance of the constrained ones are
-        pinned at their own positions (default: two coarsest knot spans).
+    pin_seconds: neighbouring plants within this distance of the held ones are pinned
+        at their own positions (default: half a coarsest knot span).
+    ramp_frames: beyond the first and last constrained frames the warp fades out over
+        this many frames (default: half a coarsest knot span) and frames farther away
+        are the (aligned) source frames unchanged (see ``confine``); the report's
+        ``changed_frames`` is the [lo, hi) stretch that may differ.
     contact_thresholds: overrides of ``contacts.DEFAULTS``.
     merge_fraction: a plant of A and one of B meeting at a junction become one held
         plant when their spots are within this fraction of body height; farther apart,
@@ -403,10 +409,17 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     src_feet = np.concatenate(src_parts)
     out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, beta,
                                 max(1, int(round(0.1 / float(ft)))), merge_fraction * height)
+    # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
+    # before a release or after the dominance switch); like the detector, drop plants
+    # shorter than its minimum duration there.
+    from .contacts import DEFAULTS as _CONTACT_DEFAULTS
+
+    min_len = max(1, int(np.ceil(th.get("min_duration", _CONTACT_DEFAULTS["min_duration"]) / float(ft) - 1e-9)))
+    out_mask = _drop_short_runs(out_mask, windows, min_len, max(1, int(round(0.1 / float(ft)))))
 
     # -- constraints: plants at the junctions held at one point, neighbours pinned ------
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
-    pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(2 * spacing)
+    pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = _plant_constraints(m0, out_mask, feet, windows, pin, merge_fraction * height)
     names = _point_names(skel)
     for c in contacts:
@@ -426,7 +439,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                   joint_weights={"root_translation": 0.1} if joint_weights is None else joint_weights,
                   **(fit_options or {}))
         timings["fit_seconds"] = time.perf_counter() - t0
-        motion = res.motion
+        motion, reach = confine(m0, res.motion, [c.frame for c in cons],
+                                int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
         rep = res.to_dict()
         levels = rep.get("levels", [])
         crows = rep.get("constraints") or constraint_rows(motion, cons, names)
@@ -434,17 +448,19 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             units["fitter"] = rep["units"]
     else:
         motion = m0
+        reach = (0, 0)
         crows = constraint_rows(motion, cons, names)
     metrics = {"output": motion_metrics(motion, out_mask, feet, windows, source_peak, height, ft, cons)}
     if compare:
         if method != "crossfade":
             metrics["crossfade"] = motion_metrics(m0, out_mask, feet, windows, source_peak, height, ft, cons)
-        cut = _cut_motion(aligned, cuts, n, ft, base, skel)
-        cut_windows = [(seg["out_start"], seg["out_start"]) for seg in segments[1:]]
+        cut, joins = _cut_motion(aligned, cuts)
+        cut_windows = [(f, f) for f in joins]
         metrics["cut"] = motion_metrics(cut, np.zeros((cut.num_frames, len(feet)), bool), feet, cut_windows,
                                         source_peak, height, ft)
-        metrics["cut"]["note"] = ("aligned clips joined at the same frames with no blend "
-                                  "(A up to the blend start, B from its first blended frame)")
+        metrics["cut"]["note"] = ("the naive cut: the aligned clips joined at the same frames with no blend "
+                                  "(A up to the blend start, then B from its first blended frame)")
+        metrics["cut"]["cut_frames"] = [int(f) for f in joins]
     if meters_per_unit:
         for v in metrics.values():
             if "max_constraint_error" in v:
@@ -454,7 +470,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                   "source_fps": float(1 / src_fts[k])} for k, p in enumerate(prepared)]
     return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
                         constraints=crows, levels=levels, metrics=metrics, body_height=height,
-                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info)
+                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info,
+                        changed_frames=reach)
 
 
 def _default_spacing(motion):
@@ -678,6 +695,21 @@ def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance):
     return out
 
 
+def _drop_short_runs(mask, windows, min_len, gap):
+    """``mask (F, K)`` without the runs shorter than ``min_len`` frames that touch a
+    window widened by ``gap`` frames (elsewhere the detector already dropped them)."""
+    out = mask.copy()
+    F = len(mask)
+    near = np.zeros(F, dtype=bool)
+    for s, e in windows:
+        near[max(0, s - gap):min(F, max(e, s + 1) + gap)] = True
+    for q in range(mask.shape[1]):
+        for s, e in zip(*_runs_1d(mask[:, q])):
+            if e - s < min_len and near[s:e].any():
+                out[s:e, q] = False
+    return out
+
+
 def _nearest_flat(col, t):
     """The frame nearest ``t`` in the run of ``col``'s flat/non-flat structure: the
     closest frame where ``col`` is True, searching the contiguous constrained stretch
@@ -762,15 +794,47 @@ def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf):
     return out, refs
 
 
-def _cut_motion(aligned, cuts, n, ft, base, skel):
-    """The naive cut on the same frames: A up to i, then aligned B from j (no blend)."""
-    t, r = [], []
-    s = 0
+def _cut_motion(aligned, cuts):
+    """The naive cut on the same frames: A up to (not including) i, then aligned B from
+    j, no blend. Returns (motion, joins): joins are the cut motion's first frame of
+    each next clip (its timeline is shorter than the blended one by the blend frames)."""
+    parts, joins = [], []
+    s, out = 0, 0
     for k, m in enumerate(aligned):
         e = cuts[k][0] if k < len(cuts) else m.num_frames
-        t.append(m.translations[s:e])
-        r.append(m.rotations[s:e])
+        parts.append(m[s:e])
+        out += e - s
         if k < len(cuts):
+            joins.append(out)
             s = cuts[k][1]
-    return base.replace(skeleton=skel, translations=np.concatenate(t), rotations=np.concatenate(r),
-                        frame_time=ft, euler_hint=None)
+    t = np.concatenate([p.translations for p in parts])
+    r = np.concatenate([p.rotations for p in parts])
+    return aligned[0].replace(translations=t, rotations=r, euler_hint=None), joins
+
+
+def confine(initial, fitted, frames, ramp):
+    """The fitted motion kept to the stretch the constraints need: frames from the first
+    to the last constrained frame are ``fitted``'s, frames farther than ``ramp`` from
+    them are ``initial``'s exactly, and in between the displacement ``fitted ⊖ initial``
+    fades out with a C2 smootherstep weight (so the joins stay smooth in pose, velocity
+    and acceleration). The fitter's own locality reaches three coarsest knot spans past
+    the last constraint; this bounds the change by ``ramp`` frames, so that the output
+    away from a transition is its source clips' frames unchanged.
+
+    Returns (motion, (lo, hi)): the changed frames are ``[lo, hi)`` at most."""
+    F = initial.num_frames
+    if len(frames) == 0:
+        return initial, (0, 0)
+    c_lo, c_hi = int(np.min(frames)), int(np.max(frames))
+    t = np.arange(F)
+    dist = np.maximum(c_lo - t, t - c_hi).clip(min=0)
+    w = smootherstep(1.0 - dist / max(ramp, 1)) if ramp > 0 else (dist == 0).astype(float)
+    d = fitted.ominus(initial) * w[:, None, None]
+    out = initial.oplus(d)
+    tr, rot = out.translations, out.rotations
+    full = w >= 1.0
+    tr[full], rot[full] = fitted.translations[full], fitted.rotations[full]
+    none = w <= 0.0
+    tr[none], rot[none] = initial.translations[none], initial.rotations[none]
+    lo, hi = max(0, c_lo - ramp), min(F, c_hi + ramp + 1)
+    return out.replace(translations=tr, rotations=rot), (lo, hi)
