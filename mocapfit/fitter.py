@@ -20,6 +20,7 @@ from . import analysis, bspline, ik, quat
 from .constraints import point_name
 from .errors import MocapfitError
 from .limits import default_limits
+from .metrics import joint_accelerations, peak_acceleration
 from .warp import Warp, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
@@ -173,9 +174,26 @@ def locality_window(distance, spacing):
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
 
-def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges):
+def _frame_peaks(motion):
+    """(F,) the largest joint acceleration (file units/s²) at each frame; 0 at the two
+    end frames, which have no central difference."""
+    acc = joint_accelerations(motion.world_positions(), motion.frame_time)
+    out = np.zeros(motion.num_frames)
+    if len(acc):
+        out[1:-1] = acc.max(axis=1)
+    return out
+
+
+def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source_peak):
     """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
-    the motion, new achieved/errors and the number of frames changed."""
+    the motion, new achieved/errors and the number of frames changed.
+
+    A frame's IK pose is kept only if it makes no pop: the joint accelerations at it
+    and its two neighbours stay within the larger of what the spline result had there
+    and the source's peak (``source_peak``, file units/s²). Where the constraints follow
+    a smooth path (a hold, a moved hand over a stretch of frames) the per-frame poses
+    follow it too and pass; an isolated frame pulled away from unconstrained neighbours
+    fails and keeps the spline's smooth, slightly-off pose."""
     # A margin below the tolerance, so that met means met by a clear amount.
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
     small = pe <= limit
@@ -189,18 +207,28 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     fr = targets.frames[todo]
     T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
                        source_rotations=source_rot[fr], hinges=hinges)
-    t_new = current.translations.copy()
-    r_new = current.rotations.copy()
-    t_new[fr] = T
-    r_new[fr] = quat.align(R, current.rotations[fr])
-    out = current.replace(translations=t_new, rotations=r_new)
+    R = quat.align(R, current.rotations[fr])
+    allowed = np.maximum(_frame_peaks(current), source_peak) * (1.0 + 1e-9)
+    keep = np.ones(len(fr), dtype=bool)
+    while True:  # each round drops at least one frame, so this ends
+        t_new = current.translations.copy()
+        r_new = current.rotations.copy()
+        t_new[fr[keep]] = T[keep]
+        r_new[fr[keep]] = R[keep]
+        out = current.replace(translations=t_new, rotations=r_new)
+        over = _frame_peaks(out) > allowed
+        # Reverting a frame changes its neighbours' accelerations: judge again.
+        pop = keep & (over[fr] | over[np.maximum(fr - 1, 0)] | over[np.minimum(fr + 1, len(over) - 1)])
+        if not pop.any():
+            break
+        keep &= ~pop
     got, pe2, oe2 = targets.errors(out)
-    return out, got, pe2, oe2, int(len(todo))
+    return out, got, pe2, oe2, int(keep.sum())
 
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba", exact_pass=True, exact_pass_limit=0.005):
+        method="ba", exact_pass=True, exact_pass_limit=0.05):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -213,9 +241,9 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     method: "ba" (the paper's) or "lsq" for each level's B-spline fit.
     exact_pass: after the last level, constrained frames still off by at most
     ``exact_pass_limit`` × body height are set to their IK pose (ALGORITHM.md §5's
-    optional last per-frame pass): the capture's frame-to-frame jitter (about 1 mm at
-    120 fps) is finer than any knot spacing, so a strict hold needs it; the change is
-    at most that small residual, so it cannot pop."""
+    optional last per-frame pass) where that makes no pop (see ``_exact_pass``): the
+    capture's frame-to-frame jitter and constraint targets that change faster than
+    the finest knot spacing can follow are met exactly this way."""
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -289,7 +317,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         }
         if exact_pass and k == len(spacings) - 1:
             current, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol,
-                                                        exact_pass_limit * height, settings, source_rot, hinges)
+                                                        exact_pass_limit * height, settings, source_rot, hinges,
+                                                        peak_acceleration(motion.world_positions(), motion.frame_time))
             if n_exact:
                 record.update({
                     "spline_max_error": record["max_error"],
