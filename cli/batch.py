@@ -53,8 +53,12 @@ def _quiet_distributed():
 @click.option("--tasks-per-worker", type=click.IntRange(min=1), default=None,
               help="Restart a local worker after this many jobs (default: never; memory per job is "
                    "bounded either way, one job per task).")
+@click.option("--verbose", "-v", is_flag=True,
+              help="Also print each job's own log lines (units guessed, fit levels, ...) to stderr, "
+                   "after its result; they are always in the JSON lines and the --report file.")
 @click.pass_context
-def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, report_path, tasks_per_worker):
+def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, report_path, tasks_per_worker,
+          verbose):
     """Run the jobs described in PLAN (.json or .toml; - for JSON on stdin).
 
     Each plan entry has a "type" (convert, fit, stitch, retarget, render, diff), an
@@ -72,11 +76,18 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
 
     def on_result(r):
         bar = state["bar"]
+        if bar is not None:
+            # Clear the bar's line; its next update draws it again under this job's lines.
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
         if as_json:
             sys.stdout.write(json.dumps(r, default=_json_default, sort_keys=False) + "\n")
             sys.stdout.flush()
         else:
             click.echo(_line(r))
+        if verbose:
+            for line in r.get("log", ()):
+                log(f"  [{r['index']}] {line}")
         if r["status"] == "failed":
             log(f"mocapfit: job {r['index']} {r['id']}: {r['error']}")
         if bar is not None:

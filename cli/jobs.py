@@ -21,11 +21,13 @@ import glob
 import importlib
 import importlib.util
 import inspect
+import io
 import json
 import os
 import resource
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -49,6 +51,8 @@ INPUT_PARAMS = ("src", "input", "inputs", "clips", "paths", "a", "file", "path")
 OUTPUT_PARAMS = ("dst", "output", "outputs", "out", "output_path")
 # Other parameters that name files the job writes (templates like outputs).
 WRITTEN_PARAMS = ("report", "thumbnail", "picture", "image", "sheet", "video")
+# Parameters that name files the job reads (templates too, relative to the plan).
+READ_PARAMS = ("constraints", "to", "map", "map_path", "source_rest", "target_rest", "b")
 RESERVED = {"type", "input", "inputs", "clips", "output", "name"}
 
 
@@ -184,6 +188,9 @@ def expand_plan(plan, plan_path):
                 if wp in kwargs and isinstance(kwargs[wp], str):
                     kwargs[wp] = _resolve(base, _fill(kwargs[wp], v, where))
                     writes.append(kwargs[wp])
+            for rp in READ_PARAMS:
+                if rp in kwargs and isinstance(kwargs[rp], str) and rp != in_param:
+                    kwargs[rp] = _resolve(base, _fill(kwargs[rp], v, where))
             plural = out_param.endswith("s")
             if not plural and len(outs) != 1:
                 raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
@@ -241,30 +248,77 @@ def _peak_rss_mb():
     return round(kb / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)
 
 
+class _JobStderr:
+    """sys.stderr for a process running jobs: what a job writes (its command's log
+    lines, warnings) goes to that job's buffer, so that jobs running side by side (Dask
+    worker threads) never interleave and the batch decides what to show; writes outside
+    a job pass through."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.local = threading.local()
+
+    def write(self, text):
+        buf = getattr(self.local, "buf", None)
+        return (buf or self.stream).write(text)
+
+    def flush(self):
+        if getattr(self.local, "buf", None) is None:
+            self.stream.flush()
+
+    @property
+    def encoding(self):
+        # A job's buffer takes any text (click would otherwise rewrap an ASCII stream's
+        # binary buffer and write past the capture).
+        return "utf-8" if getattr(self.local, "buf", None) is not None else self.stream.encoding
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
+_capture_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def _captured_stderr():
+    with _capture_lock:
+        if not isinstance(sys.stderr, _JobStderr):
+            sys.stderr = _JobStderr(sys.stderr)
+        proxy = sys.stderr
+    buf = proxy.local.buf = io.StringIO()
+    try:
+        yield buf
+    finally:
+        proxy.local.buf = None
+
+
 def run_job(job):
-    """Run one job; returns its result dict (never raises for the job's own failure)."""
+    """Run one job; returns its result dict (never raises for the job's own failure).
+    The result's "log" holds the lines the job's command wrote to stderr."""
     t0 = time.perf_counter()
     result = {"index": job["index"], "id": job["id"], "type": job["type"], "inputs": job["inputs"],
               "outputs": job["outputs"]}
     if job.get("error"):
         return {**result, "status": "failed", "error": job["error"], "seconds": 0.0}
     before = {p: _stat(p) for p in job["outputs"]}
-    try:
-        module, attr = JOB_TYPES[job["type"]].split(":")
-        fn = getattr(importlib.import_module(module), attr)
-        report = fn(**job["kwargs"])
-        result.update(status="ok", metrics=key_metrics(report))
-    except Exception as e:  # noqa: BLE001 - a job's failure is data, not a crash
-        # Outputs this job wrote are whole files (atomic writes) but belong to a failed
-        # job: remove them so that the job counts as not done.
-        for p, s in before.items():
-            if _stat(p) != s:
-                try:
-                    os.unlink(p)
-                except OSError:
-                    pass
-        result.update(status="failed", error=_one_line(e))
+    with _captured_stderr() as buf:
+        try:
+            module, attr = JOB_TYPES[job["type"]].split(":")
+            fn = getattr(importlib.import_module(module), attr)
+            report = fn(**job["kwargs"])
+            result.update(status="ok", metrics=key_metrics(report))
+        except Exception as e:  # noqa: BLE001 - a job's failure is data, not a crash
+            # Outputs this job wrote are whole files (atomic writes) but belong to a failed
+            # job: remove them so that the job counts as not done.
+            for p, s in before.items():
+                if _stat(p) != s:
+                    try:
+                        os.unlink(p)
+                    except OSError:
+                        pass
+            result.update(status="failed", error=_one_line(e))
     result["seconds"] = round(time.perf_counter() - t0, 4)
+    result["log"] = buf.getvalue().splitlines()
     result["worker_peak_rss_mb"] = _peak_rss_mb()
     result["pid"] = os.getpid()
     return result
@@ -438,5 +492,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
     summary = {"total": len(results), **counts, "seconds": round(seconds, 3),
                "jobs_per_second": round(ran / seconds, 3) if ran and seconds > 0 else None,
                "max_worker_peak_rss_mb": max((r.get("worker_peak_rss_mb", 0) for r in results), default=None)}
+    # The report states every job's own options too (what the run function was called
+    # with), so that a report is enough to run any job again.
+    jobs_out = [{**r, "options": todo[r["index"]]["kwargs"]} if "kwargs" not in r else r for r in results]
     return {"mocapfit_version": __version__, "plan": str(plan_path), "options": options,
-            "jobs": results, "summary": summary}
+            "jobs": jobs_out, "summary": summary}

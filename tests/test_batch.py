@@ -113,8 +113,13 @@ def test_dry_run_toml_and_plan_errors(tmp_path):
         assert p.stderr.count("\n") == 1
 
 
-def _determinism_plan(folder):
+def _determinism_plan(folder, stitch=False):
     jobs = [{"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS], "output": "out/{stem}.bvh"}]
+    if stitch:
+        # Fitted outputs too: a stitch (motion warp through the hierarchical fit) and its report.
+        jobs.append({"type": "stitch", "clips": [[str(FIXTURES / CLIPS[0]), str(FIXTURES / CLIPS[1])]],
+                     "output": ["out/{stems}.bvh"] + (["out/{stems}.usda"] if HAVE_USD else []),
+                     "report": "out/{stems}.json"})
     if HAVE_USD:
         jobs.append({"type": "convert", "input": [str(FIXTURES / c) for c in CLIPS[:3]],
                      "output": "out/{stem}.usda", "units": "cm"})
@@ -130,11 +135,25 @@ def _contents(folder):
 def test_byte_identical_outputs_for_runs_and_job_counts(tmp_path):
     runs = {}
     for name, j in [("a", "1"), ("b", "2"), ("c", "2")]:
-        code, _, _ = batch(_determinism_plan(tmp_path / name), "--jobs", j)
+        code, _, _ = batch(_determinism_plan(tmp_path / name, stitch=True), "--jobs", j)
         assert code == 0
         runs[name] = _contents(tmp_path / name)
-    assert len(runs["a"]) == len(CLIPS) + (5 if HAVE_USD else 0)
-    assert runs["a"] == runs["b"] == runs["c"]
+    report = "cmu_02_01_walk_mb_bartekk_cmu_02_03_run_mb.json"
+    assert len(runs["a"]) == len(CLIPS) + (5 if HAVE_USD else 0) + (3 if HAVE_USD else 2)
+    motions = {name: {k: v for k, v in r.items() if k != report} for name, r in runs.items()}
+    assert motions["a"] == motions["b"] == motions["c"]  # every BVH and USD file, byte for byte
+    # The stitch report differs only by its timings and the run's folder in the paths it names.
+
+    def facts(name):
+        def strip(x):
+            if isinstance(x, dict):
+                return {k: strip(v) for k, v in x.items() if not k.endswith("seconds")}
+            if isinstance(x, list):
+                return [strip(v) for v in x]
+            return x.replace(str(tmp_path / name), "RUN") if isinstance(x, str) else x
+        return strip(json.loads(runs[name][report]))
+
+    assert facts("a") == facts("b") == facts("c") and facts("a")["frames"] > 300
 
 
 def test_skip_existing_after_kill_completes_exactly_the_missing_jobs(tmp_path):
@@ -175,7 +194,7 @@ def test_dask_local_cluster_matches_local_pool(tmp_path):
     distributed = pytest.importorskip("distributed")
     bad = bad_inputs(tmp_path / "in")
     for name in ("local", "dask"):
-        plan = _determinism_plan(tmp_path / name)
+        plan = _determinism_plan(tmp_path / name, stitch=True)
         data = json.loads(plan.read_text())
         data["jobs"].append({"type": "convert", "input": str(bad[0]), "output": "out/bad_{stem}.bvh"})
         plan.write_text(json.dumps(data))
@@ -195,8 +214,11 @@ def test_dask_local_cluster_matches_local_pool(tmp_path):
     assert os.getpid() not in {r["pid"] for r in dask if "pid" in r}
     assert [(r["id"], r["status"]) for r in local] == [(r["id"], r["status"]) for r in dask]
     assert [r.get("error") for r in local] == [r.get("error") for r in dask]
-    assert _contents(tmp_path / "local") == _contents(tmp_path / "dask")
-    assert "bad_truncated.bvh" not in _contents(tmp_path / "dask")
+    local_files, dask_files = _contents(tmp_path / "local"), _contents(tmp_path / "dask")
+    assert sorted(local_files) == sorted(dask_files) and len(dask_files) == len(CLIPS) + (8 if HAVE_USD else 2)
+    assert {k: v for k, v in local_files.items() if not k.endswith(".json")} == \
+        {k: v for k, v in dask_files.items() if not k.endswith(".json")}
+    assert "bad_truncated.bvh" not in dask_files
     assert stray_files(tmp_path) == []
 
 
@@ -210,3 +232,35 @@ def test_batch_report_file(tmp_path):
     assert rep["jobs"][0]["metrics"] == {"frames": 120, "joints": 4, "fps": 60.0} or \
         rep["jobs"][0]["metrics"]["frames"] == 120
     assert os.path.getsize(tmp_path / "out" / "fairmotion_sinusoidal.bvh") > 0
+
+
+def test_job_logs_captured_not_spewed_and_options_resolved_from_the_plan(tmp_path):
+    # A fit with its constraints file named relative to the plan, and a USD conversion
+    # that has to guess units (it says so in its log). Run through a pipe: no progress
+    # bar, and stderr holds only the summary; each job's log is in its JSON line.
+    from mocapfit.cli.fit import run_fit
+
+    (tmp_path / "cons").mkdir()
+    (tmp_path / "cons" / "walk.json").write_bytes((FIXTURES / "fit_walk_constraints.json").read_bytes())
+    jobs = [{"type": "fit", "input": str(FIXTURES / CLIPS[0]), "constraints": "cons/walk.json",
+             "output": "out/fit_{stem}.bvh", "levels": 5}]
+    if HAVE_USD:
+        jobs.append({"type": "convert", "input": str(FIXTURES / CLIPS[1]), "output": "out/{stem}.usda"})
+    plan = write_plan(tmp_path, jobs)
+    p = subprocess.run([sys.executable, "-m", "mocapfit", "batch", str(plan), "--jobs", "2", "--json"],
+                       capture_output=True, text=True, cwd="/")
+    assert p.returncode == 0, p.stderr
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith(f"mocapfit {__version__} batch ") and "\r" not in p.stderr
+    results, summary = json_lines(p.stdout)
+    assert "all constraints met" in results[0]["log"][-2] and results[0]["log"][-1].startswith("wrote ")
+    if HAVE_USD:
+        assert any("assuming 1 unit" in line for line in results[1]["log"])
+    # The batch's fit is the fit command's: same bytes.
+    run_fit(str(FIXTURES / CLIPS[0]), str(tmp_path / "cons" / "walk.json"), outputs=[str(tmp_path / "ref.bvh")],
+            levels=5, quiet=True)
+    assert (tmp_path / "out" / f"fit_{Path(CLIPS[0]).stem}.bvh").read_bytes() == (tmp_path / "ref.bvh").read_bytes()
+    # --verbose: the logs on stderr, each line tagged with its job.
+    p = subprocess.run([sys.executable, "-m", "mocapfit", "batch", str(plan), "--jobs", "1", "-v"],
+                       capture_output=True, text=True)
+    tagged = [line for line in p.stderr.splitlines() if line.startswith("  [0] ")]
+    assert p.returncode == 0 and tagged[1:] and tagged[-1].startswith("  [0] wrote ")
