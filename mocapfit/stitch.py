@@ -420,7 +420,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # -- constraints: plants at the junctions held at one point, neighbours pinned ------
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = _plant_constraints(m0, out_mask, feet, windows, pin, merge_fraction * height)
+    cons, contacts = _plant_constraints(m0, out_mask, feet, windows, pin, merge_fraction * height,
+                                        src_feet)
     names = _point_names(skel)
     for c in contacts:
         c["joint"] = names[c["point"]]
@@ -512,8 +513,10 @@ def _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=0):
     return GroundTransform(T.theta, T.offset + d, T.up)
 
 
-def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf):
-    """Constraints for the fitter on the initial motion's timeline.
+def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf, source_feet=None):
+    """Constraints for the fitter on the initial motion's timeline. ``source_feet (F,
+    K, 3)``: the shown source's foot positions, for judging whether a plant strays
+    (inside a blend window the initial motion's feet slide by the blend itself).
 
     Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held at
     one world point each (see ``_rigid_targets``). Other plants within ``pin``
@@ -550,7 +553,7 @@ def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf):
     held = [r for r, h in zip(runs, hold) if h]
     others = [r for r, h in zip(runs, hold) if not h]
     rows = []
-    targets, refs = _rigid_targets(held, pos[:, feet], feet, m0.skeleton, merge_distance)
+    targets, refs = _rigid_targets(held, pos[:, feet], feet, m0.skeleton, merge_distance, source_feet)
     spans = []
     for (q, s, e), target in zip(held, targets):
         rows.append({"point": int(feet[q]), "start": s, "end": e, "position": target.tolist(), "kind": "held"})
@@ -739,12 +742,16 @@ def _foot_groups(feet, skeleton):
     return group
 
 
-def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf):
+def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf, stray_pos=None):
     """One world target (3,) and one reference frame per held plant ``(q, start, end)``,
     consistent with one rigid foot: the points of a foot whose plants overlap in time
     all take their positions at one reference frame, the middle one of the frames where
     most of them are planted. A plant not planted at that frame takes its position at
-    its own frame nearest to it. ``foot_pos (F, K, 3)``."""
+    its own frame nearest to it. ``foot_pos (F, K, 3)``. Whether a plant strays from
+    its component's spot is judged on ``stray_pos`` (default ``foot_pos``): the captured
+    feet, not the crossfade's, whose planted feet slide through a blend window; a split
+    plant overlapping the others in time would get targets the rigid foot cannot meet
+    at once (its target jumps where the other points' plants begin)."""
     group = _foot_groups(feet, skeleton)
     out = [None] * len(held)
     refs = [None] * len(held)
@@ -778,8 +785,8 @@ def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf):
             keep, split = [], []
             for n in comp:
                 q, s, e = held[n]
-                spot = foot_pos[min(max(r, s), e - 1), q]
-                far = np.linalg.norm(foot_pos[s:e, q] - spot, axis=-1).max() > merge_distance
+                sp = foot_pos if stray_pos is None else stray_pos
+                far = np.linalg.norm(sp[s:e, q] - sp[min(max(r, s), e - 1), q], axis=-1).max() > merge_distance
                 (split if far and len(comp) > 1 else keep).append(n)
             if not keep:  # every plant strays: the longest keeps the reference
                 longest = max(comp, key=lambda n: held[n][2] - held[n][1])
