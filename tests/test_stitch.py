@@ -1,0 +1,304 @@
+"""``mocapfit stitch`` on real CMU clips: issue 4's "Must show" list.
+
+Cases (all with the first, T-pose calibration frame of each file trimmed, as the CLI's
+``--trim-start 1``): CMU subject 02 walk->run and run->walk at 120 fps, subject 131
+start-walk-stop <-> start-hop-stop at 120 fps and resampled to 30 fps.
+
+"Away from the transition" means outside the stretch the warp may change: from the first
+constrained output frame minus the ramp to the last plus the ramp, the ramp being half
+the coarsest knot span (the level-1 ``frames_per_knot`` of the report). The stitch fades
+the fitter's displacement out over that ramp (``stitch.confine``), so every other frame
+of a source stretch must be the source frame itself: local rotations of all joints
+(the root's after the report's ground alignment) within 0.01 degrees. Each case also
+checks that such frames exist at both ends (at least 0.25 s of A and of B), so the
+assertion is never empty.
+
+Units: CMU BVH files carry none; like the CLI, the test guesses them from the body
+height ('cmu', 0.0254/0.45 m per unit) and the constraint tolerance is 1 mm.
+
+Every stitch is computed once per module (about half a second each).
+"""
+
+import json
+from pathlib import Path
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from mocapfit import quat
+from mocapfit.align import GroundTransform
+from mocapfit.analysis import body_height, guess_meters_per_unit
+from mocapfit.constraints import num_points, point_name
+from mocapfit.formats.bvh import read_bvh
+from mocapfit.metrics import foot_sliding, joint_accelerations
+from mocapfit.resample import resample
+from mocapfit.stitch import stitch
+
+from conftest import FIXTURES
+
+WALK02, RUN02 = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh", FIXTURES / "cmu_02_03_run_mb.bvh"
+WALK131, HOP131 = FIXTURES / "cmu_131_01_startwalkstop_max.bvh", FIXTURES / "cmu_131_03_starthopstop_max.bvh"
+
+# name: (A, B, fps, stitch options). run->walk: with the default 1.5 s search the best
+# match lies 0.37 s into the 1.4 s run clip, leaving no run frames away from the
+# transition; a 0.6 s search keeps 1.2 s of the run before it.
+CASES = {
+    "walk_run": (WALK02, RUN02, None, {}),
+    "run_walk": (RUN02, WALK02, None, {"search_seconds": 0.6}),
+    "walk_hop_120": (WALK131, HOP131, None, {}),
+    "hop_walk_120": (HOP131, WALK131, None, {}),
+    "walk_hop_30": (WALK131, HOP131, 30, {}),
+    "hop_walk_30": (HOP131, WALK131, 30, {}),
+}
+MAX_DEG = 0.01
+PAPER_FINAL_PCT = 0.74  # Table 1's largest final-level error (% of body height)
+
+_clips = {}
+_results = {}
+
+
+def clip(path):
+    if path not in _clips:
+        _clips[path] = read_bvh(path)
+    return _clips[path]
+
+
+def units_of(path):
+    """Metres per unit as the CLI guesses them (body height of the trimmed clip)."""
+    mpu, name = guess_meters_per_unit(body_height(clip(path)[1:]))
+    assert name == "cmu"
+    return mpu
+
+
+def case(name):
+    if name not in _results:
+        a, b, fps, kw = CASES[name]
+        res = stitch([clip(a), clip(b)], trim_start=1, fps=fps, meters_per_unit=units_of(a), **kw)
+        _results[name] = res
+    return _results[name]
+
+
+def at_rate(path, fps):
+    """The file at the output rate (the resampler for 30 fps, the file itself otherwise)."""
+    m = clip(path)
+    return m if fps is None else resample(m, frame_time=Fraction(1, fps))
+
+
+def alignment(res, k):
+    if k == 0:
+        return GroundTransform(0.0, np.zeros(3), int(res.motion.up_axis or 1))
+    a = res.transitions[k - 1]["alignment"]
+    return GroundTransform(np.radians(a["theta_degrees"]), np.array(a["offset"]), "XYZ".index(a["up_axis"]))
+
+
+def away_range(res):
+    """[lo, hi): the output frames the warp may change, from the constraints and level 1."""
+    frames = np.array([c["frame"] for c in res.constraints])
+    ramp = int(round(res.levels[0]["frames_per_knot"] / 2))
+    return max(0, frames.min() - ramp), min(res.motion.num_frames, frames.max() + ramp + 1)
+
+
+def point_index(skel):
+    """{point name: column of world_positions(include_end_sites=True)}."""
+    return {point_name(skel, p): p for p in range(num_points(skel))}
+
+
+def rot_deg(a, b):
+    return np.degrees(quat.angle_between(a, b))
+
+
+ALL = list(CASES)
+
+
+# -- the output is A's frames, then B's, unchanged away from the transition ---------------
+@pytest.mark.parametrize("name", ALL)
+def test_sources_unchanged_away_from_transition(name):
+    res = case(name)
+    a, b, fps, _ = CASES[name]
+    lo, hi = away_range(res)
+    assert tuple(res.changed_frames) == (lo, hi)
+    segs = res.segments
+    assert [s["clip"] for s in segs] == [0, 1]
+    assert segs[0]["out_start"] == 0 and segs[-1]["out_end"] == res.motion.num_frames
+    t = res.transitions[0]
+    assert segs[0]["out_end"] == t["out_start"] and t["out_end"] == segs[1]["out_start"]
+    minimum = int(round(0.25 * res.motion.fps))
+    assert lo - segs[0]["out_start"] >= minimum  # A frames before the warp
+    assert segs[1]["out_end"] - hi >= minimum  # B frames after it
+    for k, (path, seg) in enumerate(zip((a, b), segs)):
+        src = alignment(res, k).apply(at_rate(path, fps)[seg["src_start"]:seg["src_end"]])
+        out = res.motion[seg["out_start"]:seg["out_end"]]
+        f = np.arange(seg["out_start"], seg["out_end"])
+        keep = (f < lo) | (f >= hi)
+        assert keep.sum() >= minimum
+        assert rot_deg(out.rotations[keep], src.rotations[keep]).max() <= MAX_DEG
+        assert np.abs(out.translations[keep, 0] - src.translations[keep, 0]).max() <= 1e-6 * res.body_height
+        # and inside the warp's stretch the output does differ (the fit did something)
+        assert rot_deg(out.rotations[~keep], src.rotations[~keep]).max() > MAX_DEG
+
+
+# -- every plant constraint holds ------------------------------------------------------
+@pytest.mark.parametrize("name", ALL)
+def test_plant_constraints_within_1mm(name):
+    res = case(name)
+    mpu = units_of(CASES[name][0])
+    assert len(res.constraints) > 50
+    assert any(c["kind"] == "held" for c in res.contacts)
+    pos = res.motion.world_positions(include_end_sites=True)
+    names = [c["joint"] for c in res.constraints]
+    point = point_index(res.motion.skeleton)
+    err = np.array([np.linalg.norm(pos[c["frame"], point[c["joint"]]] - c["target"]) for c in res.constraints])
+    assert np.allclose(err, [c["error"] for c in res.constraints], atol=1e-9)
+    assert err.max() * mpu <= 0.001, f"{names[int(err.argmax())]} frame {res.constraints[int(err.argmax())]['frame']}"
+    # the crossfade misses them: the warp's work is real
+    assert res.metrics["crossfade"]["max_constraint_error"] * mpu > 0.01
+
+
+# -- no pop: peak joint acceleration at the transition --------------------------------
+def _peak(motion, lo, hi, frame_time):
+    acc = joint_accelerations(motion.world_positions()[:, :motion.num_joints], frame_time)
+    rows = np.arange(max(lo, 1), min(hi, motion.num_frames - 1)) - 1
+    return acc[rows].max()
+
+
+def _naive_cut(res, name):
+    """A (aligned: identity) up to the blend start, then aligned B from its first
+    blended frame, no blend; and the frame of the cut."""
+    a, b, fps, _ = CASES[name]
+    s0, t = res.segments[0], res.transitions[0]
+    A = at_rate(a, fps)[s0["src_start"]:s0["src_end"]]
+    B = alignment(res, 1).apply(at_rate(b, fps)[t["b_frame"]:])
+    return A.replace(translations=np.concatenate([A.translations, B.translations]),
+                     rotations=np.concatenate([A.rotations, B.rotations]), euler_hint=None), A.num_frames
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
+    res = case(name)
+    a, b, fps, _ = CASES[name]
+    src = [at_rate(p, fps)[1 if fps is None else res.clips[k]["first_file_frame_at_output_rate"]:]
+           for k, p in enumerate((a, b))]
+    ft = res.motion.frame_time  # the output's (exact 1/120 for the files' .0083333)
+    source_peak = max(_peak(m, 0, m.num_frames, ft) for m in src)
+    assert res.metrics["output"]["peak_acceleration_sources"] == pytest.approx(source_peak, rel=1e-9)
+    margin = max(2, int(round(0.1 * res.motion.fps)))
+    t = res.transitions[0]
+    out_peak = _peak(res.motion, t["out_start"] - margin, t["out_end"] + margin, ft)
+    assert out_peak / source_peak == pytest.approx(res.metrics["output"]["acceleration_ratio"], rel=1e-9)
+    assert out_peak <= 1.5 * source_peak
+    # the whole output too: the warp's fade-out adds no pop either
+    assert _peak(res.motion, 0, res.motion.num_frames, ft) <= 1.5 * source_peak
+    cut, at = _naive_cut(res, name)
+    cut_peak = _peak(cut, at - 1 - margin, at + margin, ft)
+    assert res.metrics["cut"]["cut_frames"] == [at]
+    assert cut_peak / source_peak == pytest.approx(res.metrics["cut"]["acceleration_ratio"], rel=1e-9)
+    assert cut_peak > 1.5 * source_peak  # the check fails on a naive cut ...
+    assert cut_peak > 2.0 * out_peak  # ... by far
+
+
+# -- foot sliding in the transition window ------------------------------------------
+@pytest.mark.parametrize("name", ALL)
+def test_transition_sliding_below_quarter_of_crossfade(name):
+    res = case(name)
+    t = res.transitions[0]
+    feet = sorted({c["point"] for c in res.contacts})
+    col = {p: i for i, p in enumerate(feet)}
+    F = res.motion.num_frames
+    mask = np.zeros((F, len(feet)), dtype=bool)
+    for c in res.contacts:  # every plant touching the window is held there
+        mask[c["start"]:c["end"], col[c["point"]]] = True
+    frames = np.arange(t["out_start"], t["out_end"])
+    assert mask[frames].any()
+    out = foot_sliding(res.motion.world_positions(include_end_sites=True)[:, feet], mask, res.motion.frame_time,
+                       res.body_height, frames)
+    cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
+                         res.motion.frame_time, res.body_height, frames)
+    assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
+    assert cross == pytest.approx(res.metrics["crossfade"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
+    assert cross > 2.0  # the crossfade does slide (% of height per second)
+    assert out <= 0.25 * cross
+
+
+# -- the fitter's levels --------------------------------------------------------------
+@pytest.mark.parametrize("name", ALL)
+def test_levels_at_most_five_final_error_paper_level_and_falling(name):
+    res = case(name)
+    lv = res.levels
+    assert 1 <= len(lv) <= 5
+    assert lv[-1]["max_error_pct_height"] <= PAPER_FINAL_PCT
+    errs = [x["max_error_pct_height"] for x in lv]
+    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    spac = [x["frames_per_knot"] for x in lv]
+    assert all(b == a / 2 for a, b in zip(spac, spac[1:]))
+
+
+# -- the CLI ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    from click.testing import CliRunner
+
+    from mocapfit.cli.main import cli
+
+    d = tmp_path_factory.mktemp("stitch")
+    out, rep = d / "wr.bvh", d / "wr.json"
+    r = CliRunner().invoke(cli, ["stitch", str(WALK02), str(RUN02), "--trim-start", "1", "-o", str(out),
+                                  "--report", str(rep)])
+    return r, out, rep
+
+
+def test_cli_writes_bvh_and_report(cli_run):
+    r, out, rep = cli_run
+    assert r.exit_code == 0, r.output
+    data = json.loads(rep.read_text())
+    for key in ("segments", "transitions", "constraints", "levels", "metrics"):
+        assert key in data
+    assert all(set(s) >= {"clip", "src_start", "src_end", "out_start", "out_end"} for s in data["segments"])
+    assert all(set(t) >= {"from_clip", "to_clip", "out_start", "out_end"} for t in data["transitions"])
+    assert all(set(c) >= {"joint", "frame", "target", "achieved", "error"} for c in data["constraints"])
+    for k in ("output", "crossfade"):
+        m = data["metrics"][k]
+        assert set(m) >= {"foot_sliding_pct_height_per_s", "acceleration_ratio", "max_constraint_error"}
+    assert data["units"]["meters_per_unit"] == pytest.approx(0.0254 / 0.45)
+    assert "guessed 'cmu'" in data["units"]["assumed"]
+    # the written file: as many frames as the report says, and it holds the plants to 1 mm
+    m = read_bvh(out)
+    assert m.num_frames == data["frames"] == data["segments"][-1]["out_end"]
+    pos = m.world_positions(include_end_sites=True)
+    pts = point_index(m.skeleton)
+    err = max(np.linalg.norm(pos[c["frame"], pts[c["joint"]]] - c["target"]) for c in data["constraints"])
+    assert err * data["units"]["meters_per_unit"] <= 0.001
+    # same as the API's result
+    res = case("walk_run")
+    assert data["segments"] == res.segments
+    assert np.abs(m.world_positions() - res.motion.world_positions()).max() <= 1e-4 * res.body_height
+
+
+@pytest.mark.parametrize("bad", ["missing", "truncated", "other_skeleton", "bad_at"])
+def test_cli_bad_input_one_line_exit_1_no_output(tmp_path, bad):
+    from click.testing import CliRunner
+
+    from mocapfit.cli.main import cli
+
+    a, b = str(WALK02), str(RUN02)
+    extra = []
+    if bad == "missing":
+        b = str(tmp_path / "nope.bvh")
+    elif bad == "truncated":
+        text = RUN02.read_text().splitlines()
+        cut = tmp_path / "truncated.bvh"
+        cut.write_text("\n".join(text[:40]) + "\n")
+        b = str(cut)
+    elif bad == "other_skeleton":
+        b = str(FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh")
+    else:
+        extra = ["--at", "100000:3"]
+    out, rep = tmp_path / "o.bvh", tmp_path / "o.json"
+    r = CliRunner().invoke(cli, ["stitch", a, b, "--trim-start", "1", "-o", str(out), "--report", str(rep), *extra])
+    assert r.exit_code == 1, r.output
+    assert "Traceback" not in r.output
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("mocapfit: error:")]
+    assert len(errors) == 1, r.stderr
+    if bad != "bad_at":
+        assert Path(b).name in errors[0]
+    assert not out.exists() and not rep.exists()
