@@ -22,6 +22,7 @@ import importlib
 import importlib.util
 import inspect
 import io
+import itertools
 import json
 import os
 import resource
@@ -248,6 +249,20 @@ def _peak_rss_mb():
     return round(kb / (1024 * 1024 if sys.platform == "darwin" else 1024), 1)
 
 
+def _rss_mb():
+    """This process's resident memory now (None where /proc is absent): what a job
+    leaves behind, so a leak would show as growth from job to job."""
+    try:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return round(pages * os.sysconf("SC_PAGE_SIZE") / 2**20, 1)
+
+
+_jobs_run = itertools.count(1)  # jobs run by this worker process (next() is atomic)
+
+
 class _JobStderr:
     """sys.stderr for a process running jobs: what a job writes (its command's log
     lines, warnings) goes to that job's buffer, so that jobs running side by side (Dask
@@ -320,7 +335,9 @@ def run_job(job):
     result["seconds"] = round(time.perf_counter() - t0, 4)
     result["log"] = buf.getvalue().splitlines()
     result["worker_peak_rss_mb"] = _peak_rss_mb()
+    result["worker_rss_mb"] = _rss_mb()
     result["pid"] = os.getpid()
+    result["worker_job"] = next(_jobs_run)
     return result
 
 
