@@ -20,7 +20,7 @@ from . import analysis, bspline, ik, quat
 from .constraints import point_name
 from .errors import MocapfitError
 from .limits import default_limits
-from .metrics import joint_accelerations, peak_acceleration
+from .metrics import joint_accelerations
 from .warp import Warp, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
@@ -184,15 +184,25 @@ def _frame_peaks(motion):
     return out
 
 
-def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source_peak):
+def _window_max(x, w):
+    """(F,) the maximum of ``x (F,)`` over frames f-w .. f+w."""
+    if w <= 0 or len(x) == 0:
+        return x
+    from scipy.ndimage import maximum_filter1d
+    return maximum_filter1d(x, size=2 * w + 1, mode="nearest")
+
+
+def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
+                pop_factor=1.2, pop_window_seconds=0.1):
     """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
     the motion, new achieved/errors and the number of frames changed.
 
-    A frame's IK pose is kept only if it makes no pop: the joint accelerations at it
-    and its two neighbours stay within the larger of what the spline result had there
-    and the source's peak (``source_peak``, file units/s²). Where the constraints follow
-    a smooth path (a hold, a moved hand over a stretch of frames) the per-frame poses
-    follow it too and pass; an isolated frame pulled away from unconstrained neighbours
+    A frame's IK pose is kept only if it makes no pop: the peak joint acceleration at
+    it and its two neighbours stays within ``pop_factor`` × the largest that the spline
+    result or the ``source`` motion has within ``pop_window_seconds`` of it (None: in
+    the whole clip). Where the
+    constraints follow a smooth path (a hold, a hand moved over a stretch of frames) the
+    per-frame poses follow it too and pass; a frame pulled away from its neighbours
     fails and keeps the spline's smooth, slightly-off pose."""
     # A margin below the tolerance, so that met means met by a clear amount.
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
@@ -208,7 +218,9 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
                        source_rotations=source_rot[fr], hinges=hinges)
     R = quat.align(R, current.rotations[fr])
-    allowed = np.maximum(_frame_peaks(current), source_peak) * (1.0 + 1e-9)
+    w = current.num_frames if pop_window_seconds is None else \
+        max(1, int(round(pop_window_seconds / float(current.frame_time))))
+    allowed = pop_factor * _window_max(np.maximum(_frame_peaks(current), _frame_peaks(source)), w)
     keep = np.ones(len(fr), dtype=bool)
     while True:  # each round drops at least one frame, so this ends
         t_new = current.translations.copy()
@@ -228,7 +240,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba", exact_pass=True, exact_pass_limit=0.05):
+        method="ba", exact_pass=True, exact_pass_limit=0.05, pop_window_seconds=0.1):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -243,7 +255,10 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     ``exact_pass_limit`` × body height are set to their IK pose (ALGORITHM.md §5's
     optional last per-frame pass) where that makes no pop (see ``_exact_pass``): the
     capture's frame-to-frame jitter and constraint targets that change faster than
-    the finest knot spacing can follow are met exactly this way."""
+    the finest knot spacing can follow are met exactly this way. pop_window_seconds:
+    a frame's IK pose counts as a pop when it raises the joint accelerations above 1.2×
+    the largest within this many seconds (None: within the whole clip, the criterion
+    of ``metrics.peak_acceleration``)."""
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -317,8 +332,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         }
         if exact_pass and k == len(spacings) - 1:
             current, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol,
-                                                        exact_pass_limit * height, settings, source_rot, hinges,
-                                                        peak_acceleration(motion.world_positions(), motion.frame_time))
+                                                        exact_pass_limit * height, settings, source_rot, hinges, motion,
+                                                        pop_window_seconds=pop_window_seconds)
             if n_exact:
                 record.update({
                     "spline_max_error": record["max_error"],
