@@ -40,7 +40,8 @@ def parse_units(text):
 units_option = click.option(
     "--units", "units", default=None, metavar="UNIT",
     help="Length of one file unit: m, cm, mm, in, ft, cmu (CMU's 1/0.45 in), or metres per unit "
-         "as a number. BVH files carry no units; without this, USD output assumes centimetres.",
+         "as a number. BVH files carry no units; without this, the unit is guessed from the body "
+         "height (a person is about 1.7 m tall) and the guess is logged.",
 )
 
 
