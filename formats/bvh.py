@@ -1,8 +1,9 @@
 """BVH reader and writer.
 
 Reading: the HIERARCHY is tokenised (keywords case-insensitive, any whitespace, line
-endings CR/LF/CRLF/mixed); the MOTION block is converted to floats in one numpy call
-and checked for shape with byte-level array operations, never a Python loop per line.
+endings CR/LF/CRLF/mixed); the MOTION block is converted to floats by vectorised numpy
+(plain decimals by ``decimal_tokens``, anything else by loadtxt) and checked for shape
+with byte-level array operations, never a Python loop per line.
 Position channels on a joint replace its OFFSET for that frame, as Blender reads them.
 
 Writing: each joint keeps its channel order and End Sites; numbers get six decimals
@@ -205,15 +206,132 @@ def _parse_motion_header(tk):
     return int(n_tok), Fraction(ft_tok)
 
 
+# ------------------------------------------------------------ MOTION block numbers
+# Fast path: BVH writers emit plain decimals ([-]ddd[.ddd]). Each one is converted from
+# the 16 bytes at its start with SWAR arithmetic (eight digit bytes to an integer in
+# three multiplies, as in simdjson's parse_eight_digits), vectorised over tokens: the
+# mantissa is an integer below 10^15 and the divisor an exact power of ten, so one
+# IEEE division gives the correctly rounded double, bit for bit what float() gives.
+# Anything else (exponents, '+', more than 7 characters before the dot or 8 after it,
+# a token longer than 15 bytes) returns None and numpy's loadtxt takes over.
+_U = np.uint64
+_ONES = _U(0x0101010101010101)
+_BIT4 = _U(0x1010101010101010)
+_P10 = 10.0 ** np.arange(16)
+_DEC_CHUNK = 1 << 17  # bytes per pass: the per-token temporaries stay in cache
+
+
+def _eight_digits(v):
+    """Integers of eight digit bytes per element (first digit in the low byte; bytes
+    that are zero count as leading zeros)."""
+    v = ((v & _U(0x0F0F0F0F0F0F0F0F)) * _U(2561)) >> _U(8)
+    v = ((v & _U(0x00FF00FF00FF00FF)) * _U(6553601)) >> _U(16)
+    return ((v & _U(0x0000FFFF0000FFFF)) * _U(42949672960001)) >> _U(32)
+
+
+def _decimals16(lo, hi, length):
+    """Values of tokens given their first 16 bytes (``lo``, ``hi`` little-endian words)
+    and lengths; bytes are known to be digits, '.', or a leading '-'. Returns the
+    values and the count of tokens with a dot, or None outside the fast form."""
+    neg = ((lo & _U(0xFF)) - _U(0x2E)) >> _U(63)  # first byte below '.': a '-'
+    lo = lo + neg * _U(3)  # '-' becomes '0', a leading zero of the integer digits
+    z = ~lo & _BIT4  # bit 4 is clear on '.' and on whitespace, set on digits
+    a = ((((~z & (z - _U(1))) >> _U(4)) & _ONES) * _ONES) >> _U(56)  # bytes before '.'/end
+    dot = (a - length) >> _U(63)  # 1 where byte a is a '.' inside the token
+    b = length - a - dot  # digits after the dot
+    if ((a > _U(7)) | (b > _U(8)) | (a + b <= neg)).any():
+        return None
+    a8 = a << _U(3)
+    frac = ((lo >> a8) >> _U(8)) | (hi << (_U(56) - a8))  # the bytes after the dot
+    p = _P10[b.view(np.int64)]
+    v = _eight_digits(lo << (_U(64) - a8)).astype(np.float64)
+    v *= p
+    v += _eight_digits(frac << (_U(64) - (b << _U(3)))).astype(np.float64)
+    v /= p
+    v.view(np.uint64)[...] |= neg << _U(63)  # -0.0 stays -0.0, as in float()
+    return v, int(dot.sum())
+
+
+def decimal_tokens(data, start=0):
+    """Floats of the whitespace-separated plain decimals in ``data[start:]`` (bytes)
+    and each token's byte offset from ``start``; None when any token is not of the
+    form ``[-]ddd[.ddd]`` (then the caller uses a general converter)."""
+    arr = np.frombuffer(data, np.uint8, offset=start)
+    if len(arr) < 64:  # short input: pad a copy so 16-byte reads stay inside it
+        data, start = arr.tobytes() + b" " * 64, 0
+        arr = np.frombuffer(data, np.uint8)
+    N = len(arr)
+    if arr.max() > 57:  # above '9'
+        return None
+    solid = arr > 32  # whitespace is every byte <= ' ', as bytes.split() and the checked path see it
+    if ((arr < 45) & solid).any() or (arr == 47).any() or ((arr[1:] == 45) & solid[:-1]).any():
+        return None  # a byte other than - . 0-9, or a '-' inside a token
+    window = np.ndarray((N - 15,), dtype="V16", buffer=data, offset=start, strides=(1,))
+    tail = np.ndarray((33,), dtype="V16", buffer=arr[N - 32:].tobytes() + b" " * 16, strides=(1,))
+    values, starts, dots = [], [], 0
+    c0 = 0
+    while c0 < N:
+        c1 = min(c0 + _DEC_CHUNK, N)
+        while c1 < N and solid[c1 - 1]:  # do not cut a token
+            c1 += 1
+        first = max(c0, 1)
+        edges = np.flatnonzero(solid[first:c1] != solid[first - 1:c1 - 1]) + first
+        if c0 == 0 and solid[0]:
+            edges = np.insert(edges, 0, 0)
+        if c1 == N and solid[N - 1]:
+            edges = np.append(edges, N)
+        s = edges[0::2]
+        words = np.empty((len(s), 2), np.uint64)
+        w16 = words.view("V16").reshape(len(s))
+        k = int(np.searchsorted(s, N - 16, side="right"))  # tokens near the end read the tail copy
+        w16[:k] = window[s[:k]]
+        w16[k:] = tail[s[k:] - (N - 32)]
+        got = _decimals16(words[:, 0], words[:, 1], (edges[1::2] - s).view(np.uint64))
+        if got is None:
+            return None
+        values.append(got[0])
+        starts.append(s)
+        dots += got[1]
+        c0 = c1
+    if dots != np.count_nonzero(arr == 46):
+        return None  # some token has a second '.'
+    if not values:
+        return np.zeros(0), np.zeros(0, np.intp)
+    return np.concatenate(values), np.concatenate(starts)
+
+
+def _fast_motion_block(data, start, C, frames):
+    """(F, C) values by ``decimal_tokens`` when every frame line has exactly C plain
+    decimals and there are ``frames`` of them; else None (the general path decides)."""
+    got = decimal_tokens(data, start)
+    if got is None:
+        return None
+    values, starts = got
+    arr = np.frombuffer(data, np.uint8, offset=start)
+    if np.count_nonzero(arr == 13) and data.count(b"\r", start) != data.count(b"\r\n", start):
+        return None  # old Mac line ends: the checked path splits lines at CR
+    breaks = np.flatnonzero(arr == 10)
+    per_line = np.diff(np.searchsorted(starts, breaks), prepend=0, append=len(starts))
+    per_line = per_line[per_line != 0]
+    if len(per_line) != frames or (per_line != C).any():
+        return None
+    return values.reshape(frames, C)
+
+
 def _parse_motion_block(data, tk, skel, frames):
     """(F, C) channel values from the bytes after the header.
 
-    Fast path: numpy's C loadtxt over the block's lines. Anything it rejects, or a
-    shape or value it returns wrongly, goes to the checked path, which finds and
-    names the offending line.
+    Fast path: ``decimal_tokens`` (plain decimals, the usual case); then numpy's C
+    loadtxt over the block's lines. Anything they reject, or a shape or value they
+    return wrongly, goes to the checked path, which finds and names the offending line.
     """
-    block = data[_block_start(data, tk):]
+    start = _block_start(data, tk)
     C = sum(len(c) for c in skel.channels)
+    if C:
+        values = _fast_motion_block(data, start, C, frames)
+        if values is not None:
+            return values
+    block = data[start:]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
@@ -295,27 +413,39 @@ def _parse_motion_block_checked(data, tk, C, frames):
 
 def _build_motion(skel, values, frame_time):
     F, J = values.shape[0], skel.num_joints
-    translations = np.broadcast_to(skel.offsets, (F, J, 3)).copy()
-    rotations = quat.identity((F, J))
-    hint = np.full((F, J, 3), np.nan)
+    translations = np.empty((F, J, 3))
+    translations[:] = skel.offsets
+    rot_cols = np.zeros((J, 3), dtype=np.intp)
+    orders = [""] * J
     col = 0
-    by_order = {}
     for j, chans in enumerate(skel.channels):
-        pos_cols = [col + i for i, c in enumerate(chans) if c.endswith("position")]
-        rot_cols = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
-        if pos_cols:
-            order = [chans[c - col][0] for c in pos_cols]
-            translations[:, j, ["XYZ".index(a) for a in order]] = values[:, pos_cols]
-        if rot_cols:
-            order = "".join(chans[c - col][0] for c in rot_cols)
-            by_order.setdefault(order, ([], []))
-            by_order[order][0].append(j)
-            by_order[order][1].append(rot_cols)
+        pos = [i for i, c in enumerate(chans) if c.endswith("position")]
+        rot = [i for i, c in enumerate(chans) if c.endswith("rotation")]
+        if pos:
+            translations[:, j, ["XYZ".index(chans[i][0]) for i in pos]] = values[:, [col + i for i in pos]]
+        if rot:
+            rot_cols[j] = [col + i for i in rot]
+            orders[j] = "".join(chans[i][0] for i in rot)
         col += len(chans)
-    for order, (joints, cols) in by_order.items():
-        angles = values[:, np.array(cols)]  # (F, Jg, 3) in channel order
-        rotations[:, joints] = quat.from_euler(angles, order)
-        hint[:, joints] = angles
+    # The hint is the rotation channels as read, in channel order; from_euler reads the
+    # same array. On the usual layout (rotations in one run of columns) it is a view.
+    first = rot_cols[0, 0]
+    if all(orders) and np.array_equal(rot_cols.ravel(), np.arange(first, first + 3 * J)):
+        hint = values[:, first:first + 3 * J].reshape(F, J, 3)
+    else:
+        hint = np.full((F, J, 3), np.nan)
+        have = [j for j in range(J) if orders[j]]
+        hint[:, have] = values[:, rot_cols[have]]
+    groups = {}
+    for j, order in enumerate(orders):
+        if order:
+            groups.setdefault(order, []).append(j)
+    if len(groups) == 1 and all(orders):
+        rotations = quat.from_euler(hint, orders[0])
+    else:
+        rotations = quat.identity((F, J))
+        for order, joints in groups.items():
+            rotations[:, joints] = quat.from_euler(hint[:, joints], order)
     return Motion(skel, translations, rotations, frame_time, euler_hint=hint)
 
 

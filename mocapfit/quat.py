@@ -125,35 +125,80 @@ def from_matrix(m):
     return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
 
 
+# sin/cos of whole degrees, tabulated: a half-angle is split into whole degrees (table)
+# and a remainder of at most half a degree (short Taylor series, error < 1e-18), which
+# is several times cheaper than numpy's sin and cos and as accurate (~1e-16).
+_SPAN = 1080  # whole half-angle degrees tabulated, -_SPAN .. _SPAN
+_SIN_DEG = np.sin(np.arange(-_SPAN, _SPAN + 1) * (np.pi / 180.0))
+_COS_DEG = np.cos(np.arange(-_SPAN, _SPAN + 1) * (np.pi / 180.0))
+_CHUNK = 8192  # rotations per pass: temporaries stay in cache (and out of fresh pages)
+
+
+def _half_sincos(angles_deg):
+    """``sin`` and ``cos`` of half of each angle (degrees), same shape as the input."""
+    h = angles_deg * 0.5
+    if h.size and not (-_SPAN <= h.min() and h.max() <= _SPAN):
+        h = np.remainder(h, 360.0)  # only for angles past +-2160 degrees
+    n = np.rint(h)
+    x = h - n
+    x *= np.pi / 180.0  # |x| <= pi/360
+    x2 = x * x
+    sx = x2 * (-1.0 / 20.0)  # sin x = x (1 - x2/6 (1 - x2/20))
+    sx += 1.0
+    sx *= x2
+    sx *= -1.0 / 6.0
+    sx += 1.0
+    sx *= x
+    cx = x2 * (-1.0 / 30.0)  # cos x = 1 - x2/2 (1 - x2/12 (1 - x2/30))
+    cx += 1.0
+    cx *= x2
+    cx *= -1.0 / 12.0
+    cx += 1.0
+    cx *= x2
+    cx *= -0.5
+    cx += 1.0
+    n += _SPAN
+    k = n.astype(np.intp)
+    sn, cn = _SIN_DEG[k], _COS_DEG[k]
+    s = sn * cx
+    s += cn * sx
+    cx *= cn
+    sx *= sn
+    cx -= sx
+    return s, cx
+
+
 def from_euler(angles_deg, order):
     """Intrinsic Euler angles ``(..., 3)`` in degrees, axes as in ``order`` (e.g. "ZYX",
     meaning R = Rz·Ry·Rx as BVH channels list them) -> quaternions ``(..., 4)``.
 
-    Equals scipy's ``Rotation.from_euler(order.upper(), ..., degrees=True)`` (a test
-    checks it) at a fraction of its cost: the product of three axis quaternions, which
-    matters when a BVH parse converts 10^5 rotations.
+    Equals scipy's ``Rotation.from_euler(order.upper(), ..., degrees=True)`` within
+    1e-15 (a test checks it) at a fraction of its cost, which matters when a BVH parse
+    converts 10^5 rotations: the closed-form product of the three axis quaternions,
+    with the half-angle sines and cosines from ``_half_sincos``.
     """
-    # Axis-major contiguous half angles: every elementwise step below runs on flat arrays.
-    half = np.radians(np.moveaxis(np.asarray(angles_deg, dtype=float), -1, 0)) * 0.5
-    s, c = np.sin(half), np.cos(half)
-    comp = None  # [x, y, z, w] component arrays of the running product
-    for k, axis in enumerate(order.upper()):
-        a = "XYZ".index(axis)
-        sk, ck = s[k], c[k]
-        if comp is None:
-            zero = np.zeros_like(sk)
-            comp = [zero, zero, zero, ck]
-            comp[a] = sk
-            continue
-        # (v, w) * (sk e_a, ck) = (ck v + w sk e_a + sk (v x e_a), w ck - sk v_a)
-        v, w = comp[:3], comp[3]
-        b, d = (a + 1) % 3, (a + 2) % 3  # v x e_a has +v_d on axis b, -v_b on axis d
-        new = [None] * 3
-        new[a] = ck * v[a] + w * sk
-        new[b] = ck * v[b] + sk * v[d]
-        new[d] = ck * v[d] - sk * v[b]
-        comp = new + [w * ck - sk * v[a]]
-    return np.stack(comp, axis=-1)
+    a = np.asarray(angles_deg, dtype=float)
+    lead = a.shape[:-1]
+    flat = a.reshape(-1, 3)
+    out = np.empty((len(flat), 4))
+    if sorted(order.upper()) != ["X", "Y", "Z"]:  # proper Euler (e.g. "ZXZ"): not BVH's
+        return Rotation.from_euler(order.upper(), flat, degrees=True).as_quat().reshape(lead + (4,))
+    i, j, k = ("XYZ".index(axis) for axis in order.upper())
+    sigma = 1.0 if (j - i) % 3 == 1 else -1.0  # e_i x e_j = sigma e_k
+    for c0 in range(0, len(flat), _CHUNK):
+        s, c = _half_sincos(flat[c0:c0 + _CHUNK])
+        s1, s2, s3 = s[:, 0], s[:, 1], s[:, 2]
+        c1, c2, c3 = c[:, 0], c[:, 1], c[:, 2]
+        # q_i q_j = w0 + xa e_i + xb e_j + xc e_k, then times q_k = c3 + s3 e_k
+        w0, xa, xb, xc = c1 * c2, s1 * c2, c1 * s2, s1 * s2
+        if sigma < 0:
+            xc *= -1.0
+        o = out[c0:c0 + _CHUNK]
+        o[:, i] = c3 * xa + sigma * s3 * xb
+        o[:, j] = c3 * xb - sigma * s3 * xa
+        o[:, k] = c3 * xc + w0 * s3
+        o[:, 3] = w0 * c3 - xc * s3
+    return out.reshape(lead + (4,))
 
 
 def _other_branch(e):

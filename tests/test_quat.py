@@ -45,6 +45,25 @@ def test_from_euler_equals_scipy(order):
     assert np.allclose(quat.align(got, expect), expect, atol=1e-14)
 
 
+def test_from_euler_wide_angles_and_table_edges():
+    # Whole and half degrees (the split between table and series), the ends of the
+    # table (+-2160 degrees) and beyond it, and a proper-Euler order.
+    a = np.concatenate([np.arange(-2170.0, 2170.0, 0.5), rng.uniform(-1e5, 1e5, 3000),
+                        np.array([2160.0, -2160.0, 2161.0, 1e-300, -0.0])])
+    a = np.stack([a, np.roll(a, 7), np.roll(a, 101)], axis=-1)
+    for order in ("ZXY", "ZXZ"):
+        got = quat.from_euler(a, order)
+        expect = Rotation.from_euler(order, a, degrees=True).as_quat()
+        # scipy's own sin/cos of radians past 1e3 rad carry ~1e-13 of range reduction
+        tol = np.where(np.abs(a).max(axis=1) > 2170, 1e-12, 1e-14)[:, None]
+        assert np.all(np.abs(quat.align(got, expect) - expect) <= tol)
+    # Without alignment: the same hemisphere as scipy (signs follow the angles).
+    b = rng.uniform(-700, 700, size=(500, 3))
+    assert np.abs(quat.from_euler(b, "ZYX") - Rotation.from_euler("ZYX", b, degrees=True).as_quat()).max() < 1e-14
+    assert quat.from_euler([10.0, 20.0, 30.0], "XYZ").shape == (4,)
+    assert quat.from_euler(np.zeros((0, 5, 3)), "XYZ").shape == (0, 5, 4)
+
+
 @pytest.mark.parametrize("order", ["ZYX", "ZXY", "XYZ"])
 def test_to_euler_is_continuous_without_hint(order):
     # A rotation spinning 3 full turns about the first axis, with wobble on the others.
