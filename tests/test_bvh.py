@@ -7,7 +7,7 @@ import pytest
 
 from mocapfit import analysis
 from mocapfit.errors import InputError
-from mocapfit.formats.bvh import channel_values, format_bvh, parse_bvh, read_bvh, write_bvh
+from mocapfit.formats.bvh import channel_values, decimal_tokens, format_bvh, parse_bvh, read_bvh, write_bvh
 
 from conftest import FIXTURES, corpus_files, need_corpus
 from rawbvh import raw_fk, read_raw
@@ -31,6 +31,16 @@ def test_read_matches_raw_and_round_trips(path, tmp_path):
     values, order = channel_values(m)
     assert order == list(range(m.num_joints))
     assert np.abs(values - raw_values).max() <= 1e-9
+    # Positions and the Euler hint are the file's numbers exactly, as float() reads them.
+    col = 0
+    for j, chans in enumerate(channels):
+        for i, c in enumerate(chans):
+            if c.endswith("position"):
+                assert np.array_equal(m.translations[:, j, "XYZ".index(c[0])], raw_values[:, col + i])
+        rot = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
+        if rot:
+            assert np.array_equal(m.euler_hint[:, j], raw_values[:, rot])
+        col += len(chans)
 
     out = tmp_path / "out.bvh"
     write_bvh(m, out)
@@ -49,6 +59,53 @@ def test_read_matches_raw_and_round_trips(path, tmp_path):
     # Deterministic, and stable under a second write.
     assert format_bvh(m) == out.read_text()
     assert format_bvh(m2) == out.read_text()
+
+
+def _same_floats(got, words):
+    want = np.array([float(w) for w in words])
+    return got.shape == want.shape and np.array_equal(got.view(np.uint64), want.view(np.uint64))
+
+
+def test_decimal_tokens_equal_float_bit_for_bit():
+    rng = np.random.default_rng(11)
+    words = []
+    for _ in range(20000):
+        sign = "-" if rng.random() < 0.5 else ""
+        whole = "".join(str(d) for d in rng.integers(0, 10, rng.integers(0, 7 - len(sign))))
+        frac = "".join(str(d) for d in rng.integers(0, 10, rng.integers(0, 9)))
+        w = sign + whole + ("." + frac if rng.random() < 0.8 else "")
+        words.append(w if any(ch.isdigit() for ch in w) else w + "7")
+    words += ["0", "-0", "-0.0", ".5", "-.5", "5.", "9999999", "-999999.99999999", "0.00000001"]
+    seps = [" ", "\t", "\n", "\r\n", "  \t "]
+    text = "".join(w + seps[rng.integers(0, len(seps))] for w in words).encode()
+    # Whole text; ending inside a token; starting at an offset; inputs shorter than a read.
+    for data, start in [(text, 0), (text.rstrip(), 0), (b"HEADER\n" + text, 7), (b"-12.5", 0), (b" 3 -4.25\n", 0)]:
+        values, starts = decimal_tokens(data, start)
+        body = data[start:]
+        assert _same_floats(values, body.split())
+        assert [body[s:s + 1] for s in starts[:50]] == [w[:1] for w in body.split()[:50]]
+    assert decimal_tokens(b"") [0].shape == (0,)
+
+
+@pytest.mark.parametrize("text", [b"1e5", b"1 +2", b"1 1-2", b"1 --1", b"1 -", b"1 .", b"-.", b"1 1.2.3",
+                                  b"nan", b"inf", b"12345678", b"1.123456789", b"-1234567.5",
+                                  b"0.000000000000001", b"1/2", b"1:2", b"1,2", b"\xff"])
+def test_decimal_tokens_refuse_other_forms(text):
+    assert decimal_tokens(b"1 2 " + text + b" 3\n") is None
+
+
+def test_motion_block_fast_path_agrees_with_corpus():
+    # Every corpus/fixture MOTION block: the fast conversion is float() exactly, or
+    # declines (exponents, long decimals) and the general path reads the file.
+    fast = 0
+    for path in all_bvh():
+        data = path.read_bytes()
+        start = data.find(b"\n", data.lower().find(b"frame time"))
+        got = decimal_tokens(data, start)
+        if got is not None:
+            fast += 1
+            assert _same_floats(got[0], data[start:].split()), path.name
+    assert fast >= len(all_bvh()) // 2
 
 
 def test_frame_time_kept_exactly():
