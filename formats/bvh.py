@@ -239,14 +239,19 @@ def _decimals16(lo, hi, length):
     a = ((((~z & (z - _U(1))) >> _U(4)) & _ONES) * _ONES) >> _U(56)  # bytes before '.'/end
     dot = (a - length) >> _U(63)  # 1 where byte a is a '.' inside the token
     b = length - a - dot  # digits after the dot
-    if ((a > _U(7)) | (b > _U(8)) | (a + b <= neg)).any():
+    n = a + b  # digits, with the sign's zero
+    if ((a > _U(7)) | (b > _U(8)) | (n <= neg)).any():
         return None
     a8 = a << _U(3)
     frac = ((lo >> a8) >> _U(8)) | (hi << (_U(56) - a8))  # the bytes after the dot
     p = _P10[b.view(np.int64)]
-    v = _eight_digits(lo << (_U(64) - a8)).astype(np.float64)
-    v *= p
-    v += _eight_digits(frac << (_U(64) - (b << _U(3)))).astype(np.float64)
+    if not n.size or n.max() <= 8:  # all digits fit one word: close the gap of the dot
+        digits = (lo & ((_U(1) << a8) - _U(1))) | (frac << a8)
+        v = _eight_digits(digits << (_U(64) - (n << _U(3)))).astype(np.float64)
+    else:
+        v = _eight_digits(lo << (_U(64) - a8)).astype(np.float64)
+        v *= p
+        v += _eight_digits(frac << (_U(64) - (b << _U(3)))).astype(np.float64)
     v /= p
     v.view(np.uint64)[...] |= neg << _U(63)  # -0.0 stays -0.0, as in float()
     return v, int(dot.sum())

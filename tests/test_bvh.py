@@ -78,8 +78,10 @@ def test_decimal_tokens_equal_float_bit_for_bit():
     words += ["0", "-0", "-0.0", ".5", "-.5", "5.", "9999999", "-999999.99999999", "0.00000001"]
     seps = [" ", "\t", "\n", "\r\n", "  \t "]
     text = "".join(w + seps[rng.integers(0, len(seps))] for w in words).encode()
+    short = b" ".join(w.encode() for w in words if len(w.strip("-.")) <= 7)  # one-word path
     # Whole text; ending inside a token; starting at an offset; inputs shorter than a read.
-    for data, start in [(text, 0), (text.rstrip(), 0), (b"HEADER\n" + text, 7), (b"-12.5", 0), (b" 3 -4.25\n", 0)]:
+    for data, start in [(text, 0), (text.rstrip(), 0), (b"HEADER\n" + text, 7), (short, 0),
+                        (b"-12.5", 0), (b" 3 -4.25\n", 0)]:
         values, starts = decimal_tokens(data, start)
         body = data[start:]
         assert _same_floats(values, body.split())
