@@ -149,13 +149,13 @@ def main():
     e_ours = errors(r.motion, cons)
     print(f"  total {ours:.3f} s, max error {e_ours.max():.5f}, tolerance {r.tolerance:.5f}")
     # The last per-frame pass refuses frames that would raise the joint accelerations
-    # above 1.2x the largest within 0.1 s (default). Judged against the whole clip's
-    # peak instead (the criterion of the fitter's must-show tests), it keeps more.
+    # above 1.2x the clip's largest (default). Judged within 0.1 s of each frame instead
+    # (stricter: no motion sharper than nearby), it keeps fewer.
     t0 = time.perf_counter()
-    r_clip = fit(m, cons, max_levels=5, coarsest_frames_per_knot=COARSEST, pop_window_seconds=None)
+    r_clip = fit(m, cons, max_levels=5, coarsest_frames_per_knot=COARSEST, pop_window_seconds=0.1)
     ours_clip = time.perf_counter() - t0
     e_clip = errors(r_clip.motion, cons)
-    print(f"  same, pops judged against the whole clip's peak: {ours_clip:.3f} s, max error {e_clip.max():.5f}, "
+    print(f"  same, pops judged within 0.1 s of each frame: {ours_clip:.3f} s, max error {e_clip.max():.5f}, "
           f"exact pass on {r_clip.levels[-1].get('exact_pass_frames', 0)} frames")
     print("baseline: one global scipy least_squares over the finest level's control points ...", flush=True)
     mb, secs, sol, npar = baseline(m, cons)
@@ -166,12 +166,12 @@ def main():
     def peak(mo):
         return peak_acceleration(mo.world_positions(), m.frame_time) / src_peak
 
-    print(f"  peak joint acceleration / source's: ours {peak(r.motion):.3f}, ours (whole-clip pop criterion) "
+    print(f"  peak joint acceleration / source's: ours {peak(r.motion):.3f}, ours (0.1 s pop criterion) "
           f"{peak(r_clip.motion):.3f}, baseline {peak(mb):.3f}")
     print(f"RESULT ours {ours:.3f} s max error {e_ours.max():.5f} | baseline {secs:.3f} s max error "
           f"{e_base.max():.5f} | speed ratio {secs / ours:.1f}x | error ratio (ours/baseline) "
           f"{e_ours.max() / max(e_base.max(), 1e-300):.3g}")
-    print(f"RESULT whole-clip pop criterion: ours {ours_clip:.3f} s max error {e_clip.max():.5f} | speed ratio "
+    print(f"RESULT 0.1 s pop criterion: ours {ours_clip:.3f} s max error {e_clip.max():.5f} | speed ratio "
           f"{secs / ours_clip:.1f}x | error ratio {e_clip.max() / max(e_base.max(), 1e-300):.3g}")
     return 0
 

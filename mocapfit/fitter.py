@@ -193,17 +193,18 @@ def _window_max(x, w):
 
 
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
-                pop_factor=1.2, pop_window_seconds=0.1):
+                unseen, pop_factor=1.2, pop_window_seconds=0.1):
     """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
     the motion, new achieved/errors and the number of frames changed.
 
     A frame's IK pose is kept only if it makes no pop: the peak joint acceleration at
     it and its two neighbours stays within ``pop_factor`` × the largest that the spline
     result or the ``source`` motion has within ``pop_window_seconds`` of it (None: in
-    the whole clip). Where the
-    constraints follow a smooth path (a hold, a hand moved over a stretch of frames) the
-    per-frame poses follow it too and pass; a frame pulled away from its neighbours
-    fails and keeps the spline's smooth, slightly-off pose."""
+    the whole clip), or its residuals are all at most ``unseen`` (file units: too small
+    to see, such as the capture's own jitter under a strict hold). Where the constraints
+    follow a smooth path (a hold, a hand moved over a stretch of frames) the per-frame
+    poses follow it too and pass; a frame pulled far from its neighbours fails and
+    keeps the spline's smooth, slightly-off pose."""
     # A margin below the tolerance, so that met means met by a clear amount.
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
     small = pe <= limit
@@ -214,6 +215,9 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     todo = np.flatnonzero(~frame_met & frame_small)
     if not len(todo):
         return current, *targets.errors(current), 0
+    frame_unseen = np.ones(len(targets.frames), dtype=bool)
+    np.logical_and.at(frame_unseen, targets.row, pe <= unseen)
+    unseen_todo = frame_unseen[todo]
     fr = targets.frames[todo]
     T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
                        source_rotations=source_rot[fr], hinges=hinges)
@@ -230,7 +234,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
         out = current.replace(translations=t_new, rotations=r_new)
         over = _frame_peaks(out) > allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
-        pop = keep & (over[fr] | over[np.maximum(fr - 1, 0)] | over[np.minimum(fr + 1, len(over) - 1)])
+        pop = keep & ~unseen_todo & (over[fr] | over[np.maximum(fr - 1, 0)] | over[np.minimum(fr + 1, len(over) - 1)])
         if not pop.any():
             break
         keep &= ~pop
@@ -240,7 +244,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba", exact_pass=True, exact_pass_limit=0.05, pop_window_seconds=0.1):
+        method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=None):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -255,10 +259,13 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     ``exact_pass_limit`` × body height are set to their IK pose (ALGORITHM.md §5's
     optional last per-frame pass) where that makes no pop (see ``_exact_pass``): the
     capture's frame-to-frame jitter and constraint targets that change faster than
-    the finest knot spacing can follow are met exactly this way. pop_window_seconds:
-    a frame's IK pose counts as a pop when it raises the joint accelerations above 1.2×
-    the largest within this many seconds (None: within the whole clip, the criterion
-    of ``metrics.peak_acceleration``)."""
+    the finest knot spacing can follow are met exactly this way; frames off by at most
+    ``exact_pass_unseen`` × body height (about 8 mm for a person) are always set, the
+    others only where the pass makes no pop. pop_window_seconds: a frame's IK pose
+    counts as a pop when it raises the joint accelerations above 1.2× the largest of the
+    spline result or the source within this many seconds of it; None (default): within
+    the whole clip, the project's measure of a pop (``metrics.peak_acceleration`` at
+    most 1.2× the source's). 0.1 is stricter: no sharper motion than nearby."""
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -333,7 +340,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         if exact_pass and k == len(spacings) - 1:
             current, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol,
                                                         exact_pass_limit * height, settings, source_rot, hinges, motion,
-                                                        pop_window_seconds=pop_window_seconds)
+                                                        exact_pass_unseen * height, pop_window_seconds=pop_window_seconds)
             if n_exact:
                 record.update({
                     "spline_max_error": record["max_error"],

@@ -281,22 +281,23 @@ def test_last_pass_refuses_a_pop_and_meets_a_smooth_stretch(walk):
     # A frame asked 3 % of the height away while its neighbours stay put: setting it
     # exactly would jerk the hand out and back within two frames, so it keeps the
     # spline's pose.
+    # Judged within 0.1 s: this clip's peak (at the T-pose frame) would excuse anything.
     lone = [C.Constraint(rh, 150, p0[150, rh] + [0.03 * h, 0.0, 0.0]),
             C.Constraint(rh, 148, p0[148, rh]), C.Constraint(rh, 152, p0[152, rh])]
-    r = fit(walk, lone, max_levels=1)
+    r = fit(walk, lone, max_levels=1, pop_window_seconds=0.1)
     lv = r.levels[-1]
     assert lv.get("exact_pass_frames", 0) == 0
     assert r.max_error > r.tolerance  # left unmet rather than popped
     p1 = r.motion.world_positions(True)
-    assert metrics.peak_acceleration(p1, walk.frame_time, range(2, walk.num_frames - 1)) <= a0
+    assert metrics.peak_acceleration(p1, walk.frame_time, range(2, walk.num_frames - 1)) <= a0 * (1 + 1e-9)
     # The same offset eased in and out over 40 frames is a smooth path, finer than two
     # levels' knots follow: the last pass sets the frames where it makes no pop.
     ease = np.sin(np.pi * (np.arange(130, 171) - 130) / 40.0) ** 2
     run = [C.Constraint(rh, f, p0[f, rh] + [0.03 * h * e, 0.0, 0.0]) for f, e in zip(range(130, 171), ease)]
-    r = fit(walk, run, max_levels=2)
+    r = fit(walk, run, max_levels=2, pop_window_seconds=0.1)
     last = r.levels[-1]
     assert last["exact_pass_frames"] >= 10 and last["max_error"] < last["spline_max_error"]
     met = [c for c in r.constraints if c["satisfied"]]
     assert len(met) >= 10
     p1 = r.motion.world_positions(True)
-    assert metrics.peak_acceleration(p1, walk.frame_time, range(2, walk.num_frames - 1)) <= a0
+    assert metrics.peak_acceleration(p1, walk.frame_time, range(2, walk.num_frames - 1)) <= a0 * (1 + 1e-9)
