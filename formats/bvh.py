@@ -35,33 +35,40 @@ _NEWLINE = re.compile(rb"\r\n|\r|\n")
 
 
 class _Tokens:
-    """Header tokens with their line numbers."""
+    """Header tokens; byte offsets and line numbers are worked out only for a message."""
 
     def __init__(self, data, path):
         self.path = path
         self.data = data
         self.header_end = _motion_end(data)
-        self.items = [(m.group(), m.start(), m.end()) for m in _TOKEN.finditer(data, 0, self.header_end)]
-        self.newlines = [m.start() for m in _NEWLINE.finditer(data, 0, self.header_end + 2)]
+        self.items = [t.decode("utf-8", "replace") for t in _TOKEN.findall(data, 0, self.header_end)]
         self.pos = 0
+        self._offsets = self._newlines = None
 
     def line_of(self, offset):
-        return bisect_right(self.newlines, offset - 1) + 1 if offset >= 0 else 1
+        """1-based line of a byte offset."""
+        if self._newlines is None:
+            self._newlines = [m.start() for m in _NEWLINE.finditer(self.data, 0, self.header_end + 2)]
+        return bisect_right(self._newlines, offset - 1) + 1 if offset >= 0 else 1
 
-    def error(self, message, offset=None):
-        if offset is None:
-            offset = self.items[self.pos][1] if self.pos < len(self.items) else len(self.data)
+    def error(self, message, index=None):
+        """Raise InputError at the line of token ``index`` (default: the next one)."""
+        if index is None:
+            index = self.pos
+        if self._offsets is None:
+            self._offsets = [m.start() for m in _TOKEN.finditer(self.data, 0, self.header_end)]
+        offset = self._offsets[index] if index < len(self._offsets) else len(self.data)
         raise InputError(message, self.path, self.line_of(offset))
 
     def peek(self):
-        return self.items[self.pos][0].decode("utf-8", "replace") if self.pos < len(self.items) else None
+        return self.items[self.pos] if self.pos < len(self.items) else None
 
     def next(self, expected):
+        """The next token and its index (for ``error``)."""
         if self.pos >= len(self.items):
             self.error(f"file ends early, expected {expected}")
-        tok = self.items[self.pos]
         self.pos += 1
-        return tok[0].decode("utf-8", "replace"), tok[1]
+        return self.items[self.pos - 1], self.pos - 1
 
     def expect(self, word, what=None):
         tok, off = self.next(what or f"'{word}'")

@@ -179,21 +179,24 @@ def from_euler(angles_deg, order):
     """
     a = np.asarray(angles_deg, dtype=float)
     lead = a.shape[:-1]
-    flat = a.reshape(-1, 3)
-    out = np.empty((len(flat), 4))
     if sorted(order.upper()) != ["X", "Y", "Z"]:  # proper Euler (e.g. "ZXZ"): not BVH's
-        return Rotation.from_euler(order.upper(), flat, degrees=True).as_quat().reshape(lead + (4,))
+        return Rotation.from_euler(order.upper(), a.reshape(-1, 3), degrees=True).as_quat().reshape(lead + (4,))
+    # (rows, n, 3) without copying a strided input (e.g. BVH channel columns); chunks of rows.
+    rows = a.reshape((-1,) + a.shape[-2:]) if a.ndim >= 3 else a.reshape(-1, 1, 3)
+    out = np.empty(rows.shape[:2] + (4,))
     i, j, k = ("XYZ".index(axis) for axis in order.upper())
     sigma = 1.0 if (j - i) % 3 == 1 else -1.0  # e_i x e_j = sigma e_k
-    for c0 in range(0, len(flat), _CHUNK):
-        s, c = _half_sincos(flat[c0:c0 + _CHUNK])
-        s1, s2, s3 = s[:, 0], s[:, 1], s[:, 2]
-        c1, c2, c3 = c[:, 0], c[:, 1], c[:, 2]
+    step = max(1, _CHUNK // max(rows.shape[1], 1))
+    for r0 in range(0, len(rows), step):
+        # Axis-major and contiguous: every step below runs on flat arrays in cache.
+        s, c = _half_sincos(np.ascontiguousarray(np.moveaxis(rows[r0:r0 + step], -1, 0)).reshape(3, -1))
+        s1, s2, s3 = s
+        c1, c2, c3 = c
         # q_i q_j = w0 + xa e_i + xb e_j + xc e_k, then times q_k = c3 + s3 e_k
         w0, xa, xb, xc = c1 * c2, s1 * c2, c1 * s2, s1 * s2
         if sigma < 0:
             xc *= -1.0
-        o = out[c0:c0 + _CHUNK]
+        o = out[r0:r0 + step].reshape(-1, 4)
         o[:, i] = c3 * xa + sigma * s3 * xb
         o[:, j] = c3 * xb - sigma * s3 * xa
         o[:, k] = c3 * xc + w0 * s3
