@@ -219,8 +219,8 @@ def _parse_motion_header(tk):
 # three multiplies, as in simdjson's parse_eight_digits), vectorised over tokens: the
 # mantissa is an integer below 10^15 and the divisor an exact power of ten, so one
 # IEEE division gives the correctly rounded double, bit for bit what float() gives.
-# Anything else (exponents, '+', more than 7 characters before the dot or 8 after it,
-# a token longer than 15 bytes) returns None and numpy's loadtxt takes over.
+# Longer decimals go by float() a chunk at a time; anything else (exponents, '+',
+# 'nan') returns None and numpy's loadtxt takes over.
 _U = np.uint64
 _ONES = _U(0x0101010101010101)
 _BIT4 = _U(0x1010101010101010)
@@ -265,9 +265,14 @@ def _decimals16(lo, hi, length):
 
 
 def decimal_tokens(data, start=0):
-    """Floats of the whitespace-separated plain decimals in ``data[start:]`` (bytes)
-    and each token's byte offset from ``start``; None when any token is not of the
-    form ``[-]ddd[.ddd]`` (then the caller uses a general converter)."""
+    """Floats of the whitespace-separated decimals in ``data[start:]`` (bytes) and each
+    token's byte offset from ``start``, bit for bit as float() reads them.
+
+    Tokens of the form ``[-]ddd[.ddd]`` go by SWAR; a stretch of the block holding one
+    the SWAR form does not cover (more than 7 characters before the dot, more than 8
+    digits after it) goes by float(). Returns None when a byte is not whitespace or one
+    of ``-.0123456789``, or a token is not a finite number (exponents, ``+``, ``nan``,
+    ``1-2``, ``1.2.3``): then the caller's general path converts or reports."""
     arr = np.frombuffer(data, np.uint8, offset=start)
     if len(arr) < 64:  # short input: pad a copy so 16-byte reads stay inside it
         data, start = arr.tobytes() + b" " * 64, 0
@@ -275,9 +280,13 @@ def decimal_tokens(data, start=0):
     N = len(arr)
     if arr.max() > 57:  # above '9'
         return None
-    solid = arr > 32  # whitespace is every byte <= ' ', as bytes.split() and the checked path see it
-    if ((arr < 45) & solid).any() or (arr == 47).any() or ((arr[1:] == 45) & solid[:-1]).any():
-        return None  # a byte other than - . 0-9, or a '-' inside a token
+    # Bytes allowed: whitespace as bytes.split() knows it (\t\n\v\f\r and ' '), - . 0-9.
+    u = np.uint8
+    if ((arr - u(33) < u(12)) | (arr - u(14) < u(18)) | (arr < u(9)) | (arr == u(47))).any():
+        return None
+    solid = arr > 32
+    if ((arr[1:] == 45) & solid[:-1]).any():
+        return None  # a '-' inside a token
     window = np.ndarray((N - 15,), dtype="V16", buffer=data, offset=start, strides=(1,))
     tail = np.ndarray((33,), dtype="V16", buffer=arr[N - 32:].tobytes() + b" " * 16, strides=(1,))
     values, starts, dots = [], [], 0
@@ -299,8 +308,14 @@ def decimal_tokens(data, start=0):
         w16[:k] = window[s[:k]]
         w16[k:] = tail[s[k:] - (N - 32)]
         got = _decimals16(words[:, 0], words[:, 1], (edges[1::2] - s).view(np.uint64))
-        if got is None:
-            return None
+        if got is None:  # e.g. a value written with 14 decimals: float() for this chunk
+            try:
+                v = np.array(arr[c0:c1].tobytes().split(), dtype=np.float64)
+            except ValueError:
+                return None
+            if len(v) != len(s) or not np.isfinite(v).all():
+                return None
+            got = v, np.count_nonzero(arr[c0:c1] == 46)
         values.append(got[0])
         starts.append(s)
         dots += got[1]
