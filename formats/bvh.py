@@ -12,6 +12,7 @@ the reader left one, else stay continuous over frames. Output is deterministic.
 """
 
 import re
+import sys
 import warnings
 from bisect import bisect_right
 from fractions import Fraction
@@ -220,7 +221,8 @@ def _parse_motion_header(tk):
 # mantissa is an integer below 10^15 and the divisor an exact power of ten, so one
 # IEEE division gives the correctly rounded double, bit for bit what float() gives.
 # Longer decimals go by float() a chunk at a time; anything else (exponents, '+',
-# 'nan') returns None and numpy's loadtxt takes over.
+# 'nan') returns None and numpy's loadtxt takes over. (numpy defines a shift by 64 or
+# more as giving 0, which the alignment shifts below rely on for empty digit runs.)
 _U = np.uint64
 _ONES = _U(0x0101010101010101)
 _BIT4 = _U(0x1010101010101010)
@@ -273,6 +275,8 @@ def decimal_tokens(data, start=0):
     digits after it) goes by float(). Returns None when a byte is not whitespace or one
     of ``-.0123456789``, or a token is not a finite number (exponents, ``+``, ``nan``,
     ``1-2``, ``1.2.3``): then the caller's general path converts or reports."""
+    if sys.byteorder != "little":  # the SWAR words below are read little-endian
+        return None
     arr = np.frombuffer(data, np.uint8, offset=start)
     if len(arr) < 64:  # short input: pad a copy so 16-byte reads stay inside it
         data, start = arr.tobytes() + b" " * 64, 0
