@@ -56,7 +56,7 @@ def floor_decimal_tokens(path):
     data = Path(path).read_bytes()
     values = decimal_tokens(data, data.find(b"\n", data.find(b"Frame Time")))
     if values is None:
-        raise ValueError("not plain decimals: decimal_tokens declines this file")
+        raise ValueError("decimal_tokens declines this file (e.g. exponents); mocapfit reads it by loadtxt")
     return values
 
 
@@ -134,8 +134,8 @@ def main():
     for name, fn in fast:
         try:
             fn(path, False)  # warm imports
-        except ImportError as e:
-            print(f"  skip {name}: {e}")
+        except Exception as e:  # not installed, or cannot read this file
+            print(f"  skip {name}: {type(e).__name__}: {str(e)[:120]}")
             continue
         fns += [lambda fn=fn: fn(path, False), lambda fn=fn: fn(path, True)]
         names += [(name, 0), (name, 1)]
@@ -148,8 +148,8 @@ def main():
         try:
             fn(path, False)
             results[name] = (best_of(lambda: fn(path, False), reps), best_of(lambda: fn(path, True), reps))
-        except ImportError as e:
-            print(f"  skip {name}: {e}")
+        except Exception as e:  # not installed, or cannot read this file
+            print(f"  skip {name}: {type(e).__name__}: {str(e)[:120]}")
     base_parse, base_fk = results["mocapfit"]
     print(f"{'':42s} {'parse s':>9s} {'x ours':>8s} {'parse+FK s':>11s} {'x ours':>8s}")
     for name, fl in floor_times:

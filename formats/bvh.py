@@ -220,7 +220,7 @@ def _parse_motion_header(tk):
 # three multiplies, as in simdjson's parse_eight_digits), vectorised over tokens: the
 # mantissa is an integer below 10^15 and the divisor an exact power of ten, so one
 # IEEE division gives the correctly rounded double, bit for bit what float() gives.
-# Longer decimals go by float() a chunk at a time; anything else (exponents, '+',
+# Longer decimals go by float() one by one; anything else (exponents, '+',
 # 'nan') returns None and numpy's loadtxt takes over. (numpy defines a shift by 64 or
 # more as giving 0, which the alignment shifts below rely on for empty digit runs.)
 _U = np.uint64
@@ -241,7 +241,8 @@ def _eight_digits(v):
 def _decimals16(lo, hi, length):
     """Values of tokens given their first 16 bytes (``lo``, ``hi`` little-endian words)
     and lengths; bytes are known to be digits, '.', or a leading '-'. Returns the
-    values and the count of tokens with a dot, or None outside the fast form."""
+    values, the 0/1 dot flags, and the indices of tokens outside the fast form (their
+    values and flags are garbage: the caller converts them otherwise)."""
     neg = ((lo & _U(0xFF)) - _U(0x2E)) >> _U(63)  # first byte below '.': a '-'
     lo = lo + neg * _U(3)  # '-' becomes '0', a leading zero of the integer digits
     z = ~lo & _BIT4  # bit 4 is clear on '.' and on whitespace, set on digits
@@ -249,8 +250,9 @@ def _decimals16(lo, hi, length):
     dot = (a - length) >> _U(63)  # 1 where byte a is a '.' inside the token
     b = length - a - dot  # digits after the dot
     n = a + b  # digits, with the sign's zero
-    if ((a > _U(7)) | (b > _U(8)) | (n <= neg)).any():
-        return None
+    bad = np.flatnonzero((a > _U(7)) | (b > _U(8)) | (n <= neg))
+    if len(bad):
+        b[bad] = n[bad] = 1  # keep the arithmetic below in range
     a8 = a << _U(3)
     frac = ((lo >> a8) >> _U(8)) | (hi << (_U(56) - a8))  # the bytes after the dot
     p = _P10[b.view(np.int64)]
@@ -263,16 +265,16 @@ def _decimals16(lo, hi, length):
         v += _eight_digits(frac << (_U(64) - (b << _U(3)))).astype(np.float64)
     v /= p
     v.view(np.uint64)[...] |= neg << _U(63)  # -0.0 stays -0.0, as in float()
-    return v, int(dot.sum())
+    return v, dot, bad
 
 
 def decimal_tokens(data, start=0):
     """Floats of the whitespace-separated decimals in ``data[start:]`` (bytes) and each
     token's byte offset from ``start``, bit for bit as float() reads them.
 
-    Tokens of the form ``[-]ddd[.ddd]`` go by SWAR; a stretch of the block holding one
-    the SWAR form does not cover (more than 7 characters before the dot, more than 8
-    digits after it) goes by float(). Returns None when a byte is not whitespace or one
+    Tokens of the form ``[-]ddd[.ddd]`` go by SWAR; those it does not cover (more than
+    7 characters before the dot, more than 8 digits after it) go by float(), one by
+    one. Returns None when a byte is not whitespace or one
     of ``-.0123456789``, or a token is not a finite number (exponents, ``+``, ``nan``,
     ``1-2``, ``1.2.3``): then the caller's general path converts or reports."""
     if sys.byteorder != "little":  # the SWAR words below are read little-endian
@@ -311,18 +313,30 @@ def decimal_tokens(data, start=0):
         k = int(np.searchsorted(s, N - 16, side="right"))  # tokens near the end read the tail copy
         w16[:k] = window[s[:k]]
         w16[k:] = tail[s[k:] - (N - 32)]
-        got = _decimals16(words[:, 0], words[:, 1], (edges[1::2] - s).view(np.uint64))
-        if got is None:  # e.g. a value written with 14 decimals: float() for this chunk
+        length = (edges[1::2] - s).view(np.uint64)
+        v, dot, bad = _decimals16(words[:, 0], words[:, 1], length)
+        dots += int(dot.sum())
+        if len(bad) > len(s) // 32:  # many long decimals: numpy converts the chunk
             try:
                 v = np.array(arr[c0:c1].tobytes().split(), dtype=np.float64)
             except ValueError:
                 return None
             if len(v) != len(s) or not np.isfinite(v).all():
                 return None
-            got = v, np.count_nonzero(arr[c0:c1] == 46)
-        values.append(got[0])
+            dots += np.count_nonzero(arr[c0:c1] == 46) - int(dot.sum())
+        else:  # a few tokens outside the SWAR form (e.g. one value with 14 decimals)
+            for i in bad.tolist():
+                o = start + int(s[i])
+                token = data[o:o + int(length[i])]
+                try:
+                    v[i] = float(token)
+                except ValueError:
+                    return None  # '-', '.', '-.': not a number
+                if not np.isfinite(v[i]):
+                    return None
+                dots += token.count(b".") - int(dot[i])
+        values.append(v)
         starts.append(s)
-        dots += got[1]
         c0 = c1
     if dots != np.count_nonzero(arr == 46):
         return None  # some token has a second '.'

@@ -87,17 +87,21 @@ def test_decimal_tokens_equal_float_bit_for_bit():
         assert _same_floats(values, body.split())
         assert [body[s:s + 1] for s in starts[:50]] == [w[:1] for w in body.split()[:50]]
     assert decimal_tokens(b"")[0].shape == (0,)
-    # Decimals longer than the SWAR form: that stretch goes by float(), still exact.
+    # Decimals longer than the SWAR form go by float(), one by one or, when a stretch
+    # has many, all of it: still exact.
     long = [b"12345678", b"1.123456789", b"-1234567.5", b"-0.00709999999999", b"1" * 30, b"." + b"0" * 40 + b"1"]
     for w in long:
         data = text[:300000] + b" " + w + b" " + text[300000:]
         values, starts = decimal_tokens(data)
         assert _same_floats(values, data.split())
         assert len(starts) == len(values)
+    data = text[:200000] + b" ".join(long * 2000) + text[200000:]
+    assert _same_floats(decimal_tokens(data)[0], data.split())
 
 
 @pytest.mark.parametrize("text", [b"1e5", b"1 +2", b"1 1-2", b"1 --1", b"1 -", b"1 .", b"-.", b"1 1.2.3",
-                                  b"nan", b"inf", b"1" * 400, b"1/2", b"1:2", b"1,2", b"\xff", b"1\x01 2"])
+                                  b"nan", b"inf", b"1" * 400, b"1/2", b"1:2", b"1,2", b"\xff", b"1\x01 2",
+                                  b"1.2345678901.2", b"-12345678.9.1"])
 def test_decimal_tokens_refuse_other_forms(text):
     assert decimal_tokens(b"1 2 " + text + b" 3\n") is None
     assert decimal_tokens(b"1 2 " + text + b" 3\n" + b"4.5 " * 100000) is None
