@@ -143,19 +143,16 @@ def _half_sincos(angles_deg):
     x = h - n
     x *= np.pi / 180.0  # |x| <= pi/360
     x2 = x * x
-    sx = x2 * (-1.0 / 20.0)  # sin x = x (1 - x2/6 (1 - x2/20))
-    sx += 1.0
+    sx = x2 * (1.0 / 120.0)  # sin x = x + x x2 (-1/6 + x2/120)
+    sx -= 1.0 / 6.0
     sx *= x2
-    sx *= -1.0 / 6.0
-    sx += 1.0
     sx *= x
-    cx = x2 * (-1.0 / 30.0)  # cos x = 1 - x2/2 (1 - x2/12 (1 - x2/30))
-    cx += 1.0
+    sx += x
+    cx = x2 * (-1.0 / 720.0)  # cos x = 1 + x2 (-1/2 + x2 (1/24 - x2/720))
+    cx += 1.0 / 24.0
     cx *= x2
-    cx *= -1.0 / 12.0
-    cx += 1.0
+    cx -= 0.5
     cx *= x2
-    cx *= -0.5
     cx += 1.0
     n += _SPAN
     k = n.astype(np.intp)
