@@ -47,6 +47,8 @@ JOB_TYPES = {
     "diff": "mocapfit.cli.diff:run_diff",
 }
 MULTI_INPUT = {"stitch"}
+# Types that write nothing: a check, which fails its job when it does not pass.
+CHECKS = {"diff"}
 # Parameter names, in order of preference, that take the job's input(s) and output(s).
 INPUT_PARAMS = ("src", "input", "inputs", "clips", "paths", "a", "file", "path")
 OUTPUT_PARAMS = ("dst", "output", "outputs", "out", "output_path")
@@ -143,9 +145,11 @@ def expand_plan(plan, plan_path):
         params = sig.parameters
         in_param = _pick(params, INPUT_PARAMS)
         out_param = _pick(params, OUTPUT_PARAMS)
-        if in_param is None or out_param is None:
+        if in_param is None or (out_param is None and type_ not in CHECKS):
             raise InputError(f"job type '{type_}' has no input/output parameter in {JOB_TYPES[type_]}", *where)
-        if "output" not in entry:
+        if type_ in CHECKS and "output" in entry:
+            raise InputError(f'a {type_} job writes no file: drop "output"', *where)
+        if "output" not in entry and type_ not in CHECKS:
             raise InputError('needs "output" (a path template such as "out/{stem}.bvh")', *where)
         options = {k: v for k, v in defaults.items() if k in params and k not in RESERVED}
         for k, v in entry.items():
@@ -181,7 +185,8 @@ def expand_plan(plan, plan_path):
                     groups.append([full])
         for k, inputs in enumerate(groups):
             v = _template_vars(inputs, k, type_)
-            outs = entry["output"] if isinstance(entry["output"], list) else [entry["output"]]
+            outs = entry.get("output", [])
+            outs = outs if isinstance(outs, list) else [outs]
             outs = [_resolve(base, _fill(t, v, where)) for t in outs]
             kwargs = dict(options)
             writes = list(outs)
@@ -192,18 +197,27 @@ def expand_plan(plan, plan_path):
             for rp in READ_PARAMS:
                 if rp in kwargs and isinstance(kwargs[rp], str) and rp != in_param:
                     kwargs[rp] = _resolve(base, _fill(kwargs[rp], v, where))
-            plural = out_param.endswith("s")
-            if not plural and len(outs) != 1:
-                raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
-            kwargs[out_param] = outs if plural else outs[0]
+            if out_param is not None:
+                plural = out_param.endswith("s")
+                if not plural and len(outs) != 1:
+                    raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
+                kwargs[out_param] = outs if plural else outs[0]
             multi_in = in_param.endswith("s") or type_ in MULTI_INPUT
             kwargs[in_param] = inputs if multi_in else inputs[0]
             for w in writes:
                 if w in written:
                     raise InputError(f"'{w}' is written by two jobs (also {written[w]})", *where)
                 written[w] = f"jobs[{e}] #{k}"
+            reads = list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
             jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{'+'.join(Path(p).name for p in inputs)}",
-                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs})
+                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs, "_reads": reads})
+    # Jobs run in any order, at once: one that reads another's output would race it.
+    for j in jobs:
+        for r in j.pop("_reads", ()):
+            if r in written:
+                raise InputError(f"reads '{r}', which {written[r]} writes: the jobs of a plan run in any "
+                                 "order, so run the jobs that use outputs in a later plan",
+                                 plan_path, None, f"jobs[{j['entry']}]")
     return jobs
 
 
@@ -322,6 +336,10 @@ def run_job(job):
             fn = getattr(importlib.import_module(module), attr)
             report = fn(**job["kwargs"])
             result.update(status="ok", metrics=key_metrics(report))
+            if job["type"] in CHECKS and isinstance(report, dict) and report.get("within_tolerance") is False:
+                # A regression check that does not pass fails its job (and the batch).
+                text = f"{report['a']} vs {report['b']}: " + "; ".join(report["summary"].splitlines())
+                result.update(status="failed", error=" ".join(text.split()))
         except Exception as e:  # noqa: BLE001 - a job's failure is data, not a crash
             # Outputs this job wrote are whole files (atomic writes) but belong to a failed
             # job: remove them so that the job counts as not done.
@@ -385,12 +403,41 @@ def run_local(jobs, processes, tasks_per_worker=None):
     if ctx.get_start_method() == "forkserver":
         ctx.set_forkserver_preload(_preload_modules(jobs))
     pool = ctx.Pool(processes, initializer=_worker_init, maxtasksperchild=tasks_per_worker)
+    finished = False
     try:
         yield from pool.imap_unordered(run_job, jobs, chunksize=1)
-        pool.close()
+        finished = True
     finally:
+        if finished:
+            # Every job is done: the workers leave on their own (no signals, nothing to race).
+            pool.close()
+            pool.join()
+        else:
+            _stop_pool(pool)
+
+
+def _stop_pool(pool, grace=3.0):
+    """Interrupted: SIGTERM the workers (a running job unwinds and atomic_output removes
+    its temporary file), then SIGKILL whatever is left after ``grace`` seconds. A SIGTERM
+    can be lost on a worker idle in the task queue's semaphore wait (CPython checks
+    for signals only around the wait), and Pool.join would then wait for ever."""
+    import threading
+
+    first = list(pool._pool)
+
+    def kill_rest():
+        for proc in first + list(pool._pool):
+            if proc.is_alive():
+                proc.kill()
+
+    killer = threading.Timer(grace, kill_rest)
+    killer.daemon = True
+    killer.start()
+    try:
         pool.terminate()
         pool.join()
+    finally:
+        killer.cancel()
 
 
 def run_dask(jobs, scheduler):

@@ -106,10 +106,13 @@ def test_dry_run_toml_and_plan_errors(tmp_path):
         ([{"type": "convert", "input": f}], 'needs "output"'),
         ([{"type": "convert", "input": f, "output": "{nope}.bvh"}], "bad template"),
         ([{"type": "convert", "input": [f, f], "output": "same.bvh"}], "written by two jobs"),
+        ([{"type": "convert", "input": f, "output": "o/{stem}.bvh"},
+          {"type": "diff", "input": f, "b": "o/{stem}.bvh"}], "which jobs[0] #0 writes"),
+        ([{"type": "diff", "input": f, "b": f, "output": "d.json"}], 'writes no file'),
     ]:
         p = subprocess.run([sys.executable, "-m", "mocapfit", "batch", str(write_plan(tmp_path, jobs, "bad.json"))],
                            capture_output=True, text=True)
-        assert p.returncode == 1 and message in p.stderr and "bad.json: jobs[0]" in p.stderr, p.stderr
+        assert p.returncode == 1 and message in p.stderr and f"bad.json: jobs[{len(jobs) - 1}]" in p.stderr, p.stderr
         assert p.stderr.count("\n") == 1
 
 
@@ -264,3 +267,33 @@ def test_job_logs_captured_not_spewed_and_options_resolved_from_the_plan(tmp_pat
                        capture_output=True, text=True)
     tagged = [line for line in p.stderr.splitlines() if line.startswith("  [0] ")]
     assert p.returncode == 0 and tagged[1:] and tagged[-1].startswith("  [0] wrote ")
+
+
+def test_diff_jobs_check_outputs_against_references(tmp_path):
+    # A regression plan: outputs of a first batch checked against references by a
+    # second. A check beyond its tolerance fails its job (one line naming both files
+    # and the worst joint) and the batch; the others pass.
+    from mocapfit import quat
+    from mocapfit.formats import load_motion, save_motion
+    import numpy as np
+
+    names = CLIPS[:3]
+    code, _, _ = batch(write_plan(tmp_path, [{"type": "convert", "input": [str(FIXTURES / c) for c in names],
+                                              "output": "out/{stem}.bvh"}], "make.json"), "--jobs", "2")
+    assert code == 0
+    m = load_motion(tmp_path / "out" / names[1])
+    j = m.skeleton.index("LeftForeArm")
+    r = m.rotations.copy()
+    r[40:50, j] = quat.mul(r[40:50, j], quat.exp(np.array([0.0, 0.0, 0.4])))
+    save_motion(m.replace(rotations=r), tmp_path / "out" / names[1])  # a regression
+    plan = write_plan(tmp_path, [{"type": "diff", "input": [str(FIXTURES / c) for c in names],
+                                  "b": "out/{name}", "tolerance": "0.01%"}], "check.json")
+    code, out, err = batch(plan, "--jobs", "2", "--json")
+    results, summary = json_lines(out)
+    assert code == 1 and [x["status"] for x in results] == ["ok", "failed", "ok"]
+    assert results[0]["metrics"]["max_diff"] < 1e-4 and results[0]["outputs"] == []
+    e = results[1]["error"]
+    assert e.startswith(f"{FIXTURES / names[1]} vs {tmp_path / 'out' / names[1]}: max difference ")
+    assert "at joint LeftHand" in e or "at joint LeftFingerBase" in e or "at joint LThumb" in e \
+        or "at joint LeftHandIndex1" in e, e
+    assert "first differing frame 40" in e
