@@ -352,8 +352,8 @@ def run_job(job):
             result.update(status="failed", error=_one_line(e))
     result["seconds"] = round(time.perf_counter() - t0, 4)
     result["log"] = buf.getvalue().splitlines()
-    result["worker_peak_rss_mb"] = _peak_rss_mb()
     result["worker_rss_mb"] = _rss_mb()
+    result["worker_peak_rss_mb"] = max(_peak_rss_mb(), result["worker_rss_mb"] or 0.0)
     result["pid"] = os.getpid()
     result["worker_job"] = next(_jobs_run)
     return result
@@ -555,7 +555,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
     ran = counts["ok"] + counts["failed"]
     summary = {"total": len(results), **counts, "seconds": round(seconds, 3),
                "jobs_per_second": round(ran / seconds, 3) if ran and seconds > 0 else None,
-               "max_worker_peak_rss_mb": max((r.get("worker_peak_rss_mb", 0) for r in results), default=None)}
+               "max_worker_peak_rss_mb": max((r["worker_peak_rss_mb"] for r in results if "worker_peak_rss_mb" in r),
+                                             default=None)}
     # The report states every job's own options too (what the run function was called
     # with), so that a report is enough to run any job again.
     jobs_out = [{**r, "options": todo[r["index"]]["kwargs"]} if "kwargs" not in r else r for r in results]
