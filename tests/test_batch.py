@@ -297,3 +297,28 @@ def test_diff_jobs_check_outputs_against_references(tmp_path):
     assert "at joint LeftHand" in e or "at joint LeftFingerBase" in e or "at joint LThumb" in e \
         or "at joint LeftHandIndex1" in e, e
     assert "first differing frame 40" in e
+
+
+def test_an_interrupted_local_pool_stops_its_workers(tmp_path):
+    # Leaving the result stream early (Ctrl-C, SIGTERM, a closed pipe) stops every worker,
+    # busy or idle in the task queue, and returns: no orphans, no wait for ever.
+    import multiprocessing as mp
+
+    from mocapfit.cli.jobs import expand_plan, run_local
+
+    clip = str(FIXTURES / "cmu_131_03_starthopstop_max.bvh")
+    plan = {"jobs": [{"type": "convert", "input": [clip] * 6, "output": "out/h{index}.usda" if HAVE_USD
+                      else "out/h{index}.bvh"}]}
+    jobs = expand_plan(plan, str(tmp_path / "plan.json"))
+    (tmp_path / "out").mkdir()
+    before = set(mp.active_children())
+    stream = run_local(jobs, 2)
+    first = next(stream)
+    assert first["status"] == "ok"
+    t = time.monotonic()
+    stream.close()
+    assert time.monotonic() - t < 10
+    assert not set(mp.active_children()) - before
+    assert stray_files(tmp_path) == []
+    done = list((tmp_path / "out").iterdir())
+    assert 1 <= len(done) <= 6 and all(p.stat().st_size > 0 for p in done)
