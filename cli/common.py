@@ -70,6 +70,15 @@ def ensure_units(motion, paths):
     return motion.replace(meters_per_unit=mpu)
 
 
+def provenance(options):
+    """What a report says of how it was made: the mocapfit version and the job's
+    options (paths as given), so that a result can be reproduced."""
+    from mocapfit import __version__
+
+    return {"mocapfit_version": __version__,
+            "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
+
+
 def emit_json(data, path=None):
     """Write a JSON report to ``path`` atomically, or to stdout when path is None or '-'."""
     text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"

@@ -6,7 +6,7 @@ import click
 
 from mocapfit.errors import InputError
 
-from .common import emit_json, load, log, parse_units, units_option, with_units
+from .common import emit_json, load, log, parse_units, provenance, units_option, with_units
 
 
 def read_constraints_file(path):
@@ -27,6 +27,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     """Do the whole ``fit`` job: read ``input`` and the ``constraints`` JSON file, fit,
     write every output motion and the report (if ``report``), and return the report
     dict. ``units``: metres per file unit (float) or a unit name, or None."""
+    options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit
@@ -57,6 +58,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     data = result.to_dict()
     data["input"] = str(input)
     data["outputs"] = [str(p) for p in outputs]
+    data.update(provenance(options))
     if report:
         emit_json(data, report)
         if not quiet:

@@ -2,6 +2,7 @@
 so ``mocapfit info`` never pays for importing pxr or pyvista."""
 
 import importlib
+import signal
 import sys
 
 import click
@@ -50,9 +51,24 @@ def cli():
     """
 
 
+def _terminate(signum, frame):
+    # A build system's or a farm's cancel: unwind like Ctrl-C, so that atomic writes
+    # remove their temporary files.
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
+    """The console entry point. Ctrl-C and SIGTERM print one line and exit 130."""
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        cli.main(args=argv, prog_name="mocapfit", standalone_mode=True)
-    except KeyboardInterrupt:
+        # standalone_mode=False: click would turn Ctrl-C into "Aborted!" and exit 1.
+        code = cli.main(args=argv, prog_name="mocapfit", standalone_mode=False)
+    except (KeyboardInterrupt, click.exceptions.Abort):
         click.echo("mocapfit: interrupted", err=True)
         sys.exit(130)
+    except click.exceptions.ClickException as e:
+        e.show()
+        sys.exit(e.exit_code)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -12,7 +12,7 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import emit_json, load, log, parse_units, save_outputs, units_option
+from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 _Plant = namedtuple("_Plant", "point start end position")
@@ -44,6 +44,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     joint map (automatic, or ``map_path`` over it), retarget, write every output (by
     extension), the JSON report and an optional thumbnail. With ``show_map`` only the
     map is computed and returned. Returns the report dict."""
+    options = dict(locals())
     from mocapfit.mapping import build_map
     from mocapfit.retarget import report as make_report, retarget
 
@@ -91,6 +92,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
                     run = [c]
         rep["thumbnail"] = write_thumbnail(thumbnail, [res.motion], labels=[f"retargeted onto {to}"],
                                            contacts=held)
+    rep.update(provenance(options))
     if report:
         emit_json(rep, report)
         log(f"wrote {report}")

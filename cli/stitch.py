@@ -10,7 +10,7 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import emit_json, load, log, output_option, parse_units, save_outputs, units_option
+from .common import emit_json, load, log, output_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 
@@ -61,6 +61,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     or number as for --units (None: the files' own, else guessed from body height and
     said in the report).
     """
+    options = dict(locals())
     from mocapfit.analysis import body_height
     from mocapfit.stitch import stitch
 
@@ -101,6 +102,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         rep["outputs"] = [str(p) for p in outputs]
     if thumbnail:
         rep["thumbnail"] = _thumbnail(res, thumbnail)
+    rep.update(provenance(options))
     if report:
         emit_json(rep, report)
         log(f"wrote {report}")

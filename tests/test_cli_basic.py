@@ -76,3 +76,33 @@ def test_missing_extra_names_it(tmp_path):
 def test_unknown_extension_is_clear_error(tmp_path):
     r = run("convert", WALK, tmp_path / "walk.fbx")
     assert r.returncode == 1 and "unknown file type '.fbx'" in r.stderr
+
+
+def test_sigterm_prints_one_line_exits_130_and_leaves_no_file(tmp_path):
+    # A long stitch, cancelled as a build system would: one line, exit 130, no output
+    # and no temporary file beside it.
+    import signal
+    import time
+
+    out = tmp_path / "x.bvh"
+    p = subprocess.Popen([sys.executable, "-m", "mocapfit", "stitch", FIXTURES / "cmu_131_01_startwalkstop_max.bvh",
+                          FIXTURES / "cmu_131_03_starthopstop_max.bvh", "-o", out, "--report", tmp_path / "r.json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    if p.returncode == 0:
+        pytest.skip("the stitch finished before the signal")
+    assert p.returncode == 130
+    assert err.strip().splitlines()[-1] == "mocapfit: interrupted" and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reports_state_version_and_options(tmp_path):
+    r = run("stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--trim-start", "1", "-o", tmp_path / "o.bvh",
+            "--report", tmp_path / "r.json", "--blend", "0.2")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["mocapfit_version"] == __version__
+    assert rep["options"]["blend"] == 0.2 and rep["options"]["trim_start"] == 1
+    assert rep["options"]["inputs"] == [str(WALK), str(FIXTURES / "cmu_02_03_run_mb.bvh")]
