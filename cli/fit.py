@@ -6,7 +6,9 @@ import click
 
 from mocapfit.errors import InputError
 
-from .common import emit_json, load, log, parse_units, provenance, units_option, with_units
+from .common import (emit_json, ensure_units, load, log, parse_units, provenance, save_outputs, units_option,
+                     with_units)
+from .render import thumbnail_option, write_thumbnail
 
 
 def read_constraints_file(path):
@@ -23,10 +25,12 @@ def read_constraints_file(path):
 
 
 def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=None, units=None,
-            coarsest_frames_per_knot=None, skeleton=None, quiet=False):
+            coarsest_frames_per_knot=None, skeleton=None, thumbnail=None, quiet=False):
     """Do the whole ``fit`` job: read ``input`` and the ``constraints`` JSON file, fit,
-    write every output motion and the report (if ``report``), and return the report
-    dict. ``units``: metres per file unit (float) or a unit name, or None."""
+    write every output motion, the report (if ``report``) and a thumbnail (if
+    ``thumbnail``: the source and the fitted motion overlaid around the constrained
+    frames), and return the report dict. ``units``: metres per file unit (float) or a
+    unit name, or None."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit import constraints as C
     from mocapfit import limits as L
@@ -51,13 +55,18 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         unmet = sum(not c["satisfied"] for c in result.constraints)
         log(f"  {'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'}"
             f" in {result.seconds:.3f} s")
-    for p in outputs:
-        save_motion(result.motion, p)
-        if not quiet:
-            log(f"wrote {p}")
+    if quiet:
+        for p in outputs:
+            save_motion(ensure_units(result.motion, outputs), p)
+    else:
+        save_outputs(result.motion, outputs)
     data = result.to_dict()
     data["input"] = str(input)
     data["outputs"] = [str(p) for p in outputs]
+    if thumbnail:
+        frames = sorted({c.frame for c in cons})
+        data["thumbnail"] = write_thumbnail(thumbnail, [motion, result.motion], labels=["source", "fitted"],
+                                            highlight=(frames[0], frames[-1] + 1) if frames else None)
     data.update(provenance(options))
     if report:
         emit_json(data, report)
@@ -82,13 +91,15 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
               help="Knot spacing of the coarsest level (default: about 0.5 s).")
 @units_option
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
+@thumbnail_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
-def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, as_json):
+def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, thumbnail, as_json):
     """Warp INPUT so that the constraints hold, keeping the motion's detail.
 
     Levels of B-spline displacement maps, coarse to fine (Lee & Shin 1999), with
     per-frame IK at the constrained frames. One summary line per level on stderr."""
     data = run_fit(input, constraints, outputs, report=report, levels=levels, tolerance=tolerance,
-                   units=parse_units(units), coarsest_frames_per_knot=coarsest, skeleton=skeleton)
+                   units=parse_units(units), coarsest_frames_per_knot=coarsest, skeleton=skeleton,
+                   thumbnail=thumbnail)
     if as_json:
         emit_json(data)

@@ -389,3 +389,19 @@ def test_one_plotter_serves_every_panel_and_every_gif_frame(walk, tmp_path, monk
     assert len(made) == 1
     animation(walk[:60], tmp_path / "a.gif", fps=30, size=(120, 90))
     assert len(made) == 2
+
+
+def test_fit_thumbnail_overlays_source_and_fitted_around_the_constraints(tmp_path):
+    from click.testing import CliRunner
+
+    from mocapfit.cli.main import cli
+
+    out, thumb, rep = tmp_path / "fit.bvh", tmp_path / "fit.png", tmp_path / "fit.json"
+    r = CliRunner().invoke(cli, ["fit", str(WALK), "-c", str(FIXTURES / "fit_walk_constraints.json"), "-o", str(out),
+                                 "--report", str(rep), "--thumbnail", str(thumb)])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(rep.read_text())["thumbnail"]
+    # Centred on the constrained frames 20..60, tinted there.
+    assert summary["frames"][0] <= 20 and summary["frames"][-1] >= 60
+    img = iio.imread(thumb)[..., :3]
+    assert is_colour(img, sc.colour(0)).sum() > 2000 and is_colour(img, sc.colour(1)).sum() > 2000
