@@ -17,9 +17,11 @@ Per junction (clip A into clip B):
 4. ``warp``: foot plants detected in each source (``contacts``) are carried into the
    output timeline in world space; plants touching a junction become position
    constraints holding one world point (the feet of a plant that spans the junction
-   stay put), neighbouring plants are pinned where they are, and the multilevel warp
-   fitter (``fitter.fit``) corrects the initial motion so that every one holds. The
-   B-spline displacement is smooth (C2), so the junction stays continuous.
+   stay put; merge or release is decided per foot, so a rigid foot is never held at
+   A's spot by one point and at B's by another), neighbouring plants are pinned where
+   they are, and the multilevel warp fitter (``fitter.fit``) corrects the initial
+   motion so that every one holds. The B-spline displacement is smooth (C2), so the
+   junction stays continuous.
 
 Frames: output frames are 0-based; a clip's "source" frames are 0-based frames of that
 clip at the output frame rate counted from the file's first frame (the file's own
@@ -263,9 +265,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         are the (aligned) source frames unchanged (see ``confine``); the report's
         ``changed_frames`` is the [lo, hi) stretch that may differ.
     contact_thresholds: overrides of ``contacts.DEFAULTS``.
-    merge_fraction: a plant of A and one of B meeting at a junction become one held
-        plant when their spots are within this fraction of body height; farther apart,
-        the foot is released for 0.1 s around the switch so it can step across.
+    merge_fraction: A's and B's plants of a foot meeting at a junction become one held
+        plant when the spots of every point planted in both are within this fraction
+        of body height; farther apart, the foot is released for 0.1 s around the switch
+        (all its points together) so it can step across.
     joint_weights: the fitter's IK weights (default ``{"root_translation": 0.1}``: the
         pelvis moves ten times more freely than the fitter's default, so a held foot is
         kept within the leg's reach by shifting the body, as a person would).
@@ -408,7 +411,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # one inside a blend window.
     src_feet = np.concatenate(src_parts)
     out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, beta,
-                                max(1, int(round(0.1 / float(ft)))), merge_fraction * height)
+                                max(1, int(round(0.1 / float(ft)))), merge_fraction * height,
+                                _foot_groups(feet, skel))
     # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
     # before a release or after the dominance switch); like the detector, drop plants
     # shorter than its minimum duration there.
@@ -662,38 +666,57 @@ def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
     return cons
 
 
-def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance):
-    """The output plant mask around the junctions, so that every plant has one spot.
+def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=None):
+    """The output plant mask around the junctions, so that every foot has one spot.
 
     mask (F, K): plants from the sources (inside a window: the dominant source's, or
-    both's); src_feet (F, K, 3): the shown source's foot positions. Where A's plant and
-    B's meet at a window (a run through the dominance switch, or two runs at most
-    ``gap`` frames apart near it), they become one plant when their spots are within
-    ``merge_distance`` (the gap is filled); otherwise the foot is released for ``gap``
-    frames around the switch, so it steps from A's spot to B's instead of being held
-    at one of them against the other clip."""
+    both's); src_feet (F, K, 3): the shown source's foot positions; group (K,): the foot
+    of each point (``_foot_groups``; default: every point on its own). The decision is
+    made per foot, for all its points (ankle, toe, toe tip) together, because the foot
+    is rigid. Where A's plants of a foot and B's meet at a window (runs within ``gap``
+    frames of it, through the dominance switch or on either side of it), the foot
+    merges when every point planted on both sides has its A spot (at its last A frame)
+    and its B spot (at its first B frame) within ``merge_distance``: gaps of at most
+    ``gap`` frames between a point's A and B runs are filled. Otherwise the foot is
+    released: every run of it through the switch is cut for ``gap`` frames around the
+    switch, so the foot steps from A's spot to B's and never holds A's point at one
+    spot and B's point at another in the same frames (A's other runs end before the
+    switch, B's begin at it or later)."""
     F, K = mask.shape
+    group = np.arange(K) if group is None else np.asarray(group)
     out = mask.copy()
     for s, e in windows:
         n = e - s
         c = s + (int(np.argmax(beta >= 0.5)) if n else 0)  # first B-dominant frame
         lo, hi = max(0, s - gap), min(F, e + gap)
-        for q in range(K):
-            starts, ends = _runs_1d(out[lo:hi, q])
-            starts, ends = starts + lo, ends + lo
-            a_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r0 < c]
-            b_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r1 > c]
-            if not a_runs or not b_runs:
+        for g in np.unique(group):
+            qs = [int(q) for q in np.flatnonzero(group == g)]
+            a_side, b_side = {}, {}  # q -> (start, end) of A's last / B's first run
+            for q in qs:
+                starts, ends = _runs_1d(out[lo:hi, q])
+                starts, ends = starts + lo, ends + lo
+                a_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r0 < c]
+                b_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r1 > c]
+                if a_runs:
+                    a_side[q] = a_runs[-1]
+                if b_runs:
+                    b_side[q] = b_runs[0]
+            both = [q for q in qs if q in a_side and q in b_side]
+            if not both:
                 continue
-            a0, a1 = a_runs[-1]
-            b0, b1 = b_runs[0]
-            if (a0, a1) == (b0, b1):  # one run through the switch
-                pa, pb = src_feet[max(a0, c - 1), q], src_feet[min(a1 - 1, c), q]
-                if np.linalg.norm(pa - pb) > merge_distance:
-                    out[max(0, c - gap // 2 - 1):min(F, c + (gap + 1) // 2), q] = False
-            elif b0 - a1 <= gap:
-                pa, pb = src_feet[a1 - 1, q], src_feet[b0, q]
-                if np.linalg.norm(pa - pb) <= merge_distance:
+            # A's spot of a point: at its last A-planted frame (before the switch); B's:
+            # at its first B-planted frame (from the switch on).
+            d = [np.linalg.norm(src_feet[min(a_side[q][1], c) - 1, q] - src_feet[max(b_side[q][0], c), q])
+                 for q in both]
+            if max(d) > merge_distance:
+                # Only a run through the switch holds A's and B's spots in the same
+                # frames (other A runs end before the switch, B runs start after it).
+                through = [q for q in a_side if a_side[q] == b_side.get(q)]
+                out[max(0, c - gap // 2 - 1):min(F, c + (gap + 1) // 2), through] = False
+                continue
+            for q in both:
+                (a0, a1), (b0, b1) = a_side[q], b_side[q]
+                if (a0, a1) != (b0, b1) and b0 - a1 <= gap:
                     out[a1:b0, q] = True
     return out
 
@@ -747,11 +770,17 @@ def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf, stray_
     consistent with one rigid foot: the points of a foot whose plants overlap in time
     all take their positions at one reference frame, the middle one of the frames where
     most of them are planted. A plant not planted at that frame takes its position at
-    its own frame nearest to it. ``foot_pos (F, K, 3)``. Whether a plant strays from
-    its component's spot is judged on ``stray_pos`` (default ``foot_pos``): the captured
-    feet, not the crossfade's, whose planted feet slide through a blend window; a split
-    plant overlapping the others in time would get targets the rigid foot cannot meet
-    at once (its target jumps where the other points' plants begin)."""
+    its own frame nearest to it. ``foot_pos (F, K, 3)``. A plant strays from its
+    component's spot when its point drifts by more than ``merge_distance`` during the
+    plant, or when its spot (at its own frame nearest the reference) lies farther than
+    that from where the foot's pose at the reference frame puts the point (the foot
+    pivoted in between, e.g. about the heel, then planted its toe elsewhere): a
+    straying plant gets its own reference, as holding it at the component's would pose
+    the foot as at the reference while the point sits at its own spot. This is judged
+    on ``stray_pos`` (default ``foot_pos``): the captured feet, not the crossfade's,
+    whose planted feet slide through a blend window; a split plant overlapping the
+    others in time would get targets the rigid foot cannot meet at once (its target
+    jumps where the other points' plants begin)."""
     group = _foot_groups(feet, skeleton)
     out = [None] * len(held)
     refs = [None] * len(held)
@@ -786,7 +815,12 @@ def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf, stray_
             for n in comp:
                 q, s, e = held[n]
                 sp = foot_pos if stray_pos is None else stray_pos
-                far = np.linalg.norm(sp[s:e, q] - sp[min(max(r, s), e - 1), q], axis=-1).max() > merge_distance
+                own = min(max(r, s), e - 1)
+                # Far: the point drifts from its spot during the plant, or its spot is
+                # not where the foot's pose at the reference frame puts it (the foot
+                # pivoted between this plant and the reference).
+                far = max(np.linalg.norm(sp[s:e, q] - sp[own, q], axis=-1).max(),
+                          np.linalg.norm(sp[own, q] - sp[r, q])) > merge_distance
                 (split if far and len(comp) > 1 else keep).append(n)
             if not keep:  # every plant strays: the longest keeps the reference
                 longest = max(comp, key=lambda n: held[n][2] - held[n][1])

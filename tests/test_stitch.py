@@ -302,3 +302,81 @@ def test_cli_bad_input_one_line_exit_1_no_output(tmp_path, bad):
     if bad != "bad_at":
         assert Path(b).name in errors[0]
     assert not out.exists() and not rep.exists()
+
+
+# -- a foot is merged or released as a whole at a junction ---------------------------
+def test_junction_plants_decide_per_foot():
+    """A foot (ankle, toe) at a junction: A's ankle plant ends before the dominance
+    switch, B's ankle plant begins after it 3 units away; the toe is planted through the
+    switch with A's and B's spots 0.5 apart. Per point the toe would merge (0.5 < 1) and
+    the ankles stay apart, holding A's ankle and B's toe spot in the same frames; per
+    foot the disagreement releases the toe too, for 0.1 s (``gap`` frames) around the
+    switch. When the ankles agree, the foot merges and the ankle's gap is filled."""
+    from mocapfit.stitch import _junction_plants, smootherstep
+
+    F, n, s, gap = 20, 8, 8, 3
+    beta = smootherstep((np.arange(n) + 1.0) / (n + 1.0))
+    c = s + int(np.argmax(beta >= 0.5))  # first B-dominant frame: 12
+    assert c == 12
+    mask = np.zeros((F, 2), dtype=bool)
+    mask[2:10, 0] = True   # A's ankle plant
+    mask[13:20, 0] = True  # B's ankle plant
+    mask[4:20, 1] = True   # the toe, through the switch
+    for b_ankle, merged in ((3.0, False), (0.5, True)):
+        src = np.zeros((F, 2, 3))
+        src[:, 1, 0] = 2.0
+        src[c:, 0, 0] = b_ankle
+        src[c:, 1, 0] = 2.5
+        per_point = _junction_plants(mask, src, [(s, s + n)], beta, gap, 1.0)
+        per_foot = _junction_plants(mask, src, [(s, s + n)], beta, gap, 1.0, group=[0, 0])
+        if not merged:
+            assert (per_point == mask).all()  # the per-point rule keeps the toe through
+            # per foot: the toe is released at frames 10..13, so A's plants (ankle, toe)
+            # end at 10 and B's begin at 13 (ankle) and 14 (toe)
+            assert (per_foot[:, 0] == mask[:, 0]).all()
+            assert not per_foot[10:14, 1].any()
+            assert per_foot[4:10, 1].all() and per_foot[14:20, 1].all()
+        else:
+            assert per_foot[2:20, 0].all()  # A's and B's ankle plants became one
+            assert (per_foot[:, 1] == mask[:, 1]).all()
+
+
+def test_hop_to_step_junction_holds_within_1mm():
+    """bench/paper_table.py's hop->step row at 30 fps: subject 131's hop phase (131_03,
+    frames 23..255 at 30 fps after the T-pose frame) into its standing phase (131_01,
+    frames 202..247). A's left ankle is planted up to the window while B's left toe is
+    planted through it, the foot turned by about 70 degrees between the clips: held per
+    point, A's ankle spot and B's toe spot met in the same frames and the rigid foot
+    missed them by 28 mm. Decided per foot, every constraint holds within 1 mm and the
+    transition slides less than the crossfade."""
+    ft = Fraction(1, 30)
+    hop = resample(clip(HOP131), frame_time=ft)[1:][23:256]
+    stand = resample(clip(WALK131), frame_time=ft)[1:][202:248]
+    mpu, name = guess_meters_per_unit(body_height(hop))
+    assert name == "cmu"
+    res = stitch([hop, stand], meters_per_unit=mpu)
+    pos = res.motion.world_positions(include_end_sites=True)
+    point = point_index(res.motion.skeleton)
+    err = np.array([np.linalg.norm(pos[c["frame"], point[c["joint"]]] - c["target"]) for c in res.constraints])
+    assert len(err) > 50
+    assert err.max() * mpu <= 0.001, res.constraints[int(err.argmax())]
+    # the left foot's plants around the junction: A's end before B's begin
+    t = res.transitions[0]
+    left = [k for k in res.contacts if k["kind"] == "held" and k["joint"].startswith("Left")]
+    before = [k for k in left if k["start"] < t["out_start"]]
+    after = [k for k in left if k["end"] > t["out_end"]]
+    assert before and after
+    assert max(k["end"] for k in before) <= min(k["start"] for k in after)
+    # sliding over the blend window, on the held plants' frames
+    feet = sorted({k["point"] for k in res.contacts})
+    col = {p: i for i, p in enumerate(feet)}
+    mask = np.zeros((res.motion.num_frames, len(feet)), dtype=bool)
+    for k in res.contacts:
+        mask[k["start"]:k["end"], col[k["point"]]] = True
+    frames = np.arange(t["out_start"], t["out_end"])
+    out = foot_sliding(pos[:, feet], mask, res.motion.frame_time, res.body_height, frames)
+    cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
+                         res.motion.frame_time, res.body_height, frames)
+    assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
+    assert cross > 2.0
+    assert out <= 0.5 * cross
