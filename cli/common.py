@@ -56,8 +56,9 @@ def with_units(motion, metres_per_unit):
     return motion if metres_per_unit is None else motion.replace(meters_per_unit=metres_per_unit)
 
 
-def ensure_units(motion, paths):
-    """The motion with ``meters_per_unit`` set when any of ``paths`` is USD."""
+def ensure_units(motion, paths, quiet=False):
+    """The motion with ``meters_per_unit`` set when any of ``paths`` is USD (a guess
+    from the body height, logged unless ``quiet``)."""
     from mocapfit import analysis
     from mocapfit.formats import USD_EXTENSIONS
 
@@ -65,8 +66,9 @@ def ensure_units(motion, paths):
         return motion
     height = analysis.body_height(motion)
     mpu, name = analysis.guess_meters_per_unit(height)
-    log(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
-        f"{height * mpu:.2f} m tall; pass --units to set it")
+    if not quiet:
+        log(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
+            f"{height * mpu:.2f} m tall; pass --units to set it")
     return motion.replace(meters_per_unit=mpu)
 
 
@@ -115,15 +117,17 @@ output_option = click.option(
 )
 
 
-def save_outputs(motion, paths, metres_per_unit=None):
-    """Write ``motion`` to every path (format by extension), atomically; logs each.
+def save_outputs(motion, paths, metres_per_unit=None, quiet=False):
+    """Write ``motion`` to every path (format by extension), atomically; logs each
+    unless ``quiet``.
 
     USD needs metersPerUnit; where neither --units nor the source says it, the unit is
     guessed from the body height and the guess is logged.
     """
     from mocapfit.formats import save_motion
 
-    motion = ensure_units(with_units(motion, metres_per_unit), paths)
+    motion = ensure_units(with_units(motion, metres_per_unit), paths, quiet)
     for p in paths:
         save_motion(motion, p)
-        log(f"wrote {p}")
+        if not quiet:
+            log(f"wrote {p}")

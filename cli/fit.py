@@ -6,8 +6,7 @@ import click
 
 from mocapfit.errors import InputError
 
-from .common import (emit_json, ensure_units, load, log, parse_units, provenance, save_outputs, units_option,
-                     with_units)
+from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -35,11 +34,9 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit
-    from mocapfit.formats import save_motion
 
     mpu = parse_units(units) if isinstance(units, str) else units
-    options = {"skeleton": skeleton} if skeleton else {}
-    motion = with_units(load(input, **options), mpu)
+    motion = with_units(load(input, **({"skeleton": skeleton} if skeleton else {})), mpu)
     spec = read_constraints_file(constraints)
     cons = C.from_spec(motion, spec, source=constraints)
     lim = L.from_spec(motion, spec, source=constraints)
@@ -55,11 +52,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         unmet = sum(not c["satisfied"] for c in result.constraints)
         log(f"  {'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'}"
             f" in {result.seconds:.3f} s")
-    if quiet:
-        for p in outputs:
-            save_motion(ensure_units(result.motion, outputs), p)
-    else:
-        save_outputs(result.motion, outputs)
+    save_outputs(result.motion, outputs, quiet=quiet)
     data = result.to_dict()
     data["input"] = str(input)
     data["outputs"] = [str(p) for p in outputs]

@@ -106,3 +106,13 @@ def test_reports_state_version_and_options(tmp_path):
     assert rep["mocapfit_version"] == __version__
     assert rep["options"]["blend"] == 0.2 and rep["options"]["trim_start"] == 1
     assert rep["options"]["inputs"] == [str(WALK), str(FIXTURES / "cmu_02_03_run_mb.bvh")]
+
+
+def test_fit_report_states_its_own_options(tmp_path):
+    r = run("fit", WALK, "-c", FIXTURES / "fit_walk_constraints.json", "-o", tmp_path / "o.bvh",
+            "--report", tmp_path / "r.json", "--levels", "4")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["mocapfit_version"] == __version__
+    assert rep["options"]["levels"] == 4 and rep["options"]["input"] == str(WALK)
+    assert rep["options"]["constraints"] == str(FIXTURES / "fit_walk_constraints.json")
