@@ -1,7 +1,10 @@
 """Options and helpers shared by the subcommands."""
 
+import contextlib
 import json
+import signal
 import sys
+import threading
 
 import click
 
@@ -70,6 +73,26 @@ def ensure_units(motion, paths, quiet=False):
         log(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
             f"{height * mpu:.2f} m tall; pass --units to set it")
     return motion.replace(meters_per_unit=mpu)
+
+
+@contextlib.contextmanager
+def sigterm_interrupts():
+    """Treat SIGTERM (a farm's or a build system's cancel) like Ctrl-C inside the
+    block: it raises KeyboardInterrupt, so atomic writes remove their temporary files
+    and a batch terminates its workers rather than orphaning them. Only the main
+    thread can set a handler; elsewhere the block runs unchanged."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def provenance(options):

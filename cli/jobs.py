@@ -35,6 +35,8 @@ from pathlib import Path
 from mocapfit import __version__
 from mocapfit.errors import InputError, MocapfitError
 
+from .common import sigterm_interrupts
+
 # type -> (function, name of its input parameter(s), whether it takes several clips).
 # The functions are the ones the CLI commands call; a type whose module is not there
 # yet is reported as unavailable when a plan uses it.
@@ -421,8 +423,6 @@ def _stop_pool(pool, grace=3.0):
     its temporary file), then SIGKILL whatever is left after ``grace`` seconds. A SIGTERM
     can be lost on a worker idle in the task queue's semaphore wait (CPython checks
     for signals only around the wait), and Pool.join would then wait for ever."""
-    import threading
-
     first = list(pool._pool)
 
     def kill_rest():
@@ -474,26 +474,6 @@ def run_dask(jobs, scheduler):
 
 
 # ------------------------------------------------------------------------- the batch
-@contextlib.contextmanager
-def _sigterm_interrupts():
-    """Treat SIGTERM (a farm's or a build system's cancel) like Ctrl-C while the jobs
-    run, so that the workers are terminated and clean up rather than orphaned."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, _term)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
               on_plan=None, tasks_per_worker=None):
     """Run a plan (a path, "-" or an already loaded dict with ``"_path"``).
@@ -543,7 +523,7 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
             os.makedirs(d, exist_ok=True)
         stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
                                                                           tasks_per_worker)
-        with _sigterm_interrupts():
+        with sigterm_interrupts():
             try:
                 for r in stream:
                     results[r["index"]] = r

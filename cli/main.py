@@ -2,13 +2,14 @@
 so ``mocapfit info`` never pays for importing pxr or pyvista."""
 
 import importlib
-import signal
 import sys
 
 import click
 
 from mocapfit import __version__
 from mocapfit.errors import MocapfitError
+
+from .common import sigterm_interrupts
 
 # name -> "module:function"; a command's module is imported only when it runs.
 COMMANDS = {
@@ -51,24 +52,16 @@ def cli():
     """
 
 
-def _terminate(signum, frame):
-    # A build system's or a farm's cancel: unwind like Ctrl-C, so that atomic writes
-    # remove their temporary files.
-    raise KeyboardInterrupt
-
-
 def main(argv=None):
     """The console entry point. Ctrl-C and SIGTERM print one line and exit 130."""
-    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        # standalone_mode=False: click would turn Ctrl-C into "Aborted!" and exit 1.
-        code = cli.main(args=argv, prog_name="mocapfit", standalone_mode=False)
+        with sigterm_interrupts():
+            # standalone_mode=False: click would turn Ctrl-C into "Aborted!" and exit 1.
+            code = cli.main(args=argv, prog_name="mocapfit", standalone_mode=False)
     except (KeyboardInterrupt, click.exceptions.Abort):
         click.echo("mocapfit: interrupted", err=True)
         sys.exit(130)
     except click.exceptions.ClickException as e:
         e.show()
         sys.exit(e.exit_code)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     sys.exit(code if isinstance(code, int) else 0)
