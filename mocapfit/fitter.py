@@ -140,6 +140,13 @@ class _Targets:
             if c.orientation is not None:
                 self.channels[r, 1 + np.asarray(list(chain) + [c.point], dtype=int)] = True
 
+    def per_frame_all(self, flags):
+        """(len(frames),) True where every constraint of that constrained frame has its
+        ``flags (N,)`` True."""
+        out = np.ones(len(self.frames), dtype=bool)
+        np.logical_and.at(out, self.row, flags)
+        return out
+
     def errors(self, motion):
         """Achieved positions (N, 3), position errors (N,), orientation errors (N,) radians."""
         sub = motion[self.frames]
@@ -193,7 +200,7 @@ def _window_max(x, w):
 
 
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
-                unseen, pop_factor=1.2, pop_window_seconds=0.1):
+                unseen, pop_window_seconds, pop_factor=1.2):
     """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
     the motion, new achieved/errors and the number of frames changed.
 
@@ -207,17 +214,10 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     keeps the spline's smooth, slightly-off pose."""
     # A margin below the tolerance, so that met means met by a clear amount.
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
-    small = pe <= limit
-    frame_met = np.ones(len(targets.frames), dtype=bool)
-    np.logical_and.at(frame_met, targets.row, met)
-    frame_small = np.ones(len(targets.frames), dtype=bool)
-    np.logical_and.at(frame_small, targets.row, small)
-    todo = np.flatnonzero(~frame_met & frame_small)
+    todo = np.flatnonzero(~targets.per_frame_all(met) & targets.per_frame_all(pe <= limit))
     if not len(todo):
         return current, *targets.errors(current), 0
-    frame_unseen = np.ones(len(targets.frames), dtype=bool)
-    np.logical_and.at(frame_unseen, targets.row, pe <= unseen)
-    unseen_todo = frame_unseen[todo]
+    unseen_todo = targets.per_frame_all(pe <= unseen)[todo]
     fr = targets.frames[todo]
     T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
                        source_rotations=source_rot[fr], hinges=hinges)
@@ -300,9 +300,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         if met.all():
             break
         t0 = time.perf_counter()
-        frame_met = np.ones(len(targets.frames), dtype=bool)
-        np.logical_and.at(frame_met, targets.row, met)
-        todo = np.flatnonzero(~frame_met)
+        todo = np.flatnonzero(~targets.per_frame_all(met))
         sub = current[targets.frames[todo]]
         T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], settings,
                            source_rotations=source_rot[targets.frames[todo]], hinges=hinges)
