@@ -85,12 +85,24 @@ def point_index(skeleton, name):
 
 
 def point_owner(skeleton, index):
-    """The joint whose frame a point's position is fixed in, and the offset there:
-    a joint's own position is fixed in its parent's frame (None for the root)."""
+    """The joint whose frame a point's position is fixed in: a joint's own position is
+    fixed in its parent's frame (-1 for the root), an End Site's in its joint's."""
     J = skeleton.num_joints
     if index < J:
         return int(skeleton.parents[index])
     return int(skeleton.end_site_parents[index - J])
+
+
+def point_offset(skeleton, index):
+    """(3,) the point's rest offset in ``point_owner``'s frame (file units)."""
+    J = skeleton.num_joints
+    return skeleton.offsets[index] if index < J else skeleton.end_site_offsets[index - J]
+
+
+def point_joint(skeleton, index):
+    """The joint a point is on: the joint itself, or the joint an End Site hangs from."""
+    J = skeleton.num_joints
+    return int(index) if index < J else int(skeleton.end_site_parents[index - J])
 
 
 def _vector(value, n, field, source):

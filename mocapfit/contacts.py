@@ -107,6 +107,13 @@ def _runs(mask):
     return out
 
 
+def min_plant_frames(frame_time, **thresholds):
+    """The shortest plant the detector keeps, in frames: ``min_duration`` (DEFAULTS,
+    or as overridden) at ``frame_time`` seconds per frame, at least one."""
+    th = {**DEFAULTS, **thresholds}
+    return max(1, int(np.ceil(th["min_duration"] / (float(frame_time) or 1.0) - 1e-9)))
+
+
 def contact_mask(motion, points=None, up=None, height=None, positions=None, **thresholds):
     """Per-frame plant state ``(F, K) bool`` of the K ``points`` and the points list.
 
@@ -142,7 +149,7 @@ def contact_mask(motion, points=None, up=None, height=None, positions=None, **th
     rel_v = speed / height
     strict = (rel_h <= th["height_enter"]) & (rel_v <= th["speed_enter"])
     loose = (rel_h <= th["height_exit"]) & (rel_v <= th["speed_exit"])
-    min_len = max(1, int(np.ceil(th["min_duration"] / dt - 1e-9)))
+    min_len = min_plant_frames(dt, **thresholds)
     mask = np.zeros_like(loose)
     cs = np.vstack([np.zeros((1, len(points)), dtype=int), np.cumsum(strict, axis=0)])
     for k, (starts, ends) in enumerate(_runs(loose)):

@@ -34,6 +34,7 @@ import numpy as np
 
 from . import quat
 from .analysis import body_height, up_axis_index
+from .constraints import point_joint
 from .errors import MocapfitError
 from .fk import world_positions, world_rotations
 from .mapping import build_map, joint_roles
@@ -490,10 +491,9 @@ def foot_anchors(skeleton, points, essential):
     """{foot point column: its anchor joint}: the essential foot (ankle) joint at or
     above each point (toes, toe tips and heel End Sites hang from it)."""
     feet = {essential[(side, "foot")][1] for side in ("L", "R")}
-    J = skeleton.num_joints
     out = {}
     for q in points:
-        j = int(q) if q < J else int(skeleton.end_site_parents[q - J])
+        j = point_joint(skeleton, q)
         while j >= 0 and j not in feet:
             j = int(skeleton.parents[j])
         if j >= 0:
@@ -504,8 +504,7 @@ def foot_anchors(skeleton, points, essential):
 def _mapped_ancestor(skeleton, p, pmap):
     """The nearest joint at or above point ``p`` (a joint or End Site column) that has a
     target counterpart, or None."""
-    J = skeleton.num_joints
-    j = int(p) if p < J else int(skeleton.end_site_parents[p - J])
+    j = point_joint(skeleton, p)
     while j >= 0 and j not in pmap:
         j = int(skeleton.parents[j])
     return None if j < 0 else j

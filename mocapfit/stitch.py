@@ -37,7 +37,8 @@ import numpy as np
 from . import quat
 from .align import GroundTransform, pairwise_alignment, transform_from
 from .analysis import body_height, up_axis_index
-from .contacts import contact_mask, foot_points
+from .constraints import Constraint, num_points, point_joint, point_name, point_offset, point_owner
+from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .metrics import foot_sliding, joint_accelerations
 from .resample import resample, source_frame_time
@@ -306,7 +307,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     if meters_per_unit is None:
         meters_per_unit = base.meters_per_unit
     n = int(round(float(blend_seconds) / float(ft)))
-    L = max(n, int(round(0.1 / float(ft))), 2)  # matching window (frames)
+    gap = max(1, int(round(0.1 / float(ft))))  # 0.1 s: plants' slack around a junction (frames)
+    L = max(n, gap, 2)  # matching window (frames)
     search = max(int(round(search_seconds / float(ft))), 1)
     keep = max(int(round(min_keep_seconds / float(ft))), 1)
     at = [None] * (len(clips) - 1) if at is None else list(at)
@@ -353,7 +355,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                 raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
             i, j, rms, T = find_transition(posA, posB, up, ft, L, (lo_a, hi_a), (0, hi_b))
         # T maps B's frame onto A's aligned world: compose with A's transform.
-        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=max(1, int(round(0.1 / float(ft)))))
+        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=gap)
         transforms.append(T)
         cuts.append((i, j, rms))
         cur_start = j + n
@@ -411,15 +413,12 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # one inside a blend window.
     src_feet = np.concatenate(src_parts)
     out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, beta,
-                                max(1, int(round(0.1 / float(ft)))), merge_fraction * height,
+                                gap, merge_fraction * height,
                                 _foot_groups(feet, skel))
     # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
     # before a release or after the dominance switch); like the detector, drop plants
     # shorter than its minimum duration there.
-    from .contacts import DEFAULTS as _CONTACT_DEFAULTS
-
-    min_len = max(1, int(np.ceil(th.get("min_duration", _CONTACT_DEFAULTS["min_duration"]) / float(ft) - 1e-9)))
-    out_mask = _drop_short_runs(out_mask, windows, min_len, max(1, int(round(0.1 / float(ft)))))
+    out_mask = _drop_short_runs(out_mask, windows, min_plant_frames(ft, **th), gap)
 
     # -- constraints: plants at the junctions held at one point, neighbours pinned ------
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
@@ -486,8 +485,6 @@ def _default_spacing(motion):
 
 
 def _point_names(skel):
-    from .constraints import num_points, point_name
-
     return [point_name(skel, p) for p in range(num_points(skel))]
 
 
@@ -526,8 +523,6 @@ def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf, 
     one world point each (see ``_rigid_targets``). Other plants within ``pin``
     frames of those are pinned frame by frame at the initial motion's own positions.
     Returns (constraints, contact report rows)."""
-    from .constraints import Constraint
-
     F = m0.num_frames
     pos = m0.world_positions(include_end_sites=True)
     in_win = np.zeros(F, dtype=bool)
@@ -586,8 +581,6 @@ def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
     as captured). Pinned frames take the initial motion's own pose (already met).
     A foot whose points are not a parent-child chain falls back to position-only
     constraints of the planted points."""
-    from .constraints import Constraint
-
     skel = m0.skeleton
     J = skel.num_joints
     F = m0.num_frames
@@ -595,11 +588,11 @@ def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
     cons = []
     for g in sorted(set(int(x) for x in group)):
         ks = [k for k in range(len(feet)) if group[k] == g]
-        chain = sorted(ks, key=lambda k: len(skel.chain(feet[k] if feet[k] < J else int(skel.end_site_parents[feet[k] - J]))) + (feet[k] >= J))
+        chain = sorted(ks, key=lambda k: len(skel.chain(point_joint(skel, feet[k]))) + (feet[k] >= J))
         pts = [int(feet[k]) for k in chain]
-        parent = [int(skel.parents[p]) if p < J else int(skel.end_site_parents[p - J]) for p in pts]
-        direct = all(parent[i + 1] == pts[i] for i in range(len(pts) - 1)) and all(p < J for p in pts[:-1])
-        offs = [skel.offsets[p] if p < J else skel.end_site_offsets[p - J] for p in pts]
+        direct = (all(point_owner(skel, pts[i + 1]) == pts[i] for i in range(len(pts) - 1))
+                  and all(p < J for p in pts[:-1]))
+        offs = [point_offset(skel, p) for p in pts]
         held_at = np.zeros((F, len(pts)), dtype=bool)
         tgt = np.full((F, len(pts), 3), np.nan)
         ref = np.full(F, -1)
@@ -737,9 +730,7 @@ def _drop_short_runs(mask, windows, min_len, gap):
 
 
 def _nearest_flat(col, t):
-    """The frame nearest ``t`` in the run of ``col``'s flat/non-flat structure: the
-    closest frame where ``col`` is True, searching the contiguous constrained stretch
-    around t; None if there is none."""
+    """The frame nearest ``t`` where ``col (F,)`` is True; None if there is none."""
     idx = np.flatnonzero(col)
     if len(idx) == 0:
         return None
@@ -749,19 +740,14 @@ def _nearest_flat(col, t):
 def _foot_groups(feet, skeleton):
     """(K,) group id per foot point: points on one foot (ankle, toe, toe tip: each an
     ancestor of the next) share the id of the topmost of them."""
-    J = skeleton.num_joints
     fset = {int(p): k for k, p in enumerate(feet)}
     group = np.arange(len(feet))
     for k, p in enumerate(feet):
-        j = int(p) if p < J else int(skeleton.end_site_parents[p - J])
-        top = k
-        if p >= J and j in fset:
-            top = fset[j]
+        j = point_joint(skeleton, p)
         while j >= 0:
             if j in fset and j != p:
-                top = fset[j]
+                group[k] = fset[j]
             j = int(skeleton.parents[j])
-        group[k] = top
     return group
 
 
