@@ -4,6 +4,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
+from mocapfit.formats.io import check_output_folders
 
 from .common import ensure_units, load, log, parse_units, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
@@ -26,6 +27,7 @@ def run_convert(src, dst, units=None, skeleton=None, thumbnail=None):
     """Convert ``src`` to ``dst`` (formats by extension); ``units``: a --units name or
     metres per unit; ``thumbnail``: also write a filmstrip PNG there. Returns a
     JSON-ready summary of what was written."""
+    check_output_folders([dst, thumbnail])
     try:
         mpu = parse_units(None if units is None else str(units))
     except click.BadParameter as e:

@@ -5,6 +5,7 @@ import json
 import click
 
 from mocapfit.errors import InputError
+from mocapfit.formats.io import check_output_folders
 
 from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
@@ -31,6 +32,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     frames), and return the report dict. ``units``: metres per file unit (float) or a
     unit name, or None."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
+    check_output_folders([*outputs, report, thumbnail])
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit

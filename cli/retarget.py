@@ -11,6 +11,7 @@ from collections import namedtuple
 import click
 
 from mocapfit.errors import InputError, MocapfitError
+from mocapfit.formats.io import check_output_folders
 
 from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
@@ -45,6 +46,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     extension), the JSON report and an optional thumbnail. With ``show_map`` only the
     map is computed and returned. Returns the report dict."""
     options = dict(locals())
+    check_output_folders([*outputs, report, thumbnail])
     from mocapfit.mapping import build_map
     from mocapfit.retarget import report as make_report, retarget
 

@@ -9,6 +9,7 @@
 import click
 
 from mocapfit.errors import InputError, MocapfitError
+from mocapfit.formats.io import check_output_folders
 
 from .common import emit_json, load, log, output_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
@@ -62,6 +63,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     said in the report).
     """
     options = dict(locals())
+    check_output_folders([*outputs, report, thumbnail])
     from mocapfit.analysis import body_height
     from mocapfit.stitch import stitch
 

@@ -47,14 +47,28 @@ def save_motion(motion, path, **options):
     return write_usd(motion, path, **options)
 
 
+def output_folder(path):
+    """The folder ``path`` will be written in; InputError naming it if it is missing."""
+    directory = Path(path).parent
+    if not directory.is_dir():
+        raise InputError("output folder does not exist", directory)
+    return directory
+
+
+def check_output_folders(paths):
+    """Fail before any work, rather than after writing some of a job's outputs, when
+    one of ``paths`` (None and '-' for stdout are skipped) cannot be written."""
+    for p in paths:
+        if p not in (None, "-"):
+            output_folder(p)
+
+
 @contextlib.contextmanager
 def atomic_output(path):
     """Yield a temporary path beside ``path`` (same extension); on success rename it
     onto ``path``, on any error remove it, so a half-written file never exists."""
     path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise InputError("output folder does not exist", directory)
+    directory = output_folder(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=directory)
     os.close(fd)
     umask = os.umask(0)

@@ -116,3 +116,18 @@ def test_fit_report_states_its_own_options(tmp_path):
     assert rep["mocapfit_version"] == __version__
     assert rep["options"]["levels"] == 4 and rep["options"]["input"] == str(WALK)
     assert rep["options"]["constraints"] == str(FIXTURES / "fit_walk_constraints.json")
+
+
+@pytest.mark.parametrize("args", [
+    ["fit", WALK, "-c", FIXTURES / "fit_walk_constraints.json", "-o", "{ok}", "--report", "{bad}"],
+    ["stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "-o", "{ok}", "-o", "{bad}"],
+    ["retarget", WALK, "--to", FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh", "-o", "{ok}", "--report", "{bad}"],
+    ["convert", WALK, "{ok}", "--thumbnail", "{bad}"],
+], ids=["fit", "stitch", "retarget", "convert"])
+def test_a_missing_output_folder_fails_before_any_output_is_written(tmp_path, args):
+    ok, bad = tmp_path / "out.bvh", tmp_path / "missing" / "x.png"
+    bad = bad.with_suffix(".json") if "--report" in args else bad.with_suffix(".usda") if args[0] == "stitch" else bad
+    r = run(*[str(a).format(ok=ok, bad=bad) for a in args])
+    assert r.returncode == 1
+    assert r.stderr.strip() == f"mocapfit: error: {bad.parent}: output folder does not exist"
+    assert list(tmp_path.iterdir()) == []
