@@ -130,6 +130,19 @@ def log(message):
     click.echo(message, err=True)
 
 
+def level_line(level):
+    """One log line for a fitter level record (``FitResult.levels`` entries)."""
+    return (f"level {level['level']}: {level['frames_per_knot']:g} frames/knot, {level['samples']} samples, "
+            f"max error {level['max_error']:.4g} units ({level['max_error_pct_height']:.3f}% of body height), "
+            f"{level['seconds']:.3f} s")
+
+
+def level_logger(quiet=False):
+    """The fitter's ``on_level`` callback that logs each level as it finishes (None when
+    quiet), so a long fit shows progress instead of minutes of silence."""
+    return None if quiet else (lambda level: log(level_line(level)))
+
+
 def fail(message):
     raise MocapfitError(message)
 

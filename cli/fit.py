@@ -7,7 +7,7 @@ import click
 from mocapfit.errors import InputError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option, with_units
+from .common import emit_json, level_logger, load, log, parse_units, provenance, save_outputs, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -42,18 +42,15 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     spec = read_constraints_file(constraints)
     cons = C.from_spec(motion, spec, source=constraints)
     lim = L.from_spec(motion, spec, source=constraints)
-    result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
-                 coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim)
     if not quiet:
-        log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames, "
-            f"tolerance {result.tolerance:.4g}, initial max error {result.initial['max_error']:.4g}")
-        for lv in result.levels:
-            log(f"  level {lv['level']}: {lv['frames_per_knot']:g} frames/knot, {lv['samples']} samples, "
-                f"max error {lv['max_error']:.4g} ({lv['max_error_pct_height']:.3f} % of height), "
-                f"mean {lv['mean_error']:.4g}, {lv['seconds']:.3f} s")
+        log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
+    result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
+                 coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim, on_level=level_logger(quiet))
+    if not quiet:
         unmet = sum(not c["satisfied"] for c in result.constraints)
-        log(f"  {'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'}"
-            f" in {result.seconds:.3f} s")
+        log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
+            f"(tolerance {result.tolerance:.4g} units, initial max error {result.initial['max_error']:.4g}) "
+            f"in {result.seconds:.3f} s")
     save_outputs(result.motion, outputs, quiet=quiet)
     data = result.to_dict()
     data["input"] = str(input)

@@ -13,7 +13,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, load, log, parse_units, provenance, save_outputs, units_option
+from .common import emit_json, level_logger, load, log, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 _Plant = namedtuple("_Plant", "point start end position")
@@ -61,19 +61,16 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
     trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
     res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
-                   fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands)
+                   fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
+                   on_level=level_logger())
     mpu = parse_units(units) if isinstance(units, str) else units
-    save_outputs(res.motion, outputs, mpu)
     rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
            **make_report(res, source)}
-    if res.fit is not None:
-        for lv in rep.get("levels", []):
-            log(f"level {lv['level']}: {lv['frames_per_knot']:g} frames/knot, {lv['samples']} samples, "
-                f"max error {lv['max_error']:.4g} ({lv['max_error_pct_height']:.3g} % of height)")
     log(f"scale {res.scale:.4g} (leg length ratio); {rep['plants_used']} source plants -> "
         f"{rep['constraints']} constraints; aligned bones within {rep['bone_direction_deg']['max_aligned']:.2f} deg; "
         f"plant sliding {rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
         f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
+    save_outputs(res.motion, outputs, mpu)
     if thumbnail:
         from .render import write_thumbnail
 

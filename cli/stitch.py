@@ -11,7 +11,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, load, log, output_option, parse_units, provenance, save_outputs, units_option
+from .common import emit_json, level_logger, load, log, output_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 
@@ -79,7 +79,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
             raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
     res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
-                 meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search)
+                 meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
+                 fit_options={"on_level": level_logger()})
     rep = res.to_dict()
     rep["inputs"] = [str(p) for p in inputs]
     rep["units"]["assumed"] = how
@@ -87,10 +88,6 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
             f"{t['b_frame']}: output frames {t['out_start']}..{t['out_end'] - 1} "
             f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
-    for lv in res.levels:
-        log(f"level {lv.get('level')}: {lv.get('frames_per_knot')} frames/knot, {lv.get('samples')} samples, "
-            f"max error {lv.get('max_error_pct_height', float('nan')):.3f}% of body height, "
-            f"{lv.get('seconds', 0.0):.3f} s")
     mo = rep["metrics"]["output"]
     line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
             f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "

@@ -16,8 +16,21 @@ Conventions, stated once for the whole project
 
 __version__ = "0.1.0"
 
-from .errors import MocapfitError, InputError  # noqa: E402
-from .skeleton import Skeleton  # noqa: E402
-from .motion import Motion  # noqa: E402
+from .errors import InputError, MocapfitError  # noqa: E402
+
+# Skeleton and Motion load numpy; they are resolved on first access (PEP 562) so that
+# `mocapfit --help`, the CLI's signal handler and `__version__` cost no numpy import.
+_LAZY = {"Skeleton": "skeleton", "Motion": "motion"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["MocapfitError", "InputError", "Skeleton", "Motion", "__version__"]

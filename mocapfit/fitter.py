@@ -244,7 +244,8 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=None):
+        method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=None,
+        on_level=None):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -265,7 +266,9 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     counts as a pop when it raises the joint accelerations above 1.2× the largest of the
     spline result or the source within this many seconds of it; None (default): within
     the whole clip, the project's measure of a pop (``metrics.peak_acceleration`` at
-    most 1.2× the source's). 0.1 is stricter: no sharper motion than nearby."""
+    most 1.2× the source's). 0.1 is stricter: no sharper motion than nearby.
+    on_level: None, or a callable given each level's record (the dict that lands in
+    ``FitResult.levels``) as soon as that level is done, for live progress."""
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -350,6 +353,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
                 })
         record["seconds"] = time.perf_counter() - t0
         levels.append(record)
+        if on_level is not None:
+            on_level(record)
     report = []
     for c, g, e, o in zip(targets.list, got, pe, oe):
         d = {

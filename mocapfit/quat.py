@@ -5,7 +5,15 @@ Layout: ``(..., 4)`` unit quaternions, scalar last ``(x, y, z, w)`` (scipy's).
 """
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+
+def _rotation():
+    """scipy's ``Rotation``, imported on first use: it costs about 0.35 s, which every
+    command (even ``--help``) would otherwise pay at start-up."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
 
 _EPS = 1e-12
 
@@ -122,7 +130,7 @@ def to_matrix(q):
 def from_matrix(m):
     m = np.asarray(m)
     lead = m.shape[:-2]
-    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
+    return _rotation().from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
 
 
 # sin/cos of whole degrees, tabulated: a half-angle is split into whole degrees (table)
@@ -177,7 +185,7 @@ def from_euler(angles_deg, order):
     a = np.asarray(angles_deg, dtype=float)
     lead = a.shape[:-1]
     if sorted(order.upper()) != ["X", "Y", "Z"]:  # proper Euler (e.g. "ZXZ"): not BVH's
-        return Rotation.from_euler(order.upper(), a.reshape(-1, 3), degrees=True).as_quat().reshape(lead + (4,))
+        return _rotation().from_euler(order.upper(), a.reshape(-1, 3), degrees=True).as_quat().reshape(lead + (4,))
     # (rows, n, 3) without copying a strided input (e.g. BVH channel columns); chunks of rows.
     rows = a.reshape((-1,) + a.shape[-2:]) if a.ndim >= 3 else a.reshape(-1, 1, 3)
     out = np.empty(rows.shape[:2] + (4,))
@@ -255,7 +263,7 @@ def to_euler(q, order, hint_deg=None):
     lead = q.shape[:-1]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gimbal-lock warning: the triple is still valid
-        canon = Rotation.from_quat(q.reshape(-1, 4)).as_euler(order.upper(), degrees=True)
+        canon = _rotation().from_quat(q.reshape(-1, 4)).as_euler(order.upper(), degrees=True)
     canon = canon.reshape(lead + (3,))
     if canon.ndim == 1:
         return canon if hint_deg is None else _nearest(canon, np.asarray(hint_deg, float))

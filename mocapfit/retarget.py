@@ -333,7 +333,7 @@ class RetargetResult:
 
 def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, align_bones=True,
              fit_plants=True, max_levels=7, tolerance=None, contact_thresholds=None, floor_pass=True,
-             map_path=None, hands=False):
+             map_path=None, hands=False, on_level=None):
     """Retarget ``source`` (Motion) onto ``target`` (a Skeleton, or a Motion whose
     skeleton defines the character). Returns a :class:`RetargetResult`.
 
@@ -346,6 +346,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     hands: also constrain both hands (wrists) at every frame to the source's hand
     positions relative to the hips, scaled (for contact with props or the body; arms
     of other proportions then bend to reach).
+    on_level: passed to the fitter (each level's record as it finishes).
     """
     from .contacts import detect_contacts, foot_points
 
@@ -411,7 +412,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     result.constraints = constraints
     if not constraints:
         return result
-    fitted, fit_result = _fit(initial, constraints, max_levels, tolerance)
+    fitted, fit_result = _fit(initial, constraints, max_levels, tolerance, on_level)
     if floor_pass and fit_plants:
         more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t, scale, up,
                                           anchors)
@@ -419,7 +420,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
             result.floor_constraints = changed
             constraints = more
             result.constraints = constraints
-            fitted, fit_result = _fit(initial, constraints, max_levels, tolerance)
+            fitted, fit_result = _fit(initial, constraints, max_levels, tolerance, on_level)
     result.motion = fitted
     result.fit = fit_result
     return result
@@ -480,10 +481,10 @@ def hand_constraints(jmap, spos, tpos, scale):
     return out
 
 
-def _fit(motion, constraints, max_levels, tolerance):
+def _fit(motion, constraints, max_levels, tolerance, on_level=None):
     from .fitter import fit
 
-    res = fit(motion, constraints, max_levels=max_levels, tolerance=tolerance)
+    res = fit(motion, constraints, max_levels=max_levels, tolerance=tolerance, on_level=on_level)
     return res.motion.replace(euler_hint=None), res
 
 

@@ -78,24 +78,50 @@ def test_unknown_extension_is_clear_error(tmp_path):
     assert r.returncode == 1 and "unknown file type '.fbx'" in r.stderr
 
 
-def test_sigterm_prints_one_line_exits_130_and_leaves_no_file(tmp_path):
-    # A long stitch, cancelled as a build system would: one line, exit 130, no output
-    # and no temporary file beside it.
+def _assert_interrupted(p, tmp_path, keep=()):
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "mocapfit: interrupted" and "Traceback" not in err
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(keep)  # no output, no temporary
+
+
+def test_sigterm_while_reading_input_exits_130_with_one_line(tmp_path):
+    # The input is a FIFO: opening it for writing returns only once mocapfit has opened
+    # it, an event proving the process is past start-up and blocked in the read. No
+    # sleep decides when the signal lands.
+    import os
     import signal
-    import time
+
+    fifo = tmp_path / "in.bvh"
+    os.mkfifo(fifo)
+    p = subprocess.Popen([sys.executable, "-m", "mocapfit", "convert", fifo, tmp_path / "out.bvh"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with open(fifo, "wb") as writer:
+        writer.write(WALK.read_bytes()[:2000])  # half a header: the reader waits for more
+        writer.flush()
+        p.send_signal(signal.SIGTERM)
+        _assert_interrupted(p, tmp_path, keep=["in.bvh"])
+
+
+def test_sigterm_during_a_stitch_exits_130_and_leaves_no_file(tmp_path):
+    # A long stitch, cancelled as a build system would once its first fitter level is
+    # logged (the event; the remaining levels take most of its time): one line, exit 130,
+    # no output and no temporary file beside it.
+    import signal
 
     out = tmp_path / "x.bvh"
     p = subprocess.Popen([sys.executable, "-m", "mocapfit", "stitch", FIXTURES / "cmu_131_01_startwalkstop_max.bvh",
                           FIXTURES / "cmu_131_03_starthopstop_max.bvh", "-o", out, "--report", tmp_path / "r.json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)
+    seen = []
+    for line in p.stderr:
+        seen.append(line)
+        if line.startswith("level 1:"):
+            break
+    else:
+        pytest.fail(f"the stitch never logged its first level: {''.join(seen)}")
     p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=60)
-    if p.returncode == 0:
-        pytest.skip("the stitch finished before the signal")
-    assert p.returncode == 130
-    assert err.strip().splitlines()[-1] == "mocapfit: interrupted" and "Traceback" not in err
-    assert list(tmp_path.iterdir()) == []
+    _assert_interrupted(p, tmp_path)
 
 
 def test_reports_state_version_and_options(tmp_path):
