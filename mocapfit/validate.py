@@ -1,0 +1,82 @@
+"""The one contract every reader's result must meet before it is handed on.
+
+A file either becomes a Motion that FK, the fitter and every writer can use (finite
+values of bounded size, at least one frame, a frame time in range, a well-formed
+hierarchy), or an InputError naming the file and the field. Readers call
+:func:`check_motion` last; they check their own syntax (lines, prims) themselves.
+"""
+
+from fractions import Fraction
+
+import numpy as np
+
+from .errors import InputError
+
+# Lengths (offsets, translations) beyond this many file units are refused: FK sums one
+# per joint, and a bound far above any real capture (1e9 cm = 10,000 km) keeps every
+# sum, product and written number finite.
+MAX_LENGTH = 1e9
+# Frame times outside [1/10000 s, 10 s] are not motion capture (and 1e300 s makes no
+# frame rate a USD stage can state).
+MIN_FRAME_TIME = Fraction(1, 10000)
+MAX_FRAME_TIME = Fraction(10)
+
+
+def check_lengths(values, source, field):
+    """InputError naming ``field`` unless every value is finite and within MAX_LENGTH."""
+    a = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        raise InputError(f"non-finite value ({_first(a, bad)})", source, field=field)
+    big = np.abs(a) > MAX_LENGTH
+    if big.any():
+        raise InputError(f"value {_first(a, big)} is beyond ±{MAX_LENGTH:g} units", source, field=field)
+
+
+def check_frame_time(frame_time, source, field="frame time"):
+    """The frame time as a Fraction; InputError unless within [MIN, MAX]_FRAME_TIME."""
+    try:
+        ft = Fraction(frame_time)
+    except (ValueError, TypeError, OverflowError, ZeroDivisionError):
+        raise InputError(f"'{frame_time}' is not a frame time", source, field=field) from None
+    if not MIN_FRAME_TIME <= ft <= MAX_FRAME_TIME:
+        raise InputError(f"{float(ft):g} s is outside {float(MIN_FRAME_TIME):g}..{float(MAX_FRAME_TIME):g} s "
+                         f"(a frame rate of {1 / float(MAX_FRAME_TIME):g}..{1 / float(MIN_FRAME_TIME):g} fps)",
+                         source, field=field)
+    return ft
+
+
+def check_motion(motion, source):
+    """Raise InputError (naming ``source``) unless ``motion`` meets the contract above;
+    returns ``motion`` with its rotations renormalised."""
+    skel = motion.skeleton
+    if motion.num_frames < 1:
+        raise InputError("the motion has no frames", source, field="frames")
+    if any(not str(n).strip() for n in skel.names):
+        j = next(i for i, n in enumerate(skel.names) if not str(n).strip())
+        raise InputError(f"joint {j} has an empty name", source, field="joints")
+    ends = skel.end_site_parents
+    if len(ends) and (ends.min() < 0 or ends.max() >= skel.num_joints):
+        raise InputError(f"an End Site's parent index is outside 0..{skel.num_joints - 1}", source,
+                         field="end sites")
+    check_frame_time(motion.frame_time, source)
+    check_lengths(skel.offsets, source, "joint offsets")
+    check_lengths(skel.end_site_offsets, source, "End Site offsets")
+    check_lengths(motion.translations, source, "translations")
+    r = motion.rotations
+    if not np.isfinite(r).all():
+        raise InputError(f"non-finite rotation ({_first(r, ~np.isfinite(r))})", source, field="rotations")
+    norm = np.linalg.norm(r, axis=-1, keepdims=True)
+    if (norm < 1e-6).any():
+        raise InputError("a rotation quaternion has (near) zero length", source, field="rotations")
+    mpu = motion.meters_per_unit
+    if mpu is not None and not (np.isfinite(mpu) and 1e-9 <= mpu <= 1e9):
+        raise InputError(f"metres per unit {mpu!r} is not a length between 1e-9 and 1e9 m", source,
+                         field="metersPerUnit")
+    return motion.replace(rotations=r / norm)
+
+
+def _first(a, mask):
+    """The first offending value and where it is, for a message."""
+    idx = tuple(int(i) for i in np.argwhere(mask)[0])
+    return f"{float(a[idx])!r} at index {list(idx)}"
