@@ -7,7 +7,7 @@ import sys
 
 import click
 
-from .common import _json_default, emit_json, log
+from .common import Progress, _json_default, emit_json, log, quiet_option
 from .jobs import run_batch
 
 
@@ -53,6 +53,7 @@ def _quiet_distributed():
 @click.option("--tasks-per-worker", type=click.IntRange(min=1), default=None,
               help="Restart a local worker after this many jobs (default: never; memory per job is "
                    "bounded either way, one job per task).")
+@quiet_option
 @click.option("--verbose", "-v", is_flag=True,
               help="Also print each job's own log lines (units guessed, fit levels, ...) to stderr, "
                    "after its result; they are always in the JSON lines and the --report file.")
@@ -67,19 +68,15 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
     stop the others; the exit code is 1 if any job failed.
     """
     state = {"bar": None}
-    show_bar = sys.stderr.isatty() and not dry_run
 
     def on_plan(total):
-        if show_bar and total:
-            state["bar"] = click.progressbar(length=total, label="batch", file=sys.stderr, show_pos=True)
-            state["bar"].__enter__()
+        if total and not dry_run:
+            state["bar"] = Progress(total, "batch").__enter__()
 
     def on_result(r):
         bar = state["bar"]
         if bar is not None:
-            # Clear the bar's line; its next update draws it again under this job's lines.
-            sys.stderr.write("\r\033[K")
-            sys.stderr.flush()
+            bar.clear()  # the job's lines print where the bar was; it is drawn again below them
         if as_json:
             sys.stdout.write(json.dumps(r, default=_json_default, sort_keys=False) + "\n")
             sys.stdout.flush()
@@ -91,7 +88,7 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         if r["status"] == "failed":
             log(f"mocapfit: job {r['index']} {r['id']}: {r['error']}")
         if bar is not None:
-            bar.update(1)
+            bar.advance(what=r["status"])
 
     with _quiet_distributed() if scheduler else contextlib.nullcontext():
         report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,

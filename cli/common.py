@@ -125,9 +125,107 @@ def _json_default(obj):
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")
 
 
+def set_quiet(ctx, param, value):
+    """Click callback of --quiet (the group's or any command's): log() and progress bars
+    print nothing for the rest of this invocation; errors are still printed. Kept on the
+    root context, not in a global, so one quiet run in a process does not silence the next."""
+    if value:
+        ctx.find_root().meta["mocapfit.quiet"] = True
+    return value
+
+
+def is_quiet():
+    ctx = click.get_current_context(silent=True)
+    return bool(ctx is not None and ctx.find_root().meta.get("mocapfit.quiet"))
+
+
+quiet_option = click.option(
+    "-q", "--quiet", is_flag=True, expose_value=False, is_eager=True, callback=set_quiet,
+    help="Print no log or progress on stderr (errors still are).",
+)
+
+
 def log(message):
-    """Progress and summaries go to stderr; stdout is for data."""
+    """Progress and summaries go to stderr; stdout is for data. A live progress bar is
+    cleared first and redrawn after, so the two never tangle."""
+    if is_quiet():
+        return
+    bar = Progress.current
+    if bar is not None:
+        bar.clear()
     click.echo(message, err=True)
+    if bar is not None:
+        bar.draw()
+
+
+class Progress:
+    """A one-line progress bar on stderr, drawn only when stderr is a terminal (and not
+    --quiet): a pipe or a log file gets the log lines and nothing else.
+
+        with Progress(total, "stitch") as bar:
+            bar.advance(what="level 2")
+    """
+
+    current = None  # the bar on screen, so log() can print above it
+    WIDTH = 30
+
+    def __init__(self, total, label, stream=None):
+        self.total = max(int(total), 1)
+        self.label = label
+        self.done = 0
+        self.what = ""
+        self.stream = sys.stderr if stream is None else stream
+        self.shown = not is_quiet() and _isatty(self.stream)
+
+    def __enter__(self):
+        if self.shown:
+            Progress.current = self
+            self.draw()
+        return self
+
+    def __exit__(self, *exc):
+        if self.shown:
+            self.clear()
+            Progress.current = None
+        return False
+
+    def advance(self, steps=1, what=None):
+        self.done = min(self.done + steps, self.total)
+        if what is not None:
+            self.what = what
+        self.draw()
+
+    def set(self, done, what=None):
+        self.done = min(max(int(done), 0), self.total)
+        if what is not None:
+            self.what = what
+        self.draw()
+
+    def draw(self):
+        if not self.shown:
+            return
+        filled = int(self.WIDTH * self.done / self.total)
+        line = f"{self.label} [{'#' * filled}{'-' * (self.WIDTH - filled)}] {self.done}/{self.total} {self.what}"
+        self.stream.write("\r" + line[: _columns() - 1] + "\x1b[K")
+        self.stream.flush()
+
+    def clear(self):
+        if self.shown:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+
+
+def _isatty(stream):
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def _columns():
+    import shutil
+
+    return shutil.get_terminal_size((80, 24)).columns
 
 
 def level_line(level):
@@ -137,10 +235,19 @@ def level_line(level):
             f"{level['seconds']:.3f} s")
 
 
-def level_logger(quiet=False):
+def level_logger(quiet=False, bar=None):
     """The fitter's ``on_level`` callback that logs each level as it finishes (None when
-    quiet), so a long fit shows progress instead of minutes of silence."""
-    return None if quiet else (lambda level: log(level_line(level)))
+    quiet), so a long fit shows progress instead of minutes of silence; it also
+    advances ``bar`` (a Progress) by one step per level."""
+    if quiet:
+        return None
+
+    def on_level(level):
+        log(level_line(level))
+        if bar is not None:
+            bar.advance(what=f"level {level['level']} done")
+
+    return on_level
 
 
 def fail(message):

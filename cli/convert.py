@@ -6,7 +6,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
 from mocapfit.formats.io import check_output_folders
 
-from .common import ensure_units, load, log, parse_units, units_option, with_units
+from .common import emit_json, ensure_units, load, log, parse_units, quiet_option, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -16,11 +16,16 @@ from .render import thumbnail_option, write_thumbnail
 @units_option
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
 @thumbnail_option
-def convert(src, dst, units, skeleton, thumbnail):
+@click.option("--json", "as_json", is_flag=True, help="Print what was written (frames, joints, fps, units) "
+                                                     "as JSON on stdout.")
+@quiet_option
+def convert(src, dst, units, skeleton, thumbnail, as_json):
     """Convert SRC to DST; formats by extension (.bvh, .usda, .usdc, .usdz)."""
     parse_units(units)  # a bad --units is a usage error (exit 2) before any work
     report = run_convert(src, dst, units=units, skeleton=skeleton, thumbnail=thumbnail)
     log(f"wrote {dst} ({report['frames']} frames, {report['joints']} joints)")
+    if as_json:
+        emit_json(report)
 
 
 def run_convert(src, dst, units=None, skeleton=None, thumbnail=None):

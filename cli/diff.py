@@ -1,4 +1,5 @@
-"""``mocapfit diff``: how far apart two motions are; exit 1 when beyond the tolerance."""
+"""``mocapfit diff``: how far apart two motions are; exit 0 within the tolerance, 1 beyond
+it, 2 for bad input."""
 
 import json
 
@@ -6,9 +7,9 @@ import click
 
 from mocapfit import __version__
 from mocapfit.compare import compare_motions
-from mocapfit.errors import InputError
+from mocapfit.errors import InputError, MocapfitError
 
-from .common import emit_json, load
+from .common import emit_json, load, quiet_option
 
 
 def parse_tolerance(text):
@@ -73,14 +74,20 @@ def run_diff(a, b, tolerance=None, map=None, skeleton_a=None, skeleton_b=None,
 @click.option("--ignore-frame-rate", is_flag=True, help="A different frame rate alone does not fail.")
 @click.option("--ignore-frame-count", is_flag=True, help="A different frame count alone does not fail.")
 @click.option("--top", default=5, show_default=True, help="Worst joints listed in the text output.")
+@quiet_option
 @click.pass_context
 def diff(ctx, a, b, tolerance, as_json, map_path, skeleton_a, skeleton_b, ignore_frame_rate,
          ignore_frame_count, top):
     """Compare motions A (reference) and B in any formats: max and mean joint-position
     difference, per-joint worst, first differing frame, frame count and rate.
 
-    Exit 0 when within the tolerance, 1 when not (or on bad input)."""
-    d = run_diff(a, b, tolerance, map_path, skeleton_a, skeleton_b, ignore_frame_rate, ignore_frame_count)
+    Exit 0 when within the tolerance, 1 when they differ, 2 on bad input or a usage
+    error (as diff(1)), so a script can tell "different" from "could not compare"."""
+    try:
+        d = run_diff(a, b, tolerance, map_path, skeleton_a, skeleton_b, ignore_frame_rate, ignore_frame_count)
+    except MocapfitError as e:
+        click.echo(f"mocapfit: error: {e}", err=True)
+        ctx.exit(2)
     summary = d["summary"]
     if as_json:
         emit_json(d)

@@ -7,7 +7,7 @@ import click
 from mocapfit.errors import InputError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, level_logger, load, log, parse_units, provenance, save_outputs, units_option, with_units
+from .common import Progress, emit_json, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -44,8 +44,10 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     lim = L.from_spec(motion, spec, source=constraints)
     if not quiet:
         log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
-    result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
-                 coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim, on_level=level_logger(quiet))
+    with Progress(levels, "fit") as bar:
+        result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
+                     coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
+                     on_level=level_logger(quiet, bar))
     if not quiet:
         unmet = sum(not c["satisfied"] for c in result.constraints)
         log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
@@ -85,6 +87,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
 @thumbnail_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@quiet_option
 def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, thumbnail, as_json):
     """Warp INPUT so that the constraints hold, keeping the motion's detail.
 

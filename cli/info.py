@@ -5,7 +5,7 @@ import click
 from mocapfit import analysis
 from mocapfit.formats import USD_EXTENSIONS
 
-from .common import emit_json, load
+from .common import emit_json, load, quiet_option
 
 
 def describe(motion, path):
@@ -40,6 +40,7 @@ def describe(motion, path):
 @click.argument("file", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("--skeleton", default=None, metavar="PATH", help="USD: the Skeleton prim to read.")
+@quiet_option
 def info(file, as_json, skeleton):
     """Show joints, frames, frame rate, channel layout, up axis and body height of FILE."""
     options = {"skeleton": skeleton} if skeleton else {}

@@ -9,7 +9,7 @@ import click
 from mocapfit import __version__
 from mocapfit.errors import MocapfitError
 
-from .common import sigterm_interrupts
+from .common import quiet_option, sigterm_interrupts
 
 # name -> "module:function"; a command's module is imported only when it runs.
 COMMANDS = {
@@ -45,6 +45,7 @@ class LazyGroup(click.Group):
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="mocapfit")
+@quiet_option
 def cli():
     """Fit, stitch, retarget and convert motion capture (BVH and USD).
 

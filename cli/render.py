@@ -10,7 +10,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 
-from .common import emit_json, load, log
+from .common import Progress, emit_json, load, log, quiet_option
 
 PICTURE_KINDS = (".png",)
 ANIMATION_KINDS = (".gif", ".mp4")
@@ -65,8 +65,14 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
     else:
         if frames is not None or around is not None:
             raise MocapfitError("--frames and --around choose filmstrip poses; they do not apply to animations")
-        summary = render.animation(motions, output, fps=fps, size=size or (640, 480), labels=labels,
-                                   highlight=highlight, trajectories=trajectories, camera=camera)
+        with Progress(1, f"render {Path(output).name}") as bar:
+            def on_frame(done, total):
+                bar.total = total
+                bar.set(done, what="frames")
+
+            summary = render.animation(motions, output, fps=fps, size=size or (640, 480), labels=labels,
+                                       highlight=highlight, trajectories=trajectories, camera=camera,
+                                       on_frame=on_frame)
     summary["inputs"] = inputs
     return summary
 
@@ -91,6 +97,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
               help="Name of each input in the picture, in order (default the file names).")
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON on stdout.")
+@quiet_option
 def render(inputs, output, frames, around, highlight, size, fps, camera, no_trajectories, labels, skeleton,
            json_out):
     """Draw IN (and IN2 ... overlaid) as a filmstrip PNG or a GIF/MP4 animation.

@@ -13,7 +13,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, level_logger, load, log, parse_units, provenance, save_outputs, units_option
+from .common import Progress, emit_json, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 _Plant = namedtuple("_Plant", "point start end position")
@@ -60,9 +60,10 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")
     srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
     trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
-    res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
-                   fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
-                   on_level=level_logger())
+    with Progress(levels, "retarget: fitting plants") as bar:
+        res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
+                       fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
+                       on_level=level_logger(bar=bar))
     mpu = parse_units(units) if isinstance(units, str) else units
     rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
            **make_report(res, source)}
@@ -133,6 +134,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
                    "(arms of other proportions bend to reach).")
 @units_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report (or the map) as JSON on stdout.")
+@quiet_option
 def retarget(src, to, outputs, map_path, report, thumbnail, show_map, source_rest_frame, target_rest_frame,
              source_rest, target_rest, levels, tolerance, plants, align, hands, units, as_json):
     """Retarget SRC onto the skeleton of TARGET; write OUT in TARGET's layout."""

@@ -11,7 +11,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, level_logger, load, log, output_option, parse_units, provenance, save_outputs, units_option
+from .common import Progress, emit_json, level_logger, load, log, output_option, quiet_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 
@@ -78,15 +78,16 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     for k, (p, c) in enumerate(zip(inputs, clips)):
         if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
             raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
-    res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
-                 meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
-                 fit_options={"on_level": level_logger()})
+    with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
+        res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
+                     meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
+                     fit_options={"on_level": level_logger(bar=bar)})
     rep = res.to_dict()
     rep["inputs"] = [str(p) for p in inputs]
     rep["units"]["assumed"] = how
     for t in res.transitions:
         log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
-            f"{t['b_frame']}: output frames {t['out_start']}..{t['out_end'] - 1} "
+            f"{t['b_frame']}: output frames [{t['out_start']}, {t['out_end']}) "
             f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
     mo = rep["metrics"]["output"]
     line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
@@ -147,6 +148,7 @@ def _thumbnail(res, path):
               metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
 @thumbnail_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
+@quiet_option
 def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
            thumbnail, as_json):
     """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions."""

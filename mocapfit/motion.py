@@ -51,6 +51,12 @@ class Motion:
         if self.euler_hint is not None:
             object.__setattr__(self, "euler_hint", np.asarray(self.euler_hint, dtype=float))
 
+    def __repr__(self):
+        # A summary: the dataclass default would print every array (megabytes for a clip).
+        units = "units unknown" if self.meters_per_unit is None else f"{self.meters_per_unit:g} m/unit"
+        return (f"<Motion {self.num_frames} frames x {self.num_joints} joints at {self.nominal_fps:g} fps "
+                f"({self.duration:.3f} s), {units}, up {self.up_axis or 'unknown'}>")
+
     # -- basic properties -------------------------------------------------------------
     @property
     def num_frames(self):

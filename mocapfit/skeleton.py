@@ -50,6 +50,10 @@ class Skeleton:
         if len(set(self.names)) != n:
             raise MocapfitError("skeleton joint names must be unique")
 
+    def __repr__(self):
+        root = self.names[0] if self.names else "-"
+        return f"<Skeleton {self.num_joints} joints (root {root!r}), {len(self.end_site_parents)} End Sites>"
+
     @property
     def num_joints(self):
         return len(self.names)

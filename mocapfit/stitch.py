@@ -472,6 +472,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     timings["total_seconds"] = time.perf_counter() - t_start
     clip_info = [{"clip": k, "frames": int(p.num_frames), "first_file_frame_at_output_rate": int(firsts[k]),
                   "source_fps": float(1 / src_fts[k])} for k, p in enumerate(prepared)]
+    if fps is None and source_frame_time(base) != base.frame_time:
+        # Computed on the exact nominal rate (1/120 s); written with the first clip's own
+        # frame time (".0083333"), as its file said it.
+        motion = motion.replace(frame_time=base.frame_time)
     return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
                         constraints=crows, levels=levels, metrics=metrics, body_height=height,
                         units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info,

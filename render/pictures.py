@@ -141,13 +141,14 @@ def _draw_labels(image, labels):
 
 
 def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts=None, highlight=None,
-              trajectories=True, camera="follow", frames=None):
+              trajectories=True, camera="follow", frames=None, on_frame=None):
     """Write an animation of the motions to ``path``: GIF, or MP4 when the name ends in
     .mp4 (needs imageio-ffmpeg). The camera follows the root (camera="fixed": one view
     of everything). fps: output frames per second (default: the motion's, at most 25
     for GIF, 30 for MP4); the motion is resampled by nearest frame. frames: (start, end)
     range of the first motion's frames to show, end exclusive (default all).
-    Returns a summary dict (path, frames written, fps, seconds)."""
+    on_frame: None, or a callable given (frames drawn so far, frames in all) after each
+    frame, for a progress bar. Returns a summary dict (path, frames written, fps, seconds)."""
     t0 = time.perf_counter()
     motions = _as_list(motions)
     if not motions:
@@ -178,12 +179,18 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
                   multi_samples=1)  # a GIF's palette hides what MSAA would smooth; twice the speed
     from mocapfit.formats.io import atomic_output
 
+    def images():
+        for k, f in enumerate(chosen):
+            yield _frame(stage, f)
+            if on_frame is not None:
+                on_frame(k + 1, len(chosen))
+
     try:
         with atomic_output(path) as tmp:
             if kind == ".gif":
-                _write_gif(tmp, (_frame(stage, f) for f in chosen), out_fps)
+                _write_gif(tmp, images(), out_fps)
             else:
-                _write_mp4(tmp, (_frame(stage, f) for f in chosen), out_fps)
+                _write_mp4(tmp, images(), out_fps)
     finally:
         stage.close()
     return {"path": str(path), "frames": int(n_out), "fps": out_fps,

@@ -157,3 +157,66 @@ def test_a_missing_output_folder_fails_before_any_output_is_written(tmp_path, ar
     assert r.returncode == 1
     assert r.stderr.strip() == f"mocapfit: error: {bad.parent}: output folder does not exist"
     assert list(tmp_path.iterdir()) == []
+
+
+def _fit_args(tmp_path):
+    return ["fit", WALK, "-c", FIXTURES / "fit_walk_constraints.json", "-o", tmp_path / "o.bvh"]
+
+
+def test_quiet_prints_nothing_but_errors(tmp_path):
+    loud = run(*_fit_args(tmp_path))
+    assert loud.returncode == 0 and "level 1:" in loud.stderr  # levels are logged as they finish
+    for args in (["--quiet", *_fit_args(tmp_path)], [*_fit_args(tmp_path), "-q"],
+                 ["-q", "convert", WALK, tmp_path / "c.bvh"], ["convert", WALK, tmp_path / "c.bvh", "--quiet"]):
+        r = run(*args)
+        assert r.returncode == 0 and r.stderr == "" and r.stdout == "", args
+    r = run("-q", "info", tmp_path / "missing.bvh")
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "missing.bvh" in r.stderr
+
+
+def test_convert_json_reports_what_it_wrote(tmp_path):
+    r = run("convert", WALK, tmp_path / "w.bvh", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d == {"input": str(WALK), "output": str(tmp_path / "w.bvh"), "frames": 344, "joints": 31,
+                 "fps": 120.0, "meters_per_unit": None}
+
+
+def test_progress_bar_on_a_terminal_only(tmp_path):
+    # stderr a pseudo-terminal: the bar is drawn (carriage returns) and cleared; in a
+    # pipe (every other test here): log lines only.
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    p = subprocess.Popen([sys.executable, "-m", "mocapfit", *map(str, _fit_args(tmp_path))],
+                         stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    p.wait(timeout=120)
+    os.close(master)
+    tty = b"".join(chunks).decode()
+    assert p.returncode == 0
+    assert "\rfit [" in tty and "] 1/5" in tty and "level 1:" in tty
+    piped = run(*_fit_args(tmp_path)).stderr
+    assert "\r" not in piped and "fit [" not in piped and "level 1:" in piped
+
+
+def test_stitch_output_keeps_the_inputs_frame_time(tmp_path):
+    out = tmp_path / "s.bvh"
+    r = run("stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--trim-start", "1", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert "Frame Time: 0.0083333\n" in out.read_text()  # the inputs' ".0083333", not 1/120's 17 digits
+    line = next(x for x in r.stderr.splitlines() if x.startswith("transition"))
+    rep = json.loads(run("stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--trim-start", "1",
+                         "-o", out, "--json", "-q").stdout)
+    t = rep["transitions"][0]
+    assert f"output frames [{t['out_start']}, {t['out_end']})" in line  # the report's numbers, end exclusive

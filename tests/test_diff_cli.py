@@ -67,12 +67,13 @@ def test_frame_count_and_bad_input(fixture_path, tmp_path):
     assert code == 1 and d["frame_count_differs"] and d["first_differing_frame"] == 300 and d["max_diff"] < 1e-5
     code, _ = run("diff", fixture_path(WALK), short, "--ignore-frame-count")
     assert code == 0
-    # Bad input: one line on stderr, exit 1 (through the real entry point).
+    # Bad input: one line on stderr, exit 2 as diff(1) does, so that "differs" (1) and
+    # "could not compare" are told apart (through the real entry point).
     p = subprocess.run([sys.executable, "-m", "mocapfit", "diff", str(fixture_path(WALK)), str(tmp_path / "nope.bvh")],
                        capture_output=True, text=True)
-    assert p.returncode == 1 and p.stderr.count("\n") == 1 and "nope.bvh" in p.stderr
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "nope.bvh" in p.stderr
     code, _ = run("diff", fixture_path(WALK), short, "--tolerance", "lots")
-    assert code == 1
+    assert code == 2
 
 
 @pytest.mark.skipif(importlib.util.find_spec("mocapfit.formats.usd") is None, reason="formats/usd.py not there yet")

@@ -28,3 +28,10 @@ def test_slicing_keeps_arrays_in_step():
     assert np.array_equal(s.euler_hint, m.euler_hint[10:20])
     assert s.frame_time == m.frame_time
     assert m[5].num_frames == 1 and np.array_equal(m[5].translations[0], m.translations[5])
+
+
+def test_repr_is_a_summary_not_the_arrays():
+    m = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    assert repr(m) == "<Motion 344 frames x 31 joints at 120 fps (2.858 s), units unknown, up unknown>"
+    assert repr(m.skeleton) == "<Skeleton 31 joints (root 'Hips'), 7 End Sites>"
+    assert repr(m.replace(meters_per_unit=0.01, up_axis="Y")).endswith("0.01 m/unit, up Y>")

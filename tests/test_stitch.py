@@ -32,7 +32,7 @@ from mocapfit.analysis import body_height, guess_meters_per_unit
 from mocapfit.constraints import num_points, point_name
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.metrics import foot_sliding, joint_accelerations
-from mocapfit.resample import resample
+from mocapfit.resample import resample, source_frame_time
 from mocapfit.stitch import stitch
 
 from conftest import FIXTURES
@@ -179,7 +179,9 @@ def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     a, b, fps, _ = CASES[name]
     src = [at_rate(p, fps)[1 if fps is None else res.clips[k]["first_file_frame_at_output_rate"]:]
            for k, p in enumerate((a, b))]
-    ft = res.motion.frame_time  # the output's (exact 1/120 for the files' .0083333)
+    # The stitch's own timeline: exact 1/120 s for files that say .0083333 (the output
+    # file keeps saying .0083333, as its inputs did).
+    ft = source_frame_time(res.motion)
     source_peak = max(_peak(m, 0, m.num_frames, ft) for m in src)
     assert res.metrics["output"]["peak_acceleration_sources"] == pytest.approx(source_peak, rel=1e-9)
     margin = max(2, int(round(0.1 * res.motion.fps)))
@@ -210,10 +212,11 @@ def test_transition_sliding_below_quarter_of_crossfade(name):
         mask[c["start"]:c["end"], col[c["point"]]] = True
     frames = np.arange(t["out_start"], t["out_end"])
     assert mask[frames].any()
-    out = foot_sliding(res.motion.world_positions(include_end_sites=True)[:, feet], mask, res.motion.frame_time,
+    out = foot_sliding(res.motion.world_positions(include_end_sites=True)[:, feet], mask,
+                       source_frame_time(res.motion),
                        res.body_height, frames)
     cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
-                         res.motion.frame_time, res.body_height, frames)
+                         source_frame_time(res.motion), res.body_height, frames)
     assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
     assert cross == pytest.approx(res.metrics["crossfade"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
     assert cross > 2.0  # the crossfade does slide (% of height per second)
@@ -374,9 +377,9 @@ def test_hop_to_step_junction_holds_within_1mm():
     for k in res.contacts:
         mask[k["start"]:k["end"], col[k["point"]]] = True
     frames = np.arange(t["out_start"], t["out_end"])
-    out = foot_sliding(pos[:, feet], mask, res.motion.frame_time, res.body_height, frames)
+    out = foot_sliding(pos[:, feet], mask, source_frame_time(res.motion), res.body_height, frames)
     cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
-                         res.motion.frame_time, res.body_height, frames)
+                         source_frame_time(res.motion), res.body_height, frames)
     assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
     assert cross > 2.0
     assert out <= 0.5 * cross
