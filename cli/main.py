@@ -11,16 +11,18 @@ from mocapfit.errors import MocapfitError
 
 from .common import quiet_option, sigterm_interrupts
 
-# name -> "module:function"; a command's module is imported only when it runs.
+# name -> ("module:function", one-line help). A command's module is imported only when
+# it runs; `mocapfit --help` lists these lines instead of importing every module (which
+# would load numpy and scipy to print a menu).
 COMMANDS = {
-    "info": "mocapfit.cli.info:info",
-    "convert": "mocapfit.cli.convert:convert",
-    "render": "mocapfit.cli.render:render",
-    "diff": "mocapfit.cli.diff:diff",
-    "batch": "mocapfit.cli.batch:batch",
-    "stitch": "mocapfit.cli.stitch:stitch",
-    "fit": "mocapfit.cli.fit:fit",
-    "retarget": "mocapfit.cli.retarget:retarget",
+    "info": ("mocapfit.cli.info:info", "Joints, frames, frame rate, channels, up axis, body height."),
+    "convert": ("mocapfit.cli.convert:convert", "Convert between BVH and USD (.usda, .usdc, .usdz)."),
+    "render": ("mocapfit.cli.render:render", "Filmstrip PNGs, overlays and GIF/MP4 animations."),
+    "diff": ("mocapfit.cli.diff:diff", "Compare two motions: exit 0 within tolerance, 1 if not, 2 bad input."),
+    "batch": ("mocapfit.cli.batch:batch", "Run many jobs from a plan, locally or on a Dask cluster."),
+    "stitch": ("mocapfit.cli.stitch:stitch", "Join clips into one motion with natural transitions."),
+    "fit": ("mocapfit.cli.fit:fit", "Warp a clip so that constraints (pinned hands, feet) hold."),
+    "retarget": ("mocapfit.cli.retarget:retarget", "Carry a motion onto a differently built skeleton."),
 }
 
 
@@ -31,8 +33,12 @@ class LazyGroup(click.Group):
     def get_command(self, ctx, name):
         if name not in COMMANDS:
             return None
-        module, attr = COMMANDS[name].split(":")
+        module, attr = COMMANDS[name][0].split(":")
         return getattr(importlib.import_module(module), attr)
+
+    def format_commands(self, ctx, formatter):
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, COMMANDS[name][1]) for name in self.list_commands(ctx)])
 
     def invoke(self, ctx):
         try:

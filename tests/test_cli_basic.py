@@ -1,3 +1,4 @@
+import importlib
 import json
 import subprocess
 import sys
@@ -22,6 +23,21 @@ def test_version_and_help():
     assert r.returncode == 0 and __version__ in r.stdout
     r = run("-h")
     assert r.returncode == 0 and "convert" in r.stdout and "info" in r.stdout
+
+
+def test_help_and_version_import_neither_numpy_nor_any_command():
+    # The menu is static text: printing it must not pay for numpy/scipy (about 1 s cold).
+    code = ("import sys; from mocapfit.cli.main import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy') "
+            "or m.startswith('mocapfit.cli.') and m not in ('mocapfit.cli.main', 'mocapfit.cli.common')))")
+    for args in (["--help"], ["--version"]):
+        r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+        assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "[]", (args, r.stdout, r.stderr)
+    from mocapfit.cli.main import COMMANDS, cli
+
+    assert sorted(COMMANDS) == sorted(cli.list_commands(None))
+    assert all(importlib.import_module(t.split(":")[0]) for t, _ in COMMANDS.values())
 
 
 def test_usage_error_exits_2():
