@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from mocapfit import quat
-from mocapfit.errors import InputError
+from mocapfit.errors import InputError, MocapfitError
 from mocapfit.motion import Motion
 from mocapfit.skeleton import Skeleton
+from mocapfit.validate import MAX_LENGTH, check_frame_time, check_motion
 
 from .io import write_text_atomic
 
@@ -33,6 +34,19 @@ CHANNEL_NAMES = {
 }
 _TOKEN = re.compile(rb"[{}]|[^\s{}]+")
 _NEWLINE = re.compile(rb"\r\n|\r|\n")
+# Euler angles beyond this many degrees are refused: no capture turns a joint 2,800
+# times, and below it every angle, its double's spacing (1e-10 degrees) and the
+# nearest-equivalent triple the writer picks stay exact enough and finite.
+MAX_ANGLE = 1e6
+# Characters that break a one-line message or a terminal (C0/C1 controls, line and
+# paragraph separators); a joint name holding one is refused.
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+_MAX_COUNT_DIGITS = 12  # a frame count with more digits is not a file's
+
+
+def _show(tok):
+    """A token quoted for a one-line message: at most 40 characters, controls escaped."""
+    return repr(tok[:40] + ("..." if len(tok) > 40 else ""))
 
 
 class _Tokens:
@@ -74,7 +88,7 @@ class _Tokens:
     def expect(self, word, what=None):
         tok, off = self.next(what or f"'{word}'")
         if tok.lower() != word.lower():
-            self.error(f"expected {what or repr(word)}, found '{tok}'", off)
+            self.error(f"expected {what or repr(word)}, found {_show(tok)}", off)
         return off
 
     def number(self, what):
@@ -82,16 +96,24 @@ class _Tokens:
         try:
             value = float(tok)
         except ValueError:
-            self.error(f"expected {what} (a number), found '{tok}'", off)
+            self.error(f"expected {what} (a number), found {_show(tok)}", off)
         if not np.isfinite(value):
-            self.error(f"{what} is {tok}, expected a finite number", off)
+            self.error(f"{what} is {_show(tok)}, expected a finite number", off)
         return value, tok
 
 
 def _motion_end(data):
-    """Byte offset where the header ends: just past the Frame Time value's line."""
-    m = re.search(rb"frame\s+time\s*:?\s*\S+", data, re.IGNORECASE)
+    """Byte offset where the header ends: just past the Frame Time value's line.
+
+    The MOTION keyword, frame count and Frame Time are looked for together, so a joint
+    whose name holds the words "frame time" does not end the header early; a header
+    without that sequence ends at the first "Frame Time" (the parser then says what
+    it found instead)."""
+    m = _HEADER_END.search(data) or re.search(rb"frame\s+time\s*:?\s*\S+", data, re.IGNORECASE)
     return m.end() if m else len(data)
+
+
+_HEADER_END = re.compile(rb"motion\s+frames\s*:?\s*\S+\s+frame\s+time\s*:?\s*\S+", re.IGNORECASE)
 
 
 def read_bvh(path):
@@ -105,9 +127,12 @@ def read_bvh(path):
 
 
 def parse_bvh(data, path="<bvh>"):
-    """Parse BVH bytes (or text) into a Motion; InputError names the line of a fault."""
+    """Parse BVH bytes (or text) into a Motion that meets ``validate.check_motion``;
+    InputError names the line of a fault."""
     if isinstance(data, str):
         data = data.encode("utf-8")
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark (Windows tools)
+        data = b"   " + data[3:]  # same length: byte offsets and lines stay the file's
     if not data.strip():
         raise InputError("file is empty, expected a BVH 'HIERARCHY'", path, 1)
     if b"\x00" in data[:4096]:
@@ -116,102 +141,143 @@ def parse_bvh(data, path="<bvh>"):
     skel = _parse_hierarchy(tokens)
     frames, frame_time = _parse_motion_header(tokens)
     values = _parse_motion_block(data, tokens, skel, frames)
-    return _build_motion(skel, values, frame_time)
+    return check_motion(_build_motion(skel, values, frame_time), path)
 
 
 def _parse_hierarchy(tk):
+    """The Skeleton of the HIERARCHY block; joints nest by an explicit stack (any depth)."""
     tok, off = tk.next("'HIERARCHY'")
     if tok.lower() != "hierarchy":
-        tk.error(f"expected 'HIERARCHY' at the start of a BVH file, found '{tok[:40]}'", off)
+        tk.error(f"expected 'HIERARCHY' at the start of a BVH file, found {_show(tok)}", off)
     tok, off = tk.next("'ROOT'")
     if tok.lower() != "root":
-        tk.error(f"expected 'ROOT', found '{tok}'", off)
+        tk.error(f"expected 'ROOT', found {_show(tok)}", off)
     names, parents, offsets, channels = [], [], [], []
+    seen = set()
     es_parents, es_offsets = [], []
 
     def joint_name():
         parts = []
+        first = tk.pos
         while tk.peek() is not None and tk.peek() != "{":
             parts.append(tk.next("a joint name")[0])
         if not parts:
             tk.error("expected a joint name before '{'")
-        return " ".join(parts)
+        name = " ".join(parts)
+        if _CONTROL.search(name):
+            tk.error(f"joint name {_show(name)} holds a control character", first)
+        if name in seen:
+            tk.error(f"joint name {_show(name)} appears twice", first)
+        return name
 
     def offset_triple():
         tk.expect("OFFSET")
-        return [tk.number("an OFFSET value")[0] for _ in range(3)]
+        out = []
+        for _ in range(3):
+            value, tok = tk.number("an OFFSET value")
+            if abs(value) > MAX_LENGTH:
+                tk.error(f"OFFSET value {_show(tok)} is beyond ±{MAX_LENGTH:g} units", tk.pos - 1)
+            out.append(value)
+        return out
 
-    def parse_joint(parent):
+    def joint_head(parent):
+        """Name, '{', OFFSET and CHANNELS of a joint; returns its index."""
         name = joint_name()
-        if name in names:
-            tk.error(f"joint name '{name}' appears twice")
         tk.expect("{")
         index = len(names)
         names.append(name)
+        seen.add(name)
         parents.append(parent)
         offsets.append(offset_triple())
         tk.expect("CHANNELS")
         n_tok, n_off = tk.next("a channel count")
-        if not n_tok.isdigit() or int(n_tok) > 6:
-            tk.error(f"expected a channel count from 0 to 6, found '{n_tok}'", n_off)
+        if not (n_tok.isascii() and n_tok.isdigit()) or int(n_tok) > 6:
+            tk.error(f"expected a channel count from 0 to 6, found {_show(n_tok)}", n_off)
         chans = []
         for _ in range(int(n_tok)):
             c, c_off = tk.next("a channel name")
             if c.lower() not in CHANNEL_NAMES:
-                tk.error(f"expected a channel name (Xposition ... Zrotation), found '{c}' "
+                tk.error(f"expected a channel name (Xposition ... Zrotation), found {_show(c)} "
                          f"(CHANNELS says {n_tok})", c_off)
             chans.append(CHANNEL_NAMES[c.lower()])
         rot = [c for c in chans if c.endswith("rotation")]
         pos = [c for c in chans if c.endswith("position")]
         if len(rot) not in (0, 3) or len(pos) not in (0, 3) or len(set(chans)) != len(chans):
-            tk.error(f"joint '{name}' has channels {' '.join(chans)}, expected 0 or 3 distinct "
+            tk.error(f"joint {_show(name)} has channels {' '.join(chans)}, expected 0 or 3 distinct "
                      "position and 0 or 3 distinct rotation channels", n_off)
         channels.append(tuple(chans))
-        while True:
-            tok, off = tk.next("'JOINT', 'End Site' or '}'")
-            low = tok.lower()
-            if low == "}":
-                return
-            if low == "joint":
-                parse_joint(index)
-            elif low == "end":
-                tk.expect("Site", "'Site' after 'End'")
-                tk.expect("{")
-                es_parents.append(index)
-                es_offsets.append(offset_triple())
-                tk.expect("}")
-            else:
-                tk.error(f"unknown keyword '{tok}' in joint '{name}', expected 'JOINT', 'End Site' or '}}'", off)
+        return index
 
-    parse_joint(-1)
+    open_joints = [joint_head(-1)]  # the joints whose '}' is still to come, innermost last
+    while open_joints:
+        tok, off = tk.next("'JOINT', 'End Site' or '}'")
+        low = tok.lower()
+        if low == "}":
+            open_joints.pop()
+        elif low == "joint":
+            open_joints.append(joint_head(open_joints[-1]))
+        elif low == "end":
+            tk.expect("Site", "'Site' after 'End'")
+            tk.expect("{")
+            es_parents.append(open_joints[-1])
+            es_offsets.append(offset_triple())
+            tk.expect("}")
+        else:
+            tk.error(f"unknown keyword {_show(tok)} in joint {_show(names[open_joints[-1]])}, "
+                     "expected 'JOINT', 'End Site' or '}'", off)
     return Skeleton(names, parents, offsets, es_parents, es_offsets, channels)
 
 
+def _keyword_value(tk, keyword, what):
+    """The value after ``keyword:`` as written "Kw:", "Kw :", "Kw" ":" or "Kw:value"
+    (tokens split at whitespace only); returns the value and its token index."""
+    tok, off = tk.next(f"'{keyword}:'")
+    head, colon, rest = tok.partition(":")
+    if head.lower() != keyword.lower():
+        return None, off
+    if rest:
+        return rest, off
+    if not colon and tk.peek() == ":":
+        tk.next("':'")
+    return tk.next(what)
+
+
 def _parse_motion_header(tk):
+    """(frame count >= 1, frame time as the exact Fraction the file states)."""
     tok, off = tk.next("'MOTION'")
     if tok.lower() != "motion":
-        tk.error(f"expected 'MOTION' after the hierarchy, found '{tok}'", off)
-    # "Frames:" may come as "Frames:", "Frames :" or "Frames" ":" (tokens split).
-    tok, off = tk.next("'Frames:'")
-    if tok.lower().rstrip(":") != "frames":
-        tk.error(f"expected 'Frames:', found '{tok}'", off)
-    if not tok.endswith(":") and tk.peek() == ":":
-        tk.next("':'")
-    n_tok, n_off = tk.next("the frame count")
-    if not n_tok.isdigit():
-        tk.error(f"expected a whole frame count after 'Frames:', found '{n_tok}'", n_off)
-    tk.expect("Frame", "'Frame Time:'")
-    tok, off = tk.next("'Time:'")
-    if tok.lower().rstrip(":") != "time":
-        tk.error(f"expected 'Frame Time:', found 'Frame {tok}'", off)
-    if not tok.endswith(":") and tk.peek() == ":":
-        tk.next("':'")
-    ft, ft_tok = tk.number("the frame time")
-    if ft <= 0:
-        tk.error(f"frame time is {ft_tok}, expected a positive number of seconds")
+        tk.error(f"expected 'MOTION' after the hierarchy, found {_show(tok)}", off)
+    n_tok, n_off = _keyword_value(tk, "Frames", "the frame count")
+    if n_tok is None:
+        tk.error(f"expected 'Frames:', found {_show(tk.items[n_off])}", n_off)
+    if not (n_tok.isascii() and n_tok.isdigit()) or len(n_tok) > _MAX_COUNT_DIGITS:
+        tk.error(f"expected a whole frame count after 'Frames:', found {_show(n_tok)}", n_off)
+    frames = int(n_tok)
+    if frames == 0:
+        tk.error("'Frames: 0', expected at least one frame", n_off)
+    tok, off = tk.next("'Frame Time:'")
+    if tok.lower() != "frame":
+        tk.error(f"expected 'Frame Time:', found {_show(tok)}", off)
+    ft_tok, ft_off = _keyword_value(tk, "Time", "the frame time")
+    if ft_tok is None:
+        tk.error(f"expected 'Frame Time:', found {_show('Frame ' + tk.items[ft_off])}", ft_off)
+    try:
+        ft = float(ft_tok)
+    except ValueError:
+        tk.error(f"expected the frame time (a number), found {_show(ft_tok)}", ft_off)
+    # The exact Fraction of the text, unless the text is long or its exponent far out
+    # (Fraction("1e-99999999999") would build a 10^11-digit integer): then its double.
+    exact = ft_tok if len(ft_tok) <= 64 and 1e-30 < abs(ft) < 1e30 else ft
+    try:
+        frame_time = check_frame_time(exact, tk.path)
+    except InputError as e:
+        tk.error(f"frame time: {e.message}", ft_off)
     if tk.pos != len(tk.items):
-        tk.error(f"unexpected '{tk.peek()}' after the frame time")
-    return int(n_tok), Fraction(ft_tok)
+        tk.error(f"unexpected {_show(tk.peek())} after the frame time")
+    rest = tk.data[tk.header_end:_block_start(tk.data, tk)]
+    if rest.strip():
+        tk.error(f"unexpected {_show(rest.strip().decode('utf-8', 'replace'))} after the frame time", ft_off)
+    return frames, frame_time
 
 
 # ------------------------------------------------------------ MOTION block numbers
@@ -364,7 +430,8 @@ def _fast_motion_block(data, start, C, frames):
 
 
 def _parse_motion_block(data, tk, skel, frames):
-    """(F, C) channel values from the bytes after the header.
+    """(F, C) channel values from the bytes after the header, every value finite and
+    within bounds (positions MAX_LENGTH units, rotations MAX_ANGLE degrees).
 
     Fast path: ``decimal_tokens`` (plain decimals, the usual case); then numpy's C
     loadtxt over the block's lines. Anything they reject, or a shape or value they
@@ -372,21 +439,47 @@ def _parse_motion_block(data, tk, skel, frames):
     """
     start = _block_start(data, tk)
     C = sum(len(c) for c in skel.channels)
-    if C:
-        values = _fast_motion_block(data, start, C, frames)
-        if values is not None:
-            return values
-    block = data[start:]
+    if C == 0:  # a skeleton without channels: frame lines are blank (as the writer makes them)
+        if not (np.frombuffer(data, np.uint8, offset=start) > 32).any():
+            return np.zeros((frames, 0))
+        return _parse_motion_block_checked(data, tk, C, frames)
+    values = _fast_motion_block(data, start, C, frames)
+    if values is None:
+        values = _loadtxt_block(data[start:], C, frames)
+    if values is None:
+        values = _parse_motion_block_checked(data, tk, C, frames)
+    _check_bounds(values, skel, data, tk)
+    return values
+
+
+def _loadtxt_block(block, C, frames):
+    """(F, C) values by numpy's loadtxt (exponents, '+', CR line ends), or None."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
             values = np.loadtxt(block.decode("ascii").splitlines(), dtype=np.float64,
                                 comments=None, ndmin=2)
-        if values.shape == (frames, C) and np.isfinite(values).all():
-            return values
     except (ValueError, UnicodeDecodeError):
-        pass
-    return _parse_motion_block_checked(data, tk, C, frames)
+        return None
+    return values if values.shape == (frames, C) and np.isfinite(values).all() else None
+
+
+def _check_bounds(values, skel, data, tk):
+    """InputError at the frame line of the first value beyond MAX_LENGTH (position
+    channels) or MAX_ANGLE (rotation channels). One pass over ``values`` (F, C); the
+    line is worked out only for the message."""
+    if -MAX_ANGLE <= values.min() and values.max() <= MAX_ANGLE:  # within every channel's limit
+        return
+    chans = [(name, c) for name, ch in zip(skel.names, skel.channels) for c in ch]
+    limits = np.array([MAX_LENGTH if c.endswith("position") else MAX_ANGLE for _, c in chans])
+    if (np.maximum(values.max(axis=0), -values.min(axis=0)) <= limits).all():
+        return
+    row, col = (int(i) for i in np.argwhere(~(np.abs(values) <= limits))[0])
+    name, chan = chans[col]
+    unit = "units" if chan.endswith("position") else "degrees"
+    _, data_lines, first_line = _block_lines(data, tk)[2:]
+    raise InputError(f"{chan} value {values[row, col]:g} of joint {_show(name)} (channel {col + 1}) is beyond "
+                     f"±{limits[col]:g} {unit}", tk.path, first_line + int(data_lines[row]))
 
 
 def _is_float(word):
@@ -403,31 +496,47 @@ def _block_start(data, tk):
     return min(ends) if ends else len(data)
 
 
-def _parse_motion_block_checked(data, tk, C, frames):
-    """(F, C) channel values, checked line by line with byte-level array operations;
-    raises InputError naming the first bad line."""
+def _block_lines(data, tk):
+    """Line layout of the MOTION block, by byte-level array operations.
+
+    Returns (line break offsets, token start offsets, tokens per block line, the
+    block lines holding tokens, the file line of block line 0 (the Frame Time line)),
+    offsets counted from the block's start. Lines end at LF, or at a CR not followed
+    by LF (old Mac endings); tokens are runs of bytes above 32, as bytes.split() makes
+    them once control bytes are ruled out.
+    """
     start = _block_start(data, tk)
-    header_lines = tk.line_of(start) - 1 if start < len(data) else tk.line_of(start)
-    block = data[start:]
-    arr = np.frombuffer(block, dtype=np.uint8)
-    # Lines end at LF, or at a CR not followed by LF (old Mac endings).
-    if block.count(b"\r") != block.count(b"\r\n"):
+    arr = np.frombuffer(data, dtype=np.uint8, offset=start)
+    if data.count(b"\r", start) != data.count(b"\r\n", start):
         breaks = np.flatnonzero((arr == 10) | ((arr == 13) & np.append(arr[1:] != 10, True)))
     else:
         breaks = np.flatnonzero(arr == 10)
-    solid = arr > 32  # BVH numbers are ASCII: every byte <= 32 is whitespace or control
+    solid = arr > 32
     tok_start = np.flatnonzero(solid[1:] & ~solid[:-1]) + 1
     if len(arr) and solid[0]:
         tok_start = np.insert(tok_start, 0, 0)
     # Tokens per line: how many token starts fall between consecutive line breaks.
     before_break = np.searchsorted(tok_start, breaks)
     counts = np.diff(np.concatenate([[0], before_break, [len(tok_start)]]))
-    data_lines = np.flatnonzero(counts)
-    first_line = header_lines + 1  # file line number of block line 0
+    return breaks, tok_start, counts, np.flatnonzero(counts), tk.line_of(start)
+
+
+def _parse_motion_block_checked(data, tk, C, frames):
+    """(F, C) channel values, checked line by line with byte-level array operations;
+    raises InputError naming the first bad line."""
+    breaks, tok_start, counts, data_lines, first_line = _block_lines(data, tk)
+    block = data[_block_start(data, tk):]
+    arr = np.frombuffer(block, dtype=np.uint8)
 
     def err(block_line, message):
         raise InputError(message, tk.path, first_line + int(block_line))
 
+    # Bytes below 32 other than \t\n\v\f\r: bytes.split() would not split at them
+    # (and a message must not carry them).
+    control = np.flatnonzero((arr < 9) | ((arr > 13) & (arr < 32)))
+    if len(control):
+        err(np.searchsorted(breaks, control[0]), f"control byte 0x{arr[control[0]]:02x} in the MOTION block, "
+            "expected numbers")
     bad = data_lines[counts[data_lines] != C]
     if len(bad):
         b = bad[0]
@@ -437,8 +546,8 @@ def _parse_motion_block_checked(data, tk, C, frames):
     if len(data_lines) != frames:
         where = data_lines[-1] if len(data_lines) else 0
         kind = "truncated?" if len(data_lines) < frames else "extra lines?"
-        err(where if len(data_lines) else 0,
-            f"'Frames: {frames}' but the file has {len(data_lines)} frame lines ({kind})")
+        err(where, f"'Frames: {frames}' but the file has {len(data_lines)} frame lines ({kind})")
+
     def line_of_token(i):
         return np.searchsorted(breaks, tok_start[i])
 
@@ -447,12 +556,13 @@ def _parse_motion_block_checked(data, tk, C, frames):
         values = np.array(words, dtype=np.float64)
     except ValueError:
         # Error path only: find the first word that is not a number.
-        i = next(k for k, w in enumerate(words) if not _is_float(w))
-        err(line_of_token(i), f"expected a number, found '{words[i][:40].decode('utf-8', 'replace')}'")
+        i = next((k for k, w in enumerate(words) if not _is_float(w)), 0)
+        err(line_of_token(i), f"expected a number, found {_show(words[i].decode('utf-8', 'replace'))}")
     finite = np.isfinite(values)
     if not finite.all():
         i = int(np.argmin(finite))
-        err(line_of_token(i), f"value {values[i]} in channel {i % C + 1}, expected a finite number")
+        err(line_of_token(i), f"value {_show(words[i].decode('ascii', 'replace'))} in channel {i % C + 1} is "
+            f"{values[i]}, expected a finite number")
     return values.reshape(frames, C)
 
 
@@ -542,9 +652,7 @@ def channel_values(motion):
 
 def dfs_order(skel):
     """Joint indices in depth-first pre-order, children in index order."""
-    kids = [[] for _ in range(skel.num_joints)]
-    for j in range(1, skel.num_joints):
-        kids[skel.parents[j]].append(j)
+    kids = _children(skel)
     out, stack = [], [0]
     while stack:
         j = stack.pop()
@@ -553,37 +661,91 @@ def dfs_order(skel):
     return out
 
 
+def _children(skel):
+    """Per joint, its children in index order."""
+    kids = [[] for _ in range(skel.num_joints)]
+    for j, p in enumerate(skel.parents[1:].tolist(), 1):
+        kids[p].append(j)
+    return kids
+
+
 def _fmt(x):
     s = f"{x:.6f}"
     return "0.000000" if s == "-0.000000" else s
 
 
-def format_bvh(motion):
-    """The BVH text of a motion (LF line endings, tab indentation)."""
-    skel = motion.skeleton
-    kids = [[] for _ in range(skel.num_joints)]
-    for j in range(1, skel.num_joints):
-        kids[skel.parents[j]].append(j)
-    lines = ["HIERARCHY"]
+# Indentation stops growing here: BVH readers ignore it, and a 5000-deep chain would
+# otherwise write 12.5 million tabs per hierarchy line count.
+_MAX_INDENT = 64
 
-    def emit(j, depth):
-        ind = "\t" * depth
+
+def _check_writable(motion, where):
+    """MocapfitError (naming ``where``) unless ``motion`` meets ``validate.check_motion``'s
+    contract and its joint names tokenise back to themselves."""
+    try:
+        check_motion(motion, where)
+    except InputError as e:
+        raise MocapfitError(f"{where}: cannot write as BVH: {e.field or 'motion'}: {e.message}") from None
+    for name in motion.skeleton.names:
+        try:
+            tokens = [t.decode("utf-8") for t in _TOKEN.findall(name.encode("utf-8"))]
+        except UnicodeError:
+            tokens = None
+        if (tokens is None or " ".join(tokens) != name or "{" in tokens or "}" in tokens
+                or _CONTROL.search(name) or _HEADER_END.search(name.encode("utf-8", "replace"))):
+            raise MocapfitError(f"{where}: cannot write as BVH: joint name {_show(name)} would not read back "
+                                "(braces, control characters, or spaces other than single ones between words)")
+
+
+def _check_values(motion, values, where):
+    """MocapfitError (naming ``where``) unless channel values ``values`` (F, C) are within
+    the reader's bounds (MAX_LENGTH units, MAX_ANGLE degrees): no non-finite number is
+    written, and none the reader would refuse."""
+    if values.size and not (-MAX_ANGLE <= values.min() and values.max() <= MAX_ANGLE):
+        skel = motion.skeleton
+        chans = [(skel.names[j], c) for j in dfs_order(skel) for c in skel.channels[j]]
+        limits = np.array([MAX_LENGTH if c.endswith("position") else MAX_ANGLE for _, c in chans])
+        bad = ~(np.abs(values) <= limits)
+        if bad.any():
+            row, col = (int(i) for i in np.argwhere(bad)[0])
+            name, chan = chans[col]
+            raise MocapfitError(f"{where}: cannot write as BVH: frame {row} {chan} of joint {_show(name)} is "
+                                f"{values[row, col]:g}, beyond ±{limits[col]:g}")
+
+
+def format_bvh(motion, where="<bvh>"):
+    """The BVH text of a motion (LF line endings, tab indentation); MocapfitError naming
+    ``where`` for a motion whose text would not read back (see ``_check_writable``)."""
+    skel = motion.skeleton
+    _check_writable(motion, where)
+    values, _ = channel_values(motion)
+    _check_values(motion, values, where)
+    kids = _children(skel)
+    ends = [[] for _ in range(skel.num_joints)]
+    for e, j in enumerate(skel.end_site_parents.tolist()):
+        ends[j].append(e)
+    lines = ["HIERARCHY"]
+    # Pre-order walk by an explicit stack (any depth): a joint is opened when popped and
+    # closed ("}" after its children and End Sites) when its closing marker is popped.
+    stack = [(0, 0, False)]
+    while stack:
+        j, depth, closing = stack.pop()
+        ind = "\t" * min(depth, _MAX_INDENT)
+        if closing:
+            for e in ends[j]:
+                lines.append(f"{ind}\tEnd Site")
+                lines.append(f"{ind}\t{{")
+                lines.append(f"{ind}\t\tOFFSET {' '.join(_fmt(v) for v in skel.end_site_offsets[e])}")
+                lines.append(f"{ind}\t}}")
+            lines.append(f"{ind}}}")
+            continue
         lines.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {skel.names[j]}")
         lines.append(f"{ind}{{")
         lines.append(f"{ind}\tOFFSET {' '.join(_fmt(v) for v in skel.offsets[j])}")
         ch = skel.channels[j]
         lines.append(f"{ind}\tCHANNELS {len(ch)}{''.join(' ' + c for c in ch)}")
-        for c in kids[j]:
-            emit(c, depth + 1)
-        for e in np.flatnonzero(skel.end_site_parents == j):
-            lines.append(f"{ind}\tEnd Site")
-            lines.append(f"{ind}\t{{")
-            lines.append(f"{ind}\t\tOFFSET {' '.join(_fmt(v) for v in skel.end_site_offsets[e])}")
-            lines.append(f"{ind}\t}}")
-        lines.append(f"{ind}}}")
-
-    emit(0, 0)
-    values, _ = channel_values(motion)
+        stack.append((j, depth, True))
+        stack.extend((c, depth + 1, False) for c in reversed(kids[j]))
     values = np.round(values, 6) + 0.0  # +0.0 turns -0.0 into 0.0
     lines.append("MOTION")
     lines.append(f"Frames: {motion.num_frames}")
@@ -598,5 +760,6 @@ def format_bvh(motion):
 
 
 def write_bvh(motion, path):
-    """Write ``motion`` to ``path`` as BVH, atomically."""
-    write_text_atomic(path, format_bvh(motion))
+    """Write ``motion`` to ``path`` as BVH, atomically; MocapfitError (and no file) for
+    a motion whose text would not read back."""
+    write_text_atomic(path, format_bvh(motion, path))

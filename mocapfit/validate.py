@@ -25,6 +25,9 @@ MAX_FRAME_TIME = Fraction(10)
 def check_lengths(values, source, field):
     """InputError naming ``field`` unless every value is finite and within MAX_LENGTH."""
     a = np.asarray(values, dtype=float)
+    # One pass each for max and min (NaN fails both comparisons); masks only on failure.
+    if a.size == 0 or (a.max() <= MAX_LENGTH and a.min() >= -MAX_LENGTH):
+        return
     bad = ~np.isfinite(a)
     if bad.any():
         raise InputError(f"non-finite value ({_first(a, bad)})", source, field=field)
@@ -48,7 +51,8 @@ def check_frame_time(frame_time, source, field="frame time"):
 
 def check_motion(motion, source):
     """Raise InputError (naming ``source``) unless ``motion`` meets the contract above;
-    returns ``motion`` with its rotations renormalised."""
+    returns ``motion`` with its rotations renormalised (``motion`` itself when they are
+    unit to 1e-14 already)."""
     skel = motion.skeleton
     if motion.num_frames < 1:
         raise InputError("the motion has no frames", source, field="frames")
@@ -63,17 +67,24 @@ def check_motion(motion, source):
     check_lengths(skel.offsets, source, "joint offsets")
     check_lengths(skel.end_site_offsets, source, "End Site offsets")
     check_lengths(motion.translations, source, "translations")
-    r = motion.rotations
-    if not np.isfinite(r).all():
-        raise InputError(f"non-finite rotation ({_first(r, ~np.isfinite(r))})", source, field="rotations")
-    norm = np.linalg.norm(r, axis=-1, keepdims=True)
-    if (norm < 1e-6).any():
-        raise InputError("a rotation quaternion has (near) zero length", source, field="rotations")
     mpu = motion.meters_per_unit
     if mpu is not None and not (np.isfinite(mpu) and 1e-9 <= mpu <= 1e9):
         raise InputError(f"metres per unit {mpu!r} is not a length between 1e-9 and 1e9 m", source,
                          field="metersPerUnit")
-    return motion.replace(rotations=r / norm)
+    r = motion.rotations
+    sq = np.square(r)
+    n2 = sq[..., 0] + sq[..., 1]  # (F, J) squared lengths, in a sixth of linalg.norm's time
+    n2 += sq[..., 2]
+    n2 += sq[..., 3]
+    if 1.0 - 1e-14 <= n2.min() and n2.max() <= 1.0 + 1e-14:  # unit: dividing would move an ulp at most
+        return motion
+    if not np.isfinite(r).all():
+        raise InputError(f"non-finite rotation ({_first(r, ~np.isfinite(r))})", source, field="rotations")
+    if not (n2 >= 1e-12).all():
+        raise InputError("a rotation quaternion has (near) zero length", source, field="rotations")
+    if not (n2 <= 1e12).all():
+        raise InputError("a rotation quaternion is longer than 1e6", source, field="rotations")
+    return motion.replace(rotations=r / np.sqrt(n2)[..., None])
 
 
 def _first(a, mask):
