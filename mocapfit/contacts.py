@@ -4,17 +4,12 @@ and slow, with thresholds relative to body height, hysteresis and a minimum dura
 Points are columns of ``motion.world_positions(include_end_sites=True)``.
 """
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .analysis import body_height, up_axis_index
-
-# Names of foot and toe joints in the common conventions: CMU (LeftFoot, LeftToeBase),
-# 3ds Max / cgspeed (LeftAnkle, LeftToe), Mixamo (LeftToe_End), SMPL-ish (l_foot, L_Ankle).
-_FOOT_NAME = re.compile(r"(foot|ankle|toe|heel|ball)", re.IGNORECASE)
-_NOT_FOOT = re.compile(r"(hand|finger|thumb|index)", re.IGNORECASE)
+from .body import body_of
 
 # Default thresholds (fractions of body height; seconds). Chosen on CMU walks, runs and
 # stand/step clips at 30 and 120 fps: stance toes sit within 0.03 h of their lowest level
@@ -51,47 +46,11 @@ class Contact:
 
 
 def foot_points(skeleton):
-    """Columns of ``world_positions(include_end_sites=True)`` for the feet and toes.
-
-    By name first (CMU "LeftFoot"/"LeftToeBase", 3ds Max "LeftAnkle"/"LeftToe", and
-    similar), plus the End Site below the last of them on each chain (the toe tip). When
-    no joint is named like a foot, the hierarchy decides: in each of the root's child
-    subtrees that holds exactly one End Site (a leg), that End Site, its joint and the
-    joint above (toe tip, toe, ankle).
-    Returns a sorted list of ints.
-    """
-    J = skeleton.num_joints
-    named = [j for j, n in enumerate(skeleton.names) if _FOOT_NAME.search(n) and not _NOT_FOOT.search(n)]
-    points = set(named)
-    if named:
-        for j in named:
-            e = skeleton.end_site_of(j)
-            # The toe tip: an End Site under a foot joint with no foot-named child.
-            if e is not None and not any(c in points for c in skeleton.children(j)):
-                points.add(J + e)
-        return sorted(points)
-    # No names: the hierarchy. Legs are the root's child subtrees holding exactly one
-    # End Site (the spine's subtree holds head and hands); their toe tip, toe and ankle
-    # (the End Site, its parent and grandparent) are the foot points.
-    if len(skeleton.end_site_parents) == 0:
-        return []
-    sub = np.full(J, -1)
-    for j in range(1, J):  # topological order: parents first
-        sub[j] = j if skeleton.parents[j] == 0 else sub[skeleton.parents[j]]
-    owners = sub[skeleton.end_site_parents]
-    legs = [e for e in range(len(owners))
-            if owners[e] >= 0 and np.count_nonzero(owners == owners[e]) == 1]
-    if len(legs) < 2:
-        return []
-    for e in legs:
-        points.add(J + e)
-        j = int(skeleton.end_site_parents[e])
-        for _ in range(2):  # toe and ankle, stopping at the root
-            if j <= 0:
-                break
-            points.add(j)
-            j = int(skeleton.parents[j])
-    return sorted(points)
+    """Columns of ``world_positions(include_end_sites=True)`` for the feet: per side the
+    ankle and every joint and End Site below it (toe, toe tip, heel), as
+    :mod:`mocapfit.body` finds them (names in the usual conventions, else the
+    hierarchy). Returns a sorted list of ints ([] when the skeleton has no feet)."""
+    return body_of(skeleton).foot_points()
 
 
 def _runs(mask):

@@ -59,6 +59,38 @@ def rotation_chain(skel, point):
 def find_limbs(skel):
     """Two-bone limbs ``(upper, mid, end)`` (joint indices) of the skeleton.
 
+    From :mod:`mocapfit.body` where it knows both legs and both arms: per limb the knee
+    (elbow) as ``mid``, its parent as ``upper`` and the first joint below it at a
+    distinct position as ``end``. Otherwise (a partial body, a tail, a chain of
+    anonymous joints) ``_limbs_from_hierarchy``."""
+    from .body import body_of
+
+    body = body_of(skel)
+    zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
+    found = []
+    for side in ("L", "R"):
+        for lb in (body.leg(side), body.arm(side)):
+            if lb is None:
+                break
+            m = lb[1]
+            end = m
+            while True:
+                kids = [c for c in skel.children(end) if c in skel.chain(lb[2])]
+                if not kids:
+                    break
+                end = kids[0]
+                if not zero[end]:
+                    break
+            if end != m and not zero[m]:
+                found.append((int(skel.parents[m]), m, end))
+    if len(found) == 4:
+        return sorted(found, key=lambda lb: lb[1])
+    return _limbs_from_hierarchy(skel)
+
+
+def _limbs_from_hierarchy(skel):
+    """Two-bone limbs ``(upper, mid, end)`` from names and structure alone.
+
     ``mid`` is a knee or elbow: a joint named like one (ForeArm, LowArm, Knee, Shin,
     Leg, ...) with a nonzero bone from its parent; else, structurally, the second of the
     joints with distinct positions along an unbranched chain hanging off a branching

@@ -1,164 +1,40 @@
 """Joint correspondence between two skeletons named in different schemes.
 
-A joint name is read as (side, role, index): ``LeftUpLeg`` -> ("L", "upleg", 0),
-``mixamorig:RightForeArm`` -> ("R", "forearm", 0), ``l_knee`` / ``knee_L`` /
-``lKnee`` -> ("L", "knee", 0), ``Spine1`` -> (None, "spine", 1). Joints sharing a side
+Each joint's (side, role, index) comes from :mod:`mocapfit.body` (names across the usual
+conventions, completed from the hierarchy): ``LeftUpLeg`` -> ("L", "hip", 0),
+``mixamorig:RightForeArm`` -> ("R", "elbow", 0), ``l_knee`` / ``knee_L`` / ``calf_l``
+-> ("L", "knee", 0), ``Spine1`` -> (None, "spine", 1). Joints sharing a side
 and role form a chain (CMU's ``LowerBack, Spine, Spine1`` against Eyes Japan's
 ``Chest, Chest2``); chains of different lengths are matched in order by where each
-joint sits along its chain in the rest pose. What names do not settle is taken from
-the hierarchy: "Shoulder" is the upper arm where a collar/clavicle joint exists and
-the collar where an ``Arm`` joint exists.
+joint sits along its chain in the rest pose ("Shoulder" is the upper arm where a
+collar/clavicle joint exists and the collar where an ``Arm`` joint exists).
 
-Essential joints (hips, both upper legs, knees and feet) must be mapped; a missing one
+Essential joints (pelvis, both upper legs, knees and feet) must be mapped; a missing one
 is a :class:`MocapfitError` naming it, never a silent identity.
 """
 
 import json
-import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from .body import EXAMPLES, ROLE_WORD, SIDE_WORD, parse_name  # noqa: F401  (parse_name: public here too)
+from .body import joint_roles as body_joint_roles
 from .errors import InputError, MocapfitError
 
+# Name reading and roles live in mocapfit.body (one place for every command); the
+# mapping keys chains by (side, role) in its vocabulary: pelvis, hip, knee, ankle, toe,
+# spine, neck, head, clavicle, shoulder, elbow, wrist, finger, thumb, hipjoint.
 ESSENTIAL = (
-    (None, "hips"),
-    ("L", "upleg"), ("L", "knee"), ("L", "foot"),
-    ("R", "upleg"), ("R", "knee"), ("R", "foot"),
+    (None, "pelvis"),
+    ("L", "hip"), ("L", "knee"), ("L", "ankle"),
+    ("R", "hip"), ("R", "knee"), ("R", "ankle"),
 )
-SIDE_WORD = {"L": "left", "R": "right", None: ""}
-ROLE_WORD = {
-    "hips": "hips", "upleg": "upper leg (hip joint)", "knee": "knee (lower leg)", "foot": "foot (ankle)",
-    "toe": "toe", "hipjoint": "pelvis side", "spine": "spine", "neck": "neck", "head": "head",
-    "collar": "collar (clavicle)", "arm": "upper arm", "forearm": "forearm (elbow)", "hand": "hand (wrist)",
-    "finger": "finger", "thumb": "thumb",
-}
-EXAMPLES = {
-    "hips": "Hips, Pelvis", "upleg": "LeftUpLeg, LeftHip, l_thigh", "knee": "LeftLeg, LeftKnee, l_shin",
-    "foot": "LeftFoot, LeftAnkle, foot_L",
-}
-
-# Base words (lower case, no separators or trailing digits) -> role. "shoulder" and
-# "hip" are resolved by context in _roles().
-_WORDS = {
-    "hips": "hips", "pelvis": "hips", "hip": "hip?", "root": "hips?",
-    "hipjoint": "hipjoint",
-    "upleg": "upleg", "upperleg": "upleg", "thigh": "upleg", "femur": "upleg", "uleg": "upleg",
-    "leg": "knee", "knee": "knee", "shin": "knee", "calf": "knee", "lowerleg": "knee", "lowleg": "knee",
-    "tibia": "knee", "crus": "knee",
-    "foot": "foot", "ankle": "foot",
-    "toe": "toe", "toes": "toe", "toebase": "toe", "ball": "toe",
-    "spine": "spine", "chest": "spine", "upperchest": "spine", "lowerback": "spine", "upperback": "spine",
-    "back": "spine", "abdomen": "spine", "torso": "spine", "waist": "spine", "abdomenupper": "spine",
-    "abdomenlower": "spine", "chestupper": "spine", "chestlower": "spine",
-    "neck": "neck", "lowerneck": "neck", "upperneck": "neck",
-    "head": "head",
-    "collar": "collar", "clavicle": "collar", "shoulder": "shoulder?", "shldr": "arm",
-    "arm": "arm", "upperarm": "arm", "uparm": "arm", "humerus": "arm", "shldrbend": "arm",
-    "forearm": "forearm", "elbow": "forearm", "lowerarm": "forearm", "lowarm": "forearm",
-    "radius": "forearm", "forearmbend": "forearm",
-    "hand": "hand", "wrist": "hand",
-}
-_FINGER = re.compile(r"(finger|index|middle|ring|pinky|little|fingers|carpal)")
-_NUB = re.compile(r"(end|nub|site|top)$")
-
-
-def _strip_namespace(name):
-    # "mixamorig:LeftArm", "Armature|Hips", "Bip01 L Thigh" -> the last component.
-    return re.split(r"[:|]", name)[-1].strip()
-
-
-def _known(word):
-    base = re.sub(r"\d+$", "", word)
-    return base in _WORDS or bool(_FINGER.search(base)) or "thumb" in base
-
-
-def parse_name(name):
-    """(side, base word, index) of a joint name; side "L", "R" or None.
-
-    ``base`` is lower case with separators and trailing digits removed, ``index`` the
-    trailing number (0 when none).
-    """
-    raw = _strip_namespace(name)
-    raw = re.sub(r"^(bip0*1|bip)[ _]?", "", raw, flags=re.I)
-    side = None
-    rest = raw
-    patterns = [
-        (r"^(left)[ _.\-]?(.+)$", re.I), (r"^(right)[ _.\-]?(.+)$", re.I),
-        (r"^(.+?)[ _.\-]?(left)$", re.I), (r"^(.+?)[ _.\-]?(right)$", re.I),
-        (r"^([LR])[ _.\-](.+)$", re.I), (r"^(.+?)[ _.\-]([LR])$", re.I),
-        (r"^([LR])([A-Z].*)$", 0), (r"^([lr])([A-Z].*)$", 0),
-    ]
-    for pat, flags in patterns:
-        m = re.match(pat, raw, flags)
-        if not m:
-            continue
-        a, b = m.group(1), m.group(2)
-        tag, body = (a, b) if a.lower() in ("l", "r", "left", "right") else (b, a)
-        side, rest = ("L" if tag[0].lower() == "l" else "R"), body
-        break
-    else:
-        # "lhand", "rhand": a bare lower-case side letter only when the rest is a word we
-        # know ("lowerback" stays unsided).
-        m = re.match(r"^([lr])([a-z].*)$", raw)
-        if m and _known(re.sub(r"[^a-z0-9]", "", m.group(2))) and not _known(re.sub(r"[^a-z0-9]", "", raw.lower())):
-            side, rest = m.group(1).upper(), m.group(2)
-    word = re.sub(r"[^a-z0-9]", "", rest.lower())
-    m = re.match(r"^(.*?)(\d+)$", word)
-    base, index = (m.group(1), int(m.group(2))) if m and m.group(1) else (word, 0)
-    return side, base, index
-
-
-def _role_of_base(base):
-    if base in _WORDS:
-        return _WORDS[base]
-    if "thumb" in base:
-        return "thumb"
-    if _FINGER.search(base) and not base.endswith("end"):
-        return "finger"
-    if _NUB.search(base):
-        return None
-    for word, role in (("upleg", "upleg"), ("thigh", "upleg"), ("forearm", "forearm"), ("shin", "knee"),
-                       ("knee", "knee"), ("ankle", "foot"), ("toe", "toe"), ("foot", "foot"),
-                       ("clavicle", "collar"), ("collar", "collar"), ("upperarm", "arm"),
-                       ("elbow", "forearm"), ("wrist", "hand"), ("hand", "hand"), ("spine", "spine"),
-                       ("chest", "spine"), ("neck", "neck"), ("head", "head"), ("pelvis", "hips")):
-        if word in base:
-            return role
-    return None
 
 
 def joint_roles(skeleton):
-    """Per joint, ``(side, role, index)`` or None where the name says nothing we use."""
-    parsed = [parse_name(n) for n in skeleton.names]
-    roles = []
-    for j, (side, base, index) in enumerate(parsed):
-        role = _role_of_base(base)
-        roles.append(None if role is None else [side, role, index])
-    present = {(r[0], r[1]) for r in roles if r}
-    for j, r in enumerate(roles):
-        if r is None:
-            continue
-        side, role, _ = r
-        if role == "hips?":  # "Root" is the hips only as the root joint with no "Hips"
-            r[1] = "hips" if j == 0 and (None, "hips") not in present else None
-        elif role == "hip?":
-            r[1] = "hips" if side is None else "upleg"
-        elif role == "shoulder?":
-            if side is None:
-                r[1] = None
-            elif (side, "collar") in present:
-                r[1] = "arm"
-            elif (side, "arm") in present:
-                r[1] = "collar"
-            else:  # the joint whose child is the elbow is the upper arm
-                kids = [roles[c][1] if roles[c] else None for c in skeleton.children(j)]
-                r[1] = "arm" if "forearm" in kids else "collar"
-        if r[1] is None:
-            roles[j] = None
-    if not any(r and r[1] == "hips" for r in roles):
-        roles[0] = [None, "hips", 0]
-    return [None if r is None else tuple(r) for r in roles]
+    """Per joint, ``(side, role, index)`` or None (``body.joint_roles``)."""
+    return body_joint_roles(skeleton)
 
 
 def _rest_positions(skeleton):
@@ -297,7 +173,7 @@ def auto_map(source, target):
         sj = chains_s.get(key)
         if not sj:
             continue
-        if key[1] == "hips":  # one hips joint: the topmost of each side
+        if key[1] == "pelvis":  # one pelvis joint on each side
             source_of[tj[0]] = sj[0]
             continue
         fs = _chain_fractions(source, sj, ps)

@@ -267,8 +267,8 @@ def leg_length(skeleton, essential, side_index):
     total = []
     for side in ("L", "R"):
         knee = essential[(side, "knee")][side_index]
-        foot = essential[(side, "foot")][side_index]
-        thigh = np.linalg.norm(_span(skeleton, essential[(side, "upleg")][side_index], knee))
+        foot = essential[(side, "ankle")][side_index]
+        thigh = np.linalg.norm(_span(skeleton, essential[(side, "hip")][side_index], knee))
         shin = np.linalg.norm(_span(skeleton, knee, foot))
         total.append(thigh + shin)
     return float(np.mean(total))
@@ -374,8 +374,8 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         raise MocapfitError("cannot find the feet of the " + ("source" if not sfeet else "target") + " skeleton")
     floor_s = foot_floor(spos, sfeet, up)
 
-    s_root = ess[(None, "hips")][0]
-    t_root = ess[(None, "hips")][1]
+    s_root = ess[(None, "pelvis")][0]
+    t_root = ess[(None, "pelvis")][1]
     if s_root != 0 or t_root != 0:
         raise MocapfitError("retargeting needs the hips to be the root joint of both skeletons")
     translations = np.broadcast_to(tskel.offsets, (F, tskel.num_joints, 3)).copy()
@@ -444,7 +444,7 @@ def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel
     height over the lowest point of its foot) as the source's did over theirs, scaled.
     A clip on its own skeleton gets 0. Without ankle plants: the target's lowest foot
     level is put on the scaled floor."""
-    feet = {ess[(side, "foot")][0]: ess[(side, "foot")][1] for side in ("L", "R")}
+    feet = {ess[(side, "ankle")][0]: ess[(side, "ankle")][1] for side in ("L", "R")}
     frames_s, frames_t = [], []
     hs, ht = [], []
     for c in contacts:
@@ -470,7 +470,7 @@ def hand_constraints(jmap, spos, tpos, scale):
     target_of = jmap.target_of()
     out = []
     for side in ("L", "R"):
-        s = next((j for j, r in enumerate(rs) if r and r[0] == side and r[1] == "hand"), None)
+        s = next((j for j, r in enumerate(rs) if r and r[0] == side and r[1] == "wrist"), None)
         if s is None or target_of[s] < 0:
             continue
         t = int(target_of[s])
@@ -491,7 +491,7 @@ def _fit(motion, constraints, max_levels, tolerance, on_level=None):
 def foot_anchors(skeleton, points, essential):
     """{foot point column: its anchor joint}: the essential foot (ankle) joint at or
     above each point (toes, toe tips and heel End Sites hang from it)."""
-    feet = {essential[(side, "foot")][1] for side in ("L", "R")}
+    feet = {essential[(side, "ankle")][1] for side in ("L", "R")}
     out = {}
     for q in points:
         j = point_joint(skeleton, q)

@@ -94,7 +94,7 @@ def test_bone_directions(results, source, case):
     table = bone_table(source, res.motion, res.jmap)
     tskel = res.motion.skeleton
     ess = res.jmap.essential()
-    legs = {side: {ess[(side, r)][1] for r in ("upleg", "knee")} for side in "LR"}
+    legs = {side: {ess[(side, r)][1] for r in ("hip", "knee")} for side in "LR"}
     F = res.motion.num_frames
     for k, ((t, te, s, se), row) in enumerate(zip(pairs, table)):
         if row["kind"] == "spans":
@@ -106,7 +106,7 @@ def test_bone_directions(results, source, case):
             assert measure.max() <= 5.0, (tskel.names[t], measure.max())
             continue
         near = np.zeros(F, dtype=bool)
-        foot = ess[(side, "foot")][1]
+        foot = ess[(side, "ankle")][1]
         for c in res.constraints:
             if c.point == foot:
                 near[max(0, c.frame - 12):c.frame + 13] = True

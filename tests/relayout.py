@@ -1,0 +1,279 @@
+"""Re-lay a clip the ways other motion libraries lay theirs out, without changing the
+motion: the metamorphic tests (test_relayout.py) run every command on the original and
+on each re-layout and compare.
+
+Every function takes and returns a :class:`mocapfit.Motion` (no files). The world
+positions of the original joints are unchanged by all but :func:`z_up_metres` (rotated
+and scaled) and :func:`tpose_first` (one frame more); :func:`world_of` gives them back
+by name in the original's frame.
+"""
+
+from fractions import Fraction
+
+import numpy as np
+
+from mocapfit import Motion, Skeleton, quat
+from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS
+
+# -- (a) a static root bone at the origin ------------------------------------------------
+
+
+def static_root(motion, name="joint_Root", away=0.0, direction=(1.0, 0.0, 0.0)):
+    """A static root bone ``name`` at the origin (identity, zero translation, 6
+    channels, as Bandai-Namco-style rigs) above the old root; the body is moved by
+    ``away`` file units along ``direction`` (ground) so that it plays far from the
+    bone. Returns the new motion; joint j of the old is joint j+1 of the new."""
+    skel = motion.skeleton
+    F, J = motion.num_frames, skel.num_joints
+    shift = away * np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    t = np.zeros((F, J + 1, 3))
+    t[:, 1:] = motion.translations
+    t[:, 1] += shift
+    r = quat.identity((F, J + 1))
+    r[:, 1:] = motion.rotations
+    # The old root (parent -1) hangs from the new bone 0; every other parent shifts by one.
+    new = Skeleton((name,) + skel.names, np.concatenate([[-1], skel.parents + 1]),
+                   np.vstack([np.zeros(3), skel.offsets]), skel.end_site_parents + 1, skel.end_site_offsets,
+                   (DEFAULT_ROOT_CHANNELS,) + skel.channels)
+    hint = None
+    if motion.euler_hint is not None:
+        hint = np.concatenate([np.zeros((F, 1, 3)), motion.euler_hint], axis=1)
+        hint[:, 1] = np.nan  # the old root's translation changed
+    return motion.replace(skeleton=new, translations=t, rotations=r, euler_hint=hint)
+
+
+def root_motion_bone(motion, name="root", up=1):
+    """A root bone ``name`` carrying the root motion (Unreal / Mixamo "in place" export):
+    it follows the hips' ground projection at floor height 0, unrotated; the hips are
+    animated relative to it."""
+    m = static_root(motion, name)
+    t = m.translations.copy()
+    ground = t[:, 1].copy()
+    ground[:, up] = 0.0
+    t[:, 0] = ground
+    t[:, 1] -= ground
+    return m.replace(translations=t)
+
+
+def looped(motion, copies, up=1, skip=1):
+    """``copies`` copies of the clip (its first ``skip`` frames dropped) one after the
+    other, each starting where the one before ended (translated on the ground, not
+    rotated): a walk that travels ``copies`` times as far. The seams are not smooth;
+    for measures that do not look at accelerations (up axis, height)."""
+    m = motion[skip:]
+    parts_t, parts_r = [], []
+    shift = np.zeros(3)
+    for _ in range(copies):
+        t = m.translations.copy()
+        t[:, 0] += shift
+        parts_t.append(t)
+        parts_r.append(m.rotations)
+        step = m.translations[-1, 0] - m.translations[0, 0]
+        step[up] = 0.0
+        shift = shift + step
+    return m.replace(translations=np.concatenate(parts_t), rotations=np.concatenate(parts_r), euler_hint=None)
+
+
+# -- (b) Z-up and metres -----------------------------------------------------------------
+
+
+def z_up_metres(motion, meters_per_unit):
+    """The world turned +90° about X (Y-up becomes Z-up) and every length in metres
+    (``meters_per_unit``: the file's unit). Root rotation and translation carry the
+    turn; offsets, End Sites and translations the scale."""
+    s = float(meters_per_unit)
+    turn = quat.exp(np.array([np.pi / 2, 0.0, 0.0]))
+    skel = motion.skeleton
+    t = motion.translations * s
+    t[:, 0] = quat.rotate(turn, t[:, 0])
+    r = motion.rotations.copy()
+    r[:, 0] = quat.normalize(quat.mul(turn, r[:, 0]))
+    new = skel.replace(offsets=skel.offsets * s, end_site_offsets=skel.end_site_offsets * s)
+    return motion.replace(skeleton=new, translations=t, rotations=r, euler_hint=None, up_axis=None,
+                          meters_per_unit=None)
+
+
+def world_turn_scale(points, meters_per_unit):
+    """Original world points ``(..., 3)`` as :func:`z_up_metres` lays them."""
+    turn = quat.exp(np.array([np.pi / 2, 0.0, 0.0]))
+    return quat.rotate(turn, np.asarray(points, dtype=float) * meters_per_unit)
+
+
+# -- (c) 6 channels on every joint -------------------------------------------------------
+
+
+def six_channels(motion):
+    """Position channels on every joint (holding the OFFSET in every frame, as Eyes
+    Japan and Bandai files do)."""
+    skel = motion.skeleton
+    chans = tuple(DEFAULT_ROOT_CHANNELS if p < 0 else ("Xposition", "Yposition", "Zposition") + tuple(c)
+                  for p, c in zip(skel.parents, skel.channels))
+    return motion.replace(skeleton=skel.replace(channels=chans), euler_hint=None)
+
+
+# -- (d) names ----------------------------------------------------------------------------
+# CMU's 31 joints in their file order (MotionBuilder names); every convention below lists
+# the same joints in the same order. Joints a convention has no word for (CMU's
+# zero-length LHipJoint, LowerBack, Neck, finger bases) get the name a rig of that family
+# would give an extra bone, or one that says nothing.
+CMU = ("Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RHipJoint", "RightUpLeg",
+       "RightLeg", "RightFoot", "RightToeBase", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head",
+       "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftFingerBase", "LeftHandIndex1", "LThumb",
+       "RightShoulder", "RightArm", "RightForeArm", "RightHand", "RightFingerBase", "RightHandIndex1", "RThumb")
+
+
+def _sided(center, legs, spine, arms, left, right):
+    """31 names from templates: ``legs``/``arms`` use ``{s}`` for the side word."""
+    out = [center]
+    for side in (left, right):
+        out += [x.format(s=side) for x in legs]
+    out += list(spine)
+    for side in (left, right):
+        out += [x.format(s=side) for x in arms]
+    return tuple(out)
+
+
+NAMING = {
+    "cmu_motionbuilder": CMU,
+    # CMU 131's own file (cgspeed's 3ds Max friendly release).
+    "cgspeed_3dsmax": ("Hips", "LHipJoint", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RHipJoint", "RightHip",
+                       "RightKnee", "RightAnkle", "RightToe", "lowerback", "Chest", "Chest2", "lowerneck", "Neck",
+                       "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "lhand", "LFingers",
+                       "LThumb", "RightCollar", "RightShoulder", "RightElbow", "RightWrist", "rhand", "RFingers",
+                       "RThumb"),
+    "3dsmax_biped": _sided("Bip01 Pelvis", ("Bip01 {s} PelvisSide", "Bip01 {s} Thigh", "Bip01 {s} Calf",
+                                            "Bip01 {s} Foot", "Bip01 {s} Toe0"),
+                           ("Bip01 Spine", "Bip01 Spine1", "Bip01 Spine2", "Bip01 Neck", "Bip01 Neck1",
+                            "Bip01 Head"),
+                           ("Bip01 {s} Clavicle", "Bip01 {s} UpperArm", "Bip01 {s} Forearm", "Bip01 {s} Hand",
+                            "Bip01 {s} Finger1", "Bip01 {s} Finger11", "Bip01 {s} Finger0"), "L", "R"),
+    "mixamo": tuple("mixamorig:" + n for n in _sided(
+        "Hips", ("{s}HipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase"),
+        ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head"),
+        ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}HandIndex0", "{s}HandIndex1", "{s}HandThumb1"),
+        "Left", "Right")),
+    "unreal": _sided("pelvis", ("pelvis_side_{s}", "thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"),
+                     ("spine_01", "spine_02", "spine_03", "neck_01", "neck_02", "head"),
+                     ("clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}", "index_metacarpal_{s}",
+                      "index_01_{s}", "thumb_01_{s}"), "l", "r"),
+    "unity_humanoid": _sided("Hips", ("{s}Pelvis", "{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toes"),
+                             ("Spine", "Chest", "UpperChest", "Neck", "UpperNeck", "Head"),
+                             ("{s}Shoulder", "{s}UpperArm", "{s}LowerArm", "{s}Hand", "{s}IndexMetacarpal",
+                              "{s}IndexProximal", "{s}ThumbProximal"), "Left", "Right"),
+    "upperleg_L": _sided("Hips", ("HipRoot_{s}", "UpperLeg_{s}", "LowerLeg_{s}", "Foot_{s}", "Toes_{s}"),
+                         ("Spine", "Chest", "UpperChest", "Neck", "Neck2", "Head"),
+                         ("Shoulder_{s}", "UpperArm_{s}", "LowerArm_{s}", "Hand_{s}", "Palm_{s}", "Index_{s}",
+                          "Thumb_{s}"), "L", "R"),
+    "lafan1": _sided("Hips", ("{s}HipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}Toe"),
+                     ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head"),
+                     ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}HandPalm", "{s}HandIndex",
+                      "{s}HandThumb"), "Left", "Right"),
+    "smpl": _sided("Pelvis", ("{s}_PelvisSide", "{s}_Hip", "{s}_Knee", "{s}_Ankle", "{s}_Foot"),
+                   ("Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head"),
+                   ("{s}_Collar", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist", "{s}_Hand", "{s}_Index1",
+                    "{s}_Thumb1"), "L", "R"),
+    "xsens_mvn": _sided("Pelvis", ("{s}PelvisSide", "{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toe"),
+                        ("L5", "L3", "T8", "Neck", "UpperNeck", "Head"),
+                        ("{s}Shoulder", "{s}UpperArm", "{s}ForeArm", "{s}Hand", "{s}Carpal", "{s}Index1",
+                         "{s}Thumb1"), "Left", "Right"),
+    "rokoko": _sided("Hips", ("{s}HipJoint", "{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"),
+                     ("Spine1", "Spine2", "Spine3", "Spine4", "Neck", "Head"),
+                     ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerMetacarpal",
+                      "{s}IndexProximal", "{s}ThumbProximal"), "Left", "Right"),
+    "blender_rigify": _sided("DEF-spine", ("DEF-pelvis.{s}", "DEF-thigh.{s}", "DEF-shin.{s}", "DEF-foot.{s}",
+                                           "DEF-toe.{s}"),
+                             ("DEF-spine.001", "DEF-spine.002", "DEF-spine.003", "DEF-spine.004",
+                              "DEF-spine.005", "DEF-spine.006"),
+                             ("DEF-shoulder.{s}", "DEF-upper_arm.{s}", "DEF-forearm.{s}", "DEF-hand.{s}",
+                              "DEF-palm.01.{s}", "DEF-f_index.01.{s}", "DEF-thumb.01.{s}"), "L", "R"),
+    "eyesjapan": _sided("Hips", ("{s}HipRoot", "{s}Hip", "{s}Knee", "{s}Ankle", "{s}Toe"),
+                        ("Chest", "Chest2", "Chest3", "Neck", "Neck2", "Head"),
+                        ("{s}Collar", "{s}Shoulder", "{s}Elbow", "{s}Wrist", "{s}Palm", "{s}Finger",
+                         "{s}Thumb"), "Left", "Right"),
+    # Names that say nothing: the hierarchy and the rest pose must tell.
+    "anonymous": tuple(f"bone{k:02d}" for k in range(31)),
+}
+
+
+def renamed(motion, convention):
+    """The clip's 31 CMU joints renamed into ``convention`` (a key of NAMING), by index."""
+    names = NAMING[convention]
+    assert motion.num_joints == len(names), "the naming tables describe CMU's 31-joint skeleton"
+    return motion.replace(skeleton=motion.skeleton.replace(names=names))
+
+
+# -- (e) a T-pose first frame --------------------------------------------------------------
+
+
+def tpose_first(motion):
+    """A T-pose (the rest pose: every local rotation identity, as CMU's offsets are laid
+    out) prepended as frame 0, at frame 0's root position and heading."""
+    t0 = motion.translations[:1].copy()
+    r0 = quat.identity((1, motion.num_joints))
+    r0[0, 0] = motion.rotations[0, 0]
+    t = np.concatenate([t0, motion.translations])
+    r = np.concatenate([r0, motion.rotations])
+    return motion.replace(translations=t, rotations=r, euler_hint=None)
+
+
+# -- (f) a non-zero root OFFSET -----------------------------------------------------------
+
+
+def root_offset(motion, offset=(-13.0, 38.0, 6.9)):
+    """The root's OFFSET set to ``offset`` (Eyes Japan and LAFAN1 files carry one); the
+    root's position channels replace it, so the motion is the same."""
+    off = motion.skeleton.offsets.copy()
+    off[0] = offset
+    return motion.replace(skeleton=motion.skeleton.replace(offsets=off))
+
+
+# -- (g) children in another order ----------------------------------------------------------
+
+
+def reordered(motion):
+    """Every joint's children listed in reverse order (spine before legs, right before
+    left), joints renumbered depth first; End Sites follow their joints."""
+    skel = motion.skeleton
+    J = skel.num_joints
+    order = []
+
+    def visit(j):
+        order.append(j)
+        for c in reversed(skel.children(j)):
+            visit(c)
+
+    visit(0)
+    new_of = np.empty(J, dtype=int)
+    new_of[order] = np.arange(J)
+    parents = np.array([-1 if skel.parents[j] < 0 else new_of[skel.parents[j]] for j in order])
+    e_order = sorted(range(len(skel.end_site_parents)), key=lambda e: new_of[skel.end_site_parents[e]])
+    new = Skeleton(tuple(skel.names[j] for j in order), parents, skel.offsets[order],
+                   new_of[skel.end_site_parents[e_order]], skel.end_site_offsets[e_order],
+                   tuple(skel.channels[j] for j in order))
+    hint = None if motion.euler_hint is None else motion.euler_hint[:, order]
+    return motion.replace(skeleton=new, translations=motion.translations[:, order],
+                          rotations=motion.rotations[:, order], euler_hint=hint)
+
+
+# -- comparing ----------------------------------------------------------------------------
+
+
+def point_names(skeleton):
+    from mocapfit.constraints import num_points, point_name
+
+    return [point_name(skeleton, p) for p in range(num_points(skeleton))]
+
+
+def world_of(motion, names):
+    """World positions ``(F, len(names), 3)`` of the named points (joints or
+    ``<Joint>_End``)."""
+    pos = motion.world_positions(include_end_sites=True)
+    index = {n: p for p, n in enumerate(point_names(motion.skeleton))}
+    return pos[:, [index[n] for n in names]]
+
+
+def at_30(motion):
+    """The clip resampled to 30 fps (cheap test inputs)."""
+    from mocapfit.resample import resample
+
+    return resample(motion, frame_time=Fraction(1, 30))
