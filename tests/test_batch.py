@@ -322,3 +322,38 @@ def test_an_interrupted_local_pool_stops_its_workers(tmp_path):
     assert stray_files(tmp_path) == []
     done = list((tmp_path / "out").iterdir())
     assert 1 <= len(done) <= 6 and all(p.stat().st_size > 0 for p in done)
+
+
+UNGUARDED_SCRIPT = '''\
+from mocapfit.cli.jobs import run_batch
+
+plan = {{"_path": "plan.json",
+        "jobs": [{{"type": "convert", "input": {clip!r}, "output": "out/{{stem}}.bvh"}}]}}
+{body}
+'''
+
+
+@pytest.mark.parametrize("guarded", [False, True], ids=["unguarded", "guarded"])
+def test_run_batch_from_a_script_refuses_or_runs_never_hangs(tmp_path, guarded):
+    # docs/batch.md's snippet pasted into a script: forkserver/spawn workers re-import the
+    # script, and an unguarded call used to start the batch again in every worker, which
+    # died and was replaced for ever (a hang and thousands of tracebacks). Now the call
+    # refuses at once with one line; under the guard, it runs.
+    call = 'report = run_batch(plan, jobs=2)\nprint(report["summary"]["ok"], "ok")'
+    body = 'if __name__ == "__main__":\n' + "".join(f"    {ln}\n" for ln in call.splitlines()) if guarded else call
+    script = tmp_path / "script.py"
+    script.write_text(UNGUARDED_SCRIPT.format(clip=str(FIXTURES / "fairmotion_sinusoidal.bvh"), body=body))
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    out = tmp_path / "out" / "fairmotion_sinusoidal.bvh"
+    if guarded:
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split() == ["1", "ok"]
+        assert_motion_close(FIXTURES / "fairmotion_sinusoidal.bvh", out, tolerance=1e-6)
+    else:
+        assert r.returncode == 1
+        assert r.stdout == ""
+        assert r.stderr.count("Traceback") == 1  # one error, no flood from workers
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith("mocapfit.errors.MocapfitError: run_batch() called at the top level of ")
+        assert f"{script}:5" in last and last.endswith('put the call under if __name__ == "__main__":')
+        assert not out.exists()
