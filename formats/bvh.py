@@ -160,6 +160,8 @@ def _parse_hierarchy(tk):
         parts = []
         first = tk.pos
         while tk.peek() is not None and tk.peek() != "{":
+            if tk.peek() == "}":  # a name cannot hold a brace: the block is broken here
+                tk.error("expected a joint name and '{', found '}'")
             parts.append(tk.next("a joint name")[0])
         if not parts:
             tk.error("expected a joint name before '{'")
@@ -478,7 +480,7 @@ def _check_bounds(values, skel, data, tk):
     name, chan = chans[col]
     unit = "units" if chan.endswith("position") else "degrees"
     _, data_lines, first_line = _block_lines(data, tk)[2:]
-    raise InputError(f"{chan} value {values[row, col]:g} of joint {_show(name)} (channel {col + 1}) is beyond "
+    raise InputError(f"{chan} value {float(values[row, col])!r} of joint {_show(name)} (channel {col + 1}) is beyond "
                      f"±{limits[col]:g} {unit}", tk.path, first_line + int(data_lines[row]))
 
 
@@ -710,7 +712,7 @@ def _check_values(motion, values, where):
             row, col = (int(i) for i in np.argwhere(bad)[0])
             name, chan = chans[col]
             raise MocapfitError(f"{where}: cannot write as BVH: frame {row} {chan} of joint {_show(name)} is "
-                                f"{values[row, col]:g}, beyond ±{limits[col]:g}")
+                                f"{float(values[row, col])!r}, beyond ±{limits[col]:g}")
 
 
 def format_bvh(motion, where="<bvh>"):
