@@ -260,9 +260,10 @@ output_option = click.option(
 )
 
 
-def save_outputs(motion, paths, metres_per_unit=None, quiet=False):
-    """Write ``motion`` to every path (format by extension), atomically; logs each
-    unless ``quiet``.
+def save_outputs(motion, paths, metres_per_unit=None, quiet=False, out=None):
+    """Write ``motion`` to every path (format by extension): to ``out.temp(path)`` when
+    ``out`` (a ``formats.io.Outputs`` transaction) is given, which then renames them all
+    at its end; else each atomically, logging each unless ``quiet``.
 
     USD needs metersPerUnit; where neither --units nor the source says it, the unit is
     guessed from the body height and the guess is logged.
@@ -271,6 +272,24 @@ def save_outputs(motion, paths, metres_per_unit=None, quiet=False):
 
     motion = ensure_units(with_units(motion, metres_per_unit), paths, quiet)
     for p in paths:
-        save_motion(motion, p)
-        if not quiet:
+        save_motion(motion, p if out is None else out.temp(p))
+        if out is None and not quiet:
             log(f"wrote {p}")
+
+
+@contextlib.contextmanager
+def job_outputs(outputs=(), report=None, thumbnail=None, inputs=(), quiet=False):
+    """All files a job writes, as one transaction (``formats.io.output_transaction``):
+    checked before any work (folders, names, not an input, motion file types), written
+    to temporaries, read back, renamed together at the end and then logged; on failure
+    none exists. Yields the ``Outputs``; ``report`` '-' means stdout (not a file)."""
+    from mocapfit.formats.io import check_motion_paths, output_transaction
+
+    check_motion_paths(outputs)
+    paths = [*outputs, report, thumbnail]
+    with output_transaction(paths, inputs) as out:
+        yield out
+    if not quiet:
+        for p in paths:
+            if p not in (None, "-"):
+                log(f"wrote {p}")

@@ -4,9 +4,8 @@ import click
 
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
-from mocapfit.formats.io import check_output_folders
 
-from .common import emit_json, ensure_units, load, log, parse_units, quiet_option, units_option, with_units
+from .common import emit_json, ensure_units, job_outputs, load, log, parse_units, quiet_option, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -22,26 +21,28 @@ from .render import thumbnail_option, write_thumbnail
 def convert(src, dst, units, skeleton, thumbnail, as_json):
     """Convert SRC to DST; formats by extension (.bvh, .usda, .usdc, .usdz)."""
     parse_units(units)  # a bad --units is a usage error (exit 2) before any work
-    report = run_convert(src, dst, units=units, skeleton=skeleton, thumbnail=thumbnail)
-    log(f"wrote {dst} ({report['frames']} frames, {report['joints']} joints)")
+    report = run_convert(src, dst, units=units, skeleton=skeleton, thumbnail=thumbnail, quiet=True)
+    log(f"wrote {dst} ({report['frames']} frames, {report['joints']} joints)"
+        + (f" and {thumbnail}" if thumbnail else ""))
     if as_json:
         emit_json(report)
 
 
-def run_convert(src, dst, units=None, skeleton=None, thumbnail=None):
+def run_convert(src, dst, units=None, skeleton=None, thumbnail=None, quiet=False):
     """Convert ``src`` to ``dst`` (formats by extension); ``units``: a --units name or
-    metres per unit; ``thumbnail``: also write a filmstrip PNG there. Returns a
-    JSON-ready summary of what was written."""
-    check_output_folders([dst, thumbnail])
+    metres per unit; ``thumbnail``: also write a filmstrip PNG there. Both outputs are
+    one transaction (neither exists after a failure). Returns a JSON-ready summary of
+    what was written."""
     try:
         mpu = parse_units(None if units is None else str(units))
     except click.BadParameter as e:
         raise MocapfitError(f"units: {e.message}") from None
-    options = {"skeleton": skeleton} if skeleton else {}
-    motion = ensure_units(with_units(load(src, **options), mpu), [dst])
-    save_motion(motion, dst)
-    report = {"input": str(src), "output": str(dst), "frames": motion.num_frames,
-              "joints": motion.num_joints, "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
-    if thumbnail:
-        report["thumbnail"] = write_thumbnail(thumbnail, [motion], labels=[str(dst)])["path"]
+    with job_outputs([dst], thumbnail=thumbnail, inputs=[src], quiet=quiet) as out:
+        options = {"skeleton": skeleton} if skeleton else {}
+        motion = ensure_units(with_units(load(src, **options), mpu), [dst])
+        save_motion(motion, out.temp(dst))
+        report = {"input": str(src), "output": str(dst), "frames": motion.num_frames, "joints": motion.num_joints,
+                  "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
+        if thumbnail:
+            report["thumbnail"] = write_thumbnail(thumbnail, [motion], out=out, labels=[str(dst)])["path"]
     return report

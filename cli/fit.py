@@ -5,9 +5,8 @@ import json
 import click
 
 from mocapfit.errors import InputError
-from mocapfit.formats.io import check_output_folders
 
-from .common import Progress, emit_json, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option, with_units
+from .common import Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option, with_units
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -29,43 +28,42 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     """Do the whole ``fit`` job: read ``input`` and the ``constraints`` JSON file, fit,
     write every output motion, the report (if ``report``) and a thumbnail (if
     ``thumbnail``: the source and the fitted motion overlaid around the constrained
-    frames), and return the report dict. ``units``: metres per file unit (float) or a
-    unit name, or None."""
+    frames), all as one transaction, and return the report dict. ``units``: metres per
+    file unit (float) or a unit name, or None."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
-    check_output_folders([*outputs, report, thumbnail])
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit
 
-    mpu = parse_units(units) if isinstance(units, str) else units
-    motion = with_units(load(input, **({"skeleton": skeleton} if skeleton else {})), mpu)
-    spec = read_constraints_file(constraints)
-    cons = C.from_spec(motion, spec, source=constraints)
-    lim = L.from_spec(motion, spec, source=constraints)
-    if not quiet:
-        log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
-    with Progress(levels, "fit") as bar:
-        result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
-                     coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
-                     on_level=level_logger(quiet, bar))
-    if not quiet:
-        unmet = sum(not c["satisfied"] for c in result.constraints)
-        log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
-            f"(tolerance {result.tolerance:.4g} units, initial max error {result.initial['max_error']:.4g}) "
-            f"in {result.seconds:.3f} s")
-    save_outputs(result.motion, outputs, quiet=quiet)
-    data = result.to_dict()
-    data["input"] = str(input)
-    data["outputs"] = [str(p) for p in outputs]
-    if thumbnail:
-        frames = sorted({c.frame for c in cons})
-        data["thumbnail"] = write_thumbnail(thumbnail, [motion, result.motion], labels=["source", "fitted"],
-                                            highlight=(frames[0], frames[-1] + 1) if frames else None)
-    data.update(provenance(options))
-    if report:
-        emit_json(data, report)
+    with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
+        mpu = parse_units(units) if isinstance(units, str) else units
+        motion = with_units(load(input, **({"skeleton": skeleton} if skeleton else {})), mpu)
+        spec = read_constraints_file(constraints)
+        cons = C.from_spec(motion, spec, source=constraints)
+        lim = L.from_spec(motion, spec, source=constraints)
         if not quiet:
-            log(f"wrote {report}")
+            log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
+        with Progress(levels, "fit") as bar:
+            result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
+                         coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
+                         on_level=level_logger(quiet, bar))
+        if not quiet:
+            unmet = sum(not c["satisfied"] for c in result.constraints)
+            log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
+                f"(tolerance {result.tolerance:.4g} units, initial max error {result.initial['max_error']:.4g}) "
+                f"in {result.seconds:.3f} s")
+        save_outputs(result.motion, outputs, quiet=quiet, out=out)
+        data = result.to_dict()
+        data["input"] = str(input)
+        data["outputs"] = [str(p) for p in outputs]
+        if thumbnail:
+            frames = sorted({c.frame for c in cons})
+            data["thumbnail"] = write_thumbnail(thumbnail, [motion, result.motion], out=out,
+                                                labels=["source", "fitted"],
+                                                highlight=(frames[0], frames[-1] + 1) if frames else None)
+        data.update(provenance(options))
+        if report:
+            emit_json(data, out.temp(report) if report != "-" else report)
     return data
 
 

@@ -11,9 +11,8 @@ from collections import namedtuple
 import click
 
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.formats.io import check_output_folders
 
-from .common import Progress, emit_json, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option
+from .common import Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 _Plant = namedtuple("_Plant", "point start end position")
@@ -46,57 +45,63 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     extension), the JSON report and an optional thumbnail. With ``show_map`` only the
     map is computed and returned. Returns the report dict."""
     options = dict(locals())
-    check_output_folders([*outputs, report, thumbnail])
     from mocapfit.mapping import build_map
     from mocapfit.retarget import report as make_report, retarget
 
-    source = load(src)
-    target = load(to)
-    jmap = build_map(source.skeleton, target.skeleton, map_path,
-                     target_label=f"target '{to}'", source_label=f"source '{src}'")
-    if show_map:
-        return {"source": str(src), "target": str(to), **jmap.to_dict(), "text": jmap.format()}
-    if not outputs:
+    if not show_map and not outputs:
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")
-    srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
-    trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
-    with Progress(levels, "retarget: fitting plants") as bar:
-        res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
-                       fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
-                       on_level=level_logger(bar=bar))
-    mpu = parse_units(units) if isinstance(units, str) else units
-    rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
-           **make_report(res, source)}
-    log(f"scale {res.scale:.4g} (leg length ratio); {rep['plants_used']} source plants -> "
-        f"{rep['constraints']} constraints; aligned bones within {rep['bone_direction_deg']['max_aligned']:.2f} deg; "
-        f"plant sliding {rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
-        f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
-    save_outputs(res.motion, outputs, mpu)
-    if thumbnail:
-        from .render import write_thumbnail
-
-        plants = {}
-        for c in res.constraints:
-            plants.setdefault(c.point, []).append(c)
-        held = []
-        for point, cs in plants.items():
-            cs.sort(key=lambda c: c.frame)
-            run = [cs[0]]
-            for c in cs[1:] + [None]:
-                if c is not None and c.frame == run[-1].frame + 1:
-                    run.append(c)
-                    continue
-                pos = sum(r.position for r in run) / len(run)
-                held.append(_Plant(point, run[0].frame, run[-1].frame + 1, pos))
-                if c is not None:
-                    run = [c]
-        rep["thumbnail"] = write_thumbnail(thumbnail, [res.motion], labels=[f"retargeted onto {to}"],
-                                           contacts=held)
-    rep.update(provenance(options))
-    if report:
-        emit_json(rep, report)
-        log(f"wrote {report}")
+    reads = [src, to, map_path, source_rest, target_rest]
+    with job_outputs(() if show_map else outputs, None if show_map else report,
+                     None if show_map else thumbnail, inputs=reads) as out:
+        source = load(src)
+        target = load(to)
+        jmap = build_map(source.skeleton, target.skeleton, map_path,
+                         target_label=f"target '{to}'", source_label=f"source '{src}'")
+        if show_map:
+            return {"source": str(src), "target": str(to), **jmap.to_dict(), "text": jmap.format()}
+        srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
+        trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
+        with Progress(levels, "retarget: fitting plants") as bar:
+            res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
+                           fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
+                           on_level=level_logger(bar=bar))
+        mpu = parse_units(units) if isinstance(units, str) else units
+        rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
+               **make_report(res, source)}
+        log(f"scale {res.scale:.4g} (leg length ratio); {rep['plants_used']} source plants -> "
+            f"{rep['constraints']} constraints; aligned bones within "
+            f"{rep['bone_direction_deg']['max_aligned']:.2f} deg; plant sliding "
+            f"{rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
+            f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
+        save_outputs(res.motion, outputs, mpu, out=out)
+        if thumbnail:
+            rep["thumbnail"] = _thumbnail(res, thumbnail, to, out)
+        rep.update(provenance(options))
+        if report:
+            emit_json(rep, out.temp(report) if report != "-" else report)
     return rep
+
+
+def _thumbnail(res, path, to, out):
+    """The retargeted motion with its plant constraints drawn as held spots."""
+    from .render import write_thumbnail
+
+    plants = {}
+    for c in res.constraints:
+        plants.setdefault(c.point, []).append(c)
+    held = []
+    for point, cs in plants.items():
+        cs.sort(key=lambda c: c.frame)
+        run = [cs[0]]
+        for c in cs[1:] + [None]:
+            if c is not None and c.frame == run[-1].frame + 1:
+                run.append(c)
+                continue
+            pos = sum(r.position for r in run) / len(run)
+            held.append(_Plant(point, run[0].frame, run[-1].frame + 1, pos))
+            if c is not None:
+                run = [c]
+    return write_thumbnail(path, [res.motion], out=out, labels=[f"retargeted onto {to}"], contacts=held)
 
 
 @click.command()

@@ -9,9 +9,8 @@
 import click
 
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.formats.io import check_output_folders
 
-from .common import Progress, emit_json, level_logger, load, log, output_option, quiet_option, parse_units, provenance, save_outputs, units_option
+from .common import Progress, emit_json, job_outputs, level_logger, load, log, output_option, quiet_option, parse_units, provenance, save_outputs, units_option
 from .render import thumbnail_option
 
 
@@ -63,53 +62,52 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     said in the report).
     """
     options = dict(locals())
-    check_output_folders([*outputs, report, thumbnail])
     from mocapfit.analysis import body_height
     from mocapfit.stitch import stitch
 
     if len(inputs) < 2:
         raise MocapfitError("stitch needs at least two input clips")
-    clips = [load(p) for p in inputs]
-    first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
-    height = body_height(first)
-    mpu, how = _metres_per_unit(clips[0], units, height)
-    log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
-        f"{'given' if tolerance is not None else '1 mm'}")
-    for k, (p, c) in enumerate(zip(inputs, clips)):
-        if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
-            raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
-    with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
-        res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
-                     meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
-                     fit_options={"on_level": level_logger(bar=bar)})
-    rep = res.to_dict()
-    rep["inputs"] = [str(p) for p in inputs]
-    rep["units"]["assumed"] = how
-    for t in res.transitions:
-        log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
-            f"{t['b_frame']}: output frames [{t['out_start']}, {t['out_end']}) "
-            f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
-    mo = rep["metrics"]["output"]
-    line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
-            f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "
-            f"transition acceleration {mo['acceleration_ratio']:.2f}x the sources' peak, "
-            f"foot sliding in the transition {mo['foot_sliding_transition_pct_height_per_s']:.2f}% height/s")
-    if "crossfade" in rep["metrics"]:
-        line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
-    log(line)
-    if outputs:
-        save_outputs(res.motion, outputs, mpu)
-        rep["outputs"] = [str(p) for p in outputs]
-    if thumbnail:
-        rep["thumbnail"] = _thumbnail(res, thumbnail)
-    rep.update(provenance(options))
-    if report:
-        emit_json(rep, report)
-        log(f"wrote {report}")
+    with job_outputs(outputs, report, thumbnail, inputs=inputs) as out:
+        clips = [load(p) for p in inputs]
+        first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
+        height = body_height(first)
+        mpu, how = _metres_per_unit(clips[0], units, height)
+        log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
+            f"{'given' if tolerance is not None else '1 mm'}")
+        for k, (p, c) in enumerate(zip(inputs, clips)):
+            if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
+                raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
+        with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
+            res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
+                         meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
+                         fit_options={"on_level": level_logger(bar=bar)})
+        rep = res.to_dict()
+        rep["inputs"] = [str(p) for p in inputs]
+        rep["units"]["assumed"] = how
+        for t in res.transitions:
+            log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
+                f"{t['b_frame']}: output frames [{t['out_start']}, {t['out_end']}) "
+                f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
+        mo = rep["metrics"]["output"]
+        line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
+                f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "
+                f"transition acceleration {mo['acceleration_ratio']:.2f}x the sources' peak, "
+                f"foot sliding in the transition {mo['foot_sliding_transition_pct_height_per_s']:.2f}% height/s")
+        if "crossfade" in rep["metrics"]:
+            line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
+        log(line)
+        if outputs:
+            save_outputs(res.motion, outputs, mpu, out=out)
+            rep["outputs"] = [str(p) for p in outputs]
+        if thumbnail:
+            rep["thumbnail"] = _thumbnail(res, thumbnail, out)
+        rep.update(provenance(options))
+        if report:
+            emit_json(rep, out.temp(report) if report != "-" else report)
     return rep
 
 
-def _thumbnail(res, path):
+def _thumbnail(res, path, out):
     """A filmstrip of the output around the first transition, plants drawn."""
     from mocapfit.contacts import Contact
     import numpy as np
@@ -120,7 +118,8 @@ def _thumbnail(res, path):
     held = [Contact(c["point"], c["start"], c["end"], np.asarray(c["position"]))
             for c in res.contacts if c["kind"] == "held"]
     hi = (t["out_start"], max(t["out_end"], t["out_start"] + 1))
-    return write_thumbnail(path, [res.motion], labels=[f"stitch ({res.method})"], highlight=hi, contacts=held)
+    return write_thumbnail(path, [res.motion], out=out, labels=[f"stitch ({res.method})"], highlight=hi,
+                           contacts=held)
 
 
 @click.command()

@@ -2,7 +2,8 @@
 
 import contextlib
 import os
-import tempfile
+import re
+import secrets
 from pathlib import Path
 
 from mocapfit.errors import InputError
@@ -47,11 +48,19 @@ def save_motion(motion, path, **options):
     return write_usd(motion, path, **options)
 
 
+def check_motion_paths(paths):
+    """InputError naming the first of ``paths`` whose extension is not a motion format,
+    before any work is done."""
+    for p in paths:
+        _kind(p)
+
+
 def output_folder(path):
     """The folder ``path`` will be written in; InputError naming it if it is missing."""
     directory = Path(path).parent
     if not directory.is_dir():
-        raise InputError("output folder does not exist", directory)
+        raise InputError("output folder does not exist" if not directory.exists() else "is not a folder",
+                         directory)
     return directory
 
 
@@ -63,28 +72,184 @@ def check_output_folders(paths):
             output_folder(p)
 
 
+# Temporaries are named ".<name>.mocapfit-<pid>-<random><ext>": hidden, recognisable, and
+# carrying the writer's process id, so a later run can remove those a killed run left
+# (its pid is gone) without touching a live run's.
+_TEMP_TAG = ".mocapfit-"
+_TEMP_RE = re.compile(r"^\..*\.mocapfit-(\d+)-[0-9a-f]{8}[^/]*$")
+
+
+def _create_temp(path, record):
+    """Create an empty temporary file beside ``path`` (same extension, the user's usual
+    mode) and return its name. ``record(name)`` is called before the file is created,
+    so that a signal arriving at any moment leaves no file its owner does not know of.
+    InputError naming ``path`` if the folder refuses."""
+    path = Path(path)
+    directory = output_folder(path)
+    # The temporary's name must fit where the target's does (NAME_MAX, often 255 bytes).
+    prefix = f".{path.name[:80]}{_TEMP_TAG}{os.getpid()}-"
+    while True:
+        tmp = str(directory / f"{prefix}{secrets.token_hex(4)}{path.suffix[:16]}")
+        record(tmp)
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
+            return tmp
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise InputError(f"cannot write in {directory}: {e.strerror}", path) from None
+
+
+def remove_stale_temporaries(directory):
+    """Remove the temporaries that killed mocapfit runs left in ``directory`` (their
+    process no longer exists); returns their names. Files of live runs and every other
+    file are left alone."""
+    removed = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for name in names:
+        m = _TEMP_RE.match(name)
+        if m is None or _alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(directory, name))
+            removed.append(name)
+    return removed
+
+
+def _alive(pid):
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def atomic_output(path):
     """Yield a temporary path beside ``path`` (same extension); on success rename it
     onto ``path``, on any error remove it, so a half-written file never exists."""
-    path = Path(path)
-    directory = output_folder(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=directory)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the user's usual mode
+    made = []
     try:
+        tmp = _create_temp(path, made.append)
         yield tmp
-        os.replace(tmp, path)
+        _replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        for tmp in made:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         raise
+
+
+def _replace(tmp, path):
+    try:
+        os.replace(tmp, path)
+    except OSError as e:
+        raise InputError(f"cannot write the file: {e.strerror}", path) from None
 
 
 def write_text_atomic(path, text):
     """Write ``text`` to ``path`` atomically, LF line endings, UTF-8."""
     with atomic_output(path) as tmp:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
+        try:
+            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+        except OSError as e:  # a full disk, a quota
+            raise InputError(f"cannot write the file: {e.strerror}", path) from None
+
+
+# ------------------------------------------------------------------ job outputs as one
+def _same_file(a, b):
+    """True when paths ``a`` and ``b`` name one file (same inode when both exist, else
+    the same resolved path: 'x/../clip.bvh' is 'clip.bvh')."""
+    try:
+        if os.path.exists(a) and os.path.exists(b):
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+class Outputs:
+    """Every file one job writes, as one transaction (use :func:`output_transaction`).
+
+    Checked before any work: each folder exists and takes a new file (a temporary is
+    created there at once), no output is an input or another output. The job writes
+    each output to ``temp(path)``; at the end every motion file is read back, and only
+    then all are renamed into place. On any failure no output exists and no file that
+    was there before was touched.
+    """
+
+    def __init__(self, paths, inputs=()):
+        self.paths = [str(p) for p in paths if p not in (None, "-")]
+        for k, p in enumerate(self.paths):
+            output_folder(p)
+            for q in self.paths[:k]:
+                if _same_file(p, q):
+                    raise InputError(f"named twice as an output (also as '{q}')", p)
+            for q in inputs:
+                if q not in (None, "-") and _same_file(p, str(q)):
+                    raise InputError(f"is also an input ('{q}'): refusing to overwrite it", p)
+        self._temps = {}
+        self._made = []  # every temporary name, recorded before its file is created
+        try:
+            for p in self.paths:
+                remove_stale_temporaries(os.path.dirname(os.path.abspath(p)))
+                self._temps[p] = _create_temp(p, self._made.append)
+        except BaseException:
+            self.abort()
+            raise
+
+    def temp(self, path):
+        """The temporary file to write ``path``'s content to."""
+        return self._temps[str(path)]
+
+    def commit(self):
+        for p, tmp in self._temps.items():
+            if os.path.getsize(tmp) == 0:
+                raise InputError("nothing was written to this output", p)
+            verify_written(tmp, p)
+        for p, tmp in self._temps.items():
+            _replace(tmp, p)
+        self._temps, self._made = {}, []
+
+    def abort(self):
+        for tmp in self._made:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        self._temps, self._made = {}, []
+
+
+@contextlib.contextmanager
+def output_transaction(paths, inputs=()):
+    """``with output_transaction(outputs, inputs) as out: write to out.temp(p)``: see
+    :class:`Outputs`. None and '-' (stdout) among ``paths`` are skipped."""
+    out = Outputs(paths, inputs)
+    try:
+        yield out
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
+
+
+def verify_written(tmp, shown):
+    """Read back a just-written motion file (by extension; other kinds are not checked)
+    so that a truncated write (a full disk) is an error, not a broken output."""
+    kind = Path(tmp).suffix.lower()
+    if kind not in BVH_EXTENSIONS + USD_EXTENSIONS:
+        return
+    if kind in BVH_EXTENSIONS:
+        from .bvh import read_bvh as check
+    else:
+        from .usd import list_skeletons as check  # opens the stage and finds its skeletons
+    try:
+        check(tmp)
+    except InputError as e:
+        raise InputError(f"the written file does not read back ({e.message})", shown) from None

@@ -235,8 +235,15 @@ def write_usd(motion, path, lossless=True):
 
 
 def _export(layer, target, shown):
-    if not layer.Export(str(target)):
-        raise MocapfitError(f"{shown}: USD could not write the file")
+    from pxr import Tf
+
+    try:
+        ok = layer.Export(str(target))
+    except Tf.ErrorException as e:  # a full disk, a quota: USD's first message, one line
+        first = re.findall(r" : '(.*?)'", " ".join(str(e).split())) or [" ".join(str(e).split())[:200]]
+        raise InputError(f"USD could not write the file: {first[0]}", shown) from None
+    if not ok:
+        raise InputError("USD could not write the file", shown)
 
 
 def validate_usd(path):
