@@ -42,6 +42,11 @@ MAX_ANGLE = 1e6
 # paragraph separators); a joint name holding one is refused.
 _CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 _MAX_COUNT_DIGITS = 12  # a frame count with more digits is not a file's
+# Frames x joints beyond this are refused before any array is made: the motion's arrays
+# take ~80 bytes per joint-frame (2.4 GB here), and a file of few channels (joints
+# without any) could otherwise ask for terabytes. 10^5 frames of 300 joints fit.
+MAX_JOINT_FRAMES = 30_000_000
+_LINE_SPLIT = re.compile("\r\n|\r|\n")
 
 
 def _show(tok):
@@ -139,7 +144,7 @@ def parse_bvh(data, path="<bvh>"):
         raise InputError("file is binary, expected BVH text", path, 1)
     tokens = _Tokens(data, path)
     skel = _parse_hierarchy(tokens)
-    frames, frame_time = _parse_motion_header(tokens)
+    frames, frame_time = _parse_motion_header(tokens, skel.num_joints)
     values = _parse_motion_block(data, tokens, skel, frames)
     return check_motion(_build_motion(skel, values, frame_time), path)
 
@@ -244,8 +249,9 @@ def _keyword_value(tk, keyword, what):
     return tk.next(what)
 
 
-def _parse_motion_header(tk):
-    """(frame count >= 1, frame time as the exact Fraction the file states)."""
+def _parse_motion_header(tk, joints):
+    """(frame count >= 1, frame time as the exact Fraction the file states); ``joints``
+    bounds the frame count (MAX_JOINT_FRAMES)."""
     tok, off = tk.next("'MOTION'")
     if tok.lower() != "motion":
         tk.error(f"expected 'MOTION' after the hierarchy, found {_show(tok)}", off)
@@ -257,6 +263,9 @@ def _parse_motion_header(tk):
     frames = int(n_tok)
     if frames == 0:
         tk.error("'Frames: 0', expected at least one frame", n_off)
+    if frames * joints > MAX_JOINT_FRAMES:
+        tk.error(f"{frames} frames x {joints} joints is more than mocapfit holds in memory "
+                 f"({MAX_JOINT_FRAMES:.0e} joint-frames)", n_off)
     tok, off = tk.next("'Frame Time:'")
     if tok.lower() != "frame":
         tk.error(f"expected 'Frame Time:', found {_show(tok)}", off)
@@ -442,9 +451,13 @@ def _parse_motion_block(data, tk, skel, frames):
     start = _block_start(data, tk)
     C = sum(len(c) for c in skel.channels)
     if C == 0:  # a skeleton without channels: frame lines are blank (as the writer makes them)
-        if not (np.frombuffer(data, np.uint8, offset=start) > 32).any():
-            return np.zeros((frames, 0))
-        return _parse_motion_block_checked(data, tk, C, frames)
+        arr = np.frombuffer(data, np.uint8, offset=start)
+        if (arr > 32).any():
+            return _parse_motion_block_checked(data, tk, C, frames)
+        lines = max(len(_block_lines(data, tk)[0]) - 1, 0)  # breaks after the Frame Time line's own
+        if frames > lines:
+            tk.error(f"'Frames: {frames}' but the file has {lines} (blank) frame lines", tk.pos - 1)
+        return np.zeros((frames, 0))
     values = _fast_motion_block(data, start, C, frames)
     if values is None:
         values = _loadtxt_block(data[start:], C, frames)
@@ -459,7 +472,9 @@ def _loadtxt_block(block, C, frames):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            values = np.loadtxt(block.decode("ascii").splitlines(), dtype=np.float64,
+            # Lines split as _block_lines splits them (str.splitlines also splits at
+            # \v, \f and \x1c-\x1e), so row k is the k-th line holding numbers there.
+            values = np.loadtxt(_LINE_SPLIT.split(block.decode("ascii")), dtype=np.float64,
                                 comments=None, ndmin=2)
     except (ValueError, UnicodeDecodeError):
         return None
@@ -480,8 +495,10 @@ def _check_bounds(values, skel, data, tk):
     name, chan = chans[col]
     unit = "units" if chan.endswith("position") else "degrees"
     _, data_lines, first_line = _block_lines(data, tk)[2:]
+    line = first_line + int(data_lines[row]) if row < len(data_lines) else None
     raise InputError(f"{chan} value {float(values[row, col])!r} of joint {_show(name)} (channel {col + 1}) is beyond "
-                     f"±{limits[col]:g} {unit}", tk.path, first_line + int(data_lines[row]))
+                     f"±{limits[col]:g} {unit}" + ("" if line else f" (frame {row + 1})"), tk.path, line,
+                     field=None if line else "MOTION")
 
 
 def _is_float(word):

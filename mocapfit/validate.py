@@ -43,7 +43,7 @@ def check_frame_time(frame_time, source, field="frame time"):
     except (ValueError, TypeError, OverflowError, ZeroDivisionError):
         raise InputError(f"'{frame_time}' is not a frame time", source, field=field) from None
     if not MIN_FRAME_TIME <= ft <= MAX_FRAME_TIME:
-        raise InputError(f"{float(ft):g} s is outside {float(MIN_FRAME_TIME):g}..{float(MAX_FRAME_TIME):g} s "
+        raise InputError(f"{float(ft):.10g} s is outside {float(MIN_FRAME_TIME):g}..{float(MAX_FRAME_TIME):g} s "
                          f"(a frame rate of {1 / float(MAX_FRAME_TIME):g}..{1 / float(MIN_FRAME_TIME):g} fps)",
                          source, field=field)
     return ft

@@ -270,7 +270,7 @@ def m_whitespace(rng, lines):
         elif kind == 3 and rng.random() < 0.2:
             lines[i] = lines[i] + b"\n"  # blank lines
         elif kind == 4 and rng.random() < 0.1:
-            lines[i] = lines[i] + b"\x0b\x0c"
+            lines[i] = lines[i].replace(b" ", rng.choice([b"\x0b", b"\x0c", b"\x0c\x0b "]), 2) + b"\x0b\x0c"
         elif kind == 5 and rng.random() < 0.05:
             lines[i] = b"\t" * 40 + lines[i]
 
@@ -553,6 +553,10 @@ PINNED = {
     "name_empty": (_sine((b"JOINT child2", b"JOINT")), 11, "expected a joint name before '{'"),
     "frames_unicode_digit": (_sine((b"Frames: 120", "Frames: \u00b2".encode())), 23,
                              "expected a whole frame count"),
+    "frames_huge_no_channels": (b"HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\nMOTION\nFrames: 100000000000\n"
+                                b"Frame Time: 0.01\n\n\n", 8, "100000000000 frames x 1 joints is more than"),
+    "frames_over_blank_lines": (b"HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 0\n}\nMOTION\nFrames: 3\n"
+                                b"Frame Time: 0.01\n\n\n", 9, "'Frames: 3' but the file has 2 (blank) frame lines"),
     "angle_over_1e6": (_sine((_FIRST_ROW, _FIRST_ROW.replace(b"-90.0", b"1000000.5"))), 25,
                        "Xrotation value 1000000.5 of joint 'child2' (channel 10) is beyond ±1e+06 degrees"),
 }
@@ -593,6 +597,18 @@ def test_deep_wide_odd_names_and_bounds_accepted(tmp_path):
     back = read_bvh(out)
     assert_same_motion(m, back)
     assert back.translations[0, 0, 0] == 999999999.5 and back.euler_hint[0, 2, 0] == -999999.75
+
+
+def test_channel_less_skeleton_round_trips():
+    # No channels at all: a static pose of blank frame lines, as the writer writes it.
+    data = (b"HIERARCHY\nROOT r\n{\nOFFSET 1 2 3\nCHANNELS 0\nJOINT a b\n{\nOFFSET 0 4 0\nCHANNELS 0\n"
+            b"End Site\n{\nOFFSET 0 1 0\n}\n}\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n\n\n")
+    m = parse_bvh(data)
+    assert m.num_frames == 2 and m.frame_time == Fraction(1, 2)
+    assert np.array_equal(m.world_positions(True)[1], [[1, 2, 3], [1, 6, 3], [1, 7, 3]])
+    text = format_bvh(m)
+    assert text.endswith("Frame Time: 0.5\n\n\n")
+    assert_same_motion(m, parse_bvh(text))
 
 
 def test_writer_refuses_what_would_not_read_back(tmp_path):
