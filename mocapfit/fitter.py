@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis, bspline, ik, quat
-from .constraints import point_name
+from .body import carriage
+from .constraints import Constraint, point_name
 from .errors import MocapfitError
 from .limits import default_limits
 from .metrics import joint_accelerations
@@ -268,7 +269,20 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     the whole clip, the project's measure of a pop (``metrics.peak_acceleration`` at
     most 1.2× the source's). 0.1 is stricter: no sharper motion than nearby.
     on_level: None, or a callable given each level's record (the dict that lands in
-    ``FitResult.levels``) as soon as that level is done, for live progress."""
+    ``FitResult.levels``) as soon as that level is done, for live progress.
+
+    A motion whose pelvis is not its root (a static root bone at the origin, a root bone
+    carrying root motion) is fitted on its body (``body.carriage``): the helpers keep
+    their values frame by frame and the pelvis's local transform takes the change."""
+    body_motion, carry = carriage(motion)
+    if not carry.identity:
+        return _fit_body(motion, body_motion, carry, constraints, joint_weights, limits,
+                         dict(max_levels=max_levels, tolerance=tolerance,
+                              coarsest_frames_per_knot=coarsest_frames_per_knot,
+                              meters_per_unit=meters_per_unit, orientation_tolerance_deg=orientation_tolerance_deg,
+                              method=method, exact_pass=exact_pass, exact_pass_limit=exact_pass_limit,
+                              exact_pass_unseen=exact_pass_unseen, pop_window_seconds=pop_window_seconds,
+                              on_level=on_level))
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
@@ -374,3 +388,32 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     return FitResult(motion=current, levels=levels, constraints=report, body_height=float(height),
                      units=_units_name(mpu), tolerance=float(tol), warp=warp, initial=initial,
                      seconds=time.perf_counter() - t_start)
+
+
+def _fit_body(motion, body_motion, carry, constraints, joint_weights, limits, options):
+    """``fit`` on the body of a motion with helper joints above its pelvis: constraints
+    and weights carried to the body's joints, the result put back on the full skeleton
+    with the helpers' own values."""
+    skel = motion.skeleton
+    cons = []
+    for c in constraints:
+        q = carry.body_point(c.point)
+        if q is None:
+            raise MocapfitError(f"joint '{point_name(skel, c.point)}' is a helper bone above the pelvis "
+                                "(it is carried through unchanged): constrain a joint of the body")
+        cons.append(Constraint(q, c.frame, c.position, c.orientation, c.weight))
+    if joint_weights is not None and not isinstance(joint_weights, dict):
+        arr = np.asarray(joint_weights, dtype=float)
+        if arr.shape != (skel.num_joints + 1,):
+            raise MocapfitError(f"joint_weights has shape {arr.shape}, expected ({skel.num_joints + 1},)")
+        joint_weights = np.concatenate([arr[:1], arr[1 + carry.keep]])
+    if limits not in (None, False):
+        from .limits import Hinge, JointLimits
+
+        to_body = {int(j): k for k, j in enumerate(carry.keep)}
+        limits = JointLimits(limits.max_angle[carry.keep], limits.from_source[carry.keep],
+                             [Hinge(to_body[h.upper], to_body[h.mid], to_body[h.end], h.axis)
+                              for h in limits.hinges if {h.upper, h.mid, h.end} <= set(to_body)])
+    res = fit(body_motion, cons, joint_weights=joint_weights, limits=limits, **options)
+    res.motion = carry.restore(res.motion, same_frames=True)
+    return res

@@ -28,16 +28,17 @@ on every joint (Eyes Japan), whose channels hold exactly the OFFSET in every fra
 The source's ``euler_hint`` is dropped.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import quat
 from .analysis import body_height, up_axis_index
+from .body import carriage
 from .constraints import point_joint
 from .errors import MocapfitError
 from .fk import world_positions, world_rotations
-from .mapping import build_map, joint_roles
+from .mapping import JointMap, build_map, joint_roles
 from .motion import Motion
 
 
@@ -329,6 +330,21 @@ class RetargetResult:
     target_rest: str = "offsets"
     floor_constraints: int = 0
     notes: list = field(default_factory=list)
+    # Where a skeleton has helpers above its pelvis: (source body motion, target body
+    # motion, its initial, the body map, contacts and constraints on the bodies), which
+    # report() measures; motion/initial/contacts/constraints above are on the full rigs.
+    body: tuple = None
+
+
+def _body_rest(rest, carry):
+    """A RestPose of the full skeleton as one of the carriage's body skeleton."""
+    if rest is None or carry.identity:
+        return rest
+    keep = carry.keep
+    local = rest.local[keep].copy()
+    local[0] = rest.world[keep[0]]
+    pts = rest.points[[carry.full_point(q) for q in range(carry.body.num_joints + len(carry.body.end_site_parents))]]
+    return RestPose(local, rest.world[keep], pts - pts[0], rest.source)
 
 
 def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, align_bones=True,
@@ -354,6 +370,25 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     tskel = target.skeleton if tmotion is not None else target
     if jmap is None:
         jmap = build_map(source.skeleton, tskel, map_path)
+    # A root bone above the pelvis on either side: retarget the bodies, then write the
+    # target's helpers the way the target rig carries them (body.carriage).
+    sb, sc = carriage(source)
+    tb, tc = carriage(tmotion if tmotion is not None else Motion.rest(tskel, frame_time=source.frame_time))
+    if not (sc.identity and tc.identity):
+        bmap = JointMap(sb.skeleton, tb.skeleton,
+                        np.array([-1 if jmap.source_of[t] < 0 or sc.body_point(int(jmap.source_of[t])) is None
+                                  else sc.body_point(int(jmap.source_of[t])) for t in tc.keep]),
+                        tuple(joint_roles(tb.skeleton)))
+        res = retarget(sb, tb if tmotion is not None else tb.skeleton, bmap,
+                       source_rest=_body_rest(source_rest, sc), target_rest=_body_rest(target_rest, tc),
+                       align_bones=align_bones, fit_plants=fit_plants, max_levels=max_levels, tolerance=tolerance,
+                       contact_thresholds=contact_thresholds, floor_pass=floor_pass, hands=hands,
+                       on_level=on_level)
+        res.body = (sb, res.motion, res.initial, bmap, list(res.contacts), list(res.constraints))
+        res.motion, res.initial, res.jmap = tc.restore(res.motion), tc.restore(res.initial), jmap
+        res.contacts = [replace(c, point=sc.full_point(c.point)) for c in res.contacts]
+        res.constraints = [replace(c, point=tc.full_point(c.point)) for c in res.constraints]
+        return res
     if tmotion is not None and tmotion.up_axis:  # stated by the file (USD), not guessed
         tup, sup = up_axis_index(tmotion), up_axis_index(source)
         if tup != sup:
@@ -374,10 +409,8 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         raise MocapfitError("cannot find the feet of the " + ("source" if not sfeet else "target") + " skeleton")
     floor_s = foot_floor(spos, sfeet, up)
 
-    s_root = ess[(None, "pelvis")][0]
-    t_root = ess[(None, "pelvis")][1]
-    if s_root != 0 or t_root != 0:
-        raise MocapfitError("retargeting needs the hips to be the root joint of both skeletons")
+    if ess[(None, "pelvis")] != (0, 0):  # carriage() made both pelvises the root
+        raise MocapfitError("retargeting needs the pelvis of each skeleton to drive the other's")
     translations = np.broadcast_to(tskel.offsets, (F, tskel.num_joints, 3)).copy()
     translations[:, 0] = scale * source.translations[:, 0]
     initial = Motion(tskel, translations, rotations, source.frame_time, euler_hint=None,
@@ -725,6 +758,13 @@ def report(result, source):
     from .constraints import point_name
     from .contacts import foot_points
 
+    if result.body is not None:
+        sb, motion_b, initial_b, bmap, contacts_b, constraints_b = result.body
+        inner = replace(result, motion=motion_b, initial=initial_b, jmap=bmap, contacts=contacts_b,
+                        constraints=constraints_b, body=None)
+        out = report(inner, sb)
+        out["map"] = result.jmap.to_dict()
+        return out
     jmap = result.jmap
     motion = result.motion
     up = result.up

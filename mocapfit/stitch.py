@@ -37,6 +37,7 @@ import numpy as np
 from . import quat
 from .align import GroundTransform, pairwise_alignment, transform_from
 from .analysis import body_height, up_axis_index
+from .body import body_of, calibration_frames, carriage
 from .constraints import Constraint, num_points, point_joint, point_name, point_offset, point_owner
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
@@ -103,7 +104,8 @@ def smootherstep(x):
 
 def prepare(motion, trim_start=0, frame_time=None):
     """A clip as stitched: resampled to ``frame_time`` (Fraction; None keeps it), then
-    its first ``trim_start`` file frames dropped (at the new rate: ceil(trim·src/dst)).
+    its first ``trim_start`` file frames dropped (at the new rate: ceil(trim·src/dst)),
+    then any calibration frames still leading it (``body.calibration_frames``).
     Returns (clip, first) where ``first`` is the clip's frame 0 in the file's frame
     numbering at the clip's rate."""
     src = source_frame_time(motion)
@@ -115,6 +117,9 @@ def prepare(motion, trim_start=0, frame_time=None):
         first = int(trim_start)
     if first >= m.num_frames - 1:
         raise MocapfitError(f"trimming {trim_start} frames leaves fewer than 2 of {motion.num_frames}")
+    # A calibration pose left at the start (a T-pose frame the trim did not remove) is
+    # dropped too: its jump into the motion would be the clip's peak acceleration.
+    first += calibration_frames(m[first:])
     return m[first:], first
 
 
@@ -173,16 +178,18 @@ def _runs_1d(mask):
 
 
 def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
-                   constraints=None, margin=None):
+                   constraints=None, margin=None, changed=None):
     """Quality of a stitched motion.
 
     mask: (F, K) output-timeline plant mask of the foot points ``foot_cols``; windows:
     [(out_start, out_end)] transitions; source_peak: the largest peak joint acceleration
-    of the (prepared) source clips. Returns sliding in % of body height per second over
-    all plant steps and over the blend windows' frames (a cut: the two frames around
-    it), peak joint acceleration in the windows widened by ``margin`` frames (default
-    0.1 s) relative to ``source_peak``, and the max constraint error (file units and %
-    of body height).
+    of the (prepared) source clips; changed: [lo, hi) output frames the warp may have
+    changed (``StitchResult.changed_frames``). Returns sliding in % of body height per
+    second over all plant steps and over the blend windows' frames (a cut: the two
+    frames around it), the peak joint acceleration over every frame that differs from
+    the sources -- the windows widened by ``margin`` frames (default 0.1 s) and all of
+    ``changed`` -- relative to ``source_peak``, and the max constraint error (file units
+    and % of body height).
     """
     F = motion.num_frames
     margin = max(2, int(round(0.1 / float(frame_time)))) if margin is None else margin
@@ -194,6 +201,9 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     for s, e in windows:
         win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
         blend[max(0, s - 1 if e == s else s):min(F, e if e > s else s + 1)] = True
+    if changed is not None and changed[1] > changed[0]:
+        # A frame's acceleration depends on its neighbours: one frame either side too.
+        win[max(0, changed[0] - 1):min(F, changed[1] + 1)] = True
     frames = np.flatnonzero(win)
     rows = frames - 1
     rows = rows[(rows >= 0) & (rows < len(acc))]
@@ -274,6 +284,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         pelvis moves ten times more freely than the fitter's default, so a held foot is
         kept within the leg's reach by shifting the body, as a person would).
     compare: also compute the crossfade's and a plain cut's metrics on the same frames.
+    Clips whose pelvis is not the root (a static root bone at the origin, a root bone
+    carrying root motion) are stitched on their bodies (``body.carriage``): alignment,
+    plants and metrics use the travelling pelvis, and the output carries the helpers the
+    way clip 0 does.
     Returns a StitchResult.
     """
     t_start = time.perf_counter()
@@ -286,6 +300,22 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     for k, c in enumerate(clips[1:], 1):
         if not base.skeleton.same_hierarchy(c.skeleton):
             raise MocapfitError(f"clip {k} has a different joint hierarchy from clip 0: stitch needs one skeleton")
+    body_of(base.skeleton).require(("pelvis", "hip", "knee", "ankle"), "stitch")
+    carried = [carriage(c, up) for c in clips]
+    if not carried[0][1].identity:
+        options = dict(at=at, blend_seconds=blend_seconds, method=method, fps=fps, trim_start=trim_start, up=up,
+                       meters_per_unit=meters_per_unit, search_seconds=search_seconds,
+                       min_keep_seconds=min_keep_seconds, max_levels=max_levels, tolerance=tolerance,
+                       coarsest_frames_per_knot=coarsest_frames_per_knot, pin_seconds=pin_seconds,
+                       contact_thresholds=contact_thresholds, compare=compare, joint_weights=joint_weights,
+                       merge_fraction=merge_fraction, ramp_frames=ramp_frames, fit_options=fit_options)
+        res = stitch([b for b, _ in carried], **options)
+        carry = carried[0][1]
+        res.motion = carry.restore(res.motion)
+        res.crossfade = carry.restore(res.crossfade)
+        for row in res.contacts:
+            row["point"] = carry.full_point(row["point"])
+        return res
     trims = list(trim_start) if isinstance(trim_start, (list, tuple)) else [int(trim_start)] * len(clips)
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
@@ -315,8 +345,6 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     if len(at) != len(clips) - 1:
         raise MocapfitError(f"--at needs one A:B pair per junction ({len(clips) - 1}), got {len(at)}")
     feet = foot_points(skel)
-    if not feet:
-        raise MocapfitError("no foot joints found (by name or hierarchy): cannot detect plants")
     th = dict(contact_thresholds or {})
 
     # Per clip: world positions in its own frame and its plant mask (F_k, K).
@@ -454,10 +482,13 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         motion = m0
         reach = (0, 0)
         crows = constraint_rows(motion, cons, names)
-    metrics = {"output": motion_metrics(motion, out_mask, feet, windows, source_peak, height, ft, cons)}
+    metrics = {"output": motion_metrics(motion, out_mask, feet, windows, source_peak, height, ft, cons,
+                                        changed=reach)}
     if compare:
         if method != "crossfade":
-            metrics["crossfade"] = motion_metrics(m0, out_mask, feet, windows, source_peak, height, ft, cons)
+            # Over the same frames as the output, so the two compare.
+            metrics["crossfade"] = motion_metrics(m0, out_mask, feet, windows, source_peak, height, ft, cons,
+                                                  changed=reach)
         cut, joins = _cut_motion(aligned, cuts)
         cut_windows = [(f, f) for f in joins]
         metrics["cut"] = motion_metrics(cut, np.zeros((cut.num_frames, len(feet)), bool), feet, cut_windows,

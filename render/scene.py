@@ -8,7 +8,8 @@ computed in numpy for all bones and joints of a pose at once.
 
 import numpy as np
 
-from mocapfit.analysis import up_axis_index
+from mocapfit.analysis import body_height, floor_level, up_axis_index
+from mocapfit.body import body_of
 from mocapfit.errors import MocapfitError
 
 from ._backend import new_plotter, pyvista, snapshot
@@ -165,6 +166,14 @@ class Clip:
         self.bones = bone_pairs(motion.skeleton)
         self.end_sites = motion.num_joints + np.arange(len(motion.skeleton.end_site_parents))
         self.up = up
+        # The camera frames the body, not helper bones (a static root at the origin while
+        # the body walks metres away): its points, its travelling pelvis, its feet.
+        body = body_of(motion.skeleton)
+        self.body_pts = np.asarray(body.body_points())
+        self.pelvis = 0 if body.pelvis is None else int(body.pelvis)
+        self.body = self.pos[:, self.body_pts]  # (F, Pb, 3)
+        self.height = body_height(motion, self.pos, up)
+        self.floor = floor_level(motion, self.pos, up)
 
 
 class Framing:
@@ -176,12 +185,10 @@ class Framing:
         u = np.zeros(3)
         u[up] = 1.0
         horiz = [k for k in range(3) if k != up]
-        all_pos = np.concatenate([c.pos.reshape(-1, 3) for c in clips])
-        lows = np.concatenate([c.pos[..., up].min(axis=1) for c in clips])
-        self.ground = float(np.percentile(lows, 2))  # lowest point over (almost) all frames
-        heights = np.concatenate([c.pos[..., up].max(axis=1) - c.pos[..., up].min(axis=1) for c in clips])
-        self.height = float(np.median(heights)) or 1.0
-        root = clips[0].pos[:, 0]
+        all_pos = np.concatenate([c.body.reshape(-1, 3) for c in clips])
+        self.ground = float(min(c.floor for c in clips))  # the lowest clip's floor (its feet)
+        self.height = float(np.median([c.height for c in clips])) or 1.0
+        root = clips[0].pos[:, clips[0].pelvis]
         travel = root[-1] - root[0]
         travel[up] = 0.0
         if np.linalg.norm(travel) < 0.3 * self.height:
@@ -263,7 +270,7 @@ class Stage:
 
         # Ground and grid over the whole horizontal range of every clip, plus a margin.
         horiz = [k for k in range(3) if k != up]
-        allp = np.concatenate([c.pos.reshape(-1, 3) for c in self.clips])
+        allp = np.concatenate([c.body.reshape(-1, 3) for c in self.clips])
         # (Wide enough that the near edge stays out of view of the camera, which may
         # stand several body heights away when two clips are far apart.)
         reach = 2.0 * H + 1.5 * np.ptp(allp[:, horiz], axis=0).max()
@@ -310,7 +317,7 @@ class Stage:
         self.trail_meshes = []
         if trajectories:
             for c in self.clips:
-                path = c.pos[:, 0].copy()
+                path = c.pos[:, c.pelvis].copy()
                 path[:, up] = fr.ground + 2 * eps
                 pp, pc = polylines([path])
                 if len(pp):
@@ -355,7 +362,7 @@ class Stage:
         H = fr.height
         frames = np.arange(self.F) if fit_frames is None else np.asarray(fit_frames, dtype=int)
         if self.camera_mode == "fixed":
-            pts = np.concatenate([c.pos.reshape(-1, 3) for c in self.clips])
+            pts = np.concatenate([c.body.reshape(-1, 3) for c in self.clips])
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             lo[fr.up] = fr.ground
             centre = (lo + hi) / 2
@@ -365,7 +372,7 @@ class Stage:
             return
         # Follow: the focal point rides on the root horizontally; its height and the
         # distance are fixed so that every pose of fit_frames fits.
-        top = max(float(c.pos[np.clip(frames, 0, c.F - 1)][..., fr.up].max()) for c in self.clips)
+        top = max(float(c.body[np.clip(frames, 0, c.F - 1)][..., fr.up].max()) for c in self.clips)
         self.centre_height = fr.ground + 0.5 * (top - fr.ground)
         hw = hh = 0.0
         for f in frames:
@@ -376,13 +383,13 @@ class Stage:
         self.distance = fr.fit_distance(hw + 0.05 * H, hh, self.aspect, self.margin)
 
     def _pose_points(self, f):
-        return np.concatenate([c.pos[min(f, c.F - 1)] for c in self.clips if f < c.F] or [self.clips[0].pos[-1]])
+        return np.concatenate([c.body[min(f, c.F - 1)] for c in self.clips if f < c.F] or [self.clips[0].body[-1]])
 
     def _follow_centre(self, f, pts=None):
         fr = self.framing
         pts = self._pose_points(f) if pts is None else pts
         if self.centre_on == "root":
-            roots = [c.pos[f, 0] for c in self.clips if f < c.F] or [self.clips[0].pos[-1, 0]]
+            roots = [c.pos[f, c.pelvis] for c in self.clips if f < c.F] or [self.clips[0].pos[-1, self.clips[0].pelvis]]
             centre = np.mean(roots, axis=0)
         else:  # the middle of the pose along the screen's horizontal axis
             s = pts @ fr.right

@@ -186,7 +186,11 @@ def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     assert res.metrics["output"]["peak_acceleration_sources"] == pytest.approx(source_peak, rel=1e-9)
     margin = max(2, int(round(0.1 * res.motion.fps)))
     t = res.transitions[0]
-    out_peak = _peak(res.motion, t["out_start"] - margin, t["out_end"] + margin, ft)
+    # Every frame the stitch changed (the warp's reach, one frame either side for the
+    # central difference) and the blend window widened by 0.1 s: a pop the warp makes
+    # away from the window counts too.
+    lo, hi = res.changed_frames
+    out_peak = _peak(res.motion, min(t["out_start"] - margin, lo - 1), max(t["out_end"] + margin, hi + 1), ft)
     assert out_peak / source_peak == pytest.approx(res.metrics["output"]["acceleration_ratio"], rel=1e-9)
     assert out_peak <= 1.5 * source_peak
     # the whole output too: the warp's fade-out adds no pop either
