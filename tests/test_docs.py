@@ -17,6 +17,7 @@ The README's first sh block is CI's set-up pair (``.ci/run`` runs it as is): its
 ``pip install`` and ``pytest`` commands are left out here, the main job is run.
 """
 
+import importlib.util
 import json
 import os
 import re
@@ -38,6 +39,11 @@ KINDS = {"skip", "write", "pytest"}
 # redirections of stdout.
 OUT_PATH = re.compile(r"(?<![\w./{}-])(out/[\w./-]*?\w\.[A-Za-z0-9]+)(?![\w{}/.-])")
 REDIRECT = re.compile(r"(?:^|(?<=\s))>>?\s*([\w./-]+)", re.M)
+# What a block needs of the extras, by what it mentions: without the extra (a clone
+# installed without '.[all]') the block is skipped, as the other tests skip.
+EXTRAS = {"pxr": re.compile(r"\.usd[acz]?\b|formats\.usd\b"),
+          "pyvista": re.compile(r"--thumbnail|mocapfit render|mocapfit\.render\b"),
+          "distributed": re.compile(r"\bdistributed\b|--scheduler")}
 TIMEOUT = 180  # seconds per block: a hang fails its test instead of the suite
 # (doc, text in the block) -> reason: blocks that fail because of a known code bug
 # elsewhere (strict: the test fails once the bug is fixed, so this list stays true).
@@ -90,6 +96,11 @@ def runnable():
             marks = []
             if b["directive"] and b["directive"][0] == "skip":
                 marks.append(pytest.mark.skip(reason=b["directive"][1] or "marked skip in the markdown"))
+            uses = b["text"] + "".join(w["text"] for w in blocks if w["directive"] and w["directive"][0] == "write"
+                                       and w["directive"][1] in b["text"])
+            for module, pattern in EXTRAS.items():
+                if pattern.search(uses) and importlib.util.find_spec(module) is None:
+                    marks.append(pytest.mark.skip(reason=f"needs {module} (an extra that is not installed)"))
             for (doc, text), reason in XFAIL.items():
                 if doc == b["doc"] and text in b["text"]:
                     marks.append(pytest.mark.xfail(reason=reason, strict=True))
