@@ -46,7 +46,6 @@ _MAX_COUNT_DIGITS = 12  # a frame count with more digits is not a file's
 # take ~80 bytes per joint-frame (2.4 GB here), and a file of few channels (joints
 # without any) could otherwise ask for terabytes. 10^5 frames of 300 joints fit.
 MAX_JOINT_FRAMES = 30_000_000
-_LINE_SPLIT = re.compile("\r\n|\r|\n")
 
 
 def _show(tok):
@@ -470,12 +469,14 @@ def _parse_motion_block(data, tk, skel, frames):
 def _loadtxt_block(block, C, frames):
     """(F, C) values by numpy's loadtxt (exponents, '+', CR line ends), or None."""
     try:
+        text = block.decode("ascii")
+        # Lines split as _block_lines splits them (str.splitlines also splits at
+        # \v, \f and \x1c-\x1e), so row k is the k-th line holding numbers there.
+        if "\r" in text:
+            text = text.replace("\r\n", "\n").replace("\r", "\n")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            # Lines split as _block_lines splits them (str.splitlines also splits at
-            # \v, \f and \x1c-\x1e), so row k is the k-th line holding numbers there.
-            values = np.loadtxt(_LINE_SPLIT.split(block.decode("ascii")), dtype=np.float64,
-                                comments=None, ndmin=2)
+            values = np.loadtxt(text.split("\n"), dtype=np.float64, comments=None, ndmin=2)
     except (ValueError, UnicodeDecodeError):
         return None
     return values if values.shape == (frames, C) and np.isfinite(values).all() else None

@@ -72,12 +72,10 @@ def check_motion(motion, source):
         raise InputError(f"metres per unit {mpu!r} is not a length between 1e-9 and 1e9 m", source,
                          field="metersPerUnit")
     r = motion.rotations
-    sq = np.square(r)
-    n2 = sq[..., 0] + sq[..., 1]  # (F, J) squared lengths, in a sixth of linalg.norm's time
-    n2 += sq[..., 2]
-    n2 += sq[..., 3]
-    if 1.0 - 1e-14 <= n2.min() and n2.max() <= 1.0 + 1e-14:  # unit: dividing would move an ulp at most
+    lo, hi = _squared_length_range(r)
+    if 1.0 - 1e-14 <= lo and hi <= 1.0 + 1e-14:  # unit: dividing would move an ulp at most
         return motion
+    n2 = np.einsum("...i,...i->...", r, r)
     if not np.isfinite(r).all():
         raise InputError(f"non-finite rotation ({_first(r, ~np.isfinite(r))})", source, field="rotations")
     if not (n2 >= 1e-12).all():
@@ -85,6 +83,20 @@ def check_motion(motion, source):
     if not (n2 <= 1e12).all():
         raise InputError("a rotation quaternion is longer than 1e6", source, field="rotations")
     return motion.replace(rotations=r / np.sqrt(n2)[..., None])
+
+
+def _squared_length_range(q):
+    """(min, max) squared length of quaternions ``q`` (..., 4), NaN if any is NaN; by
+    cache-sized chunks, a sixth of linalg.norm's time on a long clip."""
+    flat = q.reshape(-1, 4)
+    lo, hi = np.inf, -np.inf
+    for i in range(0, len(flat), 1 << 16):
+        sq = np.square(flat[i:i + (1 << 16)])
+        n2 = sq[:, 0] + sq[:, 1]
+        n2 += sq[:, 2]
+        n2 += sq[:, 3]
+        lo, hi = np.minimum(lo, n2.min()), np.maximum(hi, n2.max())
+    return lo, hi
 
 
 def _first(a, mask):
