@@ -5,10 +5,17 @@ endings CR/LF/CRLF/mixed); the MOTION block is converted to floats by vectorised
 (plain decimals by ``decimal_tokens``, anything else by loadtxt) and checked for shape
 with byte-level array operations, never a Python loop per line.
 Position channels on a joint replace its OFFSET for that frame, as Blender reads them.
+Any file either becomes a Motion meeting ``validate.check_motion`` (at least one frame,
+frame time 1e-4..10 s, lengths within ±1e9 units, Euler angles within ±1e6 degrees,
+names without control characters, any nesting depth) or raises one ``InputError``
+naming the file and line.
 
 Writing: each joint keeps its channel order and End Sites; numbers get six decimals
 (half a millionth of a unit at most); Euler triples follow ``Motion.euler_hint`` where
-the reader left one, else stay continuous over frames. Output is deterministic.
+the reader left one, else stay continuous over frames. Output is deterministic, and a
+motion whose text would not read back (non-finite or out-of-bound values, no frames,
+names that do not tokenise back) is refused with a MocapfitError before any file is
+made.
 """
 
 import re
