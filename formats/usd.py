@@ -28,6 +28,8 @@ stored channel values are used and the motion equals the one written.
 
 from fractions import Fraction
 from pathlib import Path
+import contextlib
+import io
 import os
 import re
 import tempfile
@@ -40,6 +42,7 @@ from mocapfit import quat
 from mocapfit.errors import InputError, MissingExtraError, MocapfitError
 from mocapfit.motion import Motion
 from mocapfit.skeleton import DEFAULT_CHANNELS, DEFAULT_ROOT_CHANNELS, Skeleton
+from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_frame_time, check_lengths, check_motion
 
 from .io import atomic_output
 
@@ -273,24 +276,113 @@ def validate_usd(path):
 
 
 # ------------------------------------------------------------------------------ reading
+# Bounds on what one read makes, checked before any frame is computed: sparse keys far
+# apart (time codes 1, 2 and 1e9) or a huge frame rate would otherwise resample without
+# end. 10^6 frames is 2.3 hours at 120 fps; 10^7 joint-frames keep the (F, J, 4, 4) joint
+# transforms near 1.3 GB (23 minutes of a 60-joint skeleton at 120 fps).
+MAX_FRAMES = 10**6
+MAX_JOINT_FRAMES = 10**7
+# No rig scales a joint a million times; the bound keeps the rotation fit and FK finite.
+MAX_SCALE = 1e6
+
+
+class _Diagnostics:
+    """Keeps USD's own warnings and errors off the terminal while a stage is read.
+
+    USD's C++ code prints them to stderr, several lines for one problem, and goes on
+    (an animation array of the wrong length quietly becomes the rest pose); the reader
+    checks for those problems itself and says what is wrong in one line. ``take()``
+    returns, and forgets, the messages collected so far.
+    """
+
+    def __init__(self, pxr):
+        self._trap = self._ctx = self._delegate = None
+        if hasattr(pxr.Tf, "DiagnosticTrap"):  # newer usd-core
+            self._trap = pxr.Tf.DiagnosticTrap()
+        else:
+            from pxr import UsdUtils
+
+            self._delegate = UsdUtils.CoalescingDiagnosticDelegate()
+
+    def __enter__(self):
+        if self._trap is not None:
+            self._ctx = self._trap.__enter__()
+        return self
+
+    def take(self):
+        if self._ctx is not None:
+            out = [d.commentary for d in list(self._ctx.GetErrors()) + list(self._ctx.GetWarnings())]
+            self._ctx.Clear()
+            return out
+        if self._delegate is not None:
+            return [d.commentary for d in self._delegate.TakeUncoalescedDiagnostics()]
+        return []
+
+    def __exit__(self, *exc):
+        self.take()
+        if self._trap is not None:
+            self._trap.__exit__(None, None, None)
+        self._delegate = None
+        return False
+
+
+def _one_line(text):
+    return " ".join(str(text).split())
+
+
+def _show(value, limit=60):
+    """A value from the file as message text: on one line, escaped, not too long."""
+    text = str(value)
+    text = text if text.isprintable() else repr(text)[1:-1]
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _usd_messages(exc):
+    """The messages of a ``Tf.ErrorException``, on one line."""
+    try:
+        text = _one_line(exc)
+    except UnicodeDecodeError:  # USD quoting the file's own bytes
+        return "its message quotes text that is not UTF-8"
+    # "Error in 'Func' at line N in file F : 'message'" -> the messages only
+    msgs = re.findall(r" in file \S+ : '(.*?)'(?= Error in |$)", text) or [text[:300]]
+    return _show("; ".join(msgs), 300)
+
+
+def _text(fetch, path, field):
+    """``fetch()``, a pxr call returning data that holds text. Where the file's text is
+    not UTF-8, Boost.Python prints the UnicodeDecodeError to ``sys.stderr`` and gives
+    None (a whole customData dictionary goes missing); that becomes an InputError."""
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        value = fetch()
+    if buf.getvalue():
+        raise InputError(f"text that is not UTF-8 ({_show(_one_line(buf.getvalue()), 120)})", path, field=field)
+    return value
+
+
+def _tc(t):
+    """A time code for a message."""
+    return "default" if t is None or (hasattr(t, "IsDefault") and t.IsDefault()) else f"{float(t):g}"
+
+
 def _open(path, pxr):
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found" if not path.exists() else "not a file", path)
+    if path.stat().st_size == 0:
+        raise InputError("the file is empty, not a USD stage", path)
     try:
         stage = pxr.Usd.Stage.Open(str(path))
     except pxr.Tf.ErrorException as e:
-        text = " ".join(str(e).split())
-        # "Error in 'Func' at line N in file F : 'message'" -> the messages only
-        msgs = re.findall(r" in file \S+ : '(.*?)'(?= Error in |$)", text) or [text[:300]]
-        raise InputError(f"USD cannot open the stage: {'; '.join(msgs)}", path) from None
+        raise InputError(f"USD cannot open the stage: {_usd_messages(e)}", path) from None
     if stage is None:
         raise InputError("USD cannot open the stage", path)
     return stage
 
 
-def _skeleton_table(stage, pxr):
-    """(cache, [(prim, query, entry dict)]) for every Skeleton prim of the stage."""
+def _skeleton_table(stage, pxr, path="<usd>"):
+    """(cache, [(prim, query, entry dict, why unreadable or None)]) for every Skeleton
+    prim of the stage."""
     Usd, UsdSkel = pxr.Usd, pxr.UsdSkel
     predicate = Usd.TraverseInstanceProxies()
     cache = UsdSkel.Cache()
@@ -304,7 +396,7 @@ def _skeleton_table(stage, pxr):
             continue
         skel = UsdSkel.Skeleton(p)
         query = cache.GetSkelQuery(skel)
-        joints = list(skel.GetJointsAttr().Get() or [])
+        joints = list(_text(skel.GetJointsAttr().Get, path, f"{p.GetPath()}.joints") or [])
         anim_q = query.GetAnimQuery() if query else None
         anim_ok = bool(anim_q)
         samples = list(anim_q.GetJointTransformTimeSamples()) if anim_ok else []
@@ -321,7 +413,16 @@ def _skeleton_table(stage, pxr):
             "readable": bool(joints) and anim_ok and bool(query),
             "selected": False,
         }
-        table.append((p, query, entry))
+        why = None
+        if not joints:
+            why = "no joints"
+        elif not query:
+            # UsdSkel gives no query for a skeleton whose joint paths it cannot order
+            ok, text = UsdSkel.Topology(joints).Validate()
+            why = f"invalid joint hierarchy: {_show(_one_line(text), 200)}" if not ok else "UsdSkel cannot read it"
+        elif not anim_ok:
+            why = "no animation bound (skel:animationSource)"
+        table.append((p, query, entry, why))
     return cache, table
 
 
@@ -330,24 +431,17 @@ def _select(table, skeleton, path):
         want = str(skeleton)
         for row in table:
             if row[2]["path"] == want:
-                e = row[2]
-                if not e["joints"]:
-                    raise InputError(f"skeleton {want} has no joints", path, field="--skeleton")
-                if not e["readable"]:
-                    raise InputError(f"skeleton {want} has no animation bound (skel:animationSource)",
-                                     path, field="--skeleton")
+                if row[3] is not None:
+                    raise InputError(f"skeleton {want}: {row[3]}", path, field="--skeleton")
                 return row
         known = ", ".join(r[2]["path"] for r in table) or "none"
-        raise InputError(f"no Skeleton prim at {want} (skeletons: {known})", path, field="--skeleton")
+        raise InputError(f"no Skeleton prim at {_show(want)} (skeletons: {known})", path, field="--skeleton")
     for row in table:
-        if row[2]["readable"]:
+        if row[3] is None:
             return row
     if not table:
         raise InputError("no UsdSkel Skeleton in the stage, so no motion to read", path)
-    why = "; ".join(
-        f"{e['path']}: " + ("no joints" if not e["joints"] else "no animation bound (skel:animationSource)")
-        for _, _, e in table
-    )
+    why = "; ".join(f"{e['path']}: {reason}" for _, _, e, reason in table)
     raise InputError(f"no animated skeleton in the stage ({why})", path)
 
 
@@ -357,9 +451,14 @@ def list_skeletons(path, skeleton=None):
     ``time_samples``, ``start``/``end`` (time codes), ``readable`` (has joints and an
     animation) and ``selected`` (the one ``read_usd(path, skeleton)`` would read)."""
     pxr = _pxr()
-    stage = _open(path, pxr)
-    _, table = _skeleton_table(stage, pxr)
-    entries = [e for _, _, e in table]
+    path = Path(path)
+    with _Diagnostics(pxr):
+        try:
+            stage = _open(path, pxr)
+            _, table = _skeleton_table(stage, pxr, path)
+        except pxr.Tf.ErrorException as e:
+            raise InputError(f"USD cannot read the stage: {_usd_messages(e)}", path) from None
+    entries = [e for _, _, e, _ in table]
     try:
         _select(table, skeleton, path)[2]["selected"] = True
     except MocapfitError:
@@ -367,12 +466,116 @@ def list_skeletons(path, skeleton=None):
     return entries
 
 
-def _frame_times(stage, prim, anim_query, pxr):
+def _check_joint_paths(tokens, field, path, pxr):
+    """InputError naming ``field`` unless every joint token is a prim path (UsdSkel's
+    rule: each parses as an SdfPath; the last element is the joint's fallback name)
+    and none repeats."""
+    seen = {}
+    for i, tok in enumerate(tokens):
+        s = str(tok)
+        if not s:
+            raise InputError(f"joint {i} has an empty path", path, field=field)
+        ok = bool(pxr.Sdf.Path.IsValidPathString(s)) and pxr.Sdf.Path(s).IsPrimPath()
+        if not ok or any(e in (".", "..") for e in s.split("/")):
+            raise InputError(f"joint {i} path '{_show(s)}' is not a prim path", path, field=field)
+        if s in seen:
+            raise InputError(f"joint path '{_show(s)}' is listed twice (joints {seen[s]} and {i})", path, field=field)
+        seen[s] = i
+
+
+def _check_transforms(m, field, path, label):
+    """InputError naming ``field`` unless the row-vector matrices ``m (..., 4, 4)`` are
+    finite, scale by at most MAX_SCALE and translate by at most MAX_LENGTH.
+    ``label(index)`` says which matrix, for the message."""
+    bad = ~np.isfinite(m).all(axis=(-1, -2))
+    if bad.any():
+        raise InputError(f"{label(np.argwhere(bad)[0])}: not finite", path, field=field)
+    big = np.abs(m[..., :3, :3]).max(axis=(-1, -2), initial=0) > MAX_SCALE
+    if big.any():
+        raise InputError(f"{label(np.argwhere(big)[0])}: scales by more than {MAX_SCALE:g}", path, field=field)
+    far = np.abs(m[..., 3, :3]).max(axis=-1, initial=0) > MAX_LENGTH
+    if far.any():
+        raise InputError(f"{label(np.argwhere(far)[0])}: translates beyond ±{MAX_LENGTH:g} units", path, field=field)
+
+
+def _check_rest(usd_skel, tokens, skel_path, path):
+    """The skeleton's ``restTransforms`` ``(J, 4, 4)``: UsdSkel takes the joints an
+    animation does not cover from them (and computes nothing when their count is off)."""
+    field = f"{skel_path}.restTransforms"
+    rest = usd_skel.GetRestTransformsAttr().Get()
+    n = 0 if rest is None else len(rest)
+    if n != len(tokens):
+        raise InputError(f"{n} matrices for {len(tokens)} joints", path, field=field)
+    rest = np.array(rest, dtype=float).reshape(-1, 4, 4)
+    _check_transforms(rest, field, path, lambda i: f"joint '{_show(tokens[i[0]])}'")
+    return rest
+
+
+def _check_animation(anim_prim, path, pxr):
+    """Every authored sample of the animation's translations, rotations and scales has
+    one entry per joint of its ``joints`` and finite values of bounded size. (UsdSkel
+    itself takes the rest pose for an array of the wrong length, with a warning on
+    stderr, and passes NaN on.)"""
+    anim = pxr.UsdSkel.Animation(anim_prim)
+    where = str(anim_prim.GetPath())
+    tokens = [str(t) for t in (_text(anim.GetJointsAttr().Get, path, f"{where}.joints") or [])]
+    _check_joint_paths(tokens, f"{where}.joints", path, pxr)
+    attrs = [anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()]
+    if not all(a.HasValue() for a in attrs):
+        return  # UsdSkel ignores an animation without all three (documented)
+    n = len(tokens)
+    for a, bound in zip(attrs, (MAX_LENGTH, None, MAX_SCALE)):
+        field = f"{where}.{a.GetName()}"
+        times = list(a.GetTimeSamples()) or [None]
+        rows = []
+        for t in times:
+            v = a.Get() if t is None else a.Get(t)
+            if v is None:
+                raise InputError(f"no value at time code {_tc(t)} (blocked)", path, field=field)
+            if len(v) != n:
+                raise InputError(f"{len(v)} entries at time code {_tc(t)} for the animation's {n} joints",
+                                 path, field=field)
+            rows.append(np.asarray(v, dtype=float))
+        values = np.stack(rows) if n else np.zeros((len(times), 0, 3))
+        bad = ~np.isfinite(values)
+        if bound is not None:
+            bad |= np.abs(values) > bound
+        if bad.any():
+            s, j, k = np.argwhere(bad)[0]
+            what = "not finite" if not np.isfinite(values[s, j, k]) else f"beyond ±{bound:g}"
+            raise InputError(f"{float(values[s, j, k])!r} for joint '{_show(tokens[j])}' at time code "
+                             f"{_tc(times[s])} is {what}", path, field=field)
+
+
+def _frame_time(tc_per_frame, tcps, path, field):
+    """The frame time (Fraction, seconds) of frames ``tc_per_frame`` time codes apart,
+    checked against the range every reader keeps; the rate is rounded to a fraction
+    with a denominator up to 1000 (29.97 fps stays 2997/100)."""
+    seconds = tc_per_frame / tcps
+    how = f"frames {tc_per_frame:.10g} time codes apart at {tcps:.10g} time codes per second"
+    if not np.isfinite(seconds):
+        raise InputError(f"{how} make no frame time", path, field=field)
+    try:
+        check_frame_time(Fraction(seconds), path, field=field)
+    except InputError as e:
+        raise InputError(f"{how}: {e.message}", path, field=field) from None
+    return 1 / Fraction(tcps / tc_per_frame).limit_denominator(1000)
+
+
+def _check_frame_count(n, joints, how, path, field):
+    if not (n <= MAX_FRAMES and n * joints <= MAX_JOINT_FRAMES):
+        raise InputError(f"{how} makes {n:.6g} frames of {joints} joints, more than a read makes "
+                         f"({MAX_FRAMES:g} frames, {MAX_JOINT_FRAMES:g} joint-frames)", path, field=field)
+
+
+def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     """Time codes to sample as frames, and the frame time in seconds (Fraction).
 
     Uniform samples at least as dense as the stage's frame rate are read as they are;
     otherwise (sparse or uneven keys) the animation is resampled at the stage's
     ``framesPerSecond`` from its first to its last sample, with USD's own interpolation.
+    InputError for rates that are not positive, frame times out of range and more
+    frames than MAX_FRAMES / MAX_JOINT_FRAMES allow (``joints`` per frame).
     """
     UsdGeom = pxr.UsdGeom
     samples = set(float(t) for t in anim_query.GetJointTransformTimeSamples())
@@ -381,21 +584,28 @@ def _frame_times(stage, prim, anim_query, pxr):
         if p.IsA(UsdGeom.Xformable):
             samples.update(float(t) for t in UsdGeom.Xformable(p).GetTimeSamples())
         p = p.GetParent()
-    tcps = stage.GetTimeCodesPerSecond() or 24.0
-    fps = stage.GetFramesPerSecond() or tcps
+    tcps = float(stage.GetTimeCodesPerSecond())
+    fps = float(stage.GetFramesPerSecond())
+    for name, rate in (("timeCodesPerSecond", tcps), ("framesPerSecond", fps)):
+        if not (np.isfinite(rate) and rate > 0):
+            raise InputError(f"{rate:g} is not a rate (a positive number)", path, field=name)
     step = tcps / fps  # time codes per frame at the stage's frame rate
-    tcps_f = Fraction(tcps).limit_denominator(1000)
-    if not samples:
-        return [pxr.Usd.TimeCode.Default()], 1 / (Fraction(fps).limit_denominator(1000))
+    where = f"{anim_query.GetPrim().GetPath()} time samples"
+    if len(samples) <= 1:
+        ft = _frame_time(step, tcps, path, "framesPerSecond")
+        return [float(t) for t in samples] or [pxr.Usd.TimeCode.Default()], ft
     times = np.array(sorted(samples))
-    if len(times) == 1:
-        return [float(times[0])], Fraction(step).limit_denominator(1000) / tcps_f
     d = np.diff(times)
     mean = (times[-1] - times[0]) / (len(times) - 1)
     if np.abs(d - mean).max() <= 1e-6 * mean and mean <= step * (1 + 1e-6):
-        return [float(t) for t in times], Fraction(mean).limit_denominator(1000) / tcps_f
-    n = int(np.floor((times[-1] - times[0]) / step + 1e-6)) + 1
-    return [float(times[0] + k * step) for k in range(n)], Fraction(step).limit_denominator(1000) / tcps_f
+        _check_frame_count(len(times), joints, f"{len(times)} time samples", path, where)
+        return [float(t) for t in times], _frame_time(mean, tcps, path, where)
+    ft = _frame_time(step, tcps, path, "framesPerSecond")
+    with np.errstate(over="ignore", invalid="ignore"):
+        n = np.floor((times[-1] - times[0]) / step + 1e-6) + 1
+    _check_frame_count(n, joints, f"resampling the keys from time code {times[0]:g} to {times[-1]:g} at {fps:g} fps",
+                       path, where)
+    return [float(times[0] + k * step) for k in range(int(n))], ft
 
 
 def _world_transforms(query, times, pxr):
@@ -441,10 +651,18 @@ def _locals_from_world(parents, world):
     return trans, quat.normalize(rot), scale_dev
 
 
-def _names(usd_skel, tokens):
-    names = list(usd_skel.GetJointNamesAttr().Get() or [])
-    if len(names) == len(tokens) and all(names) and len(set(names)) == len(names):
-        return [str(n) for n in names]
+def _usable_name(name):
+    """A joint name a BVH file holds as it is: printable, no braces, single spaces."""
+    return bool(name) and name.isprintable() and "{" not in name and "}" not in name and name == " ".join(name.split())
+
+
+def _names(usd_skel, tokens, path="<usd>"):
+    """Joint names: ``jointNames`` when it gives each joint a usable, unique name, else
+    the last element of each joint path (the whole path where leaves repeat)."""
+    field = f"{usd_skel.GetPath()}.jointNames"
+    names = [str(n) for n in (_text(usd_skel.GetJointNamesAttr().Get, path, field) or [])]
+    if len(names) == len(tokens) and all(map(_usable_name, names)) and len(set(names)) == len(names):
+        return names
     leaves = [str(t).rsplit("/", 1)[-1] for t in tokens]
     out, seen = [], set()
     for leaf, tok in zip(leaves, tokens):
@@ -458,22 +676,115 @@ def _names(usd_skel, tokens):
     return out
 
 
-def _custom(usd_skel, tokens):
-    """Our customData if present and written for these joints in this order, else None."""
-    data = usd_skel.GetPrim().GetCustomDataByKey(CUSTOM_KEY)
-    if not data or "bvhChannels" not in data:
+def _sequence(value):
+    """``value`` as a list if it is an array or list (a Vt array, not a string), else None."""
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or not hasattr(value, "__getitem__"):
         return None
-    chans = [tuple(str(c).split()) for c in data["bvhChannels"]]
-    if len(chans) != len(tokens) or [str(t) for t in data.get("joints", [])] != [str(t) for t in tokens]:
+    return list(value)
+
+
+def _channels(text, j, field, path):
+    """One joint's BVH channel list from its customData entry, by the BVH reader's rules."""
+    from .bvh import CHANNEL_NAMES
+
+    if not isinstance(text, str):
+        raise InputError(f"joint {j}: {_show(text)} is not a channel list", path, field=field)
+    chans = []
+    for c in text.split():
+        if c.lower() not in CHANNEL_NAMES:
+            raise InputError(f"joint {j}: '{_show(c)}' is not a channel name (Xposition ... Zrotation)",
+                             path, field=field)
+        chans.append(CHANNEL_NAMES[c.lower()])
+    rot = [c for c in chans if c.endswith("rotation")]
+    pos = [c for c in chans if c.endswith("position")]
+    if len(rot) not in (0, 3) or len(pos) not in (0, 3) or len(set(chans)) != len(chans):
+        raise InputError(f"joint {j} has channels '{_show(text)}', expected 0 or 3 distinct position and "
+                         "0 or 3 distinct rotation channels", path, field=field)
+    return tuple(chans)
+
+
+def _custom(usd_skel, tokens, skel_path="", path="<usd>"):
+    """Our customData if present and written for these joints in this order, else None.
+
+    Data written for other joints (another tool renamed or reordered them) is not
+    applied; data that is malformed (wrong types, unknown channels, End Sites on no
+    joint, a frame time out of range) raises InputError naming the key.
+    """
+    base = f"{skel_path} customData {CUSTOM_KEY}"
+    data = _text(lambda: usd_skel.GetPrim().GetCustomDataByKey(CUSTOM_KEY), path, base)
+    if data is None:
         return None
+    if not isinstance(data, dict):
+        raise InputError(f"{_show(data)} is not a dictionary", path, field=base)
+    if "bvhChannels" not in data:
+        return None
+
+    def field(key):
+        return f"{base}.{key}"
+
+    version = data.get("version", FORMAT_VERSION)
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise InputError(f"{_show(version)} is not a format version", path, field=field("version"))
+    if version > FORMAT_VERSION:
+        warnings.warn(f"{path}: {base} was written by a newer mocapfit (format {version}, this one reads "
+                      f"{FORMAT_VERSION}); reading the stage without it", stacklevel=4)
+        return None
+    joints = _sequence(data.get("joints", []))
+    if joints is None or not all(isinstance(t, str) for t in joints):
+        raise InputError(f"{_show(data.get('joints'))} is not a list of joint paths", path, field=field("joints"))
+    if joints != [str(t) for t in tokens]:
+        return None
+    raw = _sequence(data["bvhChannels"])
+    if raw is None or len(raw) != len(tokens):
+        n = "not a list" if raw is None else f"{len(raw)} entries"
+        raise InputError(f"{n} for {len(tokens)} joints", path, field=field("bvhChannels"))
+    chans = [_channels(c, j, field("bvhChannels"), path) for j, c in enumerate(raw)]
+    parents = _sequence(data.get("endSiteParents", []))
+    if parents is None or not all(isinstance(p, int) and not isinstance(p, bool) for p in parents):
+        raise InputError(f"{_show(data.get('endSiteParents'))} is not a list of joint indices", path,
+                         field=field("endSiteParents"))
+    bad = [p for p in parents if not 0 <= p < len(tokens)]
+    if bad:
+        raise InputError(f"End Site parent {bad[0]} is not a joint index (0..{len(tokens) - 1})", path,
+                         field=field("endSiteParents"))
+    offsets = _sequence(data.get("endSiteOffsets", []))
+    try:
+        offsets = np.array(offsets, dtype=float).reshape(-1, 3) if offsets is not None else None
+    except (TypeError, ValueError):
+        offsets = None
+    if offsets is None or len(offsets) != len(parents):
+        raise InputError(f"{_show(data.get('endSiteOffsets'))} is not {len(parents)} offsets (one per End Site)",
+                         path, field=field("endSiteOffsets"))
+    check_lengths(offsets, path, field("endSiteOffsets"))
+    frame_time = data.get("frameTime")
+    if frame_time is not None:
+        frame_time = _custom_frame_time(frame_time, path, field("frameTime"))
+    flags = {}
+    for key in ("metersPerUnitAssumed", "upAxisAssumed"):
+        flags[key] = data.get(key, False)
+        if not isinstance(flags[key], bool):
+            raise InputError(f"{_show(flags[key])} is not true or false", path, field=field(key))
     return {
         "channels": chans,
-        "end_site_parents": np.array(list(data.get("endSiteParents", [])), dtype=int),
-        "end_site_offsets": np.array(list(data.get("endSiteOffsets", [])), dtype=float).reshape(-1, 3),
-        "frame_time": data.get("frameTime"),
-        "mpu_assumed": bool(data.get("metersPerUnitAssumed", False)),
-        "up_assumed": bool(data.get("upAxisAssumed", False)),
+        "end_site_parents": np.array(parents, dtype=int),
+        "end_site_offsets": offsets,
+        "frame_time": frame_time,
+        "mpu_assumed": flags["metersPerUnitAssumed"],
+        "up_assumed": flags["upAxisAssumed"],
     }
+
+
+def _custom_frame_time(text, path, field):
+    """The exact frame time we stored ("1/120"), as a Fraction within the readers' range."""
+    try:
+        ft = Fraction(text) if isinstance(text, str) else None
+    except (ValueError, ZeroDivisionError):
+        ft = None
+    # Range first: Fraction("1e400") is exact, but no float shows it in a message.
+    if ft is None or not MIN_FRAME_TIME <= ft <= MAX_FRAME_TIME:
+        raise InputError(f"'{_show(text)}' is not a frame time of {float(MIN_FRAME_TIME):g}..{float(MAX_FRAME_TIME):g} s",
+                         path, field=field)
+    return ft
 
 
 def read_usd(path, skeleton=None):
@@ -484,41 +795,70 @@ def read_usd(path, skeleton=None):
     The Motion's ``meters_per_unit`` and ``up_axis`` are the stage's, except that a
     stage we wrote from a source that stated none (BVH) reads back as None while it
     still holds our defaults (0.01, "Y").
+
+    Any stage either gives a motion that meets ``validate.check_motion`` or raises
+    InputError whose one-line message names the file and the prim, attribute or key;
+    USD's own diagnostics are kept off stderr.
     """
     pxr = _pxr()
-    UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
     path = Path(path)
+    with _Diagnostics(pxr) as diagnostics:
+        try:
+            motion = _read(path, skeleton, pxr, diagnostics)
+        except pxr.Tf.ErrorException as e:  # e.g. a damaged .usdc, read lazily
+            raise InputError(f"USD cannot read the stage: {_usd_messages(e)}", path) from None
+        except UnicodeDecodeError:
+            raise InputError("the stage holds text that is not UTF-8", path) from None
+        except InputError:
+            raise
+        except MocapfitError as e:  # the core's own checks (Skeleton, Motion) name no file
+            raise InputError(_one_line(e), path) from None
+    return check_motion(motion, path)
+
+
+def _read(path, skeleton, pxr, diagnostics):
+    UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
     stage = _open(path, pxr)
-    _, table = _skeleton_table(stage, pxr)
-    prim, query, entry = _select(table, skeleton, path)
+    _, table = _skeleton_table(stage, pxr, path)
+    prim, query, entry, _ = _select(table, skeleton, path)
+    skel_path = entry["path"]
     usd_skel = UsdSkel.Skeleton(prim)
+    tokens = [str(t) for t in query.GetJointOrder()]
+    _check_joint_paths(tokens, f"{skel_path}.joints", path, pxr)
     topo = query.GetTopology()
     ok, why = topo.Validate()
     if not ok:
-        raise InputError(f"skeleton {entry['path']} has an invalid joint hierarchy: {why}", path)
-    tokens = list(query.GetJointOrder())
+        raise InputError(f"invalid joint hierarchy: {_show(_one_line(why), 200)}", path, field=f"{skel_path}.joints")
     J = len(tokens)
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
-    times, frame_time = _frame_times(stage, prim, query.GetAnimQuery(), pxr)
+    _check_rest(usd_skel, tokens, skel_path, path)
+    anim_query = query.GetAnimQuery()
+    _check_animation(anim_query.GetPrim(), path, pxr)
+    names = _names(usd_skel, tokens, path)
+    custom = _custom(usd_skel, tokens, skel_path, path)
+    times, frame_time = _frame_times(stage, prim, anim_query, pxr, path, J)
+    diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
     world = _world_transforms(query, times, pxr)
+    said = diagnostics.take()
+    if said or world.shape != (len(times), J, 4, 4):
+        # A problem the checks above do not know: USD's first word on it.
+        raise InputError(f"UsdSkel cannot compute the joint transforms: {_show(_one_line(said[0]) if said else 'no result', 200)}",
+                         path, field=skel_path)
+    _check_transforms(world, skel_path, path,
+                      lambda i: f"joint '{_show(tokens[i[1]])}' at time code {_tc(times[i[0]])} (in world space)")
     up = str(UsdGeom.GetStageUpAxis(stage)).upper()
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
-    names = _names(usd_skel, tokens)
-    custom = _custom(usd_skel, tokens)
 
-    if custom is not None and custom["frame_time"]:
-        try:
-            exact = Fraction(str(custom["frame_time"]))
-            if abs(float(exact) - float(frame_time)) <= 1e-4 * float(frame_time):
-                frame_time = exact
-        except (ValueError, ZeroDivisionError):
-            pass
+    if custom is not None and custom["frame_time"] is not None:
+        exact = custom["frame_time"]
+        if abs(float(exact) - float(frame_time)) <= 1e-4 * float(frame_time):
+            frame_time = exact
 
     motion = None
     if custom is not None and (parents[1:] >= 0).all() and parents[0] == -1:
-        motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr)
+        motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr, path)
     if motion is None:
-        motion = _read_generic(query, names, parents, times, frame_time, world, custom, entry["path"], path, pxr)
+        motion = _read_generic(query, names, parents, times, frame_time, world, custom, skel_path, path, pxr)
     if custom is not None and custom["mpu_assumed"] and mpu == DEFAULT_METERS_PER_UNIT:
         mpu = None
     if custom is not None and custom["up_assumed"] and up == "Y":
@@ -532,7 +872,7 @@ def _size(positions):
     return s if s > 0 else 1.0
 
 
-def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr):
+def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr, path="<usd>"):
     """The motion from our stored channel values, if they agree with the animation."""
     from .bvh import _build_motion
 
@@ -540,6 +880,7 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
     attr = anim_query.GetPrim().GetAttribute(VALUES_ATTR) if anim_query else None
     if not attr or not attr.HasAuthoredValue():
         return None
+    field = f"{anim_query.GetPrim().GetPath()}.{VALUES_ATTR}"
     rest = np.array(usd_skel.GetRestTransformsAttr().Get() or [])
     J = len(names)
     if rest.shape != (J, 4, 4):
@@ -555,20 +896,28 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
     for t in times:
         v = attr.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t))
         if v is None or len(v) != C:
-            return None
+            n = "no values" if v is None else f"{len(v)} values"
+            raise InputError(f"{n} at time code {_tc(t)}, the channels in customData need {C}", path, field=field)
         rows.append(np.array(v, dtype=float))
     values = np.stack(rows) if rows else np.zeros((len(times), C))
+    if not np.isfinite(values).all():
+        f, c = np.argwhere(~np.isfinite(values))[0]
+        raise InputError(f"{float(values[f, c])!r} in channel {c + 1} at time code {_tc(times[f])} is not finite",
+                         path, field=field)
     motion = _build_motion(skel, values, frame_time)
     # Agreement with what UsdSkel computes: positions to float32 precision, rotations
-    # to well within a float32 quaternion's error.
-    pos, rot = motion.fk()
-    wpos = world[..., 3, :3]
-    wrot, _ = _rotation_part(world)
-    size = _size(wpos)
-    tol = 1e-5 * size + 1e-6 * float(np.abs(wpos).max())
-    if np.abs(pos - wpos).max() > tol or quat.angle_between(rot, wrot).max() > 1e-4:
+    # to well within a float32 quaternion's error. (Written as "not <=" so that values
+    # too large to compare, NaN after FK, count as disagreeing.)
+    with np.errstate(over="ignore", invalid="ignore"):
+        pos, rot = motion.fk()
+        wpos = world[..., 3, :3]
+        wrot, _ = _rotation_part(world)
+        size = _size(wpos)
+        tol = 1e-5 * size + 1e-6 * float(np.abs(wpos).max())
+        agree = np.abs(pos - wpos).max() <= tol and quat.angle_between(rot, wrot).max() <= 1e-4
+    if not agree:
         warnings.warn("mocapfit channel values in the USD file disagree with its animation "
-                      "(edited elsewhere?); reading the animation itself", stacklevel=3)
+                      "(edited elsewhere?); reading the animation itself", stacklevel=4)
         return None
     return motion
 
@@ -591,10 +940,11 @@ def _read_generic(query, names, parents, times, frame_time, world, custom, skel_
     trans, rot, scale_dev = _locals_from_world(parents, world)
     if scale_dev > 1e-4:
         warnings.warn(f"{path}: skeleton {skel_path} scales joints (up to {scale_dev:.3g} from 1); "
-                      "joint positions are kept, the scale itself is not", stacklevel=3)
+                      "joint positions are kept, the scale itself is not", stacklevel=4)
     size = _size(world[..., 3, :3])
     varying = np.abs(trans - trans[:1]).max(axis=(0, 2)) > 1e-6 * size
     rest_world = _rest_world(query, pxr)
+    _check_transforms(rest_world, skel_path, path, lambda i: f"joint '{names[i[1]]}' at rest (in world space)")
     if len(roots) > 1:
         rest_world = np.concatenate([np.eye(4)[None, None], rest_world], axis=1)
     rest_trans, _, _ = _locals_from_world(parents, rest_world)
