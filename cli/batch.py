@@ -1,13 +1,12 @@
 """``mocapfit batch``: many convert/fit/stitch/retarget/render jobs from one plan."""
 
 import contextlib
-import json
 import logging
 import sys
 
 import click
 
-from .common import Progress, _json_default, emit_json, log, quiet_option
+from .common import Progress, emit_json, json_text, log, quiet_option
 from .jobs import run_batch
 
 
@@ -78,7 +77,7 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         if bar is not None:
             bar.clear()  # the job's lines print where the bar was; it is drawn again below them
         if as_json:
-            sys.stdout.write(json.dumps(r, default=_json_default, sort_keys=False) + "\n")
+            sys.stdout.write(json_text(r, indent=None) + "\n")
             sys.stdout.flush()
         else:
             click.echo(_line(r))
@@ -98,8 +97,8 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         state["bar"].__exit__(None, None, None)
     s = report["summary"]
     if as_json:
-        sys.stdout.write(json.dumps({"summary": s, "mocapfit_version": report["mocapfit_version"],
-                                     "options": report["options"]}) + "\n")
+        sys.stdout.write(json_text({"summary": s, "mocapfit_version": report["mocapfit_version"],
+                                    "options": report["options"]}, indent=None) + "\n")
     if report_path:
         emit_json(report, report_path)
     where = f"scheduler {scheduler}" if scheduler else f"--jobs {report['options']['jobs']}"

@@ -104,9 +104,45 @@ def provenance(options):
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items()}}
 
 
+def strict_json(data):
+    """``data`` with every non-finite number (NaN, ±inf: an unmet or unmeasurable value)
+    replaced by null, so that the text is JSON every parser reads (Python's default
+    writes ``NaN``/``Infinity``, which is not JSON). Where any was replaced, a dict
+    gains ``"non_finite"``: the places, e.g. ``["constraints[3].error"]``, saying why."""
+    import math
+
+    import numpy as np
+
+    where = []
+
+    def clean(x, at):
+        if isinstance(x, np.ndarray):
+            x = x.tolist()
+        elif isinstance(x, (np.floating, np.integer, np.bool_)):
+            x = x.item()
+        if isinstance(x, float) and not math.isfinite(x):
+            where.append(at or "(value)")
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v, f"{at}.{k}" if at else str(k)) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v, f"{at}[{i}]") for i, v in enumerate(x)]
+        return x
+
+    out = clean(data, "")
+    if where and isinstance(out, dict):
+        out["non_finite"] = where
+    return out
+
+
+def json_text(data, indent=2):
+    """Strict JSON text of ``data`` (see :func:`strict_json`)."""
+    return json.dumps(strict_json(data), indent=indent, sort_keys=False, allow_nan=False, default=_json_default)
+
+
 def emit_json(data, path=None):
     """Write a JSON report to ``path`` atomically, or to stdout when path is None or '-'."""
-    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
+    text = json_text(data) + "\n"
     if path in (None, "-"):
         sys.stdout.write(text)
     else:

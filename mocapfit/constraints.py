@@ -27,6 +27,7 @@ import numpy as np
 
 from . import quat
 from .errors import InputError, MocapfitError
+from .validate import check_lengths
 
 END_SUFFIX = "_End"
 _KNOWN_KEYS = {"joint", "frame", "frames", "hold", "offset", "position", "orientation", "weight",
@@ -114,6 +115,8 @@ def _vector(value, n, field, source):
         raise InputError(f"expected a list of {n} numbers, got {value!r}", source, field=field)
     if not np.all(np.isfinite(a)):
         raise InputError("values must be finite numbers", source, field=field)
+    if n == 3:  # a position or offset: within the lengths any motion may have
+        check_lengths(a, source, field)
     return a
 
 
@@ -215,6 +218,36 @@ def from_spec(motion, spec, source="constraints"):
         for f, p in zip(frames, positions):
             out.append(Constraint(point=point, frame=f, position=None if p is None else np.array(p, dtype=float),
                                   orientation=None if q is None else np.array(q), weight=float(weight)))
+    return merge_duplicates(out)
+
+
+def merge_duplicates(constraints):
+    """One constraint per (point, frame): entries that name the same point at the same
+    frame become one whose position (and orientation) is their weight-weighted mean and
+    whose weight is their sum, i.e. the least-squares compromise the IK would otherwise
+    fight its way to, without one IK target per duplicate. Order: first appearance."""
+    groups = {}
+    for c in constraints:
+        groups.setdefault((int(c.point), int(c.frame)), []).append(c)
+    if len(groups) == len(constraints):
+        return list(constraints)
+    out = []
+    for (point, frame), cs in groups.items():
+        if len(cs) == 1:
+            out.append(cs[0])
+            continue
+        w = np.array([c.weight for c in cs])
+        pos = [(c.weight, c.position) for c in cs if c.position is not None]
+        position = None if not pos else sum(wi * p for wi, p in pos) / sum(wi for wi, _ in pos)
+        ori = [(c.weight, c.orientation) for c in cs if c.orientation is not None]
+        orientation = None
+        if ori:
+            ref = ori[0][1]
+            # q and -q are one rotation: align signs before averaging.
+            total = sum(wi * (q if np.dot(q, ref) >= 0 else -q) for wi, q in ori)
+            orientation = quat.normalize(total) if np.linalg.norm(total) > 1e-9 else ref
+        out.append(Constraint(point=point, frame=frame, position=position, orientation=orientation,
+                              weight=float(w.sum())))
     return out
 
 

@@ -236,3 +236,20 @@ def test_stitch_output_keeps_the_inputs_frame_time(tmp_path):
                          "-o", out, "--json", "-q").stdout)
     t = rep["transitions"][0]
     assert f"output frames [{t['out_start']}, {t['out_end']})" in line  # the report's numbers, end exclusive
+
+
+def test_reports_are_strict_json_with_null_for_non_finite_values(tmp_path):
+    from mocapfit.cli.common import json_text, strict_json
+
+    assert strict_json({"a": [1.0, float("nan")], "b": {"c": float("inf")}, "d": np.float64(2)}) == \
+        {"a": [1.0, None], "b": {"c": None}, "d": 2.0, "non_finite": ["a[1]", "b.c"]}
+    assert json_text([float("-inf")]) == "[\n  null\n]"
+    # A target too far to reach: its error is huge but the report is still JSON.
+    spec = tmp_path / "c.json"
+    spec.write_text(json.dumps({"constraints": [{"joint": "LeftHand", "frame": 10, "position": [1e300, 0, 0]}]}))
+    r = run("fit", WALK, "-c", spec, "-o", tmp_path / "o.bvh", "--json", "-q")
+    if r.returncode == 0:
+        d = json.loads(r.stdout, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))
+        assert d["constraints"][0]["satisfied"] is False
+    else:  # refused as bad input is also a clear answer
+        assert r.returncode == 1 and r.stderr.count("\n") == 1 and "c.json" in r.stderr
