@@ -12,13 +12,13 @@ as they were.
 """
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import analysis, bspline, ik, quat
-from .body import carriage
-from .constraints import Constraint, point_name
+from .body import calibration_frames, carriage
+from .constraints import Constraint, point_joint, point_name
 from .errors import MocapfitError
 from .limits import default_limits
 from .metrics import joint_accelerations
@@ -184,11 +184,14 @@ def locality_window(distance, spacing):
 
 def _frame_peaks(motion):
     """(F,) the largest joint acceleration (file units/s²) at each frame; 0 at the two
-    end frames, which have no central difference."""
+    end frames, which have no central difference, and at a leading calibration pose
+    (``body.calibration_frames``: CMU's T-pose frame 0, whose jump into the motion is no
+    measure of what the motion allows) and the frame after it."""
     acc = joint_accelerations(motion.world_positions(), motion.frame_time)
     out = np.zeros(motion.num_frames)
     if len(acc):
         out[1:-1] = acc.max(axis=1)
+        out[:calibration_frames(motion) + 1] = 0.0
     return out
 
 
@@ -200,47 +203,124 @@ def _window_max(x, w):
     return maximum_filter1d(x, size=2 * w + 1, mode="nearest")
 
 
-def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
-                unseen, pop_window_seconds, pop_factor=1.2):
-    """Per-frame IK at the constrained frames still unmet by at most ``limit``; returns
-    the motion, new achieved/errors and the number of frames changed.
+def _faded(current, frames, disp, ramp):
+    """``current`` with displacement ``disp (len(frames), J+1, 3)`` applied at ``frames``
+    (sorted, distinct): between two set frames at most ``2·ramp + 1`` apart the
+    displacement is interpolated linearly, beyond the outermost (or a wider gap) it fades
+    out over ``ramp`` frames (smootherstep of the nearest set frame's), so that setting
+    a frame leaves no step at the frames around it."""
+    F = current.num_frames
+    if len(frames) == 0:
+        return current
+    frames = np.asarray(frames)
+    t = np.arange(F)
+    right = np.clip(np.searchsorted(frames, t), 0, len(frames) - 1)
+    left = np.clip(np.searchsorted(frames, t, side="right") - 1, 0, len(frames) - 1)
+    fl, fr = frames[left], frames[right]
+    inside = (fl <= t) & (t <= fr) & (fr - fl <= 2 * ramp + 1)
+    span = np.maximum(fr - fl, 1)
+    a = np.where(fr > fl, (t - fl) / span, 0.0)  # 0 at the left set frame, 1 at the right
+    D = disp[left] * (1.0 - a)[:, None, None] + disp[right] * a[:, None, None]
+    # Outside a short gap: the nearest set frame's displacement, faded.
+    nearest = np.where(np.abs(t - fl) <= np.abs(fr - t), left, right)
+    dist = np.abs(frames[nearest] - t)
+    x = np.clip(1.0 - dist / (ramp + 1.0), 0.0, 1.0)
+    fade = x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+    D = np.where(inside[:, None, None], D, disp[nearest] * fade[:, None, None])
+    return current.oplus(D)
 
-    A frame's IK pose is kept only if it makes no pop: the peak joint acceleration at
-    it and its two neighbours stays within ``pop_factor`` × the largest that the spline
-    result or the ``source`` motion has within ``pop_window_seconds`` of it (None: in
-    the whole clip), or its residuals are all at most ``unseen`` (file units: too small
-    to see, such as the capture's own jitter under a strict hold). Where the constraints
-    follow a smooth path (a hold, a hand moved over a stretch of frames) the per-frame
-    poses follow it too and pass; a frame pulled far from its neighbours fails and
-    keeps the spline's smooth, slightly-off pose."""
-    # A margin below the tolerance, so that met means met by a clear amount.
-    met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)
-    todo = np.flatnonzero(~targets.per_frame_all(met) & targets.per_frame_all(pe <= limit))
-    if not len(todo):
+
+def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
+                unseen, pop_window_seconds, pop_factor=1.2, free_window_seconds=0.1):
+    """Per-frame IK at the constrained frames off by at most ``limit``; returns the
+    motion, new achieved/errors and the number of frames set.
+
+    Every such constrained frame (met ones too, so that a run of them has no holes) is
+    set to its IK pose, and the change fades out over ``free_window_seconds`` into the
+    frames beyond the run (``_faded``): the pose and its velocity stay continuous where a
+    hold starts or ends. A frame's pose is kept only if it makes no pop, judged two ways:
+
+    * the project's measure: the peak joint acceleration at it and its two neighbours
+      stays within ``pop_factor`` × the largest that the spline result or the ``source``
+      motion has within ``pop_window_seconds`` of it (None: in the whole clip), unless
+      its residuals are all at most ``unseen`` (file units: too small to see, such as
+      the capture's own jitter under a strict hold);
+    * what the frame does to the joints it was not asked about: no joint outside the
+      limbs constrained at that frame may accelerate, at it or its neighbours, more than
+      ``pop_factor`` × the most that joint does in the spline result or the source within
+      ``free_window_seconds`` (plus 5 % of the clip's 99th-percentile joint acceleration,
+      for joints that hardly move). A torso step that meets a pinned foot by moving the
+      pelvis in one frame (and with it the free leg) fails this, whatever the residual;
+      such a frame is solved again with its constrained limbs alone (root, spine and
+      every other joint held), and that pose must pass the first test without the
+      ``unseen`` exemption.
+
+    Where the constraints follow a smooth path (a hold, a hand moved over a stretch of
+    frames) the per-frame poses follow it too and pass; a frame pulled far from its
+    neighbours fails and keeps the spline's smooth, slightly-off pose."""
+    met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)  # a margin below the tolerance
+    within = targets.per_frame_all(pe <= limit)
+    if not (within & ~targets.per_frame_all(met)).any():
         return current, *targets.errors(current), 0
+    todo = np.flatnonzero(within)
+    skel = current.skeleton
+    F = current.num_frames
     unseen_todo = targets.per_frame_all(pe <= unseen)[todo]
     fr = targets.frames[todo]
-    T, R, _ = ik.solve(current[fr], [targets.by_frame[r] for r in todo], settings,
-                       source_rotations=source_rot[fr], hinges=hinges)
-    R = quat.align(R, current.rotations[fr])
-    w = current.num_frames if pop_window_seconds is None else \
-        max(1, int(round(pop_window_seconds / float(current.frame_time))))
+    cons = [targets.by_frame[r] for r in todo]
+    sub = current[fr]
+    T, R, _ = ik.solve(sub, cons, settings, source_rotations=source_rot[fr], hinges=hinges)
+    disp = sub.replace(translations=T, rotations=quat.align(R, sub.rotations)).ominus(sub)
+    w = F if pop_window_seconds is None else max(1, int(round(pop_window_seconds / float(current.frame_time))))
     allowed = pop_factor * _window_max(np.maximum(_frame_peaks(current), _frame_peaks(source)), w)
+    # Per joint: the joints outside each frame's constrained limbs.
+    limbs = ik.find_limbs(skel)
+    free = np.ones((len(fr), skel.num_joints), dtype=bool)
+    for i, cs in enumerate(cons):
+        for c in cs:
+            lb = ik.limb_of_point(skel, c.point, limbs)
+            free[i] &= ~(ik._descendants(skel, lb[0]) if lb is not None else np.isin(
+                np.arange(skel.num_joints), ik.rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
+    acc_ref = np.maximum(_joint_acc(current), _joint_acc(source))
+    wf = max(1, int(round(free_window_seconds / float(current.frame_time))))
+    from scipy.ndimage import maximum_filter1d
+    # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
+    # calibration frame's jump, CMU's T-pose frame 0, must not set it).
+    free_allowed = pop_factor * maximum_filter1d(acc_ref, size=2 * wf + 1, axis=0, mode="nearest") \
+        + 0.05 * np.percentile(acc_ref, 99)
+    near = [np.maximum(fr - 1, 0), fr, np.minimum(fr + 1, F - 1)]
     keep = np.ones(len(fr), dtype=bool)
-    while True:  # each round drops at least one frame, so this ends
-        t_new = current.translations.copy()
-        r_new = current.rotations.copy()
-        t_new[fr[keep]] = T[keep]
-        r_new[fr[keep]] = R[keep]
-        out = current.replace(translations=t_new, rotations=r_new)
+    limb_only = np.zeros(len(fr), dtype=bool)
+    while True:  # each round drops a frame or switches some to their limb pose: this ends
+        out = _faded(current, fr[keep], disp[keep], wf)
         over = _frame_peaks(out) > allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
-        pop = keep & ~unseen_todo & (over[fr] | over[np.maximum(fr - 1, 0)] | over[np.minimum(fr + 1, len(over) - 1)])
+        pop = keep & (~unseen_todo | limb_only) & (over[near[0]] | over[near[1]] | over[near[2]])
+        jerk = _joint_acc(out) > free_allowed
+        drags = keep & ~limb_only & np.any([(jerk[n] & free).any(axis=1) for n in near], axis=0)
+        if drags.any():
+            for i in np.flatnonzero(drags):  # only the limb joints of frame i's constraints move
+                held = np.concatenate([[True], free[i]])  # slot 0, the root translation, too
+                limb_settings = replace(settings, joint_weights=np.where(held, np.inf, settings.joint_weights))
+                Ti, Ri, _ = ik.solve(sub[i], [cons[i]], limb_settings, source_rotations=source_rot[fr[i:i + 1]],
+                                     hinges=hinges)
+                disp[i] = sub[i].replace(translations=Ti, rotations=quat.align(Ri, sub[i].rotations)).ominus(sub[i])[0]
+            limb_only[drags] = True
+            continue
         if not pop.any():
             break
         keep &= ~pop
     got, pe2, oe2 = targets.errors(out)
     return out, got, pe2, oe2, int(keep.sum())
+
+
+def _joint_acc(motion):
+    """(F, J) each joint's acceleration magnitude (file units/s²), 0 at the end frames."""
+    acc = joint_accelerations(motion.world_positions(), motion.frame_time)
+    out = np.zeros((motion.num_frames, motion.num_joints))
+    if len(acc):
+        out[1:-1] = acc
+    return out
 
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,

@@ -301,3 +301,32 @@ def test_last_pass_refuses_a_pop_and_meets_a_smooth_stretch(walk):
     assert len(met) >= 10
     p1 = r.motion.world_positions(True)
     assert metrics.peak_acceleration(p1, walk.frame_time, range(2, walk.num_frames - 1)) <= a0 * (1 + 1e-9)
+
+
+def test_exact_pass_moves_nothing_it_was_not_asked_about(walk):
+    """A held left foot whose target dips 0.4 % of the height below the leg's reach at
+    every other frame (faster than the finest knot spacing follows, too small to see):
+    meeting it by moving the pelvis one frame at a time would shake the free leg and the
+    head at 120 fps (the jitter of issue 11). The last pass may move only the constrained
+    leg there: the head and the right toe stay exactly where the spline put them (their
+    accelerations unchanged), and the frames within reach end far closer than the
+    spline left them."""
+    h = body_height(walk)
+    s = walk.skeleton
+    lf, head, rtoe = s.index("LeftFoot"), s.index("Head"), s.index("RightToeBase")
+    pos = walk.world_positions(True)
+    cons = []
+    for f in range(20, 61):
+        x = pos[20, lf].copy()
+        if f % 2:
+            x[1] -= 0.004 * h  # below the straight leg's reach at mid-stance
+        cons.append(C.Constraint(lf, f, x))
+    spline = fit(walk, cons, exact_pass=False)
+    exact = fit(walk, cons)
+    assert exact.levels[-1]["exact_pass_frames"] >= 35
+    p0, p1 = spline.motion.world_positions(True), exact.motion.world_positions(True)
+    assert np.abs(p1[:, [head, rtoe]] - p0[:, [head, rtoe]]).max() < 1e-9
+    e0 = np.array([c["error"] for c in spline.constraints])
+    e1 = np.array([c["error"] for c in exact.constraints])
+    assert e0[::2].max() > 0.002 * h  # frames 20, 22, ...: the spline's wiggle misses them ...
+    assert e1[::2].max() < 0.25 * e0[::2].max()  # ... the leg alone meets them (nearly)
