@@ -41,6 +41,7 @@ CHANNEL_NAMES = {
 }
 _TOKEN = re.compile(rb"[{}]|[^\s{}]+")
 _NEWLINE = re.compile(rb"\r\n|\r|\n")
+_EOL = re.compile(rb"[\r\n]")
 # Euler angles beyond this many degrees are refused: no capture turns a joint 2,800
 # times, and below it every angle, its double's spacing (1e-10 degrees) and the
 # nearest-equivalent triple the writer picks stay exact enough and finite.
@@ -519,8 +520,9 @@ def _is_float(word):
 
 def _block_start(data, tk):
     """Offset of the line break that ends the Frame Time line."""
-    ends = [i for i in (data.find(b"\n", tk.header_end), data.find(b"\r", tk.header_end)) if i >= 0]
-    return min(ends) if ends else len(data)
+    # A regex stops at the first CR or LF; data.find(b"\r") read a whole LF file for none.
+    m = _EOL.search(data, tk.header_end)
+    return m.start() if m else len(data)
 
 
 def _block_lines(data, tk):
