@@ -28,6 +28,7 @@ class MissingExtraError(MocapfitError):
     """An optional dependency is not installed; names the extra that brings it."""
 
     def __init__(self, what, extra, module):
+        # mocapfit is installed from its clone: the extra is named the way that works there.
         super().__init__(
-            f"{what} needs the '{module}' package: pip install 'mocapfit[{extra}]'"
+            f"{what} needs the '{module}' package: run pip install -e '.[{extra}]' in the mocapfit clone"
         )

@@ -85,7 +85,7 @@ def test_missing_extra_names_it(tmp_path):
             f"main(['convert', {str(WALK)!r}, {str(tmp_path / 'w.usda')!r}])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 1
-    assert "pip install 'mocapfit[usd]'" in r.stderr and "Traceback" not in r.stderr
+    assert "pip install -e '.[usd]' in the mocapfit clone" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "w.usda").exists()
 
 

@@ -339,7 +339,7 @@ def test_missing_pyvista_names_the_extra(monkeypatch, walk, tmp_path):
 
     monkeypatch.setattr(_backend, "_PV", None)
     monkeypatch.setitem(sys.modules, "pyvista", None)  # makes "import pyvista" fail
-    with pytest.raises(MissingExtraError, match=r"mocapfit\[render\]"):
+    with pytest.raises(MissingExtraError, match=r"pip install -e '\.\[render\]'"):
         thumbnail(walk[:3], tmp_path / "x.png", frames=1)
 
 
