@@ -277,11 +277,12 @@ def validate_usd(path):
 
 # ------------------------------------------------------------------------------ reading
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
-# apart (time codes 1, 2 and 1e9) or a huge frame rate would otherwise resample without
-# end. 10^6 frames is 2.3 hours at 120 fps; 10^7 joint-frames keep the (F, J, 4, 4) joint
-# transforms near 1.3 GB (23 minutes of a 60-joint skeleton at 120 fps).
-MAX_FRAMES = 10**6
-MAX_JOINT_FRAMES = 10**7
+# apart (time codes 1, 2 and 1e6) or a huge frame rate would otherwise resample without
+# end. A read costs about 30 us per frame and 0.5-0.7 kB per joint and frame (measured),
+# so the bounds keep it under about 10 s and 3.5 GB: 2e5 frames is 28 minutes at
+# 120 fps; 5e6 joint-frames is 2e5 frames of 25 joints, or 11 minutes of 60 at 120 fps.
+MAX_FRAMES = 2 * 10**5
+MAX_JOINT_FRAMES = 5 * 10**6
 # No rig scales a joint a million times; the bound keeps the rotation fit and FK finite.
 MAX_SCALE = 1e6
 
@@ -524,27 +525,29 @@ def _check_animation(anim_prim, path, pxr):
     if not all(a.HasValue() for a in attrs):
         return  # UsdSkel ignores an animation without all three (documented)
     n = len(tokens)
-    for a, bound in zip(attrs, (MAX_LENGTH, None, MAX_SCALE)):
+    # (rotations: any finite value; USD normalises the quaternion)
+    for a, bound in zip(attrs, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE)):
         field = f"{where}.{a.GetName()}"
+        query = pxr.Usd.AttributeQuery(a)  # (finds where the values come from once, not per sample)
         times = list(a.GetTimeSamples()) or [None]
-        rows = []
-        for t in times:
-            v = a.Get() if t is None else a.Get(t)
+        rows = [query.Get() if t is None else query.Get(t) for t in times]
+        for t, v in zip(times, rows):
             if v is None:
                 raise InputError(f"no value at time code {_tc(t)} (blocked)", path, field=field)
             if len(v) != n:
                 raise InputError(f"{len(v)} entries at time code {_tc(t)} for the animation's {n} joints",
                                  path, field=field)
-            rows.append(np.asarray(v, dtype=float))
-        values = np.stack(rows) if n else np.zeros((len(times), 0, 3))
-        bad = ~np.isfinite(values)
-        if bound is not None:
-            bad |= np.abs(values) > bound
-        if bad.any():
-            s, j, k = np.argwhere(bad)[0]
-            what = "not finite" if not np.isfinite(values[s, j, k]) else f"beyond ±{bound:g}"
-            raise InputError(f"{float(values[s, j, k])!r} for joint '{_show(tokens[j])}' at time code "
-                             f"{_tc(times[s])} is {what}", path, field=field)
+        if not n:
+            continue
+        values = np.stack([np.asarray(v) for v in rows])  # (S, n, 3 or 4), float32 or float16
+        # One pass each for max and min (NaN fails both); where the values are only on failure.
+        if float(values.max()) <= bound and float(values.min()) >= -bound:  # (a float16 bound would overflow)
+            continue
+        bad = ~(np.abs(values.astype(float)) <= bound)
+        s, j, k = np.argwhere(bad)[0]
+        what = "not finite" if not np.isfinite(values[s, j, k]) else f"beyond ±{bound:g}"
+        raise InputError(f"{float(values[s, j, k])!r} for joint '{_show(tokens[j])}' at time code "
+                         f"{_tc(times[s])} is {what}", path, field=field)
 
 
 def _frame_time(tc_per_frame, tcps, path, field):
@@ -608,14 +611,18 @@ def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     return [float(times[0] + k * step) for k in range(int(n))], ft
 
 
-def _world_transforms(query, times, pxr):
-    """UsdSkel's joint world transforms ``(F, J, 4, 4)`` (row-vector matrices)."""
+def _world_transforms(query, times, pxr, joints):
+    """UsdSkel's joint world transforms ``(F, J, 4, 4)`` (row-vector matrices), or None
+    where UsdSkel computes none or another count than ``joints`` at some frame."""
     xf = pxr.UsdGeom.XformCache()
-    out = []
-    for t in times:
+    out = np.empty((len(times), joints, 4, 4))
+    for i, t in enumerate(times):
         xf.SetTime(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t))
-        out.append(np.array(query.ComputeJointWorldTransforms(xf)))
-    return np.stack(out)
+        m = query.ComputeJointWorldTransforms(xf)
+        if m is None or len(m) != joints:
+            return None
+        out[i] = m
+    return out
 
 
 def _rest_world(query, pxr):
@@ -623,15 +630,41 @@ def _rest_world(query, pxr):
     return np.array(query.ComputeJointWorldTransforms(xf, True))[None]
 
 
+# A 3x3 part within this of orthonormal (max |A^T A - I|) is a rotation up to round-off
+# (UsdSkel composes joint transforms in float32: up to 6e-7 on the corpus).
+ORTHONORMAL_TOL = 1e-5
+
+
 def _rotation_part(m):
-    """Nearest rotations ``(..., 4)`` to the linear parts of row-vector matrices, and
-    the largest deviation of their singular values from 1 (scale or shear)."""
-    a = np.swapaxes(m[..., :3, :3], -1, -2)  # column-vector convention
-    u, s, vt = np.linalg.svd(a)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[..., :, 2] *= d[..., None]
-    r = u @ vt
-    return quat.from_matrix(r), float(np.abs(s - 1).max()) if s.size else 0.0
+    """Nearest rotations ``(..., 4)`` to the linear parts of row-vector matrices
+    ``m (..., 4, 4)``, and the largest deviation of their singular values from 1
+    (scale or shear; exact where it exceeds 3 x ORTHONORMAL_TOL, else a bound).
+
+    The nearest rotation is the orthogonal polar factor U V^T of the SVD. Most joint
+    matrices are rotations up to round-off; for those one Newton-Schulz step
+    ``A (3I - A^T A) / 2`` gives the same factor (the error e becomes 0.75 e^2: 3e-13
+    on the corpus, 1e-10 at the tolerance) from the A^T A the test computes anyway.
+    Only the others (scaled, sheared, mirrored) take the SVD.
+    """
+    shape = m.shape[:-2]
+    a = np.swapaxes(m[..., :3, :3], -1, -2).reshape(-1, 3, 3)  # column-vector convention
+    eye = np.eye(3)
+    gram = np.swapaxes(a, -1, -2) @ a
+    dev = np.abs(gram - eye).max(axis=(-1, -2), initial=0.0)
+    det = np.einsum("ni,ni->n", a[:, :, 0], np.cross(a[:, :, 1], a[:, :, 2]))
+    near = (dev <= ORTHONORMAL_TOL) & (det > 0)
+    r = np.empty_like(a)
+    r[near] = 0.5 * (a[near] @ (3 * eye - gram[near]))
+    # |s - 1| <= |s^2 - 1| <= ||A^T A - I||_2 <= 3 max|A^T A - I| for the near ones
+    scale_dev = 3 * float(dev[near].max(initial=0.0))
+    far = ~near
+    if far.any():
+        u, s, vt = np.linalg.svd(a[far])
+        d = np.sign(np.linalg.det(u @ vt))
+        u[..., :, 2] *= d[..., None]
+        r[far] = u @ vt
+        scale_dev = max(scale_dev, float(np.abs(s - 1).max()))
+    return quat.from_matrix(r.reshape(shape + (3, 3))), scale_dev
 
 
 def _locals_from_world(parents, world):
@@ -838,9 +871,9 @@ def _read(path, skeleton, pxr, diagnostics):
     custom = _custom(usd_skel, tokens, skel_path, path)
     times, frame_time = _frame_times(stage, prim, anim_query, pxr, path, J)
     diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
-    world = _world_transforms(query, times, pxr)
+    world = _world_transforms(query, times, pxr, J)
     said = diagnostics.take()
-    if said or world.shape != (len(times), J, 4, 4):
+    if said or world is None:
         # A problem the checks above do not know: USD's first word on it.
         raise InputError(f"UsdSkel cannot compute the joint transforms: {_show(_one_line(said[0]) if said else 'no result', 200)}",
                          path, field=skel_path)
@@ -892,9 +925,10 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
     except MocapfitError:
         return None
     C = sum(len(c) for c in skel.channels)
+    query = pxr.Usd.AttributeQuery(attr)
     rows = []
     for t in times:
-        v = attr.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t))
+        v = query.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t))
         if v is None or len(v) != C:
             n = "no values" if v is None else f"{len(v)} values"
             raise InputError(f"{n} at time code {_tc(t)}, the channels in customData need {C}", path, field=field)

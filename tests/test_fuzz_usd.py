@@ -323,7 +323,7 @@ def m_samples(c, rng):
     attrs = [a for a in attrs if a and a.GetTimeSamples()]
     if not attrs:
         return "no samples"
-    far = rng.choice([1e7, 1e9, 1e15, 1e300, -1e300, 50.0, 3.5])
+    far = rng.choice([1e6, 1e9, 1e15, 1e300, -1e300, 50.0, 3.5])
     k = rng.choice([1e6, 1e-6, 0.37, 40.0])
     for a in attrs:
         ts = a.GetTimeSamples()
@@ -567,6 +567,130 @@ def test_plans_cover_both_answers(bases, tmp_path):
         path, _ = build_case(plan, bases[plan[1]], folder)
         counts[run_case(path, folder)] += 1
     assert counts["accepted"] >= 5 and counts["refused"] >= 5, counts
+
+
+# ------------------------------------------------------- the cases, pinned
+def _set_array(name, index, value, t=1.0):
+    def mutate(c):
+        a = c.attr(name)
+        t_ = Usd.TimeCode(t) if a.GetTimeSamples() else Usd.TimeCode.Default()
+        v = np.array(a.Get(t_), dtype=float)
+        v.reshape(-1)[index] = value
+        _set(a, name, v, t_)
+    return mutate
+
+
+def _custom_key(key, value):
+    def mutate(c):
+        data = dict(c.skel.GetCustomDataByKey(U.CUSTOM_KEY))
+        data[key] = value(data) if callable(value) else value
+        c.skel.SetCustomDataByKey(U.CUSTOM_KEY, data)
+    return mutate
+
+
+def _joints(edit, anim=True):
+    def mutate(c):
+        for p in (c.skel, c.anim) if anim else (c.skel,):
+            j = [str(t) for t in p.GetAttribute("joints").Get()]
+            p.GetAttribute("joints").Set(Vt.TokenArray(edit(j)))
+    return mutate
+
+
+def _swap12(j):
+    j[1], j[2] = j[2], j[1]
+    return j
+
+
+def _meta(key, value):
+    return lambda c: c.stage.SetMetadata(key, value)
+
+
+def _keys_far_apart(c):
+    # keys at time codes 0, 1 and 1e6 (at 60 fps: a million frames to resample)
+    for name in ANIM_ATTRS + (U.VALUES_ATTR,):
+        a = c.attr(name)
+        ts = a.GetTimeSamples()
+        keep = [a.Get(t) for t in ts[:2]]
+        a.Clear()
+        for t, v in zip((0.0, 1.0, 1e6), keep + keep[-1:]):
+            a.Set(v, t)
+
+
+def _one_translation(c):
+    a = c.attr("translations")
+    for t in a.GetTimeSamples():
+        _set(a, "translations", np.array(a.Get(t))[:1], Usd.TimeCode(t))
+
+
+SKEL, ANIM = "/Character/Skeleton", "/Character/Skeleton/Animation"
+CUSTOM = f"{SKEL} customData mocapfit"
+KNOWN = [
+    ("nan translation", "sine", _set_array("translations", 4, np.nan),
+     f"{ANIM}.translations: nan for joint 'base/child1' at time code 1 is not finite"),
+    ("inf rotation", "sine", _set_array("rotations", 0, np.inf, 2.0),
+     f"{ANIM}.rotations: inf for joint 'base' at time code 2 is not finite"),
+    ("restTransforms count", "wisc", lambda c: _set(c.attr("restTransforms"), "restTransforms",
+                                                    np.array(c.attr("restTransforms").Get())[:-2],
+                                                    Usd.TimeCode.Default()),
+     f"{SKEL}.restTransforms: 16 matrices for 18 joints"),
+    ("nan restTransforms", "sine", _set_array("restTransforms", 16 + 13, np.nan),
+     f"{SKEL}.restTransforms: joint 'base/child1': not finite"),
+    ("End Site parent", "wisc", _custom_key("endSiteParents", lambda d: Vt.IntArray(list(d["endSiteParents"])[:-1] + [18])),
+     f"{CUSTOM}.endSiteParents: End Site parent 18 is not a joint index (0..17)"),
+    ("channel name", "sine", _custom_key("bvhChannels", lambda d: Vt.StringArray(
+        [d["bvhChannels"][0], "Wrotation Yrotation Zrotation"] + list(d["bvhChannels"][2:]))),
+     f"{CUSTOM}.bvhChannels: joint 1: 'Wrotation' is not a channel name (Xposition ... Zrotation)"),
+    ("frameTime 1e400", "sine", _custom_key("frameTime", "1e400"),
+     f"{CUSTOM}.frameTime: '1e400' is not a frame time of 0.0001..10 s"),
+    ("empty joint path", "sine", _joints(lambda j: j[:2] + [""] + j[3:]), f"{SKEL}.joints: joint 2 has an empty path"),
+    ("animationSource missing", "sine", lambda c: c.skel.RemoveProperty("skel:animationSource"),
+     f"no animated skeleton in the stage ({SKEL}: no animation bound (skel:animationSource))"),
+    ("animationSource self", "sine",
+     lambda c: UsdSkel.BindingAPI(c.skel).GetAnimationSourceRel().SetTargets([c.skel.GetPath()]),
+     f"no animated skeleton in the stage ({SKEL}: no animation bound (skel:animationSource))"),
+    ("joints emptied", "sine", _joints(lambda j: [], anim=False),
+     f"no animated skeleton in the stage ({SKEL}: no joints)"),
+    ("child before parent", "sine", _joints(_swap12),
+     f"no animated skeleton in the stage ({SKEL}: invalid joint hierarchy: Joint 1 has mis-ordered parent 2. "
+     "Joints are expected to be ordered with parent joints always coming before children.)"),
+    ("1 translation for 4 joints", "sine", _one_translation,
+     f"{ANIM}.translations: 1 entries at time code 0 for the animation's 4 joints"),
+    ("nan channel value", "sine", _set_array(U.VALUES_ATTR, 2, np.nan),
+     f"{ANIM}.{U.VALUES_ATTR}: nan in channel 3 at time code 1 is not finite"),
+    ("metersPerUnit nan", "sine", _meta("metersPerUnit", float("nan")),
+     "metersPerUnit: metres per unit nan is not a length between 1e-9 and 1e9 m"),
+    ("metersPerUnit -1", "sine", _meta("metersPerUnit", -1.0),
+     "metersPerUnit: metres per unit -1.0 is not a length between 1e-9 and 1e9 m"),
+    ("framesPerSecond 1e6", "sine", _meta("framesPerSecond", 1e6),
+     "framesPerSecond: frames 6e-05 time codes apart at 60 time codes per second: 1e-06 s is outside "
+     "0.0001..10 s (a frame rate of 0.1..10000 fps)"),
+    ("framesPerSecond 1e9", "sine", _meta("framesPerSecond", 1e9),
+     "framesPerSecond: frames 6e-08 time codes apart at 60 time codes per second: 1e-09 s is outside "
+     "0.0001..10 s (a frame rate of 0.1..10000 fps)"),
+    ("keys 0, 1, 1e6", "sine", _keys_far_apart,
+     f"{ANIM} time samples: resampling the keys from time code 0 to 1e+06 at 60 fps makes 1e+06 frames of "
+     "4 joints, more than a read makes (200000 frames, 5e+06 joint-frames)"),
+    ("empty file", None, b"", "the file is empty, not a USD stage"),
+    ("garbage", None, bytes(range(256)) * 2, "USD cannot open the stage: "),
+    ("truncated usdc", "binary", lambda data: data[: len(data) // 2], "USD cannot open the stage: Sdf crate file corrupt"),
+]
+
+
+@pytest.mark.parametrize("name,base,mutate,expected", KNOWN, ids=[k[0] for k in KNOWN])
+def test_known_failures_answer_in_one_line(name, base, mutate, expected, bases, tmp_path, capfd):
+    folder = tmp_path / "case"
+    folder.mkdir()
+    if base is None or base == "binary":
+        path = folder / "in.usdc"
+        path.write_bytes(mutate if base is None else mutate(bases[base].read_bytes()))
+    else:
+        path = _stage_case(bases, folder, base, mutate)
+    capfd.readouterr()
+    with pytest.raises(InputError) as e:
+        U.read_usd(path)
+    assert str(e.value).startswith(f"{path}: {expected}"), str(e.value)
+    assert "\n" not in str(e.value)
+    assert capfd.readouterr().err == ""
 
 
 # ------------------------------------------------------------------------------- CLI

@@ -489,7 +489,7 @@ def test_clear_errors(tmp_path):
 
 def test_missing_pxr_names_the_extra(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "pxr", None)  # import pxr now raises ImportError
-    with pytest.raises(MissingExtraError, match=r"pip install 'mocapfit\[usd\]'"):
+    with pytest.raises(MissingExtraError, match=r"pip install -e '\.\[usd\]'"):
         U.read_usd(tmp_path / "x.usda")
     with pytest.raises(MissingExtraError, match="usd-core"):
         U.write_usd(read_bvh(FIXTURE_BVH[0]), tmp_path / "x.usda")
