@@ -334,6 +334,21 @@ class RetargetResult:
     # motion, its initial, the body map, contacts and constraints on the bodies), which
     # report() measures; motion/initial/contacts/constraints above are on the full rigs.
     body: tuple = None
+    source_used: Motion = None  # the source as retargeted (turned to the target's up axis)
+
+
+def turn_up(motion, up_from, up_to):
+    """The motion turned rigidly (about the origin) so that axis ``up_from`` points
+    along ``up_to``: the shortest quarter turn, applied to the root's translation and
+    rotation; a stated ``up_axis`` becomes ``up_to``'s."""
+    a, b = np.eye(3)[up_from], np.eye(3)[up_to]
+    turn = quat.exp(np.cross(a, b) * (np.pi / 2))
+    t = motion.translations.copy()
+    r = motion.rotations.copy()
+    t[:, 0] = quat.rotate(turn, t[:, 0])
+    r[:, 0] = quat.normalize(quat.mul(turn, r[:, 0]))
+    return motion.replace(translations=t, rotations=r, euler_hint=None,
+                          up_axis="XYZ"[up_to] if motion.up_axis else None)
 
 
 def _body_rest(rest, carry):
@@ -389,11 +404,15 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         res.contacts = [replace(c, point=sc.full_point(c.point)) for c in res.contacts]
         res.constraints = [replace(c, point=tc.full_point(c.point)) for c in res.constraints]
         return res
-    if tmotion is not None and tmotion.up_axis:  # stated by the file (USD), not guessed
-        tup, sup = up_axis_index(tmotion), up_axis_index(source)
-        if tup != sup:
-            raise MocapfitError(f"the target is {'XYZ'[tup]}-up and the source {'XYZ'[sup]}-up: "
-                                "convert one of them to the other's up axis first")
+    # Up axes (stated by a file, else from each body): a Z-up source drives a Y-up
+    # target standing up in the target's world.
+    tup = up_axis_index(tmotion if tmotion is not None else Motion.rest(tskel))
+    sup = up_axis_index(source)
+    notes = []
+    if tup != sup:
+        source = turn_up(source, sup, tup)
+        notes.append(f"the source is {'XYZ'[sup]}-up and the target {'XYZ'[tup]}-up: the source was turned "
+                     f"to {'XYZ'[tup]}-up first")
     source_rest = source_rest or rest_pose(source.skeleton)
     target_rest = target_rest or rest_pose(tskel)
     F = source.num_frames
@@ -427,7 +446,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         initial = initial.replace(translations=translations)
         tpos = tpos + shift
     result = RetargetResult(initial, initial, jmap, float(scale), shift, [], [], None, floor_s, floor_t, up,
-                            source_rest.source, target_rest.source)
+                            source_rest.source, target_rest.source, notes=notes, source_used=source)
     result.contacts = contacts
     if not fit_plants and not hands:
         return result
@@ -765,6 +784,8 @@ def report(result, source):
         out = report(inner, sb)
         out["map"] = result.jmap.to_dict()
         return out
+    if result.source_used is not None:
+        source = result.source_used
     jmap = result.jmap
     motion = result.motion
     up = result.up

@@ -250,14 +250,16 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
            up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
            max_levels=5, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
            contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.04,
-           ramp_frames=None, fit_options=None):
+           ramp_frames=None, fit_options=None, poor_match=0.25):
     """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
 
     at: None (search every junction) or a list with one entry per junction, each None
         (search) or ``(a_frame, b_frame)`` in file frames of the two clips (0-based, at
         the file's own rate): A plays up to a_frame, the blend starts there and B's
         frame b_frame is the first blended B frame.
-    blend_seconds: length of each blend window (0: a cut).
+    blend_seconds: length of each blend window (0: a cut); a searched junction whose
+        best pose match is poor (rms above ``poor_match`` of the body height) blends
+        longer, up to 4x, and its transition says so (``note``, ``blend_frames``).
     method: "warp" (crossfade then the multilevel warp fitter holding the plants) or
         "crossfade" (the plain aligned slerp blend).
     fps: output frame rate (clips are resampled to it; default the first clip's).
@@ -308,7 +310,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                        min_keep_seconds=min_keep_seconds, max_levels=max_levels, tolerance=tolerance,
                        coarsest_frames_per_knot=coarsest_frames_per_knot, pin_seconds=pin_seconds,
                        contact_thresholds=contact_thresholds, compare=compare, joint_weights=joint_weights,
-                       merge_fraction=merge_fraction, ramp_frames=ramp_frames, fit_options=fit_options)
+                       merge_fraction=merge_fraction, ramp_frames=ramp_frames, fit_options=fit_options,
+                       poor_match=poor_match)
         res = stitch([b for b, _ in carried], **options)
         carry = carried[0][1]
         res.motion = carry.restore(res.motion)
@@ -355,7 +358,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         masks.append(mk)
 
     transforms = [GroundTransform(0.0, np.zeros(3), up)]
-    cuts = []  # per junction: (i, j, rms)
+    cuts = []  # per junction: (i, j, rms, n, note)
     cur_start = 0
     for k in range(len(clips) - 1):
         A, B = prepared[k], prepared[k + 1]
@@ -364,9 +367,17 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         posB = raw_pos[k + 1][:, :J]
         Fa, Fb = A.num_frames, B.num_frames
         later = k + 1 < len(clips) - 1  # B must leave room for the next junction
-        hi_a = Fa - max(n, L)
-        lo_a = max(cur_start + keep, hi_a - search)
-        hi_b = min(search, Fb - max(n, L) - keep * (2 if later else 1))
+
+        def search_pair(nk):
+            Lk = max(nk, gap, 2)
+            hi_a = Fa - max(nk, Lk)
+            lo_a = max(cur_start + keep, hi_a - search)
+            hi_b = min(search, Fb - max(nk, Lk) - keep * (2 if later else 1))
+            if hi_a < lo_a or hi_b < 0:
+                return None
+            return find_transition(posA, posB, up, ft, Lk, (lo_a, hi_a), (0, hi_b))
+
+        nk, note = n, None
         if at[k] is not None:
             a_file, b_file = at[k]
             i = int(round(Fraction(a_file) * src_fts[k] / ft)) - firsts[k]
@@ -379,14 +390,23 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             ii, jj = min(i, Fa - L), min(j, Fb - L)
             rms, T = window_alignment(posA, posB, up, ft, ii, jj, L)
         else:
-            if hi_a < lo_a or hi_b < 0:
+            found = search_pair(n)
+            if found is None:
                 raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
-            i, j, rms, T = find_transition(posA, posB, up, ft, L, (lo_a, hi_a), (0, hi_b))
+            i, j, rms, T = found
+            if n > 0 and rms > poor_match * height:
+                # No pose of B is near A's: a short blend would be a visible jump. Blend
+                # the same pair longer (up to 4x, as far as both clips allow).
+                want = int(round(n * min(4.0, 2.0 * rms / (poor_match * height))))
+                room = min(Fa - i, Fb - j - keep * (2 if later else 1))
+                nk = max(n, min(want, room))
+                note = (f"poor pose match ({100.0 * rms / height:.1f} % of body height rms, above "
+                        f"{100.0 * poor_match:.0f} %): blended over {nk} frames instead of {n}")
         # T maps B's frame onto A's aligned world: compose with A's transform.
-        T = _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=gap)
+        T = _nudge_for_plants(T, TA, k, i, j, nk, masks, raw_pos, feet, up, gap=gap)
         transforms.append(T)
-        cuts.append((i, j, rms))
-        cur_start = j + n
+        cuts.append((i, j, rms, nk, note))
+        cur_start = j + nk
 
     # -- assemble the initial motion (the crossfade) and the output plant mask -------
     aligned = [transforms[k].apply(m) for k, m in enumerate(prepared)]
@@ -395,7 +415,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     segments, transitions, windows = [], [], []
     out = 0
     s = 0
-    beta = smootherstep((np.arange(n) + 1.0) / (n + 1.0))
+    betas = [smootherstep((np.arange(c[3]) + 1.0) / (c[3] + 1.0)) for c in cuts]
     use_hint = all(m.euler_hint is not None for m in prepared)
     for k, m in enumerate(aligned):
         e = cuts[k][0] if k < len(cuts) else m.num_frames
@@ -412,7 +432,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             hint_parts.append(h)
         out += e - s
         if k < len(cuts):
-            i, j, rms = cuts[k]
+            i, j, rms, n, note = cuts[k]
+            beta = betas[k]
             B = aligned[k + 1]
             t_b, r_b = _blend(m.translations[i:i + n], m.rotations[i:i + n],
                               B.translations[j:j + n], B.rotations[j:j + n], beta)
@@ -428,8 +449,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                 "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + n),
                 "a_frame": int(i + firsts[k]), "b_frame": int(j + firsts[k + 1]),
                 "match_rms": rms, "match_rms_pct_height": 100.0 * rms / height,
-                "alignment": transforms[k + 1].to_dict(),
+                "blend_frames": int(n), "alignment": transforms[k + 1].to_dict(),
             })
+            if note:
+                transitions[-1]["note"] = note
             windows.append((out, out + n))
             out += n
             s = j + n
@@ -440,7 +463,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # The shown source's foot positions (F, K, 3): A's or B's (aligned), the dominant
     # one inside a blend window.
     src_feet = np.concatenate(src_parts)
-    out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, beta,
+    out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, betas,
                                 gap, merge_fraction * height,
                                 _foot_groups(feet, skel))
     # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
@@ -696,6 +719,7 @@ def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
 
 def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=None):
     """The output plant mask around the junctions, so that every foot has one spot.
+    ``beta``: per window, B's blend weights ``(n_w,)``.
 
     mask (F, K): plants from the sources (inside a window: the dominant source's, or
     both's); src_feet (F, K, 3): the shown source's foot positions; group (K,): the foot
@@ -713,9 +737,9 @@ def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=N
     F, K = mask.shape
     group = np.arange(K) if group is None else np.asarray(group)
     out = mask.copy()
-    for s, e in windows:
+    for w, (s, e) in enumerate(windows):
         n = e - s
-        c = s + (int(np.argmax(beta >= 0.5)) if n else 0)  # first B-dominant frame
+        c = s + (int(np.argmax(beta[w] >= 0.5)) if n else 0)  # first B-dominant frame
         lo, hi = max(0, s - gap), min(F, e + gap)
         for g in np.unique(group):
             qs = [int(q) for q in np.flatnonzero(group == g)]

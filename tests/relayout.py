@@ -106,8 +106,9 @@ def six_channels(motion):
     """Position channels on every joint (holding the OFFSET in every frame, as Eyes
     Japan and Bandai files do)."""
     skel = motion.skeleton
-    chans = tuple(DEFAULT_ROOT_CHANNELS if p < 0 else ("Xposition", "Yposition", "Zposition") + tuple(c)
-                  for p, c in zip(skel.parents, skel.channels))
+    pos = ("Xposition", "Yposition", "Zposition")
+    chans = tuple(DEFAULT_ROOT_CHANNELS if p < 0 else tuple(c) if any(x.endswith("position") for x in c)
+                  else pos + tuple(c) for p, c in zip(skel.parents, skel.channels))
     return motion.replace(skeleton=skel.replace(channels=chans), euler_hint=None)
 
 

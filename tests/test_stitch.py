@@ -334,8 +334,8 @@ def test_junction_plants_decide_per_foot():
         src[:, 1, 0] = 2.0
         src[c:, 0, 0] = b_ankle
         src[c:, 1, 0] = 2.5
-        per_point = _junction_plants(mask, src, [(s, s + n)], beta, gap, 1.0)
-        per_foot = _junction_plants(mask, src, [(s, s + n)], beta, gap, 1.0, group=[0, 0])
+        per_point = _junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0)
+        per_foot = _junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0, group=[0, 0])
         if not merged:
             assert (per_point == mask).all()  # the per-point rule keeps the toe through
             # per foot: the toe is released at frames 10..13, so A's plants (ankle, toe)
@@ -387,3 +387,20 @@ def test_hop_to_step_junction_holds_within_1mm():
     assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
     assert cross > 2.0
     assert out <= 0.5 * cross
+
+
+def test_poor_pose_match_blends_longer_and_says_so():
+    """The 02 walk into the run played backwards: no pose of B is near A's (rms 25 % of
+    body height with the default 0.25 s window at 30 fps), so the blend is twice as long
+    and the transition says why; the longer crossfade pops far less than the short one."""
+    walk = resample(clip(WALK02), frame_time=Fraction(1, 30))
+    back = resample(clip(RUN02), frame_time=Fraction(1, 30))[1:][::-1]
+    kw = dict(trim_start=1, method="crossfade", meters_per_unit=units_of(WALK02))
+    short = stitch([walk, back], poor_match=10.0, **kw)  # never poor: the plain 8-frame blend
+    long = stitch([walk, back], **kw)
+    t0, t1 = short.transitions[0], long.transitions[0]
+    assert t0["blend_frames"] == 8 and "note" not in t0
+    assert t1["match_rms_pct_height"] > 25.0
+    assert (t1["a_frame"], t1["b_frame"]) == (t0["a_frame"], t0["b_frame"])  # the same best pair ...
+    assert t1["blend_frames"] == 16 and "poor pose match" in t1["note"]  # ... blended over 16 frames
+    assert long.metrics["output"]["acceleration_ratio"] < 0.5 * short.metrics["output"]["acceleration_ratio"]
