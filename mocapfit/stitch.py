@@ -326,10 +326,20 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         ft = source_frame_time(base)
     else:
         ft = 1 / Fraction(fps).limit_denominator(1000000)
-    prepared, firsts, src_fts = [], [], []
-    for c, tr in zip(clips, trims):
+    prepared, firsts, src_fts, retargeted = [], [], [], []
+    for k, (c, tr) in enumerate(zip(clips, trims)):
         m, first = prepare(c, tr, ft)
-        prepared.append(m.replace(frame_time=ft))
+        m = m.replace(frame_time=ft)
+        differ = _bone_difference(base.skeleton, c.skeleton)
+        if differ > 0.02:
+            # Another body on the same hierarchy (another subject's capture): carried onto
+            # clip 0's skeleton first, so that its feet and path fit clip 0's bones.
+            from .retarget import retarget
+
+            m = retarget(m, base.skeleton, contact_thresholds=contact_thresholds).motion
+            m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
+            retargeted.append((k, differ))
+        prepared.append(m)
         firsts.append(first)
         src_fts.append(source_frame_time(c))
     skel = base.skeleton
@@ -526,6 +536,9 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     timings["total_seconds"] = time.perf_counter() - t_start
     clip_info = [{"clip": k, "frames": int(p.num_frames), "first_file_frame_at_output_rate": int(firsts[k]),
                   "source_fps": float(1 / src_fts[k])} for k, p in enumerate(prepared)]
+    for k, differ in retargeted:
+        clip_info[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * differ:.1f} % of the "
+                                      "leg length: retargeted onto clip 0's skeleton first")
     if fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
         # frame time (".0083333"), as its file said it.
@@ -534,6 +547,14 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                         constraints=crows, levels=levels, metrics=metrics, body_height=height,
                         units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info,
                         changed_frames=reach)
+
+
+def _bone_difference(a, b):
+    """The largest difference between two same-hierarchy skeletons' bone offsets, as a
+    fraction of ``a``'s leg length (0 for the same bones)."""
+    legs = body_of(a).leg_length() or float(np.linalg.norm(a.offsets, axis=1).sum()) or 1.0
+    d = np.linalg.norm(a.offsets[1:] - b.offsets[1:], axis=1)
+    return float(d.max(initial=0.0) / legs)
 
 
 def _default_spacing(motion):

@@ -404,3 +404,25 @@ def test_poor_pose_match_blends_longer_and_says_so():
     assert (t1["a_frame"], t1["b_frame"]) == (t0["a_frame"], t0["b_frame"])  # the same best pair ...
     assert t1["blend_frames"] == 16 and "poor pose match" in t1["note"]  # ... blended over 16 frames
     assert long.metrics["output"]["acceleration_ratio"] < 0.5 * short.metrics["output"]["acceleration_ratio"]
+
+
+def test_another_body_on_the_same_hierarchy_is_retargeted_first():
+    """Clip 1 captured on another subject (the same joints, thighs and shins 10 % shorter):
+    it is carried onto clip 0's skeleton before the stitch (said in the report), so the
+    plants hold within the 1 mm tolerance on clip 0's bones."""
+    run = resample(clip(RUN02), frame_time=Fraction(1, 30))
+    walk = resample(clip(WALK02), frame_time=Fraction(1, 30))
+    sk = walk.skeleton
+    off = sk.offsets.copy()
+    for n in ("LeftLeg", "LeftFoot", "RightLeg", "RightFoot"):
+        off[sk.index(n)] *= 0.9
+    t = walk.translations.copy()
+    t[:, 1:] = off[1:]
+    short = walk.replace(skeleton=sk.replace(offsets=off), translations=t)
+    mpu = units_of(RUN02)
+    res = stitch([run, short], trim_start=1, meters_per_unit=mpu)
+    assert "retargeted onto clip 0's skeleton" in res.clips[1]["retargeted"]
+    assert "retargeted" not in res.clips[0]
+    assert np.allclose(res.motion.skeleton.offsets, run.skeleton.offsets)
+    assert res.metrics["output"]["max_constraint_error"] * mpu <= 1e-3
+    assert res.metrics["output"]["acceleration_ratio"] <= 1.5
