@@ -35,8 +35,11 @@ def parse_units(text):
             f"'{text}' is neither a unit ({', '.join(sorted(set(UNITS)))}) nor metres per unit as a number",
             param_hint="--units",
         ) from None
-    if not value > 0:
-        raise click.BadParameter("metres per unit must be positive", param_hint="--units")
+    from mocapfit.validate import MAX_METERS_PER_UNIT, MIN_METERS_PER_UNIT, meters_per_unit_ok
+
+    if not meters_per_unit_ok(value):
+        raise click.BadParameter(f"metres per unit must be a number from {MIN_METERS_PER_UNIT:g} to "
+                                 f"{MAX_METERS_PER_UNIT:g}", param_hint="--units")
     return value
 
 

@@ -16,6 +16,11 @@ from .errors import InputError
 # per joint, and a bound far above any real capture (1e9 cm = 10,000 km) keeps every
 # sum, product and written number finite.
 MAX_LENGTH = 1e9
+# A file unit is a length between a nanometre and a million kilometres: anything else
+# (0, negative, inf, 1e-320) is a mistake, and written into USD's metersPerUnit it would
+# mislead every reader of the file.
+MIN_METERS_PER_UNIT = 1e-9
+MAX_METERS_PER_UNIT = 1e9
 # Frame times outside [1/10000 s, 10 s] are not motion capture (and 1e300 s makes no
 # frame rate a USD stage can state).
 MIN_FRAME_TIME = Fraction(1, 10000)
@@ -34,6 +39,11 @@ def check_lengths(values, source, field):
     big = np.abs(a) > MAX_LENGTH
     if big.any():
         raise InputError(f"value {_first(a, big)} is beyond ±{MAX_LENGTH:g} units", source, field=field)
+
+
+def meters_per_unit_ok(value):
+    """True for a finite length of one file unit within [MIN, MAX]_METERS_PER_UNIT."""
+    return bool(np.isfinite(value) and MIN_METERS_PER_UNIT <= value <= MAX_METERS_PER_UNIT)
 
 
 def check_frame_time(frame_time, source, field="frame time"):
@@ -68,8 +78,9 @@ def check_motion(motion, source):
     check_lengths(skel.end_site_offsets, source, "End Site offsets")
     check_lengths(motion.translations, source, "translations")
     mpu = motion.meters_per_unit
-    if mpu is not None and not (np.isfinite(mpu) and 1e-9 <= mpu <= 1e9):
-        raise InputError(f"metres per unit {mpu!r} is not a length between 1e-9 and 1e9 m", source,
+    if mpu is not None and not meters_per_unit_ok(mpu):
+        raise InputError(f"metres per unit {mpu!r} is not a length between {MIN_METERS_PER_UNIT:g} and "
+                         f"{MAX_METERS_PER_UNIT:g} m", source,
                          field="metersPerUnit")
     r = motion.rotations
     lo, hi = _squared_length_range(r)

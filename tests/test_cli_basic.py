@@ -253,3 +253,10 @@ def test_reports_are_strict_json_with_null_for_non_finite_values(tmp_path):
         assert d["constraints"][0]["satisfied"] is False
     else:  # refused as bad input is also a clear answer
         assert r.returncode == 1 and r.stderr.count("\n") == 1 and "c.json" in r.stderr
+
+
+@pytest.mark.parametrize("units", ["inf", "1e300", "1e-320", "-1", "nan", "0", "furlong"])
+def test_units_that_are_no_length_are_a_usage_error(tmp_path, units):
+    r = run("convert", WALK, tmp_path / "w.bvh", "--units", units)
+    assert r.returncode == 2 and "--units" in r.stderr and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
