@@ -34,7 +34,7 @@ import numpy as np
 
 from . import quat
 from .analysis import body_height, up_axis_index
-from .body import carriage
+from .body import body_of, carriage
 from .constraints import point_joint
 from .errors import MocapfitError
 from .fk import world_positions, world_rotations
@@ -383,6 +383,8 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
 
     tmotion = target if isinstance(target, Motion) else None
     tskel = target.skeleton if tmotion is not None else target
+    # The source's legs carry the plants and the scale: one line naming what is missing.
+    body_of(source.skeleton).require(("pelvis", "hip", "knee", "ankle"), "retarget: source")
     if jmap is None:
         jmap = build_map(source.skeleton, tskel, map_path)
     # A root bone above the pelvis on either side: retarget the bodies, then write the

@@ -261,3 +261,18 @@ def test_every_naming_convention_is_one_body():
         assert b.roles == ref, conv
         names = R.NAMING[conv]
         assert point_name(R.renamed(walk, conv).skeleton, b.get("toe_tip", "L")) == names[5] + "_End"
+
+
+@pytest.mark.parametrize("ext", ["bvh", "usda"])
+def test_convert_carries_a_static_root_through(tmp_path, ext):
+    """BVH -> BVH/USD and back: the root bone stays at the origin, the body 20 m away."""
+    if ext == "usda":
+        pytest.importorskip("pxr")
+    m = R.static_root(clips()[0], "joint_Root", away=AWAY)
+    path = tmp_path / f"far.{ext}"
+    save_motion(m, path)
+    back = load_motion(path)
+    assert back.skeleton.names == m.skeleton.names
+    assert np.abs(back.translations[:, 0]).max() == 0.0
+    assert np.abs(back.world_positions(True) - m.world_positions(True)).max() < 1e-6 * AWAY
+    assert analysis.up_axis_index(back) == 1
