@@ -51,6 +51,10 @@ LAYOUTS = {
     "e_tpose_first": (lambda m: R.tpose_first(m[1:]), MPU, 0),
     "f_root_offset": (R.root_offset, MPU, 1),
     "g_reordered": (R.reordered, MPU, 1),
+    # The first library all at once: UpperLeg_L names, 6 channels on every joint
+    # and a static root bone at the origin, the body 20 m away.
+    "all_of_a_c_d": (lambda m: R.static_root(R.six_channels(R.renamed(m, "upperleg_L")), "joint_Root", away=AWAY),
+                     MPU, 1),
 }
 
 _clips, _stitches, _retargets = {}, {}, {}
@@ -93,16 +97,18 @@ def test_stitch_same_as_the_original(layout):
     assert res.metrics["output"]["max_constraint_error"] * mpu <= 1e-3  # the 1 mm tolerance
     # The motion itself: joint by joint (by name) the same world path, in the original's
     # frame, wherever the output has the same frame (e: one frame more in the file).
-    names = [n for n in R.point_names(ref.motion.skeleton)]
+    names = R.point_names(ref.motion.skeleton)
     if layout.startswith("d_"):  # renamed: compare by index
         p0 = ref.motion.world_positions(include_end_sites=True)
         p1 = res.motion.world_positions(include_end_sites=True)
+    elif layout.startswith("all_"):  # renamed, one joint more in front
+        p0 = ref.motion.world_positions(include_end_sites=True)
+        p1 = np.delete(res.motion.world_positions(include_end_sites=True), 0, axis=1) - np.array([AWAY, 0.0, 0.0])
     else:
         p0 = R.world_of(ref.motion, names)
         p1 = R.world_of(res.motion, names)
-        if layout.startswith("b_"):
+        if layout.startswith("b_"):  # the original's world turned Z-up, in metres
             p0 = R.world_turn_scale(p0, MPU)
-            p1 = p1
         if layout.startswith("a_static"):
             p1 = p1 - np.array([AWAY, 0.0, 0.0])
     scale = MPU if layout.startswith("b_") else 1.0
