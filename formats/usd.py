@@ -312,12 +312,13 @@ class _Diagnostics:
 
     def take(self):
         if self._ctx is not None:
-            out = [d.commentary for d in list(self._ctx.GetErrors()) + list(self._ctx.GetWarnings())]
+            found = list(self._ctx.GetErrors()) + list(self._ctx.GetWarnings())
             self._ctx.Clear()
-            return out
-        if self._delegate is not None:
-            return [d.commentary for d in self._delegate.TakeUncoalescedDiagnostics()]
-        return []
+        elif self._delegate is not None:
+            found = self._delegate.TakeUncoalescedDiagnostics()
+        else:
+            found = []
+        return [_commentary(d) for d in found]
 
     def __exit__(self, *exc):
         self.take()
@@ -325,6 +326,13 @@ class _Diagnostics:
             self._trap.__exit__(None, None, None)
         self._delegate = None
         return False
+
+
+def _commentary(diagnostic):
+    try:
+        return diagnostic.commentary
+    except UnicodeDecodeError:  # USD quoting the file's own bytes
+        return "(a message quoting text that is not UTF-8)"
 
 
 def _one_line(text):
@@ -364,6 +372,38 @@ def _text(fetch, path, field):
 def _tc(t):
     """A time code for a message."""
     return "default" if t is None or (hasattr(t, "IsDefault") and t.IsDefault()) else f"{float(t):g}"
+
+
+@contextlib.contextmanager
+def _usd_quiet(pxr):
+    """Keep what USD prints while a stage is read off the terminal: Tf's diagnostics
+    (trapped: ``diagnostics.take()``), C code's writes to file descriptor 2 (discarded:
+    a damaged .usdc makes the crate reader fprintf "failed call to posix_madvise(...)")
+    and Boost.Python's reports of values it cannot convert (printed to ``sys.stderr``,
+    the value then missing: collected in ``printed``). Yields (diagnostics, printed).
+    Python warnings issued inside would be lost: hold them (``catch_warnings``)."""
+    printed = io.StringIO()
+    with _Diagnostics(pxr) as diagnostics, _c_stderr_discarded(), contextlib.redirect_stderr(printed):
+        yield diagnostics, printed
+
+
+@contextlib.contextmanager
+def _c_stderr_discarded():
+    """Discard what is written to file descriptor 2 inside the block."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to protect
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
 
 
 def _open(path, pxr):
@@ -453,7 +493,7 @@ def list_skeletons(path, skeleton=None):
     animation) and ``selected`` (the one ``read_usd(path, skeleton)`` would read)."""
     pxr = _pxr()
     path = Path(path)
-    with _Diagnostics(pxr):
+    with _usd_quiet(pxr):
         try:
             stage = _open(path, pxr)
             _, table = _skeleton_table(stage, pxr, path)
@@ -835,18 +875,25 @@ def read_usd(path, skeleton=None):
     """
     pxr = _pxr()
     path = Path(path)
-    with _Diagnostics(pxr) as diagnostics:
-        try:
-            motion = _read(path, skeleton, pxr, diagnostics)
-        except pxr.Tf.ErrorException as e:  # e.g. a damaged .usdc, read lazily
-            raise InputError(f"USD cannot read the stage: {_usd_messages(e)}", path) from None
-        except UnicodeDecodeError:
-            raise InputError("the stage holds text that is not UTF-8", path) from None
-        except InputError:
-            raise
-        except MocapfitError as e:  # the core's own checks (Skeleton, Motion) name no file
-            raise InputError(_one_line(e), path) from None
-    return check_motion(motion, path)
+    # The reader's own warnings wait until the read has succeeded: a refusal is one line.
+    with warnings.catch_warnings(record=True) as held:
+        with _usd_quiet(pxr) as (diagnostics, printed):
+            try:
+                motion = check_motion(_read(path, skeleton, pxr, diagnostics), path)
+            except pxr.Tf.ErrorException as e:  # e.g. a damaged .usdc, read lazily
+                raise InputError(f"USD cannot read the stage: {_usd_messages(e)}", path) from None
+            except UnicodeDecodeError:
+                raise InputError("the stage holds text that is not UTF-8", path) from None
+            except InputError:
+                raise
+            except MocapfitError as e:  # the core's own checks (Skeleton, Motion) name no file
+                raise InputError(_one_line(e), path) from None
+            if printed.getvalue():  # a value went missing on its way to Python
+                raise InputError(f"USD gives a value Python cannot read ({_show(_one_line(printed.getvalue()), 120)})",
+                                 path)
+    for w in held:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+    return motion
 
 
 def _read(path, skeleton, pxr, diagnostics):

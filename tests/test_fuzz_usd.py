@@ -23,6 +23,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,8 @@ pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
 from mocapfit import quat  # noqa: E402
+from mocapfit.cli.common import ensure_units  # noqa: E402
+from mocapfit.cli.info import describe  # noqa: E402
 from mocapfit.errors import InputError  # noqa: E402
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
@@ -82,7 +85,8 @@ class Ctx:
     def __init__(self, stage):
         self.stage = stage
         prims = list(stage.Traverse())
-        self.skel = next(p for p in prims if p.IsA(UsdSkel.Skeleton))
+        # (an earlier mutation may have left no Skeleton: then any prim stands in)
+        self.skel = next((p for p in prims if p.IsA(UsdSkel.Skeleton)), prims[0] if prims else stage.GetPseudoRoot())
         targets = UsdSkel.BindingAPI(self.skel).GetAnimationSourceRel().GetTargets()
         anim = stage.GetPrimAtPath(targets[0]) if targets else None
         if not (anim and anim.IsA(UsdSkel.Animation)):
@@ -225,12 +229,11 @@ def m_custom(c, rng):
     data = c.skel.GetCustomDataByKey(U.CUSTOM_KEY)
     field = rng.choice(["bvhChannels", "endSiteParents", "endSiteOffsets", "frameTime", "joints", "version",
                         "metersPerUnitAssumed", "whole"])
-    if not data:
+    if not isinstance(data, dict):  # (absent, or an earlier mutation replaced it)
         data = {}
     if field == "whole":
         c.skel.SetCustomDataByKey(U.CUSTOM_KEY, rng.choice([5, "text", 1.5, Vt.IntArray([1, 2])]))
         return "customData replaced"
-    data = dict(data)
     J = len(c.skel.GetAttribute("joints").Get() or [])
     if field == "bvhChannels":
         chans = list(data.get("bvhChannels", [])) or ["Zrotation Yrotation Xrotation"] * J
@@ -277,6 +280,8 @@ def m_custom(c, rng):
 def m_source(c, rng):
     rel = UsdSkel.BindingAPI.Apply(c.skel).CreateAnimationSourceRel()
     op = rng.choice(["remove", "self", "missing", "root", "two", "deactivate", "retype", "other"])
+    if op in ("deactivate", "retype") and not c.anim.IsA(UsdSkel.Animation):
+        return f"animationSource {op}: no animation"
     if op == "remove":
         c.skel.RemoveProperty("skel:animationSource")
     elif op == "self":
@@ -353,14 +358,15 @@ def m_xform(c, rng):
     v = rng.choice([float("nan"), 1e300, 1e8, 0.0, -1.0, 1e30, 1e-30])
     if not x:
         return "not xformable"
+    suffix = f"fz{rng.randrange(10**6)}"  # (a second xform mutation adds its own op)
     if op == "translate":
-        x.AddTranslateOp(opSuffix="fz").Set(Gf.Vec3d(v, 0, 0))
+        x.AddTranslateOp(opSuffix=suffix).Set(Gf.Vec3d(v, 0, 0))
     elif op == "scale":
-        x.AddScaleOp(opSuffix="fz").Set(Gf.Vec3f(v, v, v))
+        x.AddScaleOp(opSuffix=suffix).Set(Gf.Vec3f(v, v, v))
     elif op == "rotate":
-        x.AddRotateXOp(opSuffix="fz").Set(v)
+        x.AddRotateXOp(opSuffix=suffix).Set(v)
     else:
-        t = x.AddTranslateOp(opSuffix="fz")
+        t = x.AddTranslateOp(opSuffix=suffix)
         t.Set(Gf.Vec3d(0, 0, 0), 0.0)
         t.Set(Gf.Vec3d(1, 0, 0), rng.choice([1.0, 1e9, 1e300, 2.5]))
     return f"xform {op} {v} on {prim.GetName()}"
@@ -393,6 +399,8 @@ def t_truncate(data, rng):
 
 
 def t_flip(data, rng):
+    if not data:
+        return data, "nothing to change"
     b = bytearray(data)
     k = rng.randint(1, 6)
     for _ in range(k):
@@ -403,7 +411,7 @@ def t_flip(data, rng):
 def t_delete_lines(data, rng):
     lines = data.split(b"\n")
     k = rng.randint(1, 3)
-    for _ in range(k):
+    for _ in range(min(k, len(lines))):
         del lines[rng.randrange(len(lines))]
     return b"\n".join(lines), f"{k} lines deleted"
 
@@ -503,22 +511,34 @@ def deadline(seconds=TIME_LIMIT):
         signal.signal(signal.SIGALRM, old)
 
 
-def assert_same_motion(a, b, what):
-    """``b`` (read back from a written file) is ``a``: same frames, hierarchy and
-    frame time; world points (joints and End Sites) within 1e-6 of the skeleton's
-    reach (6 decimals of BVH angles and lengths, float32 USD data); rotations within
-    1e-3 degrees."""
+# Round-trip tolerances (world points relative to 1 + the skeleton's reach, rotations
+# in degrees), about ten times the largest measured over the accepted cases: BVH's six
+# decimals gave 1.3e-7 and 1.0e-6 deg; USD (lossless, our own writer) 4e-16 and 1e-13 deg.
+TOLERANCES = {".bvh": (1e-6, 1e-5), ".usda": (1e-9, 1e-9)}
+
+
+def _degrees_between(a, b):
+    """Largest angle between quaternion arrays, in degrees (log-based: acos loses
+    everything below ~1e-6 degrees)."""
+    return float(np.degrees(np.linalg.norm(quat.log(quat.mul(quat.conj(a), quat.align(b, a))), axis=-1)).max())
+
+
+def assert_same_motion(a, b, ext):
+    """``b`` (read back from a written ``ext`` file) is ``a``: same frames, hierarchy,
+    End Sites and frame time; world points (joints and End Sites) and rotations within
+    TOLERANCES[ext]."""
+    pos_tol, deg_tol = TOLERANCES[ext]
     sa, sb = a.skeleton, b.skeleton
-    assert (b.num_frames, sb.names) == (a.num_frames, sa.names), what
-    assert np.array_equal(sb.parents, sa.parents), what
-    assert np.array_equal(sb.end_site_parents, sa.end_site_parents), what
-    assert abs(float(b.frame_time) / float(a.frame_time) - 1) <= 1e-12, what
+    assert (b.num_frames, sb.names) == (a.num_frames, sa.names), ext
+    assert np.array_equal(sb.parents, sa.parents), ext
+    assert np.array_equal(sb.end_site_parents, sa.end_site_parents), ext
+    assert abs(float(b.frame_time) / float(a.frame_time) - 1) <= 1e-12, ext
     pa, pb = a.world_positions(include_end_sites=True), b.world_positions(include_end_sites=True)
     reach = np.abs(sa.offsets).sum() + np.abs(sa.end_site_offsets).sum() + np.abs(pa).max()
     err = np.abs(pa - pb).max()
-    assert err <= 1e-6 * (1 + reach), (what, err, reach)
-    ang = np.degrees(quat.angle_between(a.rotations, b.rotations)).max()
-    assert ang <= 1e-3, (what, ang)
+    assert err <= pos_tol * (1 + reach), (ext, err, reach)
+    deg = _degrees_between(a.rotations, b.rotations)
+    assert deg <= deg_tol, (ext, deg)
 
 
 def run_case(path, folder):
@@ -535,10 +555,11 @@ def run_case(path, folder):
         assert sorted(os.listdir(folder)) == before  # nothing written
         return "refused"
     with deadline():
+        describe(motion, path)  # what `mocapfit info` computes
         for ext in (".bvh", ".usda"):
             out = folder / f"back{ext}"
-            save_motion(motion, out)
-            assert_same_motion(motion, load_motion(out), f"{ext} round trip")
+            save_motion(ensure_units(motion, [out], quiet=True), out)  # as `mocapfit convert` does
+            assert_same_motion(motion, load_motion(out), ext)
     return "accepted"
 
 
@@ -658,15 +679,13 @@ KNOWN = [
     ("nan channel value", "sine", _set_array(U.VALUES_ATTR, 2, np.nan),
      f"{ANIM}.{U.VALUES_ATTR}: nan in channel 3 at time code 1 is not finite"),
     ("metersPerUnit nan", "sine", _meta("metersPerUnit", float("nan")),
-     "metersPerUnit: metres per unit nan is not a length between 1e-9 and 1e9 m"),
+     "metersPerUnit: metres per unit nan "),  # (the rest is validate's wording)
     ("metersPerUnit -1", "sine", _meta("metersPerUnit", -1.0),
-     "metersPerUnit: metres per unit -1.0 is not a length between 1e-9 and 1e9 m"),
+     "metersPerUnit: metres per unit -1.0 "),
     ("framesPerSecond 1e6", "sine", _meta("framesPerSecond", 1e6),
-     "framesPerSecond: frames 6e-05 time codes apart at 60 time codes per second: 1e-06 s is outside "
-     "0.0001..10 s (a frame rate of 0.1..10000 fps)"),
+     "framesPerSecond: frames 6e-05 time codes apart at 60 time codes per second: 1e-06 s "),
     ("framesPerSecond 1e9", "sine", _meta("framesPerSecond", 1e9),
-     "framesPerSecond: frames 6e-08 time codes apart at 60 time codes per second: 1e-09 s is outside "
-     "0.0001..10 s (a frame rate of 0.1..10000 fps)"),
+     "framesPerSecond: frames 6e-08 time codes apart at 60 time codes per second: 1e-09 s "),
     ("keys 0, 1, 1e6", "sine", _keys_far_apart,
      f"{ANIM} time samples: resampling the keys from time code 0 to 1e+06 at 60 fps makes 1e+06 frames of "
      "4 joints, more than a read makes (200000 frames, 5e+06 joint-frames)"),
@@ -691,6 +710,46 @@ def test_known_failures_answer_in_one_line(name, base, mutate, expected, bases, 
     assert str(e.value).startswith(f"{path}: {expected}"), str(e.value)
     assert "\n" not in str(e.value)
     assert capfd.readouterr().err == ""
+
+
+def _scaled_joints(c):
+    a = c.attr("scales")
+    for t in a.GetTimeSamples():
+        _set(a, "scales", np.full((len(a.Get(t)), 3), 2.0), Usd.TimeCode(t))
+
+
+def test_warnings_only_with_a_motion(bases, tmp_path):
+    """The reader's warnings (here: joint scales) come with the motion, never before a
+    refusal, which then stays one line on stderr."""
+    folder = tmp_path / "case"
+    folder.mkdir()
+    path = _stage_case(bases, folder, "schema", _scaled_joints)
+    with pytest.warns(UserWarning, match=r"scales joints \(up to 15 from 1\)"):  # 2^4 at the fourth joint
+        U.read_usd(path)
+    path = _stage_case(bases, folder, "schema", lambda c: (_scaled_joints(c), _meta("metersPerUnit", -1.0)(c)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(InputError, match="metersPerUnit"):
+            U.read_usd(path)
+    assert caught == []
+
+
+@pytest.mark.parametrize("trap", [True, False], ids=["DiagnosticTrap", "CoalescingDiagnosticDelegate"])
+def test_usd_diagnostics_kept_off_stderr(trap, monkeypatch, capfd):
+    """USD's warnings are collected while a stage is read, by Tf.DiagnosticTrap or, on
+    usd-core without it, UsdUtils' delegate; outside the block USD prints again."""
+    if not trap:
+        monkeypatch.delattr(pxr.Tf, "DiagnosticTrap", raising=False)
+    elif not hasattr(pxr.Tf, "DiagnosticTrap"):
+        pytest.skip("this usd-core has no Tf.DiagnosticTrap")
+    capfd.readouterr()
+    with U._Diagnostics(pxr) as diagnostics:
+        pxr.Tf.Warn("first")
+        assert diagnostics.take() == ["first"]
+        pxr.Tf.Warn("second")
+    assert capfd.readouterr().err == ""
+    pxr.Tf.Warn("after")
+    assert "after" in capfd.readouterr().err
 
 
 # ------------------------------------------------------------------------------- CLI
