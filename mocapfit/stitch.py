@@ -333,10 +333,11 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         differ = _bone_difference(base.skeleton, c.skeleton)
         if differ > 0.02:
             # Another body on the same hierarchy (another subject's capture): carried onto
-            # clip 0's skeleton first, so that its feet and path fit clip 0's bones.
+            # clip 0's skeleton first (clip 0's motion as the target: its up axis and
+            # root carriage), so that its feet and path fit clip 0's bones.
             from .retarget import retarget
 
-            m = retarget(m, base.skeleton, contact_thresholds=contact_thresholds).motion
+            m = retarget(m, prepared[0], contact_thresholds=contact_thresholds).motion
             m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
             retargeted.append((k, differ))
         prepared.append(m)

@@ -28,7 +28,7 @@ import pytest
 
 from mocapfit import quat
 from mocapfit.align import GroundTransform
-from mocapfit.analysis import body_height, guess_meters_per_unit
+from mocapfit.analysis import body_height, guess_meters_per_unit, up_axis_index
 from mocapfit.constraints import num_points, point_name
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.metrics import foot_sliding, joint_accelerations
@@ -406,10 +406,12 @@ def test_poor_pose_match_blends_longer_and_says_so():
     assert long.metrics["output"]["acceleration_ratio"] < 0.5 * short.metrics["output"]["acceleration_ratio"]
 
 
-def test_another_body_on_the_same_hierarchy_is_retargeted_first():
+@pytest.mark.parametrize("z_up", [False, True])
+def test_another_body_on_the_same_hierarchy_is_retargeted_first(z_up):
     """Clip 1 captured on another subject (the same joints, thighs and shins 10 % shorter):
     it is carried onto clip 0's skeleton before the stitch (said in the report), so the
-    plants hold within the 1 mm tolerance on clip 0's bones."""
+    plants hold within the 1 mm tolerance on clip 0's bones -- in Z-up metres too (the
+    retarget keeps clip 0's up axis)."""
     run = resample(clip(RUN02), frame_time=Fraction(1, 30))
     walk = resample(clip(WALK02), frame_time=Fraction(1, 30))
     sk = walk.skeleton
@@ -420,7 +422,12 @@ def test_another_body_on_the_same_hierarchy_is_retargeted_first():
     t[:, 1:] = off[1:]
     short = walk.replace(skeleton=sk.replace(offsets=off), translations=t)
     mpu = units_of(RUN02)
+    if z_up:
+        from relayout import z_up_metres
+
+        run, short, mpu = z_up_metres(run, mpu), z_up_metres(short, mpu), 1.0
     res = stitch([run, short], trim_start=1, meters_per_unit=mpu)
+    assert up_axis_index(res.motion) == (2 if z_up else 1)
     assert "retargeted onto clip 0's skeleton" in res.clips[1]["retargeted"]
     assert "retargeted" not in res.clips[0]
     assert np.allclose(res.motion.skeleton.offsets, run.skeleton.offsets)
