@@ -634,6 +634,8 @@ def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
             raise InputError(f"{rate:g} is not a rate (a positive number)", path, field=name)
     step = tcps / fps  # time codes per frame at the stage's frame rate
     where = f"{anim_query.GetPrim().GetPath()} time samples"
+    # (authored samples are each read and checked: bounded like the frames they make)
+    _check_frame_count(len(samples), joints, f"{len(samples)} time samples", path, where)
     if len(samples) <= 1:
         ft = _frame_time(step, tcps, path, "framesPerSecond")
         return [float(t) for t in samples] or [pxr.Usd.TimeCode.Default()], ft
@@ -641,7 +643,6 @@ def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     d = np.diff(times)
     mean = (times[-1] - times[0]) / (len(times) - 1)
     if np.abs(d - mean).max() <= 1e-6 * mean and mean <= step * (1 + 1e-6):
-        _check_frame_count(len(times), joints, f"{len(times)} time samples", path, where)
         return [float(t) for t in times], _frame_time(mean, tcps, path, where)
     ft = _frame_time(step, tcps, path, "framesPerSecond")
     with np.errstate(over="ignore", invalid="ignore"):
@@ -913,10 +914,10 @@ def _read(path, skeleton, pxr, diagnostics):
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
     _check_rest(usd_skel, tokens, skel_path, path)
     anim_query = query.GetAnimQuery()
+    times, frame_time = _frame_times(stage, prim, anim_query, pxr, path, J)  # (bounds the samples read next)
     _check_animation(anim_query.GetPrim(), path, pxr)
     names = _names(usd_skel, tokens, path)
     custom = _custom(usd_skel, tokens, skel_path, path)
-    times, frame_time = _frame_times(stage, prim, anim_query, pxr, path, J)
     diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
     world = _world_transforms(query, times, pxr, J)
     said = diagnostics.take()
