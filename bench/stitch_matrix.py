@@ -5,7 +5,8 @@ Run by hand:  python3 bench/stitch_matrix.py [--fps 30] [--layouts all|none|a,b,
 Clips: the BVH files of ``../shared/corpus/bvh`` (else ``fixtures/``) that are
 locomotion (a body whose pelvis travels at least one body height) and longer than 1 s.
 Pairs: every ordered pair on one joint hierarchy whose body heights agree within 20 %
-(a clip and its copy scaled to metres are not stitched together). Layouts (the
+(a clip and its copy scaled to metres are not stitched together); a clip of another
+subject (bones more than 2 % apart) is retargeted onto clip 0's skeleton by the stitch. Layouts (the
 re-layouts of tests/relayout.py, applied to both clips): original, a static root bone
 at the origin with the body 20 m away, Z-up in metres, 6 channels on every joint,
 Blender Rigify names, a T-pose first frame, children listed in reverse order.

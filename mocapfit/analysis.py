@@ -74,15 +74,23 @@ def _sign(motion, pos, up):
     return -1.0 if v is not None and v[up] < 0 else 1.0
 
 
-def head_and_feet_heights(motion, positions=None, up=None):
-    """Per frame ``(F,)`` the head top's height, the lowest foot point's height and the
-    pelvis height along the (signed) up axis, or None without a body."""
+def _context(motion, positions, up):
+    """(body, positions, up index, sign of up) or None without a body."""
     b = _body(motion)
     if b is None:
         return None
     pos = _positions(motion, positions)
     up = up_axis_index(motion, pos) if up is None else up
-    sgn = _sign(motion, pos, up)
+    return b, pos, up, _sign(motion, pos, up)
+
+
+def head_and_feet_heights(motion, positions=None, up=None):
+    """Per frame ``(F,)`` the head top's height, the lowest foot point's height and the
+    pelvis height along the (signed) up axis, or None without a body."""
+    ctx = _context(motion, positions, up)
+    if ctx is None:
+        return None
+    b, pos, up, sgn = ctx
     top, lift = b.head_top()
     top_h = sgn * pos[:, top, up] + (lift or 0.0)
     feet_h = (sgn * pos[:, b.foot_points(), up]).min(axis=1)
@@ -93,12 +101,10 @@ def head_and_feet_heights(motion, positions=None, up=None):
 def standing_frames(motion, positions=None, up=None):
     """(F,) bool: frames where the body stands (trunk within 35° of vertical, pelvis at
     least 0.8 leg lengths above the lowest foot point); None without a body."""
-    b = _body(motion)
-    if b is None:
+    ctx = _context(motion, positions, up)
+    if ctx is None:
         return None
-    pos = _positions(motion, positions)
-    up = up_axis_index(motion, pos) if up is None else up
-    sgn = _sign(motion, pos, up)
+    b, pos, up, sgn = ctx
     trunk = pos[:, b.head] - pos[:, b.pelvis]
     n = np.linalg.norm(trunk, axis=-1)
     upright = sgn * trunk[:, up] >= UPRIGHT_COS * n

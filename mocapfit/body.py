@@ -276,6 +276,13 @@ class _Tree:
         return len(self.skel.chain(j))
 
 
+def _within(skel, j):
+    """(J,) bool: joint j and every joint below it."""
+    inside = np.zeros(skel.num_joints, dtype=bool)
+    inside[[p for p in subtree_points(skel, j) if p < skel.num_joints]] = True
+    return inside
+
+
 def _lca(skel, a, b):
     ca, cb = skel.chain(a), set(skel.chain(b))
     common = [j for j in ca if j in cb]
@@ -301,6 +308,24 @@ def _limb_points(tree, path):
     if pick is None:
         return None
     return kept[pick], kept[pick + 1], kept[pick + 2], kept[pick + 3:]
+
+
+def _three(tree, top, branch, named, end):
+    """(upper, mid, low) joints of a limb hanging from ``top`` by child ``branch``: the
+    ``named`` ones where names say, else the two longest consecutive bones along the
+    path through ``end`` (a named joint deep in the limb, or None: the branch's main
+    line) down to its tip."""
+    skel = tree.skel
+    if end is not None:
+        chain = skel.chain(end)
+        path = [top] + chain[chain.index(branch):]
+    else:
+        path = [top] + tree.main_path(branch)
+    if path[-1] < tree.J:  # continue down to the tip
+        path = path + tree.main_path(path[-1])[1:]
+    geo = _limb_points(tree, path)
+    geo = (None, None, None) if geo is None else geo[:3]
+    return tuple(g if n is None else n for n, g in zip(named, geo))
 
 
 def _leg_like(tree, c):
@@ -552,20 +577,10 @@ def _build(skel, pose):
     for s, c in leg_branch.items():
         if c is None:
             continue
-        inside = np.zeros(J, dtype=bool)
-        inside[[p for p in subtree_points(skel, c) if p < J]] = True
-        path_end = first(s, "toe", inside) or first(s, "ankle", inside)
-        path = [pel] + (skel.chain(path_end)[skel.chain(path_end).index(c):] if path_end is not None
-                        else tree.main_path(c))
-        if path[-1] < J:  # continue down to the tip
-            path = path + tree.main_path(path[-1])[1:]
-        geo = _limb_points(tree, path)
+        inside = _within(skel, c)
         names_here = {r: first(s, r, inside) for r in ("hip", "knee", "ankle", "toe")}
-        hip, knee, ankle = names_here["hip"], names_here["knee"], names_here["ankle"]
-        if geo is not None:
-            hip = geo[0] if hip is None else hip
-            knee = geo[1] if knee is None else knee
-            ankle = geo[2] if ankle is None else ankle
+        hip, knee, ankle = _three(tree, pel, c, [names_here[r] for r in LEG],
+                                  names_here["toe"] or names_here["ankle"])
         roles[(s, "hip")], roles[(s, "knee")], roles[(s, "ankle")] = hip, knee, ankle
         if ankle is not None:
             toe = names_here["toe"]
@@ -584,13 +599,11 @@ def _build(skel, pose):
     in_legs = np.zeros(J, dtype=bool)
     for c in leg_branch.values():
         if c is not None:
-            in_legs[[p for p in subtree_points(skel, c) if p < J]] = True
+            in_legs |= _within(skel, c)
     arm_named = {s: first(s, "shoulder") or first(s, "clavicle") or first(s, "elbow") for s in SIDES}
     chest, arm_branch = None, {}
     if pel is not None and all(v is not None for v in arm_named.values()):
         chest = _lca(skel, arm_named["L"], arm_named["R"])
-        if chest not in skel.chain(pel) or chest == pel:
-            pass
         for s in SIDES:
             arm_branch[s] = _branch_of(skel, chest, arm_named[s])
     elif pel is not None:
@@ -602,11 +615,8 @@ def _build(skel, pose):
         while j is not None:
             arms = [c for c in tree.kids[j] if len([p for p in tree.kept(tree.main_path(c)) if p < J]) >= 3]
             if len(arms) >= 2 and len(tree.kids[j]) >= 3:
-                others = [c for c in tree.kids[j] if c not in arms]
-                if not others:  # the neck chain is long: the odd one out is the neck
-                    arms = _pick_pair(tree, arms)
-                else:
-                    arms = _pick_pair(tree, arms)
+                # Three arm-like branches (a long neck chain): the pair most alike are arms.
+                arms = _pick_pair(tree, arms)
                 chest = j
                 arm_branch = {"L": arms[0], "R": arms[1]}
                 # Sides of the arms: from any sided name, else from the legs below (later).
@@ -627,19 +637,9 @@ def _build(skel, pose):
     for s, c in arm_branch.items():
         if c is None:
             continue
-        inside = np.zeros(J, dtype=bool)
-        inside[[p for p in subtree_points(skel, c) if p < J]] = True
+        inside = _within(skel, c)
         names_here = {r: first(s, r, inside) for r in ("clavicle", "shoulder", "elbow", "wrist")}
-        end = names_here["wrist"] or names_here["elbow"]
-        path = [chest] + (skel.chain(end)[skel.chain(end).index(c):] if end is not None else tree.main_path(c))
-        if path[-1] < J:
-            path = path + tree.main_path(path[-1])[1:]
-        geo = _limb_points(tree, path)
-        sh, el, wr = names_here["shoulder"], names_here["elbow"], names_here["wrist"]
-        if geo is not None:
-            sh = geo[0] if sh is None else sh
-            el = geo[1] if el is None else el
-            wr = geo[2] if wr is None else wr
+        sh, el, wr = _three(tree, chest, c, [names_here[r] for r in ARM], names_here["wrist"] or names_here["elbow"])
         roles[(s, "shoulder")], roles[(s, "elbow")], roles[(s, "wrist")] = sh, el, wr
         clav = names_here["clavicle"]
         if clav is None and sh is not None:
@@ -668,7 +668,7 @@ def _build(skel, pose):
     if sides_from == "order":
         resolved = _sides_by_geometry(skel, roles, pose)
         if resolved is not None:
-            roles, flipped_arms = resolved
+            roles = resolved[0]
             sides_from = "geometry"
     body_roles = _joint_roles(skel, named, roles, chains, helpers)
     roles = {k: (None if v is None else int(v)) for k, v in roles.items()}
