@@ -31,7 +31,7 @@ from mocapfit import quat
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.motion import Motion
 from mocapfit.skeleton import Skeleton
-from mocapfit.validate import MAX_LENGTH, check_frame_time, check_motion
+from mocapfit.validate import MAX_JOINT_FRAMES, MAX_LENGTH, check_frame_time, check_motion
 
 from .io import write_text_atomic
 
@@ -50,10 +50,6 @@ MAX_ANGLE = 1e6
 # paragraph separators); a joint name holding one is refused.
 _CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 _MAX_COUNT_DIGITS = 12  # a frame count with more digits is not a file's
-# Frames x joints beyond this are refused before any array is made: the motion's arrays
-# take ~80 bytes per joint-frame (2.4 GB here), and a file of few channels (joints
-# without any) could otherwise ask for terabytes. 10^5 frames of 300 joints fit.
-MAX_JOINT_FRAMES = 30_000_000
 
 
 def _show(tok):

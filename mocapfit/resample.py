@@ -13,6 +13,7 @@ import numpy as np
 
 from . import quat
 from .errors import MocapfitError
+from .validate import MAX_FRAME_TIME, MAX_JOINT_FRAMES, MIN_FRAME_TIME
 
 
 def _frame_time(fps=None, frame_time=None):
@@ -25,8 +26,9 @@ def _frame_time(fps=None, frame_time=None):
         if f <= 0:
             raise MocapfitError(f"frame rate must be positive, got {fps}")
         ft = 1 / f
-    if ft <= 0:
-        raise MocapfitError(f"frame time must be positive, got {frame_time}")
+    if not MIN_FRAME_TIME <= ft <= MAX_FRAME_TIME:
+        raise MocapfitError(f"a frame rate of {float(1 / ft):.6g} fps is outside "
+                            f"{float(1 / MAX_FRAME_TIME):g}..{float(1 / MIN_FRAME_TIME):g} fps")
     return ft
 
 
@@ -74,6 +76,10 @@ def resample(motion, fps=None, frame_time=None, nominal=True):
     src = source_frame_time(motion, nominal)
     if dst == src:
         return motion.replace(frame_time=dst) if dst != motion.frame_time else motion
+    frames = int(Fraction(max(motion.num_frames - 1, 0)) * src / dst) + 1
+    if frames * motion.num_joints > MAX_JOINT_FRAMES:
+        raise MocapfitError(f"resampling {motion.num_frames} frames to {float(1 / dst):.6g} fps makes {frames} "
+                            f"frames of {motion.num_joints} joints, beyond {MAX_JOINT_FRAMES:.0e} joint-frames")
     idx, frac = sample_positions(motion.num_frames, src, dst)
     nxt = np.minimum(idx + 1, motion.num_frames - 1)
     f = frac[:, None]

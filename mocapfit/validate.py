@@ -41,6 +41,13 @@ def check_lengths(values, source, field):
         raise InputError(f"value {_first(a, big)} is beyond ±{MAX_LENGTH:g} units", source, field=field)
 
 
+# Frames x joints beyond this are refused before any array is made: a motion's arrays
+# take ~80 bytes per joint-frame (2.4 GB here), and a small file (joints without
+# channels) or a resampling (to 100000 fps) could otherwise ask for terabytes. 10^5
+# frames of 300 joints fit.
+MAX_JOINT_FRAMES = 30_000_000
+
+
 def meters_per_unit_ok(value):
     """True for a finite length of one file unit within [MIN, MAX]_METERS_PER_UNIT."""
     return bool(np.isfinite(value) and MIN_METERS_PER_UNIT <= value <= MAX_METERS_PER_UNIT)
