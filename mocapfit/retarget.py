@@ -494,8 +494,9 @@ def _subtree_points(skeleton, j):
 def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel, floor_s, floor_t, scale, up,
                tfeet):
     """Vertical root offset (target units) after scaling: during the source's ankle
-    plants the target's ankles stand as high above their own soles (the ankle's rest
-    height over the lowest point of its foot) as the source's did over theirs, scaled.
+    plants the target's ankles stand as high above their own soles (the ankle's height
+    over the lowest point of its foot in those frames) as the source's did over theirs,
+    scaled.
     A clip on its own skeleton gets 0. Without ankle plants: the target's lowest foot
     level is put on the scaled floor."""
     feet = {ess[(side, "ankle")][0]: ess[(side, "ankle")][1] for side in ("L", "R")}
@@ -504,10 +505,13 @@ def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel
     for c in contacts:
         if int(c.point) in feet:
             a_s, a_t = int(c.point), feet[int(c.point)]
-            frames_s.append(spos[c.start:c.end, a_s, up])
-            frames_t.append(tpos[c.start:c.end, a_t, up])
-            hs.append(source_rest.points[a_s, up] - source_rest.points[_subtree_points(sskel, a_s), up].min())
-            ht.append(target_rest.points[a_t, up] - target_rest.points[_subtree_points(tskel, a_t), up].min())
+            fr = slice(c.start, c.end)
+            frames_s.append(spos[fr, a_s, up])
+            frames_t.append(tpos[fr, a_t, up])
+            # The ankle over its sole in the planted frames themselves (a rest pose need
+            # not stand upright in the world: LAFAN1's lies along X).
+            hs.append(np.mean(spos[fr, a_s, up] - spos[fr][:, _subtree_points(sskel, a_s), up].min(axis=1)))
+            ht.append(np.mean(tpos[fr, a_t, up] - tpos[fr][:, _subtree_points(tskel, a_t), up].min(axis=1)))
     if not frames_s:
         return floor_t - foot_floor(tpos, tfeet, up)
     a_s = np.median(np.concatenate(frames_s))
