@@ -9,14 +9,24 @@ A plan (JSON or TOML) lists entries; each entry expands to jobs::
         "report": "out/{stems}.json"}]}
 
 A job is a plain dict (picklable and JSON-ready) naming the same ``run_<command>``
-function the CLI command calls, with its keyword arguments. ``run_job`` runs one job
-and never raises: a failure becomes ``{"status": "failed", "error": "<one line>"}`` and
-the outputs the job wrote (atomically, so always whole files) are removed, so that
-``--skip-existing`` runs it again. Jobs are independent processes' work: a pool with
-one job per task (the local machine) or a Dask cluster.
+function the CLI command calls, with its keyword arguments. Planning refuses, as one
+InputError line naming the plan's field, anything the command line would refuse: each
+option goes through the click parameter of its command (``mocapfit.cli.<type>:<type>``)
+and the parsing the command applies after it (``parse_units``, ``parse_at``, ...).
+Templates take the documented fields only. Two jobs writing one file, or a job reading
+what another writes, are found by real path (``x/../a.bvh`` and a symlink are
+``a.bvh``).
+
+``run_job`` runs one job and never raises: a failure becomes ``{"status": "failed",
+"error": "<one line>"}``. It removes nothing: the run functions write their outputs as
+one transaction (``formats.io.output_transaction``; render and diff write one file
+atomically, or none), so a failed job has written no output and touched no existing
+file, and ``--skip-existing`` runs it again. Jobs are independent processes' work: a
+pool with one job per task (the local machine) or a Dask cluster.
 """
 
 import ast
+import codecs
 import contextlib
 import glob
 import importlib
@@ -25,9 +35,12 @@ import inspect
 import io
 import itertools
 import json
+import math
 import os
+import re
 import resource
 import signal
+import string
 import sys
 import threading
 import time
@@ -60,36 +73,101 @@ WRITTEN_PARAMS = ("report", "thumbnail", "picture", "image", "sheet", "video")
 # Parameters that name files the job reads (templates too, relative to the plan).
 READ_PARAMS = ("constraints", "to", "map", "map_path", "source_rest", "target_rest", "b")
 RESERVED = {"type", "input", "inputs", "clips", "output", "name"}
+PLAN_KEYS = ("jobs", "defaults", "_path")
+# Plan keys (the run function's names) whose click parameter is named otherwise.
+CLI_NAMES = {("fit", "coarsest_frames_per_knot"): "coarsest", ("render", "trajectories"): "no_trajectories",
+             ("diff", "map"): "map_path"}
+# Run-function parameters with no command-line form (the Python API's): not plan options.
+API_ONLY = {("render", "load_options")}
+# Longest width or precision a template's format spec may ask for: a file name's limit.
+MAX_TEMPLATE_WIDTH = 255
+_FORMAT_SPEC = re.compile(r"(?:[^{}]?[<>=^])?[-+ ]?z?#?0?(?P<width>\d+)?[,_]?(?:\.(?P<precision>\d+))?"
+                          r"[bcdeEfFgGnosxX%]?")
 
 
 # ------------------------------------------------------------------------- planning
+def _decode(data, path):
+    """The text of a plan file's bytes: UTF-8 (a leading byte order mark is dropped),
+    else one InputError line naming the file."""
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8):]
+    utf16 = data.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)) or b"\x00" in data[:64]
+    hint = " (it looks like UTF-16: save the plan as UTF-8)" if utf16 else ""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text: byte 0x{data[e.start]:02x} at offset {e.start}{hint}", path,
+                         data[:e.start].count(b"\n") + 1) from None
+    if "\x00" in text:
+        raise InputError(f"contains NUL bytes{hint}", path, text[:text.index("\x00")].count("\n") + 1)
+    return text
+
+
+def _no_duplicate_keys(pairs):
+    # JSON lets a later key silently replace an earlier one ("levels" twice): refused.
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"key '{_shown(k)}' is given twice in one object")
+        out[k] = v
+    return out
+
+
+def _not_json(constant):
+    raise ValueError(f"{constant} is not a JSON value")
+
+
 def load_plan(path):
-    """The plan dict from a .json or .toml file ("-": JSON on stdin)."""
+    """The plan dict from a .json or .toml file ("-": JSON on stdin). Strict: UTF-8,
+    no repeated keys, no NaN/Infinity; any fault is one InputError line naming the file."""
     if str(path) == "-":
-        text, suffix = sys.stdin.read(), ".json"
+        stream = getattr(sys.stdin, "buffer", None)
+        data, suffix = (stream.read() if stream is not None else sys.stdin.read().encode("utf-8")), ".json"
     else:
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            data = Path(path).read_bytes()
         except OSError as e:
             raise InputError(e.strerror or str(e), path) from None
         suffix = Path(path).suffix.lower()
-    if suffix == ".toml":
-        import tomllib
+    text = _decode(data, path)
+    try:
+        if suffix == ".toml":
+            import tomllib
 
-        try:
-            plan = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(str(e), path) from None
-    else:
-        try:
-            plan = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise InputError(e.msg, path, e.lineno) from None
+            try:
+                plan = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as e:
+                raise InputError(str(e), path) from None
+        else:
+            try:
+                plan = json.loads(text, object_pairs_hook=_no_duplicate_keys, parse_constant=_not_json)
+            except json.JSONDecodeError as e:
+                raise InputError(e.msg, path, e.lineno) from None
+    except RecursionError:
+        raise InputError("nested too deeply to be a plan", path) from None
+    except ValueError as e:  # a repeated key, NaN, an integer of thousands of digits
+        raise InputError(str(e), path) from None
     if isinstance(plan, list):
         plan = {"jobs": plan}
-    if not isinstance(plan, dict) or not isinstance(plan.get("jobs"), list):
-        raise InputError('expected {"jobs": [ ... ]}', path, field="jobs")
     return plan
+
+
+def _kind_of(value):
+    """How a plan value is described in an error: the JSON/TOML kind, not its repr
+    (which could be megabytes)."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    if isinstance(value, dict):
+        return "an object"
+    return f"a {type(value).__name__}"  # TOML's dates and times
 
 
 def _signature(type_, where):
@@ -108,6 +186,162 @@ def _pick(params, names):
     return next((n for n in names if n in params), None)
 
 
+class _Kind:
+    """What planning knows of one job type: its run function's parameters, its input
+    and output parameters, and its click command's parameters (for each plan option,
+    the one whose type converts it, as on the command line)."""
+
+    def __init__(self, type_, where):
+        import click
+
+        from .main import COMMANDS
+
+        self.type = type_
+        self.fn, sig = _signature(type_, where)
+        self.params = sig.parameters
+        self.in_param = _pick(self.params, INPUT_PARAMS)
+        self.out_param = _pick(self.params, OUTPUT_PARAMS)
+        if self.in_param is None or (self.out_param is None and type_ not in CHECKS):
+            raise InputError(f"job type '{type_}' has no input/output parameter in {JOB_TYPES[type_]}", *where)
+        module, attr = COMMANDS[type_][0].split(":")
+        command = getattr(importlib.import_module(module), attr)
+        self.ctx = click.Context(command, info_name=type_)
+        by_name = {p.name: p for p in command.params}
+        self.cli = {}  # run-function parameter -> click parameter
+        for k in self.params:
+            name = CLI_NAMES.get((type_, k), k)
+            if (type_, k) not in API_ONLY and name in by_name:
+                self.cli[k] = by_name[name]
+        missing = [p for p in (self.in_param, self.out_param) if p is not None and p not in self.cli]
+        if missing:
+            raise InputError(f"job type '{type_}': {COMMANDS[type_][0]} has no parameter '{missing[0]}'", *where)
+        self.options = sorted(k for k in self.cli if k not in (self.in_param, self.out_param) and k not in RESERVED)
+
+
+def _pair_text(sep, shape):
+    """A plan's [A, B] form of a command-line "A<sep>B" value, as that text."""
+    def to_text(value):
+        if not isinstance(value, list):
+            return value
+        if len(value) == 2 and all(type(x) is int for x in value):
+            return f"{value[0]}{sep}{value[1]}"
+        raise _bad(f"expected {shape}, got a list of {len(value)}")
+    return to_text
+
+
+def _at_texts(value):
+    """stitch's "at": per junction [A_FRAME, B_FRAME], "A:B", or null / "auto"."""
+    if not isinstance(value, list):
+        return value
+    pair = _pair_text(":", "[A_FRAME, B_FRAME], 'A_FRAME:B_FRAME' or 'auto' per junction")
+    return ["auto" if v is None else pair(v) for v in value]
+
+
+# Plan forms of options whose command-line text the command parses itself.
+_PLAN_FORMS = {("render", "size"): _pair_text("x", "[WIDTH, HEIGHT] or 'WIDTHxHEIGHT'"),
+               ("render", "highlight"): _pair_text(":", "[START, END] or 'START:END'"),
+               ("stitch", "at"): _at_texts}
+# Options whose value depends on the job's inputs (checked per job).
+_PER_JOB = {("stitch", "at")}
+
+
+def _bad(message):
+    import click
+
+    return click.BadParameter(message)
+
+
+def _expected(ptype):
+    import click
+
+    if isinstance(ptype, click.Path):
+        return "a path (a string)"
+    if isinstance(ptype, click.types.BoolParamType):
+        return "true or false"
+    if isinstance(ptype, click.types.IntParamType):
+        return "an integer"
+    if isinstance(ptype, click.types.FloatParamType):
+        return "a number"
+    return "a string"
+
+
+def _cli_text(value, ptype):
+    """One plan value as the command line would carry it: click converts text, so a
+    plan's 3.5 for an integer is refused as "--levels 3.5" is, not truncated to 3."""
+    import click
+
+    if isinstance(value, str):
+        if "\x00" in value:
+            raise _bad("contains a NUL character")
+        return value
+    if isinstance(value, bool):
+        if isinstance(ptype, click.types.BoolParamType):
+            return "true" if value else "false"
+    elif isinstance(value, (int, float)) and not isinstance(ptype, (click.Path, click.types.BoolParamType)):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise _bad(f"{value} is not a finite number")
+        return str(value)
+    raise _bad(f"expected {_expected(ptype)}, got {_kind_of(value)}")
+
+
+def _cli_parse(type_, key, value, inputs):
+    """What the command does with an option after click's conversion (the same
+    functions): returns what the run function gets."""
+    if key == "units":
+        from .common import parse_units
+
+        parse_units(value)
+    elif (type_, key) == ("stitch", "at"):
+        from .stitch import parse_at
+
+        return parse_at(value, len(inputs) - 1)
+    elif (type_, key) == ("render", "size"):
+        from .render import parse_size
+
+        return parse_size(value, None)
+    elif (type_, key) == ("render", "highlight"):
+        from .render import parse_range
+
+        return parse_range(value)
+    elif (type_, key) == ("diff", "tolerance") and value is not None:
+        from .diff import parse_tolerance
+
+        parse_tolerance(value)
+    return value
+
+
+def _convert(kind, key, value, where, inputs=()):
+    """``value`` of option ``key`` converted exactly as the command line converts it
+    (the click parameter's type and callback, then the command's own parsing); a bad
+    one is an InputError at ``where`` with click's message."""
+    import click
+
+    param = kind.cli[key]
+    if value is None:
+        default = kind.params[key].default
+        if default is None or ((param.multiple or param.nargs == -1) and default == ()):
+            return default
+        raise InputError(f"null is not a value (leave the key out for the default, {default!r})", *where)
+    try:
+        value = _PLAN_FORMS.get((kind.type, key), lambda v: v)(value)
+        if param.multiple or param.nargs == -1:
+            items = [value] if isinstance(value, str) else value
+            if not isinstance(items, list):
+                raise _bad(f"expected a list, got {_kind_of(value)}")
+            text = [_cli_text(v, param.type) for v in items]
+        else:
+            text = _cli_text(value, param.type)
+        value = param.type_cast_value(kind.ctx, text)
+        if param.callback is not None and param.expose_value:
+            value = param.callback(kind.ctx, param, value)
+        value = _cli_parse(kind.type, key, value, inputs)
+    except click.BadParameter as e:
+        raise InputError(e.message, *where) from None
+    except InputError as e:
+        raise InputError(e.message, *where) from None
+    return list(value) if isinstance(value, tuple) else value
+
+
 def _template_vars(inputs, index, type_):
     stems = [Path(p).stem for p in inputs]
     v = {"stem": stems[0] if stems else "", "stems": "_".join(stems), "index": index, "type": type_,
@@ -118,12 +352,57 @@ def _template_vars(inputs, index, type_):
     return v
 
 
+# The fields a template may use (docs/batch.md), besides {stem0}, {stem1}, ...
+TEMPLATE_FIELDS = tuple(_template_vars([], 0, ""))
+
+
+def _known_fields():
+    return "{" + "}, {".join(TEMPLATE_FIELDS) + "}, {stem0}, {stem1}, ..."
+
+
+def _shown(text, limit=120):
+    """``text`` for an error line: a hostile plan's megabyte string is cut short."""
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
+
+
+def _check_template(template, where):
+    """InputError at ``where`` unless ``template`` is a string whose fields are the
+    documented ones, each plain (no attribute or index access, no conversion) with a
+    simple format spec of bounded width: ``{index:03d}`` yes, ``{stem.__class__}``,
+    ``{stem[0]}`` and ``{index:>100000000}`` no."""
+    if not isinstance(template, str):
+        raise InputError(f"expected a path template (a string), got {_kind_of(template)}", *where)
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as e:
+        raise InputError(f"bad template '{_shown(template)}' ({e}); known: {_known_fields()}", *where) from None
+    for _, field, spec, conversion in parts:
+        if field is None:
+            continue
+        if not (field in TEMPLATE_FIELDS or re.fullmatch(r"stem\d{1,4}", field)):
+            plain = re.fullmatch(r"\w*", field) is not None
+            why = "unknown field" if plain else "only plain fields: no attribute or index access"
+            raise InputError(f"bad template '{_shown(template)}' ({why} '{{{_shown(field)}}}'); "
+                             f"known: {_known_fields()}", *where)
+        if conversion is not None:
+            raise InputError(f"bad template '{_shown(template)}' ('!{conversion}' conversions are not supported)",
+                             *where)
+        m = _FORMAT_SPEC.fullmatch(spec or "")
+        if m is None:
+            raise InputError(f"bad template '{_shown(template)}' (format spec '{_shown(spec)}' is not a simple "
+                             "one such as '03d' or '>8')", *where)
+        # (int() of thousands of digits would itself fail: the length says enough.)
+        if any(n is not None and (len(n) > 3 or int(n) > MAX_TEMPLATE_WIDTH) for n in m.group("width", "precision")):
+            raise InputError(f"bad template '{_shown(template)}' (format spec '{_shown(spec)}': a width or "
+                             f"precision over {MAX_TEMPLATE_WIDTH} cannot be part of a file name)", *where)
+
+
 def _fill(template, variables, where):
     try:
-        return str(template).format_map(variables)
-    except (KeyError, IndexError, ValueError) as e:
-        raise InputError(f"bad template '{template}' ({e}); known: {{{'}, {'.join(sorted(variables))}}}",
-                         *where) from None
+        return template.format_map(variables)
+    except (KeyError, IndexError, ValueError, TypeError) as e:
+        raise InputError(f"bad template '{_shown(template)}' ({e}); known for this job: "
+                         f"{{{'}, {'.join(sorted(variables))}}}", *where) from None
 
 
 def _resolve(base, p):
@@ -131,52 +410,132 @@ def _resolve(base, p):
     return str(p if p.is_absolute() else base / p)
 
 
+def _file_keys(path):
+    """What identifies the file ``path`` names: its real path (``x/../a.bvh`` is
+    ``a.bvh``, a symlink its target) and, when it exists, its inode (a hard link)."""
+    keys = [os.path.realpath(path)]
+    with contextlib.suppress(OSError, ValueError):
+        st = os.stat(path)
+        keys.append((st.st_dev, st.st_ino))
+    return keys
+
+
+def _paths(value, field, where, allow_lists=False):
+    """The path strings of an input/output field: a string or a non-empty list of
+    strings (with ``allow_lists``, also a list of such lists: stitch's clip groups)."""
+    what = "a list of paths, or a list of such lists" if allow_lists else "a path or a list of paths"
+    if isinstance(value, str) and not allow_lists:
+        return [value]
+    if isinstance(value, list) and value:
+        for i, v in enumerate(value):
+            if isinstance(v, str):
+                continue
+            if allow_lists and isinstance(v, list):
+                for j, x in enumerate(v):
+                    if not isinstance(x, str):
+                        raise InputError(f"expected a path (a string), got {_kind_of(x)}", where[0], None,
+                                         f"{field}[{i}][{j}]")
+                continue
+            raise InputError(f"expected a path (a string){' or a list of paths' if allow_lists else ''}, "
+                             f"got {_kind_of(v)}", where[0], None, f"{field}[{i}]")
+        return value
+    raise InputError(f"expected {what}, got {_kind_of(value) if value != [] else 'an empty list'}",
+                     where[0], None, field)
+
+
+def _check_plan(plan, plan_path):
+    """The plan's entries and defaults, or an InputError naming the faulty field."""
+    if not isinstance(plan, dict) or not isinstance(plan.get("jobs"), list):
+        raise InputError('expected {"jobs": [ ... ]}', plan_path, field="jobs")
+    unknown = [k for k in plan if k not in PLAN_KEYS]
+    if unknown:
+        key = _shown(str(unknown[0]))
+        raise InputError(f"unknown key '{key}' (a plan has {', '.join(PLAN_KEYS[:2])})", plan_path, field=key)
+    defaults = plan.get("defaults")
+    if defaults is None:
+        defaults = {}
+    if not isinstance(defaults, dict):
+        raise InputError(f"expected a table of options such as {{\"units\": \"cm\"}}, got {_kind_of(defaults)}",
+                         plan_path, field="defaults")
+    for k in defaults:
+        if k in RESERVED:
+            raise InputError(f"'{k}' belongs in each job, not in the defaults", plan_path, field=f"defaults.{k}")
+    for e, entry in enumerate(plan["jobs"]):
+        if not isinstance(entry, dict) or "type" not in entry:
+            raise InputError('each job needs a "type"', plan_path, None, f"jobs[{e}]")
+    return plan["jobs"], defaults
+
+
 def expand_plan(plan, plan_path):
     """Jobs (dicts) of a plan, in plan order. Relative paths are relative to the plan's
     folder (the working folder for a plan on stdin). Raises InputError naming the entry
-    for an unknown type or option, a missing output, a bad template or two jobs writing
-    the same file. An input glob matching nothing becomes one failed job."""
+    (and field) for an unknown type or option, a value the command line would refuse,
+    a missing output, a bad template, two jobs writing the same file or a job reading
+    a file that a job of the plan writes. An input glob matching nothing becomes one
+    failed job."""
     base = Path.cwd() if str(plan_path) == "-" else Path(plan_path).resolve().parent
-    defaults = plan.get("defaults", {}) or {}
-    jobs, written = [], {}
-    for e, entry in enumerate(plan["jobs"]):
+    entries, defaults = _check_plan(plan, plan_path)
+    kinds = {}
+    jobs, writers = [], {}  # writers: file key (real path or inode) -> "jobs[E] #K"
+    for e, entry in enumerate(entries):
         where = (plan_path, None, f"jobs[{e}]")
-        if not isinstance(entry, dict) or "type" not in entry:
-            raise InputError('each job needs a "type"', *where)
         type_ = entry["type"]
-        fn, sig = _signature(type_, where)
-        params = sig.parameters
-        in_param = _pick(params, INPUT_PARAMS)
-        out_param = _pick(params, OUTPUT_PARAMS)
-        if in_param is None or (out_param is None and type_ not in CHECKS):
-            raise InputError(f"job type '{type_}' has no input/output parameter in {JOB_TYPES[type_]}", *where)
+        if not isinstance(type_, str):
+            raise InputError(f'expected a job type such as "convert", got {_kind_of(type_)}', plan_path, None,
+                             f"jobs[{e}].type")
+        if type_ not in kinds:
+            kinds[type_] = _Kind(type_, where)
+        kind = kinds[type_]
+
+        def at(key):
+            # Where an option's value came from: the entry, else the plan's defaults.
+            return (plan_path, None, f"jobs[{e}].{key}" if key in entry else f"defaults.{key} (for jobs[{e}], {type_})")
+
         if type_ in CHECKS and "output" in entry:
             raise InputError(f'a {type_} job writes no file: drop "output"', *where)
         if "output" not in entry and type_ not in CHECKS:
             raise InputError('needs "output" (a path template such as "out/{stem}.bvh")', *where)
-        options = {k: v for k, v in defaults.items() if k in params and k not in RESERVED}
+        options = {k: v for k, v in defaults.items() if k in kind.options}
         for k, v in entry.items():
             if k in RESERVED:
                 continue
-            if k not in params or k in (in_param, out_param):
-                allowed = sorted(set(params) - {in_param, out_param})
-                raise InputError(f"unknown option '{k}' for {type_} (options: {', '.join(allowed)})", *where)
+            if k not in kind.options:
+                raise InputError(f"unknown option '{_shown(k)}' for {type_} (options: {', '.join(kind.options)})",
+                                 *where)
             options[k] = v
+        templated = [k for k in options if k in WRITTEN_PARAMS + READ_PARAMS and options[k] is not None]
+        for k in templated:
+            _check_template(options[k], at(k))
+        for k in options:
+            if k not in templated and (type_, k) not in _PER_JOB:
+                options[k] = _convert(kind, k, options[k], at(k))
+        outs = [] if type_ in CHECKS else _paths(entry["output"], f"jobs[{e}].output", where)
+        for i, t in enumerate(outs):
+            _check_template(t, (plan_path, None, f"jobs[{e}].output" + (f"[{i}]" if len(outs) > 1 else "")))
+        if kind.out_param is not None and not kind.out_param.endswith("s") and len(outs) != 1:
+            raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
+        given = [k for k in ("input", "inputs", "clips") if k in entry]
+        if len(given) > 1:
+            raise InputError(f'give one of "input", "inputs" and "clips", not {" and ".join(given)}', *where)
+        if not given or (given[0] == "clips" and type_ not in MULTI_INPUT):
+            raise InputError('needs "clips": a list of clip paths, or a list of such lists' if type_ in MULTI_INPUT
+                             else 'needs "input": a path or glob (or a list of them)', *where)
+        in_field = f"jobs[{e}].{given[0]}"
         # Input groups: one job per file (globs expanded, sorted), or per clip list.
         if type_ in MULTI_INPUT:
-            groups = entry.get("clips", entry.get("inputs", entry.get("input")))
-            if not isinstance(groups, list) or not groups:
-                raise InputError('needs "clips": a list of clip paths, or a list of such lists', *where)
+            groups = _paths(entry[given[0]], in_field, where, allow_lists=True)
             if all(isinstance(g, str) for g in groups):
                 groups = [groups]
+            elif any(isinstance(g, str) for g in groups):
+                raise InputError("give one list of clip paths, or a list of such lists, not a mixture",
+                                 plan_path, None, in_field)
             groups = [[_resolve(base, p) for p in g] for g in groups]
         else:
-            pats = entry.get("input", entry.get("inputs"))
-            if pats is None:
-                raise InputError('needs "input": a path or glob (or a list of them)', *where)
             groups = []
-            for pat in [pats] if isinstance(pats, str) else pats:
+            for pat in _paths(entry[given[0]], in_field, where):
                 full = _resolve(base, pat)
+                if "\x00" in full:
+                    raise InputError("contains a NUL character", plan_path, None, in_field)
                 if glob.has_magic(full):
                     hits = sorted(glob.glob(full))
                     if not hits:
@@ -188,53 +547,78 @@ def expand_plan(plan, plan_path):
                     groups.append([full])
         for k, inputs in enumerate(groups):
             v = _template_vars(inputs, k, type_)
-            outs = entry.get("output", [])
-            outs = outs if isinstance(outs, list) else [outs]
-            outs = [_resolve(base, _fill(t, v, where)) for t in outs]
             kwargs = dict(options)
-            writes = list(outs)
-            for wp in WRITTEN_PARAMS:
-                if wp in kwargs and isinstance(kwargs[wp], str):
-                    kwargs[wp] = _resolve(base, _fill(kwargs[wp], v, where))
-                    writes.append(kwargs[wp])
-            for rp in READ_PARAMS:
-                if rp in kwargs and isinstance(kwargs[rp], str) and rp != in_param:
-                    kwargs[rp] = _resolve(base, _fill(kwargs[rp], v, where))
-            if out_param is not None:
-                plural = out_param.endswith("s")
-                if not plural and len(outs) != 1:
-                    raise InputError(f"{type_} writes one output, got {len(outs)}", *where)
-                kwargs[out_param] = outs if plural else outs[0]
-            multi_in = in_param.endswith("s") or type_ in MULTI_INPUT
-            kwargs[in_param] = inputs if multi_in else inputs[0]
+            job_outs = []
+            for i, t in enumerate(outs):
+                field = (plan_path, None, f"jobs[{e}].output" + (f"[{i}]" if len(outs) > 1 else ""))
+                job_outs.append(_resolve(base, _fill(t, v, field)))
+            writes = list(job_outs)
+            for key in templated:
+                kwargs[key] = _convert(kind, key, _resolve(base, _fill(options[key], v, at(key))), at(key))
+                if key in WRITTEN_PARAMS:
+                    writes.append(kwargs[key])
+            for key in options:
+                if (type_, key) in _PER_JOB:
+                    kwargs[key] = _convert(kind, key, options[key], at(key), inputs)
+            if kind.out_param is not None:
+                plural = kind.out_param.endswith("s")
+                kwargs[kind.out_param] = _convert(kind, kind.out_param, job_outs if plural else job_outs[0],
+                                                  (plan_path, None, f"jobs[{e}].output"))
+            multi_in = kind.in_param.endswith("s") or type_ in MULTI_INPUT
+            kwargs[kind.in_param] = _convert(kind, kind.in_param, inputs if multi_in else inputs[0],
+                                             (plan_path, None, in_field))
+            label = f"jobs[{e}] #{k}"
+            mine = set()
             for w in writes:
-                if w in written:
-                    raise InputError(f"'{w}' is written by two jobs (also {written[w]})", *where)
-                written[w] = f"jobs[{e}] #{k}"
+                keys = _file_keys(w)
+                if mine.intersection(keys):
+                    raise InputError(f"'{w}' is named twice as an output of one job", *where)
+                other = next((writers[x] for x in keys if x in writers), None)
+                if other is not None:
+                    raise InputError(f"'{w}' is written by two jobs (also {other})", *where)
+                mine.update(keys)
+            for w in writes:
+                for x in _file_keys(w):
+                    writers[x] = label
             reads = list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
             jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{'+'.join(Path(p).name for p in inputs)}",
-                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs, "_reads": reads})
+                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs, "_reads": reads,
+                         "_label": label})
     # Jobs run in any order, at once: one that reads another's output would race it.
     for j in jobs:
+        label = j.pop("_label", None)
         for r in j.pop("_reads", ()):
-            if r in written:
-                raise InputError(f"reads '{r}', which {written[r]} writes: the jobs of a plan run in any "
-                                 "order, so run the jobs that use outputs in a later plan",
-                                 plan_path, None, f"jobs[{j['entry']}]")
+            other = next((writers[x] for x in _file_keys(r) if x in writers), None)
+            if other is None:
+                continue
+            if other == label:
+                raise InputError(f"writes its own input '{r}': refusing to overwrite it", plan_path, None,
+                                 f"jobs[{j['entry']}]")
+            raise InputError(f"reads '{r}', which {other} writes: the jobs of a plan run in any "
+                             "order, so run the jobs that use outputs in a later plan",
+                             plan_path, None, f"jobs[{j['entry']}]")
+    if kinds:
+        _check_defaults_used(defaults, kinds, plan_path)
     return jobs
 
 
+def _check_defaults_used(defaults, kinds, plan_path):
+    """A default that no job of the plan takes is a typo, not a silent no-op."""
+    for k in defaults:
+        if not any(k in kind.options for kind in kinds.values()):
+            raise InputError(f"not an option of any job type in this plan ({', '.join(sorted(kinds))})",
+                             plan_path, field=f"defaults.{k}")
+
+
 # ------------------------------------------------------------------------- one job
-def _stat(p):
-    try:
-        s = os.stat(p)
-        return (s.st_ino, s.st_size, s.st_mtime_ns)
-    except FileNotFoundError:
-        return None
-
-
 def _one_line(e):
-    text = str(e) if isinstance(e, MocapfitError) else f"internal error: {type(e).__name__}: {e}"
+    if isinstance(e, MocapfitError):
+        text = str(e)
+    elif isinstance(e, OSError) and e.strerror:
+        # The file system's refusal (a long name, a full disk) in the words the CLI uses.
+        text = f"{e.filename}: {e.strerror}" if e.filename is not None else e.strerror
+    else:
+        text = f"internal error: {type(e).__name__}: {e}"
     return " ".join(text.split())
 
 
@@ -326,13 +710,14 @@ def _captured_stderr():
 
 def run_job(job):
     """Run one job; returns its result dict (never raises for the job's own failure).
-    The result's "log" holds the lines the job's command wrote to stderr."""
+    The result's "log" holds the lines the job's command wrote to stderr. Nothing is
+    removed after a failure: the run function's outputs are one transaction, so a
+    failed job wrote none of them, and a file that changed meanwhile is someone else's."""
     t0 = time.perf_counter()
     result = {"index": job["index"], "id": job["id"], "type": job["type"], "inputs": job["inputs"],
               "outputs": job["outputs"]}
     if job.get("error"):
         return {**result, "status": "failed", "error": job["error"], "seconds": 0.0}
-    before = {p: _stat(p) for p in job["outputs"]}
     with _captured_stderr() as buf:
         try:
             module, attr = JOB_TYPES[job["type"]].split(":")
@@ -344,14 +729,6 @@ def run_job(job):
                 text = f"{report['a']} vs {report['b']}: " + "; ".join(report["summary"].splitlines())
                 result.update(status="failed", error=" ".join(text.split()))
         except Exception as e:  # noqa: BLE001 - a job's failure is data, not a crash
-            # Outputs this job wrote are whole files (atomic writes) but belong to a failed
-            # job: remove them so that the job counts as not done.
-            for p, s in before.items():
-                if _stat(p) != s:
-                    try:
-                        os.unlink(p)
-                    except OSError:
-                        pass
             result.update(status="failed", error=_one_line(e))
     result["seconds"] = round(time.perf_counter() - t0, 4)
     result["log"] = buf.getvalue().splitlines()
@@ -475,6 +852,23 @@ def run_dask(jobs, scheduler):
 
 
 # ------------------------------------------------------------------------- the batch
+def _make_folders(job, results):
+    """Create the folders of ``job``'s outputs; where the file system refuses (a name
+    too long, a file in the way, a read-only folder), record the job as failed (one
+    line) and return True: that job does not run, the others do."""
+    for d in sorted({os.path.dirname(p) for p in job["outputs"]}):
+        try:
+            os.makedirs(d, exist_ok=True)
+        except OSError as e:
+            results[job["index"]] = {"index": job["index"], "id": job["id"], "type": job["type"],
+                                     "inputs": job["inputs"], "outputs": job["outputs"], "status": "failed",
+                                     "error": _one_line(InputError(f"cannot create the output folder: {e.strerror}",
+                                                                   d)),
+                                     "seconds": 0.0}
+            return True
+    return False
+
+
 GUARD_MESSAGE = ('run_batch() called at the top level of {where}, which every worker process re-imports '
                  '(and would start the batch again, without end): put the call under '
                  'if __name__ == "__main__":')
@@ -577,10 +971,9 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
                 on_result(results[emitted])
             emitted += 1
 
+    pending = [j for j in pending if not _make_folders(j, results)]
     flush()
     if pending:
-        for d in {str(Path(p).parent) for j in pending for p in j["outputs"]}:
-            os.makedirs(d, exist_ok=True)
         stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
                                                                           tasks_per_worker)
         with sigterm_interrupts():
