@@ -166,9 +166,15 @@ def test_skip_existing_after_kill_completes_exactly_the_missing_jobs(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "mocapfit", "batch", str(plan), "--jobs", "1", "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and (not out.is_dir() or len([p for p in out.glob("hop_*.bvh")]) < 4):
-        time.sleep(0.005)
+    # The event: a job's JSON line is printed once its output is renamed into place, so
+    # after the 4th "ok" line 4 whole outputs exist. No polling of the folder, no sleep.
+    oks = 0
+    for line in proc.stdout:
+        oks += json.loads(line)["status"] == "ok"
+        if oks == 4:
+            break
+    else:
+        pytest.fail(f"the batch ended before 4 jobs were done: {proc.communicate()[1]}")
     proc.send_signal(signal.SIGTERM)
     stdout, _ = proc.communicate(timeout=30)
     assert proc.returncode != 0
