@@ -43,6 +43,20 @@ def parse_units(text):
     return value
 
 
+class FiniteFloat(click.FloatRange):
+    """click's FloatRange that also refuses nan and inf (which pass its comparisons)."""
+
+    name = "finite float"
+
+    def convert(self, value, param, ctx):
+        import math
+
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
 units_option = click.option(
     "--units", "units", default=None, metavar="UNIT",
     help="Length of one file unit: m, cm, mm, in, ft, cmu (CMU's 1/0.45 in), or metres per unit "

@@ -6,7 +6,10 @@ import click
 
 from mocapfit.errors import InputError
 
-from .common import Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option, with_units
+from .common import (
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance,
+    quiet_option, save_outputs, units_option, with_units,
+)
 from .render import thumbnail_option, write_thumbnail
 
 
@@ -76,10 +79,10 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
 @click.option("--report", default=None, type=click.Path(dir_okay=False),
               help="Write the JSON report here ('-' for stdout).")
 @click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 12), help="Maximum number of levels.")
-@click.option("--tolerance", default=None, type=click.FloatRange(min=0, min_open=True),
+@click.option("--tolerance", default=None, type=FiniteFloat(min=0, min_open=True),
               help="Position error (file units) that counts as met. Default: 1 mm with --units, "
                    "else 0.05 % of the body height.")
-@click.option("--frames-per-knot", "coarsest", default=None, type=click.FloatRange(min=1),
+@click.option("--frames-per-knot", "coarsest", default=None, type=FiniteFloat(min=1),
               help="Knot spacing of the coarsest level (default: about 0.5 s).")
 @units_option
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")

@@ -10,7 +10,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 
-from .common import Progress, emit_json, load, log, quiet_option
+from .common import FiniteFloat, Progress, emit_json, load, log, quiet_option
 
 PICTURE_KINDS = (".png",)
 ANIMATION_KINDS = (".gif", ".mp4")
@@ -88,7 +88,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
 @click.option("--highlight", default=None, metavar="START:END",
               help="Frames of a transition (END exclusive), drawn on a tinted background.")
 @click.option("--size", default=None, metavar="WxH", help="Image size in pixels (default 1280x480; GIF 640x480).")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--fps", type=FiniteFloat(min=0, min_open=True), default=None,
               help="Animation frame rate (default the motion's, at most 25 for GIF, 30 for MP4).")
 @click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,
               help="follow: centred on the character; fixed: one view of the whole motion.")

@@ -12,7 +12,10 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, parse_units, provenance, save_outputs, units_option
+from .common import (
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance,
+    quiet_option, save_outputs, units_option,
+)
 from .render import thumbnail_option
 
 _Plant = namedtuple("_Plant", "point start end position")
@@ -127,7 +130,7 @@ def _thumbnail(res, path, to, out):
               help="Take the target's rest pose from FILE (same joint names), frame --target-rest-frame or 0.")
 @click.option("--levels", default=7, show_default=True, type=click.IntRange(1, 12),
               help="At most this many fitter levels for the foot plants.")
-@click.option("--tolerance", default=None, type=float,
+@click.option("--tolerance", default=None, type=FiniteFloat(min=0, min_open=True),
               help="Plant constraint tolerance in target file units (default: the fitter's).")
 @click.option("--plants/--no-plants", default=True, show_default=True,
               help="Enforce the source's foot plants on the target with the fitter.")

@@ -10,7 +10,10 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import Progress, emit_json, job_outputs, level_logger, load, log, output_option, quiet_option, parse_units, provenance, save_outputs, units_option
+from .common import (
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, output_option,
+    parse_units, provenance, quiet_option, save_outputs, units_option,
+)
 from .render import thumbnail_option
 
 
@@ -130,20 +133,20 @@ def _thumbnail(res, path, out):
 @click.option("--at", "at", multiple=True, metavar="A_FRAME:B_FRAME",
               help="Transition frames per junction (file frames, 0-based): A plays to A_FRAME where the "
                    "blend starts with B's B_FRAME. Repeat per junction; 'auto' searches. Default: search.")
-@click.option("--blend", default=0.25, show_default=True, type=click.FloatRange(min=0.0), metavar="SECONDS",
+@click.option("--blend", default=0.25, show_default=True, type=FiniteFloat(min=0.0), metavar="SECONDS",
               help="Length of the blend window at each junction (0: a cut).")
 @click.option("--method", type=click.Choice(["warp", "crossfade"]), default="warp", show_default=True,
               help="warp: crossfade corrected by the multilevel warp holding the foot plants; "
                    "crossfade: the plain aligned slerp blend.")
 @click.option("--trim-start", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Drop the first N frames of every clip (CMU files start with a T-pose frame: use 1).")
-@click.option("--fps", default=None, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--fps", default=None, type=FiniteFloat(min=0.0, min_open=True),
               help="Output frame rate; clips are resampled to it (default: the first clip's).")
 @units_option
 @click.option("--levels", default=5, show_default=True, type=click.IntRange(min=1), help="Maximum fitter levels.")
-@click.option("--tolerance", default=None, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--tolerance", default=None, type=FiniteFloat(min=0.0, min_open=True),
               help="Constraint tolerance in file units (default 1 mm).")
-@click.option("--search", default=1.5, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
+@click.option("--search", default=1.5, show_default=True, type=FiniteFloat(min=0.0, min_open=True),
               metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
 @thumbnail_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")

@@ -100,6 +100,17 @@ def _create_temp(path, record):
             raise InputError(f"cannot write in {directory}: {e.strerror}", path) from None
 
 
+def _check_name_length(path, directory):
+    """InputError before any work when the file name does not fit the folder's limit."""
+    name = os.fsencode(Path(path).name)
+    try:
+        limit = os.pathconf(directory, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(name) > limit:
+        raise InputError(f"file name too long ({len(name)} bytes; this folder allows {limit})", path)
+
+
 def remove_stale_temporaries(directory):
     """Remove the temporaries that killed mocapfit runs left in ``directory`` (their
     process no longer exists); returns their names. Files of live runs and every other
@@ -189,7 +200,10 @@ class Outputs:
     def __init__(self, paths, inputs=()):
         self.paths = [str(p) for p in paths if p not in (None, "-")]
         for k, p in enumerate(self.paths):
-            output_folder(p)
+            directory = output_folder(p)
+            if os.path.isdir(p):
+                raise InputError("is a folder, not a file that can be written", p)
+            _check_name_length(p, directory)
             for q in self.paths[:k]:
                 if _same_file(p, q):
                     raise InputError(f"named twice as an output (also as '{q}')", p)
@@ -215,8 +229,34 @@ class Outputs:
             if os.path.getsize(tmp) == 0:
                 raise InputError("nothing was written to this output", p)
             verify_written(tmp, p)
-        for p, tmp in self._temps.items():
-            _replace(tmp, p)
+        # A file an output replaces is kept under a hard link until every rename has
+        # succeeded, so a rename failing half-way (the folder changed under us) puts
+        # the earlier ones back: existing files are never lost to a failed job.
+        done = []
+        try:
+            for p, tmp in self._temps.items():
+                backup = None  # p is new: a rollback removes it
+                if os.path.isfile(p):
+                    backup = _create_temp(p, self._made.append)
+                    os.unlink(backup)
+                    try:
+                        os.link(p, backup)
+                    except OSError:  # no hard links here (FAT, some network shares)
+                        backup = False  # p existed; a rollback cannot restore it
+                _replace(tmp, p)
+                done.append((p, backup))
+        except BaseException:
+            for p, backup in reversed(done):
+                with contextlib.suppress(OSError):
+                    if backup is None:
+                        os.unlink(p)
+                    elif backup:
+                        os.replace(backup, p)
+            raise
+        for _, backup in done:
+            if backup:
+                with contextlib.suppress(OSError):
+                    os.unlink(backup)
         self._temps, self._made = {}, []
 
     def abort(self):

@@ -260,3 +260,19 @@ def test_units_that_are_no_length_are_a_usage_error(tmp_path, units):
     r = run("convert", WALK, tmp_path / "w.bvh", "--units", units)
     assert r.returncode == 2 and "--units" in r.stderr and "Traceback" not in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [["stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--blend", "nan"],
+                                  ["stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--tolerance", "inf"],
+                                  ["fit", WALK, "-c", FIXTURES / "fit_walk_constraints.json", "--tolerance", "nan"]])
+def test_non_finite_numbers_are_usage_errors(tmp_path, args):
+    r = run(*args, "-o", tmp_path / "o.bvh")
+    assert r.returncode == 2 and "is not a finite number" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_resampling_beyond_any_capture_rate_is_one_line(tmp_path):
+    r = run("stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--fps", "100000", "-o", tmp_path / "o.bvh")
+    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1] == \
+        "mocapfit: error: a frame rate of 100000 fps is outside 0.1..10000 fps"
+    assert list(tmp_path.iterdir()) == []

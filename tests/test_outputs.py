@@ -94,7 +94,7 @@ def test_a_file_in_place_of_the_folder_and_an_overlong_name(tmp_path, clip):
     (tmp_path / "notdir").write_text("x")
     assert_refused(run("convert", c, tmp_path / "notdir" / "o.bvh"), "is not a folder")
     long = tmp_path / ("n" * 300 + ".bvh")
-    assert_refused(run("convert", c, long), "File name too long")
+    assert_refused(run("convert", c, long), "file name too long (304 bytes; this folder allows 255)")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.bvh", "notdir"]
 
 
@@ -151,3 +151,43 @@ def test_stale_temporaries_of_a_killed_run_are_removed_and_live_ones_kept(tmp_pa
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in out.iterdir()) == sorted(["o.bvh", live.name, other.name])
     assert remove_stale_temporaries(out) == []  # the live one's process (this test) still runs
+
+
+def test_a_rename_failing_half_way_puts_every_earlier_output_back(tmp_path, monkeypatch):
+    from mocapfit.errors import InputError
+    from mocapfit.formats import io
+
+    old, new = tmp_path / "old.txt", tmp_path / "new.txt"
+    old.write_text("before\n")
+    real = io._replace
+    calls = []
+
+    def flaky(tmp, path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise InputError("cannot write the file: disk went away", path)
+        real(tmp, path)
+
+    monkeypatch.setattr(io, "_replace", flaky)
+    with pytest.raises(InputError, match="disk went away"):
+        with io.output_transaction([old, new, tmp_path / "third.txt"]) as out:
+            for p in (old, new, tmp_path / "third.txt"):
+                with open(out.temp(p), "w") as fh:
+                    fh.write("after\n")
+    assert old.read_text() == "before\n"  # replaced, then put back
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]  # no new file, no temporary
+
+
+def test_a_folder_as_output_is_refused_before_any_work(tmp_path, clip):
+    c, _ = clip
+    (tmp_path / "d.bvh").mkdir()
+    prev = tmp_path / "prev.bvh"
+    prev.write_text("previous\n")
+    r = run("fit", c, "-c", CONSTRAINTS, "-o", prev, "-o", tmp_path / "d.bvh")
+    assert r.returncode == 2 and "is a directory" in r.stderr  # click's own check of -o
+    from mocapfit.cli.fit import run_fit
+    from mocapfit.errors import InputError
+
+    with pytest.raises(InputError, match="d.bvh: is a folder"):  # the same through the API (and batch)
+        run_fit(str(c), str(CONSTRAINTS), [str(prev), str(tmp_path / "d.bvh")], quiet=True)
+    assert prev.read_text() == "previous\n"
