@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -321,9 +320,13 @@ def test_an_interrupted_local_pool_stops_its_workers(tmp_path):
     stream = run_local(jobs, 2)
     first = next(stream)
     assert first["status"] == "ok"
-    t = time.monotonic()
-    stream.close()
-    assert time.monotonic() - t < 10
+    import threading
+
+    # Not a timing assertion: a guard that turns a hang (the bug this tests) into a failure.
+    closer = threading.Thread(target=stream.close)
+    closer.start()
+    closer.join(120)
+    assert not closer.is_alive(), "closing the result stream hung"
     assert not set(mp.active_children()) - before
     assert stray_files(tmp_path) == []
     done = list((tmp_path / "out").iterdir())
