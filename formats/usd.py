@@ -24,6 +24,12 @@ transforms (the nearest rotation of each world matrix), so joint world positions
 UsdSkel's exactly even where the animation scales joints. When the file carries our
 ``customData`` and it agrees with the animation (a stage edited elsewhere may not), the
 stored channel values are used and the motion equals the one written.
+
+Every read ends in a motion that meets ``validate.check_motion`` or in an InputError
+whose one-line message names the file and the prim, attribute or customData key. The
+raw data is checked before UsdSkel computes with it (UsdSkel quietly takes the rest
+pose for an animation array of the wrong length and passes NaN on), the number of
+frames is bounded before any is made, and what USD itself prints is kept off stderr.
 """
 
 from fractions import Fraction
