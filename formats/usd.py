@@ -375,6 +375,16 @@ def _text(fetch, path, field):
     return value
 
 
+def _typed(value, vt_type, path, field, t=None):
+    """``value`` (from a pxr ``Get``) if it is None or a ``vt_type`` array, else
+    InputError: a damaged file can hold another type where the schema fixes one (UsdSkel
+    ignores such a value, with a warning)."""
+    if value is None or isinstance(value, vt_type):
+        return value
+    at = "" if t is None else f" at time code {_tc(t)}"
+    raise InputError(f"holds a {type(value).__name__}{at}, not a {vt_type.__name__}", path, field=field)
+
+
 def _tc(t):
     """A time code for a message."""
     return "default" if t is None or (hasattr(t, "IsDefault") and t.IsDefault()) else f"{float(t):g}"
@@ -443,7 +453,8 @@ def _skeleton_table(stage, pxr, path="<usd>"):
             continue
         skel = UsdSkel.Skeleton(p)
         query = cache.GetSkelQuery(skel)
-        joints = list(_text(skel.GetJointsAttr().Get, path, f"{p.GetPath()}.joints") or [])
+        field = f"{p.GetPath()}.joints"
+        joints = list(_typed(_text(skel.GetJointsAttr().Get, path, field), pxr.Vt.TokenArray, path, field) or [])
         anim_q = query.GetAnimQuery() if query else None
         anim_ok = bool(anim_q)
         samples = list(anim_q.GetJointTransformTimeSamples()) if anim_ok else []
@@ -545,11 +556,11 @@ def _check_transforms(m, field, path, label):
         raise InputError(f"{label(np.argwhere(far)[0])}: translates beyond ±{MAX_LENGTH:g} units", path, field=field)
 
 
-def _check_rest(usd_skel, tokens, skel_path, path):
+def _check_rest(usd_skel, tokens, skel_path, path, pxr):
     """The skeleton's ``restTransforms`` ``(J, 4, 4)``: UsdSkel takes the joints an
     animation does not cover from them (and computes nothing when their count is off)."""
     field = f"{skel_path}.restTransforms"
-    rest = usd_skel.GetRestTransformsAttr().Get()
+    rest = _typed(usd_skel.GetRestTransformsAttr().Get(), pxr.Vt.Matrix4dArray, path, field)
     n = 0 if rest is None else len(rest)
     if n != len(tokens):
         raise InputError(f"{n} matrices for {len(tokens)} joints", path, field=field)
@@ -565,19 +576,24 @@ def _check_animation(anim_prim, path, pxr):
     stderr, and passes NaN on.)"""
     anim = pxr.UsdSkel.Animation(anim_prim)
     where = str(anim_prim.GetPath())
-    tokens = [str(t) for t in (_text(anim.GetJointsAttr().Get, path, f"{where}.joints") or [])]
+    field = f"{where}.joints"
+    tokens = [str(t) for t in (_typed(_text(anim.GetJointsAttr().Get, path, field), pxr.Vt.TokenArray, path, field)
+                               or [])]
     _check_joint_paths(tokens, f"{where}.joints", path, pxr)
     attrs = [anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()]
     if not all(a.HasValue() for a in attrs):
         return  # UsdSkel ignores an animation without all three (documented)
     n = len(tokens)
     # (rotations: any finite value; USD normalises the quaternion)
-    for a, bound in zip(attrs, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE)):
+    Vt = pxr.Vt
+    for a, bound, vt_type in zip(attrs, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
+                                 (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
         field = f"{where}.{a.GetName()}"
         query = pxr.Usd.AttributeQuery(a)  # (finds where the values come from once, not per sample)
         times = list(a.GetTimeSamples()) or [None]
         rows = [query.Get() if t is None else query.Get(t) for t in times]
         for t, v in zip(times, rows):
+            _typed(v, vt_type, path, field, t)
             if v is None:
                 raise InputError(f"no value at time code {_tc(t)} (blocked)", path, field=field)
             if len(v) != n:
@@ -739,8 +755,11 @@ def _usable_name(name):
 def _names(usd_skel, tokens, path="<usd>"):
     """Joint names: ``jointNames`` when it gives each joint a usable, unique name, else
     the last element of each joint path (the whole path where leaves repeat)."""
+    from pxr import Vt
+
     field = f"{usd_skel.GetPath()}.jointNames"
-    names = [str(n) for n in (_text(usd_skel.GetJointNamesAttr().Get, path, field) or [])]
+    names = [str(n) for n in (_typed(_text(usd_skel.GetJointNamesAttr().Get, path, field), Vt.TokenArray, path, field)
+                              or [])]
     if len(names) == len(tokens) and all(map(_usable_name, names)) and len(set(names)) == len(names):
         return names
     leaves = [str(t).rsplit("/", 1)[-1] for t in tokens]
@@ -918,7 +937,7 @@ def _read(path, skeleton, pxr, diagnostics):
         raise InputError(f"invalid joint hierarchy: {_show(_one_line(why), 200)}", path, field=f"{skel_path}.joints")
     J = len(tokens)
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
-    _check_rest(usd_skel, tokens, skel_path, path)
+    _check_rest(usd_skel, tokens, skel_path, path, pxr)
     anim_query = query.GetAnimQuery()
     times, frame_time = _frame_times(stage, prim, anim_query, pxr, path, J)  # (bounds the samples read next)
     _check_animation(anim_query.GetPrim(), path, pxr)
@@ -982,7 +1001,8 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
     query = pxr.Usd.AttributeQuery(attr)
     rows = []
     for t in times:
-        v = query.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t))
+        v = _typed(query.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t)), pxr.Vt.DoubleArray,
+                   path, field, t)
         if v is None or len(v) != C:
             n = "no values" if v is None else f"{len(v)} values"
             raise InputError(f"{n} at time code {_tc(t)}, the channels in customData need {C}", path, field=field)

@@ -179,7 +179,10 @@ def m_names(c, rng):
     if op == "remove":
         c.skel.RemoveProperty("jointNames")
         return "jointNames removed"
-    names = [str(n) for n in (a.Get() or [])] or [str(t).rsplit("/", 1)[-1] for t in c.skel.GetAttribute("joints").Get()]
+    names = [str(n) for n in (a.Get() or [])] or [str(t).rsplit("/", 1)[-1]
+                                                  for t in (c.skel.GetAttribute("joints").Get() or [])]
+    if not names:
+        return "jointNames: no joints"
     i = rng.randrange(len(names))
     if op == "empty_one":
         names[i] = ""
@@ -240,6 +243,8 @@ def m_custom(c, rng):
         bad = rng.choice(["Wrotation Yrotation Xrotation", "", "Xposition Xposition Xposition",
                           "Xrotation Yrotation", "xrotation yrotation zrotation", "Zrotation", 7,
                           "Zrotation Yrotation Xrotation Xposition Yposition Zposition", None])
+        if not chans:
+            return "bvhChannels: no joints"
         if bad is None:
             chans = chans[:-1]
         elif bad == 7:
@@ -643,6 +648,11 @@ def _one_translation(c):
         _set(a, "translations", np.array(a.Get(t))[:1], Usd.TimeCode(t))
 
 
+def _translations_as_double3(data):
+    # (a damaged .usdc once held a TokenListOp here; a double3[] is the readable kind)
+    return data.replace(b"float3[] translations", b"double3[] translations")
+
+
 SKEL, ANIM = "/Character/Skeleton", "/Character/Skeleton/Animation"
 CUSTOM = f"{SKEL} customData mocapfit"
 KNOWN = [
@@ -676,6 +686,8 @@ KNOWN = [
      "Joints are expected to be ordered with parent joints always coming before children.)"),
     ("1 translation for 4 joints", "sine", _one_translation,
      f"{ANIM}.translations: 1 entries at time code 0 for the animation's 4 joints"),
+    ("translations of another type", "sine text", _translations_as_double3,
+     f"{ANIM}.translations: holds a Vec3dArray at time code 0, not a Vec3fArray"),
     ("nan channel value", "sine", _set_array(U.VALUES_ATTR, 2, np.nan),
      f"{ANIM}.{U.VALUES_ATTR}: nan in channel 3 at time code 1 is not finite"),
     ("metersPerUnit nan", "sine", _meta("metersPerUnit", float("nan")),
@@ -702,6 +714,9 @@ def test_known_failures_answer_in_one_line(name, base, mutate, expected, bases, 
     if base is None or base == "binary":
         path = folder / "in.usdc"
         path.write_bytes(mutate if base is None else mutate(bases[base].read_bytes()))
+    elif base.endswith(" text"):
+        path = folder / "in.usda"
+        path.write_bytes(mutate(bases[base.split()[0]].read_bytes()))
     else:
         path = _stage_case(bases, folder, base, mutate)
     capfd.readouterr()
