@@ -771,17 +771,50 @@ def format_bvh(motion, where="<bvh>"):
         lines.append(f"{ind}\tCHANNELS {len(ch)}{''.join(' ' + c for c in ch)}")
         stack.append((j, depth, True))
         stack.extend((c, depth + 1, False) for c in reversed(kids[j]))
-    values = np.round(values, 6) + 0.0  # +0.0 turns -0.0 into 0.0
     lines.append("MOTION")
     lines.append(f"Frames: {motion.num_frames}")
     lines.append(f"Frame Time: {format_frame_time(motion.frame_time)}")
     if values.shape[1]:
-        row = " ".join(["%.6f"] * values.shape[1])
-        body = "\n".join(row % tuple(r) for r in values.tolist())
-        lines.append(body)
+        rows = 20000  # a chunk of frames at a time: the text buffer stays a few MB
+        lines.append("".join(fixed6_lines(values[r:r + rows]) for r in range(0, len(values), rows))[:-1])
     else:
         lines.extend([""] * motion.num_frames)
     return "\n".join(lines) + "\n"
+
+
+_POW10 = 10 ** np.arange(16, dtype=np.int64)
+
+
+def fixed6_lines(values):
+    """``(F, C)`` floats (|x| < 1e9) -> their text as ``"%.6f"`` would write them, C per
+    line separated by spaces, each line ending in a newline; -0.000000 is written
+    0.000000. Digits are produced by integer arithmetic over the whole array, one pass
+    per digit position, instead of one format call per frame.
+
+    The digits are those of ``rint(x * 1e6)``, which is what ``"%.6f" % round(x, 6)``
+    prints (the rounded double is within 1e-16 of k/1e6, far from a rounding boundary),
+    the text this writer has always produced."""
+    k = np.rint(np.asarray(values, dtype=float) * 1e6).reshape(-1)
+    neg = k < 0  # a value that rounds to -0.0 is not negative here
+    k = np.abs(k).astype(np.int64)
+    whole, frac = np.divmod(k, 1_000_000)
+    digits = 1 + (whole[:, None] >= _POW10[None, 1:10]).sum(axis=1)  # |x| < 1e9: at most 9
+    width = neg + digits + 8  # sign, digits, '.', six decimals, then ' ' or '\n'
+    ends = np.cumsum(width)
+    starts = ends - width
+    buf = np.full(int(ends[-1]) if len(ends) else 0, ord(" "), dtype=np.uint8)
+    cols = np.shape(values)[1]
+    buf[ends[cols - 1::cols] - 1] = ord("\n")
+    buf[starts[neg]] = ord("-")
+    lead = starts + neg
+    for d in range(int(digits.max(initial=1))):
+        has = digits > d
+        buf[(lead + digits - 1 - d)[has]] = 48 + (whole[has] // _POW10[d]) % 10
+    dot = lead + digits
+    buf[dot] = ord(".")
+    for d in range(6):
+        buf[dot + 1 + d] = 48 + (frac // _POW10[5 - d]) % 10
+    return buf.tobytes().decode("ascii")
 
 
 def write_bvh(motion, path):

@@ -146,6 +146,7 @@ def _alive(pid):
 def atomic_output(path):
     """Yield a temporary path beside ``path`` (same extension); on success rename it
     onto ``path``, on any error remove it, so a half-written file never exists."""
+    _check_name_length(path, output_folder(path))
     made = []
     try:
         tmp = _create_temp(path, made.append)

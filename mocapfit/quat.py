@@ -248,6 +248,42 @@ def _continuous(canon):
     return chosen
 
 
+def _canonical_euler(q, order):
+    """Unit quaternions ``(N, 4)`` -> intrinsic Euler angles ``(N, 3)`` in degrees for the
+    axis order ``order`` (e.g. "ZYX": R = Rz·Ry·Rx), the triple scipy's ``as_euler``
+    returns (first and last angle in (-180, 180], middle in [-90, 90]).
+
+    For the six Tait-Bryan orders (every BVH order) this is closed form from the
+    rotation matrix, without scipy (whose import costs more than writing a clip): with
+    i, j, k the axes and s = +1 for a cyclic order, -1 otherwise, the middle angle is
+    atan2(s·R_ik, hypot(R_ii, R_ij)) (accurate near ±90°, unlike asin), the first
+    atan2(-s·R_jk, R_kk) and the last atan2(-s·R_ij, R_ii): within 1e-11 degrees of scipy's.
+    Rows within 0.006° of gimbal lock (cos of the middle angle < 1e-4: the first and
+    last angles lose digits there, and their split is a convention) and proper Euler
+    orders ("ZXZ") are left to scipy."""
+    if sorted(order) != ["X", "Y", "Z"]:
+        return _scipy_euler(q, order)
+    i, j, k = ("XYZ".index(axis) for axis in order)
+    s = 1.0 if (j - i) % 3 == 1 else -1.0
+    m = to_matrix(q)
+    cos_mid = np.hypot(m[:, i, i], m[:, i, j])
+    out = np.degrees(np.stack([np.arctan2(-s * m[:, j, k], m[:, k, k]),
+                               np.arctan2(s * m[:, i, k], cos_mid),
+                               np.arctan2(-s * m[:, i, j], m[:, i, i])], axis=-1))
+    locked = cos_mid < 1e-4
+    if locked.any():
+        out[locked] = _scipy_euler(q[locked], order)
+    return out
+
+
+def _scipy_euler(q, order):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gimbal-lock warning: the triple is still valid
+        return _rotation().from_quat(q).as_euler(order, degrees=True)
+
+
 def to_euler(q, order, hint_deg=None):
     """Quaternions ``(F, ..., 4)`` -> intrinsic Euler angles ``(F, ..., 3)`` in degrees.
 
@@ -257,14 +293,9 @@ def to_euler(q, order, hint_deg=None):
     triple nearest the hint is taken instead, and rows without one continue from the
     row before them. This is how a BVH read keeps its source's exact channel values.
     """
-    import warnings
-
     q = np.asarray(q, dtype=float)
     lead = q.shape[:-1]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # gimbal-lock warning: the triple is still valid
-        canon = _rotation().from_quat(q.reshape(-1, 4)).as_euler(order.upper(), degrees=True)
-    canon = canon.reshape(lead + (3,))
+    canon = _canonical_euler(q.reshape(-1, 4), order.upper()).reshape(lead + (3,))
     if canon.ndim == 1:
         return canon if hint_deg is None else _nearest(canon, np.asarray(hint_deg, float))
     cont = _continuous(canon)

@@ -379,12 +379,12 @@ def test_os_refusals_fail_their_own_job_in_one_line_and_the_others_run(folder):
     results, summary = json_lines(out)
     assert code == 1 and [r["status"] for r in results] == ["ok"] + ["failed"] * (len(jobs) - 2) + ["ok"]
     errors = [r["error"] for r in results[1:-1]]
-    assert errors[0] == f"{folder / 'out' / long}.bvh: cannot write the file: File name too long"
+    assert errors[0] == f"{folder / 'out' / long}.bvh: file name too long (304 bytes; this folder allows 255)"
     assert errors[1] == f"{folder / 'out' / long}: cannot create the output folder: File name too long"
     assert errors[2] == f"{folder / 'afile' / 'sub'}: cannot create the output folder: Not a directory"
     assert errors[3] == f"{folder / long}.bvh: cannot read file: File name too long"
     if HAVE_PYVISTA:
-        assert errors[4] == f"{folder / 'out' / long}.png: cannot write the file: File name too long"
+        assert errors[4] == f"{folder / 'out' / long}.png: file name too long (304 bytes; this folder allows 255)"
     assert sum(1 for line in err.splitlines() if line.startswith("mocapfit: job ")) == len(errors)
     assert len(err.splitlines()) == len(errors) + 1  # and the summary
     assert sorted(p.name for p in (folder / "out").iterdir()) == ["first.bvh", "last.bvh"]

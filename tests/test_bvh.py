@@ -236,3 +236,17 @@ def test_cli_bad_input_one_line_exit_1_no_output(case, tmp_path):
 def test_corpus_present_in_ci():
     need_corpus()
     assert len(CORPUS_BVH) >= 15
+
+
+def test_fixed6_lines_is_printf_six_decimals():
+    from mocapfit.formats.bvh import fixed6_lines
+
+    rng = np.random.default_rng(5)
+    cases = [rng.normal(0, 100, (300, 7)), rng.uniform(-1e9 + 1, 1e9 - 1, (200, 3)), rng.normal(0, 1e-6, (200, 4)),
+             np.round(rng.normal(0, 10, (200, 6)), 6),
+             np.array([[0.0, -0.0, -4e-7, 5e-7, -5e-7, 1.5e-6, -2.5e-6, 999999999.9999994, 0.1234565]])]
+    for v in cases:
+        # The writer's text before it was vectorised: numpy's round to 6 places, then %.6f.
+        rounded = np.round(v, 6) + 0.0
+        expected = "".join(" ".join("%.6f" % x for x in row) + "\n" for row in rounded.tolist())
+        assert fixed6_lines(v) == expected

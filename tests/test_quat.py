@@ -1,8 +1,12 @@
+import warnings
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from mocapfit import quat
+
+from conftest import FIXTURES
 
 rng = np.random.default_rng(7)
 
@@ -96,3 +100,38 @@ def test_slerp_and_make_continuous():
     seq = np.array([a, -a, a, -a])
     c = quat.make_continuous(seq)
     assert np.all(np.sum(c[1:] * c[:-1], axis=-1) > 0)
+
+
+def test_canonical_euler_is_scipys_triple_without_scipy():
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.random(20000, random_state=3).as_quat()
+    rng = np.random.default_rng(4)
+    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
+        ours = quat._canonical_euler(q, order)
+        assert np.abs(ours - Rotation.from_quat(q).as_euler(order, degrees=True)).max() < 1e-10
+        # Near gimbal lock (the middle angle 0.01° to 0.1° from ±90°): the same rotation,
+        # to well below the BVH text's 1e-6 degree resolution; nearer still, scipy's own
+        # triple (its convention for splitting the first and last angle).
+        e = rng.uniform(-180, 180, (2000, 3))
+        e[:, 1] = np.sign(e[:, 1]) * (90 - 10 ** rng.uniform(-2, -1, 2000))
+        near = Rotation.from_euler(order, e, degrees=True)
+        back = Rotation.from_euler(order, quat._canonical_euler(near.as_quat(), order), degrees=True)
+        assert (back.inv() * near).magnitude().max() < 1e-10
+        e[:, 1] = np.sign(e[:, 1]) * (90 - 10 ** rng.uniform(-12, -3, 2000))
+        locked = Rotation.from_euler(order, e, degrees=True).as_quat()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # scipy's gimbal-lock warning
+            ref = Rotation.from_quat(locked).as_euler(order, degrees=True)
+        assert np.array_equal(quat._canonical_euler(locked, order), ref)
+
+
+def test_writing_a_bvh_never_imports_scipy():
+    import subprocess
+    import sys
+
+    code = ("import sys; from mocapfit.formats.bvh import read_bvh, format_bvh; "
+            f"format_bvh(read_bvh({str(FIXTURES / 'cmu_131_01_startwalkstop_max.bvh')!r})); "
+            "print(sorted(m for m in sys.modules if m.startswith('scipy')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
