@@ -68,6 +68,8 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
             res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
                            fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
                            on_level=level_logger(bar=bar))
+        for note in res.notes:
+            log(f"note: {note}")
         mpu = parse_units(units) if isinstance(units, str) else units
         rep = {"source": str(src), "target": str(to), "outputs": [str(o) for o in outputs],
                **make_report(res, source)}

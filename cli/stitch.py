@@ -87,14 +87,18 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         rep = res.to_dict()
         rep["inputs"] = [str(p) for p in inputs]
         rep["units"]["assumed"] = how
+        for c in res.clips:
+            if c.get("retargeted"):
+                log(f"clip {c['clip']} ({inputs[c['clip']]}): {c['retargeted']}")
         for t in res.transitions:
             log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
                 f"{t['b_frame']}: output frames [{t['out_start']}, {t['out_end']}) "
-                f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)")
+                f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)"
+                + (f"; {t['note']}" if t.get("note") else ""))
         mo = rep["metrics"]["output"]
         line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
                 f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "
-                f"transition acceleration {mo['acceleration_ratio']:.2f}x the sources' peak, "
+                f"peak acceleration over the changed frames {mo['acceleration_ratio']:.2f}x the sources', "
                 f"foot sliding in the transition {mo['foot_sliding_transition_pct_height_per_s']:.2f}% height/s")
         if "crossfade" in rep["metrics"]:
             line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
