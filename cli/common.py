@@ -2,6 +2,7 @@
 
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -95,21 +96,67 @@ def ensure_units(motion, paths, quiet=False):
 @contextlib.contextmanager
 def sigterm_interrupts():
     """Treat SIGTERM (a farm's or a build system's cancel) like Ctrl-C inside the
-    block: it raises KeyboardInterrupt, so atomic writes remove their temporary files
-    and a batch terminates its workers rather than orphaning them. Only the main
-    thread can set a handler; elsewhere the block runs unchanged."""
+    block: it raises KeyboardInterrupt in the main thread, so atomic writes remove
+    their temporary files and a batch terminates its workers rather than orphaning
+    them. Only the main thread can set a handler; elsewhere the block runs unchanged.
+
+    The kernel may hand a process's signal to any of its threads (numpy's BLAS pool
+    is one). Python then runs the handler only when the main thread next executes
+    bytecode, so a main thread blocked in a read (a FIFO, a slow share) would never
+    see it. The handler's C side also writes the signal number to a wakeup pipe, from
+    any thread; a watcher thread reading that pipe re-sends the signal to the main
+    thread itself (again every 50 ms until the handler has run: a copy landing between
+    two system calls does not interrupt the next), which interrupts the blocked call.
+    The handler raises once: a re-sent copy (or a second Ctrl-C) does not interrupt
+    the unwinding."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    handled = threading.Event()  # the handler has run in the main thread
+    stopping = threading.Event()
+    caught = (signal.SIGTERM, signal.SIGINT)
 
-    def _term(signum, frame):
-        raise KeyboardInterrupt
+    def _interrupt(signum, frame):
+        if not handled.is_set():
+            handled.set()
+            raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, _term)
+    main_id = threading.main_thread().ident
+    read_end, write_end = os.pipe()
+    os.set_blocking(write_end, False)
+
+    def _watch():
+        while True:
+            try:
+                data = os.read(read_end, 64)
+            except OSError:
+                return
+            if not data:
+                return
+            signums = set(data) & set(caught)
+            # A copy that lands between two system calls of the main thread (not inside
+            # one) only marks the signal pending; send again until the handler has run.
+            while signums and not handled.is_set() and not stopping.is_set():
+                with contextlib.suppress(OSError):
+                    signal.pthread_kill(main_id, min(signums))
+                handled.wait(0.05)
+
+    old = {signum: signal.signal(signum, _interrupt) for signum in caught}
+    old_fd = signal.set_wakeup_fd(write_end, warn_on_full_buffer=False)
+    watcher = threading.Thread(target=_watch, name="mocapfit-signals", daemon=True)
+    watcher.start()
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        # The watcher stops before the old handlers return: a copy it re-sent after
+        # that would meet the default action and kill the process mid-cleanup.
+        signal.set_wakeup_fd(old_fd)
+        stopping.set()
+        os.close(write_end)  # the watcher reads end-of-file and returns
+        watcher.join()
+        os.close(read_end)
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
 
 
 def provenance(options):
