@@ -178,7 +178,7 @@ def test_readme_opens_with_the_two_setup_commands():
     lines = block["text"].splitlines()
     assert len(lines) == 2, lines
     assert re.match(r"python3 -m pip install -e '\.\[all\]' && ", lines[0])
-    assert lines[1] == "python3 -m pytest -q"
+    assert lines[1] == "python3 -m pytest -q -n auto"  # pytest-xdist, from the test extra: one worker per core
     assert "mocapfit stitch" in without_setup(block["text"]) and "pip" not in without_setup(block["text"])
 
 
