@@ -128,9 +128,38 @@ def to_matrix(q):
 
 
 def from_matrix(m):
-    m = np.asarray(m)
+    """Rotation matrices ``(..., 3, 3)`` (orthonormal, determinant +1) -> unit
+    quaternions ``(..., 4)``, their largest component positive (as scipy's).
+
+    Shepperd's method, vectorised: each quaternion is built from the largest of its
+    four squared components (read off the trace and the diagonal), which keeps the
+    division well conditioned; no scipy (whose from_matrix also re-orthonormalises
+    every matrix, 80 % of a USD read's rotation step, for matrices that already are)."""
+    m = np.asarray(m, dtype=float)
     lead = m.shape[:-2]
-    return _rotation().from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(lead + (4,))
+    r = m.reshape(-1, 3, 3)
+    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    # 4·x², 4·y², 4·z², 4·w² up to a common term: pick the largest per matrix.
+    squares = np.stack([1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22, 1 + m00 + m11 + m22], -1)
+    pick = np.argmax(squares, axis=-1)
+    big = np.sqrt(np.maximum(squares[np.arange(len(r)), pick], 0.0))  # 2·|largest component|
+    sxy, dxy = r[:, 0, 1] + r[:, 1, 0], r[:, 1, 0] - r[:, 0, 1]
+    sxz, dxz = r[:, 0, 2] + r[:, 2, 0], r[:, 0, 2] - r[:, 2, 0]
+    syz, dyz = r[:, 1, 2] + r[:, 2, 1], r[:, 2, 1] - r[:, 1, 2]
+    q = np.empty((len(r), 4))
+    cases = (
+        (big, sxy, sxz, dyz),  # x largest: x, y, z, w times 4x
+        (sxy, big, syz, dxz),  # y largest
+        (sxz, syz, big, dxy),  # z largest
+        (dyz, dxz, dxy, big),  # w largest
+    )
+    for k, comps in enumerate(cases):
+        rows = pick == k
+        if rows.any():
+            b = big[rows]
+            for c, v in enumerate(comps):
+                q[rows, c] = b / 2 if v is big else v[rows] / (2 * b)
+    return normalize(q).reshape(lead + (4,))
 
 
 # sin/cos of whole degrees, tabulated: a half-angle is split into whole degrees (table)

@@ -135,3 +135,11 @@ def test_writing_a_bvh_never_imports_scipy():
             "print(sorted(m for m in sys.modules if m.startswith('scipy')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_from_matrix_is_scipys_quaternion_without_scipy():
+    m = Rotation.random(5000, random_state=6).as_matrix()
+    # half turns about each axis: three of the four components vanish
+    m = np.concatenate([m, [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]])
+    assert np.abs(quat.from_matrix(m) - Rotation.from_matrix(m).as_quat()).max() < 1e-15
+    assert quat.from_matrix(m.reshape(5004 // 4, 4, 3, 3)).shape == (1251, 4, 4)
