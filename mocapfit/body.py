@@ -299,7 +299,7 @@ def _limb_points(tree, path):
         return None
     best, pick = -1.0, None
     for i in range(len(kept) - 2):
-        a, b, c = kept[i], kept[i + 1], kept[i + 2]
+        b, c = kept[i + 1], kept[i + 2]
         if c >= tree.J:
             break
         s = tree.bone(b) + tree.bone(c)
@@ -882,7 +882,6 @@ def carriage(motion, up=None):
     """``(body motion, Carriage)``: the motion on the pelvis-rooted body skeleton (the
     pelvis's world transform as its root; helper and extra joints dropped) and how to
     put them back. A motion whose root is the pelvis comes back as itself."""
-    from . import quat
     from .fk import forward_kinematics
 
     skel = motion.skeleton

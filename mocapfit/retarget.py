@@ -780,9 +780,6 @@ def stride_lengths(positions, contacts, up, pmap=None):
 def report(result, source):
     """JSON-ready summary of a retarget: map, scale, plants, constraints, fit levels and
     the measured bone-direction, sliding, floor and stride figures."""
-    from .constraints import point_name
-    from .contacts import foot_points
-
     if result.body is not None:
         sb, motion_b, initial_b, bmap, contacts_b, constraints_b = result.body
         inner = replace(result, motion=motion_b, initial=initial_b, jmap=bmap, contacts=contacts_b,
