@@ -1,4 +1,6 @@
+import contextlib
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -22,3 +24,19 @@ def need_corpus():
 @pytest.fixture
 def fixture_path():
     return lambda name: FIXTURES / name
+
+
+@contextlib.contextmanager
+def time_limit(seconds):
+    """Fail (TimeoutError) instead of hanging when the block runs over ``seconds``: a
+    hang guard for the fuzz cases, not a speed assertion. Main thread only (SIGALRM)."""
+    def fire(signum, frame):
+        raise TimeoutError(f"ran over {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)

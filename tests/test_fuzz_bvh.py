@@ -20,11 +20,9 @@ Any other exception, a RuntimeWarning (an overflow), or a case running 30 s
 ``make_case(i)`` rebuilds case ``i``'s bytes (the id names its base and mutations).
 """
 
-import contextlib
 import math
 import random
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -40,7 +38,7 @@ from mocapfit.errors import InputError
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.formats.bvh import channel_values, format_bvh, parse_bvh, read_bvh, write_bvh
 
-from conftest import FIXTURES, ROOT
+from conftest import FIXTURES, ROOT, time_limit
 
 SEED = 1212
 N_CASES = 760
@@ -389,24 +387,6 @@ def make_case(i):
 
 
 # ---------------------------------------------------------------------- the checks
-class CaseTimeout(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def time_limit(seconds):
-    def fire(signum, frame):
-        raise CaseTimeout(f"case ran more than {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, fire)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-
-
 def _eol_count(data):
     return len(re.findall(rb"\r\n|\r|\n", data))
 

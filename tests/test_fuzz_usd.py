@@ -15,16 +15,13 @@ The plans (which base, which mutations, their seeds) are drawn at collection, so
 case id such as ``017-sine-joints+samples`` names one reproducible input.
 """
 
-import contextlib
 import os
 import random
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,7 +37,7 @@ from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
 from mocapfit.formats.bvh import read_bvh  # noqa: E402
 
-from conftest import FIXTURES, ROOT  # noqa: E402
+from conftest import FIXTURES, ROOT, time_limit  # noqa: E402
 
 SEED = 12_15
 N_STAGE = 260  # cases mutating a stage through pxr
@@ -501,21 +498,6 @@ def build_case(plan, base_path, folder):
 
 
 # ----------------------------------------------------------------------- the contract
-@contextlib.contextmanager
-def deadline(seconds=TIME_LIMIT):
-    """Fail (TimeoutError) instead of hanging when the block runs over ``seconds``."""
-    def _raise(signum, frame):
-        raise TimeoutError(f"ran over {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, _raise)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-
-
 # Round-trip tolerances (world points relative to 1 + the skeleton's reach, rotations
 # in degrees), about ten times the largest measured over the accepted cases: BVH's six
 # decimals gave 1.3e-7 and 1.0e-6 deg; USD (lossless, our own writer) 4e-16 and 1e-13 deg.
@@ -551,7 +533,7 @@ def run_case(path, folder):
     "refused" (AssertionError on a breach, any other exception passes through)."""
     before = sorted(os.listdir(folder))
     try:
-        with deadline():
+        with time_limit(TIME_LIMIT):
             motion = U.read_usd(path)
     except InputError as e:
         msg = str(e)
@@ -559,7 +541,7 @@ def run_case(path, folder):
         assert msg.startswith(f"{path}: "), msg
         assert sorted(os.listdir(folder)) == before  # nothing written
         return "refused"
-    with deadline():
+    with time_limit(TIME_LIMIT):
         describe(motion, path)  # what `mocapfit info` computes
         for ext in (".bvh", ".usda"):
             out = folder / f"back{ext}"
@@ -770,7 +752,7 @@ def test_usd_diagnostics_kept_off_stderr(trap, monkeypatch, capfd):
 # ------------------------------------------------------------------------------- CLI
 def _cli(*args):
     env = dict(os.environ, PYTHONPATH=str(ROOT / "tests"))
-    with deadline(2 * TIME_LIMIT):
+    with time_limit(2 * TIME_LIMIT):
         return subprocess.run([sys.executable, "-m", "mocapfit", *map(str, args)], capture_output=True,
                               text=True, timeout=2 * TIME_LIMIT, env=env, cwd=ROOT)
 
