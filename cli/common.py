@@ -360,10 +360,10 @@ output_option = click.option(
 )
 
 
-def save_outputs(motion, paths, metres_per_unit=None, quiet=False, out=None):
-    """Write ``motion`` to every path (format by extension): to ``out.temp(path)`` when
-    ``out`` (a ``formats.io.Outputs`` transaction) is given, which then renames them all
-    at its end; else each atomically, logging each unless ``quiet``.
+def save_outputs(motion, paths, out, metres_per_unit=None, quiet=False):
+    """Write ``motion`` to every path (format by extension) into ``out.temp(path)``;
+    ``out`` is the job's ``formats.io.Outputs`` (see :func:`job_outputs`), which reads
+    them back, renames them all at its end and logs them.
 
     USD needs metersPerUnit; where neither --units nor the source says it, the unit is
     guessed from the body height and the guess is logged.
@@ -372,9 +372,7 @@ def save_outputs(motion, paths, metres_per_unit=None, quiet=False, out=None):
 
     motion = ensure_units(with_units(motion, metres_per_unit), paths, quiet)
     for p in paths:
-        save_motion(motion, p if out is None else out.temp(p))
-        if out is None and not quiet:
-            log(f"wrote {p}")
+        save_motion(motion, out.temp(p))
 
 
 @contextlib.contextmanager

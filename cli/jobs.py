@@ -48,6 +48,7 @@ from pathlib import Path
 
 from mocapfit import __version__
 from mocapfit.errors import InputError, MocapfitError
+from mocapfit.formats.io import file_keys
 
 from .common import sigterm_interrupts
 
@@ -410,16 +411,6 @@ def _resolve(base, p):
     return str(p if p.is_absolute() else base / p)
 
 
-def _file_keys(path):
-    """What identifies the file ``path`` names: its real path (``x/../a.bvh`` is
-    ``a.bvh``, a symlink its target) and, when it exists, its inode (a hard link)."""
-    keys = [os.path.realpath(path)]
-    with contextlib.suppress(OSError, ValueError):
-        st = os.stat(path)
-        keys.append((st.st_dev, st.st_ino))
-    return keys
-
-
 def _paths(value, field, where, allow_lists=False):
     """The path strings of an input/output field: a string or a non-empty list of
     strings (with ``allow_lists``, also a list of such lists: stitch's clip groups)."""
@@ -570,7 +561,7 @@ def expand_plan(plan, plan_path):
             label = f"jobs[{e}] #{k}"
             mine = set()
             for w in writes:
-                keys = _file_keys(w)
+                keys = file_keys(w)
                 if mine.intersection(keys):
                     raise InputError(f"'{w}' is named twice as an output of one job", *where)
                 other = next((writers[x] for x in keys if x in writers), None)
@@ -578,7 +569,7 @@ def expand_plan(plan, plan_path):
                     raise InputError(f"'{w}' is written by two jobs (also {other})", *where)
                 mine.update(keys)
             for w in writes:
-                for x in _file_keys(w):
+                for x in file_keys(w):
                     writers[x] = label
             reads = list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
             jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{'+'.join(Path(p).name for p in inputs)}",
@@ -588,7 +579,7 @@ def expand_plan(plan, plan_path):
     for j in jobs:
         label = j.pop("_label", None)
         for r in j.pop("_reads", ()):
-            other = next((writers[x] for x in _file_keys(r) if x in writers), None)
+            other = next((writers[x] for x in file_keys(r) if x in writers), None)
             if other is None:
                 continue
             if other == label:

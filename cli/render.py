@@ -131,17 +131,15 @@ thumbnail_option = click.option(
 )
 
 
-def write_thumbnail(path, motions, out=None, **options):
+def write_thumbnail(path, motions, out, **options):
     """Write ``mocapfit.render.thumbnail(motions, path, **options)``, for the
-    ``--thumbnail`` option of fit, stitch, retarget and convert: into ``out.temp(path)``
-    when ``out`` (the job's ``formats.io.Outputs``) is given, else to ``path``, logged.
-    Returns the summary (its "path" is ``path``)."""
+    ``--thumbnail`` option of fit, stitch, retarget and convert, into ``out.temp(path)``
+    (``out``: the job's ``formats.io.Outputs``, which renames and logs it). Returns the
+    summary (its "path" is ``path``)."""
     from mocapfit.render import thumbnail
 
     if Path(path).suffix.lower() != ".png":
         raise MocapfitError(f"{path}: --thumbnail writes a PNG; name it .png")
-    summary = thumbnail(motions, path if out is None else out.temp(path), **options)
+    summary = thumbnail(motions, out.temp(path), **options)
     summary["path"] = str(path)
-    if out is None:
-        log(f"wrote {path} (thumbnail, {len(summary['frames'])} poses)")
     return summary

@@ -78,7 +78,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
             f"{rep['bone_direction_deg']['max_aligned']:.2f} deg; plant sliding "
             f"{rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
             f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
-        save_outputs(res.motion, outputs, mpu, out=out)
+        save_outputs(res.motion, outputs, out, mpu)
         if thumbnail:
             rep["thumbnail"] = _thumbnail(res, thumbnail, to, out)
         rep.update(provenance(options))

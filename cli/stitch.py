@@ -104,7 +104,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
             line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
         log(line)
         if outputs:
-            save_outputs(res.motion, outputs, mpu, out=out)
+            save_outputs(res.motion, outputs, out, mpu)
             rep["outputs"] = [str(p) for p in outputs]
         if thumbnail:
             rep["thumbnail"] = _thumbnail(res, thumbnail, out)

@@ -64,14 +64,6 @@ def output_folder(path):
     return directory
 
 
-def check_output_folders(paths):
-    """Fail before any work, rather than after writing some of a job's outputs, when
-    one of ``paths`` (None and '-' for stdout are skipped) cannot be written."""
-    for p in paths:
-        if p not in (None, "-"):
-            output_folder(p)
-
-
 # Temporaries are named ".<name>.mocapfit-<pid>-<random><ext>": hidden, recognisable, and
 # carrying the writer's process id, so a later run can remove those a killed run left
 # (its pid is gone) without touching a live run's.
@@ -177,15 +169,19 @@ def write_text_atomic(path, text):
 
 
 # ------------------------------------------------------------------ job outputs as one
+def file_keys(path):
+    """What identifies the file ``path`` names: its real path (``x/../a.bvh`` is
+    ``a.bvh``, a symlink its target) and, when it exists, its inode (a hard link).
+    Two paths name one file when their keys meet."""
+    keys = [os.path.realpath(path)]
+    with contextlib.suppress(OSError, ValueError):
+        st = os.stat(path)
+        keys.append((st.st_dev, st.st_ino))
+    return keys
+
+
 def _same_file(a, b):
-    """True when paths ``a`` and ``b`` name one file (same inode when both exist, else
-    the same resolved path: 'x/../clip.bvh' is 'clip.bvh')."""
-    try:
-        if os.path.exists(a) and os.path.exists(b):
-            return os.path.samefile(a, b)
-    except OSError:
-        pass
-    return os.path.realpath(a) == os.path.realpath(b)
+    return not set(file_keys(a)).isdisjoint(file_keys(b))
 
 
 class Outputs:
