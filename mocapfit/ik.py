@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import quat
+from .constraints import merge_duplicates
 from .fk import _chain, world_rotations
 from .limits import enforce
 
@@ -513,6 +514,8 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
     T = motion.translations.copy()
     R = motion.rotations.copy()
     errs = [None] * len(frame_constraints)
+    # Several constraints on one point at one frame: one target, their weighted mean.
+    frame_constraints = [merge_duplicates(cs) for cs in frame_constraints]
     groups = {}
     for g, cs in enumerate(frame_constraints):
         sig = tuple((c.point, c.position is not None, c.orientation is not None) for c in cs)
@@ -526,25 +529,13 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
         wt = np.ones((len(rows), K))
         slot = {p: i for i, p in enumerate(pts)}
         for r, g in enumerate(rows):
-            # Several constraints on one point at one frame: their weighted mean.
-            acc_p = np.zeros((K, 3))
-            acc_w = np.zeros(K)
-            acc_q = np.zeros((K, 4))
-            wsum = np.zeros(K)
             for c in frame_constraints[g]:
                 i = slot[c.point]
-                wsum[i] += c.weight
+                wt[r, i] = c.weight
                 if c.position is not None:
-                    acc_p[i] += c.weight * np.asarray(c.position)
-                    acc_w[i] += c.weight
+                    tg[r, i] = c.position
                 if c.orientation is not None:
-                    q = np.asarray(c.orientation)
-                    acc_q[i] += c.weight * (q if acc_q[i] @ q >= 0 else -q)
-            have = acc_w > 0
-            tg[r, have] = acc_p[have] / acc_w[have, None]
-            haveq = np.linalg.norm(acc_q, axis=1) > 0
-            oq[r, haveq] = quat.normalize(acc_q[haveq])
-            wt[r] = np.where(wsum > 0, wsum / np.maximum([sum(1 for c in frame_constraints[g] if c.point == p) for p in pts], 1), 1.0)
+                    oq[r, i] = quat.normalize(np.asarray(c.orientation, dtype=float))
         src = None if source_rotations is None else source_rotations[rows]
         Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], pts, tg, oq, wt, settings, src, limbs, hinges)
         T[rows] = Tg
