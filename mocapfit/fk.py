@@ -1,33 +1,98 @@
-"""Forward kinematics, vectorised over frames (a short loop over joints)."""
+"""Forward kinematics, vectorised over frames (a short loop over joints).
+
+Frames are processed in blocks of ``CHUNK_FRAMES`` written into a preallocated result:
+the scratch (local and world rotation matrices, joint-major) is a few tens of MB
+whatever the clip's length, so peak memory is the result plus a constant and the cost
+per frame does not grow with the clip (no page faults on gigabytes of temporaries).
+Each block runs the same numpy operations the whole clip would, so results do not
+depend on the block size (bit for bit).
+"""
 
 import numpy as np
 
 from . import quat
 
+# Frames per block: 2048 frames x 31 joints of 3x3 doubles is 4.6 MB per scratch array
+# (measured fastest of 1k-16k; a whole 100k-frame clip at once is 1.4x slower per frame).
+CHUNK_FRAMES = 2048
 
-def _chain(parents, translations, rotations):
-    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3)."""
-    J = translations.shape[1]
-    # Joint-major contiguous copies: each joint's (F, 3, 3) block is one matmul operand.
-    local_m = np.ascontiguousarray(np.moveaxis(quat.to_matrix(rotations), 1, 0))
-    local_t = np.ascontiguousarray(np.moveaxis(translations, 1, 0))[..., None]
+
+def _blocks(frames, chunk=None):
+    chunk = chunk or CHUNK_FRAMES
+    return [(f0, min(f0 + chunk, frames)) for f0 in range(0, frames, chunk)] or [(0, 0)]
+
+
+def _local_matrices(rotations):
+    """Rotation matrices ``(J, 3, 3, f)`` (joint, row, column, frame) of quaternions
+    ``(f, J, 4)``: ``quat.to_matrix``'s formula, element for element, laid out so that
+    each element of a joint is one contiguous run over frames."""
+    x, y, z, w = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))
+    m = np.empty(x.shape[:1] + (3, 3) + x.shape[1:])
+    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    m[:, 0, 1] = 2 * (x * y - z * w)
+    m[:, 0, 2] = 2 * (x * z + y * w)
+    m[:, 1, 0] = 2 * (x * y + z * w)
+    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    m[:, 1, 2] = 2 * (y * z - x * w)
+    m[:, 2, 0] = 2 * (x * z - y * w)
+    m[:, 2, 1] = 2 * (y * z + x * w)
+    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
+
+
+def _chain_block(parents, translations, rotations):
+    """World positions ``(J, 3, f)`` and rotation matrices ``(J, 3, 3, f)`` of one block
+    of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``).
+
+    Component-major: a joint's 3x3 product is nine multiply-adds over runs of frames
+    (numpy's stacked matmul costs about 160 ns per 3x3 product, four times more). Each
+    element is the plain left-to-right sum ``a0 b0 + a1 b1 + a2 b2``."""
+    local_m = _local_matrices(rotations)
+    local_t = np.ascontiguousarray(np.transpose(translations, (1, 2, 0)))
     world_m = np.empty_like(local_m)
     world_p = np.empty_like(local_t)
     world_m[0] = local_m[0]
     world_p[0] = local_t[0]
-    for j in range(1, J):
+    tmp_m = np.empty(local_m.shape[1:])
+    tmp_p = np.empty(local_t.shape[1:])
+    for j in range(1, len(parents)):
         p = parents[j]
-        np.matmul(world_m[p], local_m[j], out=world_m[j])
-        world_p[j] = world_p[p] + world_m[p] @ local_t[j]
-    return np.moveaxis(world_p[..., 0], 0, 1), np.moveaxis(world_m, 0, 1)
+        P, L, W = world_m[p], local_m[j], world_m[j]
+        np.multiply(P[:, 0:1], L[0:1], out=W)
+        W += np.multiply(P[:, 1:2], L[1:2], out=tmp_m)
+        W += np.multiply(P[:, 2:3], L[2:3], out=tmp_m)
+        T, out = local_t[j], world_p[j]
+        np.multiply(P[:, 0], T[0], out=out)
+        out += np.multiply(P[:, 1], T[1], out=tmp_p)
+        out += np.multiply(P[:, 2], T[2], out=tmp_p)
+        out += world_p[p]
+    return world_p, world_m
+
+
+def _chain(parents, translations, rotations):
+    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3)."""
+    F, J = translations.shape[:2]
+    world_p = np.empty((F, J, 3))
+    world_m = np.empty((J, F, 3, 3))  # joint-major, returned as a frame-major view
+    for f0, f1 in _blocks(F):
+        wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1])
+        world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
+        world_m[:, f0:f1] = np.transpose(wm, (0, 3, 1, 2))
+    return world_p, np.moveaxis(world_m, 0, 1)
+
+
+def _world_rotations_into(parents, rotations, out):
+    out[:, 0] = rotations[:, 0]
+    for j in range(1, rotations.shape[1]):
+        out[:, j] = quat.mul(out[:, parents[j]], rotations[:, j])
 
 
 def world_rotations(parents, rotations):
     """World rotations (F, J, 4): each joint's local rotation composed down its chain."""
-    out = np.empty_like(rotations)
-    out[:, 0] = rotations[:, 0]
-    for j in range(1, rotations.shape[1]):
-        out[:, j] = quat.mul(out[:, parents[j]], rotations[:, j])
+    rotations = np.asarray(rotations)
+    out = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    for f0, f1 in _blocks(len(rotations)):
+        _world_rotations_into(parents, rotations[f0:f1], out[f0:f1])
     return out
 
 
@@ -39,18 +104,32 @@ def forward_kinematics(skeleton, translations, rotations):
     (F, J, 4). Joint j's world rotation is R_parent · r_j and its position
     P_parent + R_parent · t_j.
     """
-    world_p, _ = _chain(skeleton.parents, translations, rotations)
-    return world_p, world_rotations(skeleton.parents, rotations)
+    F, J = translations.shape[:2]
+    world_p = np.empty((F, J, 3))
+    world_q = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    for f0, f1 in _blocks(F):
+        wp, _ = _chain_block(skeleton.parents, translations[f0:f1], rotations[f0:f1])
+        world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
+        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1])
+    return world_p, world_q
 
 
 def world_positions(skeleton, translations, rotations, include_end_sites=False):
     """World positions (F, J, 3), or (F, J+E, 3) with the End Sites appended."""
-    world_p, world_m = _chain(skeleton.parents, translations, rotations)
-    if not include_end_sites or len(skeleton.end_site_parents) == 0:
-        return world_p
-    par = skeleton.end_site_parents
-    ends = world_p[:, par] + np.einsum("feab,eb->fea", world_m[:, par], skeleton.end_site_offsets)
-    return np.concatenate([world_p, ends], axis=1)
+    F, J = translations.shape[:2]
+    par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
+    out = np.empty((F, J + len(par), 3))
+    for f0, f1 in _blocks(F):
+        wp, wm = _chain_block(skeleton.parents, translations[f0:f1], rotations[f0:f1])
+        out[f0:f1, :J] = np.transpose(wp, (2, 0, 1))
+        if len(par):
+            m, off = wm[par], skeleton.end_site_offsets[:, None, :, None]  # (E, 3, 3, f), (E, 1, 3, 1)
+            ends = m[:, :, 0] * off[:, :, 0]
+            ends += m[:, :, 1] * off[:, :, 1]
+            ends += m[:, :, 2] * off[:, :, 2]
+            ends += wp[par]
+            out[f0:f1, J:] = np.transpose(ends, (2, 0, 1))
+    return out
 
 
 def end_site_positions(skeleton, world_pos, world_rot):

@@ -35,3 +35,39 @@ def test_repr_is_a_summary_not_the_arrays():
     assert repr(m) == "<Motion 344 frames x 31 joints at 120 fps (2.858 s), units unknown, up unknown>"
     assert repr(m.skeleton) == "<Skeleton 31 joints (root 'Hips'), 7 End Sites>"
     assert repr(m.replace(meters_per_unit=0.01, up_axis="Y")).endswith("0.01 m/unit, up Y>")
+
+
+def test_fk_in_blocks_equals_one_block_and_independent_matrices(monkeypatch):
+    """FK runs over blocks of frames into one result: the block size changes no bit, and
+    the result is each joint's chain of 4x4 matrices multiplied out frame by frame."""
+    from mocapfit import fk
+
+    m = read_bvh(FIXTURES / "cmu_131_01_startwalkstop_max.bvh")  # mixed ZYX/ZXY orders
+    s, t, r = m.skeleton, m.translations, m.rotations
+    whole = (fk.world_positions(s, t, r, True), *fk.forward_kinematics(s, t, r), *fk._chain(s.parents, t, r))
+    monkeypatch.setattr(fk, "CHUNK_FRAMES", 37)  # uneven last block
+    blocks = (fk.world_positions(s, t, r, True), *fk.forward_kinematics(s, t, r), *fk._chain(s.parents, t, r))
+    for a, b in zip(whole, blocks):
+        assert a.shape == b.shape and np.array_equal(a, b)
+    pos, wq, wm = whole[0], whole[2], whole[4]
+    assert np.array_equal(pos[:, : s.num_joints], whole[1]) and np.array_equal(whole[1], whole[3])
+    for f in (0, 100, m.num_frames - 1):
+        world = []
+        for j, p in enumerate(s.parents):
+            local = np.eye(4)
+            local[:3, :3] = quat.to_matrix(r[f, j])
+            local[:3, 3] = t[f, j]
+            world.append(local if p < 0 else world[p] @ local)
+        world = np.array(world)
+        assert np.abs(world[:, :3, 3] - pos[f, : s.num_joints]).max() < 1e-12
+        assert np.abs(world[:, :3, :3] - wm[f]).max() < 1e-14
+        assert np.abs(world[:, :3, :3] - quat.to_matrix(wq[f])).max() < 1e-14
+        ends = np.einsum("eab,eb->ea", world[s.end_site_parents, :3, :3], s.end_site_offsets)
+        assert np.abs(ends + world[s.end_site_parents, :3, 3] - pos[f, s.num_joints:]).max() < 1e-12
+
+
+def test_fk_local_matrices_are_quat_to_matrix():
+    from mocapfit import fk
+
+    r = quat.normalize(np.random.default_rng(3).normal(size=(50, 7, 4)))
+    assert np.array_equal(fk._local_matrices(r), np.transpose(quat.to_matrix(r), (1, 2, 3, 0)))
