@@ -425,22 +425,39 @@ def decimal_tokens(data, start=0):
     return np.concatenate(values), np.concatenate(starts)
 
 
+# MOTION bytes per pass of the fast path (whole lines): its temporaries (some tens of
+# bytes of arrays per byte of text) stay a few MB whatever the file's size; 512 kB
+# measured as fast as one pass over a 2 MB block.
+_BLOCK_BYTES = 1 << 19
+
+
 def _fast_motion_block(data, start, C, frames):
     """(F, C) values by ``decimal_tokens`` when every frame line has exactly C plain
-    decimals and there are ``frames`` of them; else None (the general path decides)."""
-    got = decimal_tokens(data, start)
-    if got is None:
-        return None
-    values, starts = got
-    arr = np.frombuffer(data, np.uint8, offset=start)
-    if np.count_nonzero(arr == 13) and data.count(b"\r", start) != data.count(b"\r\n", start):
+    decimals and there are ``frames`` of them; else None (the general path decides).
+
+    The block goes a piece of whole lines at a time into one preallocated array, so
+    the peak is the values plus a few MB, not several times the file."""
+    if data.count(b"\r", start) != data.count(b"\r\n", start):
         return None  # old Mac line ends: the checked path splits lines at CR
-    breaks = np.flatnonzero(arr == 10)
-    per_line = np.diff(np.searchsorted(starts, breaks), prepend=0, append=len(starts))
-    per_line = per_line[per_line != 0]
-    if len(per_line) != frames or (per_line != C).any():
-        return None
-    return values.reshape(frames, C)
+    values = np.empty((frames, C))
+    row, a, N = 0, start, len(data)
+    while a < N:
+        b = data.find(b"\n", min(a + _BLOCK_BYTES, N))
+        b = N if b < 0 else b + 1
+        piece = data[a:b]
+        got = decimal_tokens(piece)
+        if got is None:
+            return None
+        v, starts = got
+        breaks = np.flatnonzero(np.frombuffer(piece, np.uint8) == 10)
+        per_line = np.diff(np.searchsorted(starts, breaks), prepend=0, append=len(starts))
+        per_line = per_line[per_line != 0]
+        n = len(per_line)
+        if row + n > frames or (per_line != C).any():
+            return None
+        values[row:row + n] = v.reshape(n, C)
+        row, a = row + n, b
+    return values if row == frames else None
 
 
 def _parse_motion_block(data, tk, skel, frames):

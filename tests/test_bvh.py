@@ -121,6 +121,42 @@ def test_motion_block_fast_path_agrees_with_corpus():
     assert fast >= len(all_bvh()) // 2
 
 
+def test_motion_block_in_pieces_equals_whole(monkeypatch):
+    """The fast path converts the MOTION block a piece of whole lines at a time into one
+    array: pieces of a few lines read every file exactly as one piece does, and a fault
+    in any piece (a short line, a word, too many or too few lines) is still named at its
+    line by the checked path."""
+    import mocapfit.formats.bvh as bvh
+
+    files = all_bvh()
+    whole = {p: read_bvh(p) for p in files}
+    monkeypatch.setattr(bvh, "_BLOCK_BYTES", 300)  # a few frame lines per piece
+    for p, m in whole.items():
+        m2 = read_bvh(p)
+        assert np.array_equal(m2.translations, m.translations), p.name
+        assert np.array_equal(m2.rotations, m.rotations), p.name
+        assert np.array_equal(m2.euler_hint, m.euler_hint, equal_nan=True), p.name
+    text = (FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh").read_bytes()
+    head, _, body = text.partition(b"Frame Time: .0083333\n")
+    lines = body.split(b"\n")
+    first = head.count(b"\n") + 2  # file line of frame line 0
+    cases = {
+        200: (lines[200].rsplit(b" ", 1)[0], "expected 96 channel values on a frame line, found 95"),
+        250: (b"x " + lines[250].split(b" ", 1)[1], "expected a number, found 'x'"),
+    }
+    for k, (line, message) in cases.items():
+        bad = head + b"Frame Time: .0083333\n" + b"\n".join(lines[:k] + [line] + lines[k + 1:])
+        with pytest.raises(InputError) as e:
+            parse_bvh(bad, "bad.bvh")
+        assert e.value.line == first + k and message in e.value.message
+    short = head + b"Frame Time: .0083333\n" + b"\n".join(lines[:300])
+    with pytest.raises(InputError, match="'Frames: 344' but the file has 300 frame lines"):
+        parse_bvh(short, "short.bvh")
+    extra = head + b"Frame Time: .0083333\n" + b"\n".join(lines + lines[:5])
+    with pytest.raises(InputError, match="'Frames: 344' but the file has 349 frame lines"):
+        parse_bvh(extra, "extra.bvh")
+
+
 def test_frame_time_kept_exactly():
     m = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
     assert m.frame_time == Fraction("0.0083333")
