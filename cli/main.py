@@ -23,6 +23,8 @@ COMMANDS = {
     "stitch": ("mocapfit.cli.stitch:stitch", "Join clips into one motion with natural transitions."),
     "fit": ("mocapfit.cli.fit:fit", "Warp a clip so that constraints (pinned hands, feet) hold."),
     "retarget": ("mocapfit.cli.retarget:retarget", "Carry a motion onto a differently built skeleton."),
+    "index": ("mocapfit.cli.index:index", "Index a motion library: clips, tags, candidate transitions."),
+    "library": ("mocapfit.cli.library:library", "List a library's clips, transitions and statistics."),
 }
 
 

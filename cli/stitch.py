@@ -4,6 +4,8 @@
         [--at A_FRAME:B_FRAME …] [--blend SECONDS] [--method warp|crossfade]
         [--trim-start N] [--fps F] [--units U] [--levels N] [--tolerance T]
         [--thumbnail T.png] [--json]
+    mocapfit stitch --library LIB.sqlite --sequence "walk:3s, run:2s, turn-left, walk" -o OUT.bvh
+        [--dry-run] (docs/library.md)
 """
 
 import click
@@ -11,7 +13,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 
 from .common import (
-    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, output_option,
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log,
     parse_units, provenance, quiet_option, save_outputs, units_option,
 )
 from .render import thumbnail_option
@@ -56,7 +58,8 @@ def _metres_per_unit(motion, units_text, height):
 
 
 def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="warp", trim_start=0,
-               fps=None, units=None, levels=5, tolerance=None, thumbnail=None, search=1.5):
+               fps=None, units=None, levels=5, tolerance=None, thumbnail=None, search=1.5, library=None,
+               sequence=None, dry_run=False):
     """The whole job: load ``inputs`` (paths), stitch, write every output (by extension),
     the JSON report and an optional thumbnail PNG. Returns the report dict.
 
@@ -65,6 +68,16 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     said in the report).
     """
     options = dict(locals())
+    if library is not None or sequence is not None:
+        # Clips and transitions chosen from a library (docs/library.md).
+        if inputs:
+            raise MocapfitError("give input clips or --library with --sequence, not both")
+        from .library import run_sequence
+
+        return run_sequence(library, sequence, outputs, report=report, blend=blend, method=method, fps=fps,
+                            units=units, levels=levels, tolerance=tolerance, thumbnail=thumbnail, dry_run=dry_run)
+    if dry_run:
+        raise MocapfitError("--dry-run plans a --library --sequence stitch; without them there is nothing to plan")
     from mocapfit.analysis import body_height
     from mocapfit.stitch import stitch
 
@@ -130,8 +143,10 @@ def _thumbnail(res, path, out):
 
 
 @click.command()
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@output_option
+@click.argument("inputs", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "outputs", multiple=True, type=click.Path(dir_okay=False),
+              help="Output motion file; repeat to write several formats (by extension: .bvh, .usda, .usdc, "
+                   ".usdz). Required, except with --dry-run.")
 @click.option("--report", default=None, type=click.Path(dir_okay=False),
               help="Write the JSON report (segments, transitions, constraints, levels, metrics) here.")
 @click.option("--at", "at", multiple=True, metavar="A_FRAME:B_FRAME",
@@ -153,13 +168,34 @@ def _thumbnail(res, path, out):
 @click.option("--search", default=1.5, show_default=True, type=FiniteFloat(min=0.0, min_open=True),
               metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
 @thumbnail_option
+@click.option("--library", default=None, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
+              help="Choose the clips and transitions from this library (mocapfit index) by --sequence.")
+@click.option("--sequence", default=None, metavar="TEXT",
+              help="With --library: segments 'TAG[:SECONDS], ...', e.g. 'walk:3s, run:2s, turn-left, walk'.")
+@click.option("--dry-run", is_flag=True, help="With --library: print the plan (clips, frames, costs); stitch nothing.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option
 def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
-           thumbnail, as_json):
-    """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions."""
+           thumbnail, library, sequence, dry_run, as_json):
+    """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions;
+    or, with --library and --sequence, clips chosen from a library."""
+    if library is not None or sequence is not None:
+        if inputs:
+            raise click.UsageError("give input clips or --library with --sequence, not both")
+        if not outputs and not dry_run:
+            raise click.UsageError("Missing option '-o' / '--output' (or give --dry-run).")
+        rep = run_stitch((), outputs, report=report, blend=blend, method=method, fps=fps, units=units,
+                         levels=levels, tolerance=tolerance, thumbnail=thumbnail, library=library,
+                         sequence=sequence, dry_run=dry_run)
+        if as_json:
+            emit_json(rep)
+        return
     if len(inputs) < 2:
         raise click.UsageError("give at least two input clips")
+    if not outputs:
+        raise click.UsageError("Missing option '-o' / '--output'.")
+    if dry_run:
+        raise click.UsageError("--dry-run needs --library and --sequence")
     rep = run_stitch(inputs, outputs, report=report, at=parse_at(at, len(inputs) - 1), blend=blend,
                      method=method, trim_start=trim_start, fps=fps, units=units, levels=levels,
                      tolerance=tolerance, thumbnail=thumbnail, search=search)

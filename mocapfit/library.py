@@ -430,7 +430,6 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
         if f.samples >= WINDOW_SAMPLES:
             groups.setdefault(f.signature, []).append(cid)
     out = []
-    W = WINDOW_SAMPLES
     for sig, ids in groups.items():
         ids = sorted(ids)
         poses = [features[c].pose for c in ids]

@@ -1,0 +1,186 @@
+"""``mocapfit index``: build or update a library's transition index (docs/library.md).
+
+    mocapfit index DIR_OR_GLOB_OR_FILE… -o LIB.sqlite [--jobs N] [--scheduler ADDRESS]
+        [-k K] [--window SECONDS] [--json]
+
+Folders are searched recursively for motion files (BVH and USD by extension); a glob is
+expanded (``**`` included). Tags come from each file's path below the folder (or the
+glob's fixed part); a single file's from its name. The library then holds exactly
+these files: a file indexed before and not given now is removed.
+"""
+
+import glob
+import os
+
+import click
+
+from mocapfit.errors import InputError, MocapfitError
+
+from .common import Progress, emit_json, log, quiet_option
+
+
+def motion_files(sources):
+    """``[(path, label)]`` of the motion files named by ``sources`` (folders, globs,
+    files), sorted and without repeats; a source naming nothing is an InputError."""
+    from mocapfit.formats import BVH_EXTENSIONS, USD_EXTENSIONS
+
+    exts = tuple(e.lower() for e in (*BVH_EXTENSIONS, *USD_EXTENSIONS))
+    out, seen = [], set()
+
+    def add(path, label):
+        key = os.path.abspath(path)
+        if key not in seen:
+            seen.add(key)
+            out.append((key, label))
+
+    for src in sources:
+        src = str(src)
+        if os.path.isdir(src):
+            found = []
+            for root, dirs, files in os.walk(src):
+                dirs.sort()
+                found += [os.path.join(root, f) for f in sorted(files) if f.lower().endswith(exts)]
+            if not found:
+                raise InputError("no motion files (.bvh, .usd, .usda, .usdc, .usdz) in this folder", src)
+            for p in found:
+                add(p, os.path.relpath(p, src))
+        elif glob.has_magic(src):
+            hits = sorted(p for p in glob.glob(src, recursive=True) if os.path.isfile(p) and p.lower().endswith(exts))
+            if not hits:
+                raise InputError("no motion file matches this pattern", src)
+            parts = src.split(os.sep)
+            fixed = os.sep.join(parts[:next(i for i, p in enumerate(parts) if glob.has_magic(p))]) or "."
+            for p in hits:
+                add(p, os.path.relpath(p, fixed))
+        elif os.path.isfile(src):
+            add(src, os.path.basename(src))
+        else:
+            raise InputError("no such file or folder", src)
+    return out
+
+
+def _check_output(path, files):
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise InputError("is a folder: give the library file's name (LIB.sqlite)", path)
+    if not os.path.isdir(folder):
+        raise InputError("the output folder does not exist", path)
+    if not os.access(folder, os.W_OK):
+        raise InputError("the output folder is not writable", path)
+    if any(os.path.abspath(path) == p for p, _ in files):
+        raise InputError("the library would overwrite one of its inputs", path)
+
+
+def _pool_map(processes):
+    """A ``map`` over a local process pool (the batch's workers: forkserver, Ctrl-C
+    left to the parent), and its closer."""
+    import multiprocessing as mp
+
+    from .jobs import _stop_pool, _worker_init
+
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if ctx.get_start_method() == "forkserver":
+        ctx.set_forkserver_preload(["numpy", "scipy.spatial", "mocapfit.library", "mocapfit.formats.bvh"])
+    pool = ctx.Pool(processes, initializer=_worker_init)
+    state = {"done": False}
+
+    def run(fn, items):
+        yield from pool.imap_unordered(fn, items, chunksize=1)
+        state["done"] = True
+
+    def close():
+        if state["done"]:
+            pool.close()
+            pool.join()
+        else:
+            _stop_pool(pool)
+
+    return run, close
+
+
+def _dask_map(scheduler):
+    """A ``map`` over a Dask cluster (``mocapfit[distributed]``; the files must be
+    visible to its workers), and its closer."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        from mocapfit.errors import MissingExtraError
+
+        raise MissingExtraError("--scheduler", "distributed", "distributed") from None
+    try:
+        client = Client(scheduler, set_as_default=False)
+    except OSError as e:
+        raise MocapfitError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+
+    def run(fn, items):
+        futures = client.map(fn, items, pure=False)
+        for fut in as_completed(futures, loop=client.loop):
+            yield fut.result()
+            fut.release()
+
+    return run, client.close
+
+
+def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
+    """Index the motion files of ``sources`` into the library ``output``; returns the
+    report dict (``library.IndexReport.to_dict`` plus the library's stats)."""
+    from mocapfit import library
+    from mocapfit.formats import load_motion
+
+    files = motion_files(sources)
+    _check_output(output, files)
+    if scheduler:
+        run_map, close = _dask_map(scheduler)
+    elif jobs and jobs > 1 and len(files) > 1:
+        run_map, close = _pool_map(min(jobs, len(files)))
+    else:
+        run_map, close = map, (lambda: None)
+    with Progress(len(files), "index") as bar:
+        def on_file(status, path, message):
+            if status in ("skipped", "removed"):
+                log(f"{status} {message}" if status == "removed" else f"skipped {message}")
+            if status != "removed":
+                bar.advance(what=os.path.basename(path))
+
+        try:
+            rep = library.build_index(output, files, load_motion, map=run_map, on_file=on_file, k=k,
+                                      window_seconds=window)
+        finally:
+            close()
+    out = rep.to_dict()
+    with library.Library(output) as lib:
+        stats = lib.stats()
+    out["library"] = os.path.abspath(output)
+    out["stats"] = {k_: stats[k_] for k_ in ("clips", "frames", "seconds", "joinable_clips", "skeletons", "tags",
+                                            "transitions")}
+    s = rep.seconds
+    rate = rep.frames_read / s["read"] if s.get("read") else 0.0
+    log(f"index {output}: {rep.clips} clips ({len(rep.read)} read, {rep.unchanged} unchanged, "
+        f"{len(rep.removed)} removed, {len(rep.skipped)} skipped), {rep.transitions} transitions, "
+        f"{len(stats['skeletons'])} skeletons; {s['total']:.2f} s"
+        + (f" ({rate:.0f} frames/s read)" if rep.read else ""))
+    return out
+
+
+@click.command()
+@click.argument("sources", nargs=-1, required=True)
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
+              help="The library file (made if absent, else updated: only new or changed files are read).")
+@click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Worker processes reading files.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Read the files on a Dask cluster (e.g. tcp://farm-head:8786) instead; needs "
+                   "mocapfit[distributed] and the files visible to the workers.")
+@click.option("-k", "k", default=4, show_default=True, type=click.IntRange(min=1, max=64),
+              help="Transitions kept per clip, exit window and target tag.")
+@click.option("--window", default=1.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+              metavar="SECONDS", help="Exit window: the k best transitions are kept per this much of each clip.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
+@quiet_option
+def index(sources, output, jobs, scheduler, k, window, as_json):
+    """Index motion files (folders, globs, files) into the library LIB.sqlite: clips, tags,
+    skeletons, pose features and candidate transitions."""
+    rep = run_index(sources, output, jobs=jobs, scheduler=scheduler, k=k, window=window)
+    if as_json:
+        emit_json(rep)

@@ -1,0 +1,164 @@
+"""``mocapfit library LIB.sqlite list|transitions CLIP|stats``: what an index holds
+(docs/library.md); and the library side of ``mocapfit stitch --library --sequence``.
+
+    mocapfit library LIB.sqlite list [--tag TAG] [--json]
+    mocapfit library LIB.sqlite transitions CLIP [--to TAG] [--limit N] [--json]
+    mocapfit library LIB.sqlite stats [--json]
+"""
+
+import functools
+
+import click
+
+from .common import emit_json, log, quiet_option
+
+
+def _open(path):
+    from mocapfit.library import Library
+
+    return Library(path)
+
+
+@click.group()
+@click.argument("lib", type=click.Path(dir_okay=False))
+@quiet_option
+@click.pass_context
+def library(ctx, lib):
+    """Inspect the library LIB.sqlite made by mocapfit index."""
+    ctx.obj = {"lib": lib}
+
+
+@library.command("list")
+@click.option("--tag", default=None, help="Only clips answering this tag (walk, run, turn-left, a path word).")
+@click.option("--json", "as_json", is_flag=True, help="Print the clips as JSON on stdout.")
+@quiet_option
+@click.pass_context
+def list_clips(ctx, tag, as_json):
+    """Clips: id, duration, skeleton, tags and path."""
+    with _open(ctx.obj["lib"]) as lib:
+        clips = lib.clips(tag=tag)
+    if as_json:
+        emit_json({"library": ctx.obj["lib"], "clips": clips})
+        return
+    for c in clips:
+        note = f"  ({c['note']})" if c["note"] else ""
+        click.echo(f"{c['id']:5d}  {c['duration']:7.2f} s  {c['fps']:6.4g} fps  {c['signature']}  "
+                   f"{','.join(c['tags']) or '-':24s}  {c['label']}{note}")
+
+
+@library.command("transitions")
+@click.argument("clip")
+@click.option("--to", "to_tag", default=None, help="Only transitions into clips answering this tag.")
+@click.option("--limit", default=20, show_default=True, type=click.IntRange(min=1), help="At most this many.")
+@click.option("--json", "as_json", is_flag=True, help="Print the transitions as JSON on stdout.")
+@quiet_option
+@click.pass_context
+def transitions(ctx, clip, to_tag, limit, as_json):
+    """The best exits from CLIP (id, path, file name or stem), cheapest first; cost is the
+    junction's pose and velocity mismatch (rms, in body heights)."""
+    with _open(ctx.obj["lib"]) as lib:
+        c = lib.clip(clip)
+        rows = lib.transitions(c["id"], to_tag=to_tag, limit=limit)
+    if as_json:
+        emit_json({"library": ctx.obj["lib"], "clip": c["label"], "transitions": rows})
+        return
+    for t in rows:
+        click.echo(f"{t['cost']:.4f}  {t['from']} frame {t['from_frame']} ({t['from_time']:.2f} s) -> "
+                   f"{t['to']} frame {t['to_frame']} ({t['to_time']:.2f} s)")
+
+
+@library.command("stats")
+@click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON on stdout.")
+@quiet_option
+@click.pass_context
+def stats(ctx, as_json):
+    """Clips, frames, skeletons, tags, transitions and skipped files."""
+    with _open(ctx.obj["lib"]) as lib:
+        s = lib.stats()
+    if as_json:
+        emit_json(s)
+        return
+    click.echo(f"{s['library']}: schema {s['schema_version']}, {s['clips']} clips ({s['joinable_clips']} joinable), "
+               f"{s['frames']} frames, {s['seconds']:.1f} s, {s['transitions']} transitions")
+    for k in s["skeletons"]:
+        click.echo(f"  skeleton {k['signature']}: {k['clips']} clips, {k['joints']} joints (root {k['root']})")
+    click.echo("  tags: " + (", ".join(f"{t} {n}" for t, n in s["tags"].items()) or "-"))
+    for x in s["skipped"]:
+        click.echo(f"  skipped: {x['error']}")
+
+
+# -- stitch --library --sequence ----------------------------------------------------------
+
+def _plan_lines(plan):
+    for p in plan.pieces:
+        yield (f"piece {plan.pieces.index(p)} [{p['tag']}]: {p['label']} frames {p['start_frame']}..{p['end_frame']} "
+               f"({p['start_time']:.2f}-{p['end_time']:.2f} s, {p['seconds']:.2f} s)")
+    for j in plan.junctions:
+        yield (f"junction {j['from_piece']}->{j['to_piece']}: frame {j['from_frame']} -> frame {j['to_frame']}, "
+               f"cost {j['cost']:.4f}")
+    for s in plan.segments:
+        asked = f"{s['requested']:g} s" if s["requested"] else "any"
+        yield f"segment '{s['tag']}': {s['planned']:.2f} s planned (asked {asked}, tolerance {s['tolerance']:.2f} s)"
+
+
+def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method="warp", fps=None, units=None,
+                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1):
+    """``stitch --library LIB --sequence TEXT``: plan the sequence on the library, then
+    (unless ``dry_run``) stitch it and write the outputs as ``run_stitch`` does. Returns
+    the report: the stitch's, with "sequence" (plan, pieces, junctions and their
+    metrics, segments) and "library"."""
+    options = dict(locals())
+    from mocapfit.errors import MocapfitError
+    from mocapfit.library import plan_sequence, stitch_plan
+
+    from .common import Progress, job_outputs, level_logger, load, provenance, save_outputs
+    from .stitch import _metres_per_unit, _thumbnail
+
+    if not sequence:
+        raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
+    if not library:
+        raise MocapfitError("--sequence needs --library LIB.sqlite (made by mocapfit index)")
+    plan = plan_sequence(library, sequence)
+    for line in _plan_lines(plan):
+        log(line)
+    if dry_run:
+        rep = {"dry_run": True, "library": str(library), "sequence": {"plan": plan.to_dict()}}
+        rep.update(provenance(options))
+        if report:
+            emit_json(rep, report if report != "-" else None)
+        return rep
+    if not outputs:
+        raise MocapfitError("give -o OUT for the stitched motion (or --dry-run to print the plan)")
+    inputs = sorted({p["path"] for p in plan.pieces}) + [str(library)]
+    with job_outputs(outputs, report, thumbnail, inputs=inputs) as out:
+        read = functools.lru_cache(maxsize=None)(load)
+        first = read(plan.pieces[0]["path"])
+        from mocapfit.analysis import body_height
+
+        mpu, how = _metres_per_unit(first, units, body_height(first))
+        log(f"units: 1 file unit = {mpu:.6g} m ({how})")
+        with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
+            res, seq = stitch_plan(plan, read, blend_seconds=blend, refine_seconds=refine, method=method, fps=fps,
+                                   meters_per_unit=mpu, max_levels=levels, tolerance=tolerance,
+                                   fit_options={"on_level": level_logger(bar=bar)})
+        rep = res.to_dict()
+        rep["units"]["assumed"] = how
+        rep["library"] = str(library)
+        rep["sequence"] = seq
+        rep["inputs"] = sorted({p["path"] for p in plan.pieces})
+        for j in seq["junctions"]:
+            log(f"junction {j['from']} frame {j['from_frame']} -> {j['to']} frame {j['to_frame']}: "
+                f"peak acceleration {j['acceleration_ratio']:.2f}x the sources', max plant error "
+                f"{j['max_constraint_error_pct_height']:.4f}% of body height"
+                + ("" if j["plants_held"] else " (plants NOT held)"))
+        for s in seq["segments"]:
+            log(f"segment '{s['tag']}': {s['output_seconds']:.2f} s in the output")
+        if outputs:
+            save_outputs(res.motion, outputs, out, mpu)
+            rep["outputs"] = [str(p) for p in outputs]
+        if thumbnail:
+            rep["thumbnail"] = _thumbnail(res, thumbnail, out)
+        rep.update(provenance(options))
+        if report:
+            emit_json(rep, out.temp(report) if report != "-" else report)
+    return rep
