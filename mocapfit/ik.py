@@ -19,11 +19,13 @@ pose and staying near it (the paper's eq. 4, ``sum_i w_i |v_i|^2``):
    knee.
 
 The three steps repeat until every constraint of the frame is met or no longer
-improves. Frames with the same set of constrained points are solved as one batch.
+improves. Frames are solved as one batch over the union of their constrained points,
+each frame with its own rows, unknowns and steps (``_Roles``), so that a batch gives every
+frame the pose it would get alone.
 """
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,6 +33,12 @@ from . import quat
 from .constraints import merge_duplicates
 from .fk import _chain, world_rotations
 from .limits import enforce
+
+# A limb's reach counts as this fraction short of its length: the torso then brings a
+# target into reach with a margin the two-bone solve needs at full stretch.
+REACH_SLACK = 1e-3
+# Frames solved in one batch: bounds the (G, 3K, n) Jacobians of long constrained stretches.
+BATCH_FRAMES = 2048
 
 _HINGE_NAME = re.compile(
     r"(fore_?arm|low_?arm|lower_?arm|elbow|knee|shin|calf|low_?leg|lower_?leg|^(l|r|left|right)[_ .]?leg$)",
@@ -249,30 +257,39 @@ def _rows_point(state, k_points, targets, weights, params, root_t, pts, wp, wm, 
     return r, Jc
 
 
-def _dls(state, params, root_t, build, settings, source_R):
+def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=None):
     """A few damped-least-squares steps on rotation vectors of ``params`` (and the root
-    translation if ``root_t``); ``build(state)`` returns residual (G, m) and Jacobian
-    (G, m, n). Returns the last residual norm (G,)."""
+    translation if ``root_t``); ``build(state)`` returns residual (G, m), Jacobian
+    (G, m, n) and the number of residual rows each frame really has (G,) (rows of an
+    absent constraint are zero and do not count). columns: None or (G, n) bool, the
+    unknowns each frame may move (the others stay fixed for that frame); frames: None or
+    (G,) bool, the frames that take part. Each frame's step is the one it would take
+    solved alone. Returns the last residual norm (G,)."""
     skel = state.skel
+    G = state.T.shape[0]
     n = 3 * len(params) + (3 if root_t else 0)
     jw = settings.joint_weights
     winv = np.concatenate([np.repeat(1.0 / jw[1 + np.asarray(params, dtype=int)], 3) if params else np.zeros(0),
                            np.repeat(1.0 / jw[0], 3) if root_t else np.zeros(0)])
-    if n == 0 or not np.any(winv > 0):
-        r, _ = build(state)
+    winv = np.broadcast_to(winv, (G, n)) if columns is None else np.where(columns, winv, 0.0)
+    runs = np.any(winv > 0, axis=1)
+    if frames is not None:
+        runs &= frames
+    if n == 0 or not runs.any():
+        r, _, _ = build(state)
         return np.linalg.norm(r, axis=-1)
     best = None
     for _ in range(settings.dls_iterations):
-        r, Jc = build(state)
+        r, Jc, rows = build(state)
         res = np.linalg.norm(r.reshape(r.shape[0], -1, 3), axis=-1).max(axis=-1) if r.shape[1] else np.zeros(len(r))
         best = res
-        active = res > 0.25 * settings.tolerance
+        active = runs & (res > 0.25 * settings.tolerance)
         if not active.any():
             break
-        JW = Jc * winv[None, None, :]
+        JW = Jc * winv[:, None, :]
         A = JW @ np.swapaxes(Jc, 1, 2)
         m = A.shape[-1]
-        lam = 1e-6 * np.trace(A, axis1=1, axis2=2) / m + 1e-12 * settings.length ** 2
+        lam = 1e-6 * np.trace(A, axis1=1, axis2=2) / np.maximum(rows, 1) + 1e-12 * settings.length ** 2
         A = A + lam[:, None, None] * np.eye(m)
         y = np.linalg.solve(A, r[..., None])[..., 0]
         delta = np.einsum("gmn,gm->gn", JW, y)
@@ -284,75 +301,93 @@ def _dls(state, params, root_t, build, settings, source_R):
             big = np.maximum(big, np.linalg.norm(delta[:, -3:], axis=-1) / (0.25 * settings.length))
         delta *= (1.0 / np.maximum(big, 1.0))[:, None]
         for col, j in enumerate(params):
-            state.R[:, j] = quat.normalize(quat.mul(state.R[:, j], quat.exp(delta[:, 3 * col:3 * col + 3])))
+            state.R[active, j] = quat.normalize(quat.mul(state.R[active, j], quat.exp(delta[active, 3 * col:3 * col + 3])))
         if root_t:
-            state.T[:, 0] += delta[:, -3:]
+            state.T[active, 0] += delta[active, -3:]
         if settings.limits is not None:
-            state.R = enforce(skel, state.R, settings.limits, source_R)
+            src = None if source_R is None else source_R[active]
+            state.R[active] = enforce(skel, state.R[active], settings.limits, src)
         state.touch()
     return best
 
 
-def solve_limb(state, limb, point, target, hinge_axis=None, passes=2):
+def solve_limb(state, limb, point, target, hinge_axis=None, passes=2, frames=None):
     """Closed-form two-bone IK of ``limb = (upper, mid, end)`` placing ``point`` at
-    ``target (G, 3)`` in every frame of ``state`` (modified in place).
+    ``target (G, 3)`` in every frame of ``state`` (modified in place), or only in the
+    frames where ``frames (G,) bool`` is set.
 
     hinge_axis: (3,) the bend axis in ``upper``'s frame (see ``limits.Hinge``), which
     fixes the bending side where the current limb is straight or bent backwards.
     Unreachable targets leave the limb straight and pointing at the target."""
     skel = state.skel
+    todo = np.ones(state.T.shape[0], dtype=bool) if frames is None else np.asarray(frames, dtype=bool).copy()
+    target = np.asarray(target, dtype=float)
+    for _ in range(passes):  # a second pass only for frames the first left off target
+        idx = np.flatnonzero(todo)
+        if not len(idx):
+            break
+        part = _State(skel, state.T[idx], state.R[idx]) if len(idx) < len(todo) else state
+        met = _two_bone_pass(part, limb, point, target[idx], hinge_axis)
+        if part is not state:
+            state.R[idx] = part.R
+            state.touch()
+        todo[idx[met]] = False
+    return state
+
+
+def _two_bone_pass(state, limb, point, t, hinge_axis):
+    """One closed-form pass of ``solve_limb`` over every frame of ``state``, targets
+    ``t (G, 3)``; returns (G,) bool, the frames whose point is now on target (or as near
+    as the limb reaches)."""
+    skel = state.skel
     u, m, _ = limb
     pu, pm = skel.parents[u], skel.parents[m]
-    for _ in range(passes):
-        pts, wp, _ = state.world()
-        Wq = state.world_quats()
-        a, b, c = wp[:, u], wp[:, m], pts[:, point]
-        t = np.asarray(target, dtype=float)
-        u1, L1 = _unit(b - a)
-        u2, L2 = _unit(c - b)
-        D = np.linalg.norm(t - a, axis=-1)
-        lo = np.abs(L1 - L2)
-        d = np.clip(D, lo, L1 + L2)
-        cos_beta = np.clip((L1 ** 2 + L2 ** 2 - d ** 2) / np.maximum(2 * L1 * L2, 1e-300), -1.0, 1.0)
-        phi_target = np.pi - np.arccos(cos_beta)
-        n_cur, s = _unit(np.cross(u1, u2))
-        if hinge_axis is not None:
-            n_ref = quat.rotate(Wq[:, u], np.asarray(hinge_axis, dtype=float))
-        else:
-            # Any axis across the upper bone for a straight limb with no known hinge.
-            n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
-        n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
-        n_ref, _ = _unit(n_ref)
-        use_cur = s > 1e-3
-        if hinge_axis is not None:
-            use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
-        n = np.where(use_cur[:, None], n_cur, n_ref)
-        phi_cur = np.arctan2(np.sum(np.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
-        knee = quat.exp((phi_target - phi_cur)[:, None] * n)
-        c1 = b + quat.rotate(knee, c - b)
-        swing = _arc(c1 - a, t - a)
-        # Swivel about the root->target axis: keep the knee nearest its current place.
-        k, _ = _unit(t - a)
-        b1 = quat.rotate(swing, b - a)
-        p1 = b1 - np.sum(b1 * k, axis=-1, keepdims=True) * k
-        p0 = (b - a) - np.sum((b - a) * k, axis=-1, keepdims=True) * k
-        ok = (np.linalg.norm(p1, axis=-1) > 1e-9 * (L1 + 1e-300)) & (np.linalg.norm(p0, axis=-1) > 1e-9 * (L1 + 1e-300))
-        psi = np.where(ok, np.arctan2(np.sum(k * np.cross(p1, p0), axis=-1), np.sum(p1 * p0, axis=-1)), 0.0)
-        turn = quat.mul(quat.exp(psi[:, None] * k), swing)
-        Wm_new = quat.mul(knee, Wq[:, m])
-        Wu_new = quat.mul(turn, Wq[:, u])
-        # Local rotations: mid's parent frame turns with the upper joint when pm == u.
-        if pm == u:
-            state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, u]), Wm_new))
-        else:
-            state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, pm]), Wm_new))
-        par_q = quat.identity((len(a),)) if pu < 0 else Wq[:, pu]
-        state.R[:, u] = quat.normalize(quat.mul(quat.conj(par_q), Wu_new))
-        state.touch()
-        pts, _, _ = state.world()
-        if np.all(np.linalg.norm(pts[:, point] - t, axis=-1) <= 1e-12 * (L1 + L2 + 1.0) + np.maximum(D - (L1 + L2), 0)):
-            break
-    return state
+    pts, wp, _ = state.world()
+    Wq = state.world_quats()
+    a, b, c = wp[:, u], wp[:, m], pts[:, point]
+    u1, L1 = _unit(b - a)
+    u2, L2 = _unit(c - b)
+    D = np.linalg.norm(t - a, axis=-1)
+    lo = np.abs(L1 - L2)
+    d = np.clip(D, lo, L1 + L2)
+    cos_beta = np.clip((L1 ** 2 + L2 ** 2 - d ** 2) / np.maximum(2 * L1 * L2, 1e-300), -1.0, 1.0)
+    phi_target = np.pi - np.arccos(cos_beta)
+    n_cur, s = _unit(np.cross(u1, u2))
+    if hinge_axis is not None:
+        n_ref = quat.rotate(Wq[:, u], np.asarray(hinge_axis, dtype=float))
+    else:
+        # Any axis across the upper bone for a straight limb with no known hinge.
+        n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
+    n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
+    n_ref, _ = _unit(n_ref)
+    use_cur = s > 1e-3
+    if hinge_axis is not None:
+        use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
+    n = np.where(use_cur[:, None], n_cur, n_ref)
+    phi_cur = np.arctan2(np.sum(np.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
+    knee = quat.exp((phi_target - phi_cur)[:, None] * n)
+    c1 = b + quat.rotate(knee, c - b)
+    swing = _arc(c1 - a, t - a)
+    # Swivel about the root->target axis: keep the knee nearest its current place.
+    k, _ = _unit(t - a)
+    b1 = quat.rotate(swing, b - a)
+    p1 = b1 - np.sum(b1 * k, axis=-1, keepdims=True) * k
+    p0 = (b - a) - np.sum((b - a) * k, axis=-1, keepdims=True) * k
+    ok = (np.linalg.norm(p1, axis=-1) > 1e-9 * (L1 + 1e-300)) & (np.linalg.norm(p0, axis=-1) > 1e-9 * (L1 + 1e-300))
+    psi = np.where(ok, np.arctan2(np.sum(k * np.cross(p1, p0), axis=-1), np.sum(p1 * p0, axis=-1)), 0.0)
+    turn = quat.mul(quat.exp(psi[:, None] * k), swing)
+    Wm_new = quat.mul(knee, Wq[:, m])
+    Wu_new = quat.mul(turn, Wq[:, u])
+    # Local rotations: mid's parent frame turns with the upper joint when pm == u.
+    if pm == u:
+        state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, u]), Wm_new))
+    else:
+        state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, pm]), Wm_new))
+    par_q = quat.identity((len(a),)) if pu < 0 else Wq[:, pu]
+    state.R[:, u] = quat.normalize(quat.mul(quat.conj(par_q), Wu_new))
+    state.touch()
+    pts, _, _ = state.world()
+    return np.linalg.norm(pts[:, point] - t, axis=-1) <= 1e-12 * (L1 + L2 + 1.0) + np.maximum(D - (L1 + L2), 0)
 
 
 def _errors(state, points, targets, orients, chains=None):
@@ -369,134 +404,245 @@ def _errors(state, points, targets, orients, chains=None):
     return pos_err, ori_err
 
 
+@dataclass
+class _Roles:
+    """What each of a batch's G frames solves, from the points it constrains, so that
+    batching frames with different constraint sets changes no frame's solution: every
+    per-frame array (leading axis G) says which rows, unknowns and steps are that frame's.
+    K = len(points) columns (the union of the batch's points), L = len(limbs)."""
+
+    points: list             # K point indices
+    pos: np.ndarray          # (G, K) bool: a position target
+    ori: np.ndarray          # (G, K) bool: an orientation target
+    limbs: list              # (upper, mid, end) of every limb some frame constrains
+    candidates: list         # per limb: its constrained columns, shortest chain first
+    primary: np.ndarray      # (G, L) int: the column the frame's limb solve places, -1 none
+    free: list               # columns of points on no limb
+    ori_torso: np.ndarray    # (G, K) bool: an orientation the torso DLS meets
+    ori_limb: np.ndarray     # (G, K) bool: an orientation set directly (a joint in a limb)
+    torso: list              # joints the torso DLS moves in some frame
+    root_t: bool             # some frame moves the root translation
+    torso_columns: np.ndarray  # (G, n) bool: the frame's torso unknowns (last 3: root translation)
+    secondaries: list        # (limb l, column, params, columns (G, 3 len(params)) bool, frames (G,) bool)
+    nested: bool             # a limb lies inside another (their order then matters)
+
+    def take(self, idx):
+        """The roles of frames ``idx`` only."""
+        return replace(self, pos=self.pos[idx], ori=self.ori[idx], primary=self.primary[idx],
+                       ori_torso=self.ori_torso[idx], ori_limb=self.ori_limb[idx],
+                       torso_columns=self.torso_columns[idx],
+                       secondaries=[(l, i, ps, cols[idx], fr[idx]) for l, i, ps, cols, fr in self.secondaries])
+
+    def limb_order(self):
+        """``(l, frames)`` pairs in the order each frame solves its limbs (ALGORITHM.md §6:
+        in the order of its first constrained column); any order when no limb is nested."""
+        active = self.primary >= 0
+        if not self.nested:
+            return [(l, active[:, l]) for l in range(len(self.limbs))]
+        K = len(self.points)
+        first = np.stack([np.where(self.pos[:, c], np.asarray(c), K).min(axis=1, initial=K) for c in self.candidates], 1)
+        order = np.argsort(first, axis=1, kind="stable")
+        return [(l, active[:, l] & (order[:, r] == l)) for r in range(len(self.limbs)) for l in range(len(self.limbs))]
+
+
+def _roles(skel, points, pos, ori, limbs, chains):
+    """The ``_Roles`` of a batch. pos, ori: (G, K) bool; chains: {point: joints that
+    move it}. The position constraint nearest a limb's root is its primary (placed by the
+    two-bone solve), the others on the limb are secondaries (DLS below the mid joint)."""
+    J = skel.num_joints
+    G, K = pos.shape
+    owner = [limb_of_point(skel, p, limbs) if pos[:, i].any() else None for i, p in enumerate(points)]
+    used = list(dict.fromkeys(lb for lb in owner if lb is not None))
+    candidates = [sorted((i for i in range(K) if owner[i] == lb), key=lambda i: len(chains[points[i]]))
+                  for lb in used]
+    primary = np.full((G, len(used)), -1)
+    for l, cands in enumerate(candidates):
+        for i in reversed(cands):
+            primary[pos[:, i], l] = i
+    limb_mask = np.zeros((G, J), dtype=bool)
+    for l, lb in enumerate(used):
+        limb_mask |= (primary[:, l] >= 0)[:, None] & _descendants(skel, lb[0])
+    free = [i for i in range(K) if owner[i] is None and pos[:, i].any()]
+    # End Sites (points >= J) carry no orientation: only joints can be "in a limb" here.
+    in_limb = np.zeros((G, K), dtype=bool)
+    joint_cols = [i for i, p in enumerate(points) if p < J]
+    in_limb[:, joint_cols] = limb_mask[:, [points[i] for i in joint_cols]]
+    ori_torso, ori_limb = ori & ~in_limb, ori & in_limb
+    joint_sets = np.zeros((G, J), dtype=bool)
+    for i, p in enumerate(points):
+        moves = np.isin(np.arange(J), list(chains[p]))
+        if i in free:
+            joint_sets |= pos[:, i, None] & moves
+        joint_sets |= ori_torso[:, i, None] & (moves | (np.arange(J) == p))
+    for l, lb in enumerate(used):
+        joint_sets |= (primary[:, l] >= 0)[:, None] & np.isin(np.arange(J), skel.chain(lb[0])[:-1])
+    joint_sets &= ~limb_mask
+    torso = [int(j) for j in np.flatnonzero(joint_sets.any(axis=0))]
+    moves_root = pos[:, free].any(axis=1) | (primary >= 0).any(axis=1)
+    root_t = bool(moves_root.any())
+    torso_columns = np.repeat(joint_sets[:, torso], 3, axis=1)
+    if root_t:
+        torso_columns = np.concatenate([torso_columns, np.repeat(moves_root[:, None], 3, axis=1)], axis=1)
+    secondaries = []
+    for l, (lb, cands) in enumerate(zip(used, candidates)):
+        below = _descendants(skel, lb[1])
+        for i in sorted(cands):
+            chain = [j for j in rotation_chain(skel, points[i]) if below[j] and j != lb[1]]
+            allowed = {c: [j not in chains[points[c]] for j in chain] for c in cands if c != i}
+            params = [j for k, j in enumerate(chain) if any(a[k] for a in allowed.values())]
+            if not params:
+                continue
+            cols = np.zeros((G, len(params)), dtype=bool)
+            for c, a in allowed.items():
+                cols[primary[:, l] == c] = [a[chain.index(j)] for j in params]
+            frames = pos[:, i] & (primary[:, l] != i) & cols.any(axis=1)
+            secondaries.append((l, i, params, np.repeat(cols, 3, axis=1), frames))
+    nested = any(_descendants(skel, a[0])[b[0]] for a in used for b in used if a != b)
+    return _Roles(points, pos, ori, used, candidates, primary, free, ori_torso, ori_limb, torso, root_t,
+                  torso_columns, secondaries, nested)
+
+
+def _torso_rows(st, roles, targets, orients, weights, chains, settings):
+    """Residual (G, m), Jacobian (G, m, n) and real row counts (G,) of the torso DLS:
+    free points' errors, each limb's reach deficit, torso orientations."""
+    skel = st.skel
+    pts, wp, wm = st.world()
+    G = st.T.shape[0]
+    points, torso, root_t = roles.points, roles.torso, roles.root_t
+    n = 3 * len(torso) + (3 if root_t else 0)
+    blocks_r, blocks_j = [], []
+    rows = np.zeros(G)
+    if roles.free:
+        w = np.where(roles.pos[:, roles.free], weights[:, roles.free], 0.0)
+        r, Jc = _rows_point(st, [points[i] for i in roles.free], targets[:, roles.free], w,
+                            torso, root_t, pts, wp, wm, skel, chains)
+        blocks_r.append(r)
+        blocks_j.append(Jc)
+        rows += 3 * roles.pos[:, roles.free].sum(axis=1)
+    g = np.arange(G)
+    for l, (u, m, _) in enumerate(roles.limbs):
+        col = roles.primary[:, l]
+        on = col >= 0
+        col = np.maximum(col, 0)
+        a = wp[:, u]
+        end = pts[g, np.asarray(points)[col]]
+        reach = (np.linalg.norm(wp[:, m] - a, axis=-1) + np.linalg.norm(end - wp[:, m], axis=-1)) * (1 - REACH_SLACK)
+        dvec = targets[g, col] - a
+        uhat, dist = _unit(dvec)
+        over = on & (dist > reach)
+        ratio = np.where(over, reach / np.maximum(dist, 1e-300), 1.0)
+        w = np.where(on, weights[g, col], 0.0)[:, None]
+        r = np.where(over[:, None], w * dvec * (1 - ratio[:, None]), 0.0)
+        drdd = (1 - ratio)[:, None, None] * np.eye(3) + ratio[:, None, None] * uhat[:, :, None] * uhat[:, None, :]
+        drdd = np.where(over[:, None, None], drdd, 0.0) * w[..., None]
+        Jc = np.zeros((G, 3, n))
+        above = set(skel.chain(u)[:-1])
+        for c, j in enumerate(torso):
+            if j in above:
+                Jc[:, :, 3 * c:3 * c + 3] = drdd @ _skew_apply(a - wp[:, j], wm[:, j])
+        if root_t:
+            Jc[:, :, -3:] = drdd
+        blocks_r.append(r)
+        blocks_j.append(Jc)
+        rows += 3 * on
+    ori_cols = [i for i in range(len(points)) if roles.ori_torso[:, i].any()]
+    if ori_cols:
+        Wq = st.world_quats()
+        for i in ori_cols:
+            p = points[i]
+            w = np.where(roles.ori_torso[:, i], weights[:, i], 0.0)[:, None] * settings.length
+            r = w * quat.log(quat.mul(orients[:, i], quat.conj(Wq[:, p])))
+            Jc = np.zeros((G, 3, n))
+            for c, j in enumerate(torso):
+                if j in chains[p] or j == p:
+                    Jc[:, :, 3 * c:3 * c + 3] = w[..., None] * wm[:, j]
+            blocks_r.append(r)
+            blocks_j.append(Jc)
+            rows += 3 * roles.ori_torso[:, i]
+    if not blocks_r:
+        return np.zeros((G, 0)), np.zeros((G, 0, n)), rows
+    return np.concatenate(blocks_r, axis=1), np.concatenate(blocks_j, axis=1), rows
+
+
+def _iterate(state, roles, targets, orients, weights, chains, settings, source_rotations, hinges):
+    """One round of ALGORITHM.md §6 on every frame of ``state``: the torso DLS, each
+    limb's two-bone solve, limb orientations, the secondaries, joint limits."""
+    skel = state.skel
+    points = roles.points
+    if roles.torso or roles.root_t:
+        _dls(state, roles.torso, roles.root_t,
+             lambda st: _torso_rows(st, roles, targets, orients, weights, chains, settings),
+             settings, source_rotations, columns=roles.torso_columns, frames=roles.torso_columns.any(axis=1))
+    order = roles.limb_order()
+    for l, frames in order:
+        lb = roles.limbs[l]
+        for i in roles.candidates[l]:
+            placed = frames & (roles.primary[:, l] == i)
+            if placed.any():
+                solve_limb(state, lb, points[i], targets[:, i], hinges.get(lb), frames=placed)
+    for i in sorted(np.flatnonzero(roles.ori_limb.any(axis=0)), key=lambda i: points[i]):
+        on = roles.ori_limb[:, i]
+        p = points[i]
+        par = skel.parents[p]
+        Wq = state.world_quats()
+        pq = quat.identity((len(Wq),)) if par < 0 else Wq[:, par]
+        state.R[on, p] = quat.normalize(quat.mul(quat.conj(pq[on]), orients[on, i]))
+        state.touch()
+    for l, frames in order:
+        for sl, i, params, cols, sec_frames in roles.secondaries:
+            if sl == l and (sec_frames & frames).any():
+                w = np.where(roles.pos[:, [i]], weights[:, [i]], 0.0)
+                _dls(state, params, False,
+                     lambda st, i=i, params=params, w=w: (*_rows_point(
+                         st, [points[i]], targets[:, [i]], w, params, False, *st.world(), skel, chains),
+                         3.0 * roles.pos[:, i]),
+                     settings, source_rotations, columns=cols, frames=sec_frames & frames)
+    if settings.limits is not None:
+        state.R = enforce(skel, state.R, settings.limits, source_rotations)
+        state.touch()
+
+
 def solve_batch(skel, translations, rotations, points, targets, orients, weights, settings,
                 source_rotations=None, limbs=None, hinges=None):
-    """IK for G frames sharing the constrained points ``points`` (K,).
+    """IK for G frames over the constrained points ``points`` (K,), the union of what
+    the frames constrain: each frame is solved as it would be alone.
 
     translations (G, J, 3), rotations (G, J, 4): the current poses (start and
     reference). targets (G, K, 3) world positions (NaN rows: no position);
     orients (G, K, 4) world quaternions (NaN rows: none); weights (G, K).
     Returns (translations, rotations, position errors (G, K), orientation errors (G, K))."""
-    J = skel.num_joints
     limbs = find_limbs(skel) if limbs is None else limbs
     hinges = {} if hinges is None else hinges
-    state = _State(skel, translations, rotations)
     points = [int(p) for p in points]
-    has_pos = ~np.isnan(targets[:, :, 0]).all(axis=0)
-    has_ori = ~np.isnan(orients[:, :, 0]).all(axis=0)
+    pos = ~np.isnan(targets[:, :, 0])
+    ori = ~np.isnan(orients[:, :, 0])
     chains = {p: set(rotation_chain(skel, p)) for p in points}
-    # Limb assignment: the position constraint nearest the limb's root is its primary.
-    by_limb = {}
-    for i, p in enumerate(points):
-        if has_pos[i]:
-            lb = limb_of_point(skel, p, limbs)
-            if lb is not None:
-                by_limb.setdefault(lb, []).append(i)
-    primaries = {lb: min(ks, key=lambda i: len(chains[points[i]])) for lb, ks in by_limb.items()}
-    limb_mask = np.zeros(J, dtype=bool)
-    for lb in by_limb:
-        limb_mask |= _descendants(skel, lb[0])
-    free_pos = [i for i, p in enumerate(points) if has_pos[i] and limb_of_point(skel, p, limbs) is None]
-    ori_torso = [i for i, p in enumerate(points) if has_ori[i] and not limb_mask[p]]
-    ori_limb = sorted((i for i, p in enumerate(points) if has_ori[i] and limb_mask[p]), key=lambda i: points[i])
-    secondaries = [(lb, i) for lb, ks in by_limb.items() for i in ks if i != primaries[lb]]
-    torso = sorted({j for i in free_pos for j in chains[points[i]]}
-                   | {j for i in ori_torso for j in chains[points[i]] | {points[i]}}
-                   | {j for lb in by_limb for j in skel.chain(lb[0])[:-1]})
-    torso = [j for j in torso if not limb_mask[j]]
-    root_t = bool(free_pos or by_limb)
-    jointchains = {j: set(skel.chain(j)[:-1]) for j in {lb[0] for lb in by_limb}}
+    roles = _roles(skel, points, pos, ori, limbs, chains)
+    filled_t = np.where(pos[..., None], targets, 0.0)
+    filled_o = np.where(ori[..., None], orients, quat.identity(ori.shape))
+    T = np.array(translations, dtype=float)
+    R = np.array(rotations, dtype=float)
     L = settings.length
-    reach_slack = 1e-3
-
-    def torso_rows(st):
-        pts, wp, wm = st.world()
-        G = st.T.shape[0]
-        blocks_r, blocks_j = [], []
-        if free_pos:
-            r, Jc = _rows_point(st, [points[i] for i in free_pos], targets[:, free_pos], weights[:, free_pos],
-                                torso, root_t, pts, wp, wm, skel, chains)
-            blocks_r.append(r)
-            blocks_j.append(Jc)
-        n = 3 * len(torso) + (3 if root_t else 0)
-        for lb, i in primaries.items():
-            u, m, _ = lb
-            a = wp[:, u]
-            reach = (np.linalg.norm(wp[:, m] - a, axis=-1) + np.linalg.norm(pts[:, points[i]] - wp[:, m], axis=-1)) * (1 - reach_slack)
-            dvec = targets[:, i] - a
-            uhat, dist = _unit(dvec)
-            over = dist > reach
-            ratio = np.where(over, reach / np.maximum(dist, 1e-300), 1.0)
-            w = weights[:, i, None]
-            r = np.where(over[:, None], w * dvec * (1 - ratio[:, None]), 0.0)
-            drdd = (1 - ratio)[:, None, None] * np.eye(3) + ratio[:, None, None] * uhat[:, :, None] * uhat[:, None, :]
-            drdd = np.where(over[:, None, None], drdd, 0.0) * w[..., None]
-            Jc = np.zeros((G, 3, n))
-            for col, j in enumerate(torso):
-                if j in jointchains[u]:
-                    Jc[:, :, 3 * col:3 * col + 3] = drdd @ _skew_apply(a - wp[:, j], wm[:, j])
-            if root_t:
-                Jc[:, :, -3:] = drdd
-            blocks_r.append(r)
-            blocks_j.append(Jc)
-        if ori_torso:
-            Wq = st.world_quats()
-            for i in ori_torso:
-                p = points[i]
-                w = weights[:, i, None] * L
-                r = w * quat.log(quat.mul(orients[:, i], quat.conj(Wq[:, p])))
-                Jc = np.zeros((G, 3, n))
-                for col, j in enumerate(torso):
-                    if j in chains[p] or j == p:
-                        Jc[:, :, 3 * col:3 * col + 3] = w[..., None] * wm[:, j]
-                blocks_r.append(r)
-                blocks_j.append(Jc)
-        if not blocks_r:
-            return np.zeros((G, 0)), np.zeros((G, 0, n))
-        return np.concatenate(blocks_r, axis=1), np.concatenate(blocks_j, axis=1)
-
-    pos_err, ori_err = _errors(state, points, targets, orients)
-    best = (state.T.copy(), state.R.copy(), pos_err, ori_err)
+    pos_err, ori_err = _errors(_State(skel, T, R), points, targets, orients)
     best_score = np.maximum(pos_err.max(axis=1, initial=0), ori_err.max(axis=1, initial=0) * L)
+    best = [T.copy(), R.copy(), pos_err, ori_err]
+    live = np.ones(len(T), dtype=bool)  # every frame takes at least one round
     for _ in range(settings.outer_iterations):
-        if (torso or root_t) and (free_pos or primaries or ori_torso):
-            _dls(state, torso, root_t, torso_rows, settings, source_rotations)
-        for lb, i in primaries.items():
-            solve_limb(state, lb, points[i], targets[:, i], hinges.get(lb))
-        if ori_limb:
-            Wq = state.world_quats()
-            for i in ori_limb:
-                p = points[i]
-                par = skel.parents[p]
-                pq = quat.identity((len(Wq),)) if par < 0 else Wq[:, par]
-                state.R[:, p] = quat.normalize(quat.mul(quat.conj(pq), orients[:, i]))
-                Wq = state.world_quats()
-            state.touch()
-        for lb, i in secondaries:
-            p = points[i]
-            below = _descendants(skel, lb[1])
-            params = [j for j in rotation_chain(skel, p) if below[j] and j != lb[1]
-                      and j not in chains[points[primaries[lb]]]]
-            if params:
-                _dls(state, params, False,
-                     lambda st, i=i, params=params: _rows_point(st, [points[i]], targets[:, [i]], weights[:, [i]],
-                                                                params, False, *st.world(), skel, chains),
-                     settings, source_rotations)
-        if settings.limits is not None:
-            state.R = enforce(skel, state.R, settings.limits, source_rotations)
-            state.touch()
-        pos_err, ori_err = _errors(state, points, targets, orients)
-        score = np.maximum(pos_err.max(axis=1, initial=0), ori_err.max(axis=1, initial=0) * L)
-        better = score < best_score
-        best[0][better] = state.T[better]
-        best[1][better] = state.R[better]
-        best[2][better] = pos_err[better]
-        best[3][better] = ori_err[better]
-        best_score = np.minimum(score, best_score)
-        if np.all((best[2] <= settings.tolerance) & (best[3] <= settings.orientation_tolerance)):
+        idx = np.flatnonzero(live)
+        if not len(idx):
             break
-    T, R, pe, oe = best
-    return T, R, pe, oe
+        state = _State(skel, T[idx], R[idx])
+        src = None if source_rotations is None else source_rotations[idx]
+        _iterate(state, roles.take(idx), filled_t[idx], filled_o[idx], weights[idx], chains, settings, src, hinges)
+        T[idx], R[idx] = state.T, state.R
+        pe, oe = _errors(state, points, targets[idx], orients[idx])
+        score = np.maximum(pe.max(axis=1, initial=0), oe.max(axis=1, initial=0) * L)
+        better = score < best_score[idx]
+        for b, new in zip(best, (state.T, state.R, pe, oe)):
+            b[idx[better]] = new[better]
+        best_score[idx] = np.minimum(score, best_score[idx])
+        live[idx] = ~((best[2][idx] <= settings.tolerance) & (best[3][idx] <= settings.orientation_tolerance)).all(axis=1)
+    return tuple(best)
 
 
 def solve(motion, frame_constraints, settings, source_rotations=None, hinges=None):
@@ -504,9 +650,10 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
 
     motion: the current poses, one per entry of ``frame_constraints`` (a list, same
     length, of lists of ``Constraint``). source_rotations: (G, J, 4) reference poses for
-    joint limits measured from the source. Frames with the same constrained points are
-    solved together. Returns (translations (G, J, 3), rotations (G, J, 4), per-frame
-    lists of (position error, orientation error) per constraint)."""
+    joint limits measured from the source. The frames are solved together in batches of
+    at most ``BATCH_FRAMES`` over the union of their constrained points, each frame as it
+    would be alone (``_Roles``). Returns (translations (G, J, 3), rotations (G, J, 4),
+    per-frame dicts {point: (position error, orientation error)})."""
     skel = motion.skeleton
     limbs = find_limbs(skel)
     if hinges is None and settings.limits is not None:
@@ -516,13 +663,9 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
     errs = [None] * len(frame_constraints)
     # Several constraints on one point at one frame: one target, their weighted mean.
     frame_constraints = [merge_duplicates(cs) for cs in frame_constraints]
-    groups = {}
-    for g, cs in enumerate(frame_constraints):
-        sig = tuple((c.point, c.position is not None, c.orientation is not None) for c in cs)
-        groups.setdefault(sig, []).append(g)
-    for sig, rows in groups.items():
-        rows = np.asarray(rows)
-        pts = sorted({p for p, _, _ in sig})
+    for start in range(0, len(frame_constraints), BATCH_FRAMES):
+        rows = np.arange(start, min(start + BATCH_FRAMES, len(frame_constraints)))
+        pts = sorted({c.point for g in rows for c in frame_constraints[g]})
         K = len(pts)
         tg = np.full((len(rows), K, 3), np.nan)
         oq = np.full((len(rows), K, 4), np.nan)
@@ -541,5 +684,5 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
         T[rows] = Tg
         R[rows] = Rg
         for r, g in enumerate(rows):
-            errs[g] = {p: (pe[r, slot[p]], oe[r, slot[p]]) for p in pts}
+            errs[g] = {c.point: (pe[r, slot[c.point]], oe[r, slot[c.point]]) for c in frame_constraints[g]}
     return T, R, errs

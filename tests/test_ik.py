@@ -208,3 +208,35 @@ def test_orientation_constraints(walk):
         assert quat.angle_between(wq2[f, lf], cs[f][0].orientation) < 1e-6
         assert quat.angle_between(wq2[f, head], cs[f][1].orientation) < 1e-5
         assert errs[f][lf][0] < 1e-6
+
+
+def test_a_batch_of_frames_with_different_constraint_sets_gives_each_frame_its_pose_alone(walk):
+    # Frames constraining different points (and orientations, and a repeated point) are
+    # solved in one batch over the union of their points; each frame must come out as it
+    # does solved alone, where the solve is well posed (reachable targets).
+    m = walk[30:46]
+    s = m.skeleton
+    pts = m.world_positions(True)
+    _, wq = m.fk()
+    names = ["LeftHand", "RightHand", "LeftFoot", "RightFoot", "Head", "LeftToeBase", "RightForeArm", "Spine1"]
+    rng = np.random.default_rng(7)
+    frame_cs = []
+    for f in range(m.num_frames):
+        chosen = [n for n in names if rng.random() < 0.5] or ["Head"]
+        cs = [Constraint(s.index(n), f, pts[f, s.index(n)] + rng.normal(0, 0.15, 3)) for n in chosen]
+        if rng.random() < 0.3:
+            j = s.index(chosen[0])
+            cs.append(Constraint(j, f, None, quat.mul(quat.exp(np.array([0.0, 0.2, 0.0])), wq[f, j])))
+        frame_cs.append(cs)
+    settings = _settings(m, limits.default_limits(m), tol=1e-7)
+    T, R, errs = ik.solve(m, frame_cs, settings)
+    assert len({tuple(sorted(c.point for c in cs)) for cs in frame_cs}) > 8  # many different sets
+    compared = 0
+    for f in range(m.num_frames):
+        Ta, Ra, ea = ik.solve(m[f:f + 1], [frame_cs[f]], settings)
+        if max(e[0] for e in ea[0].values()) > 1e-6:
+            continue  # an unmet frame's pose is sensitive to rounding (1e-13 in gives O(1) out)
+        compared += 1
+        assert np.abs(T[f] - Ta[0]).max() < 1e-8 and np.abs(R[f] - Ra[0]).max() < 1e-8
+        assert set(errs[f]) == set(ea[0])
+    assert compared >= m.num_frames // 2
