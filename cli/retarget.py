@@ -49,7 +49,8 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     map is computed and returned. Returns the report dict."""
     options = dict(locals())
     from mocapfit.mapping import build_map
-    from mocapfit.retarget import report as make_report, retarget
+    from mocapfit.report import retarget_report as make_report
+    from mocapfit.retarget import retarget
 
     if not show_map and not outputs:
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")

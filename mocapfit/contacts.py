@@ -23,6 +23,9 @@ DEFAULTS = dict(
     floor_percentile=1.0,  # a point's floor level: this percentile of its height
     smooth_seconds=1 / 30,  # speed is averaged over about this window (mocap jitter)
 )
+# A minimum duration that is a whole number of frames up to rounding error is that many
+# frames (0.05 s at 120 fps: 6, not 7).
+WHOLE_FRAME_SLACK = 1e-9
 
 
 @dataclass
@@ -53,28 +56,34 @@ def foot_points(skeleton):
     return body_of(skeleton).foot_points()
 
 
-def _runs(mask):
-    """Start and end (exclusive) of the runs of True in each column of ``mask (F, K)``.
-    Returns a list (per column) of (starts, ends) int arrays."""
-    F, K = mask.shape
-    padded = np.zeros((F + 2, K), dtype=np.int8)
-    padded[1:-1] = mask
-    d = np.diff(padded, axis=0)  # (F+1, K): +1 at a run start, -1 after its end
-    out = []
-    for k in range(K):  # loop over points only (a handful), not frames
-        out.append((np.flatnonzero(d[:, k] == 1), np.flatnonzero(d[:, k] == -1)))
-    return out
+def runs(mask):
+    """Start and end (exclusive) indices of the runs of True in ``mask (F,)`` bool.
+    Returns (starts, ends), two int arrays of equal length, in order."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.diff(m.astype(np.int8))  # (F+1,): +1 at a run start, -1 after its end
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def column_runs(mask):
+    """``runs`` of each column of ``mask (F, K)`` bool: a list of K (starts, ends)."""
+    mask = np.asarray(mask, dtype=bool)
+    return [runs(mask[:, k]) for k in range(mask.shape[1])]  # a handful of points, not frames
 
 
 def min_plant_frames(frame_time, **thresholds):
     """The shortest plant the detector keeps, in frames: ``min_duration`` (DEFAULTS,
     or as overridden) at ``frame_time`` seconds per frame, at least one."""
     th = {**DEFAULTS, **thresholds}
-    return max(1, int(np.ceil(th["min_duration"] / (float(frame_time) or 1.0) - 1e-9)))
+    return max(1, int(np.ceil(th["min_duration"] / (float(frame_time) or 1.0) - WHOLE_FRAME_SLACK)))
 
 
 def contact_mask(motion, points=None, up=None, height=None, positions=None, **thresholds):
-    """Per-frame plant state ``(F, K) bool`` of the K ``points`` and the points list.
+    """Per-frame plant state ``(F, K) bool`` of the K ``points``, the points list and the
+    world positions ``(F, P, 3)`` (file units) it was judged on.
+
+    points: point columns (default ``foot_points``); up: vertical axis index; height:
+    body height (file units); positions: ``motion.world_positions(include_end_sites=True)``
+    when the caller has it already.
 
     A frame is in a plant when it lies in a run of frames that meet the loose (exit)
     condition and that contains at least one frame meeting the strict (enter) condition
@@ -111,7 +120,7 @@ def contact_mask(motion, points=None, up=None, height=None, positions=None, **th
     min_len = min_plant_frames(dt, **thresholds)
     mask = np.zeros_like(loose)
     cs = np.vstack([np.zeros((1, len(points)), dtype=int), np.cumsum(strict, axis=0)])
-    for k, (starts, ends) in enumerate(_runs(loose)):
+    for k, (starts, ends) in enumerate(column_runs(loose)):
         has_strict = cs[ends, k] - cs[starts, k] > 0
         keep = has_strict & (ends - starts >= min_len)
         for s, e in zip(starts[keep], ends[keep]):
@@ -123,7 +132,7 @@ def contacts_from_mask(mask, points, positions):
     """Contacts for the runs of a plant mask ``(F, K)``; ``positions (F, P, 3)`` world.
     Each contact's position is the mean of its point's positions over the run."""
     out = []
-    for k, (starts, ends) in enumerate(_runs(np.asarray(mask, dtype=bool))):
+    for k, (starts, ends) in enumerate(column_runs(mask)):
         p = int(points[k])
         for s, e in zip(starts, ends):
             out.append(Contact(p, int(s), int(e), positions[s:e, p].mean(axis=0)))

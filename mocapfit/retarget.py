@@ -33,13 +33,23 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import quat
-from .analysis import body_height, up_axis_index
+from .analysis import up_axis_index
 from .body import body_of, carriage
-from .constraints import point_joint
+from .constraints import Constraint
+from .contacts import detect_contacts, foot_points
 from .errors import MocapfitError
+from .fitter import fit
 from .fk import world_positions, world_rotations
 from .mapping import JointMap, build_map, joint_roles
 from .motion import Motion
+from .plants import floor_constraints, foot_anchors, source_plant_constraints
+
+# Bones shorter than this fraction of a skeleton's rest extent count as zero length.
+MIN_BONE_FRACTION = 1e-3
+# Vectors shorter than this (file units) or a 1 + cos below it: no direction to turn.
+_DEGENERATE = 1e-9
+# A vector this close to the x axis (|a × x| below it) takes y for its perpendicular.
+_NEAR_AXIS = 1e-6
 
 
 # ------------------------------------------------------------------ rest poses
@@ -103,7 +113,9 @@ def _first_mapped_below(skeleton, j, mapped):
 def bone_pairs(jmap, source_rest=None, target_rest=None, min_length=None):
     """The mapped bones: ``[(t, t_end, s, s_end)]`` point columns such that the target
     bone ``t -> t_end`` corresponds to the source bone ``s -> s_end`` (ends are joints
-    or End Sites). Bones of zero length on either side (CMU's LHipJoint) are left out.
+    or End Sites). Bones of zero length on either side (CMU's LHipJoint) are left out:
+    ``min_length`` (source, target) in file units, default ``MIN_BONE_FRACTION`` of each
+    rest pose's extent.
     """
     src, tgt = jmap.source, jmap.target
     source_rest = source_rest or rest_pose(src)
@@ -113,7 +125,7 @@ def bone_pairs(jmap, source_rest=None, target_rest=None, min_length=None):
     if min_length is None:
         scale_s = np.ptp(source_rest.points, axis=0).max()
         scale_t = np.ptp(target_rest.points, axis=0).max()
-        min_length = (1e-3 * scale_s, 1e-3 * scale_t)
+        min_length = (MIN_BONE_FRACTION * scale_s, MIN_BONE_FRACTION * scale_t)
     out = []
     for t in range(Jt):
         if not mapped[t]:
@@ -133,7 +145,8 @@ def bone_pairs(jmap, source_rest=None, target_rest=None, min_length=None):
     return out
 
 
-def _unit(v):
+def unit_vectors(v):
+    """``v (..., 3)`` scaled to unit length along the last axis (zero vectors stay zero)."""
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n > 0, n, 1.0)
 
@@ -141,15 +154,15 @@ def _unit(v):
 def _between(a, b):
     """Smallest rotations (..., 4) turning unit vectors a onto b (..., 3); for opposite
     vectors, a half turn about an axis perpendicular to a."""
-    a, b = _unit(a), _unit(b)
+    a, b = unit_vectors(a), unit_vectors(b)
     w = 1.0 + np.sum(a * b, axis=-1, keepdims=True)
     axis = np.cross(a, b)
-    opposite = w[..., 0] < 1e-9
+    opposite = w[..., 0] < _DEGENERATE
     if np.any(opposite):
         perp = np.cross(a, np.array([1.0, 0.0, 0.0]))
-        weak = np.linalg.norm(perp, axis=-1) < 1e-6
+        weak = np.linalg.norm(perp, axis=-1) < _NEAR_AXIS
         perp = np.where(weak[..., None], np.cross(a, np.array([0.0, 1.0, 0.0])), perp)
-        axis = np.where(opposite[..., None], _unit(perp), axis)
+        axis = np.where(opposite[..., None], unit_vectors(perp), axis)
         w = np.where(opposite[..., None], 0.0, w)
     return quat.normalize(np.concatenate([axis, w], axis=-1))
 
@@ -189,15 +202,15 @@ def _frame_align(skeleton, ends, bt, bs):
     left = [k for k, p in enumerate(ends) if role(p) and role(p)[0] == "L"]
     right = [k for k, p in enumerate(ends) if role(p) and role(p)[0] == "R"]
     if not left or not right:
-        return _kabsch(_unit(bt), _unit(bs))
+        return _kabsch(unit_vectors(bt), unit_vectors(bs))
 
     def frame(b):
-        x = _unit(b[main])
+        x = unit_vectors(b[main])
         lat = b[left[0]] - b[right[0]]
         y = lat - np.dot(lat, x) * x
-        if np.linalg.norm(y) < 1e-9:
+        if np.linalg.norm(y) < _DEGENERATE:
             return None
-        y = _unit(y)
+        y = unit_vectors(y)
         return np.stack([x, y, np.cross(x, y)], axis=1)  # columns
 
     ft, fs = frame(bt), frame(bs)
@@ -249,7 +262,7 @@ def transfer_rotations(source, jmap, source_rest=None, target_rest=None, align_b
                 te, se = bones[0]
                 want = ps[:, se] - ps[:, s]
                 have = quat.rotate(rot, bt[0])
-                ok = np.linalg.norm(want, axis=-1) > 1e-9
+                ok = np.linalg.norm(want, axis=-1) > _DEGENERATE
                 corr = np.where(ok[:, None], _between(have, np.where(ok[:, None], want, have)),
                                 quat.identity((F,)))
                 rot = quat.mul(corr, rot)
@@ -379,8 +392,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     of other proportions then bend to reach).
     on_level: passed to the fitter (each level's record as it finishes).
     """
-    from .contacts import detect_contacts, foot_points
-
+    options = {k: v for k, v in locals().items() if k not in ("source", "target", "jmap", "map_path")}
     tmotion = target if isinstance(target, Motion) else None
     tskel = target.skeleton if tmotion is not None else target
     # The source's legs carry the plants and the scale: one line naming what is missing.
@@ -392,20 +404,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     sb, sc = carriage(source)
     tb, tc = carriage(tmotion if tmotion is not None else Motion.rest(tskel, frame_time=source.frame_time))
     if not (sc.identity and tc.identity):
-        bmap = JointMap(sb.skeleton, tb.skeleton,
-                        np.array([-1 if jmap.source_of[t] < 0 or sc.body_point(int(jmap.source_of[t])) is None
-                                  else sc.body_point(int(jmap.source_of[t])) for t in tc.keep]),
-                        tuple(joint_roles(tb.skeleton)))
-        res = retarget(sb, tb if tmotion is not None else tb.skeleton, bmap,
-                       source_rest=_body_rest(source_rest, sc), target_rest=_body_rest(target_rest, tc),
-                       align_bones=align_bones, fit_plants=fit_plants, max_levels=max_levels, tolerance=tolerance,
-                       contact_thresholds=contact_thresholds, floor_pass=floor_pass, hands=hands,
-                       on_level=on_level)
-        res.body = (sb, res.motion, res.initial, bmap, list(res.contacts), list(res.constraints))
-        res.motion, res.initial, res.jmap = tc.restore(res.motion), tc.restore(res.initial), jmap
-        res.contacts = [replace(c, point=sc.full_point(c.point)) for c in res.contacts]
-        res.constraints = [replace(c, point=tc.full_point(c.point)) for c in res.constraints]
-        return res
+        return _retarget_bodies(jmap, (sb, sc), (tb if tmotion is not None else tb.skeleton, tc), options)
     # Up axes (stated by a file, else from each body): a Z-up source drives a Y-up
     # target standing up in the target's world.
     tup = up_axis_index(tmotion if tmotion is not None else Motion.rest(tskel))
@@ -415,11 +414,43 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         source = turn_up(source, sup, tup)
         notes.append(f"the source is {'XYZ'[sup]}-up and the target {'XYZ'[tup]}-up: the source was turned "
                      f"to {'XYZ'[tup]}-up first")
+    result, spos, tpos = _initial_result(source, tskel, tmotion, jmap, source_rest, target_rest, align_bones,
+                                         contact_thresholds, notes)
+    if not fit_plants and not hands:
+        return result
+    return _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, tolerance, on_level)
+
+
+def _retarget_bodies(jmap, source_carriage, target_carriage, options):
+    """``retarget`` of rigs with helpers above the pelvis: the source body ``sb`` onto the
+    target body (``carriage``'s pairs (body, Carriage) of each side; the target body as
+    a Motion or a Skeleton), then the target's helpers written the way its rig carries
+    them. ``options``: retarget's keyword arguments."""
+    (sb, sc), (tb, tc) = source_carriage, target_carriage
+    tbs = tb.skeleton if isinstance(tb, Motion) else tb
+    bmap = JointMap(sb.skeleton, tbs,
+                    np.array([-1 if jmap.source_of[t] < 0 or sc.body_point(int(jmap.source_of[t])) is None
+                              else sc.body_point(int(jmap.source_of[t])) for t in tc.keep]),
+                    tuple(joint_roles(tbs)))
+    res = retarget(sb, tb, bmap, **{**options, "source_rest": _body_rest(options["source_rest"], sc),
+                                    "target_rest": _body_rest(options["target_rest"], tc)})
+    res.body = (sb, res.motion, res.initial, bmap, list(res.contacts), list(res.constraints))
+    res.motion, res.initial, res.jmap = tc.restore(res.motion), tc.restore(res.initial), jmap
+    res.contacts = [replace(c, point=sc.full_point(c.point)) for c in res.contacts]
+    res.constraints = [replace(c, point=tc.full_point(c.point)) for c in res.constraints]
+    return res
+
+
+def _initial_result(source, tskel, tmotion, jmap, source_rest, target_rest, align_bones, contact_thresholds,
+                    notes):
+    """Steps 1 and 2 and the plant detection: a RetargetResult whose motion is the
+    initial one (rotations transferred, root scaled and lifted), with the source's
+    contacts; and the source's and the initial motion's world positions (F, P, 3) (each
+    in its file units)."""
     source_rest = source_rest or rest_pose(source.skeleton)
     target_rest = target_rest or rest_pose(tskel)
     F = source.num_frames
     rotations = transfer_rotations(source, jmap, source_rest, target_rest, align_bones)
-
     ess = jmap.essential()
     scale = leg_length(tskel, ess, 1) / leg_length(source.skeleton, ess, 0)
     up = up_axis_index(source)
@@ -429,7 +460,6 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     if not sfeet or not tfeet:
         raise MocapfitError("cannot find the feet of the " + ("source" if not sfeet else "target") + " skeleton")
     floor_s = foot_floor(spos, sfeet, up)
-
     if ess[(None, "pelvis")] != (0, 0):  # carriage() made both pelvises the root
         raise MocapfitError("retargeting needs the pelvis of each skeleton to drive the other's")
     translations = np.broadcast_to(tskel.offsets, (F, tskel.num_joints, 3)).copy()
@@ -441,8 +471,7 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     floor_t = scale * floor_s
     contacts = detect_contacts(source, points=sfeet, up=up, **(contact_thresholds or {}))
     shift = np.zeros(3)
-    shift[up] = _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, source.skeleton, tskel,
-                           floor_s, floor_t, scale, up, tfeet)
+    shift[up] = _root_lift(contacts, ess, spos, tpos, source.skeleton, tskel, floor_s, floor_t, scale, up, tfeet)
     if abs(shift[up]) > 0:
         translations[:, 0] += shift
         initial = initial.replace(translations=translations)
@@ -450,15 +479,23 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     result = RetargetResult(initial, initial, jmap, float(scale), shift, [], [], None, floor_s, floor_t, up,
                             source_rest.source, target_rest.source, notes=notes, source_used=source)
     result.contacts = contacts
-    if not fit_plants and not hands:
-        return result
+    return result, spos, tpos
 
+
+def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, tolerance, on_level):
+    """Step 3: ``result`` (from ``_initial_result``; positions ``spos``, ``tpos`` (F, P, 3)
+    of its source and initial motion) with the plant (and hand) constraints fitted, and
+    refitted with floor constraints where a foot still sinks."""
+    source, initial, jmap = result.source_used, result.initial, result.jmap
+    scale, up = result.scale, result.up
+    sfeet, tfeet = foot_points(source.skeleton), foot_points(initial.skeleton)
     pmap = point_map(jmap)
-    anchors = foot_anchors(tskel, tfeet + [q for q in pmap.values() if q not in tfeet], ess)
+    anchors = foot_anchors(initial.skeleton, tfeet + [q for q in pmap.values() if q not in tfeet], jmap.essential())
     _, trot = initial.fk()
     constraints = []
     if fit_plants:
-        constraints = plant_constraints(contacts, pmap, spos, tpos, trot, scale, anchors, source.skeleton)
+        constraints = source_plant_constraints(result.contacts, pmap, spos, tpos, trot, scale, anchors,
+                                               source.skeleton)
         if not constraints:
             result.notes.append("no foot plants found in the source: nothing to fit")
     if hands:
@@ -468,8 +505,8 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         return result
     fitted, fit_result = _fit(initial, constraints, max_levels, tolerance, on_level)
     if floor_pass and fit_plants:
-        more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t, scale, up,
-                                          anchors)
+        more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, result.floor_source,
+                                          result.floor_target, scale, up, anchors)
         if changed:
             result.floor_constraints = changed
             constraints = more
@@ -491,8 +528,7 @@ def _subtree_points(skeleton, j):
     return below + ends
 
 
-def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel, floor_s, floor_t, scale, up,
-               tfeet):
+def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale, up, tfeet):
     """Vertical root offset (target units) after scaling: during the source's ankle
     plants the target's ankles stand as high above their own soles (the ankle's height
     over the lowest point of its foot in those frames) as the source's did over theirs,
@@ -522,8 +558,6 @@ def _root_lift(contacts, ess, spos, tpos, source_rest, target_rest, sskel, tskel
 def hand_constraints(jmap, spos, tpos, scale):
     """Per-frame position constraints on the target's hands (the joints mapped from the
     source's "hand" joints): ``T_hips(f) + scale · (S_hand(f) − S_hips(f))``."""
-    from .constraints import Constraint
-
     rs = joint_roles(jmap.source)
     target_of = jmap.target_of()
     out = []
@@ -540,307 +574,6 @@ def hand_constraints(jmap, spos, tpos, scale):
 
 
 def _fit(motion, constraints, max_levels, tolerance, on_level=None):
-    from .fitter import fit
-
+    """The fitted motion (no Euler hint) and the FitResult."""
     res = fit(motion, constraints, max_levels=max_levels, tolerance=tolerance, on_level=on_level)
     return res.motion.replace(euler_hint=None), res
-
-
-def foot_anchors(skeleton, points, essential):
-    """{foot point column: its anchor joint}: the essential foot (ankle) joint at or
-    above each point (toes, toe tips and heel End Sites hang from it)."""
-    feet = {essential[(side, "ankle")][1] for side in ("L", "R")}
-    out = {}
-    for q in points:
-        j = point_joint(skeleton, q)
-        while j >= 0 and j not in feet:
-            j = int(skeleton.parents[j])
-        if j >= 0:
-            out[int(q)] = j
-    return out
-
-
-def _mapped_ancestor(skeleton, p, pmap):
-    """The nearest joint at or above point ``p`` (a joint or End Site column) that has a
-    target counterpart, or None."""
-    j = point_joint(skeleton, p)
-    while j >= 0 and j not in pmap:
-        j = int(skeleton.parents[j])
-    return None if j < 0 else j
-
-
-def plant_constraints(contacts, pmap, spos, tpos, trot, scale, anchors, source_skeleton):
-    """Per-frame constraints on the target's feet for the source's plants.
-
-    For a plant of source point p over frames [a, b), the target point q = pmap[p]
-    should be at its own mean position over the plant plus the source's scaled movement
-    within it: ``x(f) = mean(T_q) + scale · (S_p(f) − mean(S_p))`` (world, target units),
-    so a clip on its own skeleton gets constraints it already meets. That goal is
-    carried to the foot's anchor joint (the ankle, through the foot's rigid shape at that
-    frame) as a position plus the ankle's world orientation of the unfitted motion, one
-    constraint per ankle and frame (the ankle's own plant first, then toes): the foot
-    keeps the source's roll while the leg reaches for it. A source point the target
-    lacks (a toe, on Eyes Japan's toeless feet) is carried as a virtual point: the
-    source's vector from its nearest mapped joint, scaled, fixed to that joint.
-    """
-    from .constraints import Constraint
-
-    goals = {}  # (anchor, frame) -> (priority, position)
-    for c in contacts:
-        frames = np.arange(c.start, c.end)
-        p = int(c.point)
-        q = pmap.get(p)
-        if q is not None and q in anchors:
-            a = anchors[q]
-            tq = tpos[frames, q]
-            prio = 0 if q == a else 1
-        else:
-            # A source point the target lacks (a toe on a toeless target): a virtual
-            # point, the source's vector from its nearest mapped joint, scaled.
-            sa = _mapped_ancestor(source_skeleton, p, pmap)
-            if sa is None or pmap[sa] not in anchors:
-                continue
-            a = anchors[pmap[sa]]
-            tq = tpos[frames, pmap[sa]] + scale * (spos[frames, p] - spos[frames, sa])
-            prio = 2
-        sp = spos[frames, p]
-        x = tq.mean(axis=0) + scale * (sp - sp.mean(axis=0))
-        xa = x - (tq - tpos[frames, a])
-        for f, xf in zip(frames.tolist(), xa):
-            old = goals.get((a, f))
-            if old is None or prio < old[0]:
-                goals[(a, f)] = (prio, xf)
-    return [Constraint(point=int(a), frame=int(f), position=np.array(x), orientation=trot[f, a].copy())
-            for (a, f), (_, x) in sorted(goals.items(), key=lambda kv: (kv[0][1], kv[0][0]))]
-
-
-def floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t, scale, up, anchors,
-                      tolerance=None):
-    """``constraints`` with the ankles lifted (new constraints, or raised existing ones)
-    wherever a target foot point sinks below the floor more than the source's lowest
-    foot point does at that frame (scaled). Returns (constraints, number changed)."""
-    from .constraints import Constraint
-
-    tpos = fitted.world_positions(include_end_sites=True)
-    _, trot = fitted.fk()
-    allowed = floor_t + scale * np.minimum(spos[:, sfeet, up].min(axis=1) - floor_s, 0.0)  # (F,)
-    tol = 5e-4 * body_height(fitted, tpos, up) if tolerance is None else tolerance
-    # Frames where the source itself is below its floor (CMU's T-pose frame 0 stands
-    # on straight legs at the walk's hip height) are the source's business: no lift.
-    on_floor = spos[:, sfeet, up].min(axis=1) >= floor_s - tol / max(scale, 1e-12)
-    lift = {}
-    for q in tfeet:
-        if q not in anchors:
-            continue
-        depth = np.where(on_floor, allowed - tpos[:, q, up], 0.0)
-        for f in np.flatnonzero(depth > tol).tolist():
-            key = (anchors[q], f)
-            lift[key] = max(lift.get(key, 0.0), float(depth[f]))
-    if not lift:
-        return constraints, 0
-    out = []
-    for c in constraints:
-        key = (c.point, c.frame)
-        if key in lift and c.position is not None:
-            x = np.array(c.position, dtype=float)
-            x[up] += lift.pop(key)
-            c = Constraint(c.point, c.frame, x, c.orientation, c.weight)
-        out.append(c)
-    for (a, f), d in lift.items():
-        x = tpos[f, a].copy()
-        x[up] += d
-        out.append(Constraint(point=int(a), frame=int(f), position=x, orientation=trot[f, a].copy()))
-    changed = sum(1 for c0, c1 in zip(constraints, out) if c0 is not c1) + len(lift)
-    return out, changed
-
-
-# ------------------------------------------------------------- measurements
-def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None):
-    """Angle in degrees ``(F, B)`` between each mapped target bone's world direction and
-    its source bone's, and the bone list ``[(t, t_end, s, s_end)]``."""
-    pairs = bone_pairs(jmap, source_rest, target_rest)
-    ps = source.world_positions(include_end_sites=True)
-    pt = target.world_positions(include_end_sites=True)
-    t, te, s, se = (np.array(x) for x in zip(*pairs))
-    a = _unit(pt[:, te] - pt[:, t])
-    b = _unit(ps[:, se] - ps[:, s])
-    ang = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
-    return ang, pairs
-
-
-def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True):
-    """Per mapped bone, how far its world direction is from the source's.
-
-    Returns a list of dicts: ``bone`` ("Joint->Child" in target names), ``source_bone``,
-    ``kind`` and ``max_deg``/``mean_deg`` over frames of the measure that fits it:
-
-    * "aligned": the target bone points like the source's in the rest poses; measure =
-      the angle between the two world directions.
-    * "built differently" (e.g. Eyes Japan's level hip joints against CMU's, which sit
-      below the hips): ``rest_deg`` is the angle the two rest poses already differ by
-      after the best alignment of the joint's frame; measure = how far the angle moves
-      from it (|angle − rest_deg|).
-    * "spans": the source bone runs through joints the target lacks (CMU's LowerBack
-      under Eyes Japan's rigid Hips->Chest) on a joint with several bones, which follow
-      the joint and cannot follow that extra rotation; ``through`` names them and
-      ``through_max_deg`` is their largest rotation, the deviation it explains.
-    """
-    from .constraints import point_name
-
-    source_rest = source_rest or rest_pose(jmap.source)
-    target_rest = target_rest or rest_pose(jmap.target)
-    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest)
-    # The angles when the source stands in its own rest pose.
-    rest_motion = Motion(jmap.source, np.broadcast_to(jmap.source.offsets, (1, jmap.source.num_joints, 3)),
-                         source_rest.local[None], source.frame_time)
-    rest_t = Motion(jmap.target, jmap.target.offsets[None],
-                    transfer_rotations(rest_motion, jmap, source_rest, target_rest, align_bones),
-                    source.frame_time)
-    ang_rest, _ = bone_direction_errors(rest_motion, rest_t, jmap, source_rest, target_rest)
-    nbones = {}
-    for t, *_ in pairs:
-        nbones[t] = nbones.get(t, 0) + 1
-    Js = jmap.source.num_joints
-    out = []
-    for k, (t, te, s, se) in enumerate(pairs):
-        end_joint = se if se < Js else int(jmap.source.end_site_parents[se - Js])
-        chain = jmap.source.chain(end_joint)
-        through = chain[chain.index(s) + 1:] if se < Js else chain[chain.index(s) + 1:]
-        if se < Js:
-            through = through[:-1]  # the end joint's own rotation does not move it
-        moving = [j for j in through
-                  if np.degrees(quat.angle_between(source.rotations[:, j], source_rest.local[j])).max() > 1e-6]
-        row = {"bone": f"{jmap.target.names[t]}->{point_name(jmap.target, te)}",
-               "source_bone": f"{jmap.source.names[s]}->{point_name(jmap.source, se)}"}
-        rest_deg = float(ang_rest[0, k])
-        if rest_deg > 1.0:
-            m = np.abs(ang[:, k] - rest_deg)
-            row.update(kind="built differently", rest_deg=rest_deg)
-        elif moving and nbones[t] > 1:
-            m = ang[:, k]
-            rot = np.degrees(np.max([quat.angle_between(source.rotations[:, j], source_rest.local[j])
-                                     for j in moving], axis=0))
-            row.update(kind="spans", through=[jmap.source.names[j] for j in moving],
-                       through_max_deg=float(rot.max()))
-        else:
-            m = ang[:, k]
-            row.update(kind="aligned")
-        row.update(max_deg=float(m.max()), mean_deg=float(m.mean()))
-        out.append(row)
-    return out
-
-
-def floor_excess(source, target, floor_s, floor_t, scale, up, height_t):
-    """Per frame, how far (target units, >= 0) the target's lowest foot point is below
-    the floor beyond what the source's own lowest foot point does at that frame,
-    scaled: 0 where the target stays on or above it."""
-    from .contacts import foot_points
-
-    sl = source.world_positions(include_end_sites=True)[:, foot_points(source.skeleton), up].min(axis=1)
-    tl = target.world_positions(include_end_sites=True)[:, foot_points(target.skeleton), up].min(axis=1)
-    allowed = floor_t + scale * np.minimum(sl - floor_s, 0.0)
-    return np.maximum(allowed - tl, 0.0)
-
-
-def plant_sliding(positions, contacts, frame_time, height, up, pmap=None):
-    """Per plant, the mean horizontal speed of its point over the plant, in % of body
-    height per second. ``pmap`` maps source point columns to the columns of
-    ``positions`` (plants of unmapped points give NaN)."""
-    dt = float(frame_time)
-    horiz = [a for a in range(3) if a != up]
-    out = []
-    for c in contacts:
-        q = int(c.point) if pmap is None else pmap.get(int(c.point))
-        if q is None or c.end - c.start < 2:
-            out.append(np.nan)
-            continue
-        p = positions[c.start:c.end, q][:, horiz]
-        speed = np.linalg.norm(np.diff(p, axis=0), axis=-1) / dt
-        out.append(100.0 * float(speed.mean()) / height)
-    return np.array(out)
-
-
-def stride_lengths(positions, contacts, up, pmap=None):
-    """Horizontal distances between consecutive plants of the same point (file units)."""
-    horiz = [a for a in range(3) if a != up]
-    by_point = {}
-    for c in contacts:
-        q = int(c.point) if pmap is None else pmap.get(int(c.point))
-        if q is None:
-            continue
-        by_point.setdefault(q, []).append(positions[c.start:c.end, q][:, horiz].mean(axis=0))
-    out = []
-    for q, centres in by_point.items():
-        centres = np.array(centres)
-        if len(centres) > 1:
-            out.extend(np.linalg.norm(np.diff(centres, axis=0), axis=-1).tolist())
-    return np.array(out)
-
-
-def report(result, source):
-    """JSON-ready summary of a retarget: map, scale, plants, constraints, fit levels and
-    the measured bone-direction, sliding, floor and stride figures."""
-    if result.body is not None:
-        sb, motion_b, initial_b, bmap, contacts_b, constraints_b = result.body
-        inner = replace(result, motion=motion_b, initial=initial_b, jmap=bmap, contacts=contacts_b,
-                        constraints=constraints_b, body=None)
-        out = report(inner, sb)
-        out["map"] = result.jmap.to_dict()
-        return out
-    if result.source_used is not None:
-        source = result.source_used
-    jmap = result.jmap
-    motion = result.motion
-    up = result.up
-    spos = source.world_positions(include_end_sites=True)
-    tpos = motion.world_positions(include_end_sites=True)
-    hs, ht = body_height(source, spos, up), body_height(motion, tpos, up)
-    bones = bone_table(source, motion, jmap)
-    ang0, _ = bone_direction_errors(source, result.initial, jmap)
-    pmap = point_map(jmap)
-    used = [c for c in result.contacts if int(c.point) in pmap]
-    slide_s = plant_sliding(spos, used, source.frame_time, hs, up)
-    slide_t = plant_sliding(tpos, used, source.frame_time, ht, up, pmap)
-    excess = floor_excess(source, motion, result.floor_source, result.floor_target, result.scale, up, ht)
-    stride_s = stride_lengths(spos, used, up)
-    stride_t = stride_lengths(tpos, used, up, pmap)
-    out = {
-        "map": jmap.to_dict(),
-        "source_rest": result.source_rest,
-        "target_rest": result.target_rest,
-        "scale": result.scale,
-        "root_shift": [float(x) for x in result.root_shift],
-        "body_height": {"source": hs, "target": ht},
-        "floor": {"source": result.floor_source, "target": result.floor_target},
-        "plants": len(result.contacts),
-        "plants_used": len(used),
-        "constraints": len(result.constraints),
-        "floor_constraints": result.floor_constraints,
-        "bone_direction_deg": {
-            "transfer_max_aligned": float(max([ang0[:, k].max() for k, b in enumerate(bones)
-                                                if b["kind"] == "aligned"], default=0.0)),
-            "max_aligned": float(max([b["max_deg"] for b in bones if b["kind"] == "aligned"], default=0.0)),
-            "bones": bones,
-        },
-        "sliding_pct_height_per_s": {
-            "source_mean": float(np.nanmean(slide_s)) if len(slide_s) else 0.0,
-            "target_mean": float(np.nanmean(slide_t)) if len(slide_t) else 0.0,
-            "worst_excess": float(np.nanmax(slide_t - slide_s)) if len(slide_t) else 0.0,
-        },
-        "below_floor_pct_height": {
-            "max_beyond_source": float(100.0 * excess.max() / ht) if excess.size else 0.0,
-            "frames_beyond_source": int(np.count_nonzero(excess > 5e-4 * ht)),
-        },
-        "stride": {
-            "source_mean": float(stride_s.mean()) if stride_s.size else None,
-            "target_mean": float(stride_t.mean()) if stride_t.size else None,
-            "ratio": float(stride_t.mean() / stride_s.mean()) if stride_s.size and stride_t.size else None,
-        },
-        "notes": list(result.notes),
-    }
-    if result.fit is not None:
-        fit = result.fit.to_dict()
-        out["levels"] = fit.get("levels", [])
-        errs = [c.get("error", 0.0) for c in fit.get("constraints", [])]
-        out["max_constraint_error"] = float(max(errs)) if errs else 0.0
-    return out

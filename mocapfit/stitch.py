@@ -34,17 +34,39 @@ import time
 
 import numpy as np
 
-from . import quat
+from . import plants, quat
 from .align import GroundTransform, pairwise_alignment, transform_from
 from .analysis import body_height, up_axis_index
+from .blend import smootherstep
 from .body import body_of, calibration_frames, carriage
-from .constraints import Constraint, num_points, point_joint, point_name, point_offset, point_owner
+from .constraints import num_points, point_name
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
-from .metrics import foot_sliding, joint_accelerations
+from .fitter import fit
+from .metrics import joint_accelerations
+from .report import constraint_rows, stitch_metrics
 from .resample import resample, source_frame_time
+from .retarget import retarget
+from .warp import default_coarsest_spacing
 
 METHODS = ("warp", "crossfade")
+# A clip whose bones differ from clip 0's by more than this fraction of the leg length is
+# another body: it is retargeted onto clip 0's skeleton first.
+RETARGET_BONE_DIFFERENCE = 0.02
+# Plants' slack around a junction (seconds): how far from a window A's and B's plants
+# still meet, and how long a released foot is free around the dominance switch.
+PLANT_SLACK_SECONDS = 0.1
+# A poor pose match blends longer, up to this many times the blend length.
+MAX_BLEND_STRETCH = 4.0
+# The fitter's default IK weight of the root translation in a stitch: the pelvis moves
+# ten times more freely than the fitter's own default.
+ROOT_TRANSLATION_WEIGHT = 0.1
+# A trimmed start that is a whole number of output frames up to rounding stays that.
+TRIM_SLACK = Fraction(1, 10**9)
+# The transition search: frames sampled per window, and the velocity term's weight
+# (seconds, squared in the cost).
+MATCH_SAMPLES = 8
+MATCH_VELOCITY_SECONDS = 0.1
 
 
 @dataclass
@@ -94,13 +116,71 @@ class StitchResult:
         }
 
 
+@dataclass
+class Segment:
+    """One clip as stitched.
+
+    motion: the prepared clip (resampled, trimmed) at the output frame rate, F_k frames;
+    first: its frame 0 in the file's frame numbering at the output rate; source_frame_time:
+    the file's own (Fraction, seconds); positions (F_k, P, 3): its own world positions
+    (file units); mask (F_k, K) bool: its plant mask of the foot points; transform: its
+    ground alignment onto the output (GroundTransform); retargeted: its bone difference
+    (fraction of leg length) when it was carried onto clip 0's skeleton, else None.
+    """
+
+    motion: object
+    first: int
+    source_frame_time: Fraction
+    retargeted: float = None
+    positions: np.ndarray = None
+    mask: np.ndarray = None
+    transform: GroundTransform = None
+    aligned: object = None  # motion moved by transform
+    aligned_positions: np.ndarray = None  # (F_k, P, 3) positions moved by transform
+
+
+@dataclass
+class Junction:
+    """One junction, clip ``k`` (A) into clip ``k + 1`` (B).
+
+    a, b: A's and B's first blend frames (frames of the prepared clips); frames: blend
+    length n; rms: the pose match's root mean square distance (file units); note: why the
+    blend is longer than asked, or None; alignment: B's ground transform onto the output
+    (GroundTransform); window: (out_start, out_end) output frames of the blend, once
+    assembled.
+    """
+
+    a: int
+    b: int
+    frames: int
+    rms: float
+    alignment: GroundTransform
+    note: str = None
+    window: tuple = None
+
+    @property
+    def beta(self):
+        """(n,) B's blend weights, a C2 smootherstep strictly inside (0, 1)."""
+        return smootherstep((np.arange(self.frames) + 1.0) / (self.frames + 1.0))
+
+
+@dataclass(frozen=True)
+class _Lengths:
+    """The stitch's lengths in output frames and its world: ft (Fraction, s per frame),
+    n (blend), gap (plants' slack), window (matching window), search, keep (frames kept
+    outside the blends), up (axis index), height (body height, file units)."""
+
+    ft: Fraction
+    n: int
+    gap: int
+    window: int
+    search: int
+    keep: int
+    up: int
+    height: float
+
+
 # -- helpers ------------------------------------------------------------------------
-
-def smootherstep(x):
-    """6x^5 − 15x^4 + 10x^3 on [0, 1]: zero first and second derivatives at both ends."""
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-
 
 def prepare(motion, trim_start=0, frame_time=None):
     """A clip as stitched: resampled to ``frame_time`` (Fraction; None keeps it), then
@@ -111,7 +191,7 @@ def prepare(motion, trim_start=0, frame_time=None):
     src = source_frame_time(motion)
     if frame_time is not None and Fraction(frame_time) != src:
         m = resample(motion, frame_time=frame_time)
-        first = int(np.ceil(trim_start * src / Fraction(frame_time) - Fraction(1, 10**9)))
+        first = int(np.ceil(trim_start * src / Fraction(frame_time) - TRIM_SLACK))
     else:
         m = motion
         first = int(trim_start)
@@ -141,8 +221,8 @@ def _window_features(pos, starts, length, samples, frame_time):
             vel[rows].reshape(len(starts), len(offs) * P, 3))
 
 
-def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samples=8,
-                    velocity_seconds=0.1):
+def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samples=MATCH_SAMPLES,
+                    velocity_seconds=MATCH_VELOCITY_SECONDS):
     """Best transition pair: A frame ``i`` in ``a_range`` and B frame ``j`` in ``b_range``
     (inclusive (lo, hi) pairs) whose windows ``[i, i+length)`` and ``[j, j+length)`` of
     joint positions ``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)`` match best after ground
@@ -164,84 +244,13 @@ def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samp
     return int(ia[a]), int(jb[b]), float(np.sqrt(cost[a, b])), transform_from(theta[a, b], shift[a, b], up)
 
 
-def window_alignment(pos_a, pos_b, up, frame_time, i, j, length, samples=8, velocity_seconds=0.1):
-    """The ground transform of B's window at ``j`` onto A's at ``i`` and its rms."""
+def window_alignment(pos_a, pos_b, up, frame_time, i, j, length, samples=MATCH_SAMPLES,
+                     velocity_seconds=MATCH_VELOCITY_SECONDS):
+    """The rms (file units) and the ground transform of B's window at ``j`` onto A's at
+    ``i`` (``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)``, as for ``find_transition``)."""
     i2, j2, rms, T = find_transition(pos_a, pos_b, up, frame_time, length, (i, i), (j, j), samples,
                                      velocity_seconds)
     return rms, T
-
-
-def _runs_1d(mask):
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.diff(m.astype(np.int8))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-
-
-def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
-                   constraints=None, margin=None, changed=None):
-    """Quality of a stitched motion.
-
-    mask: (F, K) output-timeline plant mask of the foot points ``foot_cols``; windows:
-    [(out_start, out_end)] transitions; source_peak: the largest peak joint acceleration
-    of the (prepared) source clips; changed: [lo, hi) output frames the warp may have
-    changed (``StitchResult.changed_frames``). Returns sliding in % of body height per
-    second over all plant steps and over the blend windows' frames (a cut: the two
-    frames around it), the peak joint acceleration over every frame that differs from
-    the sources -- the windows widened by ``margin`` frames (default 0.1 s) and all of
-    ``changed`` -- relative to ``source_peak``, and the max constraint error (file units
-    and % of body height).
-    """
-    F = motion.num_frames
-    margin = max(2, int(round(0.1 / float(frame_time)))) if margin is None else margin
-    pos = motion.world_positions(include_end_sites=True)
-    joints = pos[:, :motion.num_joints]
-    acc = joint_accelerations(joints, frame_time)  # (F-2, J), row r is frame r+1
-    win = np.zeros(F, dtype=bool)
-    blend = np.zeros(F, dtype=bool)
-    for s, e in windows:
-        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
-        blend[max(0, s - 1 if e == s else s):min(F, e if e > s else s + 1)] = True
-    if changed is not None and changed[1] > changed[0]:
-        # A frame's acceleration depends on its neighbours: one frame either side too.
-        win[max(0, changed[0] - 1):min(F, changed[1] + 1)] = True
-    frames = np.flatnonzero(win)
-    rows = frames - 1
-    rows = rows[(rows >= 0) & (rows < len(acc))]
-    peak = float(acc[rows].max()) if len(rows) else 0.0
-    fpos = pos[:, foot_cols]
-    out = {
-        "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
-        "foot_sliding_transition_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height,
-                                                                 np.flatnonzero(blend)),
-        "peak_acceleration_transition": peak,
-        "peak_acceleration_sources": float(source_peak),
-        "acceleration_ratio": float(peak / source_peak) if source_peak > 0 else float("inf"),
-        "transition_frames_measured": [int(frames.min()), int(frames.max()) + 1] if len(frames) else [],
-    }
-    if constraints:
-        pts = np.array([c.point for c in constraints])
-        fr = np.array([c.frame for c in constraints])
-        tgt = np.array([c.position for c in constraints])
-        err = np.linalg.norm(pos[fr, pts] - tgt, axis=-1)
-        out["max_constraint_error"] = float(err.max())
-        out["max_constraint_error_pct_height"] = float(100.0 * err.max() / height)
-        out["mean_constraint_error"] = float(err.mean())
-    return out
-
-
-def constraint_rows(motion, constraints, names):
-    """The report rows {"joint", "frame", "target", "achieved", "error"} of constraints
-    on ``motion`` (file units)."""
-    if not constraints:
-        return []
-    pos = motion.world_positions(include_end_sites=True)
-    pts = np.array([c.point for c in constraints])
-    fr = np.array([c.frame for c in constraints])
-    tgt = np.array([c.position for c in constraints])
-    ach = pos[fr, pts]
-    err = np.linalg.norm(ach - tgt, axis=-1)
-    return [{"joint": names[p], "frame": int(f), "target": t.tolist(), "achieved": a.tolist(), "error": float(e)}
-            for p, f, t, a, e in zip(pts, fr, tgt, ach, err)]
 
 
 # -- the stitch ---------------------------------------------------------------------
@@ -292,6 +301,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     way clip 0 does.
     Returns a StitchResult.
     """
+    options = {k: v for k, v in locals().items() if k != "clips"}
     t_start = time.perf_counter()
     if method not in METHODS:
         raise MocapfitError(f"unknown stitch method '{method}' (use {' or '.join(METHODS)})")
@@ -305,249 +315,282 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     body_of(base.skeleton).require(("pelvis", "hip", "knee", "ankle"), "stitch")
     carried = [carriage(c, up) for c in clips]
     if not carried[0][1].identity:
-        options = dict(at=at, blend_seconds=blend_seconds, method=method, fps=fps, trim_start=trim_start, up=up,
-                       meters_per_unit=meters_per_unit, search_seconds=search_seconds,
-                       min_keep_seconds=min_keep_seconds, max_levels=max_levels, tolerance=tolerance,
-                       coarsest_frames_per_knot=coarsest_frames_per_knot, pin_seconds=pin_seconds,
-                       contact_thresholds=contact_thresholds, compare=compare, joint_weights=joint_weights,
-                       merge_fraction=merge_fraction, ramp_frames=ramp_frames, fit_options=fit_options,
-                       poor_match=poor_match)
-        res = stitch([b for b, _ in carried], **options)
-        carry = carried[0][1]
-        res.motion = carry.restore(res.motion)
-        res.crossfade = carry.restore(res.crossfade)
-        for row in res.contacts:
-            row["point"] = carry.full_point(row["point"])
-        return res
+        return _stitch_bodies(carried, options)
     trims = list(trim_start) if isinstance(trim_start, (list, tuple)) else [int(trim_start)] * len(clips)
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
-    if fps is None:
-        ft = source_frame_time(base)
-    else:
-        ft = 1 / Fraction(fps).limit_denominator(1000000)
-    prepared, firsts, src_fts, retargeted = [], [], [], []
-    for k, (c, tr) in enumerate(zip(clips, trims)):
-        m, first = prepare(c, tr, ft)
-        m = m.replace(frame_time=ft)
-        differ = _bone_difference(base.skeleton, c.skeleton)
-        if differ > 0.02:
-            # Another body on the same hierarchy (another subject's capture): carried onto
-            # clip 0's skeleton first (clip 0's motion as the target: its up axis and
-            # root carriage), so that its feet and path fit clip 0's bones.
-            from .retarget import retarget
-
-            m = retarget(m, prepared[0], contact_thresholds=contact_thresholds).motion
-            m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
-            retargeted.append((k, differ))
-        prepared.append(m)
-        firsts.append(first)
-        src_fts.append(source_frame_time(c))
-    skel = base.skeleton
-    J = skel.num_joints
-    pos0 = prepared[0].world_positions(include_end_sites=True)
-    up = up_axis_index(prepared[0], pos0) if up is None else int(up)
-    height = body_height(prepared[0], pos0, up)
+    ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(1000000)
+    segs = _prepare_segments(clips, trims, ft, contact_thresholds)
+    lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds)
     if meters_per_unit is None:
         meters_per_unit = base.meters_per_unit
-    n = int(round(float(blend_seconds) / float(ft)))
-    gap = max(1, int(round(0.1 / float(ft))))  # 0.1 s: plants' slack around a junction (frames)
-    L = max(n, gap, 2)  # matching window (frames)
-    search = max(int(round(search_seconds / float(ft))), 1)
-    keep = max(int(round(min_keep_seconds / float(ft))), 1)
     at = [None] * (len(clips) - 1) if at is None else list(at)
     if len(at) != len(clips) - 1:
         raise MocapfitError(f"--at needs one A:B pair per junction ({len(clips) - 1}), got {len(at)}")
-    feet = foot_points(skel)
+    feet = foot_points(base.skeleton)
     th = dict(contact_thresholds or {})
-
-    # Per clip: world positions in its own frame and its plant mask (F_k, K).
-    raw_pos, masks = [], []
-    for m in prepared:
-        mk, _, p = contact_mask(m, feet, up, height, **th)
-        raw_pos.append(p)
-        masks.append(mk)
-
-    transforms = [GroundTransform(0.0, np.zeros(3), up)]
-    cuts = []  # per junction: (i, j, rms, n, note)
-    cur_start = 0
-    for k in range(len(clips) - 1):
-        A, B = prepared[k], prepared[k + 1]
-        TA = transforms[k]
-        posA = TA.apply_points(raw_pos[k][:, :J])
-        posB = raw_pos[k + 1][:, :J]
-        Fa, Fb = A.num_frames, B.num_frames
-        later = k + 1 < len(clips) - 1  # B must leave room for the next junction
-
-        def search_pair(nk):
-            Lk = max(nk, gap, 2)
-            hi_a = Fa - max(nk, Lk)
-            lo_a = max(cur_start + keep, hi_a - search)
-            hi_b = min(search, Fb - max(nk, Lk) - keep * (2 if later else 1))
-            if hi_a < lo_a or hi_b < 0:
-                return None
-            return find_transition(posA, posB, up, ft, Lk, (lo_a, hi_a), (0, hi_b))
-
-        nk, note = n, None
-        if at[k] is not None:
-            a_file, b_file = at[k]
-            i = int(round(Fraction(a_file) * src_fts[k] / ft)) - firsts[k]
-            j = int(round(Fraction(b_file) * src_fts[k + 1] / ft)) - firsts[k + 1]
-            if not (cur_start < i <= Fa - max(n, 1)) or not (0 <= j <= Fb - max(n, 1) - 1):
-                raise MocapfitError(
-                    f"--at {a_file}:{b_file} for junction {k}: frames out of range for a blend of {n} frames "
-                    f"(clip {k} has frames {firsts[k] + cur_start + 1}..{firsts[k] + Fa - max(n, 1)} usable at the "
-                    f"output rate, clip {k + 1} {firsts[k + 1]}..{firsts[k + 1] + Fb - max(n, 1) - 1})")
-            ii, jj = min(i, Fa - L), min(j, Fb - L)
-            rms, T = window_alignment(posA, posB, up, ft, ii, jj, L)
-        else:
-            found = search_pair(n)
-            if found is None:
-                raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
-            i, j, rms, T = found
-            if n > 0 and rms > poor_match * height:
-                # No pose of B is near A's: a short blend would be a visible jump. Blend
-                # the same pair longer (up to 4x, as far as both clips allow).
-                want = int(round(n * min(4.0, 2.0 * rms / (poor_match * height))))
-                room = min(Fa - i, Fb - j - keep * (2 if later else 1))
-                nk = max(n, min(want, room))
-                note = (f"poor pose match ({100.0 * rms / height:.1f} % of body height rms, above "
-                        f"{100.0 * poor_match:.0f} %): blended over {nk} frames instead of {n}")
-        # T maps B's frame onto A's aligned world: compose with A's transform.
-        T = _nudge_for_plants(T, TA, k, i, j, nk, masks, raw_pos, feet, up, gap=gap)
-        transforms.append(T)
-        cuts.append((i, j, rms, nk, note))
-        cur_start = j + nk
-
-    # -- assemble the initial motion (the crossfade) and the output plant mask -------
-    aligned = [transforms[k].apply(m) for k, m in enumerate(prepared)]
-    apos = [transforms[k].apply_points(raw_pos[k]) for k in range(len(prepared))]
-    trans_parts, rot_parts, mask_parts, src_parts, hint_parts = [], [], [], [], []
-    segments, transitions, windows = [], [], []
-    out = 0
-    s = 0
-    betas = [smootherstep((np.arange(c[3]) + 1.0) / (c[3] + 1.0)) for c in cuts]
-    use_hint = all(m.euler_hint is not None for m in prepared)
-    for k, m in enumerate(aligned):
-        e = cuts[k][0] if k < len(cuts) else m.num_frames
-        segments.append({"clip": k, "src_start": int(s + firsts[k]), "src_end": int(e + firsts[k]),
-                         "out_start": int(out), "out_end": int(out + e - s)})
-        trans_parts.append(m.translations[s:e])
-        rot_parts.append(m.rotations[s:e])
-        mask_parts.append(masks[k][s:e])
-        src_parts.append(apos[k][s:e][:, feet])
-        if use_hint:
-            h = m.euler_hint[s:e].copy()
-            if transforms[k].theta != 0.0:
-                h[:, 0] = np.nan  # the root's angles changed with the alignment
-            hint_parts.append(h)
-        out += e - s
-        if k < len(cuts):
-            i, j, rms, n, note = cuts[k]
-            beta = betas[k]
-            B = aligned[k + 1]
-            t_b, r_b = _blend(m.translations[i:i + n], m.rotations[i:i + n],
-                              B.translations[j:j + n], B.rotations[j:j + n], beta)
-            trans_parts.append(t_b)
-            rot_parts.append(r_b)
-            ma, mb = masks[k][i:i + n], masks[k + 1][j:j + n]
-            bdom = (beta >= 0.5)[:, None]
-            mask_parts.append((ma & mb) | (ma & ~bdom) | (mb & bdom))
-            src_parts.append(np.where(bdom[..., None], apos[k + 1][j:j + n][:, feet], apos[k][i:i + n][:, feet]))
-            if use_hint:
-                hint_parts.append(np.full((n, J, 3), np.nan))
-            transitions.append({
-                "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + n),
-                "a_frame": int(i + firsts[k]), "b_frame": int(j + firsts[k + 1]),
-                "match_rms": rms, "match_rms_pct_height": 100.0 * rms / height,
-                "blend_frames": int(n), "alignment": transforms[k + 1].to_dict(),
-            })
-            if note:
-                transitions[-1]["note"] = note
-            windows.append((out, out + n))
-            out += n
-            s = j + n
-    m0 = base.replace(
-        skeleton=skel, translations=np.concatenate(trans_parts), rotations=np.concatenate(rot_parts),
-        frame_time=ft, euler_hint=np.concatenate(hint_parts) if use_hint else None,
-        meters_per_unit=meters_per_unit, up_axis=base.up_axis)
-    # The shown source's foot positions (F, K, 3): A's or B's (aligned), the dominant
-    # one inside a blend window.
-    src_feet = np.concatenate(src_parts)
-    out_mask = _junction_plants(np.concatenate(mask_parts), src_feet, windows, betas,
-                                gap, merge_fraction * height,
-                                _foot_groups(feet, skel))
+    for seg in segs:
+        seg.mask, _, seg.positions = contact_mask(seg.motion, feet, lengths.up, lengths.height, **th)
+    junctions = _choose_junctions(segs, at, feet, lengths, poor_match)
+    m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
+    windows = [jn.window for jn in junctions]
+    merge_distance = merge_fraction * lengths.height
+    mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], lengths.gap,
+                                        merge_distance, plants.foot_groups(feet, base.skeleton))
     # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
     # before a release or after the dominance switch); like the detector, drop plants
     # shorter than its minimum duration there.
-    out_mask = _drop_short_runs(out_mask, windows, min_plant_frames(ft, **th), gap)
+    mask = plants.drop_short_runs(mask, windows, min_plant_frames(ft, **th), lengths.gap)
 
     # -- constraints: plants at the junctions held at one point, neighbours pinned ------
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = _plant_constraints(m0, out_mask, feet, windows, pin, merge_fraction * height,
-                                        src_feet)
-    names = _point_names(skel)
+    cons, contacts = plants.junction_constraints(m0, mask, feet, windows, pin, merge_distance, src_feet)
+    names = _point_names(base.skeleton)
     for c in contacts:
         c["joint"] = names[c["point"]]
     units = {"meters_per_unit": meters_per_unit,
              "assumed": "given" if meters_per_unit is not None else "unknown"}
-    source_peak = max(float(joint_accelerations(m.world_positions()[:, :J], ft).max()) for m in aligned)
-
+    J = base.skeleton.num_joints
+    source_peak = max(float(joint_accelerations(s.aligned.world_positions()[:, :J], ft).max()) for s in segs)
     timings = {"prepare_seconds": time.perf_counter() - t_start}
     levels = []
     if method == "warp":
-        from .fitter import fit
-
         t0 = time.perf_counter()
-        res = fit(m0, cons, max_levels=max_levels, tolerance=tolerance,
-                  coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
-                  joint_weights={"root_translation": 0.1} if joint_weights is None else joint_weights,
-                  **(fit_options or {}))
+        motion, reach, levels, crows, fitter_units = _warp(
+            m0, cons, names, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
+            coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
+            joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
+            **(fit_options or {}))
         timings["fit_seconds"] = time.perf_counter() - t0
-        motion, reach = confine(m0, res.motion, [c.frame for c in cons],
-                                int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
-        rep = res.to_dict()
-        levels = rep.get("levels", [])
-        crows = rep.get("constraints") or constraint_rows(motion, cons, names)
-        if rep.get("units"):
-            units["fitter"] = rep["units"]
+        if fitter_units:
+            units["fitter"] = fitter_units
     else:
-        motion = m0
-        reach = (0, 0)
+        motion, reach = m0, (0, 0)
         crows = constraint_rows(motion, cons, names)
-    metrics = {"output": motion_metrics(motion, out_mask, feet, windows, source_peak, height, ft, cons,
-                                        changed=reach)}
-    if compare:
-        if method != "crossfade":
-            # Over the same frames as the output, so the two compare.
-            metrics["crossfade"] = motion_metrics(m0, out_mask, feet, windows, source_peak, height, ft, cons,
-                                                  changed=reach)
-        cut, joins = _cut_motion(aligned, cuts)
-        cut_windows = [(f, f) for f in joins]
-        metrics["cut"] = motion_metrics(cut, np.zeros((cut.num_frames, len(feet)), bool), feet, cut_windows,
-                                        source_peak, height, ft)
-        metrics["cut"]["note"] = ("the naive cut: the aligned clips joined at the same frames with no blend "
-                                  "(A up to the blend start, then B from its first blended frame)")
-        metrics["cut"]["cut_frames"] = [int(f) for f in joins]
-    if meters_per_unit:
-        for v in metrics.values():
-            if "max_constraint_error" in v:
-                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * meters_per_unit
+    cut, joins = _cut_motion([s.aligned for s in segs], junctions) if compare else (None, [])
+    metrics = stitch_metrics(motion, m0 if method != "crossfade" else None, cut, joins, mask, feet, windows,
+                             source_peak, lengths.height, ft, cons, reach, meters_per_unit, compare)
     timings["total_seconds"] = time.perf_counter() - t_start
-    clip_info = [{"clip": k, "frames": int(p.num_frames), "first_file_frame_at_output_rate": int(firsts[k]),
-                  "source_fps": float(1 / src_fts[k])} for k, p in enumerate(prepared)]
-    for k, differ in retargeted:
-        clip_info[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * differ:.1f} % of the "
-                                      "leg length: retargeted onto clip 0's skeleton first")
     if fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
         # frame time (".0083333"), as its file said it.
         motion = motion.replace(frame_time=base.frame_time)
     return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
-                        constraints=crows, levels=levels, metrics=metrics, body_height=height,
-                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_info,
+                        constraints=crows, levels=levels, metrics=metrics, body_height=lengths.height,
+                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=_clip_info(segs),
                         changed_frames=reach)
+
+
+def _warp(m0, cons, names, spacing, ramp_frames, **fit_args):
+    """The warp: ``fitter.fit`` of the initial motion ``m0`` to the constraints
+    (``fit_args``), confined to the constrained stretch with a ramp of ``ramp_frames``
+    (default half the coarsest knot ``spacing``, frames). Returns (motion, changed
+    frames [lo, hi), the fitter's levels, the constraint rows, the fitter's units)."""
+    res = fit(m0, cons, **fit_args)
+    motion, reach = confine(m0, res.motion, [c.frame for c in cons],
+                            int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
+    rep = res.to_dict()
+    crows = rep.get("constraints") or constraint_rows(motion, cons, names)
+    return motion, reach, rep.get("levels", []), crows, rep.get("units")
+
+
+def _stitch_bodies(carried, options):
+    """``stitch`` of clips whose pelvis is not the root: the bodies (``carriage``'s pairs
+    (body motion, Carriage) per clip) stitched, then the output carrying the helpers the
+    way clip 0 does. ``options``: stitch's keyword arguments."""
+    res = stitch([b for b, _ in carried], **options)
+    carry = carried[0][1]
+    res.motion = carry.restore(res.motion)
+    res.crossfade = carry.restore(res.crossfade)
+    for row in res.contacts:
+        row["point"] = carry.full_point(row["point"])
+    return res
+
+
+def _prepare_segments(clips, trims, ft, contact_thresholds):
+    """A Segment per clip: ``prepare``d at frame time ``ft`` (Fraction, s) with its trim;
+    a clip of another body on the same hierarchy carried onto clip 0's skeleton first
+    (clip 0's motion as the target: its up axis and root carriage), so that its feet and
+    path fit clip 0's bones."""
+    base = clips[0]
+    segs = []
+    for c, tr in zip(clips, trims):
+        m, first = prepare(c, tr, ft)
+        m = m.replace(frame_time=ft)
+        differ = _bone_difference(base.skeleton, c.skeleton)
+        retargeted = None
+        if differ > RETARGET_BONE_DIFFERENCE:
+            m = retarget(m, segs[0].motion, contact_thresholds=contact_thresholds).motion
+            m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
+            retargeted = differ
+        segs.append(Segment(m, first, source_frame_time(c), retargeted))
+    return segs
+
+
+def _lengths(first, ft, up, blend_seconds, search_seconds, min_keep_seconds):
+    """The stitch's _Lengths at ``ft`` (Fraction, s per frame); ``first``: the first
+    prepared clip, which gives the up axis (unless ``up`` is given) and the body height."""
+    pos0 = first.world_positions(include_end_sites=True)
+    up = up_axis_index(first, pos0) if up is None else int(up)
+    n = int(round(float(blend_seconds) / float(ft)))
+    gap = max(1, int(round(PLANT_SLACK_SECONDS / float(ft))))
+    return _Lengths(ft=ft, n=n, gap=gap, window=max(n, gap, 2),
+                    search=max(int(round(search_seconds / float(ft))), 1),
+                    keep=max(int(round(min_keep_seconds / float(ft))), 1),
+                    up=up, height=body_height(first, pos0, up))
+
+
+def _choose_junctions(segs, at, feet, lengths, poor_match):
+    """A Junction per pair of consecutive segments, in order, each aligned onto the
+    output (``at``: per junction None, to search, or (a_frame, b_frame) file frames);
+    sets each segment's ``transform``, ``aligned`` and ``aligned_positions``."""
+    up, J = lengths.up, segs[0].motion.num_joints
+    segs[0].transform = GroundTransform(0.0, np.zeros(3), up)
+    junctions = []
+    cur_start = 0
+    for k in range(len(segs) - 1):
+        A, B = segs[k], segs[k + 1]
+        posA = A.transform.apply_points(A.positions[:, :J])
+        posB = B.positions[:, :J]
+        later = k + 1 < len(segs) - 1  # B must leave room for the next junction
+        if at[k] is not None:
+            jn = _given_junction(k, A, B, posA, posB, at[k], cur_start, lengths)
+        else:
+            jn = _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match)
+        # The match maps B's frame onto A's aligned world: A's transform is composed in.
+        jn.alignment = plants.nudge_for_plants(jn.alignment, A.transform, jn.a, jn.b, jn.frames, A.mask, B.mask,
+                                               A.positions, B.positions, feet, up, gap=lengths.gap)
+        B.transform = jn.alignment
+        junctions.append(jn)
+        cur_start = jn.b + jn.frames
+    for s in segs:
+        s.aligned = s.transform.apply(s.motion)
+        s.aligned_positions = s.transform.apply_points(s.positions)
+    return junctions
+
+
+def _given_junction(k, A, B, posA, posB, at, cur_start, lengths):
+    """Junction ``k`` at the file frames ``at = (a_frame, b_frame)``; posA (Fa, J, 3),
+    posB (Fb, J, 3): the clips' joint positions (A's aligned, file units)."""
+    n, L, ft = lengths.n, lengths.window, lengths.ft
+    Fa, Fb = A.motion.num_frames, B.motion.num_frames
+    a_file, b_file = at
+    i = int(round(Fraction(a_file) * A.source_frame_time / ft)) - A.first
+    j = int(round(Fraction(b_file) * B.source_frame_time / ft)) - B.first
+    if not (cur_start < i <= Fa - max(n, 1)) or not (0 <= j <= Fb - max(n, 1) - 1):
+        raise MocapfitError(
+            f"--at {a_file}:{b_file} for junction {k}: frames out of range for a blend of {n} frames "
+            f"(clip {k} has frames {A.first + cur_start + 1}..{A.first + Fa - max(n, 1)} usable at the "
+            f"output rate, clip {k + 1} {B.first}..{B.first + Fb - max(n, 1) - 1})")
+    ii, jj = min(i, Fa - L), min(j, Fb - L)
+    rms, T = window_alignment(posA, posB, lengths.up, ft, ii, jj, L)
+    return Junction(i, j, n, rms, T)
+
+
+def _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match):
+    """Junction ``k`` at the best pose match near A's end and B's start (``later``: B must
+    leave room for the next junction); a poor match (rms above ``poor_match`` of the body
+    height) blends longer. posA, posB as for ``_given_junction``."""
+    n, ft, height = lengths.n, lengths.ft, lengths.height
+    Fa, Fb = A.motion.num_frames, B.motion.num_frames
+    room_b = lengths.keep * (2 if later else 1)
+    Lk = max(n, lengths.gap, 2)
+    hi_a = Fa - max(n, Lk)
+    lo_a = max(cur_start + lengths.keep, hi_a - lengths.search)
+    hi_b = min(lengths.search, Fb - max(n, Lk) - room_b)
+    if hi_a < lo_a or hi_b < 0:
+        raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
+    i, j, rms, T = find_transition(posA, posB, lengths.up, ft, Lk, (lo_a, hi_a), (0, hi_b))
+    nk, note = n, None
+    if n > 0 and rms > poor_match * height:
+        # No pose of B is near A's: a short blend would be a visible jump. Blend the same
+        # pair longer (up to MAX_BLEND_STRETCH times, as far as both clips allow).
+        want = int(round(n * min(MAX_BLEND_STRETCH, 2.0 * rms / (poor_match * height))))
+        room = min(Fa - i, Fb - j - room_b)
+        nk = max(n, min(want, room))
+        note = (f"poor pose match ({100.0 * rms / height:.1f} % of body height rms, above "
+                f"{100.0 * poor_match:.0f} %): blended over {nk} frames instead of {n}")
+    return Junction(i, j, nk, rms, T, note)
+
+
+def _transition_row(k, jn, segs, height, out):
+    """The report's transition {"from_clip", …} of junction ``k`` starting at output
+    frame ``out``."""
+    row = {
+        "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + jn.frames),
+        "a_frame": int(jn.a + segs[k].first), "b_frame": int(jn.b + segs[k + 1].first),
+        "match_rms": jn.rms, "match_rms_pct_height": 100.0 * jn.rms / height,
+        "blend_frames": int(jn.frames), "alignment": segs[k + 1].transform.to_dict(),
+    }
+    if jn.note:
+        row["note"] = jn.note
+    return row
+
+
+def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
+    """The initial motion (the crossfade): each aligned segment's stretch, then the blend
+    window of each junction (sets ``Junction.window``).
+
+    Returns (m0, mask (F, K) bool, src_feet (F, K, 3), segments, transitions): the
+    sources' plant mask on the output timeline (inside a window ``plants.window_mask``),
+    the shown source's foot positions (A's or B's, aligned, the dominant one inside a
+    window; file units) and the report rows."""
+    J = base.skeleton.num_joints
+    trans, rots, masks, src, hints = [], [], [], [], []
+    segments, transitions = [], []
+    use_hint = all(s.motion.euler_hint is not None for s in segs)
+    out, s = 0, 0
+    for k, seg in enumerate(segs):
+        m = seg.aligned
+        e = junctions[k].a if k < len(junctions) else m.num_frames
+        segments.append({"clip": k, "src_start": int(s + seg.first), "src_end": int(e + seg.first),
+                         "out_start": int(out), "out_end": int(out + e - s)})
+        trans.append(m.translations[s:e])
+        rots.append(m.rotations[s:e])
+        masks.append(seg.mask[s:e])
+        src.append(seg.aligned_positions[s:e][:, feet])
+        if use_hint:
+            h = m.euler_hint[s:e].copy()
+            if seg.transform.theta != 0.0:
+                h[:, 0] = np.nan  # the root's angles changed with the alignment
+            hints.append(h)
+        out += e - s
+        if k == len(junctions):
+            break
+        jn, nxt = junctions[k], segs[k + 1]
+        i, j, n, beta = jn.a, jn.b, jn.frames, jn.beta
+        B = nxt.aligned
+        t_b, r_b = _blend(m.translations[i:i + n], m.rotations[i:i + n],
+                          B.translations[j:j + n], B.rotations[j:j + n], beta)
+        trans.append(t_b)
+        rots.append(r_b)
+        bdom = (beta >= 0.5)[:, None]
+        masks.append(plants.window_mask(seg.mask[i:i + n], nxt.mask[j:j + n], bdom))
+        src.append(np.where(bdom[..., None], nxt.aligned_positions[j:j + n][:, feet],
+                            seg.aligned_positions[i:i + n][:, feet]))
+        if use_hint:
+            hints.append(np.full((n, J, 3), np.nan))
+        transitions.append(_transition_row(k, jn, segs, lengths.height, out))
+        jn.window = (out, out + n)
+        out += n
+        s = j + n
+    m0 = base.replace(
+        skeleton=base.skeleton, translations=np.concatenate(trans), rotations=np.concatenate(rots),
+        frame_time=lengths.ft, euler_hint=np.concatenate(hints) if use_hint else None,
+        meters_per_unit=meters_per_unit, up_axis=base.up_axis)
+    return m0, np.concatenate(masks), np.concatenate(src), segments, transitions
+
+
+def _clip_info(segs):
+    """The report's clips [{"clip", "frames", …}]."""
+    out = [{"clip": k, "frames": int(s.motion.num_frames), "first_file_frame_at_output_rate": int(s.first),
+            "source_fps": float(1 / s.source_frame_time)} for k, s in enumerate(segs)]
+    for k, s in enumerate(segs):
+        if s.retargeted is not None:
+            out[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * s.retargeted:.1f} % of the "
+                                    "leg length: retargeted onto clip 0's skeleton first")
+    return out
 
 
 def _bone_difference(a, b):
@@ -559,362 +602,29 @@ def _bone_difference(a, b):
 
 
 def _default_spacing(motion):
-    from .warp import default_coarsest_spacing
-
+    """The fitter's default coarsest knot spacing (frames) for ``motion``."""
     return default_coarsest_spacing(motion.num_frames, motion.fps)
 
 
 def _point_names(skel):
+    """A name per point column (joints, then End Sites as ``<Joint>_End``)."""
     return [point_name(skel, p) for p in range(num_points(skel))]
 
 
-def _nudge_for_plants(T, TA, k, i, j, n, masks, raw_pos, feet, up, gap=0):
-    """Shift B's ground transform so that feet planted at the junction in both clips
-    land on the same spot: for every foot point with a plant of A touching A's blend
-    frames ``[i, i+n)`` (within ``gap`` frames) and a plant of B touching B's
-    ``[j, j+n)``, the difference of the two plants' mean positions; B moves on the
-    floor by the mean of those differences."""
-    ma, mb = masks[k], masks[k + 1]
-    diffs = []
-    for q in range(len(feet)):
-        sa, ea = _runs_1d(ma[:, q])
-        sb, eb = _runs_1d(mb[:, q])
-        ta = [(s, e) for s, e in zip(sa, ea) if s < i + max(n, 1) + gap and e > i - gap]
-        tb = [(s, e) for s, e in zip(sb, eb) if s < j + max(n, 1) + gap and e > j - gap]
-        if not ta or not tb:
-            continue
-        (a0, a1), (b0, b1) = ta[-1], tb[0]  # A's last and B's first plant there
-        pa = TA.apply_points(raw_pos[k][a0:a1, feet[q]].mean(axis=0))
-        pb = T.apply_points(raw_pos[k + 1][b0:b1, feet[q]].mean(axis=0))
-        diffs.append(pa - pb)
-    if not diffs:
-        return T
-    d = np.mean(diffs, axis=0)
-    d[up] = 0.0
-    return GroundTransform(T.theta, T.offset + d, T.up)
-
-
-def _plant_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf, source_feet=None):
-    """Constraints for the fitter on the initial motion's timeline. ``source_feet (F,
-    K, 3)``: the shown source's foot positions, for judging whether a plant strays
-    (inside a blend window the initial motion's feet slide by the blend itself).
-
-    Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held at
-    one world point each (see ``_rigid_targets``). Other plants within ``pin``
-    frames of those are pinned frame by frame at the initial motion's own positions.
-    Returns (constraints, contact report rows)."""
-    F = m0.num_frames
-    pos = m0.world_positions(include_end_sites=True)
-    in_win = np.zeros(F, dtype=bool)
-    win_id = np.full(F, -1)
-    for w, (s, e) in enumerate(windows):
-        lo, hi = max(0, s - 1), min(F, e + 1)
-        in_win[lo:hi] = True
-        win_id[s:e] = w
-    runs = []
-    for q in range(len(feet)):
-        starts, ends = _runs_1d(out_mask[:, q])
-        runs += [(q, int(s), int(e)) for s, e in zip(starts, ends)]
-    # A plant touching a window is held, and so is every plant of the same foot that
-    # overlaps it in time (transitively): one rigid foot gets one set of targets.
-    group = _foot_groups(feet, m0.skeleton)
-    hold = [bool(in_win[s:e].any()) for q, s, e in runs]
-    changed = True
-    while changed:
-        changed = False
-        for a, (qa, sa, ea) in enumerate(runs):
-            if hold[a]:
-                continue
-            for b, (qb, sb, eb) in enumerate(runs):
-                if hold[b] and group[qa] == group[qb] and sa < eb and sb < ea:
-                    hold[a] = changed = True
-                    break
-    held = [r for r, h in zip(runs, hold) if h]
-    others = [r for r, h in zip(runs, hold) if not h]
-    rows = []
-    targets, refs = _rigid_targets(held, pos[:, feet], feet, m0.skeleton, merge_distance, source_feet)
-    spans = []
-    for (q, s, e), target in zip(held, targets):
-        rows.append({"point": int(feet[q]), "start": s, "end": e, "position": target.tolist(), "kind": "held"})
-        spans.append((s, e))
-    pinned = []
-    if spans:
-        zone_lo = min(s for s, _ in spans) - pin
-        zone_hi = max(e for _, e in spans) + pin
-        pinned = [(q, s, e) for q, s, e in others if e > zone_lo and s < zone_hi]
-        for q, s, e in pinned:
-            rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
-    cons = _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned)
-    rows.sort(key=lambda r: (r["start"], r["point"]))
-    return cons, rows
-
-
-def _foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
-    """Per-frame constraints that pose each constrained foot rigidly.
-
-    For every frame where some point of a foot is held or pinned, every point of that
-    foot gets a position constraint and every joint of it an orientation constraint, all
-    from one rigid foot pose, so the targets never disagree with the bone lengths: the
-    highest held point sits on its target; a segment with a held point below its joint
-    keeps its orientation at the plant's reference frame (the foot flat as it landed);
-    other segments keep the initial motion's orientation at that frame (the heel rolls
-    as captured). Pinned frames take the initial motion's own pose (already met).
-    A foot whose points are not a parent-child chain falls back to position-only
-    constraints of the planted points."""
-    skel = m0.skeleton
-    J = skel.num_joints
-    F = m0.num_frames
-    _, wq = m0.fk()
-    cons = []
-    for g in sorted(set(int(x) for x in group)):
-        ks = [k for k in range(len(feet)) if group[k] == g]
-        chain = sorted(ks, key=lambda k: len(skel.chain(point_joint(skel, feet[k]))) + (feet[k] >= J))
-        pts = [int(feet[k]) for k in chain]
-        direct = (all(point_owner(skel, pts[i + 1]) == pts[i] for i in range(len(pts) - 1))
-                  and all(p < J for p in pts[:-1]))
-        offs = [point_offset(skel, p) for p in pts]
-        held_at = np.zeros((F, len(pts)), dtype=bool)
-        tgt = np.full((F, len(pts), 3), np.nan)
-        ref = np.full(F, -1)
-        for (q, s, e), x, r in zip(held, targets, refs):
-            if q in chain:
-                i = chain.index(q)
-                held_at[s:e, i] = True
-                tgt[s:e, i] = x
-                ref[s:e] = r
-        pin_at = np.zeros(F, dtype=bool)
-        for q, s, e in pinned:
-            if q in chain:
-                pin_at[s:e] = True
-        pin_at &= ~held_at.any(axis=1)
-        # flat[t, i]: segment i lies on the floor at t (a held point at or below its joint
-        # and one strictly below it).
-        first_held = np.where(held_at.any(axis=1), np.argmax(held_at, axis=1), len(pts))
-        below = np.zeros_like(held_at)
-        for i in range(len(pts)):
-            below[:, i] = held_at[:, i + 1:].any(axis=1)
-        flat = (first_held[:, None] <= np.arange(len(pts))[None]) & below
-        # Reference frames must be known wherever a flat frame is used.
-        for t in np.flatnonzero(held_at.any(axis=1) | pin_at):
-            if pin_at[t]:
-                P = pos[t, pts]
-                Q = [wq[t, p] for p in pts[:-1]] + ([wq[t, pts[-1]]] if pts[-1] < J else [])
-            elif not direct:
-                for i in np.flatnonzero(held_at[t]):
-                    cons.append(Constraint(pts[i], int(t), tgt[t, i].copy()))
-                continue
-            else:
-                H = np.flatnonzero(held_at[t])
-                h = int(H[0])
-                r = int(ref[t])
-                Q = []
-                for i in range(len(pts)):
-                    if pts[i] >= J:
-                        continue
-                    if i >= h and (H > i).any():
-                        # Flat on the floor (a held point lies below the joint): as at the
-                        # reference frame.
-                        Q.append(wq[r, pts[i]])
-                        continue
-                    # Rolling (heel strike, heel off): the captured rotation since the
-                    # nearest flat frame, applied to the reference orientation, so the
-                    # orientation is continuous where the foot stops or starts rolling.
-                    f = _nearest_flat(flat[:, i], t)
-                    if f is None:
-                        Q.append(wq[t, pts[i]])
-                    else:
-                        delta = quat.mul(quat.conj(wq[f, pts[i]]), wq[t, pts[i]])
-                        Q.append(quat.normalize(quat.mul(wq[int(ref[f]), pts[i]], delta)))
-                P = np.empty((len(pts), 3))
-                P[h] = tgt[t, h]
-                for i in range(h, len(pts) - 1):
-                    P[i + 1] = P[i] + quat.rotate(Q[i], offs[i + 1])
-                for i in range(h - 1, -1, -1):
-                    P[i] = P[i + 1] - quat.rotate(Q[i], offs[i + 1])
-            for i, p in enumerate(pts):
-                ori = Q[i] if (i < len(Q) and p < J) else None
-                cons.append(Constraint(p, int(t), np.array(P[i], dtype=float),
-                                       None if ori is None else np.array(ori, dtype=float)))
-    cons.sort(key=lambda c: (c.frame, c.point))
-    return cons
-
-
-def _junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=None):
-    """The output plant mask around the junctions, so that every foot has one spot.
-    ``beta``: per window, B's blend weights ``(n_w,)``.
-
-    mask (F, K): plants from the sources (inside a window: the dominant source's, or
-    both's); src_feet (F, K, 3): the shown source's foot positions; group (K,): the foot
-    of each point (``_foot_groups``; default: every point on its own). The decision is
-    made per foot, for all its points (ankle, toe, toe tip) together, because the foot
-    is rigid. Where A's plants of a foot and B's meet at a window (runs within ``gap``
-    frames of it, through the dominance switch or on either side of it), the foot
-    merges when every point planted on both sides has its A spot (at its last A frame)
-    and its B spot (at its first B frame) within ``merge_distance``: gaps of at most
-    ``gap`` frames between a point's A and B runs are filled. Otherwise the foot is
-    released: every run of it through the switch is cut for ``gap`` frames around the
-    switch, so the foot steps from A's spot to B's and never holds A's point at one
-    spot and B's point at another in the same frames (A's other runs end before the
-    switch, B's begin at it or later)."""
-    F, K = mask.shape
-    group = np.arange(K) if group is None else np.asarray(group)
-    out = mask.copy()
-    for w, (s, e) in enumerate(windows):
-        n = e - s
-        c = s + (int(np.argmax(beta[w] >= 0.5)) if n else 0)  # first B-dominant frame
-        lo, hi = max(0, s - gap), min(F, e + gap)
-        for g in np.unique(group):
-            qs = [int(q) for q in np.flatnonzero(group == g)]
-            a_side, b_side = {}, {}  # q -> (start, end) of A's last / B's first run
-            for q in qs:
-                starts, ends = _runs_1d(out[lo:hi, q])
-                starts, ends = starts + lo, ends + lo
-                a_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r0 < c]
-                b_runs = [(r0, r1) for r0, r1 in zip(starts, ends) if r1 > c]
-                if a_runs:
-                    a_side[q] = a_runs[-1]
-                if b_runs:
-                    b_side[q] = b_runs[0]
-            both = [q for q in qs if q in a_side and q in b_side]
-            if not both:
-                continue
-            # A's spot of a point: at its last A-planted frame (before the switch); B's:
-            # at its first B-planted frame (from the switch on).
-            d = [np.linalg.norm(src_feet[min(a_side[q][1], c) - 1, q] - src_feet[max(b_side[q][0], c), q])
-                 for q in both]
-            if max(d) > merge_distance:
-                # Only a run through the switch holds A's and B's spots in the same
-                # frames (other A runs end before the switch, B runs start after it).
-                through = [q for q in a_side if a_side[q] == b_side.get(q)]
-                out[max(0, c - gap // 2 - 1):min(F, c + (gap + 1) // 2), through] = False
-                continue
-            for q in both:
-                (a0, a1), (b0, b1) = a_side[q], b_side[q]
-                if (a0, a1) != (b0, b1) and b0 - a1 <= gap:
-                    out[a1:b0, q] = True
-    return out
-
-
-def _drop_short_runs(mask, windows, min_len, gap):
-    """``mask (F, K)`` without the runs shorter than ``min_len`` frames that touch a
-    window widened by ``gap`` frames (elsewhere the detector already dropped them)."""
-    out = mask.copy()
-    F = len(mask)
-    near = np.zeros(F, dtype=bool)
-    for s, e in windows:
-        near[max(0, s - gap):min(F, max(e, s + 1) + gap)] = True
-    for q in range(mask.shape[1]):
-        for s, e in zip(*_runs_1d(mask[:, q])):
-            if e - s < min_len and near[s:e].any():
-                out[s:e, q] = False
-    return out
-
-
-def _nearest_flat(col, t):
-    """The frame nearest ``t`` where ``col (F,)`` is True; None if there is none."""
-    idx = np.flatnonzero(col)
-    if len(idx) == 0:
-        return None
-    return int(idx[np.argmin(np.abs(idx - t))])
-
-
-def _foot_groups(feet, skeleton):
-    """(K,) group id per foot point: points on one foot (ankle, toe, toe tip: each an
-    ancestor of the next) share the id of the topmost of them."""
-    fset = {int(p): k for k, p in enumerate(feet)}
-    group = np.arange(len(feet))
-    for k, p in enumerate(feet):
-        j = point_joint(skeleton, p)
-        while j >= 0:
-            if j in fset and j != p:
-                group[k] = fset[j]
-            j = int(skeleton.parents[j])
-    return group
-
-
-def _rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf, stray_pos=None):
-    """One world target (3,) and one reference frame per held plant ``(q, start, end)``,
-    consistent with one rigid foot: the points of a foot whose plants overlap in time
-    all take their positions at one reference frame, the middle one of the frames where
-    most of them are planted. A plant not planted at that frame takes its position at
-    its own frame nearest to it. ``foot_pos (F, K, 3)``. A plant strays from its
-    component's spot when its point drifts by more than ``merge_distance`` during the
-    plant, or when its spot (at its own frame nearest the reference) lies farther than
-    that from where the foot's pose at the reference frame puts the point (the foot
-    pivoted in between, e.g. about the heel, then planted its toe elsewhere): a
-    straying plant gets its own reference, as holding it at the component's would pose
-    the foot as at the reference while the point sits at its own spot. This is judged
-    on ``stray_pos`` (default ``foot_pos``): the captured feet, not the crossfade's,
-    whose planted feet slide through a blend window; a split plant overlapping the
-    others in time would get targets the rigid foot cannot meet at once (its target
-    jumps where the other points' plants begin)."""
-    group = _foot_groups(feet, skeleton)
-    out = [None] * len(held)
-    refs = [None] * len(held)
-    by_group = {}
-    for n, (q, s, e) in enumerate(held):
-        by_group.setdefault(int(group[q]), []).append(n)
-    F = len(foot_pos)
-    for members in by_group.values():
-        members.sort(key=lambda n: held[n][1])
-        comp, end = [], -1
-        comps = []
-        for n in members:  # components of plants overlapping in time
-            q, s, e = held[n]
-            if comp and s >= end:
-                comps.append(comp)
-                comp, end = [], -1
-            comp.append(n)
-            end = max(end, e)
-        if comp:
-            comps.append(comp)
-        while comps:
-            comp = comps.pop(0)
-            count = np.zeros(F, dtype=int)
-            for n in comp:
-                count[held[n][1]:held[n][2]] += 1
-            # The middle of the frames where most of the foot is planted: holding the
-            # foot there departs least from the captured (slightly drifting) plant, so
-            # the leg stays within reach at both ends.
-            best = np.flatnonzero(count == count.max())
-            r = int(best[len(best) // 2])
-            keep, split = [], []
-            for n in comp:
-                q, s, e = held[n]
-                sp = foot_pos if stray_pos is None else stray_pos
-                own = min(max(r, s), e - 1)
-                # Far: the point drifts from its spot during the plant, or its spot is
-                # not where the foot's pose at the reference frame puts it (the foot
-                # pivoted between this plant and the reference).
-                far = max(np.linalg.norm(sp[s:e, q] - sp[own, q], axis=-1).max(),
-                          np.linalg.norm(sp[own, q] - sp[r, q])) > merge_distance
-                (split if far and len(comp) > 1 else keep).append(n)
-            if not keep:  # every plant strays: the longest keeps the reference
-                longest = max(comp, key=lambda n: held[n][2] - held[n][1])
-                keep, split = [longest], [n for n in comp if n != longest]
-            for n in keep:
-                q, s, e = held[n]
-                out[n] = foot_pos[min(max(r, s), e - 1), q].copy()
-                refs[n] = r
-            # Plants that stray from this spot (the foot pivoted or stepped while
-            # another of its points stayed down) get their own reference each.
-            comps = [[n] for n in split] + comps
-    return out, refs
-
-
-def _cut_motion(aligned, cuts):
-    """The naive cut on the same frames: A up to (not including) i, then aligned B from
-    j, no blend. Returns (motion, joins): joins are the cut motion's first frame of
-    each next clip (its timeline is shorter than the blended one by the blend frames)."""
+def _cut_motion(aligned, junctions):
+    """The naive cut on the same frames: A up to (not including) its first blend frame,
+    then aligned B from its first blend frame, no blend (``aligned``: the aligned
+    clips). Returns (motion, joins): joins are the cut motion's first frame of each next
+    clip (its timeline is shorter than the blended one by the blend frames)."""
     parts, joins = [], []
     s, out = 0, 0
     for k, m in enumerate(aligned):
-        e = cuts[k][0] if k < len(cuts) else m.num_frames
+        e = junctions[k].a if k < len(junctions) else m.num_frames
         parts.append(m[s:e])
         out += e - s
-        if k < len(cuts):
+        if k < len(junctions):
             joins.append(out)
-            s = cuts[k][1]
+            s = junctions[k].b
     t = np.concatenate([p.translations for p in parts])
     r = np.concatenate([p.rotations for p in parts])
     return aligned[0].replace(translations=t, rotations=r, euler_hint=None), joins

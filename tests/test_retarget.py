@@ -14,8 +14,9 @@ from mocapfit.cli.main import cli
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.motion import Motion
-from mocapfit.retarget import (bone_direction_errors, bone_table, floor_excess, plant_sliding, point_map,
-                               report, rest_pose, retarget, stride_lengths, transfer_rotations)
+from mocapfit.report import (bone_direction_errors, bone_table, floor_excess, plant_sliding,
+                             retarget_report as report, stride_lengths)
+from mocapfit.retarget import point_map, rest_pose, retarget, transfer_rotations
 
 from conftest import FIXTURES
 from test_mapping import remove_joint

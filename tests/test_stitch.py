@@ -319,7 +319,8 @@ def test_junction_plants_decide_per_foot():
     the ankles stay apart, holding A's ankle and B's toe spot in the same frames; per
     foot the disagreement releases the toe too, for 0.1 s (``gap`` frames) around the
     switch. When the ankles agree, the foot merges and the ankle's gap is filled."""
-    from mocapfit.stitch import _junction_plants, smootherstep
+    from mocapfit.blend import smootherstep
+    from mocapfit.plants import merge_junction_plants
 
     F, n, s, gap = 20, 8, 8, 3
     beta = smootherstep((np.arange(n) + 1.0) / (n + 1.0))
@@ -334,8 +335,8 @@ def test_junction_plants_decide_per_foot():
         src[:, 1, 0] = 2.0
         src[c:, 0, 0] = b_ankle
         src[c:, 1, 0] = 2.5
-        per_point = _junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0)
-        per_foot = _junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0, group=[0, 0])
+        per_point = merge_junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0)
+        per_foot = merge_junction_plants(mask, src, [(s, s + n)], [beta], gap, 1.0, group=[0, 0])
         if not merged:
             assert (per_point == mask).all()  # the per-point rule keeps the toe through
             # per foot: the toe is released at frames 10..13, so A's plants (ankle, toe)
