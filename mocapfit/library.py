@@ -263,7 +263,10 @@ class ClipFeatures:
 
     @property
     def fps(self):
-        return float(1 / self.frame_time)
+        """The nominal rate (120 for a frame time of .0083333 s), as ``Motion.nominal_fps``."""
+        f = float(1 / self.frame_time)
+        r = round(f)
+        return float(r) if r and abs(f - r) <= 1e-4 * r else f
 
     @property
     def duration(self):
@@ -339,12 +342,13 @@ def clip_features(motion, rate=FEATURE_RATE):
     fr = np.minimum(np.rint(times / float(ft)).astype(int), F - 1)
     joints = [j for j in body.body_points() if j < J]
     P = pos[:, joints]
-    vel = np.gradient(P, axis=0) / float(ft) if F > 1 else np.zeros_like(P)
+    # Velocities from the frames after the calibration pose only (its jump is no motion).
+    vel = np.gradient(P[first:], axis=0) / float(ft) if F - first > 1 else np.zeros_like(P[first:])
     shift = 1 - up  # cyclic axes: up becomes Y, handedness kept
     pts = np.roll(P[fr], shift, axis=-1)
     pts[..., 1] -= floor
     pts /= height
-    v = np.roll(vel[fr], shift, axis=-1) / height
+    v = np.roll(vel[fr - first], shift, axis=-1) / height
     pose = _pose_vectors(pts, v, body, joints)
     return ClipFeatures(sig, F, ft, first, float(height), int(up), _gait_cycle(motion, pos, up, height, body),
                         pts.astype(np.float32), v.astype(np.float32), pose.astype(np.float32))

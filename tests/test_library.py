@@ -1,0 +1,228 @@
+"""The library: index, incremental re-index, queries, sequences (docs/library.md).
+
+One library is built in a temporary folder from the fixtures and their re-layouts: the
+CMU 02 walk and run, a copy of the walk renamed into Mixamo's names and resampled to
+60 fps, a copy of the run resampled to 30 fps, the Eyes Japan clip (another skeleton)
+named as a walk, and a truncated walk that cannot be read."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from mocapfit import library
+from mocapfit.formats import load_motion, save_motion
+from mocapfit.resample import resample
+
+from conftest import FIXTURES
+import relayout
+
+WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
+RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
+OTHER = FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh"
+
+
+def make_corpus(root):
+    """The clips above under ``root``; returns {name: path}."""
+    paths = {"walk": root / "cmu" / "02_01_walk.bvh", "run": root / "cmu" / "02_03_run.bvh",
+             "walk_mixamo": root / "mixamo" / "proud_walk_60fps.bvh", "run_30": root / "cmu30" / "jog_30fps.bvh",
+             "other": root / "eyesjapan" / "walk_sample.bvh", "corrupt": root / "broken" / "walk_truncated.bvh"}
+    for p in paths.values():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(WALK, paths["walk"])
+    shutil.copy(RUN, paths["run"])
+    walk = load_motion(WALK)
+    save_motion(resample(relayout.renamed(walk, "mixamo"), frame_time=Fraction(1, 60)), paths["walk_mixamo"])
+    save_motion(resample(load_motion(RUN), frame_time=Fraction(1, 30)), paths["run_30"])
+    shutil.copy(OTHER, paths["other"])
+    data = WALK.read_bytes()
+    paths["corrupt"].write_bytes(data[: len(data) // 2])
+    return paths
+
+
+def index(root, db, **kw):
+    from mocapfit.cli.index import motion_files
+
+    return library.build_index(db, motion_files([root]), load_motion, **kw)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("clips")
+    paths = make_corpus(root)
+    db = tmp_path_factory.mktemp("lib") / "lib.sqlite"
+    messages = []
+    rep = index(root, db, on_file=lambda status, path, msg: messages.append((status, path, msg)))
+    return {"root": root, "paths": paths, "db": db, "report": rep, "messages": messages}
+
+
+def by_path(lib):
+    return {c["path"]: c for c in lib.clips()}
+
+
+def test_index_holds_clips_tags_and_skeletons(built):
+    rep, paths = built["report"], built["paths"]
+    assert rep.clips == 5 and len(rep.read) == 5 and rep.unchanged == 0
+    with library.Library(built["db"]) as lib:
+        clips = by_path(lib)
+        walk, mix = clips[str(paths["walk"])], clips[str(paths["walk_mixamo"])]
+        run, run30 = clips[str(paths["run"])], clips[str(paths["run_30"])]
+        other = clips[str(paths["other"])]
+        assert walk["tags"] == ["walk"] and run["tags"] == ["run"] and run30["tags"] == ["run"]  # jog -> run
+        assert "proud" in mix["tags"] and "walk" in mix["tags"]
+        # Renamed and resampled copies keep the body's signature; Eyes Japan's differs.
+        assert walk["signature"] == mix["signature"] == run["signature"] == run30["signature"]
+        assert other["signature"] != walk["signature"]
+        assert (walk["frames"], walk["fps"], walk["first_frame"]) == (344, 120.0, 1)  # the T-pose frame skipped
+        assert mix["fps"] == 60.0 and run30["fps"] == 30.0
+        assert abs(walk["duration"] - 343 / 120) < 1e-4
+        assert walk["hash"] == library.file_hash(paths["walk"])
+        s = lib.stats()
+        assert s["clips"] == 5 and s["schema_version"] == library.SCHEMA_VERSION
+        assert [x["path"] for x in s["skipped"]] == [str(paths["corrupt"])]
+
+
+def test_a_clip_on_another_skeleton_is_never_joined(built):
+    with library.Library(built["db"]) as lib:
+        sig = {c["id"]: c["signature"] for c in lib.clips()}
+        rows = lib.transitions()
+        assert rows and all(sig[t["from_clip"]] == sig[t["to_clip"]] for t in rows)
+        other = lib.clip("walk_sample")
+        walks = lib.clips(tag="walk")
+        assert other["id"] in [c["id"] for c in walks]  # tagged walk, yet
+        assert all(t["to_clip"] == other["id"] for t in lib.transitions(other["id"]))
+        assert not [t for t in rows if t["to_clip"] == other["id"] and t["from_clip"] != other["id"]]
+
+
+def test_the_index_finds_the_junction_stitch_picks(built):
+    from mocapfit.stitch import stitch
+
+    walk, run = load_motion(WALK), load_motion(RUN)
+    # The transition search is the same for either method; crossfade skips the fit.
+    res = stitch([walk, run], trim_start=1, method="crossfade", compare=False)
+    t = res.transitions[0]
+    ft = float(walk.frame_time)
+    a_time, b_time = t["a_frame"] * ft, t["b_frame"] * ft
+    # Where stitch looked: A's last 1.5 s before the blend, B's first 1.5 s.
+    a_lo = (walk.num_frames - 30 - 180) * ft
+    with library.Library(built["db"]) as lib:
+        rows = [r for r in lib.transitions(lib.clip(str(built["paths"]["walk"]))["id"])
+                if r["to"] == "cmu/02_03_run.bvh" and r["from_time"] >= a_lo and r["to_time"] <= 1.5]
+    best = min(rows, key=lambda r: r["cost"])
+    assert abs(best["from_time"] - a_time) <= 0.1 and abs(best["to_time"] - b_time) <= 0.1
+    # Its cost is the stitch's pose match (rms in body heights) up to the 10 Hz windows.
+    assert abs(best["cost"] - t["match_rms_pct_height"] / 100) < 0.03
+
+
+def test_reindex_reads_only_the_changed_file_and_drops_vanished_ones(built, tmp_path):
+    root = tmp_path / "clips"
+    shutil.copytree(built["root"], root)
+    db = tmp_path / "lib.sqlite"
+    first = index(root, db)
+    with library.Library(db) as lib:
+        before = {c["path"]: c for c in lib.clips()}
+        stamps = dict(lib.db.execute("SELECT path, indexed_at FROM clips"))
+    again = index(root, db)
+    assert again.read == [] and again.unchanged == 5 and again.transitions == first.transitions
+    changed = root / "cmu30" / "jog_30fps.bvh"
+    save_motion(resample(load_motion(RUN), frame_time=Fraction(1, 24)), changed)
+    os.utime(root / "cmu" / "02_01_walk.bvh")  # touched, same bytes: not read again
+    gone = root / "mixamo" / "proud_walk_60fps.bvh"
+    gone.unlink()
+    rep = index(root, db)
+    assert rep.read == [str(changed)] and rep.removed == [str(gone)] and rep.unchanged == 3
+    with library.Library(db) as lib:
+        after = {c["path"]: c for c in lib.clips()}
+        stamps2 = dict(lib.db.execute("SELECT path, indexed_at FROM clips"))
+        assert set(after) == set(before) - {str(gone)}
+        assert after[str(changed)]["fps"] == 24.0 and after[str(changed)]["id"] == before[str(changed)]["id"]
+        assert all(stamps2[p] == stamps[p] for p in after if p != str(changed))
+        ids = {c["id"] for c in after.values()}
+        assert all(t["from_clip"] in ids and t["to_clip"] in ids for t in lib.transitions())
+
+
+def test_a_corrupt_file_is_one_log_line_and_the_index_goes_on(built, tmp_path):
+    db = tmp_path / "lib.sqlite"
+    r = subprocess.run([sys.executable, "-m", "mocapfit", "index", built["root"], "-o", db, "--jobs", "2", "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    bad = str(built["paths"]["corrupt"])
+    lines = [ln for ln in r.stderr.splitlines() if bad in ln]
+    assert len(lines) == 1 and lines[0].startswith(f"skipped {bad}")
+    rep = json.loads(r.stdout)
+    assert rep["clips"] == 5 and [s["path"] for s in rep["skipped"]] == [bad]
+    # Unchanged, it is not read again, and still said once.
+    r2 = subprocess.run([sys.executable, "-m", "mocapfit", "index", built["root"], "-o", db], capture_output=True,
+                        text=True)
+    assert r2.returncode == 0 and len([ln for ln in r2.stderr.splitlines() if bad in ln]) == 1
+    listed = json.loads(subprocess.run([sys.executable, "-m", "mocapfit", "library", db, "transitions",
+                                        "02_01_walk", "--to", "run", "--json"], capture_output=True,
+                                       text=True, check=True).stdout)
+    assert listed["transitions"] and all("run" in t["to"] or "jog" in t["to"] for t in listed["transitions"])
+
+
+def test_a_sequence_is_played_in_order_and_every_junction_passes_the_stitch_checks(built):
+    with library.Library(built["db"]) as lib:
+        plan = library.plan_sequence(lib, "walk:2s, run:1s, walk")
+        tags = {c["id"]: c["tags"] for c in lib.clips()}
+    assert [s["tag"] for s in plan.segments] == ["walk", "run", "walk"]
+    assert [p["segment"] for p in plan.pieces] == sorted(p["segment"] for p in plan.pieces)
+    for p in plan.pieces:
+        assert p["tag"] in tags[p["clip"]]
+        assert "eyesjapan" not in p["path"]
+    res, rep = library.stitch_plan(plan, load_motion)
+    for s in rep["segments"]:
+        if s["requested"]:
+            assert abs(s["output_seconds"] - s["requested"]) <= s["tolerance"]
+    assert len(rep["junctions"]) == len(plan.pieces) - 1 >= 2
+    for j in rep["junctions"]:
+        assert j["acceleration_ratio"] <= 1.5, j
+        assert j["plants_held"] and j["constraints"] > 0, j
+        # The stitch re-found each junction within refine_seconds of the plan.
+        assert abs(j["from_frame"] - j["planned_from_frame"]) <= 0.11 * 120 + 1
+    assert res.metrics["output"]["acceleration_ratio"] <= 1.5
+    assert res.motion.num_frames == rep["frames"]
+
+
+def test_stitch_dry_run_prints_the_plan(built):
+    r = subprocess.run([sys.executable, "-m", "mocapfit", "stitch", "--library", built["db"], "--sequence",
+                        "walk:2s, run:1s", "--dry-run", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout)["sequence"]["plan"]
+    assert [p["tag"] for p in plan["pieces"]] == ["walk", "run"] and len(plan["junctions"]) == 1
+    assert "piece 0 [walk]" in r.stderr
+    bad = subprocess.run([sys.executable, "-m", "mocapfit", "stitch", "--library", built["db"], "--sequence",
+                          "walk:2s, moonwalk", "--dry-run"], capture_output=True, text=True)
+    assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "moonwalk" in bad.stderr
+
+
+def test_tags_and_sequences_parse():
+    assert library.path_tags("Walks/WalkTurnLeft_02.bvh")[0] == ["walk", "turn", "turn-left"]
+    assert library.path_tags("cmu_131_01_startwalkstop_max.bvh")[0] == ["start", "walk", "stop"]
+    assert library.path_tags("happy/jogging_fast.bvh")[0] == ["happy", "run", "fast"]
+    assert library.canonical_tag("Turn_Left") == "turn-left" and library.canonical_tag("jog") == "run"
+    segs = library.parse_sequence("walk:3s, run:2, turn-left, walk:500ms")
+    assert [(s.tag, s.seconds) for s in segs] == [("walk", 3.0), ("run", 2.0), ("turn-left", None), ("walk", 0.5)]
+    for bad in ("", "walk:3x", "walk,,run", ":3s", "walk:0s"):
+        with pytest.raises(library.MocapfitError):
+            library.parse_sequence(bad)
+
+
+def test_features_are_invariant_to_renaming_and_resampling():
+    walk = load_motion(WALK)
+    a = library.clip_features(walk)
+    renamed = library.clip_features(relayout.renamed(walk, "unreal"))
+    assert renamed.signature == a.signature
+    assert np.array_equal(renamed.positions, a.positions) and np.array_equal(renamed.pose, a.pose)
+    b = library.clip_features(resample(walk, frame_time=Fraction(1, 30)))
+    assert b.signature == a.signature and b.samples == a.samples and b.first == 1
+    # The 30 fps copy's samples start one 30 fps frame in (its T-pose frame), 0.025 s
+    # after the original's: to first order, the original moved on by its velocities.
+    d = float(b.sample_time(0) - a.sample_time(0))
+    assert abs(d - 0.025) < 1e-6
+    assert np.abs(a.positions + d * a.velocities - b.positions).max() < 0.02
