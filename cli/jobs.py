@@ -72,7 +72,7 @@ OUTPUT_PARAMS = ("dst", "output", "outputs", "out", "output_path")
 # Other parameters that name files the job writes (templates like outputs).
 WRITTEN_PARAMS = ("report", "thumbnail", "picture", "image", "sheet", "video")
 # Parameters that name files the job reads (templates too, relative to the plan).
-READ_PARAMS = ("constraints", "to", "map", "map_path", "source_rest", "target_rest", "b")
+READ_PARAMS = ("constraints", "to", "map", "map_path", "source_rest", "target_rest", "b", "library")
 RESERVED = {"type", "input", "inputs", "clips", "output", "name"}
 PLAN_KEYS = ("jobs", "defaults", "_path")
 # Plan keys (the run function's names) whose click parameter is named otherwise.
@@ -508,12 +508,18 @@ def expand_plan(plan, plan_path):
         given = [k for k in ("input", "inputs", "clips") if k in entry]
         if len(given) > 1:
             raise InputError(f'give one of "input", "inputs" and "clips", not {" and ".join(given)}', *where)
-        if not given or (given[0] == "clips" and type_ not in MULTI_INPUT):
+        # A stitch from a library (docs/library.md) chooses its own clips.
+        from_library = type_ == "stitch" and not given and options.get("library") is not None
+        if from_library:
+            given = ["library"]
+        elif not given or (given[0] == "clips" and type_ not in MULTI_INPUT):
             raise InputError('needs "clips": a list of clip paths, or a list of such lists' if type_ in MULTI_INPUT
                              else 'needs "input": a path or glob (or a list of them)', *where)
         in_field = f"jobs[{e}].{given[0]}"
         # Input groups: one job per file (globs expanded, sorted), or per clip list.
-        if type_ in MULTI_INPUT:
+        if from_library:
+            groups = [[]]
+        elif type_ in MULTI_INPUT:
             groups = _paths(entry[given[0]], in_field, where, allow_lists=True)
             if all(isinstance(g, str) for g in groups):
                 groups = [groups]
@@ -572,9 +578,9 @@ def expand_plan(plan, plan_path):
                 for x in file_keys(w):
                     writers[x] = label
             reads = list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
-            jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{'+'.join(Path(p).name for p in inputs)}",
-                         "type": type_, "inputs": inputs, "outputs": writes, "kwargs": kwargs, "_reads": reads,
-                         "_label": label})
+            names = "+".join(Path(p).name for p in inputs) or _library_id(kwargs)
+            jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{names}", "type": type_, "inputs": inputs,
+                         "outputs": writes, "kwargs": kwargs, "_reads": reads, "_label": label})
     # Jobs run in any order, at once: one that reads another's output would race it.
     for j in jobs:
         label = j.pop("_label", None)
@@ -591,6 +597,11 @@ def expand_plan(plan, plan_path):
     if kinds:
         _check_defaults_used(defaults, kinds, plan_path)
     return jobs
+
+
+def _library_id(kwargs):
+    """A library stitch's job id: the library's name and the sequence."""
+    return f"{Path(str(kwargs.get('library'))).name}[{kwargs.get('sequence')}]"
 
 
 def _check_defaults_used(defaults, kinds, plan_path):

@@ -226,3 +226,18 @@ def test_features_are_invariant_to_renaming_and_resampling():
     d = float(b.sample_time(0) - a.sample_time(0))
     assert abs(d - 0.025) < 1e-6
     assert np.abs(a.positions + d * a.velocities - b.positions).max() < 0.02
+
+
+def test_a_batch_plan_stitches_a_sequence_from_the_library(built, tmp_path):
+    shutil.copy(built["db"], tmp_path / "lib.sqlite")
+    plan = {"jobs": [{"type": "stitch", "library": "lib.sqlite", "sequence": "walk:2s, run:1s",
+                      "output": "out/seq.bvh", "report": "out/seq.json"}]}
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    r = subprocess.run([sys.executable, "-m", "mocapfit", "batch", tmp_path / "plan.json", "--jobs", "1", "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    line = json.loads(r.stdout.splitlines()[0])
+    assert line["status"] == "ok" and line["id"] == "stitch:lib.sqlite[walk:2s, run:1s]"
+    rep = json.loads((tmp_path / "out" / "seq.json").read_text())
+    assert [p["tag"] for p in rep["sequence"]["pieces"]] == ["walk", "run"]
+    assert load_motion(tmp_path / "out" / "seq.bvh").num_frames == rep["frames"]
