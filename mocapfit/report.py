@@ -19,7 +19,7 @@ from .contacts import foot_points
 from .metrics import foot_sliding, joint_accelerations
 from .motion import Motion
 from .plants import FLOOR_TOLERANCE
-from .retarget import bone_pairs, point_map, rest_pose, transfer_rotations, unit_vectors
+from .transfer import bone_pairs, point_map, rest_pose, transfer_rotations, unit_vectors
 
 # Frames either side of a transition whose accelerations count as the transition's
 # (seconds; at least two frames).
@@ -152,7 +152,7 @@ def stitch_metrics(motion, crossfade, cut, cut_joins, mask, feet, windows, sourc
 def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None):
     """Angle in degrees ``(F, B)`` between each mapped target bone's world direction and
     its source bone's (``source``, ``target``: Motions of the same F frames), and the bone
-    list ``[(t, t_end, s, s_end)]`` (``retarget.bone_pairs``)."""
+    list ``[(t, t_end, s, s_end)]`` (``transfer.bone_pairs``)."""
     pairs = bone_pairs(jmap, source_rest, target_rest)
     ps = source.world_positions(include_end_sites=True)
     pt = target.world_positions(include_end_sites=True)

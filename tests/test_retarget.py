@@ -16,7 +16,8 @@ from mocapfit.formats import load_motion, save_motion
 from mocapfit.motion import Motion
 from mocapfit.report import (bone_direction_errors, bone_table, floor_excess, plant_sliding,
                              retarget_report as report, stride_lengths)
-from mocapfit.retarget import point_map, rest_pose, retarget, transfer_rotations
+from mocapfit.retarget import retarget
+from mocapfit.transfer import point_map, rest_pose, transfer_rotations
 
 from conftest import FIXTURES
 from test_mapping import remove_joint
