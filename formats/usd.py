@@ -13,7 +13,10 @@ the End Sites, the exact frame time, and (``lossless=True``, the default) a cust
 double-precision attribute ``mocapfit:bvhChannelValues`` on the animation holding, per
 frame, the channel values the BVH writer would write (float32 quaternions alone would
 limit a round trip to about 1e-5 degrees, and cannot say which of the equivalent Euler
-triples a source used).
+triples a source used). Values that are all d-decimal numbers (what a BVH file holds)
+are stored exactly as whole numbers, frame 0's value x 10^d and then each frame's
+change from the one before (customData ``channelDecimals`` = d), which ``.usdc``
+compresses: cmu_01_01 is 3.26 MB against 4.81 MB with the doubles themselves.
 
 Reading: any UsdSkel ``Skeleton`` with a bound ``SkelAnimation``. Joint transforms come
 from ``UsdSkel.Cache``/``SkelQuery`` (``ComputeJointWorldTransforms``), so animations
@@ -57,7 +60,10 @@ SKELETON_PATH = ROOT_PATH + "/Skeleton"
 ANIMATION_PATH = SKELETON_PATH + "/Animation"
 CUSTOM_KEY = "mocapfit"
 VALUES_ATTR = "mocapfit:bvhChannelValues"
-FORMAT_VERSION = 1
+# 2: channel values of d-decimal numbers stored as whole-number frame differences
+# (customData "channelDecimals"); 1: as the doubles themselves (still read).
+FORMAT_VERSION = 2
+MAX_DECIMALS = 9
 # A stage without metersPerUnit is in centimetres by USD's rules; we write the same.
 DEFAULT_METERS_PER_UNIT = 0.01
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -125,6 +131,28 @@ def _index_order_values(motion):
     return out
 
 
+def _decimal_integers(values):
+    """``(d, k)``: the fewest decimals ``d`` (0..MAX_DECIMALS) with which every one of
+    ``values`` is a d-decimal number, bit for bit (``k / 10**d == values`` for the
+    whole numbers ``k = rint(values * 10**d)``, each below 2^52), and ``k``; or
+    ``(None, None)`` when there is none (values computed rather than read: full
+    doubles). BVH files hold decimals (CMU's have four), and so does every motion the
+    BVH reader makes: ``float()`` of "12.3456" is ``123456 / 10**4`` correctly
+    rounded, and so is the division here."""
+    if values.size == 0:
+        return None, None
+    sample = values[:256]  # rules most d out cheaply; the whole array confirms
+    for d in range(MAX_DECIMALS + 1):
+        scale = 10.0**d
+        for part in (sample, values):
+            k = np.rint(part * scale)
+            if not (np.abs(k).max() < 2.0**52 and np.array_equal(k / scale, part)):
+                break
+        else:
+            return d, k
+    return None, None
+
+
 def _matrices(rotations, translations):
     """Row-vector 4x4 matrices (USD's convention) ``(..., 4, 4)`` from quaternions and
     translations."""
@@ -171,6 +199,17 @@ def build_stage(motion, lossless=True):
     usd_skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(_matrices(ident, rest_world)))
     anim.CreateJointsAttr(tokens)
 
+    values = _index_order_values(motion) if lossless else None
+    decimals = None
+    if values is not None:
+        decimals, ints = _decimal_integers(values)
+        if decimals is not None:
+            # Frame-to-frame changes of whole numbers: USD's binary format stores an
+            # array of whole-number doubles as compressed integers (a few bytes each
+            # instead of eight), and the changes are small. Exact: every number here is
+            # an integer below 2^52, so the differences and their running sums are too.
+            values = np.diff(ints, axis=0, prepend=0.0)
+
     custom = {
         "version": FORMAT_VERSION,
         "joints": Vt.StringArray(list(tokens)),
@@ -183,6 +222,8 @@ def build_stage(motion, lossless=True):
         "metersPerUnitAssumed": motion.meters_per_unit is None,
         "upAxisAssumed": motion.up_axis is None,
     }
+    if decimals is not None:
+        custom["channelDecimals"] = decimals
     usd_skel.GetPrim().SetCustomDataByKey(CUSTOM_KEY, custom)
 
     # Consecutive quaternions in one hemisphere, so USD's interpolation between
@@ -193,15 +234,16 @@ def build_stage(motion, lossless=True):
     world = motion.world_positions()
     lo, hi = world.min(axis=1), world.max(axis=1)
     extents = np.stack([lo, hi], axis=1).astype(np.float32)  # (F, 2, 3)
-    values = _index_order_values(motion) if lossless else None
 
     t_attr, r_attr, s_attr = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
     ext_attrs = [UsdGeom.Boundable(root).CreateExtentAttr(), UsdGeom.Boundable(usd_skel).CreateExtentAttr()]
     v_attr = None
     if values is not None:
         v_attr = anim.GetPrim().CreateAttribute(VALUES_ATTR, Sdf.ValueTypeNames.DoubleArray, custom=True)
-        v_attr.SetDocumentation("mocapfit: each frame's BVH channel values in double precision, "
-                                "joints in skeleton order (customData mocapfit.bvhChannels)")
+        v_attr.SetDocumentation(
+            "mocapfit: each frame's BVH channel values, joints in skeleton order (customData "
+            "mocapfit.bvhChannels); with customData mocapfit.channelDecimals = d, each frame holds the "
+            "change from the previous frame of the values times 10^d (whole numbers), else the values")
     with Sdf.ChangeBlock():
         for f in range(F):
             t = float(f)
@@ -858,6 +900,11 @@ def _custom(usd_skel, tokens, skel_path="", path="<usd>"):
     frame_time = data.get("frameTime")
     if frame_time is not None:
         frame_time = _custom_frame_time(frame_time, path, field("frameTime"))
+    decimals = data.get("channelDecimals")
+    if decimals is not None and (not isinstance(decimals, int) or isinstance(decimals, bool)
+                                 or not 0 <= decimals <= MAX_DECIMALS):
+        raise InputError(f"{_show(decimals)} is not a number of decimals (0..{MAX_DECIMALS})", path,
+                         field=field("channelDecimals"))
     flags = {}
     for key in ("metersPerUnitAssumed", "upAxisAssumed"):
         flags[key] = data.get(key, False)
@@ -870,6 +917,7 @@ def _custom(usd_skel, tokens, skel_path="", path="<usd>"):
         "frame_time": frame_time,
         "mpu_assumed": flags["metersPerUnitAssumed"],
         "up_assumed": flags["upAxisAssumed"],
+        "decimals": decimals,
     }
 
 
@@ -1012,22 +1060,40 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
         f, c = np.argwhere(~np.isfinite(values))[0]
         raise InputError(f"{float(values[f, c])!r} in channel {c + 1} at time code {_tc(times[f])} is not finite",
                          path, field=field)
+    if custom["decimals"] is not None:  # whole-number frame differences of value x 10^d
+        with np.errstate(over="ignore", invalid="ignore"):
+            values = np.cumsum(values, axis=0) / 10.0 ** custom["decimals"]
+        if not np.isfinite(values).all():
+            return _disagree()
     motion = _build_motion(skel, values, frame_time)
-    # Agreement with what UsdSkel computes: positions to float32 precision, rotations
-    # to well within a float32 quaternion's error. (Written as "not <=" so that values
-    # too large to compare, NaN after FK, count as disagreeing.)
+    return motion if _agrees(motion, world) else _disagree()
+
+
+def _disagree():
+    warnings.warn("mocapfit channel values in the USD file disagree with its animation "
+                  "(edited elsewhere?); reading the animation itself", stacklevel=5)
+
+
+def _agrees(motion, world):
+    """Whether ``motion``'s joint world transforms are UsdSkel's ``world (F, J, 4, 4)``:
+    positions to float32 precision, rotation matrices element by element within 1e-4
+    (a rotation of about 1e-4 rad; float32 quaternions are good to 1e-7), compared a
+    block of frames at a time. A matrix that scales or shears by more than that
+    disagrees, so no polar decomposition is needed. (Written as "not <=" so that
+    values too large to compare, NaN after FK, count as disagreeing.)"""
+    from mocapfit.fk import CHUNK_FRAMES, world_transforms
+
+    wpos = world[..., 3, :3]
     with np.errstate(over="ignore", invalid="ignore"):
-        pos, rot = motion.fk()
-        wpos = world[..., 3, :3]
-        wrot, _ = _rotation_part(world)
-        size = _size(wpos)
-        tol = 1e-5 * size + 1e-6 * float(np.abs(wpos).max())
-        agree = np.abs(pos - wpos).max() <= tol and quat.angle_between(rot, wrot).max() <= 1e-4
-    if not agree:
-        warnings.warn("mocapfit channel values in the USD file disagree with its animation "
-                      "(edited elsewhere?); reading the animation itself", stacklevel=4)
-        return None
-    return motion
+        tol = 1e-5 * _size(wpos) + 1e-6 * float(np.abs(wpos).max(initial=0.0))
+        for f0 in range(0, motion.num_frames, CHUNK_FRAMES):
+            f1 = f0 + CHUNK_FRAMES
+            pos, rot = world_transforms(motion.skeleton, motion.translations[f0:f1], motion.rotations[f0:f1])
+            w = world[f0:f1]
+            if not (np.abs(pos - w[..., 3, :3]).max() <= tol
+                    and np.abs(rot - np.swapaxes(w[..., :3, :3], -1, -2)).max() <= 1e-4):
+                return False
+    return True
 
 
 def _read_generic(query, names, parents, times, frame_time, world, custom, skel_path, path, pxr):

@@ -81,6 +81,12 @@ def _chain(parents, translations, rotations):
     return world_p, np.moveaxis(world_m, 0, 1)
 
 
+def world_transforms(skeleton, translations, rotations):
+    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (column
+    vectors: ``p_world = R @ p_local + t``)."""
+    return _chain(skeleton.parents, translations, rotations)
+
+
 def _world_rotations_into(parents, rotations, out):
     out[:, 0] = rotations[:, 0]
     for j in range(1, rotations.shape[1]):

@@ -156,6 +156,108 @@ def test_bvh_usd_bvh_reproduces_channels(path, tmp_path):
     assert validation_errors(usd) == []
 
 
+@pytest.mark.parametrize("ext", [".usdc", ".usda"])
+def test_lossless_values_stored_as_whole_number_differences(ext, tmp_path, monkeypatch):
+    """A BVH source's channel values are decimals: the stage keeps them as whole-number
+    frame-to-frame differences of value x 10^d (customData channelDecimals = d), which
+    read back to the very same doubles, and BVH -> USD -> BVH is byte-identical. The
+    .usdc is much smaller than with the doubles themselves (measured on cmu_01_01:
+    4.81 -> 3.26 MB; this 344-frame walk: 0.61 -> 0.42 MB)."""
+    src = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"  # four decimals
+    m = read_bvh(src)
+    usd = tmp_path / f"m{ext}"
+    U.write_usd(m, usd)
+    stage = Usd.Stage.Open(str(usd))
+    custom = stage.GetPrimAtPath(U.SKELETON_PATH).GetCustomDataByKey(U.CUSTOM_KEY)
+    assert custom["version"] == U.FORMAT_VERSION == 2 and custom["channelDecimals"] == 4
+    attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
+    stored = np.array([attr.Get(t) for t in range(m.num_frames)])
+    values = U._index_order_values(m)
+    assert np.array_equal(stored, np.rint(stored)) and np.array_equal(stored[0], np.rint(values[0] * 1e4))
+    assert np.array_equal(np.cumsum(stored, axis=0) / 1e4, values)
+    back = U.read_usd(usd)
+    assert np.array_equal(back.translations, m.translations) and np.array_equal(back.rotations, m.rotations)
+    assert np.array_equal(back.euler_hint, m.euler_hint)
+    out, direct = tmp_path / "back.bvh", tmp_path / "direct.bvh"
+    write_bvh(back, out)
+    write_bvh(m, direct)
+    assert out.read_bytes() == direct.read_bytes()
+    if ext == ".usdc":  # the same stage with the doubles themselves, for the size
+        doubles = tmp_path / "doubles.usdc"
+        monkeypatch.setattr(U, "_decimal_integers", lambda values: (None, None))
+        U.write_usd(m, doubles)
+        assert usd.stat().st_size < 0.75 * doubles.stat().st_size
+        assert "channelDecimals" not in Usd.Stage.Open(str(doubles)).GetPrimAtPath(
+            U.SKELETON_PATH).GetCustomDataByKey(U.CUSTOM_KEY)
+        back = U.read_usd(doubles)
+        assert np.array_equal(back.rotations, m.rotations) and np.array_equal(back.euler_hint, m.euler_hint)
+
+
+def test_decimal_integers_exact_or_none():
+    v = np.array([[10.4194, -30.1003, 0.0], [-21.0, 1e-4, 123456.5]])
+    d, k = U._decimal_integers(v)
+    assert d == 4 and np.array_equal(k / 1e4, v)
+    assert U._decimal_integers(np.array([[1.0, 2.0]]))[0] == 0
+    assert U._decimal_integers(np.array([[0.1 + 0.2]]))[0] is None  # 0.30000000000000004: a computed double
+    assert U._decimal_integers(np.array([[1e-10]]))[0] is None  # beyond MAX_DECIMALS
+    assert U._decimal_integers(np.zeros((3, 0)))[0] is None
+
+
+def test_lossless_computed_values_and_version_1_files(tmp_path):
+    """Values that are not short decimals (a computed motion) are stored as doubles,
+    and read back exactly; a version-1 file (doubles, no channelDecimals) still reads."""
+    m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
+    rng = np.random.default_rng(5)
+    moved = m.oplus(rng.normal(scale=0.01, size=(m.num_frames, m.num_joints + 1, 3)))
+    path = tmp_path / "moved.usda"
+    U.write_usd(moved, path)
+    stage = Usd.Stage.Open(str(path))
+    prim = stage.GetPrimAtPath(U.SKELETON_PATH)
+    assert "channelDecimals" not in prim.GetCustomDataByKey(U.CUSTOM_KEY)
+    back = U.read_usd(path)
+    assert np.array_equal(back.translations, moved.translations)
+    assert rot_error_deg(back.rotations, moved.rotations) <= 1e-9
+    data = dict(prim.GetCustomDataByKey(U.CUSTOM_KEY))
+    data["version"] = 1
+    prim.SetCustomDataByKey(U.CUSTOM_KEY, data)
+    stage.GetRootLayer().Save()
+    again = U.read_usd(path)
+    assert np.array_equal(again.translations, back.translations) and np.array_equal(again.rotations, back.rotations)
+
+
+@pytest.mark.parametrize("value", ["4", 12, -1, True, 2.5])
+def test_bad_channel_decimals_is_one_line(value, tmp_path):
+    path = tmp_path / "m.usda"
+    U.write_usd(read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh"), path)
+    stage = Usd.Stage.Open(str(path))
+    prim = stage.GetPrimAtPath(U.SKELETON_PATH)
+    data = dict(prim.GetCustomDataByKey(U.CUSTOM_KEY))
+    data["channelDecimals"] = value
+    prim.SetCustomDataByKey(U.CUSTOM_KEY, data)
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError) as e:
+        U.read_usd(path)
+    assert str(e.value).startswith(f"{path}: {U.SKELETON_PATH} customData mocapfit.channelDecimals: ")
+    assert "is not a number of decimals (0..9)" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_edited_difference_falls_back_to_the_animation(tmp_path):
+    """One frame's stored difference changed elsewhere shifts every later frame: the
+    values then disagree with the animation, which is read instead."""
+    m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
+    path = tmp_path / "m.usda"
+    U.write_usd(m, path)
+    stage = Usd.Stage.Open(str(path))
+    attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
+    v = np.array(attr.Get(3))
+    v[4] += 5e5
+    attr.Set(Vt.DoubleArray.FromNumpy(v), 3)
+    stage.GetRootLayer().Save()
+    with pytest.warns(UserWarning, match="disagree"):
+        back = U.read_usd(path)
+    assert rot_error_deg(back.rotations, m.rotations) <= 1e-4
+
+
 @pytest.mark.parametrize("path", [FIXTURES / "cmu_131_03_starthopstop_max.bvh",
                                   FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh"], ids=lambda p: p.name)
 def test_float32_route_precision(path, tmp_path):
