@@ -152,3 +152,31 @@ def support(control_rows, spacing, num_frames):
     touched = np.zeros(num_control(spacing, num_frames), dtype=bool)
     touched[rows] = True
     return touched[first] | touched[first + 1] | touched[first + 2] | touched[first + 3]
+
+
+def support_frames(control_rows, spacing, num_frames):
+    """(n,) sorted frames whose value depends on any of the given control rows: the
+    frames ``support`` marks, found from the rows' knot cells alone (cost follows the
+    rows, not the clip)."""
+    rows = np.unique(np.asarray(control_rows, dtype=int).reshape(-1))
+    if len(rows) == 0:
+        return np.zeros(0, dtype=int)
+    m = num_control(spacing, num_frames) - 3
+    # Row r is weighted in cells r-3 .. r; cell c holds frames t with clip(floor(t/h), 0, m-1) == c.
+    cells = np.unique(np.clip((rows[:, None] - np.arange(4)).reshape(-1), 0, m - 1))
+    cells = cells[(cells >= rows.min() - 3) & (cells <= rows.max())]
+    lo = np.where(cells == 0, 0, np.ceil(cells * spacing - 1e-9 * spacing)).astype(int)
+    hi = np.where(cells == m - 1, num_frames - 1, np.ceil((cells + 1) * spacing - 1e-9 * spacing) - 1).astype(int)
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, num_frames - 1)
+    keep = hi >= lo
+    lo, hi = lo[keep], hi[keep]
+    if len(lo) == 0:
+        return np.zeros(0, dtype=int)
+    counts = hi - lo + 1
+    frames = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+    frames = np.unique(frames)
+    # The cell boundaries above use floor(t/h); confirm them on the candidates' neighbours.
+    first, _ = locate(frames, spacing, num_frames)
+    touched = np.zeros(m + 3, dtype=bool)
+    touched[rows] = True
+    return frames[touched[first] | touched[first + 1] | touched[first + 2] | touched[first + 3]]

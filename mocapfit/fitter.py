@@ -22,7 +22,8 @@ from .constraints import Constraint, point_joint, point_name
 from .errors import MocapfitError
 from .limits import default_limits
 from .metrics import joint_accelerations
-from .warp import Warp, default_coarsest_spacing, level_spacings
+from .blend import smootherstep
+from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
 
@@ -162,26 +163,6 @@ class _Targets:
         return got, pe, oe
 
 
-def frame_distance(num_frames, frames):
-    """(F,) distance in frames from each frame to the nearest of ``frames`` (sorted)."""
-    t = np.arange(num_frames)
-    if len(frames) == 0:
-        return np.full(num_frames, np.inf)
-    i = np.clip(np.searchsorted(frames, t), 1, len(frames)) if len(frames) > 1 else np.ones(num_frames, int)
-    lo = frames[np.maximum(i - 1, 0)]
-    hi = frames[np.minimum(i, len(frames) - 1)]
-    return np.minimum(np.abs(t - lo), np.abs(t - hi)).astype(float)
-
-
-def locality_window(distance, spacing):
-    """1 within two knot spans of a constrained frame, 0 beyond three, a C² ramp
-    (smootherstep) between: a level's B-spline reaches up to four spans from a sample
-    but is tiny past two, and this keeps frames further than three spans exactly as
-    they were."""
-    x = np.clip(3.0 - np.asarray(distance, dtype=float) / spacing, 0.0, 1.0)
-    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-
-
 def _frame_peaks(motion):
     """(F,) the largest joint acceleration (file units/s²) at each frame; 0 at the two
     end frames, which have no central difference, and at a leading calibration pose
@@ -203,17 +184,17 @@ def _window_max(x, w):
     return maximum_filter1d(x, size=2 * w + 1, mode="nearest")
 
 
-def _faded(current, frames, disp, ramp):
-    """``current`` with displacement ``disp (len(frames), J+1, 3)`` applied at ``frames``
-    (sorted, distinct): between two set frames at most ``2·ramp + 1`` apart the
+def _faded(num_frames, frames, disp, ramp):
+    """The ``FrameEdits`` that apply displacement ``disp (len(frames), J+1, 3)`` at
+    ``frames`` (sorted, distinct): between two set frames at most ``2·ramp + 1`` apart the
     displacement is interpolated linearly, beyond the outermost (or a wider gap) it fades
     out over ``ramp`` frames (smootherstep of the nearest set frame's), so that setting
     a frame leaves no step at the frames around it."""
-    F = current.num_frames
     if len(frames) == 0:
-        return current
+        return FrameEdits(np.zeros(0, dtype=int), np.zeros((0,) + disp.shape[1:]))
     frames = np.asarray(frames)
-    t = np.arange(F)
+    # Only frames within ``ramp`` of a set frame change.
+    t = np.unique(np.clip((frames[:, None] + np.arange(-ramp, ramp + 1)).reshape(-1), 0, num_frames - 1))
     right = np.clip(np.searchsorted(frames, t), 0, len(frames) - 1)
     left = np.clip(np.searchsorted(frames, t, side="right") - 1, 0, len(frames) - 1)
     fl, fr = frames[left], frames[right]
@@ -224,16 +205,16 @@ def _faded(current, frames, disp, ramp):
     # Outside a short gap: the nearest set frame's displacement, faded.
     nearest = np.where(np.abs(t - fl) <= np.abs(fr - t), left, right)
     dist = np.abs(frames[nearest] - t)
-    x = np.clip(1.0 - dist / (ramp + 1.0), 0.0, 1.0)
-    fade = x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+    fade = smootherstep(1.0 - dist / (ramp + 1.0))
     D = np.where(inside[:, None, None], D, disp[nearest] * fade[:, None, None])
-    return current.oplus(D)
+    return FrameEdits(t, D)
 
 
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
                 unseen, pop_window_seconds, pop_factor=1.2, free_window_seconds=0.1):
     """Per-frame IK at the constrained frames off by at most ``limit``; returns the
-    motion, new achieved/errors and the number of frames set.
+    ``FrameEdits`` to apply to ``current``, the achieved positions (N, 3), position (N,)
+    and orientation (N,) errors after them, and the number of frames set.
 
     Every such constrained frame (met ones too, so that a run of them has no holes) is
     set to its IK pose, and the change fades out over ``free_window_seconds`` into the
@@ -261,7 +242,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)  # a margin below the tolerance
     within = targets.per_frame_all(pe <= limit)
     if not (within & ~targets.per_frame_all(met)).any():
-        return current, *targets.errors(current), 0
+        return _faded(current.num_frames, [], np.zeros((0, current.num_joints + 1, 3)), 0), *targets.errors(current), 0
     todo = np.flatnonzero(within)
     skel = current.skeleton
     F = current.num_frames
@@ -292,7 +273,8 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     keep = np.ones(len(fr), dtype=bool)
     limb_only = np.zeros(len(fr), dtype=bool)
     while True:  # each round drops a frame or switches some to their limb pose: this ends
-        out = _faded(current, fr[keep], disp[keep], wf)
+        edits = _faded(F, fr[keep], disp[keep], wf)
+        out = edits.apply(current)
         over = _frame_peaks(out) > allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
         pop = keep & (~unseen_todo | limb_only) & (over[near[0]] | over[near[1]] | over[near[2]])
@@ -311,7 +293,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
             break
         keep &= ~pop
     got, pe2, oe2 = targets.errors(out)
-    return out, got, pe2, oe2, int(keep.sum())
+    return edits, got, pe2, oe2, int(keep.sum())
 
 
 def _joint_acc(motion):
@@ -383,72 +365,90 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     targets = _Targets(constraints, motion)
     # Limits measured from the source pose refer to the source at the same frame.
     source_rot = motion.rotations
-    current = motion
     warp = Warp()
+    current = motion
     levels = []
     got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
-    dist = frame_distance(F, targets.frames)
     spacings = level_spacings(h0, max_levels)
-    for k, h in enumerate(spacings):
-        if not len(targets.list):
-            break
-        met = (pe <= tol) & (oe <= ori_tol)
-        if met.all():
+    last = len(spacings) - 1
+    for k, h in enumerate(spacings):  # ALGORITHM.md §5, level by level
+        if not len(targets.list) or ((pe <= tol) & (oe <= ori_tol)).all():
             break
         t0 = time.perf_counter()
-        todo = np.flatnonzero(~targets.per_frame_all(met))
-        sub = current[targets.frames[todo]]
-        T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], settings,
-                           source_rotations=source_rot[targets.frames[todo]], hinges=hinges)
-        solved = sub.replace(translations=T, rotations=R)
-        samples = np.zeros((len(targets.frames), skel.num_joints + 1, 3))
-        samples[todo] = solved.ominus(sub)
-        if method == "ba":
-            control = bspline.fit_ba(targets.frames, samples, h, F, weights=targets.channels[:, :, None])
-        else:
-            control = bspline.fit_lsq(targets.frames, samples, h, F)
-        warp.add(h, control)
-        # Only frames the level's nonzero control points reach change (exactly none else).
-        rows = np.flatnonzero(np.any(control.reshape(len(control), -1) != 0, axis=1))
-        reach = np.flatnonzero(bspline.support(rows, h, F)) if len(rows) else np.zeros(0, int)
-        if len(reach):
-            disp = bspline.evaluate(control, h, F, reach) * locality_window(dist[reach], h)[:, None, None]
-            part = current[reach].oplus(disp)
-            t_new = current.translations.copy()
-            r_new = current.rotations.copy()
-            t_new[reach] = part.translations
-            r_new[reach] = part.rotations
-            current = current.replace(translations=t_new, rotations=r_new)
+        level, samples = _fit_level(current, targets, pe, oe, tol, ori_tol, h, settings, source_rot, hinges, method)
+        warp.levels.append(level)
+        current = level.apply(current)  # m_k = m_{k-1} ⊕ w_k
         got, pe, oe = targets.errors(current)
-        record = {
-            "level": k + 1,
-            "frames_per_knot": float(h),
-            "samples": int(len(todo)),
-            "zero_samples": int(len(targets.frames) - len(todo)),
-            "max_error": float(pe.max()),
-            "mean_error": float(pe.mean()),
-            "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
-            "max_orientation_error_deg": float(np.degrees(oe.max())),
-            "frames_changed": int(len(reach)),
-        }
-        if exact_pass and k == len(spacings) - 1:
-            current, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol,
-                                                        exact_pass_limit * height, settings, source_rot, hinges, motion,
-                                                        exact_pass_unseen * height, pop_window_seconds=pop_window_seconds)
-            if n_exact:
-                record.update({
-                    "spline_max_error": record["max_error"],
-                    "exact_pass_frames": n_exact,
-                    "max_error": float(pe.max()),
-                    "mean_error": float(pe.mean()),
-                    "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
-                    "max_orientation_error_deg": float(np.degrees(oe.max())),
-                })
+        levels.append(_level_record(k, h, samples, targets, pe, oe, height, level, F))
+        if not (exact_pass and k == last):  # the last level's record waits for the exact pass
+            levels[-1]["seconds"] = time.perf_counter() - t0
+            if on_level is not None:
+                on_level(levels[-1])
+    if exact_pass and len(levels) == len(spacings) and len(levels):
+        edits, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol, exact_pass_limit * height,
+                                                  settings, source_rot, hinges, motion, exact_pass_unseen * height,
+                                                  pop_window_seconds=pop_window_seconds)
+        current = edits.apply(current)
+        record = levels[-1]
+        if n_exact:
+            warp.levels.append(edits)
+            record.update({"spline_max_error": record["max_error"], "exact_pass_frames": n_exact,
+                           **_error_fields(pe, oe, height)})
         record["seconds"] = time.perf_counter() - t0
-        levels.append(record)
         if on_level is not None:
             on_level(record)
+    return FitResult(motion=current, levels=levels, constraints=_constraint_report(skel, targets, got, pe, oe, tol, ori_tol),
+                     body_height=float(height), units=_units_name(mpu), tolerance=float(tol), warp=warp,
+                     initial=initial, seconds=time.perf_counter() - t_start)
+
+
+def _fit_level(current, targets, pe, oe, tol, ori_tol, spacing, settings, source_rot, hinges, method):
+    """One level of ALGORITHM.md §5 from m_{k-1} = ``current``: IK at the constrained
+    frames not yet met (starting from, and staying near, their current poses), samples
+    ``IK pose ⊖ m_{k-1}`` there and zero at the frames already met (pinning the curve),
+    one BA (or least-squares) fit of them all. Returns the ``WarpLevel`` w_k (windowed to
+    the constrained frames) and the number of IK samples."""
+    met = (pe <= tol) & (oe <= ori_tol)
+    todo = np.flatnonzero(~targets.per_frame_all(met))
+    frames = targets.frames[todo]
+    sub = current[frames]
+    T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], settings,
+                       source_rotations=source_rot[frames], hinges=hinges)
+    samples = np.zeros((len(targets.frames), current.num_joints + 1, 3))
+    samples[todo] = sub.replace(translations=T, rotations=R).ominus(sub)
+    F = current.num_frames
+    if method == "ba":
+        control = bspline.fit_ba(targets.frames, samples, spacing, F, weights=targets.channels[:, :, None])
+    else:
+        control = bspline.fit_lsq(targets.frames, samples, spacing, F)
+    return WarpLevel(float(spacing), control, targets.frames), len(todo)
+
+
+def _error_fields(pe, oe, height):
+    """The error fields of a level record: position errors (N,) file units, orientation
+    errors (N,) radians."""
+    return {
+        "max_error": float(pe.max()),
+        "mean_error": float(pe.mean()),
+        "max_error_pct_height": float(100.0 * pe.max() / height) if height > 0 else 0.0,
+        "max_orientation_error_deg": float(np.degrees(oe.max())),
+    }
+
+
+def _level_record(k, spacing, samples, targets, pe, oe, height, level, num_frames):
+    """The report of level k+1 (``FitResult.levels``) but its ``seconds``, filled in
+    when the level is done (the last one after the exact pass)."""
+    record = {"level": k + 1, "frames_per_knot": float(spacing), "samples": int(samples),
+              "zero_samples": int(len(targets.frames) - samples)}
+    record.update(_error_fields(pe, oe, height))
+    record["frames_changed"] = int(len(level.frames_changed(num_frames)))
+    return record
+
+
+def _constraint_report(skel, targets, got, pe, oe, tol, ori_tol):
+    """Per constraint ``{"joint", "frame", "target", "achieved", "error", "satisfied"}``
+    (plus orientation fields and a weight where set); errors in file units."""
     report = []
     for c, g, e, o in zip(targets.list, got, pe, oe):
         d = {
@@ -465,9 +465,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         if c.weight != 1.0:
             d["weight"] = float(c.weight)
         report.append(d)
-    return FitResult(motion=current, levels=levels, constraints=report, body_height=float(height),
-                     units=_units_name(mpu), tolerance=float(tol), warp=warp, initial=initial,
-                     seconds=time.perf_counter() - t_start)
+    return report
 
 
 def _fit_body(motion, body_motion, carry, constraints, joint_weights, limits, options):

@@ -2,7 +2,10 @@
 
 Each level is a uniform cubic B-spline displacement ``(F, J+1, 3)`` (slot 0 root
 translation, slot 1+j joint j's rotation vector; see ``mocapfit/__init__.py``) with its
-own knot spacing. Rotations do not commute, so levels are composed in order, not summed.
+own knot spacing, faded out by a locality window beyond three knot spans of the
+constrained frames. The fitter's optional last per-frame pass is a ``FrameEdits`` layer
+on top. Rotations do not commute, so layers are composed in order, not summed; a
+layer changes only the frames it reaches (``frames_changed``), exactly none else.
 """
 
 from dataclasses import dataclass, field
@@ -10,6 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import bspline
+from .blend import smootherstep
+
+# A level's locality window: 1 within this many knot spans of a constrained frame ...
+WINDOW_FULL_SPANS = 2.0
+# ... 0 beyond this many (a C² ramp between).
+WINDOW_ZERO_SPANS = 3.0
 
 
 def default_coarsest_spacing(num_frames, fps, seconds=0.5):
@@ -28,46 +37,107 @@ def level_spacings(coarsest, levels, finest=1.0):
     return [max(coarsest / 2 ** k, finest) for k in range(levels)]
 
 
+def frame_distance(frames, at):
+    """(len(at),) distance in frames from each frame of ``at`` to the nearest of
+    ``frames`` (sorted, distinct; inf when there are none)."""
+    at = np.asarray(at)
+    if len(frames) == 0:
+        return np.full(len(at), np.inf)
+    i = np.clip(np.searchsorted(frames, at), 1, len(frames)) if len(frames) > 1 else np.ones(len(at), int)
+    lo = frames[np.maximum(i - 1, 0)]
+    hi = frames[np.minimum(i, len(frames) - 1)]
+    return np.minimum(np.abs(at - lo), np.abs(at - hi)).astype(float)
+
+
+def locality_window(distance, spacing):
+    """Weights (like ``distance``): 1 within two knot spans of a constrained frame, 0
+    beyond three, a C² ramp (smootherstep) between: a level's B-spline reaches up to
+    four spans from a sample but is tiny past two, and this keeps frames further than
+    three spans exactly as they were."""
+    span = WINDOW_ZERO_SPANS - WINDOW_FULL_SPANS
+    return smootherstep(np.clip((WINDOW_ZERO_SPANS - np.asarray(distance, dtype=float) / spacing) / span, 0.0, 1.0))
+
+
+def _apply_rows(motion, frames, displacement):
+    """``motion`` with ``displacement (len(frames), J+1, 3)`` applied (⊕) at ``frames``
+    only (a new motion; the other frames are the same arrays' copies, untouched)."""
+    if len(frames) == 0:
+        return motion
+    part = motion[frames].oplus(displacement)
+    t = motion.translations.copy()
+    r = motion.rotations.copy()
+    t[frames] = part.translations
+    r[frames] = part.rotations
+    return motion.replace(translations=t, rotations=r)
+
+
 @dataclass
 class WarpLevel:
-    """One level: knot spacing (frames per knot) and control points ``(n_control, J+1, 3)``."""
+    """One level: knot spacing (frames per knot), control points ``(n_control, J+1, 3)``
+    and the constrained frames ``(C,)`` (sorted) whose locality window bounds it (None:
+    no window, the bare spline)."""
 
     spacing: float
     control: np.ndarray
+    window_frames: np.ndarray = None
 
-    def displacement(self, num_frames):
-        """The level's displacement ``(num_frames, J+1, 3)``."""
-        return bspline.evaluate(self.control, self.spacing, num_frames)
+    def frames_changed(self, num_frames):
+        """(n,) sorted frames the level's nonzero control points reach."""
+        rows = np.flatnonzero(np.any(self.control.reshape(len(self.control), -1) != 0, axis=1))
+        return bspline.support_frames(rows, self.spacing, num_frames)
+
+    def displacement(self, num_frames, frames=None):
+        """The level's displacement ``(len(frames), J+1, 3)`` (every frame by default)."""
+        frames = np.arange(num_frames) if frames is None else np.asarray(frames)
+        d = bspline.evaluate(self.control, self.spacing, num_frames, frames)
+        if self.window_frames is not None:
+            d = d * locality_window(frame_distance(self.window_frames, frames), self.spacing)[:, None, None]
+        return d
+
+    def apply(self, motion):
+        """``motion ⊕ w`` on the frames the level reaches."""
+        frames = self.frames_changed(motion.num_frames)
+        if len(frames) == 0:
+            return motion
+        return _apply_rows(motion, frames, self.displacement(motion.num_frames, frames))
+
+
+@dataclass
+class FrameEdits:
+    """Per-frame displacements: ``displacement (len(frames), J+1, 3)`` at ``frames``
+    (sorted, distinct), e.g. the fitter's exact pass."""
+
+    frames: np.ndarray
+    displacement: np.ndarray
+
+    def frames_changed(self, num_frames):
+        return np.asarray(self.frames)
+
+    def apply(self, motion):
+        return _apply_rows(motion, self.frames, self.displacement)
 
 
 @dataclass
 class Warp:
-    """A stack of levels applied in order to a base motion."""
+    """A stack of layers (``WarpLevel``, ``FrameEdits``) applied in order to a base motion."""
 
     levels: list = field(default_factory=list)
 
-    def add(self, spacing, control):
-        self.levels.append(WarpLevel(float(spacing), np.asarray(control, dtype=float)))
+    def add(self, spacing, control, window_frames=None):
+        """Append a B-spline level; returns the warp."""
+        self.levels.append(WarpLevel(float(spacing), np.asarray(control, dtype=float), window_frames))
         return self
 
     def apply(self, motion, upto=None):
-        """``(((m ⊕ w1) ⊕ w2) … )`` over the first ``upto`` levels (all by default)."""
+        """``(((m ⊕ w1) ⊕ w2) … )`` over the first ``upto`` layers (all by default)."""
         out = motion
-        for lv in self.levels[:upto]:
-            out = out.oplus(lv.displacement(motion.num_frames))
+        for layer in self.levels[:upto]:
+            out = layer.apply(out)
         return out
 
     def changed_frames(self, num_frames):
-        """(F,) bool: frames some level's nonzero control points can reach."""
+        """(F,) bool: frames some layer can change."""
         mask = np.zeros(num_frames, dtype=bool)
-        for lv in self.levels:
-            rows = np.flatnonzero(np.any(lv.control.reshape(len(lv.control), -1) != 0, axis=1))
-            if len(rows):
-                mask |= bspline.support(rows, lv.spacing, num_frames)
+        for layer in self.levels:
+            mask[layer.frames_changed(num_frames)] = True
         return mask
-
-
-def fit_level(motion, sample_frames, sample_displacements, spacing, method="ba"):
-    """One level's B-spline fitted to displacement samples ``(S, J+1, 3)`` at frames (S,)."""
-    fit = bspline.fit_ba if method == "ba" else bspline.fit_lsq
-    return WarpLevel(float(spacing), fit(sample_frames, sample_displacements, spacing, motion.num_frames))

@@ -20,6 +20,7 @@ from mocapfit.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.fitter import default_tolerance, fit
 from mocapfit.formats import load_motion
+from mocapfit.warp import FrameEdits, WarpLevel
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures"
 WALK = FIX / "cmu_02_01_walk_mb_bartekk.bvh"
@@ -330,3 +331,18 @@ def test_exact_pass_moves_nothing_it_was_not_asked_about(walk):
     e1 = np.array([c["error"] for c in exact.constraints])
     assert e0[::2].max() > 0.002 * h  # frames 20, 22, ...: the spline's wiggle misses them ...
     assert e1[::2].max() < 0.25 * e0[::2].max()  # ... the leg alone meets them (nearly)
+
+
+def test_the_fit_result_warp_reproduces_the_fitted_motion(walk, walk_fit):
+    """FitResult.warp is what the fit did: its B-spline levels (each windowed to the
+    constrained frames) and, where the exact pass set frames, that pass's per-frame
+    edits as the last layer; applied to the source it gives FitResult.motion."""
+    _, res = walk_fit
+    assert isinstance(res.warp.levels[-1], FrameEdits) == ("exact_pass_frames" in res.levels[-1])
+    assert sum(isinstance(lv, WarpLevel) for lv in res.warp.levels) == len(res.levels)
+    again = res.warp.apply(walk)
+    assert np.abs(again.translations - res.motion.translations).max() < 1e-12
+    assert np.abs(again.rotations - res.motion.rotations).max() < 1e-12
+    # The frames it may change are the frames it changed.
+    changed = np.any(np.abs(res.motion.rotations - walk.rotations) > 0, axis=(1, 2))
+    assert not (changed & ~res.warp.changed_frames(walk.num_frames)).any()
