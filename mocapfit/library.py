@@ -391,25 +391,28 @@ class Candidate:
     cost: float
 
 
-def _windows(feat):
-    """(n, W*P, 3) positions and velocities of the windows starting at each sample."""
+def _windows(positions, velocities, starts):
+    """(n, W*P, 3) positions and velocities of the windows of samples starting at
+    ``starts (n,)`` (rows of ``positions``/``velocities (N, P, 3)``)."""
     W = WINDOW_SAMPLES
-    n = feat.samples - W + 1
-    rows = np.arange(n)[:, None] + np.arange(W)[None]
-    P = feat.positions.shape[1]
-    return (feat.positions[rows].reshape(n, W * P, 3).astype(float),
-            feat.velocities[rows].reshape(n, W * P, 3).astype(float))
+    rows = np.asarray(starts)[:, None] + np.arange(W)[None]
+    n, P = len(rows), positions.shape[1]
+    return (positions[rows].reshape(n, W * P, 3).astype(float),
+            velocities[rows].reshape(n, W * P, 3).astype(float))
 
 
 def window_costs(feat_a, sa, feat_b, sb):
     """The stitch's cost (``align.pairwise_alignment``, velocities weighted by
-    ``VELOCITY_SECONDS`` squared) of A's windows ``sa (Na,)`` against B's ``sb (Nb,)``,
-    as an rms in body heights: ``(Na, Nb)``."""
+    ``VELOCITY_SECONDS`` squared, as ``stitch.find_transition``) of A's windows
+    starting at samples ``sa (Na,)`` against B's at ``sb (Nb,)``, as an rms in body
+    heights: ``(Na, Nb)``."""
+    return _costs(*_windows(feat_a.positions, feat_a.velocities, sa), *_windows(feat_b.positions, feat_b.velocities, sb))
+
+
+def _costs(pa, va, pb, vb):
     from .align import pairwise_alignment
 
-    pa, va = _windows(feat_a)
-    pb, vb = _windows(feat_b)
-    cost, _, _ = pairwise_alignment(pa[sa], pb[sb], 1, velocities_a=va[sa], velocities_b=vb[sb],
+    cost, _, _ = pairwise_alignment(pa, pb, 1, velocities_a=va, velocities_b=vb,
                                     velocity_weight=VELOCITY_SECONDS ** 2)
     return np.sqrt(cost)
 
@@ -441,9 +444,15 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
         stack = np.concatenate(poses).astype(float)
         mean = stack.mean(axis=0)
         sub = stack[:: max(1, len(stack) // 20000)] - mean
-        _, _, vt = np.linalg.svd(sub, full_matrices=False)
-        axes = vt[:PCA_DIMS].T
+        _, vecs = np.linalg.eigh(sub.T @ sub)
+        axes = vecs[:, ::-1][:, :PCA_DIMS]
+        # Every sample of the signature in one array: a window is rows offset[c] + s ...
+        allpos = np.concatenate([features[c].positions for c in ids])
+        allvel = np.concatenate([features[c].velocities for c in ids])
+        offset = np.zeros(max(ids) + 1, dtype=int)
+        offset[ids] = np.cumsum([0] + [features[c].samples for c in ids[:-1]])
         proj = [(p.astype(float) - mean) @ axes for p in poses]
+        proj_of = dict(zip(ids, proj))
         q_clip = np.concatenate([np.full(len(p), c) for c, p in zip(ids, proj)])
         q_samp = np.concatenate([np.arange(len(p)) for p in proj])
         q_all = np.concatenate(proj)
@@ -463,7 +472,7 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
                 idx = np.flatnonzero(room)
                 ent_clip.append(np.full(len(idx), c))
                 ent_samp.append(idx)
-                ent_vec.append(proj[ids.index(c)][idx])
+                ent_vec.append(proj_of[c][idx])
             ent_clip = np.concatenate(ent_clip)
             if not len(ent_clip):
                 continue
@@ -492,14 +501,16 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
             sel = rank < query_factor * k
             a_clip, a_samp, a_bin, b_clip, b_samp = (x[sel] for x in (a_clip, a_samp, a_bin, b_clip, b_samp))
             cost = np.empty(len(a_clip))
-            # Re-scored with the stitch's cost, one A clip against its targets at a time.
-            for ca in np.unique(a_clip):
-                rows = np.flatnonzero(a_clip == ca)
-                for cb in np.unique(b_clip[rows]):
-                    r = rows[b_clip[rows] == cb]
-                    ua, ia = np.unique(a_samp[r], return_inverse=True)
-                    ub, ib = np.unique(b_samp[r], return_inverse=True)
-                    cost[r] = window_costs(features[ca], ua, features[cb], ub)[ia, ib]
+            # Re-scored with the stitch's cost, one exit window of one A clip against all
+            # its targets at a time (rows are sorted by A clip and bin).
+            ga = offset[a_clip] + a_samp
+            gb = offset[b_clip] + b_samp
+            cuts = np.flatnonzero((np.diff(a_clip) != 0) | (np.diff(a_bin) != 0)) + 1
+            for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(a_clip)]])):
+                ua, ia = np.unique(ga[lo:hi], return_inverse=True)
+                ub, ib = np.unique(gb[lo:hi], return_inverse=True)
+                c = _costs(*_windows(allpos, allvel, ua), *_windows(allpos, allvel, ub))
+                cost[lo:hi] = c[ia, ib]
             order = np.lexsort((cost, a_bin, a_clip))
             a_clip, a_samp, a_bin, b_clip, b_samp, cost = (x[order] for x in
                                                            (a_clip, a_samp, a_bin, b_clip, b_samp, cost))
