@@ -720,7 +720,8 @@ class Library:
 
 def read_clip(item):
     """Worker: ``item = (path, read)`` -> ("ok", path, (ClipFeatures, skeleton names,
-    roles)) or ("error", path, one-line message). Never raises for bad input."""
+    roles)) or ("error", path, one-line message). Never raises for a bad file (even
+    for a reader's internal error on it); KeyboardInterrupt and SystemExit pass."""
     path, read = item
     try:
         motion = read(path)
@@ -731,8 +732,10 @@ def read_clip(item):
         return "ok", path, (feat, list(motion.skeleton.names), roles)
     except MocapfitError as e:
         return "error", path, " ".join(str(e).split())
-    except (OSError, ValueError) as e:
-        return "error", path, f"{path}: {' '.join(str(e).split())}"
+    except OSError as e:
+        return "error", path, f"{path}: {e.strerror or ' '.join(str(e).split())}"
+    except Exception as e:  # noqa: BLE001 - a reader's bug on one file must not stop the index
+        return "error", path, f"{path}: internal error: {type(e).__name__}: {' '.join(str(e).split())}"
 
 
 @dataclass
@@ -974,8 +977,8 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
                   junction_penalty=0.02, duration_penalty=0.05, max_states=2_000_000):
     """The cheapest way through ``library`` (a :class:`Library` or path) that plays
     ``sequence`` (text or [Segment]): each segment by pieces of clips answering its tag
-    (one clip, or several joined by the index's transitions when the asked duration
-    needs it), consecutive segments joined by a transition into a clip of the next
+    (one clip, or several joined by the index's transitions when the clip is too short
+    for the asked duration), consecutive segments joined by a transition into a clip of the next
     tag. Durations: a segment lasts its ``seconds`` within ``tolerance`` (default one
     gait cycle of the clip it ends in); the first segment's start and the last's end are
     free, so they are met exactly where the clips are long enough; a segment without
@@ -1084,8 +1087,9 @@ def _search(segs, match, feats, exits, tolerance, min_piece, min_seconds, jpen, 
             el2 = el + length
             step = cost + tc + jpen
             piece = ("piece", start, sa, b, sb, tc)
-            # Stay in this segment (a longer duration than one piece of this clip gives).
-            if T is not None and el2 < T - tol and b in match[k]:
+            # Stay in this segment: only where this clip cannot give the duration itself
+            # (else a library of near copies offers endless cheap detours).
+            if T is not None and el2 < T - tol and el + (last - s_in) < T - tol and b in match[k]:
                 heapq.heappush(heap, (step, counter, (k, b, sb, el2, False), (state, piece, back)))
                 counter += 1
             # Or on to the next segment.
