@@ -32,6 +32,8 @@ from .contacts import runs
 # A target foot point deeper below the floor than the source's by more than this fraction
 # of body height gets a lift (the fitter's default tolerance: 0.05 %).
 FLOOR_TOLERANCE = 5e-4
+# Inside a blend window the source with at least this weight is the one shown (dominant).
+DOMINANT = 0.5
 # Guards a division by a scale factor that could be zero.
 _TINY = 1e-12
 
@@ -92,7 +94,7 @@ def _anchor_constraint(a, f, x, rotations):
 def window_mask(mask_a, mask_b, b_dominant):
     """The plant mask ``(n, K)`` bool inside a blend window from A's and B's ``(n, K)``
     masks there: both's plants, and each one's where it dominates (``b_dominant (n, 1)``
-    bool: B's blend weight at least 0.5)."""
+    bool: B's blend weight at least ``DOMINANT``)."""
     return (mask_a & mask_b) | (mask_a & ~b_dominant) | (mask_b & b_dominant)
 
 
@@ -137,7 +139,7 @@ def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, gr
     out = mask.copy()
     for w, (s, e) in enumerate(windows):
         n = e - s
-        c = s + (int(np.argmax(beta[w] >= 0.5)) if n else 0)  # first B-dominant frame
+        c = s + (int(np.argmax(beta[w] >= DOMINANT)) if n else 0)  # first B-dominant frame
         lo, hi = max(0, s - gap), min(F, e + gap)
         for g in np.unique(group):
             qs = [int(q) for q in np.flatnonzero(group == g)]

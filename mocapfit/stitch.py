@@ -23,6 +23,9 @@ Per junction (clip A into clip B):
    motion so that every one holds. The B-spline displacement is smooth (C2), so the
    junction stays continuous.
 
+Where each step lives: 1-2 and the per-clip and per-junction records in ``transitions``,
+3 here (with ``blend``), the plants of 4 in ``plants``, the report's metrics in ``report``.
+
 Frames: output frames are 0-based; a clip's "source" frames are 0-based frames of that
 clip at the output frame rate counted from the file's first frame (the file's own
 numbering when no resampling happens). Ends are exclusive.
@@ -34,39 +37,41 @@ import time
 
 import numpy as np
 
-from . import plants, quat
-from .align import GroundTransform, pairwise_alignment, transform_from
+from . import plants
 from .analysis import body_height, up_axis_index
-from .blend import smootherstep
+from .blend import confine, crossfade
 from .body import body_of, calibration_frames, carriage
 from .constraints import num_points, point_name
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .fitter import fit
 from .metrics import joint_accelerations
-from .report import constraint_rows, stitch_metrics
+from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
 from .resample import resample, source_frame_time
 from .retarget import retarget
+from .transitions import MIN_WINDOW_FRAMES as _MIN_WINDOW, Junction, Segment, choose_junctions, find_transition
+from .transitions import window_alignment
 from .warp import default_coarsest_spacing
 
+# The transition search (find_transition, window_alignment) and the records are
+# transitions.py's, public here too.
+__all__ = ["METHODS", "Junction", "Segment", "StitchResult", "confine", "find_transition", "prepare", "stitch",
+           "window_alignment"]
+
 METHODS = ("warp", "crossfade")
+# --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
+MAX_FPS_DENOMINATOR = 1000000
 # A clip whose bones differ from clip 0's by more than this fraction of the leg length is
 # another body: it is retargeted onto clip 0's skeleton first.
 RETARGET_BONE_DIFFERENCE = 0.02
 # Plants' slack around a junction (seconds): how far from a window A's and B's plants
 # still meet, and how long a released foot is free around the dominance switch.
 PLANT_SLACK_SECONDS = 0.1
-# A poor pose match blends longer, up to this many times the blend length.
-MAX_BLEND_STRETCH = 4.0
 # The fitter's default IK weight of the root translation in a stitch: the pelvis moves
 # ten times more freely than the fitter's own default.
 ROOT_TRANSLATION_WEIGHT = 0.1
 # A trimmed start that is a whole number of output frames up to rounding stays that.
 TRIM_SLACK = Fraction(1, 10**9)
-# The transition search: frames sampled per window, and the velocity term's weight
-# (seconds, squared in the cost).
-MATCH_SAMPLES = 8
-MATCH_VELOCITY_SECONDS = 0.1
 
 
 @dataclass
@@ -116,54 +121,6 @@ class StitchResult:
         }
 
 
-@dataclass
-class Segment:
-    """One clip as stitched.
-
-    motion: the prepared clip (resampled, trimmed) at the output frame rate, F_k frames;
-    first: its frame 0 in the file's frame numbering at the output rate; source_frame_time:
-    the file's own (Fraction, seconds); positions (F_k, P, 3): its own world positions
-    (file units); mask (F_k, K) bool: its plant mask of the foot points; transform: its
-    ground alignment onto the output (GroundTransform); retargeted: its bone difference
-    (fraction of leg length) when it was carried onto clip 0's skeleton, else None.
-    """
-
-    motion: object
-    first: int
-    source_frame_time: Fraction
-    retargeted: float = None
-    positions: np.ndarray = None
-    mask: np.ndarray = None
-    transform: GroundTransform = None
-    aligned: object = None  # motion moved by transform
-    aligned_positions: np.ndarray = None  # (F_k, P, 3) positions moved by transform
-
-
-@dataclass
-class Junction:
-    """One junction, clip ``k`` (A) into clip ``k + 1`` (B).
-
-    a, b: A's and B's first blend frames (frames of the prepared clips); frames: blend
-    length n; rms: the pose match's root mean square distance (file units); note: why the
-    blend is longer than asked, or None; alignment: B's ground transform onto the output
-    (GroundTransform); window: (out_start, out_end) output frames of the blend, once
-    assembled.
-    """
-
-    a: int
-    b: int
-    frames: int
-    rms: float
-    alignment: GroundTransform
-    note: str = None
-    window: tuple = None
-
-    @property
-    def beta(self):
-        """(n,) B's blend weights, a C2 smootherstep strictly inside (0, 1)."""
-        return smootherstep((np.arange(self.frames) + 1.0) / (self.frames + 1.0))
-
-
 @dataclass(frozen=True)
 class _Lengths:
     """The stitch's lengths in output frames and its world: ft (Fraction, s per frame),
@@ -201,56 +158,6 @@ def prepare(motion, trim_start=0, frame_time=None):
     # dropped too: its jump into the motion would be the clip's peak acceleration.
     first += calibration_frames(m[first:])
     return m[first:], first
-
-
-def _blend(a_t, a_r, b_t, b_r, beta):
-    """Blend (n, J, 3)/(n, J, 4) A and B frames with B's weights ``beta (n,)``."""
-    t = a_t * (1.0 - beta)[:, None, None] + b_t * beta[:, None, None]
-    r = quat.slerp(a_r, b_r, np.broadcast_to(beta[:, None], a_r.shape[:2]))
-    return t, r
-
-
-def _window_features(pos, starts, length, samples, frame_time):
-    """Joint positions (Ns, N, 3) and velocities over windows ``pos[s : s+length]`` at
-    ``samples`` evenly spaced frames of each window, flattened to N = samples·P points."""
-    offs = np.unique(np.round(np.linspace(0, length - 1, samples)).astype(int))
-    rows = np.asarray(starts)[:, None] + offs[None]  # (Ns, S)
-    vel = np.gradient(pos, axis=0) / float(frame_time)
-    P = pos.shape[1]
-    return (pos[rows].reshape(len(starts), len(offs) * P, 3),
-            vel[rows].reshape(len(starts), len(offs) * P, 3))
-
-
-def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samples=MATCH_SAMPLES,
-                    velocity_seconds=MATCH_VELOCITY_SECONDS):
-    """Best transition pair: A frame ``i`` in ``a_range`` and B frame ``j`` in ``b_range``
-    (inclusive (lo, hi) pairs) whose windows ``[i, i+length)`` and ``[j, j+length)`` of
-    joint positions ``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)`` match best after ground
-    alignment, with velocities weighted by ``velocity_seconds`` squared.
-
-    Returns ``(i, j, rms, GroundTransform)``; rms is the matched window's root mean
-    square point distance (file units, velocity term included).
-    """
-    ia = np.arange(a_range[0], a_range[1] + 1)
-    jb = np.arange(b_range[0], b_range[1] + 1)
-    if len(ia) == 0 or len(jb) == 0:
-        raise MocapfitError("no room to search for a transition: the clips are too short for the blend")
-    fa, va = _window_features(pos_a, ia, length, samples, frame_time)
-    fb, vb = _window_features(pos_b, jb, length, samples, frame_time)
-    cost, theta, shift = pairwise_alignment(fa, fb, up, velocities_a=va, velocities_b=vb,
-                                            velocity_weight=velocity_seconds ** 2)
-    k = int(np.argmin(cost))
-    a, b = np.unravel_index(k, cost.shape)
-    return int(ia[a]), int(jb[b]), float(np.sqrt(cost[a, b])), transform_from(theta[a, b], shift[a, b], up)
-
-
-def window_alignment(pos_a, pos_b, up, frame_time, i, j, length, samples=MATCH_SAMPLES,
-                     velocity_seconds=MATCH_VELOCITY_SECONDS):
-    """The rms (file units) and the ground transform of B's window at ``j`` onto A's at
-    ``i`` (``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)``, as for ``find_transition``)."""
-    i2, j2, rms, T = find_transition(pos_a, pos_b, up, frame_time, length, (i, i), (j, j), samples,
-                                     velocity_seconds)
-    return rms, T
 
 
 # -- the stitch ---------------------------------------------------------------------
@@ -303,23 +210,15 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     """
     options = {k: v for k, v in locals().items() if k != "clips"}
     t_start = time.perf_counter()
-    if method not in METHODS:
-        raise MocapfitError(f"unknown stitch method '{method}' (use {' or '.join(METHODS)})")
-    clips = list(clips)
-    if len(clips) < 2:
-        raise MocapfitError("stitch needs at least two clips")
+    clips = _checked(clips, method)
     base = clips[0]
-    for k, c in enumerate(clips[1:], 1):
-        if not base.skeleton.same_hierarchy(c.skeleton):
-            raise MocapfitError(f"clip {k} has a different joint hierarchy from clip 0: stitch needs one skeleton")
-    body_of(base.skeleton).require(("pelvis", "hip", "knee", "ankle"), "stitch")
     carried = [carriage(c, up) for c in clips]
     if not carried[0][1].identity:
         return _stitch_bodies(carried, options)
     trims = list(trim_start) if isinstance(trim_start, (list, tuple)) else [int(trim_start)] * len(clips)
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
-    ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(1000000)
+    ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(MAX_FPS_DENOMINATOR)
     segs = _prepare_segments(clips, trims, ft, contact_thresholds)
     lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds)
     if meters_per_unit is None:
@@ -331,18 +230,13 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     th = dict(contact_thresholds or {})
     for seg in segs:
         seg.mask, _, seg.positions = contact_mask(seg.motion, feet, lengths.up, lengths.height, **th)
-    junctions = _choose_junctions(segs, at, feet, lengths, poor_match)
+    junctions = choose_junctions(segs, at, feet, lengths, poor_match)
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
     windows = [jn.window for jn in junctions]
     merge_distance = merge_fraction * lengths.height
-    mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], lengths.gap,
-                                        merge_distance, plants.foot_groups(feet, base.skeleton))
-    # Composing A's and B's masks at a window can leave slivers of a plant (a few frames
-    # before a release or after the dominance switch); like the detector, drop plants
-    # shorter than its minimum duration there.
-    mask = plants.drop_short_runs(mask, windows, min_plant_frames(ft, **th), lengths.gap)
-
-    # -- constraints: plants at the junctions held at one point, neighbours pinned ------
+    mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton, lengths.gap, merge_distance,
+                        min_plant_frames(ft, **th))
+    # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = plants.junction_constraints(m0, mask, feet, windows, pin, merge_distance, src_feet)
@@ -378,8 +272,21 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         motion = motion.replace(frame_time=base.frame_time)
     return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
                         constraints=crows, levels=levels, metrics=metrics, body_height=lengths.height,
-                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=_clip_info(segs),
+                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_rows(segs),
                         changed_frames=reach)
+
+
+def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len):
+    """The output plant mask ``(F, K)`` bool from the sources' (``_assemble``): A's and
+    B's plants of each foot merged or released at every junction, then the slivers that
+    composing them can leave (a few frames before a release or after the dominance
+    switch) dropped, as the detector drops plants shorter than ``min_len`` frames.
+    src_feet (F, K, 3): the shown source's foot positions (file units); gap: frames;
+    merge_distance: file units."""
+    windows = [jn.window for jn in junctions]
+    mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], gap,
+                                        merge_distance, plants.foot_groups(feet, skeleton))
+    return plants.drop_short_runs(mask, windows, min_len, gap)
 
 
 def _warp(m0, cons, names, spacing, ramp_frames, **fit_args):
@@ -393,6 +300,21 @@ def _warp(m0, cons, names, spacing, ramp_frames, **fit_args):
     rep = res.to_dict()
     crows = rep.get("constraints") or constraint_rows(motion, cons, names)
     return motion, reach, rep.get("levels", []), crows, rep.get("units")
+
+
+def _checked(clips, method):
+    """``clips`` as a list, refused unless they are two or more on one joint hierarchy
+    with legs and ``method`` is known."""
+    if method not in METHODS:
+        raise MocapfitError(f"unknown stitch method '{method}' (use {' or '.join(METHODS)})")
+    clips = list(clips)
+    if len(clips) < 2:
+        raise MocapfitError("stitch needs at least two clips")
+    for k, c in enumerate(clips[1:], 1):
+        if not clips[0].skeleton.same_hierarchy(c.skeleton):
+            raise MocapfitError(f"clip {k} has a different joint hierarchy from clip 0: stitch needs one skeleton")
+    body_of(clips[0].skeleton).require(("pelvis", "hip", "knee", "ankle"), "stitch")
+    return clips
 
 
 def _stitch_bodies(carried, options):
@@ -435,97 +357,10 @@ def _lengths(first, ft, up, blend_seconds, search_seconds, min_keep_seconds):
     up = up_axis_index(first, pos0) if up is None else int(up)
     n = int(round(float(blend_seconds) / float(ft)))
     gap = max(1, int(round(PLANT_SLACK_SECONDS / float(ft))))
-    return _Lengths(ft=ft, n=n, gap=gap, window=max(n, gap, 2),
+    return _Lengths(ft=ft, n=n, gap=gap, window=max(n, gap, _MIN_WINDOW),
                     search=max(int(round(search_seconds / float(ft))), 1),
                     keep=max(int(round(min_keep_seconds / float(ft))), 1),
                     up=up, height=body_height(first, pos0, up))
-
-
-def _choose_junctions(segs, at, feet, lengths, poor_match):
-    """A Junction per pair of consecutive segments, in order, each aligned onto the
-    output (``at``: per junction None, to search, or (a_frame, b_frame) file frames);
-    sets each segment's ``transform``, ``aligned`` and ``aligned_positions``."""
-    up, J = lengths.up, segs[0].motion.num_joints
-    segs[0].transform = GroundTransform(0.0, np.zeros(3), up)
-    junctions = []
-    cur_start = 0
-    for k in range(len(segs) - 1):
-        A, B = segs[k], segs[k + 1]
-        posA = A.transform.apply_points(A.positions[:, :J])
-        posB = B.positions[:, :J]
-        later = k + 1 < len(segs) - 1  # B must leave room for the next junction
-        if at[k] is not None:
-            jn = _given_junction(k, A, B, posA, posB, at[k], cur_start, lengths)
-        else:
-            jn = _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match)
-        # The match maps B's frame onto A's aligned world: A's transform is composed in.
-        jn.alignment = plants.nudge_for_plants(jn.alignment, A.transform, jn.a, jn.b, jn.frames, A.mask, B.mask,
-                                               A.positions, B.positions, feet, up, gap=lengths.gap)
-        B.transform = jn.alignment
-        junctions.append(jn)
-        cur_start = jn.b + jn.frames
-    for s in segs:
-        s.aligned = s.transform.apply(s.motion)
-        s.aligned_positions = s.transform.apply_points(s.positions)
-    return junctions
-
-
-def _given_junction(k, A, B, posA, posB, at, cur_start, lengths):
-    """Junction ``k`` at the file frames ``at = (a_frame, b_frame)``; posA (Fa, J, 3),
-    posB (Fb, J, 3): the clips' joint positions (A's aligned, file units)."""
-    n, L, ft = lengths.n, lengths.window, lengths.ft
-    Fa, Fb = A.motion.num_frames, B.motion.num_frames
-    a_file, b_file = at
-    i = int(round(Fraction(a_file) * A.source_frame_time / ft)) - A.first
-    j = int(round(Fraction(b_file) * B.source_frame_time / ft)) - B.first
-    if not (cur_start < i <= Fa - max(n, 1)) or not (0 <= j <= Fb - max(n, 1) - 1):
-        raise MocapfitError(
-            f"--at {a_file}:{b_file} for junction {k}: frames out of range for a blend of {n} frames "
-            f"(clip {k} has frames {A.first + cur_start + 1}..{A.first + Fa - max(n, 1)} usable at the "
-            f"output rate, clip {k + 1} {B.first}..{B.first + Fb - max(n, 1) - 1})")
-    ii, jj = min(i, Fa - L), min(j, Fb - L)
-    rms, T = window_alignment(posA, posB, lengths.up, ft, ii, jj, L)
-    return Junction(i, j, n, rms, T)
-
-
-def _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match):
-    """Junction ``k`` at the best pose match near A's end and B's start (``later``: B must
-    leave room for the next junction); a poor match (rms above ``poor_match`` of the body
-    height) blends longer. posA, posB as for ``_given_junction``."""
-    n, ft, height = lengths.n, lengths.ft, lengths.height
-    Fa, Fb = A.motion.num_frames, B.motion.num_frames
-    room_b = lengths.keep * (2 if later else 1)
-    Lk = max(n, lengths.gap, 2)
-    hi_a = Fa - max(n, Lk)
-    lo_a = max(cur_start + lengths.keep, hi_a - lengths.search)
-    hi_b = min(lengths.search, Fb - max(n, Lk) - room_b)
-    if hi_a < lo_a or hi_b < 0:
-        raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
-    i, j, rms, T = find_transition(posA, posB, lengths.up, ft, Lk, (lo_a, hi_a), (0, hi_b))
-    nk, note = n, None
-    if n > 0 and rms > poor_match * height:
-        # No pose of B is near A's: a short blend would be a visible jump. Blend the same
-        # pair longer (up to MAX_BLEND_STRETCH times, as far as both clips allow).
-        want = int(round(n * min(MAX_BLEND_STRETCH, 2.0 * rms / (poor_match * height))))
-        room = min(Fa - i, Fb - j - room_b)
-        nk = max(n, min(want, room))
-        note = (f"poor pose match ({100.0 * rms / height:.1f} % of body height rms, above "
-                f"{100.0 * poor_match:.0f} %): blended over {nk} frames instead of {n}")
-    return Junction(i, j, nk, rms, T, note)
-
-
-def _transition_row(k, jn, segs, height, out):
-    """The report's transition {"from_clip", …} of junction ``k`` starting at output
-    frame ``out``."""
-    row = {
-        "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + jn.frames),
-        "a_frame": int(jn.a + segs[k].first), "b_frame": int(jn.b + segs[k + 1].first),
-        "match_rms": jn.rms, "match_rms_pct_height": 100.0 * jn.rms / height,
-        "blend_frames": int(jn.frames), "alignment": segs[k + 1].transform.to_dict(),
-    }
-    if jn.note:
-        row["note"] = jn.note
-    return row
 
 
 def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
@@ -561,17 +396,17 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         jn, nxt = junctions[k], segs[k + 1]
         i, j, n, beta = jn.a, jn.b, jn.frames, jn.beta
         B = nxt.aligned
-        t_b, r_b = _blend(m.translations[i:i + n], m.rotations[i:i + n],
+        t_b, r_b = crossfade(m.translations[i:i + n], m.rotations[i:i + n],
                           B.translations[j:j + n], B.rotations[j:j + n], beta)
         trans.append(t_b)
         rots.append(r_b)
-        bdom = (beta >= 0.5)[:, None]
+        bdom = (beta >= plants.DOMINANT)[:, None]
         masks.append(plants.window_mask(seg.mask[i:i + n], nxt.mask[j:j + n], bdom))
         src.append(np.where(bdom[..., None], nxt.aligned_positions[j:j + n][:, feet],
                             seg.aligned_positions[i:i + n][:, feet]))
         if use_hint:
             hints.append(np.full((n, J, 3), np.nan))
-        transitions.append(_transition_row(k, jn, segs, lengths.height, out))
+        transitions.append(transition_row(k, jn, segs, lengths.height, out))
         jn.window = (out, out + n)
         out += n
         s = j + n
@@ -580,17 +415,6 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         frame_time=lengths.ft, euler_hint=np.concatenate(hints) if use_hint else None,
         meters_per_unit=meters_per_unit, up_axis=base.up_axis)
     return m0, np.concatenate(masks), np.concatenate(src), segments, transitions
-
-
-def _clip_info(segs):
-    """The report's clips [{"clip", "frames", …}]."""
-    out = [{"clip": k, "frames": int(s.motion.num_frames), "first_file_frame_at_output_rate": int(s.first),
-            "source_fps": float(1 / s.source_frame_time)} for k, s in enumerate(segs)]
-    for k, s in enumerate(segs):
-        if s.retargeted is not None:
-            out[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * s.retargeted:.1f} % of the "
-                                    "leg length: retargeted onto clip 0's skeleton first")
-    return out
 
 
 def _bone_difference(a, b):
@@ -628,31 +452,3 @@ def _cut_motion(aligned, junctions):
     t = np.concatenate([p.translations for p in parts])
     r = np.concatenate([p.rotations for p in parts])
     return aligned[0].replace(translations=t, rotations=r, euler_hint=None), joins
-
-
-def confine(initial, fitted, frames, ramp):
-    """The fitted motion kept to the stretch the constraints need: frames from the first
-    to the last constrained frame are ``fitted``'s, frames farther than ``ramp`` from
-    them are ``initial``'s exactly, and in between the displacement ``fitted ⊖ initial``
-    fades out with a C2 smootherstep weight (so the joins stay smooth in pose, velocity
-    and acceleration). The fitter's own locality reaches three coarsest knot spans past
-    the last constraint; this bounds the change by ``ramp`` frames, so that the output
-    away from a transition is its source clips' frames unchanged.
-
-    Returns (motion, (lo, hi)): the changed frames are ``[lo, hi)`` at most."""
-    F = initial.num_frames
-    if len(frames) == 0:
-        return initial, (0, 0)
-    c_lo, c_hi = int(np.min(frames)), int(np.max(frames))
-    t = np.arange(F)
-    dist = np.maximum(c_lo - t, t - c_hi).clip(min=0)
-    w = smootherstep(1.0 - dist / max(ramp, 1)) if ramp > 0 else (dist == 0).astype(float)
-    d = fitted.ominus(initial) * w[:, None, None]
-    out = initial.oplus(d)
-    tr, rot = out.translations, out.rotations
-    full = w >= 1.0
-    tr[full], rot[full] = fitted.translations[full], fitted.rotations[full]
-    none = w <= 0.0
-    tr[none], rot[none] = initial.translations[none], initial.rotations[none]
-    lo, hi = max(0, c_lo - ramp), min(F, c_hi + ramp + 1)
-    return out.replace(translations=tr, rotations=rot), (lo, hi)
