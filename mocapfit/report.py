@@ -308,7 +308,9 @@ def stride_lengths(positions, contacts, up, pmap=None):
 
 
 def _retarget_figures(result, source, spos, tpos, hs, ht):
-    """The measured parts of ``retarget_report``: bone directions, sliding, floor, stride."""
+    """The measured parts of ``retarget_report``: bone directions, sliding, floor, stride;
+    spos (F, Ps, 3), tpos (F, Pt, 3): source and target world positions, hs, ht: their
+    body heights (each side's file units). Returns (the plants used, the figures)."""
     up = result.up
     bones = bone_table(source, result.motion, result.jmap)
     ang0, _ = bone_direction_errors(source, result.initial, result.jmap)

@@ -42,13 +42,17 @@ from .fitter import fit
 from .mapping import JointMap, build_map, joint_roles
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
-# Step 1 (the rotation transfer) and the point correspondence, also public here.
-from .transfer import RestPose, leg_length, point_map, rest_pose, transfer_rotations  # noqa: F401
+from .transfer import RestPose, leg_length, point_map, rest_pose, transfer_rotations
+
+# The floor: this percentile over frames of the lowest foot point (as contacts' default).
+FLOOR_PERCENTILE = 1.0
+
 
 def foot_floor(positions, points, up):
-    """A floor level: the 1st percentile over frames of the lowest of ``points`` (so a
-    calibration frame or two, such as CMU's T-pose frame 0, does not set it)."""
-    return float(np.percentile(positions[:, points, up].min(axis=1), 1.0))
+    """A floor level (file units along axis ``up``): the 1st percentile over frames of the
+    lowest of ``points`` in ``positions (F, P, 3)`` (so a calibration frame or two, such
+    as CMU's T-pose frame 0, does not set it)."""
+    return float(np.percentile(positions[:, points, up].min(axis=1), FLOOR_PERCENTILE))
 
 
 # ------------------------------------------------------------- the whole job
@@ -262,7 +266,8 @@ def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale,
     """Vertical root offset (target units) after scaling: during the source's ankle
     plants the target's ankles stand as high above their own soles (the ankle's height
     over the lowest point of its foot in those frames) as the source's did over theirs,
-    scaled.
+    scaled. spos (F, Ps, 3), tpos (F, Pt, 3): source and target world positions (each
+    side's file units); ess: ``JointMap.essential()``.
     A clip on its own skeleton gets 0. Without ankle plants: the target's lowest foot
     level is put on the scaled floor."""
     feet = {ess[(side, "ankle")][0]: ess[(side, "ankle")][1] for side in ("L", "R")}
@@ -287,7 +292,8 @@ def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale,
 
 def hand_constraints(jmap, spos, tpos, scale):
     """Per-frame position constraints on the target's hands (the joints mapped from the
-    source's "hand" joints): ``T_hips(f) + scale · (S_hand(f) − S_hips(f))``."""
+    source's "hand" joints): ``T_hips(f) + scale · (S_hand(f) − S_hips(f))``, from the
+    world positions ``spos (F, Ps, 3)`` and ``tpos (F, Pt, 3)`` (each side's units)."""
     rs = joint_roles(jmap.source)
     target_of = jmap.target_of()
     out = []

@@ -160,7 +160,9 @@ def _frame_align(skeleton, ends, bt, bs):
     between frames built on its main bone (the one leading up the spine, else the
     longest) and the left-right vector between its sided bones, so that the spine points
     the same way and the sides stay level even where the pelvis is built differently;
-    Kabsch over all bones when there is no left-right pair."""
+    Kabsch over all bones when there is no left-right pair. ends (B,): the bones' end
+    points; bt, bs (B, 3): the target's and the source's rest bone vectors. Returns a
+    quaternion (4,)."""
     roles = joint_roles(skeleton)
     J = skeleton.num_joints
 
