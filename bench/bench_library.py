@@ -153,7 +153,7 @@ def main():
         par.unlink()
     r = run_index(files, par, a.jobs)
     print(f"index {len(files)} clips, {a.jobs} workers: {r['seconds']:.2f} s, {r['clips'] / r['seconds']:.1f} clips/s, "
-          f"peak RSS {r['peak_rss_mb']:.0f} MB (workers {r['worker_peak_rss_mb']:.0f} MB each at most)")
+          f"peak RSS of the main process {r['peak_rss_mb']:.0f} MB (the forkserver's workers are not measured)")
     r = run_index(files, full, 1)
     print(f"re-index unchanged: {r['seconds']:.2f} s ({r['read']} read)")
 
@@ -185,6 +185,11 @@ def main():
     worst = max(j["acceleration_ratio"] for j in rep["junctions"])
     print(f"stitch_plan: {time.perf_counter() - t:.2f} s, {res.motion.num_frames} frames, worst junction "
           f"acceleration {worst:.2f}x the sources', plants held: {all(j['plants_held'] for j in rep['junctions'])}")
+    for p in plan.pieces:
+        print(f"  piece {p['label']} {p['start_frame']}..{p['end_frame']}")
+    for j in rep["junctions"]:
+        print(f"  junction {j['from']} -> {j['to']}: acceleration {j['acceleration_ratio']:.2f}x, max plant error "
+              f"{j['max_constraint_error_pct_height']:.4f} % of body height, held {j['plants_held']}")
 
 
 if __name__ == "__main__":

@@ -51,7 +51,8 @@ SCHEMA_VERSION = 1
 FEATURE_RATE = 10  # samples per second
 WINDOW_SAMPLES = 3  # a matched window: 0.2 s at 10 Hz (the stitch's blend is 0.25 s)
 VELOCITY_SECONDS = 0.1  # the stitch's velocity weight (stitch.find_transition)
-PCA_DIMS = 16  # pose vectors are projected on this many principal axes for the tree
+PCA_DIMS = 8  # pose vectors are projected on this many principal axes for the tree
+TREE_EPS = 0.5  # approximate neighbours (within 1.5x the nearest): they are re-scored exactly
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -418,7 +419,7 @@ def _costs(pa, va, pb, vb):
 
 
 def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25, min_piece_seconds=0.6,
-                     self_gap_seconds=1.0, query_factor=4):
+                     self_gap_seconds=1.0, query_factor=3):
     """Candidate transitions among ``features`` ({clip id: ClipFeatures}) with
     ``tags`` ({clip id: [tag, ...]}): within each skeleton signature, per target tag
     (clips without tags form the tag ""), every window of every clip asks a cKDTree of
@@ -479,7 +480,7 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
             ent_samp = np.concatenate(ent_samp)
             tree = cKDTree(np.concatenate(ent_vec))
             kq = int(min(len(ent_clip), query_factor * k + 4))
-            dist, hit = tree.query(q_all, k=kq)
+            dist, hit = tree.query(q_all, k=kq, eps=TREE_EPS)
             dist, hit = dist.reshape(len(q_all), kq), hit.reshape(len(q_all), kq)
             qa = np.repeat(np.arange(len(q_all)), kq)
             hb = hit.ravel()
