@@ -667,23 +667,24 @@ class Library:
 
     def transitions(self, ref=None, to_tag=None, limit=None):
         """Transitions out of clip ``ref`` (all clips when None), cheapest first, as dicts
-        (from/to clip id and path, frames, times, cost); only into clips answering
+        (from/to clip id and label, frames, times, cost); only into clips answering
         ``to_tag`` if given."""
-        clips = {r["id"]: r for r in self.clips()}
-        sql = ("SELECT from_clip, from_frame, from_time, to_clip, to_frame, to_time, to_tag, cost "
-               "FROM transitions")
+        sql = ("SELECT t.from_clip, a.label, t.from_frame, t.from_time, t.to_clip, b.label, b.tags, b.words, "
+               "t.to_frame, t.to_time, t.to_tag, t.cost FROM transitions t JOIN clips a ON a.id = t.from_clip "
+               "JOIN clips b ON b.id = t.to_clip")
         args = ()
         if ref is not None:
-            sql += " WHERE from_clip = ?"
-            args = (self.clip(ref)["id"],)
-        sql += " ORDER BY cost"
+            cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
+            sql += " WHERE t.from_clip = ?"
+            args = (cid,)
+        sql += " ORDER BY t.cost"
         out = []
-        for a, af, at, b, bf, bt, tag, cost in self.db.execute(sql, args):
-            if to_tag is not None and not clip_matches(clips[b], to_tag):
+        for a, al, af, at, b, bl, btags, bwords, bf, bt, tag, cost in self.db.execute(sql, args):
+            if to_tag is not None and not clip_matches({"tags": json.loads(btags), "words": json.loads(bwords)},
+                                                       to_tag):
                 continue
-            out.append({"from_clip": a, "from": clips[a]["label"], "from_frame": af, "from_time": at,
-                        "to_clip": b, "to": clips[b]["label"], "to_frame": bf, "to_time": bt,
-                        "to_tag": tag, "cost": cost})
+            out.append({"from_clip": a, "from": al, "from_frame": af, "from_time": at,
+                        "to_clip": b, "to": bl, "to_frame": bf, "to_time": bt, "to_tag": tag, "cost": cost})
             if limit is not None and len(out) >= limit:
                 break
         return out
