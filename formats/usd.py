@@ -208,7 +208,7 @@ def build_stage(motion, lossless=True):
             # array of whole-number doubles as compressed integers (a few bytes each
             # instead of eight), and the changes are small. Exact: every number here is
             # an integer below 2^52, so the differences and their running sums are too.
-            values = np.diff(ints, axis=0, prepend=0.0)
+            values = np.diff(ints, axis=0, prepend=0.0) + 0.0  # (+0.0: no -0, which .usdc keeps as 0)
 
     custom = {
         "version": FORMAT_VERSION,
@@ -261,19 +261,23 @@ def build_stage(motion, lossless=True):
 def write_usd(motion, path, lossless=True):
     """Write ``motion`` as UsdSkel to ``path`` (.usda text, .usdc/.usd binary, .usdz
     package, by extension), atomically. ``lossless`` adds the double-precision channel
-    values that make USD->BVH reproduce the source's channels to 1e-6."""
+    values that make USD->BVH reproduce the source's channels to 1e-6.
+
+    A stage whose export would hold the interpreter for long is built and exported
+    by a child process (see ``_write_layer``), so that SIGTERM and Ctrl-C still act
+    within a second; the bytes are the same either way."""
     pxr = _pxr()
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in (".usd", ".usda", ".usdc", ".usdz"):
         raise InputError(f"unknown USD extension '{ext}', expected .usd, .usda, .usdc or .usdz", path)
-    stage = build_stage(motion, lossless=lossless)
-    layer = stage.GetRootLayer()
+    if motion.num_frames == 0:
+        raise MocapfitError("cannot write a motion without frames to USD")
     with atomic_output(path) as tmp:
         if ext == ".usdz":
             with tempfile.TemporaryDirectory() as d:
                 inner = Path(d) / (pxr.Tf.MakeValidIdentifier(path.stem) + ".usdc")
-                _export(layer, inner, path)
+                _write_layer(motion, lossless, inner, path)
                 # The zip entry records the file's mtime: a fixed one keeps output deterministic.
                 # (zip stores local time, so 2000-01-01 00:00 in the local zone)
                 stamp = time.mktime((2000, 1, 1, 0, 0, 0, 0, 0, -1))
@@ -282,7 +286,70 @@ def write_usd(motion, path, lossless=True):
                 zw.AddFile(str(inner), inner.name)
                 zw.Save()
         else:
-            _export(layer, Path(tmp), path)
+            _write_layer(motion, lossless, Path(tmp), path)
+
+
+# ``Sdf.Layer.Export`` holds the interpreter lock from start to end, so no signal
+# handler runs meanwhile: it takes about 8 us per joint-frame as .usda text and 0.6 us
+# as .usdc (measured, 11k-50k frames x 31 joints; a 500k-frame clip would be 2 minutes
+# of .usda). Exports estimated longer than this are done by a child process, which the
+# caller can stop at any moment (``_export_in_child``); starting one costs about 0.5-1 s
+# (Python, numpy and pxr), so small stages stay in process.
+IN_PROCESS_EXPORT_SECONDS = 0.4
+_EXPORT_SECONDS_PER_JOINT_FRAME = {".usda": 8e-6}
+_BINARY_EXPORT_SECONDS_PER_JOINT_FRAME = 6e-7
+# Test hook: a FIFO the export child opens for writing just before Sdf writes the file
+# (the event "the export has begun", without a sleep in the test).
+EXPORT_STARTED_FIFO_ENV = "MOCAPFIT_TEST_EXPORT_STARTED_FIFO"
+
+
+def _write_layer(motion, lossless, target, shown):
+    """Build the stage of ``motion`` and export it to ``target`` (format by its
+    extension), in this process or, when the export is long, in a child."""
+    rate = _EXPORT_SECONDS_PER_JOINT_FRAME.get(target.suffix.lower(), _BINARY_EXPORT_SECONDS_PER_JOINT_FRAME)
+    if motion.num_frames * motion.num_joints * rate <= IN_PROCESS_EXPORT_SECONDS:
+        stage = build_stage(motion, lossless=lossless)  # (held: the layer lives as long as its stage)
+        _export(stage.GetRootLayer(), target, shown)
+    else:
+        _export_in_child(motion, lossless, target, shown)
+
+
+def _export_in_child(motion, lossless, target, shown):
+    """``build_stage`` and ``_export`` run by a child Python process that gets the
+    motion pickled on its stdin. Any exception here (KeyboardInterrupt from SIGTERM
+    or Ctrl-C while waiting) kills the child and removes the temporary file Sdf writes
+    beside ``target`` before renaming it, then propagates: the caller's own temporary
+    handling (``atomic_output``, ``Outputs``) does the rest. Errors of the child come
+    back as the InputError or MocapfitError it raised."""
+    import json
+    import pickle
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "from mocapfit.formats.usd import _export_child; _export_child()"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        try:
+            pickle.dump((motion, lossless, str(target)), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        except BrokenPipeError:  # the child ended early: its output says why
+            pass
+        out, err = proc.communicate()  # (closes stdin, reads both pipes)
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        _remove_sdf_temporaries(target)
+        raise
+    if proc.returncode == 0:
+        return
+    _remove_sdf_temporaries(target)
+    try:
+        report = json.loads(out.decode("utf-8").strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        last = (err.decode("utf-8", "replace").strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+        raise MocapfitError(f"{shown}: the USD export process failed: {last[:300]}") from None
+    if "input_error" in report:
+        raise InputError(report["input_error"], shown)
+    raise MocapfitError(report["error"])
 
 
 def _export(layer, target, shown):
@@ -295,6 +362,48 @@ def _export(layer, target, shown):
         raise InputError(f"USD could not write the file: {first[0]}", shown) from None
     if not ok:
         raise InputError("USD could not write the file", shown)
+
+
+def _remove_sdf_temporaries(target):
+    """Remove what an interrupted ``Sdf.Layer.Export`` to ``target`` left: Sdf writes
+    ``<target without extension>.<6 characters>`` beside it and renames that at the
+    end. (``target`` is itself a temporary with a unique name, so nothing else has
+    that prefix.)"""
+    target = Path(target)
+    prefix = target.stem + "."
+    with contextlib.suppress(OSError):
+        for name in os.listdir(target.parent):
+            if name.startswith(prefix) and len(name) == len(prefix) + 6 and name != target.name:
+                with contextlib.suppress(OSError):
+                    os.unlink(target.parent / name)
+
+
+def _export_child():
+    """The export child's main: read ``(motion, lossless, target)`` pickled on stdin,
+    build and export the stage, exit 0; on failure print one JSON line (the error)
+    on stdout and exit 1."""
+    import json
+    import pickle
+    import sys
+
+    with contextlib.suppress(Exception):  # Linux: die with the parent (a SIGKILL leaves no writer behind)
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    try:
+        motion, lossless, target = pickle.load(sys.stdin.buffer)
+        stage = build_stage(motion, lossless=lossless)
+        fifo = os.environ.get(EXPORT_STARTED_FIFO_ENV)
+        if fifo:
+            open(fifo, "wb").close()
+        _export(stage.GetRootLayer(), Path(target), target)
+    except InputError as e:
+        print(json.dumps({"input_error": e.message}))
+        sys.exit(1)
+    except MocapfitError as e:
+        print(json.dumps({"error": str(e)}))
+        sys.exit(1)
 
 
 def validate_usd(path):

@@ -742,3 +742,68 @@ def test_fit_usd_input_and_output(tmp_path):
     via = tmp_path / "fit_via_usd.bvh"
     write_bvh(U.read_usd(out_usd), via)
     assert np.abs(motion_numbers(via) - motion_numbers(out_bvh)).max() <= 1e-6
+
+
+# ------------------------------------------------------------ long exports, signals
+def _looped(src, frames):
+    m = read_bvh(src)
+    return m[np.arange(frames) % m.num_frames]
+
+
+@pytest.mark.parametrize("ext", [".usda", ".usdc", ".usdz"])
+def test_export_by_a_child_process_gives_the_same_bytes(ext, tmp_path, monkeypatch):
+    """Long exports are built and written by a child process: the same bytes as in
+    process, errors still one InputError, nothing left beside the output."""
+    m = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    here, child = tmp_path / "a" / f"m{ext}", tmp_path / "b" / f"m{ext}"
+    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", float("inf"))
+    U.write_usd(m, here)
+    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+    calls = []
+    real = U._export_in_child
+    monkeypatch.setattr(U, "_export_in_child", lambda *a: calls.append(a) or real(*a))
+    U.write_usd(m, child)
+    assert len(calls) == 1
+    assert here.read_bytes() == child.read_bytes()
+    assert sorted(p.name for p in child.parent.iterdir()) == [child.name]
+    back = U.read_usd(child)
+    assert np.array_equal(back.rotations, m.rotations) and np.array_equal(back.translations, m.translations)
+
+
+def test_export_child_error_is_one_input_error(tmp_path, monkeypatch):
+    """An error in the child (here Sdf cannot write its file: a file stands where its
+    folder should be) comes back as one InputError naming the output."""
+    m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError) as e:
+        U._export_in_child(m, True, tmp_path / "file" / "x.usda", tmp_path / "x.usda")
+    assert str(e.value).startswith(f"{tmp_path / 'x.usda'}: USD could not write the file")
+    assert "\n" not in str(e.value)
+
+
+def test_sigterm_during_a_long_usda_export_exits_130_and_leaves_nothing(tmp_path):
+    """SIGTERM while Sdf writes a big .usda (an export that holds the interpreter for
+    seconds, so in process no handler could run): the export child is stopped, exit
+    130 with one line, no output and no temporary (ours or Sdf's). The event: the child
+    opens a FIFO just before Sdf starts writing (a test hook), no sleep."""
+    import os
+    import signal
+    import subprocess
+
+    from conftest import time_limit
+
+    src = tmp_path / "long.bvh"
+    write_bvh(_looped(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh", 6000), src)  # ~1.5 s of .usda export
+    fifo = tmp_path / "export-started"
+    os.mkfifo(fifo)
+    env = {**os.environ, U.EXPORT_STARTED_FIFO_ENV: str(fifo)}
+    p = subprocess.Popen([sys.executable, "-m", "mocapfit", "convert", src, tmp_path / "out.usda", "--units", "cm"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    with time_limit(120), open(fifo, "rb"):  # returns once the child has opened it
+        p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)  # (a hang guard, not a speed assertion)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "mocapfit: interrupted" and "Traceback" not in err
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["export-started", "long.bvh"]
