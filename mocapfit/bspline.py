@@ -94,10 +94,15 @@ def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
     X = values.reshape(S, -1)
     first, w = locate(sample_frames, spacing, num_frames)
     norm2 = np.sum(w * w, axis=1)
+    # Only the control rows the samples touch (lo .. lo+r-1) are computed: the rest stay
+    # zero, so the cost follows the samples, not the clip.
     cols = (first[:, None] + np.arange(4)).reshape(-1)
+    lo = int(cols.min())
+    r = int(cols.max()) - lo + 1
+    cols = cols - lo
     rows = np.repeat(np.arange(S), 4)
-    phi_w = sp.csr_matrix(((w * w * w / norm2[:, None]).reshape(-1), (cols, rows)), shape=(n, S))
-    w2 = sp.csr_matrix(((w * w).reshape(-1), (cols, rows)), shape=(n, S))
+    phi_w = sp.csr_matrix(((w * w * w / norm2[:, None]).reshape(-1), (cols, rows)), shape=(r, S))
+    w2 = sp.csr_matrix(((w * w).reshape(-1), (cols, rows)), shape=(r, S))
     if weights is None:
         num = phi_w @ X
         den = np.asarray(w2.sum(axis=1))  # (n, 1)
@@ -108,7 +113,8 @@ def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
         num = phi_w @ (conf * X)
         den = w2 @ conf
     good = den > 0
-    control = np.where(good, num / np.where(good, den, 1.0), 0.0)
+    control = np.zeros((n, X.shape[1]))
+    control[lo:lo + r] = np.where(good, num / np.where(good, den, 1.0), 0.0)
     return control.reshape((n,) + trail)
 
 

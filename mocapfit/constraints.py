@@ -131,6 +131,29 @@ def _frame(value, num_frames, field, source):
     return int(value)
 
 
+class _SourcePoses:
+    """The source motion's world positions ``(n, P, 3)`` and rotations ``(n, J, 4)`` at
+    the frames that hold/offset entries name, by FK of those frames only (each once), so
+    that a document's cost follows its constraints, not the clip's length."""
+
+    def __init__(self, motion):
+        self.motion = motion
+        self.positions = {}
+        self.rotations = {}
+
+    def at(self, frames):
+        frames = [int(f) for f in frames]
+        missing = sorted({f for f in frames if f not in self.positions})
+        if missing:
+            part = self.motion[np.asarray(missing)]
+            pos = part.world_positions(include_end_sites=True)
+            _, rot = part.fk()
+            for k, f in enumerate(missing):
+                self.positions[f] = pos[k]
+                self.rotations[f] = rot[k]
+        return np.stack([self.positions[f] for f in frames]), np.stack([self.rotations[f] for f in frames])
+
+
 def from_spec(motion, spec, source="constraints"):
     """Constraints of the parsed JSON document ``spec`` on ``motion`` (the source motion
     that ``hold``/``offset`` refer to), one per (entry, frame), in document order.
@@ -146,8 +169,7 @@ def from_spec(motion, spec, source="constraints"):
     skel = motion.skeleton
     F = motion.num_frames
     J = skel.num_joints
-    world_pos = None
-    world_rot = None
+    poses = _SourcePoses(motion)
     out = []
     for i, entry in enumerate(entries):
         where = f"constraints[{i}]"
@@ -188,27 +210,22 @@ def from_spec(motion, spec, source="constraints"):
             raise InputError("an End Site has no orientation; constrain its joint instead", source,
                              field=f"{where}.orientation")
         frames = range(first, last + 1)
-        need_source = kinds and kinds[0] in ("hold", "offset") or orient == "hold"
-        if need_source and world_pos is None:
-            # One FK of the source motion serves every hold/offset entry.
-            world_pos = motion.world_positions(include_end_sites=True)
-            _, world_rot = motion.fk()
         if not kinds:
             positions = [None] * len(frames)
             if orient is None:
                 raise InputError("nothing to constrain: give hold, offset, position or orientation", source, field=where)
         elif kinds[0] == "hold":
-            positions = [world_pos[first, point].copy()] * len(frames)
+            positions = [poses.at([first])[0][0, point].copy()] * len(frames)
         elif kinds[0] == "offset":
             off = _vector(entry["offset"], 3, f"{where}.offset", source)
-            positions = list(world_pos[first:last + 1, point] + off)
+            positions = list(poses.at(frames)[0][:, point] + off)
         else:
             p = _vector(entry["position"], 3, f"{where}.position", source)
             positions = [p] * len(frames)
         if orient is None:
             q = None
         elif orient == "hold":
-            q = world_rot[first, point].copy()
+            q = poses.at([first])[1][0, point].copy()
         else:
             q = _vector(orient, 4, f"{where}.orientation", source)
             n = np.linalg.norm(q)

@@ -26,6 +26,13 @@ from .blend import smootherstep
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
+# Clip-wide measures (the calibration pose, the body height) look at no more than this
+# many frames (evenly spread for the height), so that a long clip costs what its
+# constrained stretch does.
+MEASURE_FRAMES = 10000
+# The exact pass's pop test compares a frame with the motion within this many seconds
+# of it (the whole of any clip up to this long).
+POP_WINDOW_SECONDS = 10.0
 
 
 @dataclass
@@ -163,25 +170,38 @@ class _Targets:
         return got, pe, oe
 
 
-def _frame_peaks(motion):
-    """(F,) the largest joint acceleration (file units/s²) at each frame; 0 at the two
-    end frames, which have no central difference, and at a leading calibration pose
-    (``body.calibration_frames``: CMU's T-pose frame 0, whose jump into the motion is no
-    measure of what the motion allows) and the frame after it."""
+def _frame_peaks(motion, zero):
+    """(F,) the largest joint acceleration (file units/s²) at each frame of ``motion``
+    (consecutive clip frames, except where ``zero (F,) bool`` says): 0 at the two end
+    frames, which have no central difference, and where ``zero`` is set (frames whose
+    neighbours are not in ``motion``, and a leading calibration pose and the frame
+    after it, ``body.calibration_frames``: CMU's T-pose frame 0, whose jump into the
+    motion is no measure of what the motion allows)."""
     acc = joint_accelerations(motion.world_positions(), motion.frame_time)
     out = np.zeros(motion.num_frames)
     if len(acc):
         out[1:-1] = acc.max(axis=1)
-        out[:calibration_frames(motion) + 1] = 0.0
+        out[zero] = 0.0
     return out
 
 
 def _window_max(x, w):
-    """(F,) the maximum of ``x (F,)`` over frames f-w .. f+w."""
-    if w <= 0 or len(x) == 0:
+    """``x (F, ...)``'s maximum over frames f-w .. f+w (clipped to the clip) at each
+    frame f: by doubling, O(F log w), without scipy (whose import alone outweighs a
+    short fit)."""
+    x = np.asarray(x)
+    n = len(x)
+    if w <= 0 or n == 0:
         return x
-    from scipy.ndimage import maximum_filter1d
-    return maximum_filter1d(x, size=2 * w + 1, mode="nearest")
+    if w >= n - 1:
+        return np.broadcast_to(x.max(axis=0), x.shape).copy()
+    size = 2 * w + 1
+    pad = np.concatenate([np.repeat(x[:1], w, axis=0), x, np.repeat(x[-1:], w, axis=0)])
+    m, span = pad, 1  # m[i] = max(pad[i : i + span])
+    while 2 * span <= size:
+        m = np.maximum(m[:-span], m[span:])
+        span *= 2
+    return np.maximum(m[:n], m[size - span:size - span + n])
 
 
 def _faded(num_frames, frames, disp, ramp):
@@ -213,8 +233,7 @@ def _faded(num_frames, frames, disp, ramp):
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
                 unseen, pop_window_seconds, pop_factor=1.2, free_window_seconds=0.1):
     """Per-frame IK at the constrained frames off by at most ``limit``; returns the
-    ``FrameEdits`` to apply to ``current``, the achieved positions (N, 3), position (N,)
-    and orientation (N,) errors after them, and the number of frames set.
+    ``FrameEdits`` to apply to ``current`` and the number of frames set.
 
     Every such constrained frame (met ones too, so that a run of them has no holes) is
     set to its IK pose, and the change fades out over ``free_window_seconds`` into the
@@ -242,7 +261,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)  # a margin below the tolerance
     within = targets.per_frame_all(pe <= limit)
     if not (within & ~targets.per_frame_all(met)).any():
-        return _faded(current.num_frames, [], np.zeros((0, current.num_joints + 1, 3)), 0), *targets.errors(current), 0
+        return _faded(current.num_frames, [], np.zeros((0, current.num_joints + 1, 3)), 0), 0
     todo = np.flatnonzero(within)
     skel = current.skeleton
     F = current.num_frames
@@ -253,7 +272,15 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     T, R, _ = ik.solve(sub, cons, settings, source_rotations=source_rot[fr], hinges=hinges)
     disp = sub.replace(translations=T, rotations=quat.align(R, sub.rotations)).ominus(sub)
     w = F if pop_window_seconds is None else max(1, int(round(pop_window_seconds / float(current.frame_time))))
-    allowed = pop_factor * _window_max(np.maximum(_frame_peaks(current), _frame_peaks(source)), w)
+    wf = max(1, int(round(free_window_seconds / float(current.frame_time))))
+    # Everything below is judged on the frames near the candidates (their fades, their
+    # neighbours' accelerations, the windows those are measured against): the cost
+    # follows the constrained stretch, not the clip.
+    region, broken = _region(fr, max(w, wf) + 3, F)
+    calib = calibration_frames(source[:min(F, MEASURE_FRAMES)])
+    cur_r, src_r = current[region], source[region]
+    zero = broken | (region <= calib)  # no acceleration there to judge by (see _frame_peaks)
+    allowed = pop_factor * _window_max(np.maximum(_frame_peaks(cur_r, zero), _frame_peaks(src_r, zero)), w)
     # Per joint: the joints outside each frame's constrained limbs.
     limbs = ik.find_limbs(skel)
     free = np.ones((len(fr), skel.num_joints), dtype=bool)
@@ -262,24 +289,23 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
             lb = ik.limb_of_point(skel, c.point, limbs)
             free[i] &= ~(ik._descendants(skel, lb[0]) if lb is not None else np.isin(
                 np.arange(skel.num_joints), ik.rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
-    acc_ref = np.maximum(_joint_acc(current), _joint_acc(source))
-    wf = max(1, int(round(free_window_seconds / float(current.frame_time))))
-    from scipy.ndimage import maximum_filter1d
+    acc_ref = np.maximum(_joint_acc(cur_r, broken), _joint_acc(src_r, broken))
     # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
     # calibration frame's jump, CMU's T-pose frame 0, must not set it).
-    free_allowed = pop_factor * maximum_filter1d(acc_ref, size=2 * wf + 1, axis=0, mode="nearest") \
-        + 0.05 * np.percentile(acc_ref, 99)
-    near = [np.maximum(fr - 1, 0), fr, np.minimum(fr + 1, F - 1)]
+    free_allowed = pop_factor * _window_max(acc_ref, wf) + 0.05 * np.percentile(acc_ref, 99)
+    at = np.searchsorted(region, fr)  # the candidates' places in the region
+    n = len(region)
+    near = [np.maximum(at - 1, 0), at, np.minimum(at + 1, n - 1)]
     keep = np.ones(len(fr), dtype=bool)
     limb_only = np.zeros(len(fr), dtype=bool)
     while True:  # each round drops a frame or switches some to their limb pose: this ends
-        edits = _faded(F, fr[keep], disp[keep], wf)
-        out = edits.apply(current)
-        over = _frame_peaks(out) > allowed
+        edits = _faded(n, at[keep], disp[keep], wf)
+        out = edits.apply(cur_r)
+        over = _frame_peaks(out, zero) > allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
         pop = keep & (~unseen_todo | limb_only) & (over[near[0]] | over[near[1]] | over[near[2]])
-        jerk = _joint_acc(out) > free_allowed
-        drags = keep & ~limb_only & np.any([(jerk[n] & free).any(axis=1) for n in near], axis=0)
+        jerk = _joint_acc(out, broken) > free_allowed
+        drags = keep & ~limb_only & np.any([(jerk[k] & free).any(axis=1) for k in near], axis=0)
         if drags.any():
             for i in np.flatnonzero(drags):  # only the limb joints of frame i's constraints move
                 held = np.concatenate([[True], free[i]])  # slot 0, the root translation, too
@@ -292,22 +318,48 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
         if not pop.any():
             break
         keep &= ~pop
-    got, pe2, oe2 = targets.errors(out)
-    return edits, got, pe2, oe2, int(keep.sum())
+    return FrameEdits(region[edits.frames], edits.displacement), int(keep.sum())
 
 
-def _joint_acc(motion):
-    """(F, J) each joint's acceleration magnitude (file units/s²), 0 at the end frames."""
+def _measured(motion):
+    """``motion`` itself, or for a clip over ``MEASURE_FRAMES`` that many of its frames
+    evenly spread: what clip-wide measures (the body height) look at."""
+    F = motion.num_frames
+    if F <= MEASURE_FRAMES:
+        return motion
+    return motion[np.unique(np.linspace(0, F - 1, MEASURE_FRAMES).astype(int))]
+
+
+def _region(frames, reach, num_frames):
+    """The frames within ``reach`` of any of ``frames`` (sorted): (n,) clip frames and
+    (n,) bool, True where a region frame lacks a clip neighbour in the region (no central
+    difference there)."""
+    lo = np.maximum(np.asarray(frames) - reach, 0)
+    hi = np.minimum(np.asarray(frames) + reach, num_frames - 1)
+    cover = np.zeros(num_frames + 1, dtype=int)
+    np.add.at(cover, lo, 1)
+    np.add.at(cover, hi + 1, -1)
+    region = np.flatnonzero(np.cumsum(cover)[:num_frames] > 0)
+    broken = np.ones(len(region), dtype=bool)
+    if len(region) > 2:
+        broken[1:-1] = (region[2:] - region[1:-1] != 1) | (region[1:-1] - region[:-2] != 1)
+    return region, broken
+
+
+def _joint_acc(motion, zero):
+    """(F, J) each joint's acceleration magnitude (file units/s²), 0 at the end frames
+    and where ``zero (F,) bool`` is set (no clip neighbours there)."""
     acc = joint_accelerations(motion.world_positions(), motion.frame_time)
     out = np.zeros((motion.num_frames, motion.num_joints))
     if len(acc):
         out[1:-1] = acc
+        out[zero] = 0.0
     return out
 
 
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
-        method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=None,
+        method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=POP_WINDOW_SECONDS,
         on_level=None):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
@@ -327,9 +379,11 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     ``exact_pass_unseen`` × body height (about 8 mm for a person) are always set, the
     others only where the pass makes no pop. pop_window_seconds: a frame's IK pose
     counts as a pop when it raises the joint accelerations above 1.2× the largest of the
-    spline result or the source within this many seconds of it; None (default): within
-    the whole clip, the project's measure of a pop (``metrics.peak_acceleration`` at
-    most 1.2× the source's). 0.1 is stricter: no sharper motion than nearby.
+    spline result or the source within this many seconds of it (default
+    ``POP_WINDOW_SECONDS``, 10 s: for clips up to that long the whole clip, the project's
+    measure of a pop, ``metrics.peak_acceleration`` at most 1.2× the source's; longer
+    clips are judged locally, which keeps the pass's cost to the constrained stretch);
+    None: the whole clip however long. 0.1 is stricter: no sharper motion than nearby.
     on_level: None, or a callable given each level's record (the dict that lands in
     ``FitResult.levels``) as soon as that level is done, for live progress.
 
@@ -348,7 +402,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
-    height = analysis.body_height(motion)
+    height = analysis.body_height(_measured(motion))
     mpu = meters_per_unit if meters_per_unit is not None else motion.meters_per_unit
     tol = default_tolerance(motion, height, mpu) if tolerance is None else float(tolerance)
     if not tol > 0:
@@ -356,7 +410,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     ori_tol = np.radians(orientation_tolerance_deg)
     h0 = float(coarsest_frames_per_knot) if coarsest_frames_per_knot else default_coarsest_spacing(F, motion.fps)
     if limits is None:
-        limits = default_limits(motion)
+        limits = default_limits(_measured(motion))
     elif limits is False:
         limits = None
     hinges = {} if limits is None else {(h.upper, h.mid, h.end): h.axis for h in limits.hinges}
@@ -366,7 +420,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     # Limits measured from the source pose refer to the source at the same frame.
     source_rot = motion.rotations
     warp = Warp()
-    current = motion
+    current = motion  # until a level changes it: then one copy, changed in place level by level
     levels = []
     got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
@@ -378,7 +432,9 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         t0 = time.perf_counter()
         level, samples = _fit_level(current, targets, pe, oe, tol, ori_tol, h, settings, source_rot, hinges, method)
         warp.levels.append(level)
-        current = level.apply(current)  # m_k = m_{k-1} ⊕ w_k
+        if current is motion:
+            current = motion.replace(translations=motion.translations.copy(), rotations=motion.rotations.copy())
+        level.apply(current, in_place=True)  # m_k = m_{k-1} ⊕ w_k
         got, pe, oe = targets.errors(current)
         levels.append(_level_record(k, h, samples, targets, pe, oe, height, level, F))
         if not (exact_pass and k == last):  # the last level's record waits for the exact pass
@@ -386,10 +442,11 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
             if on_level is not None:
                 on_level(levels[-1])
     if exact_pass and len(levels) == len(spacings) and len(levels):
-        edits, got, pe, oe, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol, exact_pass_limit * height,
-                                                  settings, source_rot, hinges, motion, exact_pass_unseen * height,
-                                                  pop_window_seconds=pop_window_seconds)
-        current = edits.apply(current)
+        edits, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol, exact_pass_limit * height,
+                                     settings, source_rot, hinges, motion, exact_pass_unseen * height,
+                                     pop_window_seconds=pop_window_seconds)
+        edits.apply(current, in_place=True)
+        got, pe, oe = targets.errors(current)
         record = levels[-1]
         if n_exact:
             warp.levels.append(edits)
