@@ -58,17 +58,20 @@ def locality_window(distance, spacing):
     return smootherstep(np.clip((WINDOW_ZERO_SPANS - np.asarray(distance, dtype=float) / spacing) / span, 0.0, 1.0))
 
 
-def _apply_rows(motion, frames, displacement):
+def _apply_rows(motion, frames, displacement, in_place=False):
     """``motion`` with ``displacement (len(frames), J+1, 3)`` applied (⊕) at ``frames``
-    only (a new motion; the other frames are the same arrays' copies, untouched)."""
+    only: a new motion (the other frames copied untouched), or ``motion`` itself with its
+    arrays changed at those frames when ``in_place`` (no copy of a long clip)."""
     if len(frames) == 0:
         return motion
     part = motion[frames].oplus(displacement)
-    t = motion.translations.copy()
-    r = motion.rotations.copy()
+    if in_place:
+        t, r = motion.translations, motion.rotations
+    else:
+        t, r = motion.translations.copy(), motion.rotations.copy()
     t[frames] = part.translations
     r[frames] = part.rotations
-    return motion.replace(translations=t, rotations=r)
+    return motion if in_place else motion.replace(translations=t, rotations=r)
 
 
 @dataclass
@@ -94,12 +97,12 @@ class WarpLevel:
             d = d * locality_window(frame_distance(self.window_frames, frames), self.spacing)[:, None, None]
         return d
 
-    def apply(self, motion):
-        """``motion ⊕ w`` on the frames the level reaches."""
+    def apply(self, motion, in_place=False):
+        """``motion ⊕ w`` on the frames the level reaches (see ``_apply_rows``)."""
         frames = self.frames_changed(motion.num_frames)
         if len(frames) == 0:
             return motion
-        return _apply_rows(motion, frames, self.displacement(motion.num_frames, frames))
+        return _apply_rows(motion, frames, self.displacement(motion.num_frames, frames), in_place)
 
 
 @dataclass
@@ -113,8 +116,8 @@ class FrameEdits:
     def frames_changed(self, num_frames):
         return np.asarray(self.frames)
 
-    def apply(self, motion):
-        return _apply_rows(motion, self.frames, self.displacement)
+    def apply(self, motion, in_place=False):
+        return _apply_rows(motion, self.frames, self.displacement, in_place)
 
 
 @dataclass
