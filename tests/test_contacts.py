@@ -142,3 +142,35 @@ def test_cmu_run_has_flight_phases():
     # Running has flight: frames with no foot point planted, and never both ankles at once.
     assert (~either).sum() > 0.3 * run.num_frames
     assert not (mask[:, lf] & mask[:, rf]).any()
+
+
+def test_runs_of_true():
+    """``runs``: starts and exclusive ends, at the edges too; ``column_runs`` per column."""
+    from mocapfit.contacts import column_runs, runs
+
+    s, e = runs([True, True, False, True, False, False, True])
+    assert s.tolist() == [0, 3, 6] and e.tolist() == [2, 4, 7]
+    s, e = runs(np.zeros(5, bool))
+    assert len(s) == len(e) == 0
+    mask = np.array([[1, 0], [1, 1], [0, 1]], bool)
+    assert [(a.tolist(), b.tolist()) for a, b in column_runs(mask)] == [([0], [2]), ([1], [3])]
+
+
+def test_foot_groups_and_anchors_on_cmu():
+    """Every CMU foot point (ankle, toe, toe-tip End Site) is grouped under its side's
+    ankle and anchored to it (``plants``)."""
+    from mocapfit.plants import foot_anchors, foot_groups, joints_above
+
+    skel = load_motion(WALK).skeleton
+    feet = foot_points(skel)
+    group = foot_groups(feet, skel)
+    for side in ("Left", "Right"):
+        ankle = skel.names.index(f"{side}Foot")
+        ks = [k for k, p in enumerate(feet) if ankle in joints_above(skel, p)]
+        assert len(ks) >= 3  # ankle, toe, toe tip
+        assert {int(group[k]) for k in ks} == {feet.index(ankle)}
+    lf, rf = skel.names.index("LeftFoot"), skel.names.index("RightFoot")
+    anchors = foot_anchors(skel, feet, {("L", "ankle"): (None, lf), ("R", "ankle"): (None, rf)})
+    assert set(anchors) == set(feet)
+    assert {anchors[p] for p in feet if lf in joints_above(skel, p)} == {lf}
+    assert {anchors[p] for p in feet if rf in joints_above(skel, p)} == {rf}

@@ -434,3 +434,31 @@ def test_another_body_on_the_same_hierarchy_is_retargeted_first(z_up):
     assert np.allclose(res.motion.skeleton.offsets, run.skeleton.offsets)
     assert res.metrics["output"]["max_constraint_error"] * mpu <= 1e-3
     assert res.metrics["output"]["acceleration_ratio"] <= 1.5
+
+
+def test_smootherstep_is_a_c2_ramp():
+    """``blend.smootherstep``: 0 and 1 at the ends (clipped beyond), 1/2 at the middle,
+    symmetric, and zero first and second differences at both ends (to the step's order)."""
+    from mocapfit.blend import smootherstep
+
+    assert smootherstep(np.array([-1.0, 0.0, 0.5, 1.0, 2.0])).tolist() == [0.0, 0.0, 0.5, 1.0, 1.0]
+    x = np.linspace(0, 1, 101)
+    assert np.allclose(smootherstep(x) + smootherstep(1 - x), 1.0, atol=1e-15)
+    h = 1e-4
+    for end in (0.0, 1.0):
+        d1 = (smootherstep(end + h) - smootherstep(end - h)) / (2 * h)
+        d2 = (smootherstep(end + h) - 2 * smootherstep(end) + smootherstep(end - h)) / h ** 2
+        assert abs(d1) < 1e-5 and abs(d2) < 1e-2
+
+
+def test_report_and_plants_need_neither_the_fitter_nor_the_stitch():
+    """report.py and plants.py sit below the jobs: importing them loads no fitter,
+    retarget or stitch (so the fitter can use report.constraint_errors without a circle)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, mocapfit.report, mocapfit.plants, mocapfit.blend; "
+            "print(sorted(m for m in ('mocapfit.fitter', 'mocapfit.retarget', 'mocapfit.stitch') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
