@@ -213,8 +213,8 @@ SIGNATURE_SIDED = ("hip", "knee", "ankle", "toe", "shoulder", "elbow", "wrist")
 
 def skeleton_signature(skeleton):
     """What makes clips joinable: the parent of every joint and which joints the body
-    model (:mod:`mocapfit.body`) takes for the pelvis, head, legs and arms, hashed (hex
-    sha1, 16 characters). Names are not in it: a renamed copy of a rig, in any naming
+    model (:mod:`mocapfit.body`) takes for the pelvis, head, legs and arms, and the rest
+    pose's handedness (:func:`_handedness`), hashed (hex sha1, 16 characters). Names are not in it: a renamed copy of a rig, in any naming
     convention the body model reads, has the same signature (:func:`conform` renames);
     nor are bone lengths (the stitch carries another subject onto the first clip's
     bones)."""
@@ -223,8 +223,25 @@ def skeleton_signature(skeleton):
     b = body_of(skeleton)
     roles = {r: b.get(r) for r in SIGNATURE_ROLES}
     roles.update({f"{s}.{r}": b.get(r, s) for r in SIGNATURE_SIDED for s in ("L", "R")})
-    text = json.dumps([skeleton.parents.tolist(), sorted(roles.items())])
+    text = json.dumps([skeleton.parents.tolist(), sorted(roles.items()), _handedness(skeleton, b)])
     return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _handedness(skeleton, body):
+    """+1 or -1: which way round the rest pose is built (left hip, up the spine and
+    forward along the feet, as a right- or left-handed triple); a mirrored copy whose
+    names were not swapped has the other (its "left" leg on the right), and must not be
+    joined to the original. 0 where the rest pose does not say."""
+    from .motion import Motion
+
+    hl, hr, a, t = body.get("hip", "L"), body.get("hip", "R"), body.get("ankle", "L"), body.get("toe", "L")
+    if None in (hl, hr, a, t, body.pelvis, body.head):
+        return 0
+    pos = Motion.rest(skeleton).world_positions(include_end_sites=True)[0]
+    d = float(np.dot(np.cross(pos[hl] - pos[hr], pos[body.head] - pos[body.pelvis]), pos[t] - pos[a]))
+    scale = float(np.linalg.norm(pos[hl] - pos[hr]) * np.linalg.norm(pos[body.head] - pos[body.pelvis])
+                  * np.linalg.norm(pos[t] - pos[a]))
+    return 0 if abs(d) <= 1e-6 * scale else int(np.sign(d))
 
 
 def conform(motion, skeleton):

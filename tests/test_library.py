@@ -241,3 +241,16 @@ def test_a_batch_plan_stitches_a_sequence_from_the_library(built, tmp_path):
     rep = json.loads((tmp_path / "out" / "seq.json").read_text())
     assert [p["tag"] for p in rep["sequence"]["pieces"]] == ["walk", "run"]
     assert load_motion(tmp_path / "out" / "seq.bvh").num_frames == rep["frames"]
+
+
+def test_a_mirrored_copy_with_unswapped_names_is_another_skeleton():
+    walk = load_motion(WALK)
+    skel = walk.skeleton
+    flip = np.array([-1.0, 1.0, 1.0])
+    mirror = walk.replace(skeleton=skel.replace(offsets=skel.offsets * flip, end_site_offsets=skel.end_site_offsets * flip),
+                          translations=walk.translations * flip, rotations=walk.rotations * [1.0, -1.0, -1.0, 1.0],
+                          euler_hint=None)
+    # Its "left" leg is on the right: joining it to the original would swap the feet.
+    assert library.skeleton_signature(mirror.skeleton) != library.skeleton_signature(skel)
+    assert library.skeleton_signature(relayout.renamed(mirror, "mixamo").skeleton) == \
+        library.skeleton_signature(mirror.skeleton)
