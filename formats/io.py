@@ -285,7 +285,7 @@ def verify_written(tmp, shown):
     if kind in BVH_EXTENSIONS:
         from .bvh import read_bvh as check
     else:
-        from .usd import list_skeletons as check  # opens the stage and finds its skeletons
+        from .usd import check_written as check  # opens the stage and finds its skeletons
     try:
         check(tmp)
     except InputError as e:

@@ -286,16 +286,19 @@ def write_usd(motion, path, lossless=True):
                 zw.AddFile(str(inner), inner.name)
                 zw.Save()
         else:
-            _write_layer(motion, lossless, Path(tmp), path)
+            checked = _write_layer(motion, lossless, Path(tmp), path)
+            if checked is not None:  # read back by the export child: as the file is now named
+                _checked[str(path)] = checked
 
 
 # ``Sdf.Layer.Export`` holds the interpreter lock from start to end, so no signal
 # handler runs meanwhile: it takes about 8 us per joint-frame as .usda text and 0.6 us
 # as .usdc (measured, 11k-50k frames x 31 joints; a 500k-frame clip would be 2 minutes
 # of .usda). Exports estimated longer than this are done by a child process, which the
-# caller can stop at any moment (``_export_in_child``); starting one costs about 0.5-1 s
-# (Python, numpy and pxr), so small stages stay in process.
-IN_PROCESS_EXPORT_SECONDS = 0.4
+# caller can stop at any moment (``_export_in_child``). Starting one costs about 1 s
+# (Python, numpy and pxr; more on a loaded machine), so stages whose export ends well
+# within the second SIGTERM is given stay in process (cmu_01_01, 2752 x 31, as .usda).
+IN_PROCESS_EXPORT_SECONDS = 0.75
 _EXPORT_SECONDS_PER_JOINT_FRAME = {".usda": 8e-6}
 _BINARY_EXPORT_SECONDS_PER_JOINT_FRAME = 6e-7
 # Test hook: a FIFO the export child opens for writing just before Sdf writes the file
@@ -305,51 +308,137 @@ EXPORT_STARTED_FIFO_ENV = "MOCAPFIT_TEST_EXPORT_STARTED_FIFO"
 
 def _write_layer(motion, lossless, target, shown):
     """Build the stage of ``motion`` and export it to ``target`` (format by its
-    extension), in this process or, when the export is long, in a child."""
+    extension), in this process or, when the export is long, in a child. Returns the
+    ``_stat_key`` of the file when the child has also read it back, else None."""
     rate = _EXPORT_SECONDS_PER_JOINT_FRAME.get(target.suffix.lower(), _BINARY_EXPORT_SECONDS_PER_JOINT_FRAME)
     if motion.num_frames * motion.num_joints * rate <= IN_PROCESS_EXPORT_SECONDS:
         stage = build_stage(motion, lossless=lossless)  # (held: the layer lives as long as its stage)
         _export(stage.GetRootLayer(), target, shown)
-    else:
-        _export_in_child(motion, lossless, target, shown)
+        return None
+    return _export_in_child(motion, lossless, target, shown)
 
 
 def _export_in_child(motion, lossless, target, shown):
-    """``build_stage`` and ``_export`` run by a child Python process that gets the
-    motion pickled on its stdin. Any exception here (KeyboardInterrupt from SIGTERM
-    or Ctrl-C while waiting) kills the child and removes the temporary file Sdf writes
-    beside ``target`` before renaming it, then propagates: the caller's own temporary
-    handling (``atomic_output``, ``Outputs``) does the rest. Errors of the child come
-    back as the InputError or MocapfitError it raised."""
+    """``build_stage`` and ``_export`` run by a child Python process, which then reads
+    the file back (``list_skeletons``, what ``formats.io.verify_written`` asks) so that
+    the caller need not open a big text stage again in process (``check_written``).
+    Errors of the child come back as the InputError (naming ``shown``) or
+    MocapfitError it raised. Stopped early (SIGTERM, Ctrl-C), the child is killed and
+    the temporary file Sdf writes beside ``target`` removed; the caller's own
+    temporary handling (``atomic_output``, ``Outputs``) does the rest."""
+    result = _call_in_child("export", (motion, lossless, str(target)), shown, lambda: _remove_sdf_temporaries(target))
+    return tuple(result)
+
+
+def _call_in_child(task, args, shown, cleanup=lambda: None):
+    """Run ``_CHILD_TASKS[task](*args)`` in a child Python process (the arguments
+    pickled on its stdin) and return its JSON result. Any exception while waiting
+    (KeyboardInterrupt from SIGTERM or Ctrl-C) kills the child, runs ``cleanup`` and
+    propagates."""
     import json
     import pickle
     import subprocess
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-c", "from mocapfit.formats.usd import _export_child; _export_child()"],
+    proc = subprocess.Popen([sys.executable, "-c", "from mocapfit.formats.usd import _child_main; _child_main()"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         try:
-            pickle.dump((motion, lossless, str(target)), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((task, args), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
         except BrokenPipeError:  # the child ended early: its output says why
             pass
         out, err = proc.communicate()  # (closes stdin, reads both pipes)
     except BaseException:
         proc.kill()
         proc.wait()
-        _remove_sdf_temporaries(target)
+        cleanup()
         raise
-    if proc.returncode == 0:
-        return
-    _remove_sdf_temporaries(target)
     try:
         report = json.loads(out.decode("utf-8").strip().splitlines()[-1])
     except (ValueError, IndexError):
+        report = None
+    if proc.returncode == 0 and report is not None and "result" in report:
+        return report["result"]
+    cleanup()
+    if report is None:
         last = (err.decode("utf-8", "replace").strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
-        raise MocapfitError(f"{shown}: the USD export process failed: {last[:300]}") from None
+        raise MocapfitError(f"{shown}: the USD process failed: {last[:300]}")
     if "input_error" in report:
-        raise InputError(report["input_error"], shown)
+        message, line, field = report["input_error"]
+        raise InputError(message, shown, line, field)
     raise MocapfitError(report["error"])
+
+
+# Files the export child wrote and read back: path -> (size, mtime_ns, inode) then
+# (a rename keeps all three). ``check_written`` takes an entry out when it uses it.
+_checked = {}
+
+
+def _stat_key(path):
+    st = os.stat(path)
+    return (st.st_size, st.st_mtime_ns, st.st_ino)
+
+
+def check_written(path):
+    """InputError unless the USD file ``path`` opens and its skeletons can be listed
+    (``list_skeletons``): ``formats.io.verify_written``'s check. Skipped for a file the
+    export child already read back, unchanged since; a big .usda (opening its text
+    holds the interpreter for ~50 ns per byte: 5 s for a 95 MB file) is opened by a
+    child process."""
+    path = Path(path)
+    with contextlib.suppress(OSError):
+        if _checked.pop(str(path), None) == _stat_key(path):
+            return
+    if path.suffix.lower() == ".usda" and path.stat().st_size * 5e-8 > IN_PROCESS_EXPORT_SECONDS:
+        _call_in_child("check", (str(path),), path)
+    else:
+        list_skeletons(path)
+
+
+def _child_export(motion, lossless, target):
+    stage = build_stage(motion, lossless=lossless)
+    fifo = os.environ.get(EXPORT_STARTED_FIFO_ENV)
+    if fifo:
+        open(fifo, "wb").close()
+    _export(stage.GetRootLayer(), Path(target), target)
+    del stage
+    try:
+        list_skeletons(target)
+    except InputError as e:
+        raise InputError(f"the written file does not read back ({e.message})", target) from None
+    return _stat_key(target)
+
+
+def _child_check(path):
+    list_skeletons(path)
+    return True
+
+
+_CHILD_TASKS = {"export": _child_export, "check": _child_check}
+
+
+def _child_main():
+    """A USD child process's main: read ``(task, args)`` pickled on stdin, run the
+    task, print one JSON line on stdout, ``{"result": ...}`` and exit 0, or the error
+    and exit 1."""
+    import json
+    import pickle
+    import sys
+
+    with contextlib.suppress(Exception):  # Linux: die with the parent (a SIGKILL leaves no writer behind)
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    try:
+        task, args = pickle.load(sys.stdin.buffer)
+        print(json.dumps({"result": _CHILD_TASKS[task](*args)}))
+    except InputError as e:
+        print(json.dumps({"input_error": [e.message, e.line, e.field]}))
+        sys.exit(1)
+    except MocapfitError as e:
+        print(json.dumps({"error": str(e)}))
+        sys.exit(1)
 
 
 def _export(layer, target, shown):
@@ -376,34 +465,6 @@ def _remove_sdf_temporaries(target):
             if name.startswith(prefix) and len(name) == len(prefix) + 6 and name != target.name:
                 with contextlib.suppress(OSError):
                     os.unlink(target.parent / name)
-
-
-def _export_child():
-    """The export child's main: read ``(motion, lossless, target)`` pickled on stdin,
-    build and export the stage, exit 0; on failure print one JSON line (the error)
-    on stdout and exit 1."""
-    import json
-    import pickle
-    import sys
-
-    with contextlib.suppress(Exception):  # Linux: die with the parent (a SIGKILL leaves no writer behind)
-        import ctypes
-        import signal
-
-        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    try:
-        motion, lossless, target = pickle.load(sys.stdin.buffer)
-        stage = build_stage(motion, lossless=lossless)
-        fifo = os.environ.get(EXPORT_STARTED_FIFO_ENV)
-        if fifo:
-            open(fifo, "wb").close()
-        _export(stage.GetRootLayer(), Path(target), target)
-    except InputError as e:
-        print(json.dumps({"input_error": e.message}))
-        sys.exit(1)
-    except MocapfitError as e:
-        print(json.dumps({"error": str(e)}))
-        sys.exit(1)
 
 
 def validate_usd(path):

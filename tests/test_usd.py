@@ -767,6 +767,12 @@ def test_export_by_a_child_process_gives_the_same_bytes(ext, tmp_path, monkeypat
     U.write_usd(m, child)
     assert len(calls) == 1
     assert here.read_bytes() == child.read_bytes()
+    if ext != ".usdz":  # the child read the file back: the transaction's check does not open it again
+        monkeypatch.setattr(U, "list_skeletons", lambda *a: pytest.fail("opened again"))
+        U.check_written(child)
+        monkeypatch.undo()
+        monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+    U.check_written(child)  # .usda: in a child process (a big text), else in process
     assert sorted(p.name for p in child.parent.iterdir()) == [child.name]
     back = U.read_usd(child)
     assert np.array_equal(back.rotations, m.rotations) and np.array_equal(back.translations, m.translations)
@@ -781,6 +787,20 @@ def test_export_child_error_is_one_input_error(tmp_path, monkeypatch):
         U._export_in_child(m, True, tmp_path / "file" / "x.usda", tmp_path / "x.usda")
     assert str(e.value).startswith(f"{tmp_path / 'x.usda'}: USD could not write the file")
     assert "\n" not in str(e.value)
+
+
+def test_written_check_of_a_big_text_stage_in_a_child(tmp_path, monkeypatch):
+    """The read-back check of a big .usda runs in a child; a damaged file is one
+    InputError naming it."""
+    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+    good, bad = tmp_path / "good.usda", tmp_path / "bad.usda"
+    U.write_usd(read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh"), good)
+    U._checked.clear()
+    U.check_written(good)
+    bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(InputError) as e:
+        U.check_written(bad)
+    assert str(e.value).startswith(f"{bad}: USD cannot open the stage") and "\n" not in str(e.value)
 
 
 def test_sigterm_during_a_long_usda_export_exits_130_and_leaves_nothing(tmp_path):
