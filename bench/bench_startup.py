@@ -14,6 +14,13 @@ numpy"`` (the floor of any numpy program):
   ``info`` is measured against (issue target: info within 1.2x of it).
 
 Also prints the machine's load average, since these are wall times.
+
+Every command runs as a user's install does: with bytecode caching. A
+``PYTHONDONTWRITEBYTECODE`` in the environment (some harnesses set it) is dropped and
+``.pyc`` files go to a temporary ``PYTHONPYCACHEPREFIX``, written by the untimed
+warm-up round: otherwise every start recompiles mocapfit's sources (about 0.1 s for
+``info``) while numpy's and pybvh's come precompiled from pip. ``--no-bytecode`` keeps
+the environment as it is.
 """
 
 import argparse
@@ -22,6 +29,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -43,9 +51,9 @@ def mocapfit_command():
     return [exe] if exe else [sys.executable, "-m", "mocapfit"]
 
 
-def wall(cmd):
+def wall(cmd, env=None):
     t = time.perf_counter()
-    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, env=env)
     return time.perf_counter() - t
 
 
@@ -53,7 +61,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("file", nargs="?", type=Path, default=CORPUS_CLIP if CORPUS_CLIP.exists() else FIXTURE_CLIP)
     ap.add_argument("--rounds", type=int, default=15)
+    ap.add_argument("--no-bytecode", action="store_true", help="keep PYTHONDONTWRITEBYTECODE if set")
     args = ap.parse_args()
+    env = dict(os.environ)
+    cache = tempfile.TemporaryDirectory(prefix="bench_startup_pyc_")
+    if not args.no_bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = cache.name
     mf = mocapfit_command()
     contenders = {
         'python -c "import numpy"': [sys.executable, "-c", "import numpy"],
@@ -67,13 +81,14 @@ def main():
     except ImportError:
         print("pybvh not installed: its row is skipped (pip install pybvh)", file=sys.stderr)
     for cmd in contenders.values():  # warm the page cache and .pyc files; not timed
-        wall(cmd)
+        wall(cmd, env)
     times = {name: [] for name in contenders}
     for _ in range(args.rounds):
         for name, cmd in contenders.items():
-            times[name].append(wall(cmd))
+            times[name].append(wall(cmd, env))
     base = statistics.median(times['python -c "import numpy"'])
-    print(f"{args.rounds} interleaved rounds; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"{args.rounds} interleaved rounds; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+          + ("environment as given" if args.no_bytecode else "bytecode cached"))
     print(f"{'command':<40} {'median s':>9} {'min':>7} {'max':>7} {'x numpy':>8}")
     for name, ts in times.items():
         med = statistics.median(ts)

@@ -3,7 +3,6 @@
 import contextlib
 import os
 import re
-import secrets
 from pathlib import Path
 
 from mocapfit.errors import InputError
@@ -81,7 +80,8 @@ def _create_temp(path, record):
     # The temporary's name must fit where the target's does (NAME_MAX, often 255 bytes).
     prefix = f".{path.name[:80]}{_TEMP_TAG}{os.getpid()}-"
     while True:
-        tmp = str(directory / f"{prefix}{secrets.token_hex(4)}{path.suffix[:16]}")
+        # (os.urandom is what secrets.token_hex reads; importing secrets costs 7 ms of every start)
+        tmp = str(directory / f"{prefix}{os.urandom(4).hex()}{path.suffix[:16]}")
         record(tmp)
         try:
             os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
