@@ -33,7 +33,7 @@ from mocapfit.motion import Motion
 from mocapfit.skeleton import Skeleton
 from mocapfit.validate import MAX_JOINT_FRAMES, MAX_LENGTH, check_frame_time, check_motion
 
-from .io import write_text_atomic
+from .io import atomic_output
 
 CHANNEL_NAMES = {
     name.lower(): name
@@ -675,8 +675,7 @@ def channel_values(motion):
         if rot:
             groups.setdefault(rot, []).append(j)
     for rot, joints in groups.items():
-        hint = None if motion.euler_hint is None else motion.euler_hint[:, joints]
-        e = quat.to_euler(motion.rotations[:, joints], rot, hint)
+        e = _euler(motion, joints, rot)
         for k, j in enumerate(joints):
             euler[j] = e[:, k]
     for j in order:
@@ -690,6 +689,28 @@ def channel_values(motion):
                 ri += 1
     values = np.stack(cols, axis=1) if cols else np.zeros((F, 0))
     return values, order
+
+
+# Frames per block of the Euler conversion when every frame has a hint.
+_EULER_BLOCK = 8192
+
+
+def _euler(motion, joints, order):
+    """Euler angles ``(F, len(joints), 3)`` in degrees of ``joints`` (one rotation
+    order), as ``quat.to_euler`` chooses them. Where every frame has a hint (a motion
+    the reader made), each frame's triple depends on that frame alone, so frames go a
+    block at a time and the conversion's temporaries stay a block's (about 5x a
+    block's rotations; at once they peaked at 2.6x the whole result); otherwise at
+    once (unhinted frames continue from the frames before them)."""
+    F = motion.num_frames
+    hint = motion.euler_hint
+    blocks = [(f0, min(f0 + _EULER_BLOCK, F)) for f0 in range(0, F, _EULER_BLOCK)]
+    if hint is None or any(np.isnan(hint[f0:f1, joints]).any() for f0, f1 in blocks):
+        return quat.to_euler(motion.rotations[:, joints], order, None if hint is None else hint[:, joints])
+    out = np.empty((F, len(joints), 3))
+    for f0, f1 in blocks:
+        out[f0:f1] = quat.to_euler(motion.rotations[f0:f1, joints], order, hint[f0:f1, joints])
+    return out
 
 
 def dfs_order(skel):
@@ -758,6 +779,18 @@ def _check_values(motion, values, where):
 def format_bvh(motion, where="<bvh>"):
     """The BVH text of a motion (LF line endings, tab indentation); MocapfitError naming
     ``where`` for a motion whose text would not read back (see ``_check_writable``)."""
+    return "".join(_bvh_pieces(motion, where))
+
+
+# Frames of MOTION text per piece: the digit arithmetic's temporaries (about 100 bytes
+# per value) stay some tens of MB.
+_TEXT_ROWS = 8192
+
+
+def _bvh_pieces(motion, where):
+    """The BVH text of a motion in pieces: the header, then the MOTION block a few
+    thousand frames at a time (what ``format_bvh`` joins and ``write_bvh`` streams).
+    The checks all run before the first piece."""
     skel = motion.skeleton
     _check_writable(motion, where)
     values, _ = channel_values(motion)
@@ -791,12 +824,16 @@ def format_bvh(motion, where="<bvh>"):
     lines.append("MOTION")
     lines.append(f"Frames: {motion.num_frames}")
     lines.append(f"Frame Time: {format_frame_time(motion.frame_time)}")
-    if values.shape[1]:
-        rows = 20000  # a chunk of frames at a time: the text buffer stays a few MB
-        lines.append("".join(fixed6_lines(values[r:r + rows]) for r in range(0, len(values), rows))[:-1])
-    else:
-        lines.extend([""] * motion.num_frames)
-    return "\n".join(lines) + "\n"
+    return _pieces(lines, values)
+
+
+def _pieces(header_lines, values):
+    yield "\n".join(header_lines) + "\n"
+    if not values.shape[1]:
+        yield "\n" * len(values)
+        return
+    for r in range(0, len(values), _TEXT_ROWS):
+        yield fixed6_lines(values[r:r + _TEXT_ROWS])
 
 
 _POW10 = 10 ** np.arange(16, dtype=np.int64)
@@ -836,5 +873,13 @@ def fixed6_lines(values):
 
 def write_bvh(motion, path):
     """Write ``motion`` to ``path`` as BVH, atomically; MocapfitError (and no file) for
-    a motion whose text would not read back."""
-    write_text_atomic(path, format_bvh(motion, path))
+    a motion whose text would not read back. The text goes to the file a piece at a
+    time (the whole of it is never in memory)."""
+    pieces = _bvh_pieces(motion, path)  # (checks the motion: no file for a refused one)
+    with atomic_output(path) as tmp:
+        try:
+            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                for piece in pieces:
+                    fh.write(piece)
+        except OSError as e:  # a full disk, a quota
+            raise InputError(f"cannot write the file: {e.strerror}", path) from None

@@ -157,6 +157,28 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
         parse_bvh(extra, "extra.bvh")
 
 
+def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
+    """The writer converts hinted frames to Euler angles and formats the MOTION block a
+    block of frames at a time, and streams it to the file: blocks of a few frames give
+    the very text of one block, with a hint on every frame, none, or some missing."""
+    import mocapfit.formats.bvh as bvh
+
+    motions = []
+    for p in sorted(FIXTURES.glob("*.bvh")):
+        m = read_bvh(p)
+        hint = m.euler_hint.copy()
+        hint[1:4, 0] = np.nan
+        motions += [m, m.replace(euler_hint=None), m.replace(euler_hint=hint)]
+    whole = [format_bvh(m) for m in motions]
+    monkeypatch.setattr(bvh, "_EULER_BLOCK", 7)
+    monkeypatch.setattr(bvh, "_TEXT_ROWS", 5)
+    for k, (m, text) in enumerate(zip(motions, whole)):
+        assert format_bvh(m) == text
+        out = tmp_path / f"m{k}.bvh"
+        write_bvh(m, out)
+        assert out.read_bytes() == text.encode("utf-8")
+
+
 def test_frame_time_kept_exactly():
     m = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
     assert m.frame_time == Fraction("0.0083333")
