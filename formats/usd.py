@@ -244,17 +244,22 @@ def build_stage(motion, lossless=True):
             "mocapfit: each frame's BVH channel values, joints in skeleton order (customData "
             "mocapfit.bvhChannels); with customData mocapfit.channelDecimals = d, each frame holds the "
             "change from the previous frame of the values times 10^d (whole numbers), else the values")
+    # Samples go straight into the layer (Sdf), attribute by attribute: a third of the
+    # time of UsdAttribute.Set per sample, and the same layer.
+    layer = stage.GetRootLayer()
+    set_sample = layer.SetTimeSample
+    columns = [(t_attr, Vt.Vec3fArray.FromNumpy, trans), (r_attr, Vt.QuatfArray.FromNumpy, rot)]
+    columns += [(a, Vt.Vec3fArray.FromNumpy, extents) for a in ext_attrs]
+    if v_attr is not None:
+        columns.append((v_attr, Vt.DoubleArray.FromNumpy, values))
     with Sdf.ChangeBlock():
+        for attr, make, data in columns:
+            where = attr.GetPath()
+            for f in range(F):
+                set_sample(where, float(f), make(data[f]))
+        where = s_attr.GetPath()
         for f in range(F):
-            t = float(f)
-            t_attr.Set(Vt.Vec3fArray.FromNumpy(trans[f]), t)
-            r_attr.Set(Vt.QuatfArray.FromNumpy(rot[f]), t)
-            s_attr.Set(scales, t)
-            ext = Vt.Vec3fArray.FromNumpy(extents[f])
-            for a in ext_attrs:
-                a.Set(ext, t)
-            if v_attr is not None:
-                v_attr.Set(Vt.DoubleArray.FromNumpy(values[f]), t)
+            set_sample(where, float(f), scales)
     return stage
 
 
