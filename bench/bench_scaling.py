@@ -11,8 +11,11 @@ own; the time is that of the operation alone (after imports and setup):
 - ``fk``         ``Motion.world_positions()`` of a motion loaded from ``.npy`` files
                  (peak *above the RSS before FK* vs the result array's size)
 - ``bvh_write``  ``write_bvh``
-- ``usdc_write`` ``write_usd(..., .usdc)`` (lossless) and its file size
-- ``usdc_read``  ``read_usd`` of that file
+- ``usdc_write`` ``write_usd(..., .usdc)`` (lossless) and its file size (a long export
+                 runs in a child process: its peak is noted beside; the looped
+                 clip's repeated samples make the file smaller than a real one's)
+- ``usdc_read``  ``read_usd`` of that file (refused beyond the reader's bounds,
+                 ``usd.MAX_FRAMES`` / ``MAX_JOINT_FRAMES``)
 - ``fit``        ``fitter.fit`` with a fixed set of constraints (a held left foot over
                  frames 20-60 and a right-hand offset at frame 40, as
                  fixtures/fit_walk_constraints.json), including ``constraints.from_spec``
@@ -151,6 +154,8 @@ def child(op, bvh, work):
             raise SystemExit(f"unknown op {op}")
     out["peak_mb"] = _rss_mb()
     out["before_mb"] = before
+    # (a long USD export runs in a child process: its own peak, reported beside)
+    out["child_peak_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(json.dumps(out))
 
 
@@ -208,6 +213,8 @@ def main():
                     notes.append(f"result {r['result_mb']:.0f} MB")
                 if "file_mb" in r:
                     notes.append(f"file {r['file_mb']:.1f} MB")
+                if r.get("child_peak_mb", 0) > 1:
+                    notes.append(f"child process peak {r['child_peak_mb']:.0f} MB")
                 if r.get("max_error") is not None:
                     notes.append(f"max error {r['max_error']:.3g}")
                 us = 1e6 * r["seconds"] / n
