@@ -59,7 +59,7 @@ ROWS = [
 def still_mask(motion, still=0.15, smooth=0.25):
     """(F,) True where the root's speed on the ground, averaged over ``smooth`` seconds,
     is below ``still`` body heights per second (arms may move; the body stays put)."""
-    pos = motion.world_positions()
+    pos = motion.world_positions(include_end_sites=True)
     up = up_axis_index(motion, pos)
     h = body_height(motion, pos, up)
     root = pos[:, 0].copy()
