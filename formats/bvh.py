@@ -437,7 +437,8 @@ def _fast_motion_block(data, start, C, frames):
 
     The block goes a piece of whole lines at a time into one preallocated array, so
     the peak is the values plus a few MB, not several times the file."""
-    if data.count(b"\r", start) != data.count(b"\r\n", start):
+    # (find is a memchr; bytes.count with a start takes 1.4 ms per 2 MB)
+    if data.find(b"\r", start) >= 0 and data.count(b"\r", start) != data.count(b"\r\n", start):
         return None  # old Mac line ends: the checked path splits lines at CR
     values = np.empty((frames, C))
     row, a, N = 0, start, len(data)
