@@ -762,6 +762,13 @@ def _check_transforms(m, field, path, label):
     """InputError naming ``field`` unless the row-vector matrices ``m (..., 4, 4)`` are
     finite, scale by at most MAX_SCALE and translate by at most MAX_LENGTH.
     ``label(index)`` says which matrix, for the message."""
+    lin, move = m[..., :3, :3], m[..., 3, :3]
+    with np.errstate(invalid="ignore"):
+        # Reductions only (no temporaries the size of ``m``): NaN fails every comparison.
+        if m.size == 0 or (-MAX_SCALE <= lin.min() and lin.max() <= MAX_SCALE and -MAX_LENGTH <= move.min()
+                           and move.max() <= MAX_LENGTH and np.isfinite(m[..., :, 3].min())
+                           and np.isfinite(m[..., :, 3].max())):
+            return
     bad = ~np.isfinite(m).all(axis=(-1, -2))
     if bad.any():
         raise InputError(f"{label(np.argwhere(bad)[0])}: not finite", path, field=field)
@@ -808,25 +815,36 @@ def _check_animation(anim_prim, path, pxr):
         field = f"{where}.{a.GetName()}"
         query = pxr.Usd.AttributeQuery(a)  # (finds where the values come from once, not per sample)
         times = list(a.GetTimeSamples()) or [None]
-        rows = [query.Get() if t is None else query.Get(t) for t in times]
-        for t, v in zip(times, rows):
-            _typed(v, vt_type, path, field, t)
-            if v is None:
-                raise InputError(f"no value at time code {_tc(t)} (blocked)", path, field=field)
-            if len(v) != n:
-                raise InputError(f"{len(v)} entries at time code {_tc(t)} for the animation's {n} joints",
-                                 path, field=field)
-        if not n:
-            continue
-        values = np.stack([np.asarray(v) for v in rows])  # (S, n, 3 or 4), float32 or float16
-        # One pass each for max and min (NaN fails both); where the values are only on failure.
-        if float(values.max()) <= bound and float(values.min()) >= -bound:  # (a float16 bound would overflow)
-            continue
-        bad = ~(np.abs(values.astype(float)) <= bound)
-        s, j, k = np.argwhere(bad)[0]
-        what = "not finite" if not np.isfinite(values[s, j, k]) else f"beyond ±{bound:g}"
-        raise InputError(f"{float(values[s, j, k])!r} for joint '{_show(tokens[j])}' at time code "
-                         f"{_tc(times[s])} is {what}", path, field=field)
+        # Samples a block at a time (the arrays of a long animation, twice over, were
+        # hundreds of MB); every sample's type and length is checked before any value
+        # (a value out of bounds is reported after them, the first in time order).
+        beyond = None
+        for b0 in range(0, len(times), _SAMPLE_BLOCK):
+            block = times[b0:b0 + _SAMPLE_BLOCK]
+            rows = [query.Get() if t is None else query.Get(t) for t in block]
+            for t, v in zip(block, rows):
+                _typed(v, vt_type, path, field, t)
+                if v is None:
+                    raise InputError(f"no value at time code {_tc(t)} (blocked)", path, field=field)
+                if len(v) != n:
+                    raise InputError(f"{len(v)} entries at time code {_tc(t)} for the animation's {n} joints",
+                                     path, field=field)
+            if not n or beyond is not None:
+                continue
+            values = np.stack([np.asarray(v) for v in rows])  # (S, n, 3 or 4), float32 or float16
+            # One pass each for max and min (NaN fails both); where the values are only on failure.
+            if float(values.max()) <= bound and float(values.min()) >= -bound:  # (a float16 bound would overflow)
+                continue
+            bad = ~(np.abs(values.astype(float)) <= bound)
+            s, j, k = np.argwhere(bad)[0]
+            what = "not finite" if not np.isfinite(values[s, j, k]) else f"beyond ±{bound:g}"
+            beyond = (f"{float(values[s, j, k])!r} for joint '{_show(tokens[j])}' at time code "
+                      f"{_tc(block[s])} is {what}")
+        if beyond is not None:
+            raise InputError(beyond, path, field=field)
+
+
+_SAMPLE_BLOCK = 4096  # animation samples checked at once
 
 
 def _frame_time(tc_per_frame, tcps, path, field):
@@ -1222,15 +1240,14 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
         return None
     C = sum(len(c) for c in skel.channels)
     query = pxr.Usd.AttributeQuery(attr)
-    rows = []
-    for t in times:
+    values = np.empty((len(times), C))
+    for i, t in enumerate(times):
         v = _typed(query.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t)), pxr.Vt.DoubleArray,
                    path, field, t)
         if v is None or len(v) != C:
             n = "no values" if v is None else f"{len(v)} values"
             raise InputError(f"{n} at time code {_tc(t)}, the channels in customData need {C}", path, field=field)
-        rows.append(np.array(v, dtype=float))
-    values = np.stack(rows) if rows else np.zeros((len(times), C))
+        values[i] = v
     if not np.isfinite(values).all():
         f, c = np.argwhere(~np.isfinite(values))[0]
         raise InputError(f"{float(values[f, c])!r} in channel {c + 1} at time code {_tc(times[f])} is not finite",
@@ -1260,7 +1277,7 @@ def _agrees(motion, world):
 
     wpos = world[..., 3, :3]
     with np.errstate(over="ignore", invalid="ignore"):
-        tol = 1e-5 * _size(wpos) + 1e-6 * float(np.abs(wpos).max(initial=0.0))
+        tol = 1e-5 * _size(wpos) + 1e-6 * float(max(wpos.max(initial=0.0), -wpos.min(initial=0.0)))
         for f0 in range(0, motion.num_frames, CHUNK_FRAMES):
             f1 = f0 + CHUNK_FRAMES
             pos, rot = world_transforms(motion.skeleton, motion.translations[f0:f1], motion.rotations[f0:f1])
