@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
-from mocapfit import analysis, bspline, constraints as C, ik
+from mocapfit import analysis, bspline, constraints as C, topology
 from mocapfit.fitter import fit
 from mocapfit.formats import load_motion
 from mocapfit.metrics import peak_acceleration
@@ -109,7 +109,7 @@ def baseline(m, cons, reg=1e-3, max_nfev=60):
     rows, cols = [], []
     nchan = (J + 1) * 3
     for k, (f0, p) in enumerate(zip(first, points)):
-        slots = [0] + [1 + j for j in ik.rotation_chain(m.skeleton, int(p))]
+        slots = [0] + [1 + j for j in topology.rotation_chain(m.skeleton, int(p))]
         ch = np.array([3 * s_ + a for s_ in slots for a in range(3)])
         for r in range(f0, f0 + 4):
             for axis in range(3):

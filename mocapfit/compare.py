@@ -15,13 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis
-from .constraints import num_points, point_name
 from .errors import MocapfitError
-
-def point_names(skeleton):
-    """Names of the points of ``world_positions(include_end_sites=True)``: the joint
-    names, then ``"<Joint>_End"`` per End Site (``constraints.point_name``)."""
-    return [point_name(skeleton, i) for i in range(num_points(skeleton))]
+from .topology import point_names
 
 
 def _normal(name):
@@ -38,7 +33,7 @@ def match_points(skel_a, skel_b, mapping=None):
     Sites) and ``"hierarchy"`` or ``"names"``. Raises MocapfitError when no joint matches
     or a mapping entry names an unknown joint.
     """
-    na, nb = point_names(skel_a), point_names(skel_b)
+    na = point_names(skel_a)
     if mapping is None and skel_a.same_hierarchy(skel_b) and np.array_equal(
             skel_a.end_site_parents, skel_b.end_site_parents):
         n = len(na)

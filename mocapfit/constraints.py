@@ -27,9 +27,9 @@ import numpy as np
 
 from . import quat
 from .errors import InputError, MocapfitError
+from .topology import point_index, point_name
 from .validate import check_lengths
 
-END_SUFFIX = "_End"
 _KNOWN_KEYS = {"joint", "frame", "frames", "hold", "offset", "position", "orientation", "weight",
                "comment", "note", "name"}
 
@@ -50,60 +50,6 @@ class Constraint:
     position: np.ndarray | None
     orientation: np.ndarray | None = None
     weight: float = 1.0
-
-
-def num_points(skeleton):
-    return skeleton.num_joints + len(skeleton.end_site_parents)
-
-
-def point_name(skeleton, index):
-    """Name of point ``index``: the joint name, or ``"<Joint>_End"`` for an End Site."""
-    J = skeleton.num_joints
-    index = int(index)
-    if 0 <= index < J:
-        return skeleton.names[index]
-    if J <= index < num_points(skeleton):
-        parent = int(skeleton.end_site_parents[index - J])
-        name = skeleton.names[parent] + END_SUFFIX
-        # A joint with two End Sites (rare) gets a numeric suffix on the second.
-        siblings = np.flatnonzero(skeleton.end_site_parents == parent)
-        k = int(np.flatnonzero(siblings == index - J)[0])
-        return name if k == 0 else f"{name}{k + 1}"
-    raise MocapfitError(f"point index {index} out of range 0..{num_points(skeleton) - 1}")
-
-
-def point_index(skeleton, name):
-    """Column of the point called ``name`` (joint name, or ``"<Joint>_End"``).
-
-    Raises MocapfitError naming ``name`` if the skeleton has no such point."""
-    if name in skeleton.names:
-        return skeleton.names.index(name)
-    for e in range(len(skeleton.end_site_parents)):
-        if point_name(skeleton, skeleton.num_joints + e) == name:
-            return skeleton.num_joints + e
-    raise MocapfitError(f"unknown joint '{name}' (joints are {', '.join(skeleton.names)}; "
-                        f"End Sites are named '<Joint>{END_SUFFIX}')")
-
-
-def point_owner(skeleton, index):
-    """The joint whose frame a point's position is fixed in: a joint's own position is
-    fixed in its parent's frame (-1 for the root), an End Site's in its joint's."""
-    J = skeleton.num_joints
-    if index < J:
-        return int(skeleton.parents[index])
-    return int(skeleton.end_site_parents[index - J])
-
-
-def point_offset(skeleton, index):
-    """(3,) the point's rest offset in ``point_owner``'s frame (file units)."""
-    J = skeleton.num_joints
-    return skeleton.offsets[index] if index < J else skeleton.end_site_offsets[index - J]
-
-
-def point_joint(skeleton, index):
-    """The joint a point is on: the joint itself, or the joint an End Site hangs from."""
-    J = skeleton.num_joints
-    return int(index) if index < J else int(skeleton.end_site_parents[index - J])
 
 
 def _vector(value, n, field, source):

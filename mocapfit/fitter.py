@@ -17,12 +17,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import analysis, bspline, ik, quat
+from .blend import smootherstep
 from .body import calibration_frames, carriage
-from .constraints import Constraint, point_joint, point_name
+from .constraints import Constraint
 from .errors import MocapfitError
 from .limits import default_limits
 from .metrics import joint_accelerations
-from .blend import smootherstep
+from .topology import descendants, find_limbs, limb_of_point, point_joint, point_name, rotation_chain
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
@@ -142,7 +143,7 @@ class _Targets:
         self.channels = np.zeros((len(self.frames), skel.num_joints + 1), dtype=bool)
         for c, r in zip(self.list, self.row):
             self.by_frame[r].append(c)
-            chain = ik.rotation_chain(skel, c.point)
+            chain = rotation_chain(skel, c.point)
             if c.position is not None:
                 self.channels[r, 0] = True
                 self.channels[r, 1 + np.asarray(chain, dtype=int)] = True
@@ -282,13 +283,13 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     zero = broken | (region <= calib)  # no acceleration there to judge by (see _frame_peaks)
     allowed = pop_factor * _window_max(np.maximum(_frame_peaks(cur_r, zero), _frame_peaks(src_r, zero)), w)
     # Per joint: the joints outside each frame's constrained limbs.
-    limbs = ik.find_limbs(skel)
+    limbs = find_limbs(skel)
     free = np.ones((len(fr), skel.num_joints), dtype=bool)
     for i, cs in enumerate(cons):
         for c in cs:
-            lb = ik.limb_of_point(skel, c.point, limbs)
-            free[i] &= ~(ik._descendants(skel, lb[0]) if lb is not None else np.isin(
-                np.arange(skel.num_joints), ik.rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
+            lb = limb_of_point(skel, c.point, limbs)
+            free[i] &= ~(descendants(skel, lb[0]) if lb is not None else np.isin(
+                np.arange(skel.num_joints), rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
     acc_ref = np.maximum(_joint_acc(cur_r, broken), _joint_acc(src_r, broken))
     # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
     # calibration frame's jump, CMU's T-pose frame 0, must not set it).

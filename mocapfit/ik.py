@@ -24,145 +24,21 @@ each frame with its own rows, unknowns and steps (``_Roles``), so that a batch g
 frame the pose it would get alone.
 """
 
-import re
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import quat
 from .constraints import merge_duplicates
-from .fk import _chain, world_rotations
+from .fk import world_rotations, world_transforms
 from .limits import enforce
+from .topology import descendants, find_limbs, limb_of_point, rotation_chain
 
 # A limb's reach counts as this fraction short of its length: the torso then brings a
 # target into reach with a margin the two-bone solve needs at full stretch.
 REACH_SLACK = 1e-3
 # Frames solved in one batch: bounds the (G, 3K, n) Jacobians of long constrained stretches.
 BATCH_FRAMES = 2048
-
-_HINGE_NAME = re.compile(
-    r"(fore_?arm|low_?arm|lower_?arm|elbow|knee|shin|calf|low_?leg|lower_?leg|^(l|r|left|right)[_ .]?leg$)",
-    re.IGNORECASE,
-)
-
-
-# -- the hierarchy ---------------------------------------------------------------------
-def _descendants(skel, j):
-    """(J,) bool: j and every joint below it."""
-    mask = np.zeros(skel.num_joints, dtype=bool)
-    mask[j] = True
-    for k in range(j + 1, skel.num_joints):
-        if mask[skel.parents[k]]:
-            mask[k] = True
-    return mask
-
-
-def rotation_chain(skel, point):
-    """Joints whose rotation moves ``point`` (a column of the world points), root first."""
-    J = skel.num_joints
-    if point < J:
-        return skel.chain(point)[:-1]
-    return skel.chain(int(skel.end_site_parents[point - J]))
-
-
-def find_limbs(skel):
-    """Two-bone limbs ``(upper, mid, end)`` (joint indices) of the skeleton.
-
-    From :mod:`mocapfit.body` where it knows both legs and both arms: per limb the knee
-    (elbow) as ``mid``, its parent as ``upper`` and the first joint below it at a
-    distinct position as ``end``. Otherwise (a partial body, a tail, a chain of
-    anonymous joints) ``_limbs_from_hierarchy``."""
-    from .body import body_of
-
-    body = body_of(skel)
-    zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
-    found = []
-    for side in ("L", "R"):
-        for lb in (body.leg(side), body.arm(side)):
-            if lb is None:
-                break
-            m = lb[1]
-            end = m
-            while True:
-                kids = [c for c in skel.children(end) if c in skel.chain(lb[2])]
-                if not kids:
-                    break
-                end = kids[0]
-                if not zero[end]:
-                    break
-            if end != m and not zero[m]:
-                found.append((int(skel.parents[m]), m, end))
-    if len(found) == 4:
-        return sorted(found, key=lambda lb: lb[1])
-    return _limbs_from_hierarchy(skel)
-
-
-def _limbs_from_hierarchy(skel):
-    """Two-bone limbs ``(upper, mid, end)`` from names and structure alone.
-
-    ``mid`` is a knee or elbow: a joint named like one (ForeArm, LowArm, Knee, Shin,
-    Leg, ...) with a nonzero bone from its parent; else, structurally, the second of the
-    joints with distinct positions along an unbranched chain hanging off a branching
-    joint (so zero-length joints such as CMU's LHipJoint/LeftShoulder are skipped).
-    ``upper`` is the joint above it at a distinct position, ``end`` the first joint below
-    it at a distinct position."""
-    J = skel.num_joints
-    zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
-    nchild = np.bincount(skel.parents[1:], minlength=J)
-    limbs = []
-
-    def first_below(m):
-        k = m
-        while True:
-            kids = skel.children(k)
-            if not kids:
-                return None
-            k = max(kids, key=lambda c: np.linalg.norm(skel.offsets[c]))
-            if not zero[k]:
-                return k
-
-    def above(m):
-        # The joint whose rotation swings the upper bone (it sits at the bone's root).
-        return int(skel.parents[m])
-
-    for m in range(1, J):
-        if _HINGE_NAME.search(skel.names[m]) and not zero[m] and not re.search("up", skel.names[m], re.I):
-            end = first_below(m)
-            if end is not None:
-                limbs.append((above(m), m, end))
-    named = {m for _, m, _ in limbs}
-    # Structural rule for chains without a named hinge.
-    for start in range(1, J):
-        if nchild[skel.parents[start]] < 2 and skel.parents[start] != 0:
-            continue
-        chain, k = [], start
-        while True:
-            if not zero[k]:
-                chain.append(k)
-            kids = skel.children(k)
-            if len(kids) != 1 or len(chain) >= 3:
-                break
-            k = kids[0]
-        if len(chain) >= 3 and chain[1] not in named and not any(chain[1] in (u, e) for u, _, e in limbs):
-            limbs.append((chain[0], chain[1], chain[2]))
-    return limbs
-
-
-def limb_of_point(skel, point, limbs=None):
-    """The limb ``(upper, mid, end)`` whose two-bone solve can place ``point``, or None:
-    ``mid`` must turn the point and ``end`` must be on its chain (the point is then
-    rigid in ``mid``'s frame when the joints below ``mid`` keep their local rotations)."""
-    limbs = find_limbs(skel) if limbs is None else limbs
-    J = skel.num_joints
-    owner_chain = skel.chain(point) if point < J else skel.chain(int(skel.end_site_parents[point - J]))
-    best = None
-    for lb in limbs:
-        u, m, e = lb
-        if m in owner_chain and e in owner_chain and (point >= J or point != m) and m != point:
-            if best is None or m > best[1]:
-                best = lb
-    return best
-
 
 # -- small batched helpers -------------------------------------------------------------
 def _skew_apply(v, m):
@@ -208,7 +84,7 @@ class _State:
 
     def world(self):
         if self._world is None:
-            wp, wm = _chain(self.skel.parents, self.T, self.R)
+            wp, wm = world_transforms(self.skel, self.T, self.R)
             par = self.skel.end_site_parents
             if len(par):
                 ends = wp[:, par] + np.einsum("feab,eb->fea", wm[:, par], self.skel.end_site_offsets)
@@ -461,7 +337,7 @@ def _roles(skel, points, pos, ori, limbs, chains):
             primary[pos[:, i], l] = i
     limb_mask = np.zeros((G, J), dtype=bool)
     for l, lb in enumerate(used):
-        limb_mask |= (primary[:, l] >= 0)[:, None] & _descendants(skel, lb[0])
+        limb_mask |= (primary[:, l] >= 0)[:, None] & descendants(skel, lb[0])
     free = [i for i in range(K) if owner[i] is None and pos[:, i].any()]
     # End Sites (points >= J) carry no orientation: only joints can be "in a limb" here.
     in_limb = np.zeros((G, K), dtype=bool)
@@ -485,7 +361,7 @@ def _roles(skel, points, pos, ori, limbs, chains):
         torso_columns = np.concatenate([torso_columns, np.repeat(moves_root[:, None], 3, axis=1)], axis=1)
     secondaries = []
     for l, (lb, cands) in enumerate(zip(used, candidates)):
-        below = _descendants(skel, lb[1])
+        below = descendants(skel, lb[1])
         for i in sorted(cands):
             chain = [j for j in rotation_chain(skel, points[i]) if below[j] and j != lb[1]]
             allowed = {c: [j not in chains[points[c]] for j in chain] for c in cands if c != i}
@@ -497,7 +373,7 @@ def _roles(skel, points, pos, ori, limbs, chains):
                 cols[primary[:, l] == c] = [a[chain.index(j)] for j in params]
             frames = pos[:, i] & (primary[:, l] != i) & cols.any(axis=1)
             secondaries.append((l, i, params, np.repeat(cols, 3, axis=1), frames))
-    nested = any(_descendants(skel, a[0])[b[0]] for a in used for b in used if a != b)
+    nested = any(descendants(skel, a[0])[b[0]] for a in used for b in used if a != b)
     return _Roles(points, pos, ori, used, candidates, primary, free, ori_torso, ori_limb, torso, root_t,
                   torso_columns, secondaries, nested)
 

@@ -26,8 +26,9 @@ import numpy as np
 from . import quat
 from .align import GroundTransform
 from .analysis import body_height
-from .constraints import Constraint, point_joint, point_offset, point_owner
+from .constraints import Constraint
 from .contacts import runs
+from .topology import point_joint, point_offset, point_owner
 
 # A target foot point deeper below the floor than the source's by more than this fraction
 # of body height gets a lift (the fitter's default tolerance: 0.05 %).

@@ -14,11 +14,11 @@ import numpy as np
 
 from . import quat
 from .analysis import body_height
-from .constraints import point_name
 from .contacts import foot_points
 from .metrics import foot_sliding, joint_accelerations
 from .motion import Motion
 from .plants import FLOOR_TOLERANCE
+from .topology import point_name
 from .transfer import bone_pairs, point_map, rest_pose, transfer_rotations, unit_vectors
 
 # Frames either side of a transition whose accelerations count as the transition's

@@ -41,7 +41,6 @@ from . import plants
 from .analysis import body_height, up_axis_index
 from .blend import confine, crossfade
 from .body import body_of, calibration_frames, carriage
-from .constraints import num_points, point_name
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .fitter import fit
@@ -49,6 +48,7 @@ from .metrics import joint_accelerations
 from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
 from .resample import resample, source_frame_time
 from .retarget import retarget
+from .topology import point_names
 from .transitions import MIN_WINDOW_FRAMES as _MIN_WINDOW, Junction, Segment, choose_junctions, find_transition
 from .transitions import window_alignment
 from .warp import default_coarsest_spacing
@@ -240,7 +240,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = plants.junction_constraints(m0, mask, feet, windows, pin, merge_distance, src_feet)
-    names = _point_names(base.skeleton)
+    names = point_names(base.skeleton)
     for c in contacts:
         c["joint"] = names[c["point"]]
     units = {"meters_per_unit": meters_per_unit,
@@ -429,10 +429,6 @@ def _default_spacing(motion):
     """The fitter's default coarsest knot spacing (frames) for ``motion``."""
     return default_coarsest_spacing(motion.num_frames, motion.fps)
 
-
-def _point_names(skel):
-    """A name per point column (joints, then End Sites as ``<Joint>_End``)."""
-    return [point_name(skel, p) for p in range(num_points(skel))]
 
 
 def _cut_motion(aligned, junctions):

@@ -14,6 +14,7 @@ import numpy as np
 
 from mocapfit import Motion, Skeleton, quat
 from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS
+from mocapfit.topology import point_names  # noqa: F401  (tests use relayout.point_names)
 
 # -- (a) a static root bone at the origin ------------------------------------------------
 
@@ -257,12 +258,6 @@ def reordered(motion):
 
 
 # -- comparing ----------------------------------------------------------------------------
-
-
-def point_names(skeleton):
-    from mocapfit.constraints import num_points, point_name
-
-    return [point_name(skeleton, p) for p in range(num_points(skeleton))]
 
 
 def world_of(motion, names):

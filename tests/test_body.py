@@ -7,7 +7,7 @@ import pytest
 
 from mocapfit import Motion, Skeleton, analysis, quat
 from mocapfit.body import body_of, joint_roles
-from mocapfit.constraints import point_name
+from mocapfit.topology import point_name
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion
 

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from conftest import CORPUS, need_corpus
 from mocapfit import constraints as C
-from mocapfit import metrics
+from mocapfit import metrics, topology
 from mocapfit.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.fitter import default_tolerance, fit
@@ -235,12 +235,12 @@ def test_spec_forms(walk):
     assert all(np.array_equal(c.position, pts[90, 4]) for c in cs[:3])
     assert np.allclose(cs[3].position, pts[200, walk.skeleton.index("RightHand")] + [1.5, 0, 0])
     assert cs[4].weight == 2.0 and np.array_equal(cs[4].position, [0.0, 17.2, 3.1])
-    he = C.point_index(walk.skeleton, "Head_End")
-    assert he == walk.num_joints + 2 and C.point_name(walk.skeleton, he) == "Head_End"
+    he = topology.point_index(walk.skeleton, "Head_End")
+    assert he == walk.num_joints + 2 and topology.point_name(walk.skeleton, he) == "Head_End"
     assert np.allclose(cs[6].position, pts[8, he] + [0, 1, 0])
     assert cs[7].position is None and np.allclose(cs[7].orientation, wq[9, walk.skeleton.index("LeftHand")])
     with pytest.raises(MocapfitError, match="Nope"):
-        C.point_index(walk.skeleton, "Nope")
+        topology.point_index(walk.skeleton, "Nope")
     # to_spec reads back to the same constraints.
     back = C.from_spec(walk, C.to_spec(walk.skeleton, cs))
     for a, b in zip(cs, back):

@@ -23,7 +23,7 @@ from click.testing import CliRunner
 
 from mocapfit import Motion, Skeleton, analysis, quat
 from mocapfit.body import body_of
-from mocapfit.constraints import point_name
+from mocapfit.topology import point_name
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.retarget import retarget
 from mocapfit.stitch import stitch

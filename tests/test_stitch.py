@@ -29,7 +29,7 @@ import pytest
 from mocapfit import quat
 from mocapfit.align import GroundTransform
 from mocapfit.analysis import body_height, guess_meters_per_unit, up_axis_index
-from mocapfit.constraints import num_points, point_name
+from mocapfit.topology import num_points, point_name
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.metrics import foot_sliding, joint_accelerations
 from mocapfit.resample import resample, source_frame_time
