@@ -21,7 +21,7 @@ from .blend import smootherstep
 from .body import calibration_frames, carriage
 from .constraints import Constraint
 from .errors import MocapfitError
-from .limits import default_limits
+from .limits import Hinge, JointLimits, default_limits
 from .metrics import joint_accelerations
 from .topology import descendants, find_limbs, limb_of_point, point_joint, point_name, rotation_chain
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
@@ -544,8 +544,6 @@ def _fit_body(motion, body_motion, carry, constraints, joint_weights, limits, op
             raise MocapfitError(f"joint_weights has shape {arr.shape}, expected ({skel.num_joints + 1},)")
         joint_weights = np.concatenate([arr[:1], arr[1 + carry.keep]])
     if limits not in (None, False):
-        from .limits import Hinge, JointLimits
-
         to_body = {int(j): k for k, j in enumerate(carry.keep)}
         limits = JointLimits(limits.max_angle[carry.keep], limits.from_source[carry.keep],
                              [Hinge(to_body[h.upper], to_body[h.mid], to_body[h.end], h.axis)
