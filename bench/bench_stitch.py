@@ -1,0 +1,66 @@
+"""Stitch of two 10 s, 120 fps clips in process, against the same clips' crossfade.
+
+Run by hand:  python3 bench/bench_stitch.py [--rounds R] [--profile]
+
+The walk and the run fixtures (CMU subject 02) looped to 1200 frames each (10 s at
+120 fps). Contender: ``stitch([walk, run])`` (the warp: transition search, plants, the
+fitter's levels and exact pass, metrics). Baseline, measured in the same run in
+interleaved rounds: ``stitch(..., method="crossfade")`` of the same clips (the same
+transition search and report, no fitting). Prints the best of R rounds of each, their
+ratio, and the stitch's max constraint error; ``--profile`` prints the top of a
+cProfile of one stitch. Issue 16's target: the stitch under 1 s on this 2-core machine.
+"""
+
+import argparse
+import cProfile
+import pstats
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+import relayout  # noqa: E402  (the tests' re-layout helpers: looping a clip)
+from mocapfit.formats import load_motion  # noqa: E402
+from mocapfit.stitch import stitch  # noqa: E402
+
+
+def clips():
+    walk = load_motion(ROOT / "fixtures" / "cmu_02_01_walk_mb_bartekk.bvh")
+    run = load_motion(ROOT / "fixtures" / "cmu_02_03_run_mb.bvh")
+    return walk, run, relayout.looped(walk, 4)[:1200], relayout.looped(run, 8)[:1200]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--profile", action="store_true")
+    args = ap.parse_args()
+    walk, run, a, b = clips()
+    stitch([walk[:200], run[:100]])  # first-call imports and caches out of the timing
+    best = {"warp": None, "crossfade": None}
+    result = None
+    for _ in range(args.rounds):
+        for method in best:
+            t = time.perf_counter()
+            res = stitch([a, b]) if method == "warp" else stitch([a, b], method="crossfade")
+            dt = time.perf_counter() - t
+            best[method] = dt if best[method] is None else min(best[method], dt)
+            if method == "warp":
+                result = res
+    errors = [c["error"] for c in result.constraints]
+    print(f"clips: {a.num_frames} + {b.num_frames} frames at {a.fps:.0f} fps")
+    print(f"stitch (warp)  {best['warp']:.3f} s   crossfade {best['crossfade']:.3f} s   "
+          f"ratio {best['warp'] / best['crossfade']:.2f}   max constraint error "
+          f"{max(errors, default=float('nan')):.3g} units   (best of {args.rounds})")
+    if args.profile:
+        pr = cProfile.Profile()
+        pr.enable()
+        stitch([a, b])
+        pr.disable()
+        pstats.Stats(pr).sort_stats("cumulative").print_stats(25)
+
+
+if __name__ == "__main__":
+    main()
