@@ -111,8 +111,8 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
     from mocapfit.errors import MocapfitError
     from mocapfit.library import plan_sequence, stitch_plan
 
-    from .common import Progress, job_outputs, level_logger, load, provenance, save_outputs
-    from .stitch import _metres_per_unit, _thumbnail
+    from .common import Progress, job_outputs, level_logger, load, provenance
+    from .stitch import _metres_per_unit, finish_stitch
 
     if not sequence:
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
@@ -153,12 +153,5 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
                 + ("" if j["plants_held"] else " (plants NOT held)"))
         for s in seq["segments"]:
             log(f"segment '{s['tag']}': {s['output_seconds']:.2f} s in the output")
-        if outputs:
-            save_outputs(res.motion, outputs, out, mpu)
-            rep["outputs"] = [str(p) for p in outputs]
-        if thumbnail:
-            rep["thumbnail"] = _thumbnail(res, thumbnail, out)
-        rep.update(provenance(options))
-        if report:
-            emit_json(rep, out.temp(report) if report != "-" else report)
+        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options)
     return rep

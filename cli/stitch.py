@@ -116,15 +116,22 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         if "crossfade" in rep["metrics"]:
             line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
         log(line)
-        if outputs:
-            save_outputs(res.motion, outputs, out, mpu)
-            rep["outputs"] = [str(p) for p in outputs]
-        if thumbnail:
-            rep["thumbnail"] = _thumbnail(res, thumbnail, out)
-        rep.update(provenance(options))
-        if report:
-            emit_json(rep, out.temp(report) if report != "-" else report)
+        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options)
     return rep
+
+
+def finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options):
+    """A stitch job's last step (``run_stitch``'s and a library sequence's): the motion
+    to every output, the thumbnail, provenance into the report ``rep`` and the report
+    itself, all into the job's transaction ``out``."""
+    if outputs:
+        save_outputs(res.motion, outputs, out, mpu)
+        rep["outputs"] = [str(p) for p in outputs]
+    if thumbnail:
+        rep["thumbnail"] = _thumbnail(res, thumbnail, out)
+    rep.update(provenance(options))
+    if report:
+        emit_json(rep, out.temp(report) if report != "-" else report)
 
 
 def _thumbnail(res, path, out):
