@@ -27,6 +27,22 @@ from .topology import descendants, find_limbs, limb_of_point, point_joint, point
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
+# Without a known unit the position tolerance is this fraction of the body height
+# (0.05 %: about 1 mm on a person).
+TOLERANCE_OF_HEIGHT = 0.0005
+# The IK aims this much closer than the fit's tolerance, so that the spline's small
+# approximation error still lands inside it.
+IK_TOLERANCE_FRACTION = 0.1
+# The exact pass counts a constrained frame as met (nothing to set) within this
+# fraction of the tolerance.
+EXACT_PASS_MET_FRACTION = 0.25
+# Moving the root this fraction of the body height costs like turning a joint 1 radian.
+ROOT_STEP_OF_HEIGHT = 0.25
+# A pop: joint accelerations above this factor of the largest nearby (metrics' 1.2x).
+POP_FACTOR = 1.2
+# The floor of the free joints' allowance: this fraction of the clip's 99th-percentile
+# joint acceleration (for joints that hardly move).
+FREE_ACCELERATION_FLOOR = 0.05
 # Clip-wide measures (the calibration pose, the body height) look at no more than this
 # many frames (evenly spread for the height), so that a long clip costs what its
 # constrained stretch does.
@@ -92,7 +108,7 @@ def default_tolerance(motion, body_height=None, meters_per_unit=None):
     if mpu:
         return 0.001 / mpu
     h = analysis.body_height(motion) if body_height is None else body_height
-    return 0.0005 * h
+    return TOLERANCE_OF_HEIGHT * h
 
 
 def _joint_weights(skel, joint_weights, length):
@@ -100,7 +116,7 @@ def _joint_weights(skel, joint_weights, length):
     and 1/(length/4)^2 for the root translation, so that moving the root a quarter of
     the body height costs like turning a joint by one radian."""
     w = np.ones(skel.num_joints + 1)
-    w[0] = 1.0 / (0.25 * length) ** 2
+    w[0] = 1.0 / (ROOT_STEP_OF_HEIGHT * length) ** 2
     if joint_weights is None:
         return w
     if isinstance(joint_weights, dict):
@@ -232,7 +248,7 @@ def _faded(num_frames, frames, disp, ramp):
 
 
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
-                unseen, pop_window_seconds, pop_factor=1.2, free_window_seconds=0.1):
+                unseen, pop_window_seconds, pop_factor=POP_FACTOR, free_window_seconds=0.1):
     """Per-frame IK at the constrained frames off by at most ``limit``; returns the
     ``FrameEdits`` to apply to ``current`` and the number of frames set.
 
@@ -259,7 +275,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     Where the constraints follow a smooth path (a hold, a hand moved over a stretch of
     frames) the per-frame poses follow it too and pass; a frame pulled far from its
     neighbours fails and keeps the spline's smooth, slightly-off pose."""
-    met = (pe <= 0.25 * tol) & (oe <= 0.25 * ori_tol)  # a margin below the tolerance
+    met = (pe <= EXACT_PASS_MET_FRACTION * tol) & (oe <= EXACT_PASS_MET_FRACTION * ori_tol)
     within = targets.per_frame_all(pe <= limit)
     if not (within & ~targets.per_frame_all(met)).any():
         return _faded(current.num_frames, [], np.zeros((0, current.num_joints + 1, 3)), 0), 0
@@ -293,7 +309,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     acc_ref = np.maximum(_joint_acc(cur_r, broken), _joint_acc(src_r, broken))
     # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
     # calibration frame's jump, CMU's T-pose frame 0, must not set it).
-    free_allowed = pop_factor * _window_max(acc_ref, wf) + 0.05 * np.percentile(acc_ref, 99)
+    free_allowed = pop_factor * _window_max(acc_ref, wf) + FREE_ACCELERATION_FLOOR * np.percentile(acc_ref, 99)
     at = np.searchsorted(region, fr)  # the candidates' places in the region
     n = len(region)
     near = [np.maximum(at - 1, 0), at, np.minimum(at + 1, n - 1)]
@@ -415,7 +431,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     elif limits is False:
         limits = None
     hinges = {} if limits is None else {(h.upper, h.mid, h.end): h.axis for h in limits.hinges}
-    settings = ik.Settings(tolerance=0.1 * tol, length=height, orientation_tolerance=0.1 * ori_tol,
+    settings = ik.Settings(tolerance=IK_TOLERANCE_FRACTION * tol, length=height,
+                           orientation_tolerance=IK_TOLERANCE_FRACTION * ori_tol,
                            joint_weights=_joint_weights(skel, joint_weights, height), limits=limits)
     targets = _Targets(constraints, motion)
     # Limits measured from the source pose refer to the source at the same frame.

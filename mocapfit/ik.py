@@ -37,6 +37,15 @@ from .topology import descendants, find_limbs, limb_of_point, rotation_chain
 # A limb's reach counts as this fraction short of its length: the torso then brings a
 # target into reach with a margin the two-bone solve needs at full stretch.
 REACH_SLACK = 1e-3
+# A DLS frame is done when its residual is below this fraction of the tolerance.
+DLS_DONE_FRACTION = 0.25
+# DLS steps are bounded: rotations by this many radians, the root by this fraction of
+# the body length.
+MAX_ROTATION_STEP = 0.5
+MAX_ROOT_STEP_OF_LENGTH = 0.25
+# A limb bent by less than this (sine of the angle) counts as straight: its bend plane
+# comes from the hinge axis instead.
+STRAIGHT_SINE = 1e-3
 # Frames solved in one batch: bounds the (G, 3K, n) Jacobians of long constrained stretches.
 BATCH_FRAMES = 2048
 
@@ -159,7 +168,7 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         r, Jc, rows = build(state)
         res = np.linalg.norm(r.reshape(r.shape[0], -1, 3), axis=-1).max(axis=-1) if r.shape[1] else np.zeros(len(r))
         best = res
-        active = runs & (res > 0.25 * settings.tolerance)
+        active = runs & (res > DLS_DONE_FRACTION * settings.tolerance)
         if not active.any():
             break
         JW = Jc * winv[:, None, :]
@@ -170,11 +179,11 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         y = np.linalg.solve(A, r[..., None])[..., 0]
         delta = np.einsum("gmn,gm->gn", JW, y)
         delta[~active] = 0.0
-        # Bound each step: rotations by 0.5 rad, translation by a quarter body length.
+        # Bound each step (MAX_ROTATION_STEP, MAX_ROOT_STEP_OF_LENGTH): big steps overshoot.
         rot = delta[:, :3 * len(params)].reshape(len(delta), -1, 3)
-        big = np.max(np.linalg.norm(rot, axis=-1), axis=-1, initial=0.0) / 0.5
+        big = np.max(np.linalg.norm(rot, axis=-1), axis=-1, initial=0.0) / MAX_ROTATION_STEP
         if root_t:
-            big = np.maximum(big, np.linalg.norm(delta[:, -3:], axis=-1) / (0.25 * settings.length))
+            big = np.maximum(big, np.linalg.norm(delta[:, -3:], axis=-1) / (MAX_ROOT_STEP_OF_LENGTH * settings.length))
         delta *= (1.0 / np.maximum(big, 1.0))[:, None]
         for col, j in enumerate(params):
             state.R[active, j] = quat.normalize(quat.mul(state.R[active, j], quat.exp(delta[active, 3 * col:3 * col + 3])))
@@ -236,7 +245,7 @@ def _two_bone_pass(state, limb, point, t, hinge_axis):
         n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
     n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
     n_ref, _ = _unit(n_ref)
-    use_cur = s > 1e-3
+    use_cur = s > STRAIGHT_SINE
     if hinge_axis is not None:
         use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
     n = np.where(use_cur[:, None], n_cur, n_ref)
