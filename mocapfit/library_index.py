@@ -1,0 +1,226 @@
+"""Building a library's index (docs/library.md, ``mocapfit index``): which files to read
+again, reading them (the caller's reader, in the caller's ``map``), storing their
+features and searching the candidate transitions of every skeleton signature that
+changed, in one SQLite transaction.
+
+Reading files is the caller's: ``read(path) -> Motion`` (the CLI passes
+``mocapfit.formats.load_motion``); the core reads no mocap files itself.
+"""
+
+from dataclasses import dataclass, field
+import json
+import os
+import time
+
+from .body import joint_roles
+from .errors import MocapfitError
+from .library_candidates import find_transitions
+from .library_features import clip_features
+from .library_store import Library, file_hash, store_clip, store_transitions
+from .library_tags import path_tags
+
+
+def read_clip(item):
+    """Worker: ``item = (path, read)`` -> ("ok", path, (ClipFeatures, skeleton names,
+    roles)) or ("error", path, one-line message). Never raises for a bad file (even
+    for a reader's internal error on it); KeyboardInterrupt and SystemExit pass."""
+    path, read = item
+    try:
+        motion = read(path)
+        feat = clip_features(motion)
+        roles = [None if r is None else list(r) for r in joint_roles(motion.skeleton)]
+        return "ok", path, (feat, list(motion.skeleton.names), roles)
+    except MocapfitError as e:
+        return "error", path, " ".join(str(e).split())
+    except OSError as e:
+        return "error", path, f"{path}: {e.strerror or ' '.join(str(e).split())}"
+    except Exception as e:  # noqa: BLE001 - a reader's bug on one file must not stop the index
+        return "error", path, f"{path}: internal error: {type(e).__name__}: {' '.join(str(e).split())}"
+
+
+@dataclass
+class IndexReport:
+    read: list = field(default_factory=list)  # paths (re)read
+    unchanged: int = 0
+    removed: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)  # [{"path", "error", "unchanged"}]
+    signatures_updated: list = field(default_factory=list)
+    transitions: int = 0
+    clips: int = 0
+    frames_read: int = 0
+    seconds: dict = field(default_factory=dict)
+
+    def to_dict(self):
+        return {k: getattr(self, k) for k in ("clips", "read", "unchanged", "removed", "skipped",
+                                               "signatures_updated", "transitions", "frames_read", "seconds")}
+
+
+@dataclass
+class _Run:
+    """One index run's state: the library's rows before it, the inputs, what changed."""
+
+    db: object
+    rep: IndexReport
+    note: object  # on_file(status, path, message)
+    known: dict  # path -> (id, hash, size, mtime_ns, signature) of the indexed clips
+    bad: dict  # path -> (hash, size, mtime_ns, error) of the skipped files
+    wanted: set = field(default_factory=set)  # absolute paths of the inputs
+    labels: dict = field(default_factory=dict)  # path -> label
+    stat_of: dict = field(default_factory=dict)  # path -> (size, mtime_ns)
+    todo: list = field(default_factory=list)  # [(path, hash or None, same bytes as indexed)]
+    touched: set = field(default_factory=set)  # signatures whose transitions are searched again
+
+
+def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seconds=1.0):
+    """Index ``files`` (a list of ``(path, label)``: the tags come from the label) into
+    the library ``db_path`` (made if absent). ``read(path) -> Motion`` reads one file
+    (picklable when ``map`` runs in other processes); ``map(fn, items)`` yields
+    ``fn(item)`` for each (any order; default the built-in). ``on_file(status, path,
+    message)`` is called per file: "read", "unchanged", "skipped", "removed".
+
+    Incremental: a file whose size and modification time (else content hash) are as
+    indexed is not read again; clips no longer among ``files`` are removed; a file that
+    fails to read is skipped (one message) and never stops the index. The candidate
+    transitions of every skeleton signature that gained, changed or lost a clip are
+    searched again from the stored features. One SQLite transaction: an interrupted run
+    leaves the library as it was. Returns an :class:`IndexReport`."""
+    t0 = time.perf_counter()
+    rep = IndexReport()
+    lib = Library(db_path, create=True)
+    db = lib.db
+    try:
+        run = _Run(db, rep, on_file or (lambda *a: None),
+                   {p: (cid, h, size, mt, sig) for cid, p, h, size, mt, sig in
+                    db.execute("SELECT id, path, hash, size, mtime_ns, signature FROM clips")},
+                   {p: (h, size, mt, err) for p, h, size, mt, err in
+                    db.execute("SELECT path, hash, size, mtime_ns, error FROM skipped")})
+        for path, label in files:
+            _scan(run, os.path.abspath(str(path)), str(label))
+        _drop_vanished(run)
+        to_read = _to_read(run)
+        t1 = time.perf_counter()
+        _read_files(run, to_read, read, map)
+        t2 = time.perf_counter()
+        for sig in sorted(run.touched):
+            _search_signature(lib, sig, k, window_seconds)
+        rep.signatures_updated = sorted(run.touched)
+        db.execute("DELETE FROM skeletons WHERE signature NOT IN (SELECT signature FROM clips)")
+        lib.set_meta(updated=time.time(), k=k, window_seconds=window_seconds)
+        db.commit()
+        rep.clips = db.execute("SELECT COUNT(*) FROM clips").fetchone()[0]
+        rep.transitions = db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0]
+        t3 = time.perf_counter()
+        rep.seconds = {"scan": t1 - t0, "read": t2 - t1, "transitions": t3 - t2, "total": t3 - t0}
+    except BaseException:
+        db.rollback()
+        raise
+    finally:
+        lib.close()
+    return rep
+
+
+def _scan(run, path, label):
+    """Queue input ``path``: to read, or unchanged (same size and mtime, or same hash:
+    its stored size and mtime are updated); a path that cannot be stat'ed is skipped."""
+    if path in run.wanted:
+        return
+    run.wanted.add(path)
+    run.labels[path] = label
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        run.rep.skipped.append({"path": path, "error": f"{path}: {e.strerror}", "unchanged": False})
+        run.note("skipped", path, f"{path}: {e.strerror}")
+        return
+    run.stat_of[path] = (st.st_size, st.st_mtime_ns)
+    prev = run.known.get(path) or run.bad.get(path)
+    if prev is None:
+        run.todo.append((path, None, False))
+        return
+    h_prev, size, mt = (prev[1], prev[2], prev[3]) if path in run.known else prev[:3]
+    if (size, mt) == run.stat_of[path]:
+        run.todo.append((path, None, True))
+        return
+    h = file_hash(path)
+    if h == h_prev:
+        table = "clips" if path in run.known else "skipped"
+        run.db.execute(f"UPDATE {table} SET size=?, mtime_ns=? WHERE path=?", (*run.stat_of[path], path))
+        run.todo.append((path, h, True))
+        return
+    run.todo.append((path, h, False))
+
+
+def _drop_vanished(run):
+    """Remove the clips and skipped files no longer among the inputs."""
+    for path in sorted(set(run.known) - run.wanted):
+        cid, _, _, _, sig = run.known[path]
+        run.db.execute("DELETE FROM clips WHERE id=?", (cid,))
+        run.touched.add(sig)
+        run.rep.removed.append(path)
+        run.note("removed", path, "no longer among the inputs: removed")
+    for path in sorted(set(run.bad) - run.wanted):
+        run.db.execute("DELETE FROM skipped WHERE path=?", (path,))
+
+
+def _to_read(run):
+    """[(path, hash or None)] of the queued files to read; the unchanged ones reported
+    (a skipped one by its stored error), an unchanged clip under a new label re-tagged."""
+    db, to_read = run.db, []
+    for path, h, same in run.todo:
+        if same and path in run.bad:
+            err = run.bad[path][3]
+            run.rep.skipped.append({"path": path, "error": err, "unchanged": True})
+            run.note("skipped", path, err)
+        elif same:
+            run.rep.unchanged += 1
+            run.note("unchanged", path, None)
+            if run.labels[path] != db.execute("SELECT label FROM clips WHERE path=?", (path,)).fetchone()[0]:
+                tags, words = path_tags(run.labels[path])
+                db.execute("UPDATE clips SET label=?, tags=?, words=? WHERE path=?",
+                           (run.labels[path], json.dumps(tags), json.dumps(words), path))
+                run.touched.add(run.known[path][4])
+        else:
+            to_read.append((path, h))
+    return to_read
+
+
+def _read_files(run, to_read, read, map):
+    """Read ``to_read`` ([(path, hash or None)]) by ``map(read_clip, ...)`` and store each
+    clip, or its error as a skipped file."""
+    db, rep = run.db, run.rep
+    hashes = {p: h for p, h in to_read}
+    for status, path, payload in map(read_clip, [(p, read) for p, _ in to_read]):
+        h = hashes[path] or file_hash(path)
+        size, mt = run.stat_of[path]
+        if status == "error":
+            db.execute("DELETE FROM clips WHERE path=?", (path,))
+            if path in run.known:
+                run.touched.add(run.known[path][4])
+            db.execute("INSERT OR REPLACE INTO skipped(path, hash, size, mtime_ns, error) VALUES (?,?,?,?,?)",
+                       (path, h, size, mt, payload))
+            rep.skipped.append({"path": path, "error": payload, "unchanged": False})
+            run.note("skipped", path, payload)
+            continue
+        feat, names, roles = payload
+        db.execute("DELETE FROM skipped WHERE path=?", (path,))
+        store_clip(db, path, run.labels[path], h, size, mt, feat, names, roles, run.known.get(path))
+        run.touched.add(feat.signature)
+        if path in run.known:
+            run.touched.add(run.known[path][4])
+        rep.read.append(path)
+        rep.frames_read += feat.frames
+        run.note("read", path, None)
+
+
+def _search_signature(lib, sig, k, window_seconds):
+    """Search again the transitions out of the clips of signature ``sig`` from their
+    stored features (or drop the skeleton when it has no clip left)."""
+    db = lib.db
+    ids = [r[0] for r in db.execute("SELECT id FROM clips WHERE signature=?", (sig,))]
+    db.execute("DELETE FROM transitions WHERE from_clip IN (SELECT id FROM clips WHERE signature=?)", (sig,))
+    if not ids:
+        db.execute("DELETE FROM skeletons WHERE signature=?", (sig,))
+        return
+    feats = lib.features(ids)
+    tags = {cid: json.loads(t) for cid, t in db.execute("SELECT id, tags FROM clips WHERE signature=?", (sig,))}
+    store_transitions(db, feats, find_transitions(feats, tags, k=k, window_seconds=window_seconds))

@@ -1,0 +1,312 @@
+"""The library file: one SQLite database (the standard library's ``sqlite3``; a
+database, not a motion file format), schema version ``SCHEMA_VERSION``, tables as
+``SCHEMA`` documents them (docs/library.md, "The library file"), and :class:`Library`,
+its reader; :func:`store_clip` and :func:`store_transitions` write it for the index.
+
+Feature arrays are stored as float32 blobs; times are seconds; "file frames" are
+0-based frames of a clip at its own rate.
+"""
+
+from fractions import Fraction
+import hashlib
+import json
+import os
+import sqlite3
+import time
+
+import numpy as np
+
+from .errors import MocapfitError
+from .library_features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures
+from .library_tags import clip_matches, path_tags
+
+SCHEMA_VERSION = 1
+HASH_CHUNK = 1 << 20  # bytes read at a time for a file's hash
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS skeletons (
+    signature TEXT PRIMARY KEY,   -- sha1 of parents + body roles per joint
+    joints INTEGER NOT NULL,
+    names TEXT NOT NULL,          -- JSON: joint names of the first clip seen
+    roles TEXT NOT NULL           -- JSON: per joint [side, role, index] or null
+);
+CREATE TABLE IF NOT EXISTS clips (
+    id INTEGER PRIMARY KEY,
+    path TEXT NOT NULL UNIQUE,    -- absolute path
+    label TEXT NOT NULL,          -- the path the tags were read from (relative to its root)
+    hash TEXT NOT NULL,           -- sha256 of the file's bytes
+    size INTEGER NOT NULL,
+    mtime_ns INTEGER NOT NULL,
+    signature TEXT NOT NULL REFERENCES skeletons(signature),
+    joints INTEGER NOT NULL,
+    fps REAL NOT NULL,
+    frame_time TEXT NOT NULL,     -- exact, as a fraction "83333/10000000"
+    frames INTEGER NOT NULL,
+    duration REAL NOT NULL,       -- seconds, first to last frame
+    first_frame INTEGER NOT NULL, -- calibration frames skipped (feature sample 0's frame)
+    body_height REAL,             -- file units (null: no body)
+    up_axis TEXT,
+    gait_cycle REAL,              -- seconds (median between left-foot plants; 1.0 if none)
+    tags TEXT NOT NULL,           -- JSON list: walk, run, turn, turn-left, styles ...
+    words TEXT NOT NULL,          -- JSON list: every word of the label
+    note TEXT,                    -- why a clip has no features (no legs, too short)
+    indexed_at REAL NOT NULL      -- unix time the file was read
+);
+CREATE TABLE IF NOT EXISTS features (
+    clip_id INTEGER PRIMARY KEY REFERENCES clips(id) ON DELETE CASCADE,
+    samples INTEGER NOT NULL,     -- S: samples at FEATURE_RATE from first_frame
+    points INTEGER NOT NULL,      -- P: body joints
+    dims INTEGER NOT NULL,        -- D: pose vector length
+    positions BLOB NOT NULL,      -- float32 (S, P, 3), canonical (Y up, floor 0, body heights)
+    velocities BLOB NOT NULL,     -- float32 (S, P, 3), body heights per second
+    pose BLOB NOT NULL            -- float32 (S - WINDOW_SAMPLES + 1, D)
+);
+CREATE TABLE IF NOT EXISTS transitions (
+    id INTEGER PRIMARY KEY,
+    from_clip INTEGER NOT NULL REFERENCES clips(id) ON DELETE CASCADE,
+    from_frame INTEGER NOT NULL,  -- file frame of A where the blend starts
+    from_time REAL NOT NULL,
+    to_clip INTEGER NOT NULL REFERENCES clips(id) ON DELETE CASCADE,
+    to_frame INTEGER NOT NULL,    -- file frame of B blended first
+    to_time REAL NOT NULL,
+    to_tag TEXT NOT NULL,         -- the tag whose tree found it ("" untagged)
+    cost REAL NOT NULL            -- rms mismatch in body heights (the stitch's cost)
+);
+CREATE INDEX IF NOT EXISTS transitions_from ON transitions(from_clip, cost);
+CREATE INDEX IF NOT EXISTS transitions_to ON transitions(to_clip);
+CREATE TABLE IF NOT EXISTS skipped (
+    path TEXT PRIMARY KEY, hash TEXT NOT NULL, size INTEGER NOT NULL, mtime_ns INTEGER NOT NULL,
+    error TEXT NOT NULL
+);
+"""
+
+
+
+def file_hash(path):
+    """sha256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(HASH_CHUNK), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _blob(a):
+    """An array's float32 bytes (C order)."""
+    return np.ascontiguousarray(a, dtype=np.float32).tobytes()
+
+
+def _array(b, shape):
+    """A float32 array of ``shape`` over blob ``b`` (read-only)."""
+    return np.frombuffer(b, dtype=np.float32).reshape(shape)
+
+
+class Library:
+    """An index file (SQLite). ``Library(path)`` opens one (``create=True`` makes it);
+    a file of another schema version is refused in one line."""
+
+    def __init__(self, path, create=False):
+        self.path = str(path)
+        if not create and not os.path.isfile(self.path):
+            raise MocapfitError(f"{self.path}: no such library (make one with mocapfit index)")
+        try:
+            self.db = sqlite3.connect(self.path)
+            self.db.execute("PRAGMA foreign_keys = ON")
+            have = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.DatabaseError as e:
+            raise MocapfitError(f"{self.path}: not a mocapfit library ({e})") from None
+        if "meta" in have:
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            version = int(row[0]) if row else None
+            if version != SCHEMA_VERSION:
+                self.db.close()
+                raise MocapfitError(f"{self.path}: library schema version {version}, this mocapfit reads "
+                                    f"version {SCHEMA_VERSION}: index again into a new file")
+        elif have:
+            self.db.close()
+            raise MocapfitError(f"{self.path}: an SQLite file that is not a mocapfit library")
+        elif not create:
+            self.db.close()
+            raise MocapfitError(f"{self.path}: an empty file, not a mocapfit library")
+        else:
+            self.db.executescript(SCHEMA)
+            self.set_meta(schema_version=SCHEMA_VERSION, feature_rate=FEATURE_RATE, window_samples=WINDOW_SAMPLES,
+                          created=time.time())
+            self.db.commit()
+
+    def close(self):
+        self.db.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def set_meta(self, **values):
+        """Store ``meta`` rows (strings as they are, other values as JSON)."""
+        for k, v in values.items():
+            self.db.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
+                            (k, v if isinstance(v, str) else json.dumps(v)))
+
+    def meta(self):
+        """The ``meta`` table as a dict (JSON values decoded)."""
+        out = {}
+        for k, v in self.db.execute("SELECT key, value FROM meta"):
+            try:
+                out[k] = json.loads(v)
+            except ValueError:
+                out[k] = v
+        return out
+
+    # -- reading ---------------------------------------------------------------------
+    _CLIP_COLS = ("id", "path", "label", "hash", "signature", "joints", "fps", "frame_time", "frames", "duration",
+                  "first_frame", "body_height", "up_axis", "gait_cycle", "tags", "words", "note")
+
+    def _clip_row(self, row):
+        d = dict(zip(self._CLIP_COLS, row))
+        d["tags"], d["words"] = json.loads(d["tags"]), json.loads(d["words"])
+        return d
+
+    def clips(self, tag=None, signature=None):
+        """Every clip as a dict (id, path, label, hash, signature, fps, frames, duration,
+        tags, ...), by path; only those answering ``tag`` / of ``signature`` if given."""
+        rows = [self._clip_row(r) for r in
+                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips ORDER BY path")]
+        if signature is not None:
+            rows = [r for r in rows if r["signature"] == signature]
+        if tag is not None:
+            rows = [r for r in rows if clip_matches(r, tag)]
+        return rows
+
+    def clip(self, ref):
+        """One clip by id, path, label, file name or stem (unique), else MocapfitError."""
+        rows = self.clips()
+        if isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit()):
+            hit = [r for r in rows if r["id"] == int(ref)]
+        else:
+            full = os.path.abspath(str(ref))
+            hit = [r for r in rows if r["path"] == full or r["label"] == ref]
+            if not hit:
+                hit = [r for r in rows if os.path.basename(r["path"]) == ref]
+            if not hit:
+                hit = [r for r in rows if os.path.splitext(os.path.basename(r["path"]))[0] == ref]
+        if len(hit) != 1:
+            what = "no clip" if not hit else f"{len(hit)} clips ({', '.join(r['label'] for r in hit[:4])})"
+            raise MocapfitError(f"{self.path}: {what} named '{ref}' (see mocapfit library LIB list)")
+        return hit[0]
+
+    def features(self, ids=None):
+        """{clip id: ClipFeatures} of the clips ``ids`` (default all)."""
+        sql = ("SELECT c.id, c.signature, c.frames, c.frame_time, c.first_frame, c.body_height, c.up_axis, "
+               "c.gait_cycle, c.note, f.samples, f.points, f.dims, f.positions, f.velocities, f.pose "
+               "FROM clips c LEFT JOIN features f ON f.clip_id = c.id")
+        out = {}
+        want = None if ids is None else set(int(i) for i in ids)
+        for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb) in self.db.execute(sql):
+            if want is not None and cid not in want:
+                continue
+            if S:
+                pos, vel = _array(pb, (S, P, 3)), _array(vb, (S, P, 3))
+                pose = _array(qb, (S - WINDOW_SAMPLES + 1, D))
+            else:
+                pos = vel = np.zeros((0, 0, 3), np.float32)
+                pose = np.zeros((0, 0), np.float32)
+            out[cid] = ClipFeatures(sig, frames, Fraction(ft), first, h, "XYZ".index(up) if up else 1,
+                                    gait or DEFAULT_GAIT_CYCLE, pos, vel, pose, note)
+        return out
+
+    def transitions(self, ref=None, to_tag=None, limit=None):
+        """Transitions out of clip ``ref`` (all clips when None), cheapest first, as dicts
+        (from/to clip id and label, frames, times, cost); only into clips answering
+        ``to_tag`` if given."""
+        sql = ("SELECT t.from_clip, a.label, t.from_frame, t.from_time, t.to_clip, b.label, b.tags, b.words, "
+               "t.to_frame, t.to_time, t.to_tag, t.cost FROM transitions t JOIN clips a ON a.id = t.from_clip "
+               "JOIN clips b ON b.id = t.to_clip")
+        args = ()
+        if ref is not None:
+            cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
+            sql += " WHERE t.from_clip = ?"
+            args = (cid,)
+        sql += " ORDER BY t.cost"
+        out = []
+        for a, al, af, at, b, bl, btags, bwords, bf, bt, tag, cost in self.db.execute(sql, args):
+            if to_tag is not None and not clip_matches({"tags": json.loads(btags), "words": json.loads(bwords)},
+                                                       to_tag):
+                continue
+            out.append({"from_clip": a, "from": al, "from_frame": af, "from_time": at,
+                        "to_clip": b, "to": bl, "to_frame": bf, "to_time": bt, "to_tag": tag, "cost": cost})
+            if limit is not None and len(out) >= limit:
+                break
+        return out
+
+    def stats(self):
+        """Counts: clips, frames, seconds, skeletons, tags, transitions, skipped files."""
+        clips = self.clips()
+        n_tr = self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0]
+        costs = [r[0] for r in self.db.execute("SELECT cost FROM transitions")]
+        tags = {}
+        for c in clips:
+            for t in c["tags"]:
+                tags[t] = tags.get(t, 0) + 1
+        sk = {}
+        for c in clips:
+            sk[c["signature"]] = sk.get(c["signature"], 0) + 1
+        names = {s: json.loads(n) for s, n in self.db.execute("SELECT signature, names FROM skeletons")}
+        skipped = [{"path": p, "error": e} for p, e in self.db.execute("SELECT path, error FROM skipped ORDER BY path")]
+        return {
+            "library": self.path, "schema_version": SCHEMA_VERSION,
+            "clips": len(clips), "frames": int(sum(c["frames"] for c in clips)),
+            "seconds": float(sum(c["duration"] for c in clips)),
+            "joinable_clips": sum(1 for c in clips if not c["note"]),
+            "skeletons": [{"signature": s, "clips": n, "joints": len(names.get(s, [])),
+                           "root": (names.get(s) or ["?"])[0]} for s, n in sorted(sk.items())],
+            "tags": dict(sorted(tags.items())),
+            "transitions": n_tr,
+            "transition_cost": ({"min": float(np.min(costs)), "median": float(np.median(costs)),
+                                 "max": float(np.max(costs))} if costs else None),
+            "skipped": skipped, "meta": self.meta(),
+        }
+
+
+def store_clip(db, path, label, h, size, mt, feat, names, roles, prev):
+    """Write one clip read from ``path`` (``label``: the path its tags come from; ``h``:
+    sha256; ``size``, ``mt``: bytes and mtime in ns) with its ClipFeatures ``feat``, its
+    skeleton's joint ``names`` and body ``roles``; ``prev``: the clip's row (id first)
+    when it was indexed before (its id is kept, its transitions and features dropped).
+    Returns the clip id."""
+    tags, words = path_tags(label)
+    db.execute("INSERT OR IGNORE INTO skeletons(signature, joints, names, roles) VALUES (?,?,?,?)",
+               (feat.signature, len(names), json.dumps(names), json.dumps(roles)))
+    values = (path, label, h, size, mt, feat.signature, len(names), feat.fps, str(feat.frame_time), feat.frames,
+              feat.duration, feat.first, feat.height, "XYZ"[feat.up] if feat.height else None, feat.gait_cycle,
+              json.dumps(tags), json.dumps(words), feat.note, time.time())
+    cols = ("path, label, hash, size, mtime_ns, signature, joints, fps, frame_time, frames, duration, first_frame, "
+            "body_height, up_axis, gait_cycle, tags, words, note, indexed_at")
+    if prev is not None:
+        cid = prev[0]
+        db.execute(f"UPDATE clips SET ({cols}) = ({', '.join('?' * len(values))}) WHERE id=?", (*values, cid))
+        db.execute("DELETE FROM transitions WHERE from_clip=? OR to_clip=?", (cid, cid))
+        db.execute("DELETE FROM features WHERE clip_id=?", (cid,))
+    else:
+        cid = db.execute(f"INSERT INTO clips({cols}) VALUES ({', '.join('?' * len(values))})", values).lastrowid
+    if feat.samples:
+        db.execute("INSERT INTO features(clip_id, samples, points, dims, positions, velocities, pose) "
+                   "VALUES (?,?,?,?,?,?,?)",
+                   (cid, feat.samples, feat.positions.shape[1], feat.pose.shape[1], _blob(feat.positions),
+                    _blob(feat.velocities), _blob(feat.pose)))
+    return cid
+
+
+def store_transitions(db, feats, cands):
+    """Insert the Candidates ``cands`` among the clips of ``feats`` ({clip id:
+    ClipFeatures}) as ``transitions`` rows (file frames and seconds of both clips)."""
+    db.executemany(
+        "INSERT INTO transitions(from_clip, from_frame, from_time, to_clip, to_frame, to_time, to_tag, "
+        "cost) VALUES (?,?,?,?,?,?,?,?)",
+        [(c.from_clip, int(feats[c.from_clip].sample_frame(c.from_sample)),
+          float(feats[c.from_clip].sample_time(c.from_sample)), c.to_clip,
+          int(feats[c.to_clip].sample_frame(c.to_sample)), float(feats[c.to_clip].sample_time(c.to_sample)),
+          c.to_tag, c.cost) for c in cands])
