@@ -254,3 +254,20 @@ def test_a_mirrored_copy_with_unswapped_names_is_another_skeleton():
     assert library.skeleton_signature(mirror.skeleton) != library.skeleton_signature(skel)
     assert library.skeleton_signature(relayout.renamed(mirror, "mixamo").skeleton) == \
         library.skeleton_signature(mirror.skeleton)
+
+
+def test_the_library_api_loads_the_stitch_only_for_stitch_plan():
+    # mocapfit.library re-exports its modules' API; stitch_plan (the stitch, the fitter,
+    # scipy.sparse) loads on first use, so `mocapfit library list` and the index's
+    # workers never import them.
+    code = ("import sys; from mocapfit import library; "
+            "print(int('mocapfit.stitch' in sys.modules), int('scipy.sparse' in sys.modules)); "
+            "from mocapfit.library import stitch_plan; from mocapfit import library_stitch; "
+            "print(int(stitch_plan is library_stitch.stitch_plan), int('mocapfit.stitch' in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.split() == ["0", "0", "1", "1"]
+    from mocapfit import library_store, library_plan, library_candidates
+
+    assert library.Library is library_store.Library and library.plan_sequence is library_plan.plan_sequence
+    assert library.find_transitions is library_candidates.find_transitions
+    assert set(library.__all__) <= set(dir(library)) | {"stitch_plan"}
