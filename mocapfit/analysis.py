@@ -9,7 +9,7 @@ metres away) or a T-pose's arm span would stretch:
 * height: the median, over the standing frames (trunk within 35° of vertical, pelvis at
   least 0.8 leg lengths above the feet), of the head top's height above the lowest foot
   point; the head top is the head's End Site (or child) where the rig has one, else the
-  head joint plus ``body.HEAD_TOP_PER_LEG`` leg lengths;
+  head joint plus ``bodymodel.HEAD_TOP_PER_LEG`` leg lengths;
 * floor: the 1st percentile over frames of the lowest foot point.
 
 Skeletons without a recognisable body (a chain of bones, a prop) fall back on the
@@ -18,7 +18,7 @@ extent of all their points.
 
 import numpy as np
 
-from .body import body_of
+from .bodymodel import body_of
 
 AXES = "XYZ"
 UPRIGHT_COS = np.cos(np.radians(35.0))

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .analysis import body_height, up_axis_index
-from .body import body_of
+from .bodymodel import body_of
 
 # Default thresholds (fractions of body height; seconds). Chosen on CMU walks, runs and
 # stand/step clips at 30 and 120 fps: stance toes sit within 0.03 h of their lowest level

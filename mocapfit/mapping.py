@@ -18,9 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .body import EXAMPLES, ROLE_WORD, SIDE_WORD, parse_name  # noqa: F401  (parse_name: public here too)
-from .body import joint_roles as body_joint_roles
+from . import quat
+from .bodymodel import joint_roles  # noqa: F401  (public here too: retarget, transfer)
 from .errors import InputError, MocapfitError
+from .fk import world_positions
+from .naming import EXAMPLES, ROLE_WORD, SIDE_WORD, parse_name  # noqa: F401  (parse_name: public here too)
 
 # Name reading and roles live in mocapfit.body (one place for every command); the
 # mapping keys chains by (side, role) in its vocabulary: pelvis, hip, knee, ankle, toe,
@@ -32,15 +34,7 @@ ESSENTIAL = (
 )
 
 
-def joint_roles(skeleton):
-    """Per joint, ``(side, role, index)`` or None (``body.joint_roles``)."""
-    return body_joint_roles(skeleton)
-
-
 def _rest_positions(skeleton):
-    from .fk import world_positions
-    from . import quat
-
     J = skeleton.num_joints
     return world_positions(skeleton, skeleton.offsets[None], quat.identity((1, J)))[0]
 

@@ -7,6 +7,7 @@ import numpy as np
 
 from . import quat
 from .errors import MocapfitError
+from .fk import forward_kinematics, world_positions
 from .skeleton import Skeleton
 
 
@@ -127,14 +128,10 @@ class Motion:
     # -- kinematics -------------------------------------------------------------------
     def fk(self):
         """World joint positions ``(F, J, 3)`` and rotations ``(F, J, 4)``."""
-        from .fk import forward_kinematics
-
         return forward_kinematics(self.skeleton, self.translations, self.rotations)
 
     def world_positions(self, include_end_sites=False):
         """World positions ``(F, J, 3)``, or ``(F, J+E, 3)`` with End Sites appended."""
-        from .fk import world_positions
-
         return world_positions(self.skeleton, self.translations, self.rotations, include_end_sites)
 
     @classmethod

@@ -34,7 +34,8 @@ import numpy as np
 
 from . import quat
 from .analysis import up_axis_index
-from .body import body_of, carriage
+from .bodymodel import body_of
+from .carriage import carriage
 from .constraints import Constraint
 from .contacts import detect_contacts, foot_points
 from .errors import MocapfitError
