@@ -19,6 +19,7 @@ extent of all their points.
 import numpy as np
 
 from .bodymodel import body_of
+from .units import GUESSES, UNITS
 
 AXES = "XYZ"
 UPRIGHT_COS = np.cos(np.radians(35.0))
@@ -141,15 +142,12 @@ def floor_level(motion, positions=None, up=None):
     return float(np.percentile(pos[:, pts, up].min(axis=1), 1.0))
 
 
-# Candidate file units (metres per unit) when a file states none, most common first.
-_UNIT_GUESSES = (("cm", 0.01), ("m", 1.0), ("in", 0.0254), ("cmu", 0.0254 / 0.45), ("mm", 0.001))
-
-
 def guess_meters_per_unit(height):
     """(metres per unit, unit name) under which a body ``height`` file units tall is a
     person between 1.0 and 2.3 m, trying cm, m, inches, CMU's 1/0.45 in, mm in that
     order; centimetres when none fits. For files that carry no units (BVH)."""
-    for name, mpu in _UNIT_GUESSES:
+    for name in GUESSES:
+        mpu = UNITS[name]
         if 1.0 <= height * mpu <= 2.3:
             return mpu, name
     return 0.01, "cm"

@@ -24,6 +24,7 @@ from .errors import MocapfitError
 from .limits import Hinge, JointLimits, default_limits
 from .metrics import joint_accelerations
 from .topology import descendants, find_limbs, limb_of_point, point_joint, point_name, rotation_chain
+from .units import unit_name
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 ORIENTATION_TOLERANCE_DEG = 0.1
@@ -90,16 +91,6 @@ class FitResult:
             "satisfied": self.satisfied,
             "seconds": self.seconds,
         }
-
-
-def _units_name(mpu):
-    if mpu is None:
-        return None
-    names = {1.0: "m", 0.01: "cm", 0.001: "mm", 0.0254: "in", 0.3048: "ft"}
-    for v, n in names.items():
-        if abs(mpu - v) <= 1e-12 * v:
-            return n
-    return f"{mpu:g} m"
 
 
 def default_tolerance(motion, body_height=None, meters_per_unit=None):
@@ -474,7 +465,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         if on_level is not None:
             on_level(record)
     return FitResult(motion=current, levels=levels, constraints=_constraint_report(skel, targets, got, pe, oe, tol, ori_tol),
-                     body_height=float(height), units=_units_name(mpu), tolerance=float(tol), warp=warp,
+                     body_height=float(height), units=unit_name(mpu), tolerance=float(tol), warp=warp,
                      initial=initial, seconds=time.perf_counter() - t_start)
 
 
