@@ -142,11 +142,3 @@ def world_positions(skeleton, translations, rotations, include_end_sites=False):
             ends += wp[par]
             out[f0:f1, J:] = np.transpose(ends, (2, 0, 1))
     return out
-
-
-def end_site_positions(skeleton, world_pos, world_rot):
-    """World positions (F, E, 3) of the End Sites given joint world transforms."""
-    par = skeleton.end_site_parents
-    if len(par) == 0:
-        return np.zeros(world_pos.shape[:1] + (0, 3))
-    return world_pos[:, par] + quat.rotate(world_rot[:, par], skeleton.end_site_offsets[None])
