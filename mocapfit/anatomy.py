@@ -233,6 +233,12 @@ def _first(named, side, role, within=None):
     return None
 
 
+def _named_side(skel, named, c):
+    """The one side ("L"/"R") the names in joint c's subtree give, else None."""
+    ss = {named[j][0] for j in subtree_points(skel, c) if j < skel.num_joints and named[j] and named[j][0]}
+    return ss.pop() if len(ss) == 1 else None
+
+
 def _pelvis_and_legs(tree, named, roles):
     """(leg branch per side, torso branch or None, sides_from), setting
     ``roles["pelvis"]``. Hips named on both sides: the pelvis is the deepest joint named
@@ -253,12 +259,8 @@ def _pelvis_and_legs(tree, named, roles):
         return {}, torso, None
     # Names may still say which leg is which (a side on any joint of the branch).
     roles["pelvis"] = pel
-    side_of = {}
-    for c in legs:
-        sub = subtree_points(skel, c)
-        ss = {named[j][0] for j in sub if j < tree.J and named[j] and named[j][0]}
-        if len(ss) == 1:
-            side_of[c] = ss.pop()
+    side_of = {c: _named_side(skel, named, c) for c in legs}
+    side_of = {c: s for c, s in side_of.items() if s is not None}
     if len(legs) == 2 and len(set(side_of.values())) == 2:
         return {side_of[c]: c for c in legs}, torso, "names"
     if len(legs) == 2:
@@ -316,11 +318,8 @@ def _chest_and_arms(tree, named, pel, torso, in_legs):
                 chest = j
                 arm_branch = {"L": arms[0], "R": arms[1]}
                 # Sides of the arms: from any sided name, else from the legs below (later).
-                sided = {}
-                for c in arms:
-                    ss = {named[k][0] for k in subtree_points(skel, c) if k < J and named[k] and named[k][0]}
-                    if len(ss) == 1:
-                        sided[c] = ss.pop()
+                sided = {c: _named_side(skel, named, c) for c in arms}
+                sided = {c: s for c, s in sided.items() if s is not None}
                 if len(set(sided.values())) == 2:
                     arm_branch = {sided[c]: c for c in arms}
                 break

@@ -7,6 +7,7 @@ import pytest
 
 from mocapfit import Motion, Skeleton, analysis, quat
 from mocapfit.body import body_of, joint_roles
+from mocapfit.naming import name_roles
 from mocapfit.topology import point_name
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion
@@ -64,6 +65,31 @@ def test_other_bundled_rigs(path, expected):
     got = named_roles(load_motion(path).skeleton)
     for k, v in expected.items():
         assert got[k] == v, k
+
+
+def test_names_alone_before_the_structure(walk):
+    """naming.name_roles: what the names say before topology completes them (CMU's
+    LHipJoint a pelvis side bone, LowerBack and Spine both index 0, fingers and thumbs)."""
+    s = walk.skeleton
+    by_name = dict(zip(s.names, name_roles(s)))
+    assert by_name["Hips"] == [None, "pelvis", 0] and by_name["LHipJoint"] == ["L", "hipjoint", 0]
+    assert by_name["LowerBack"] == by_name["Spine"] == [None, "spine", 0] and by_name["Spine1"] == [None, "spine", 1]
+    assert by_name["LeftShoulder"] == ["L", "clavicle", 0] and by_name["RightArm"] == ["R", "shoulder", 0]
+    assert by_name["LeftHandIndex1"] == ["L", "finger", 1] and by_name["RThumb"] == ["R", "thumb", 0]
+    # The body drops the pelvis side bones and the fingers from the roles it keys.
+    b = body_of(s)
+    assert s.names.index("LHipJoint") not in b.roles.values()
+    assert b.joint_roles[s.names.index("LeftUpLeg")] == ("L", "hip", 0)
+
+
+def test_body_is_the_public_face_of_its_modules():
+    from mocapfit import anatomy, bodymodel, carriage, naming
+    import mocapfit.body as body
+
+    assert body.body_of is bodymodel.body_of and body.joint_roles is bodymodel.joint_roles
+    assert body.Body is bodymodel.Body and body.Carriage is carriage.Carriage
+    assert body.carriage is carriage.carriage and body.calibration_frames is carriage.calibration_frames
+    assert body.parse_name is naming.parse_name and body.subtree_points is anatomy.subtree_points
 
 
 @pytest.mark.parametrize("convention", sorted(R.NAMING))
