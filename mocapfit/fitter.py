@@ -178,18 +178,13 @@ class _Targets:
         return got, pe, oe
 
 
-def _frame_peaks(motion, zero):
-    """(F,) the largest joint acceleration (file units/s²) at each frame of ``motion``
-    (consecutive clip frames, except where ``zero (F,) bool`` says): 0 at the two end
-    frames, which have no central difference, and where ``zero`` is set (frames whose
-    neighbours are not in ``motion``, and a leading calibration pose and the frame
-    after it, ``body.calibration_frames``: CMU's T-pose frame 0, whose jump into the
-    motion is no measure of what the motion allows)."""
-    acc = joint_accelerations(motion.world_positions(), motion.frame_time)
-    out = np.zeros(motion.num_frames)
-    if len(acc):
-        out[1:-1] = acc.max(axis=1)
-        out[zero] = 0.0
+def _frame_peaks(joint_acc, zero):
+    """(F,) the largest joint acceleration at each frame, from ``_joint_acc``'s
+    ``(F, J)``; 0 also where ``zero (F,) bool`` says: a leading calibration pose and the
+    frame after it (``body.calibration_frames``: CMU's T-pose frame 0, whose jump into
+    the motion is no measure of what the motion allows)."""
+    out = joint_acc.max(axis=1) if joint_acc.shape[1] else np.zeros(len(joint_acc))
+    out[zero] = 0.0
     return out
 
 
@@ -288,7 +283,8 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     calib = calibration_frames(source[:min(F, MEASURE_FRAMES)])
     cur_r, src_r = current[region], source[region]
     zero = broken | (region <= calib)  # no acceleration there to judge by (see _frame_peaks)
-    allowed = pop_factor * _window_max(np.maximum(_frame_peaks(cur_r, zero), _frame_peaks(src_r, zero)), w)
+    acc_cur, acc_src = _joint_acc(cur_r, broken), _joint_acc(src_r, broken)
+    allowed = pop_factor * _window_max(np.maximum(_frame_peaks(acc_cur, zero), _frame_peaks(acc_src, zero)), w)
     # Per joint: the joints outside each frame's constrained limbs.
     limbs = find_limbs(skel)
     free = np.ones((len(fr), skel.num_joints), dtype=bool)
@@ -297,7 +293,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
             lb = limb_of_point(skel, c.point, limbs)
             free[i] &= ~(descendants(skel, lb[0]) if lb is not None else np.isin(
                 np.arange(skel.num_joints), rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
-    acc_ref = np.maximum(_joint_acc(cur_r, broken), _joint_acc(src_r, broken))
+    acc_ref = np.maximum(acc_cur, acc_src)
     # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
     # calibration frame's jump, CMU's T-pose frame 0, must not set it).
     free_allowed = pop_factor * _window_max(acc_ref, wf) + FREE_ACCELERATION_FLOOR * np.percentile(acc_ref, 99)
@@ -309,18 +305,25 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     while True:  # each round drops a frame or switches some to their limb pose: this ends
         edits = _faded(n, at[keep], disp[keep], wf)
         out = edits.apply(cur_r)
-        over = _frame_peaks(out, zero) > allowed
+        acc = _joint_acc(out, broken)
+        over = _frame_peaks(acc, zero) > allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
         pop = keep & (~unseen_todo | limb_only) & (over[near[0]] | over[near[1]] | over[near[2]])
-        jerk = _joint_acc(out, broken) > free_allowed
+        jerk = acc > free_allowed
         drags = keep & ~limb_only & np.any([(jerk[k] & free).any(axis=1) for k in near], axis=0)
         if drags.any():
-            for i in np.flatnonzero(drags):  # only the limb joints of frame i's constraints move
-                held = np.concatenate([[True], free[i]])  # slot 0, the root translation, too
+            # Only the limb joints of each frame's constraints move: one IK batch per set
+            # of held joints (the root translation, slot 0, is held too).
+            by_held = {}
+            for i in np.flatnonzero(drags):
+                by_held.setdefault(tuple(free[i]), []).append(i)
+            for held_joints, rows in by_held.items():
+                held = np.concatenate([[True], held_joints])
                 limb_settings = replace(settings, joint_weights=np.where(held, np.inf, settings.joint_weights))
-                Ti, Ri, _ = ik.solve(sub[i], [cons[i]], limb_settings, source_rotations=source_rot[fr[i:i + 1]],
-                                     hinges=hinges)
-                disp[i] = sub[i].replace(translations=Ti, rotations=quat.align(Ri, sub[i].rotations)).ominus(sub[i])[0]
+                part = sub[np.asarray(rows)]
+                Ti, Ri, _ = ik.solve(part, [cons[i] for i in rows], limb_settings,
+                                     source_rotations=source_rot[fr[rows]], hinges=hinges)
+                disp[rows] = part.replace(translations=Ti, rotations=quat.align(Ri, part.rotations)).ominus(part)
             limb_only[drags] = True
             continue
         if not pop.any():
@@ -355,8 +358,10 @@ def _region(frames, reach, num_frames):
 
 
 def _joint_acc(motion, zero):
-    """(F, J) each joint's acceleration magnitude (file units/s²), 0 at the end frames
-    and where ``zero (F,) bool`` is set (no clip neighbours there)."""
+    """(F, J) each joint's acceleration magnitude (file units/s²) on ``motion``
+    (consecutive clip frames, except where ``zero (F,) bool`` says: frames whose
+    neighbours are not in ``motion``, set to 0), 0 at the two end frames, which have no
+    central difference."""
     acc = joint_accelerations(motion.world_positions(), motion.frame_time)
     out = np.zeros((motion.num_frames, motion.num_joints))
     if len(acc):
