@@ -14,6 +14,7 @@ import numpy as np
 from . import quat
 from .fk import world_positions
 from .naming import ARM, LEG, SIDED, SIDES, name_roles
+from .topology import subtree_points
 
 # -- topology ---------------------------------------------------------------------------
 class _Tree:
@@ -165,18 +166,6 @@ def _branch_of(skel, ancestor, j):
     return chain[chain.index(ancestor) + 1]
 
 
-def subtree_points(skeleton, j):
-    """Point columns of joint j, the joints below it and their End Sites: a list of int,
-    joints ascending, then End Site columns ``J + e``."""
-    J = skeleton.num_joints
-    below = np.zeros(J, dtype=bool)
-    below[j] = True
-    for k in range(j + 1, J):
-        if below[skeleton.parents[k]]:
-            below[k] = True
-    joints = np.flatnonzero(below).tolist()
-    ends = [J + e for e, p in enumerate(skeleton.end_site_parents) if below[p]]
-    return joints + ends
 
 # -- finding ----------------------------------------------------------------------------
 def find_roles(skeleton, pose=None):

@@ -40,10 +40,10 @@ Joints above the pelvis are *helpers* (a static root bone at the origin, ``Root`
 :func:`carriage` for how commands carry them through.
 """
 
-from .anatomy import subtree_points
 from .bodymodel import Body, body_of, joint_roles
 from .carriage import Carriage, calibration_frames, carriage
 from .naming import parse_name
+from .topology import subtree_points
 
 __all__ = ["Body", "Carriage", "body_of", "calibration_frames", "carriage", "joint_roles", "parse_name",
            "subtree_points"]

@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .anatomy import find_roles, subtree_points
+from .anatomy import find_roles
 from .errors import MocapfitError
 from .naming import ARM, CENTRAL, EXAMPLES, LEG, ROLE_WORD, SIDE_WORD, SIDES
+from .topology import subtree_points
 
 # Head top above the head joint when the head has no End Site or child to mark it:
 # 0.11 leg lengths (thigh + shin), the ratio of the head's End Site on CMU subject 02

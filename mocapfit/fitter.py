@@ -18,12 +18,13 @@ import numpy as np
 
 from . import analysis, bspline, ik, quat
 from .blend import smootherstep
-from .body import calibration_frames, carriage
+from .carriage import calibration_frames, carriage
 from .constraints import Constraint
 from .errors import MocapfitError
+from .limbs import find_limbs, limb_of_point
 from .limits import Hinge, JointLimits, default_limits
 from .metrics import joint_accelerations
-from .topology import descendants, find_limbs, limb_of_point, point_joint, point_name, rotation_chain
+from .topology import descendants, point_joint, point_name, rotation_chain
 from .units import unit_name
 from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
 

@@ -31,8 +31,9 @@ import numpy as np
 from . import quat
 from .constraints import merge_duplicates
 from .fk import world_rotations, world_transforms
+from .limbs import find_limbs, limb_of_point
 from .limits import enforce
-from .topology import descendants, find_limbs, limb_of_point, rotation_chain
+from .topology import descendants, rotation_chain
 
 # A limb's reach counts as this fraction short of its length: the torso then brings a
 # target into reach with a margin the two-bone solve needs at full stretch.

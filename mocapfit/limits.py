@@ -20,7 +20,7 @@ import numpy as np
 
 from . import quat
 from .errors import InputError, MocapfitError
-from .topology import find_limbs
+from .limbs import find_limbs
 
 
 @dataclass
@@ -65,7 +65,7 @@ def bend_angle(skeleton, rotations, hinge):
 
 
 def find_hinges(motion, min_bend_deg=10.0):
-    """Hinges of every two-bone limb of the skeleton (see ``topology.find_limbs``), with
+    """Hinges of every two-bone limb of the skeleton (see ``limbs.find_limbs``), with
     each axis the mean bend axis of the source frames bent more than ``min_bend_deg``."""
     skel = motion.skeleton
     out = []

@@ -43,6 +43,7 @@ from .fitter import fit
 from .mapping import JointMap, build_map, joint_roles
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
+from .topology import subtree_points
 from .transfer import RestPose, leg_length, point_map, rest_pose, transfer_rotations
 
 # The floor: this percentile over frames of the lowest foot point (as contacts' default).
@@ -252,17 +253,6 @@ def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, t
     return result
 
 
-def _subtree_points(skeleton, j):
-    """Point columns of joint j, the joints below it and their End Sites."""
-    J = skeleton.num_joints
-    below = [j]
-    for k in range(j + 1, J):
-        if skeleton.parents[k] in below:
-            below.append(k)
-    ends = [J + e for e, p in enumerate(skeleton.end_site_parents) if p in below]
-    return below + ends
-
-
 def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale, up, tfeet):
     """Vertical root offset (target units) after scaling: during the source's ankle
     plants the target's ankles stand as high above their own soles (the ankle's height
@@ -282,8 +272,8 @@ def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale,
             frames_t.append(tpos[fr, a_t, up])
             # The ankle over its sole in the planted frames themselves (a rest pose need
             # not stand upright in the world: LAFAN1's lies along X).
-            hs.append(np.mean(spos[fr, a_s, up] - spos[fr][:, _subtree_points(sskel, a_s), up].min(axis=1)))
-            ht.append(np.mean(tpos[fr, a_t, up] - tpos[fr][:, _subtree_points(tskel, a_t), up].min(axis=1)))
+            hs.append(np.mean(spos[fr, a_s, up] - spos[fr][:, subtree_points(sskel, a_s), up].min(axis=1)))
+            ht.append(np.mean(tpos[fr, a_t, up] - tpos[fr][:, subtree_points(tskel, a_t), up].min(axis=1)))
     if not frames_s:
         return floor_t - foot_floor(tpos, tfeet, up)
     a_s = np.median(np.concatenate(frames_s))

@@ -40,7 +40,8 @@ import numpy as np
 from . import plants
 from .analysis import body_height, up_axis_index
 from .blend import confine, crossfade
-from .body import body_of, calibration_frames, carriage
+from .bodymodel import body_of
+from .carriage import calibration_frames, carriage
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .fitter import fit

@@ -1,18 +1,17 @@
-"""Skeleton queries, one home: the points (joints, then End Sites), chains and
-descendants, and the two-bone limbs the IK solves.
+"""Skeleton queries from the hierarchy alone: the points (joints, then End Sites),
+chains, descendants and subtrees (``limbs.py`` adds the two-bone limbs, which need the
+body model).
 
 "Points" are the columns of ``motion.world_positions(include_end_sites=True)``: joints
 ``0..J-1``, then End Sites ``J..J+E-1`` in skeleton order, named ``"<Joint>_End"``.
 """
 
-import re
-
 import numpy as np
 
-from .body import body_of
 from .errors import MocapfitError
 
 END_SUFFIX = "_End"
+
 
 def num_points(skeleton):
     """How many points: joints plus End Sites."""
@@ -74,13 +73,6 @@ def point_names(skeleton):
     return [point_name(skeleton, i) for i in range(num_points(skeleton))]
 
 
-_HINGE_NAME = re.compile(
-    r"(fore_?arm|low_?arm|lower_?arm|elbow|knee|shin|calf|low_?leg|lower_?leg|^(l|r|left|right)[_ .]?leg$)",
-    re.IGNORECASE,
-)
-
-
-# -- the hierarchy ---------------------------------------------------------------------
 def descendants(skel, j):
     """(J,) bool: j and every joint below it."""
     mask = np.zeros(skel.num_joints, dtype=bool)
@@ -99,98 +91,9 @@ def rotation_chain(skel, point):
     return skel.chain(int(skel.end_site_parents[point - J]))
 
 
-def find_limbs(skel):
-    """Two-bone limbs ``(upper, mid, end)`` (joint indices) of the skeleton.
-
-    From :mod:`mocapfit.body` where it knows both legs and both arms: per limb the knee
-    (elbow) as ``mid``, its parent as ``upper`` and the first joint below it at a
-    distinct position as ``end``. Otherwise (a partial body, a tail, a chain of
-    anonymous joints) ``_limbs_from_hierarchy``."""
-    body = body_of(skel)
-    zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
-    found = []
-    for side in ("L", "R"):
-        for lb in (body.leg(side), body.arm(side)):
-            if lb is None:
-                break
-            m = lb[1]
-            end = m
-            while True:
-                kids = [c for c in skel.children(end) if c in skel.chain(lb[2])]
-                if not kids:
-                    break
-                end = kids[0]
-                if not zero[end]:
-                    break
-            if end != m and not zero[m]:
-                found.append((int(skel.parents[m]), m, end))
-    if len(found) == 4:
-        return sorted(found, key=lambda lb: lb[1])
-    return _limbs_from_hierarchy(skel)
-
-
-def _limbs_from_hierarchy(skel):
-    """Two-bone limbs ``(upper, mid, end)`` from names and structure alone.
-
-    ``mid`` is a knee or elbow: a joint named like one (ForeArm, LowArm, Knee, Shin,
-    Leg, ...) with a nonzero bone from its parent; else, structurally, the second of the
-    joints with distinct positions along an unbranched chain hanging off a branching
-    joint (so zero-length joints such as CMU's LHipJoint/LeftShoulder are skipped).
-    ``upper`` is the joint above it at a distinct position, ``end`` the first joint below
-    it at a distinct position."""
-    J = skel.num_joints
-    zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
-    nchild = np.bincount(skel.parents[1:], minlength=J)
-    limbs = []
-
-    def first_below(m):
-        k = m
-        while True:
-            kids = skel.children(k)
-            if not kids:
-                return None
-            k = max(kids, key=lambda c: np.linalg.norm(skel.offsets[c]))
-            if not zero[k]:
-                return k
-
-    def above(m):
-        # The joint whose rotation swings the upper bone (it sits at the bone's root).
-        return int(skel.parents[m])
-
-    for m in range(1, J):
-        if _HINGE_NAME.search(skel.names[m]) and not zero[m] and not re.search("up", skel.names[m], re.I):
-            end = first_below(m)
-            if end is not None:
-                limbs.append((above(m), m, end))
-    named = {m for _, m, _ in limbs}
-    # Structural rule for chains without a named hinge.
-    for start in range(1, J):
-        if nchild[skel.parents[start]] < 2 and skel.parents[start] != 0:
-            continue
-        chain, k = [], start
-        while True:
-            if not zero[k]:
-                chain.append(k)
-            kids = skel.children(k)
-            if len(kids) != 1 or len(chain) >= 3:
-                break
-            k = kids[0]
-        if len(chain) >= 3 and chain[1] not in named and not any(chain[1] in (u, e) for u, _, e in limbs):
-            limbs.append((chain[0], chain[1], chain[2]))
-    return limbs
-
-
-def limb_of_point(skel, point, limbs=None):
-    """The limb ``(upper, mid, end)`` whose two-bone solve can place ``point``, or None:
-    ``mid`` must turn the point and ``end`` must be on its chain (the point is then
-    rigid in ``mid``'s frame when the joints below ``mid`` keep their local rotations)."""
-    limbs = find_limbs(skel) if limbs is None else limbs
-    J = skel.num_joints
-    owner_chain = skel.chain(point) if point < J else skel.chain(int(skel.end_site_parents[point - J]))
-    best = None
-    for lb in limbs:
-        u, m, e = lb
-        if m in owner_chain and e in owner_chain and (point >= J or point != m) and m != point:
-            if best is None or m > best[1]:
-                best = lb
-    return best
+def subtree_points(skeleton, j):
+    """Point columns of joint j, the joints below it and their End Sites: a list of int,
+    joints ascending, then End Site columns ``J + e``."""
+    below = descendants(skeleton, j)
+    ends = [skeleton.num_joints + e for e, p in enumerate(skeleton.end_site_parents) if below[p]]
+    return np.flatnonzero(below).tolist() + ends

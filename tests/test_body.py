@@ -83,13 +83,13 @@ def test_names_alone_before_the_structure(walk):
 
 
 def test_body_is_the_public_face_of_its_modules():
-    from mocapfit import anatomy, bodymodel, carriage, naming
+    from mocapfit import bodymodel, carriage, naming, topology
     import mocapfit.body as body
 
     assert body.body_of is bodymodel.body_of and body.joint_roles is bodymodel.joint_roles
     assert body.Body is bodymodel.Body and body.Carriage is carriage.Carriage
     assert body.carriage is carriage.carriage and body.calibration_frames is carriage.calibration_frames
-    assert body.parse_name is naming.parse_name and body.subtree_points is anatomy.subtree_points
+    assert body.parse_name is naming.parse_name and body.subtree_points is topology.subtree_points
 
 
 @pytest.mark.parametrize("convention", sorted(R.NAMING))

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocapfit import ik, limits, quat, topology
+from mocapfit import ik, limbs, limits, quat, topology
 from mocapfit.analysis import body_height
 from mocapfit.constraints import Constraint
 from mocapfit.fitter import _joint_weights
@@ -26,21 +26,21 @@ def _settings(m, lim=None, tol=1e-10):
 
 
 def _limb(m, name):
-    return topology.limb_of_point(m.skeleton, m.skeleton.index(name))
+    return limbs.limb_of_point(m.skeleton, m.skeleton.index(name))
 
 
 def test_limbs_are_found_from_the_hierarchy(walk):
     s = walk.skeleton
-    names = sorted(tuple(s.names[i] for i in lb) for lb in topology.find_limbs(s))
+    names = sorted(tuple(s.names[i] for i in lb) for lb in limbs.find_limbs(s))
     assert names == [("LeftArm", "LeftForeArm", "LeftHand"), ("LeftUpLeg", "LeftLeg", "LeftFoot"),
                      ("RightArm", "RightForeArm", "RightHand"), ("RightUpLeg", "RightLeg", "RightFoot")]
     # Toe and End Sites below the ankle use the leg; the head has no limb.
     assert _limb(walk, "LeftToeBase") == _limb(walk, "LeftFoot")
-    assert topology.limb_of_point(s, topology.point_index(s, "LeftToeBase_End")) == _limb(walk, "LeftFoot")
+    assert limbs.limb_of_point(s, topology.point_index(s, "LeftToeBase_End")) == _limb(walk, "LeftFoot")
     assert _limb(walk, "Head") is None
     # A classic Biovision skeleton: collar bones are not the shoulder.
     bio = load_motion(FIX / "bartekk_example_wisc_classic.bvh").skeleton
-    arms = [tuple(bio.names[i] for i in lb) for lb in topology.find_limbs(bio) if "Arm" in bio.names[lb[1]]]
+    arms = [tuple(bio.names[i] for i in lb) for lb in limbs.find_limbs(bio) if "Arm" in bio.names[lb[1]]]
     assert ("LeftUpArm", "LeftLowArm", "LeftHand") in arms
 
 
@@ -49,7 +49,7 @@ def test_two_bone_reaches_reachable_targets(walk):
     rng = np.random.default_rng(0)
     for name in ("LeftFoot", "RightHand", "LeftToeBase"):
         p = m.skeleton.index(name)
-        lb = topology.limb_of_point(m.skeleton, p)
+        lb = limbs.limb_of_point(m.skeleton, p)
         pts = m.world_positions(True)
         hip = pts[:, lb[0]]
         reach = np.linalg.norm(pts[:, lb[1]] - hip, axis=-1) + np.linalg.norm(pts[:, p] - pts[:, lb[1]], axis=-1)
@@ -70,7 +70,7 @@ def test_two_bone_reaches_reachable_targets(walk):
 def test_two_bone_clamps_unreachable_targets_to_the_straight_limb(walk):
     m = walk[:50]
     p = m.skeleton.index("LeftFoot")
-    lb = topology.limb_of_point(m.skeleton, p)
+    lb = limbs.limb_of_point(m.skeleton, p)
     pts = m.world_positions(True)
     hip, knee, ankle = pts[:, lb[0]], pts[:, lb[1]], pts[:, p]
     L = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
