@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import quat
-from .bodymodel import joint_roles  # noqa: F401  (public here too: retarget, transfer)
+from .bodymodel import joint_roles
 from .errors import InputError, MocapfitError
 from .fk import world_positions
-from .naming import EXAMPLES, ROLE_WORD, SIDE_WORD, parse_name  # noqa: F401  (parse_name: public here too)
+from .naming import EXAMPLES, ROLE_WORD, SIDE_WORD
 
 # Name reading and roles live in mocapfit.body (one place for every command); the
 # mapping keys chains by (side, role) in its vocabulary: pelvis, hip, knee, ankle, toe,

@@ -34,13 +34,13 @@ import numpy as np
 
 from . import quat
 from .analysis import up_axis_index
-from .bodymodel import body_of
+from .bodymodel import body_of, joint_roles
 from .carriage import carriage
 from .constraints import Constraint
 from .contacts import detect_contacts, foot_points
 from .errors import MocapfitError
 from .fitter import fit
-from .mapping import JointMap, build_map, joint_roles
+from .mapping import JointMap, build_map
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
 from .topology import subtree_points

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import quat
+from .bodymodel import joint_roles
 from .errors import MocapfitError
 from .fk import world_positions, world_rotations
-from .mapping import joint_roles
 
 # Bones shorter than this fraction of a skeleton's rest extent count as zero length.
 MIN_BONE_FRACTION = 1e-3

@@ -8,7 +8,8 @@ import pytest
 
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats import load_motion
-from mocapfit.mapping import apply_map, auto_map, build_map, check_essential, load_map_file, parse_name
+from mocapfit.mapping import apply_map, auto_map, build_map, check_essential, load_map_file
+from mocapfit.naming import parse_name
 
 from conftest import FIXTURES
 
