@@ -10,6 +10,7 @@ import threading
 import click
 
 from mocapfit.errors import MocapfitError
+from mocapfit.formats.atomic import output_transaction, write_text_atomic
 
 # Length of one file unit in metres, by the names users give on --units.
 UNITS = {
@@ -210,8 +211,6 @@ def emit_json(data, path=None):
     if path in (None, "-"):
         sys.stdout.write(text)
     else:
-        from mocapfit.formats.io import write_text_atomic
-
         write_text_atomic(path, text)
 
 
@@ -362,7 +361,7 @@ output_option = click.option(
 
 def save_outputs(motion, paths, out, metres_per_unit=None, quiet=False):
     """Write ``motion`` to every path (format by extension) into ``out.temp(path)``;
-    ``out`` is the job's ``formats.io.Outputs`` (see :func:`job_outputs`), which reads
+    ``out`` is the job's ``formats.atomic.Outputs`` (see :func:`job_outputs`), which reads
     them back, renames them all at its end and logs them.
 
     USD needs metersPerUnit; where neither --units nor the source says it, the unit is
@@ -377,15 +376,15 @@ def save_outputs(motion, paths, out, metres_per_unit=None, quiet=False):
 
 @contextlib.contextmanager
 def job_outputs(outputs=(), report=None, thumbnail=None, inputs=(), quiet=False):
-    """All files a job writes, as one transaction (``formats.io.output_transaction``):
+    """All files a job writes, as one transaction (``formats.atomic.output_transaction``):
     checked before any work (folders, names, not an input, motion file types), written
     to temporaries, read back, renamed together at the end and then logged; on failure
     none exists. Yields the ``Outputs``; ``report`` '-' means stdout (not a file)."""
-    from mocapfit.formats.io import check_motion_paths, output_transaction
+    from mocapfit.formats.io import check_motion_paths, verify_written
 
     check_motion_paths(outputs)
     paths = [*outputs, report, thumbnail]
-    with output_transaction(paths, inputs) as out:
+    with output_transaction(paths, inputs, verify=verify_written) as out:
         yield out
     if not quiet:
         for p in paths:

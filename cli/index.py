@@ -76,13 +76,13 @@ def _pool_map(processes):
     left to the parent), and its closer."""
     import multiprocessing as mp
 
-    from .jobs import _stop_pool, _worker_init
+    from .jobs import stop_pool, worker_init
 
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     if ctx.get_start_method() == "forkserver":
         ctx.set_forkserver_preload(["numpy", "scipy.spatial", "mocapfit.library", "mocapfit.formats.bvh"])
-    pool = ctx.Pool(processes, initializer=_worker_init)
+    pool = ctx.Pool(processes, initializer=worker_init)
     state = {"done": False}
 
     def run(fn, items):
@@ -94,7 +94,7 @@ def _pool_map(processes):
             pool.close()
             pool.join()
         else:
-            _stop_pool(pool)
+            stop_pool(pool)
 
     return run, close
 

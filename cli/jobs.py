@@ -19,7 +19,7 @@ what another writes, are found by real path (``x/../a.bvh`` and a symlink are
 
 ``run_job`` runs one job and never raises: a failure becomes ``{"status": "failed",
 "error": "<one line>"}``. It removes nothing: the run functions write their outputs as
-one transaction (``formats.io.output_transaction``; render and diff write one file
+one transaction (``formats.atomic.output_transaction``; render and diff write one file
 atomically, or none), so a failed job has written no output and touched no existing
 file, and ``--skip-existing`` runs it again. Jobs are independent processes' work: a
 pool with one job per task (the local machine) or a Dask cluster.
@@ -48,7 +48,7 @@ from pathlib import Path
 
 from mocapfit import __version__
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.formats.io import file_keys
+from mocapfit.formats.atomic import file_keys
 
 from .common import sigterm_interrupts
 
@@ -746,7 +746,7 @@ def outputs_exist(job):
 
 
 # ------------------------------------------------------------------------- executors
-def _worker_init():
+def worker_init():
     # Ctrl-C is the parent's to handle (it terminates the pool); SIGTERM unwinds the job
     # so that atomic_output removes its temporary file: no stray partial files.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -784,7 +784,7 @@ def run_local(jobs, processes, tasks_per_worker=None):
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     if ctx.get_start_method() == "forkserver":
         ctx.set_forkserver_preload(_preload_modules(jobs))
-    pool = ctx.Pool(processes, initializer=_worker_init, maxtasksperchild=tasks_per_worker)
+    pool = ctx.Pool(processes, initializer=worker_init, maxtasksperchild=tasks_per_worker)
     finished = False
     try:
         yield from pool.imap_unordered(run_job, jobs, chunksize=1)
@@ -795,10 +795,10 @@ def run_local(jobs, processes, tasks_per_worker=None):
             pool.close()
             pool.join()
         else:
-            _stop_pool(pool)
+            stop_pool(pool)
 
 
-def _stop_pool(pool, grace=3.0):
+def stop_pool(pool, grace=3.0):
     """Interrupted: SIGTERM the workers (a running job unwinds and atomic_output removes
     its temporary file), then SIGKILL whatever is left after ``grace`` seconds. A SIGTERM
     can be lost on a worker idle in the task queue's semaphore wait (CPython checks

@@ -112,7 +112,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
     from mocapfit.library import plan_sequence, stitch_plan
 
     from .common import Progress, job_outputs, level_logger, load, provenance
-    from .stitch import _metres_per_unit, finish_stitch
+    from .stitch import stitch_metres_per_unit, finish_stitch
 
     if not sequence:
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
@@ -135,7 +135,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         first = read(plan.pieces[0]["path"])
         from mocapfit.analysis import body_height
 
-        mpu, how = _metres_per_unit(first, units, body_height(first))
+        mpu, how = stitch_metres_per_unit(first, units, body_height(first))
         log(f"units: 1 file unit = {mpu:.6g} m ({how})")
         with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
             res, seq = stitch_plan(plan, read, blend_seconds=blend, refine_seconds=refine, method=method, fps=fps,

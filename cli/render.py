@@ -134,7 +134,7 @@ thumbnail_option = click.option(
 def write_thumbnail(path, motions, out, **options):
     """Write ``mocapfit.render.thumbnail(motions, path, **options)``, for the
     ``--thumbnail`` option of fit, stitch, retarget and convert, into ``out.temp(path)``
-    (``out``: the job's ``formats.io.Outputs``, which renames and logs it). Returns the
+    (``out``: the job's ``formats.atomic.Outputs``, which renames and logs it). Returns the
     summary (its "path" is ``path``)."""
     from mocapfit.render import thumbnail
 

@@ -44,7 +44,7 @@ def parse_at(values, junctions):
     return out
 
 
-def _metres_per_unit(motion, units_text, height):
+def stitch_metres_per_unit(motion, units_text, height):
     """(metres per unit, how it was decided) for the stitch."""
     from mocapfit.analysis import guess_meters_per_unit
 
@@ -87,7 +87,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         clips = [load(p) for p in inputs]
         first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
         height = body_height(first)
-        mpu, how = _metres_per_unit(clips[0], units, height)
+        mpu, how = stitch_metres_per_unit(clips[0], units, height)
         log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
             f"{'given' if tolerance is not None else '1 mm'}")
         for k, (p, c) in enumerate(zip(inputs, clips)):

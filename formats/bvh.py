@@ -27,18 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapfit import quat
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.motion import Motion
 from mocapfit.skeleton import Skeleton
 from mocapfit.validate import MAX_JOINT_FRAMES, MAX_LENGTH, check_frame_time, check_motion
 
-from .io import atomic_output
+from .atomic import atomic_output
+from .channels import CHANNEL_NAMES, build_motion, channel_values, dfs_order, joint_children
 
-CHANNEL_NAMES = {
-    name.lower(): name
-    for name in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
-}
 _TOKEN = re.compile(rb"[{}]|[^\s{}]+")
 _NEWLINE = re.compile(rb"\r\n|\r|\n")
 _EOL = re.compile(rb"[\r\n]")
@@ -149,7 +144,7 @@ def parse_bvh(data, path="<bvh>"):
     skel = _parse_hierarchy(tokens)
     frames, frame_time = _parse_motion_header(tokens, skel.num_joints)
     values = _parse_motion_block(data, tokens, skel, frames)
-    return check_motion(_build_motion(skel, values, frame_time), path)
+    return check_motion(build_motion(skel, values, frame_time), path)
 
 
 def _parse_hierarchy(tk):
@@ -609,44 +604,6 @@ def _parse_motion_block_checked(data, tk, C, frames):
     return values.reshape(frames, C)
 
 
-def _build_motion(skel, values, frame_time):
-    F, J = values.shape[0], skel.num_joints
-    translations = np.empty((F, J, 3))
-    translations[:] = skel.offsets
-    rot_cols = np.zeros((J, 3), dtype=np.intp)
-    orders = [""] * J
-    col = 0
-    for j, chans in enumerate(skel.channels):
-        pos = [i for i, c in enumerate(chans) if c.endswith("position")]
-        rot = [i for i, c in enumerate(chans) if c.endswith("rotation")]
-        if pos:
-            translations[:, j, ["XYZ".index(chans[i][0]) for i in pos]] = values[:, [col + i for i in pos]]
-        if rot:
-            rot_cols[j] = [col + i for i in rot]
-            orders[j] = "".join(chans[i][0] for i in rot)
-        col += len(chans)
-    # The hint is the rotation channels as read, in channel order; from_euler reads the
-    # same array. On the usual layout (rotations in one run of columns) it is a view.
-    first = rot_cols[0, 0]
-    if all(orders) and np.array_equal(rot_cols.ravel(), np.arange(first, first + 3 * J)):
-        hint = values[:, first:first + 3 * J].reshape(F, J, 3)
-    else:
-        hint = np.full((F, J, 3), np.nan)
-        have = [j for j in range(J) if orders[j]]
-        hint[:, have] = values[:, rot_cols[have]]
-    groups = {}
-    for j, order in enumerate(orders):
-        if order:
-            groups.setdefault(order, []).append(j)
-    if len(groups) == 1 and all(orders):
-        rotations = quat.from_euler(hint, orders[0])
-    else:
-        rotations = quat.identity((F, J))
-        for order, joints in groups.items():
-            rotations[:, joints] = quat.from_euler(hint[:, joints], order)
-    return Motion(skel, translations, rotations, frame_time, euler_hint=hint)
-
-
 # ---------------------------------------------------------------------------- writing
 def format_frame_time(ft):
     """Exact decimal text of a frame time whose expansion ends within 30 digits (every
@@ -658,79 +615,6 @@ def format_frame_time(ft):
             whole, frac = divmod(int(scaled), 10**digits)
             return f"{whole}.{frac:0{digits}d}"
     return f"{float(ft):.17g}"
-
-
-def channel_values(motion):
-    """(F, C) BVH channel values of a motion, joints in depth-first file order.
-
-    Returns the values and the joint indices in the order they are written.
-    """
-    skel = motion.skeleton
-    order = dfs_order(skel)
-    F = motion.num_frames
-    cols = []
-    euler = {}
-    groups = {}
-    for j in order:
-        rot = "".join(c[0] for c in skel.channels[j] if c.endswith("rotation"))
-        if rot:
-            groups.setdefault(rot, []).append(j)
-    for rot, joints in groups.items():
-        e = _euler(motion, joints, rot)
-        for k, j in enumerate(joints):
-            euler[j] = e[:, k]
-    for j in order:
-        ri = 0
-        for c in skel.channels[j]:
-            axis = "XYZ".index(c[0])
-            if c.endswith("position"):
-                cols.append(motion.translations[:, j, axis])
-            else:
-                cols.append(euler[j][:, ri])
-                ri += 1
-    values = np.stack(cols, axis=1) if cols else np.zeros((F, 0))
-    return values, order
-
-
-# Frames per block of the Euler conversion when every frame has a hint.
-_EULER_BLOCK = 8192
-
-
-def _euler(motion, joints, order):
-    """Euler angles ``(F, len(joints), 3)`` in degrees of ``joints`` (one rotation
-    order), as ``quat.to_euler`` chooses them. Where every frame has a hint (a motion
-    the reader made), each frame's triple depends on that frame alone, so frames go a
-    block at a time and the conversion's temporaries stay a block's (about 5x a
-    block's rotations; at once they peaked at 2.6x the whole result); otherwise at
-    once (unhinted frames continue from the frames before them)."""
-    F = motion.num_frames
-    hint = motion.euler_hint
-    blocks = [(f0, min(f0 + _EULER_BLOCK, F)) for f0 in range(0, F, _EULER_BLOCK)]
-    if hint is None or any(np.isnan(hint[f0:f1, joints]).any() for f0, f1 in blocks):
-        return quat.to_euler(motion.rotations[:, joints], order, None if hint is None else hint[:, joints])
-    out = np.empty((F, len(joints), 3))
-    for f0, f1 in blocks:
-        out[f0:f1] = quat.to_euler(motion.rotations[f0:f1, joints], order, hint[f0:f1, joints])
-    return out
-
-
-def dfs_order(skel):
-    """Joint indices in depth-first pre-order, children in index order."""
-    kids = _children(skel)
-    out, stack = [], [0]
-    while stack:
-        j = stack.pop()
-        out.append(j)
-        stack.extend(reversed(kids[j]))
-    return out
-
-
-def _children(skel):
-    """Per joint, its children in index order."""
-    kids = [[] for _ in range(skel.num_joints)]
-    for j, p in enumerate(skel.parents[1:].tolist(), 1):
-        kids[p].append(j)
-    return kids
 
 
 def _fmt(x):
@@ -796,7 +680,7 @@ def _bvh_pieces(motion, where):
     _check_writable(motion, where)
     values, _ = channel_values(motion)
     _check_values(motion, values, where)
-    kids = _children(skel)
+    kids = joint_children(skel)
     ends = [[] for _ in range(skel.num_joints)]
     for e, j in enumerate(skel.end_site_parents.tolist()):
         ends[j].append(e)

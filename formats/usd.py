@@ -39,8 +39,12 @@ from fractions import Fraction
 from pathlib import Path
 import contextlib
 import io
+import json
 import os
+import pickle
 import re
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -49,11 +53,13 @@ import numpy as np
 
 from mocapfit import quat
 from mocapfit.errors import InputError, MissingExtraError, MocapfitError
+from mocapfit.fk import CHUNK_FRAMES, world_transforms
 from mocapfit.motion import Motion
 from mocapfit.skeleton import DEFAULT_CHANNELS, DEFAULT_ROOT_CHANNELS, Skeleton
 from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_frame_time, check_lengths, check_motion
 
-from .io import atomic_output
+from .atomic import atomic_output
+from .channels import CHANNEL_NAMES, build_motion, channel_values
 
 ROOT_PATH = "/Character"
 SKELETON_PATH = ROOT_PATH + "/Skeleton"
@@ -106,9 +112,7 @@ def joint_paths(skeleton):
 
 def _index_order_values(motion):
     """BVH channel values ``(F, C)`` with columns grouped by joint in skeleton index
-    order (each joint's channels in its own order), as ``bvh._build_motion`` reads them."""
-    from .bvh import channel_values
-
+    order (each joint's channels in its own order), as ``channels.build_motion`` reads them."""
     skel = motion.skeleton
     values, order = channel_values(motion)
     widths = [len(skel.channels[j]) for j in order]
@@ -340,11 +344,6 @@ def _call_in_child(task, args, shown, cleanup=lambda: None):
     pickled on its stdin) and return its JSON result. Any exception while waiting
     (KeyboardInterrupt from SIGTERM or Ctrl-C) kills the child, runs ``cleanup`` and
     propagates."""
-    import json
-    import pickle
-    import subprocess
-    import sys
-
     proc = subprocess.Popen([sys.executable, "-c", "from mocapfit.formats.usd import _child_main; _child_main()"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -426,10 +425,6 @@ def _child_main():
     """A USD child process's main: read ``(task, args)`` pickled on stdin, run the
     task, print one JSON line on stdout, ``{"result": ...}`` and exit 0, or the error
     and exit 1."""
-    import json
-    import pickle
-    import sys
-
     with contextlib.suppress(Exception):  # Linux: die with the parent (a SIGKILL leaves no writer behind)
         import ctypes
         import signal
@@ -1019,8 +1014,6 @@ def _sequence(value):
 
 def _channels(text, j, field, path):
     """One joint's BVH channel list from its customData entry, by the BVH reader's rules."""
-    from .bvh import CHANNEL_NAMES
-
     if not isinstance(text, str):
         raise InputError(f"joint {j}: {_show(text)} is not a channel list", path, field=field)
     chans = []
@@ -1221,8 +1214,6 @@ def _size(positions):
 
 def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr, path="<usd>"):
     """The motion from our stored channel values, if they agree with the animation."""
-    from .bvh import _build_motion
-
     anim_query = query.GetAnimQuery()
     attr = anim_query.GetPrim().GetAttribute(VALUES_ATTR) if anim_query else None
     if not attr or not attr.HasAuthoredValue():
@@ -1257,7 +1248,7 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
             values = np.cumsum(values, axis=0) / 10.0 ** custom["decimals"]
         if not np.isfinite(values).all():
             return _disagree()
-    motion = _build_motion(skel, values, frame_time)
+    motion = build_motion(skel, values, frame_time)
     return motion if _agrees(motion, world) else _disagree()
 
 
@@ -1273,8 +1264,6 @@ def _agrees(motion, world):
     block of frames at a time. A matrix that scales or shears by more than that
     disagrees, so no polar decomposition is needed. (Written as "not <=" so that
     values too large to compare, NaN after FK, count as disagreeing.)"""
-    from mocapfit.fk import CHUNK_FRAMES, world_transforms
-
     wpos = world[..., 3, :3]
     with np.errstate(over="ignore", invalid="ignore"):
         tol = 1e-5 * _size(wpos) + 1e-6 * float(max(wpos.max(initial=0.0), -wpos.min(initial=0.0)))

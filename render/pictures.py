@@ -6,15 +6,15 @@ from pathlib import Path
 import numpy as np
 
 from mocapfit.errors import MocapfitError
+from mocapfit.formats.atomic import atomic_output
+from mocapfit.motion import Motion
 
-from .scene import Stage
+from .scene import BACKGROUND, Stage, colour, darker
 
 SEPARATOR = (0.55, 0.55, 0.55)
 
 
 def _as_list(motions):
-    from mocapfit.motion import Motion
-
     return [motions] if isinstance(motions, Motion) else list(motions)
 
 
@@ -40,12 +40,10 @@ def strip_frames(num_frames, count, *, around=None, highlight=None, fps=30.0):
     return np.unique(np.linspace(start, start + span, count).round().astype(int))
 
 
-def _write_png(path, image, palette=True):
+def write_png(path, image, palette=True):
     """Write an RGB image as PNG, atomically; palette=True stores it as 255 colours
     (a third of the bytes, no visible change on these flat-shaded pictures)."""
     from PIL import Image
-
-    from mocapfit.formats.io import atomic_output
 
     im = Image.fromarray(np.ascontiguousarray(image[..., :3]))
     if palette:
@@ -110,7 +108,7 @@ def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight
         image[:, x - 1:x + 1] = sep
     if labels:
         image = _draw_labels(image, labels)
-    _write_png(path, image)
+    write_png(path, image)
     return {"path": str(path), "frames": [int(f) for f in chosen], "size": [width, height],
             "seconds": round(time.perf_counter() - t0, 3)}
 
@@ -118,8 +116,6 @@ def thumbnail(motions, path, *, labels=None, frames=None, around=None, highlight
 def _draw_labels(image, labels):
     """The clips' names bottom left, across panels, each in its clip's colour."""
     from PIL import Image, ImageDraw, ImageFont
-
-    from .scene import BACKGROUND, colour, darker
 
     im = Image.fromarray(image)
     draw = ImageDraw.Draw(im)
@@ -177,8 +173,6 @@ def animation(motions, path, *, fps=None, size=(640, 480), labels=None, contacts
                   trajectories=trajectories, camera=camera, fit_frames=chosen[:: max(1, len(chosen) // 200)],
                   trail_frames=int(round(0.5 * src_fps)), centre_on="root", future_trails=False, margin=1.2,
                   multi_samples=1)  # a GIF's palette hides what MSAA would smooth; twice the speed
-    from mocapfit.formats.io import atomic_output
-
     def images():
         for k, f in enumerate(chosen):
             yield _frame(stage, f)

@@ -11,6 +11,7 @@ import numpy as np
 from mocapfit.errors import MocapfitError
 
 from ._backend import new_plotter, pyvista, snapshot
+from .pictures import write_png
 from .scene import HIGHLIGHT_BACKGROUND, colour
 
 PLOT_SIZE = (800, 450)
@@ -26,8 +27,6 @@ def _chart(title, xlabel, ylabel):
 
 
 def _save(chart, path, size):
-    from .pictures import _write_png
-
     pl = new_plotter(size)
     try:
         pl.set_background("white")
@@ -35,7 +34,7 @@ def _save(chart, path, size):
         img = snapshot(pl)
     finally:
         pl.close()
-    _write_png(path, img)
+    write_png(path, img)
     return img
 
 

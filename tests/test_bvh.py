@@ -7,7 +7,8 @@ import pytest
 
 from mocapfit import analysis
 from mocapfit.errors import InputError
-from mocapfit.formats.bvh import channel_values, decimal_tokens, format_bvh, parse_bvh, read_bvh, write_bvh
+from mocapfit.formats.bvh import decimal_tokens, fixed6_lines, format_bvh, parse_bvh, read_bvh, write_bvh
+from mocapfit.formats.channels import channel_values
 
 from conftest import FIXTURES, corpus_files, need_corpus
 from rawbvh import raw_fk, read_raw
@@ -127,6 +128,7 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
     in any piece (a short line, a word, too many or too few lines) is still named at its
     line by the checked path."""
     import mocapfit.formats.bvh as bvh
+    import mocapfit.formats.channels as channels
 
     files = all_bvh()
     whole = {p: read_bvh(p) for p in files}
@@ -162,6 +164,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
     block of frames at a time, and streams it to the file: blocks of a few frames give
     the very text of one block, with a hint on every frame, none, or some missing."""
     import mocapfit.formats.bvh as bvh
+    import mocapfit.formats.channels as channels
 
     motions = []
     for p in sorted(FIXTURES.glob("*.bvh")):
@@ -170,7 +173,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
         hint[1:4, 0] = np.nan
         motions += [m, m.replace(euler_hint=None), m.replace(euler_hint=hint)]
     whole = [format_bvh(m) for m in motions]
-    monkeypatch.setattr(bvh, "_EULER_BLOCK", 7)
+    monkeypatch.setattr(channels, "_EULER_BLOCK", 7)
     monkeypatch.setattr(bvh, "_TEXT_ROWS", 5)
     for k, (m, text) in enumerate(zip(motions, whole)):
         assert format_bvh(m) == text
@@ -297,8 +300,6 @@ def test_corpus_present_in_ci():
 
 
 def test_fixed6_lines_is_printf_six_decimals():
-    from mocapfit.formats.bvh import fixed6_lines
-
     rng = np.random.default_rng(5)
     cases = [rng.normal(0, 100, (300, 7)), rng.uniform(-1e9 + 1, 1e9 - 1, (200, 3)), rng.normal(0, 1e-6, (200, 4)),
              np.round(rng.normal(0, 10, (200, 6)), 6),

@@ -59,3 +59,122 @@ def test_core_modules_import_one_another_without_circles():
     for m in graph:
         visit(m, [])
     assert graph["ik"] >= {"topology", "limits"} and "ik" not in graph["limits"]
+
+
+# ------------------------------------------------------- formats, cli and render
+OUTER = ("formats", "cli", "render")  # folders installed as mocapfit.<name>
+
+
+def _outer_modules():
+    """``"formats.bvh"`` -> its path, for every module of the outer packages
+    (``"formats"`` for ``formats/__init__.py``)."""
+    out = {}
+    for pkg in OUTER:
+        for p in sorted((ROOT / pkg).glob("*.py")):
+            out[pkg if p.stem == "__init__" else f"{pkg}.{p.stem}"] = p
+    return out
+
+
+def _resolve(module_name, pkg, node):
+    """The dotted name (``"formats.bvh"``, ``"quat"`` for the core's ``mocapfit.quat``)
+    an ``ImportFrom`` in package ``pkg`` reads from; None for another library."""
+    if node.level:
+        base = [pkg] + (node.module.split(".") if node.module else [])
+        return ".".join(base) if node.level == 1 else None
+    parts = (node.module or "").split(".")
+    if parts[0] != "mocapfit":
+        return None
+    return ".".join(parts[1:]) or "mocapfit"
+
+
+def _walk_imports(tree):
+    """``(node, top_level)`` for every import statement; top level means run when the
+    module is imported (not inside a function)."""
+    stack = [(n, True) for n in tree.body]
+    while stack:
+        node, top = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node, top
+        inner = top and not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+        stack.extend((c, inner) for c in ast.iter_child_nodes(node))
+
+
+def _outer_graph():
+    """Top-level import edges between outer modules, and every private name one module
+    takes from another: ``(graph, [(module, line, what)])``."""
+    modules = _outer_modules()
+    graph, private = {}, []
+    for name, path in modules.items():
+        pkg = name.split(".")[0]
+        tree = ast.parse(path.read_text(), str(path))
+        edges, aliases = set(), {}
+        for node, top in _walk_imports(tree):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    parts = a.name.split(".")
+                    if parts[0] == "mocapfit" and len(parts) > 1:
+                        target = ".".join(parts[1:])
+                        if a.asname:
+                            aliases[a.asname] = target
+                        if top and target in modules:
+                            edges.add(target)
+                continue
+            source = _resolve(name, pkg, node)
+            if source is None:
+                continue
+            for a in node.names:
+                sub = f"{source}.{a.name}" if source != "mocapfit" else a.name
+                if sub in modules or sub.split(".")[-1] in CORE:
+                    aliases[a.asname or a.name] = sub  # a module bound to a name
+                    target = sub
+                else:
+                    target = source
+                    if a.name.startswith("_") and not a.name.startswith("__"):
+                        private.append((name, node.lineno, f"{a.name} from {source}"))
+                if top and target in modules and target != name:
+                    edges.add(target)
+        for node in ast.walk(tree):  # module._private through a module bound by an import
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                    and node.value.id in aliases and node.attr.startswith("_")
+                    and not node.attr.startswith("__")):
+                private.append((name, node.lineno, f"{node.value.id}.{node.attr}"))
+        graph[name] = edges
+    return graph, private
+
+
+def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name():
+    graph, private = _outer_graph()
+    assert {"formats.bvh", "formats.usd", "formats.io", "formats.channels", "formats.atomic", "cli.common",
+            "render.pictures"} <= set(graph)
+    state = {}
+
+    def visit(m, path):
+        if state.get(m) == "done":
+            return
+        assert state.get(m) != "open", f"import circle: {' -> '.join(path + [m])}"
+        state[m] = "open"
+        for n in sorted(graph[m]):
+            visit(n, path + [m])
+        state[m] = "done"
+
+    for m in graph:
+        visit(m, [])
+    assert private == [], "private names imported across modules: " + "; ".join(
+        f"{m}:{line} {what}" for m, line, what in private)
+    # The edges this test exists for: the readers share channels.py, nothing imports back.
+    assert {"formats.channels", "formats.atomic"} <= graph["formats.bvh"] & graph["formats.usd"]
+    assert graph["formats.atomic"] == set() and "formats.io" not in graph["formats.bvh"] | graph["formats.usd"]
+
+
+def test_formats_imports_inside_functions_only_what_stays_lazy():
+    # pxr and scipy are optional or heavy; importlib resolves formats/__init__'s lazy
+    # names; ctypes and signal set the USD child's death signal where Linux has one.
+    lazy = {"pxr", "scipy", "importlib", "ctypes", "signal"}
+    found = set()
+    for name, path in _outer_modules().items():
+        if name.startswith("formats"):
+            for node, top in _walk_imports(ast.parse(path.read_text())):
+                if not top:
+                    mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or "."]
+                    found.update((name, m.split(".")[0] if m[0] != "." else m) for m in mods)
+    assert {m for _, m in found} <= lazy, sorted(found)

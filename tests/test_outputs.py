@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from mocapfit.formats.io import remove_stale_temporaries
+from mocapfit.formats.atomic import remove_stale_temporaries
 
 from conftest import FIXTURES
 
@@ -155,11 +155,11 @@ def test_stale_temporaries_of_a_killed_run_are_removed_and_live_ones_kept(tmp_pa
 
 def test_a_rename_failing_half_way_puts_every_earlier_output_back(tmp_path, monkeypatch):
     from mocapfit.errors import InputError
-    from mocapfit.formats import io
+    from mocapfit.formats import atomic
 
     old, new = tmp_path / "old.txt", tmp_path / "new.txt"
     old.write_text("before\n")
-    real = io._replace
+    real = atomic._replace
     calls = []
 
     def flaky(tmp, path):
@@ -168,9 +168,9 @@ def test_a_rename_failing_half_way_puts_every_earlier_output_back(tmp_path, monk
             raise InputError("cannot write the file: disk went away", path)
         real(tmp, path)
 
-    monkeypatch.setattr(io, "_replace", flaky)
+    monkeypatch.setattr(atomic, "_replace", flaky)
     with pytest.raises(InputError, match="disk went away"):
-        with io.output_transaction([old, new, tmp_path / "third.txt"]) as out:
+        with atomic.output_transaction([old, new, tmp_path / "third.txt"]) as out:
             for p in (old, new, tmp_path / "third.txt"):
                 with open(out.temp(p), "w") as fh:
                     fh.write("after\n")

@@ -29,6 +29,7 @@ from mocapfit.errors import InputError, MissingExtraError, MocapfitError  # noqa
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
 from mocapfit.formats.bvh import read_bvh, write_bvh  # noqa: E402
+from mocapfit.formats.channels import channel_values, from_euler  # noqa: E402
 from mocapfit.motion import Motion  # noqa: E402
 from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS as DEFAULT_ROOT, Skeleton  # noqa: E402
 
@@ -123,7 +124,7 @@ def set_pose(anim, t, trans, rots_xyzw):
 
 
 def rx(deg):
-    return quat.from_euler([deg, 0, 0], "XYZ")
+    return from_euler([deg, 0, 0], "XYZ")
 
 
 # ------------------------------------------------------------------ BVH -> USD -> BVH
@@ -346,8 +347,6 @@ def test_formats_validate_and_are_deterministic(ext, tmp_path):
 
 
 def motion_numbers_from(motion):
-    from mocapfit.formats.bvh import channel_values
-
     return channel_values(motion)[0]
 
 
@@ -355,7 +354,7 @@ def test_joint_names_made_valid_and_unique(tmp_path):
     names = ["mixamorig:Hips", "Left Hand", "Left_Hand", "3rd", "Left Hand.001"]
     skel = Skeleton(names, [-1, 0, 0, 1, 0], np.arange(15.0).reshape(5, 3))
     F = 4
-    rots = quat.from_euler(np.random.default_rng(1).uniform(-170, 170, (F, 5, 3)), "ZYX")
+    rots = from_euler(np.random.default_rng(1).uniform(-170, 170, (F, 5, 3)), "ZYX")
     m = Motion(skel, np.broadcast_to(skel.offsets, (F, 5, 3)).copy(), rots, Fraction(1, 30))
     path = tmp_path / "n.usda"
     U.write_usd(m, path)
@@ -715,7 +714,7 @@ def test_joint_order_other_than_depth_first(tmp_path):
     t = np.broadcast_to(skel.offsets, (F, 5, 3)).copy()
     t[:, 0] = rng.normal(size=(F, 3))
     t[:, 4] = rng.normal(size=(F, 3))
-    m = Motion(skel, t, quat.from_euler(rng.uniform(-179, 179, (F, 5, 3)), "XYZ"), Fraction(1, 50))
+    m = Motion(skel, t, from_euler(rng.uniform(-179, 179, (F, 5, 3)), "XYZ"), Fraction(1, 50))
     direct, via = tmp_path / "direct.bvh", tmp_path / "via.bvh"
     write_bvh(m, direct)
     U.write_usd(m, tmp_path / "m.usda")
