@@ -10,7 +10,6 @@ import threading
 import click
 
 from mocapfit.errors import MocapfitError
-from mocapfit.formats.atomic import output_transaction, write_text_atomic
 
 # Length of one file unit in metres, by the names users give on --units.
 UNITS = {
@@ -211,6 +210,8 @@ def emit_json(data, path=None):
     if path in (None, "-"):
         sys.stdout.write(text)
     else:
+        from mocapfit.formats.atomic import write_text_atomic
+
         write_text_atomic(path, text)
 
 
@@ -380,6 +381,7 @@ def job_outputs(outputs=(), report=None, thumbnail=None, inputs=(), quiet=False)
     checked before any work (folders, names, not an input, motion file types), written
     to temporaries, read back, renamed together at the end and then logged; on failure
     none exists. Yields the ``Outputs``; ``report`` '-' means stdout (not a file)."""
+    from mocapfit.formats.atomic import output_transaction
     from mocapfit.formats.io import check_motion_paths, verify_written
 
     check_motion_paths(outputs)

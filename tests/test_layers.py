@@ -43,8 +43,8 @@ def _core_imports(name):
     return out & set(CORE)
 
 
-def test_core_modules_import_one_another_without_circles():
-    graph = {m: _core_imports(m) for m in CORE if m != "__init__"}
+def _assert_no_circle(graph):
+    """Fail naming the first import circle of ``graph`` (module -> modules it imports)."""
     state = {}
 
     def visit(m, path):
@@ -58,6 +58,11 @@ def test_core_modules_import_one_another_without_circles():
 
     for m in graph:
         visit(m, [])
+
+
+def test_core_modules_import_one_another_without_circles():
+    graph = {m: _core_imports(m) for m in CORE if m != "__init__"}
+    _assert_no_circle(graph)
     assert graph["ik"] >= {"topology", "limits"} and "ik" not in graph["limits"]
 
 
@@ -146,19 +151,7 @@ def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name(
     graph, private = _outer_graph()
     assert {"formats.bvh", "formats.usd", "formats.io", "formats.channels", "formats.atomic", "cli.common",
             "render.pictures"} <= set(graph)
-    state = {}
-
-    def visit(m, path):
-        if state.get(m) == "done":
-            return
-        assert state.get(m) != "open", f"import circle: {' -> '.join(path + [m])}"
-        state[m] = "open"
-        for n in sorted(graph[m]):
-            visit(n, path + [m])
-        state[m] = "done"
-
-    for m in graph:
-        visit(m, [])
+    _assert_no_circle(graph)
     assert private == [], "private names imported across modules: " + "; ".join(
         f"{m}:{line} {what}" for m, line, what in private)
     # The edges this test exists for: the readers share channels.py, nothing imports back.
@@ -167,9 +160,9 @@ def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name(
 
 
 def test_formats_imports_inside_functions_only_what_stays_lazy():
-    # pxr and scipy are optional or heavy; importlib resolves formats/__init__'s lazy
-    # names; ctypes and signal set the USD child's death signal where Linux has one.
-    lazy = {"pxr", "scipy", "importlib", "ctypes", "signal"}
+    # pxr and scipy are optional or heavy; ctypes and signal set the USD child's death
+    # signal where Linux has one (inside a suppress: not every platform has it).
+    lazy = {"pxr", "scipy", "ctypes", "signal"}
     found = set()
     for name, path in _outer_modules().items():
         if name.startswith("formats"):
