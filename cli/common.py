@@ -10,17 +10,7 @@ import threading
 import click
 
 from mocapfit.errors import MocapfitError
-
-# Length of one file unit in metres, by the names users give on --units.
-UNITS = {
-    "m": 1.0, "meters": 1.0, "metres": 1.0,
-    "cm": 0.01, "centimeters": 0.01, "centimetres": 0.01,
-    "mm": 0.001, "millimeters": 0.001, "millimetres": 0.001,
-    "in": 0.0254, "inches": 0.0254, "ft": 0.3048, "feet": 0.3048,
-    # CMU's ASF length unit: 1/0.45 inch (the ASF "length 0.45" header).
-    "cmu": 0.0254 / 0.45,
-}
-
+from mocapfit.units import UNITS
 
 def parse_units(text):
     """Metres per file unit from a name in UNITS or a number; None for None."""

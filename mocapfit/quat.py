@@ -8,9 +8,6 @@ Euler angles (BVH channels) are format code: ``mocapfit.formats.channels``.
 import numpy as np
 
 
-_EPS = 1e-12
-
-
 def identity(shape=()):
     """Identity quaternions of the given leading shape, ``shape + (4,)``."""
     q = np.zeros(tuple(np.atleast_1d(shape)) + (4,) if shape != () else (4,))
