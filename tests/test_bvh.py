@@ -130,7 +130,9 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
     import mocapfit.formats.bvh as bvh
     import mocapfit.formats.channels as channels
 
-    files = all_bvh()
+    # The fixtures (real files of every layout the corpus has, 1 to ~1000 frames): piece
+    # boundaries fall everywhere in them; the corpus' long clips would only repeat that.
+    files = sorted(FIXTURES.glob("*.bvh"))
     whole = {p: read_bvh(p) for p in files}
     monkeypatch.setattr(bvh, "_BLOCK_BYTES", 300)  # a few frame lines per piece
     for p, m in whole.items():
@@ -168,7 +170,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
 
     motions = []
     for p in sorted(FIXTURES.glob("*.bvh")):
-        m = read_bvh(p)
+        m = read_bvh(p)[:150]  # enough frames for many blocks of 5 and 7
         hint = m.euler_hint.copy()
         hint[1:4, 0] = np.nan
         motions += [m, m.replace(euler_hint=None), m.replace(euler_hint=hint)]

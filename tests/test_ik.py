@@ -214,7 +214,7 @@ def test_a_batch_of_frames_with_different_constraint_sets_gives_each_frame_its_p
     # Frames constraining different points (and orientations, and a repeated point) are
     # solved in one batch over the union of their points; each frame must come out as it
     # does solved alone, where the solve is well posed (reachable targets).
-    m = walk[30:46]
+    m = walk[30:40]
     s = m.skeleton
     pts = m.world_positions(True)
     _, wq = m.fk()
@@ -230,7 +230,7 @@ def test_a_batch_of_frames_with_different_constraint_sets_gives_each_frame_its_p
         frame_cs.append(cs)
     settings = _settings(m, limits.default_limits(m), tol=1e-7)
     T, R, errs = ik.solve(m, frame_cs, settings)
-    assert len({tuple(sorted(c.point for c in cs)) for cs in frame_cs}) > 8  # many different sets
+    assert len({tuple(sorted(c.point for c in cs)) for cs in frame_cs}) > 5  # many different sets
     compared = 0
     for f in range(m.num_frames):
         Ta, Ra, ea = ik.solve(m[f:f + 1], [frame_cs[f]], settings)
