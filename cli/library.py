@@ -10,7 +10,10 @@ import functools
 
 import click
 
-from .common import emit_json, log, quiet_option
+from mocapfit.errors import MocapfitError
+
+from .common import Progress, emit_json, job_outputs, level_logger, load, log, provenance, quiet_option
+from .stitch_output import finish_stitch, stitch_metres_per_unit
 
 
 def _open(path):
@@ -108,11 +111,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
     the report: the stitch's, with "sequence" (plan, pieces, junctions and their
     metrics, segments) and "library"."""
     options = dict(locals())
-    from mocapfit.errors import MocapfitError
-    from mocapfit.library import plan_sequence, stitch_plan
-
-    from .common import Progress, job_outputs, level_logger, load, provenance
-    from .stitch import stitch_metres_per_unit, finish_stitch
+    from mocapfit.library import plan_sequence, stitch_plan  # numpy: not for --help
 
     if not sequence:
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
