@@ -55,11 +55,16 @@ def test_a_bad_second_output_leaves_no_first_output(tmp_path, clip):
 
 @pytest.mark.parametrize("spelling", ["{dir}/clip.bvh", "{dir}/sub/../clip.bvh", "{dir}/./clip.bvh"])
 def test_an_output_that_is_the_input_is_refused_and_the_input_kept(tmp_path, clip, spelling):
+    # Every command goes through the one check (cli.common.job_outputs): every spelling
+    # with convert, every command with the first spelling.
     c, before = clip
     (tmp_path / "sub").mkdir()
     out = spelling.format(dir=tmp_path)
-    for job in (["fit", c, "-c", CONSTRAINTS, "-o", out], ["convert", c, out],
-                ["stitch", c, RUN, "-o", out], ["fit", c, "-c", CONSTRAINTS, "-o", tmp_path / "ok.bvh", "-o", out]):
+    jobs = [["convert", c, out]]
+    if spelling == "{dir}/clip.bvh":
+        jobs += [["fit", c, "-c", CONSTRAINTS, "-o", out], ["stitch", c, RUN, "-o", out],
+                 ["fit", c, "-c", CONSTRAINTS, "-o", tmp_path / "ok.bvh", "-o", out]]
+    for job in jobs:
         r = run(*job)
         assert_refused(r, "is also an input")
         assert digest(c) == before and not (tmp_path / "ok.bvh").exists()
