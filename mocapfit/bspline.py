@@ -22,8 +22,6 @@ Public primitives:
 import math
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 
 def num_control(spacing, num_frames):
@@ -53,6 +51,8 @@ def locate(frames, spacing, num_frames):
 
 def basis_matrix(frames, spacing, num_frames):
     """Sparse ``(len(frames), n_control)`` matrix A with ``A @ control = values``."""
+    import scipy.sparse as sp  # only the least-squares fit and tests need a matrix
+
     frames = np.asarray(frames, dtype=float).reshape(-1)
     first, w = locate(frames, spacing, num_frames)
     rows = np.repeat(np.arange(len(frames)), 4)
@@ -100,18 +100,21 @@ def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
     lo = int(cols.min())
     r = int(cols.max()) - lo + 1
     cols = cols - lo
-    rows = np.repeat(np.arange(S), 4)
-    phi_w = sp.csr_matrix(((w * w * w / norm2[:, None]).reshape(-1), (cols, rows)), shape=(r, S))
-    w2 = sp.csr_matrix(((w * w).reshape(-1), (cols, rows)), shape=(r, S))
+    # Sums over the samples of each control row, in sample order (np.add.at: no sparse
+    # matrix, so the fit needs no scipy import).
+    phi = (w * w * w / norm2[:, None]).reshape(-1, 1)  # (4S, 1), sample-major
+    w2 = (w * w).reshape(-1, 1)
     if weights is None:
-        num = phi_w @ X
-        den = np.asarray(w2.sum(axis=1))  # (n, 1)
+        Y, conf = X, None
     else:
         conf = np.asarray(weights, dtype=float)
         conf = conf.reshape(conf.shape + (1,) * (values.ndim - conf.ndim))
         conf = np.broadcast_to(conf, values.shape).reshape(S, -1)
-        num = phi_w @ (conf * X)
-        den = w2 @ conf
+        Y = conf * X
+    num = np.zeros((r, X.shape[1]))
+    np.add.at(num, cols, phi * np.repeat(Y, 4, axis=0))
+    den = np.zeros((r, 1 if conf is None else conf.shape[1]))
+    np.add.at(den, cols, w2 if conf is None else w2 * np.repeat(conf, 4, axis=0))
     good = den > 0
     control = np.zeros((n, X.shape[1]))
     control[lo:lo + r] = np.where(good, num / np.where(good, den, 1.0), 0.0)
@@ -127,6 +130,9 @@ def fit_lsq(sample_frames, sample_values, spacing, num_frames, damping=1e-9, wei
     n = num_control(spacing, num_frames)
     if S == 0:
         return np.zeros((n,) + values.shape[1:])
+    import scipy.sparse as sp  # the optional "lsq" method only: the BA fit needs no scipy
+    import scipy.sparse.linalg as spla
+
     A = basis_matrix(sample_frames, spacing, num_frames)
     conf = np.ones(S) if weights is None else np.asarray(weights, dtype=float).reshape(S)
     AtW = A.T.multiply(conf[None, :]).tocsr()
