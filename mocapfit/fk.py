@@ -15,10 +15,16 @@ from . import quat
 # Frames per block: 2048 frames x 31 joints of 3x3 doubles is 4.6 MB per scratch array
 # (measured fastest of 1k-16k; a whole 100k-frame clip at once is 1.4x slower per frame).
 CHUNK_FRAMES = 2048
+# A shorter clip runs in about this many blocks (of at least MIN_CHUNK_FRAMES), so that
+# the scratch (about 12x a block's share of the result) stays within twice the result:
+# 2752 frames in blocks of 344 cost the same time as one of 2048 (16-17 ms).
+BLOCKS_PER_CLIP = 8
+MIN_CHUNK_FRAMES = 256
 
 
 def _blocks(frames, chunk=None):
-    chunk = chunk or CHUNK_FRAMES
+    """(start, stop) frame ranges of the blocks of a ``frames``-frame computation."""
+    chunk = chunk or min(CHUNK_FRAMES, max(MIN_CHUNK_FRAMES, -(-frames // BLOCKS_PER_CLIP)))
     return [(f0, min(f0 + chunk, frames)) for f0 in range(0, frames, chunk)] or [(0, 0)]
 
 
