@@ -496,11 +496,12 @@ def validate_usd(path):
 # ------------------------------------------------------------------------------ reading
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
 # apart (time codes 1, 2 and 1e6) or a huge frame rate would otherwise resample without
-# end. A read costs about 30 us per frame and 0.5-0.7 kB per joint and frame (measured),
-# so the bounds keep it under about 10 s and 3.5 GB: 2e5 frames is 28 minutes at
-# 120 fps; 5e6 joint-frames is 2e5 frames of 25 joints, or 11 minutes of 60 at 120 fps.
-MAX_FRAMES = 2 * 10**5
-MAX_JOINT_FRAMES = 5 * 10**6
+# end. A read costs about 100 us per frame of 31 joints and 0.26 kB per joint and frame
+# at its peak (measured at 100k frames), so the bounds keep it under about 100 s and
+# 5.2 GB: 1e6 frames is 2.3 hours at 120 fps; 2e7 joint-frames is 645k frames of 31
+# joints (90 minutes at 120 fps), as long a take as a BVH read holds in comparable memory.
+MAX_FRAMES = 10**6
+MAX_JOINT_FRAMES = 2 * 10**7
 # No rig scales a joint a million times; the bound keeps the rotation fit and FK finite.
 MAX_SCALE = 1e6
 

@@ -682,7 +682,7 @@ KNOWN = [
      "framesPerSecond: frames 6e-08 time codes apart at 60 time codes per second: 1e-09 s "),
     ("keys 0, 1, 1e6", "sine", _keys_far_apart,
      f"{ANIM} time samples: resampling the keys from time code 0 to 1e+06 at 60 fps makes 1e+06 frames of "
-     "4 joints, more than a read makes (200000 frames, 5e+06 joint-frames)"),
+     "4 joints, more than a read makes (1e+06 frames, 2e+07 joint-frames)"),
     ("empty file", None, b"", "the file is empty, not a USD stage"),
     ("garbage", None, bytes(range(256)) * 2, "USD cannot open the stage: "),
     ("truncated usdc", "binary", lambda data: data[: len(data) // 2], "USD cannot open the stage: Sdf crate file corrupt"),
