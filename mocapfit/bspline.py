@@ -156,19 +156,10 @@ def fit_multilevel(sample_frames, sample_values, coarsest_spacing, num_frames, l
     return out
 
 
-def support(control_rows, spacing, num_frames):
-    """Frames (bool mask ``(num_frames,)``) whose value depends on any of the given
-    control rows (nonzero control points): the frames a sparse warp can change."""
-    rows = np.asarray(control_rows, dtype=int).reshape(-1)
-    first, _ = locate(np.arange(num_frames), spacing, num_frames)
-    touched = np.zeros(num_control(spacing, num_frames), dtype=bool)
-    touched[rows] = True
-    return touched[first] | touched[first + 1] | touched[first + 2] | touched[first + 3]
-
-
 def support_frames(control_rows, spacing, num_frames):
-    """(n,) sorted frames whose value depends on any of the given control rows: the
-    frames ``support`` marks, found from the rows' knot cells alone (cost follows the
+    """(n,) sorted frames whose value depends on any of the given control rows (nonzero
+    control points): the frames a sparse warp can change, found from the rows' knot
+    cells alone (cost follows the
     rows, not the clip)."""
     rows = np.unique(np.asarray(control_rows, dtype=int).reshape(-1))
     if len(rows) == 0:

@@ -177,16 +177,25 @@ def test_support_covers_every_changed_frame(h):
     c = np.zeros((B.num_control(h, F), 3))
     c[5] = 1.0
     vals = np.abs(B.evaluate(c, h, F)).sum(axis=-1)
-    mask = B.support([5], h, F)
+    mask = np.zeros(F, dtype=bool)
+    mask[B.support_frames([5], h, F)] = True
     assert np.all(mask[vals > 0])
 
 
-def test_support_frames_are_the_frames_support_marks():
+def _depends_on(rows, h, F):
+    """Independently: the frames whose four basis rows (``locate``) include one of rows."""
+    first, _ = B.locate(np.arange(F), h, F)
+    touched = np.zeros(B.num_control(h, F), dtype=bool)
+    touched[rows] = True
+    return np.flatnonzero(touched[first] | touched[first + 1] | touched[first + 2] | touched[first + 3])
+
+
+def test_support_frames_are_the_frames_that_depend_on_the_rows():
     rng = np.random.default_rng(11)
     for _ in range(400):
         F = int(rng.integers(2, 300))
         h = float(rng.choice([0.5, 1.0, 2.0, 3.7, 8.0, 12.3, 64.0]))
         n = B.num_control(h, F)
         rows = rng.choice(n, size=int(rng.integers(1, min(n, 5) + 1)), replace=False)
-        assert np.array_equal(B.support_frames(rows, h, F), np.flatnonzero(B.support(rows, h, F)))
+        assert np.array_equal(B.support_frames(rows, h, F), _depends_on(rows, h, F))
     assert len(B.support_frames([], 4.0, 50)) == 0
