@@ -77,27 +77,10 @@ def _frame(value, num_frames, field, source):
     return int(value)
 
 
-class _SourcePoses:
-    """The source motion's world positions ``(n, P, 3)`` and rotations ``(n, J, 4)`` at
-    the frames that hold/offset entries name, by FK of those frames only (each once), so
-    that a document's cost follows its constraints, not the clip's length."""
-
-    def __init__(self, motion):
-        self.motion = motion
-        self.positions = {}
-        self.rotations = {}
-
-    def at(self, frames):
-        frames = [int(f) for f in frames]
-        missing = sorted({f for f in frames if f not in self.positions})
-        if missing:
-            part = self.motion[np.asarray(missing)]
-            pos = part.world_positions(include_end_sites=True)
-            _, rot = part.fk()
-            for k, f in enumerate(missing):
-                self.positions[f] = pos[k]
-                self.rotations[f] = rot[k]
-        return np.stack([self.positions[f] for f in frames]), np.stack([self.rotations[f] for f in frames])
+def _source_positions(motion, first, last):
+    """(last-first+1, P, 3) the source's world positions of every point at frames
+    first..last: FK of those frames only, so a document costs what its entries name."""
+    return motion[first:last + 1].world_positions(include_end_sites=True)
 
 
 def from_spec(motion, spec, source="constraints"):
@@ -115,7 +98,6 @@ def from_spec(motion, spec, source="constraints"):
     skel = motion.skeleton
     F = motion.num_frames
     J = skel.num_joints
-    poses = _SourcePoses(motion)
     out = []
     for i, entry in enumerate(entries):
         where = f"constraints[{i}]"
@@ -161,17 +143,17 @@ def from_spec(motion, spec, source="constraints"):
             if orient is None:
                 raise InputError("nothing to constrain: give hold, offset, position or orientation", source, field=where)
         elif kinds[0] == "hold":
-            positions = [poses.at([first])[0][0, point].copy()] * len(frames)
+            positions = [_source_positions(motion, first, first)[0, point].copy()] * len(frames)
         elif kinds[0] == "offset":
             off = _vector(entry["offset"], 3, f"{where}.offset", source)
-            positions = list(poses.at(frames)[0][:, point] + off)
+            positions = list(_source_positions(motion, first, last)[:, point] + off)
         else:
             p = _vector(entry["position"], 3, f"{where}.position", source)
             positions = [p] * len(frames)
         if orient is None:
             q = None
         elif orient == "hold":
-            q = poses.at([first])[1][0, point].copy()
+            q = motion[first:first + 1].fk()[1][0, point].copy()
         else:
             q = _vector(orient, 4, f"{where}.orientation", source)
             n = np.linalg.norm(q)
