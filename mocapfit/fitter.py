@@ -214,7 +214,7 @@ def _faded(num_frames, frames, disp, ramp):
     displacement is interpolated linearly, beyond the outermost (or a wider gap) it fades
     out over ``ramp`` frames (smootherstep of the nearest set frame's), so that setting
     a frame leaves no step at the frames around it."""
-    if len(frames) == 0:
+    if len(frames) == 0:  # every candidate dropped: nothing to set
         return FrameEdits(np.zeros(0, dtype=int), np.zeros((0,) + disp.shape[1:]))
     frames = np.asarray(frames)
     # Only frames within ``ramp`` of a set frame change.
@@ -265,7 +265,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     met = (pe <= EXACT_PASS_MET_FRACTION * tol) & (oe <= EXACT_PASS_MET_FRACTION * ori_tol)
     within = targets.per_frame_all(pe <= limit)
     if not (within & ~targets.per_frame_all(met)).any():
-        return _faded(current.num_frames, [], np.zeros((0, current.num_joints + 1, 3)), 0), 0
+        return FrameEdits(np.zeros(0, dtype=int), np.zeros((0, current.num_joints + 1, 3))), 0  # nothing to set
     todo = np.flatnonzero(within)
     skel = current.skeleton
     F = current.num_frames
