@@ -15,7 +15,7 @@ own; the time is that of the operation alone (after imports and setup):
                  runs in a child process: its peak is noted beside; the looped
                  clip's repeated samples make the file smaller than a real one's)
 - ``usdc_read``  ``read_usd`` of that file (refused beyond the reader's bounds,
-                 ``usd.MAX_FRAMES`` / ``MAX_JOINT_FRAMES``)
+                 ``usd.READ_MAX_FRAMES`` / ``READ_MAX_JOINT_FRAMES``)
 - ``fit``        ``fitter.fit`` with a fixed set of constraints (a held left foot over
                  frames 20-60 and a right-hand offset at frame 40, as
                  fixtures/fit_walk_constraints.json), including ``constraints.from_spec``

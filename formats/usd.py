@@ -500,8 +500,8 @@ def validate_usd(path):
 # at its peak (measured at 100k frames), so the bounds keep it under about 100 s and
 # 5.2 GB: 1e6 frames is 2.3 hours at 120 fps; 2e7 joint-frames is 645k frames of 31
 # joints (90 minutes at 120 fps), as long a take as a BVH read holds in comparable memory.
-MAX_FRAMES = 10**6
-MAX_JOINT_FRAMES = 2 * 10**7
+READ_MAX_FRAMES = 10**6
+READ_MAX_JOINT_FRAMES = 2 * 10**7
 # No rig scales a joint a million times; the bound keeps the rotation fit and FK finite.
 MAX_SCALE = 1e6
 
@@ -859,9 +859,9 @@ def _frame_time(tc_per_frame, tcps, path, field):
 
 
 def _check_frame_count(n, joints, how, path, field):
-    if not (n <= MAX_FRAMES and n * joints <= MAX_JOINT_FRAMES):
+    if not (n <= READ_MAX_FRAMES and n * joints <= READ_MAX_JOINT_FRAMES):
         raise InputError(f"{how} makes {n:.6g} frames of {joints} joints, more than a read makes "
-                         f"({MAX_FRAMES:g} frames, {MAX_JOINT_FRAMES:g} joint-frames)", path, field=field)
+                         f"({READ_MAX_FRAMES:g} frames, {READ_MAX_JOINT_FRAMES:g} joint-frames)", path, field=field)
 
 
 def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
@@ -871,7 +871,7 @@ def _frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     otherwise (sparse or uneven keys) the animation is resampled at the stage's
     ``framesPerSecond`` from its first to its last sample, with USD's own interpolation.
     InputError for rates that are not positive, frame times out of range and more
-    frames than MAX_FRAMES / MAX_JOINT_FRAMES allow (``joints`` per frame).
+    frames than READ_MAX_FRAMES / READ_MAX_JOINT_FRAMES allow (``joints`` per frame).
     """
     UsdGeom = pxr.UsdGeom
     samples = set(float(t) for t in anim_query.GetJointTransformTimeSamples())
