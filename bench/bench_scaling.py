@@ -18,10 +18,13 @@ own; the time is that of the operation alone (after imports and setup):
                  ``usd.READ_MAX_FRAMES`` / ``READ_MAX_JOINT_FRAMES``)
 - ``fit``        ``fitter.fit`` with a fixed set of constraints (a held left foot over
                  frames 20-60 and a right-hand offset at frame 40, as
-                 fixtures/fit_walk_constraints.json), including ``constraints.from_spec``
+                 fixtures/fit_walk_constraints.json), including ``constraints.from_spec``;
+                 its result is a new motion, so this includes one copy of the clip
+- ``fit_in_place`` the same with ``in_place=True`` (the result takes over the source's
+                 arrays, as ``mocapfit fit`` does): the fit's own work
 
 Prints microseconds per frame and peak RSS (MB) per size, then FK's peak over its
-result's size and the fit's time at the largest size over its time at the smallest
+result's size and each fit's time at the largest size over its time at the smallest
 (issue 16's targets: FK peak within 3x the result; fit at 500k within 3x of 2.75k).
 Big sizes take minutes and gigabytes: run them on a quiet machine.
 """
@@ -39,7 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS_CLIP = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmotion.bvh"
 FIXTURE_CLIP = ROOT / "fixtures" / "cmu_02_01_walk_mb_bartekk.bvh"
-OPS = ("read", "fk", "bvh_write", "usdc_write", "usdc_read", "fit")
+OPS = ("read", "fk", "bvh_write", "usdc_write", "usdc_read", "fit", "fit_in_place")
 SPEC = {"constraints": [
     {"joint": "LeftFoot", "frames": [20, 60], "hold": True},
     {"joint": "LeftToeBase", "frames": [20, 60], "hold": True},
@@ -142,12 +145,12 @@ def child(op, bvh, work):
             write_usd(m.replace(meters_per_unit=0.0254 / 0.45), work / "out.usdc")
             out["seconds"] = time.perf_counter() - t
             out["file_mb"] = (work / "out.usdc").stat().st_size / 2**20
-        elif op == "fit":
+        elif op in ("fit", "fit_in_place"):
             from mocapfit import constraints, fitter
 
             before = _current_rss_mb()
             t = time.perf_counter()
-            result = fitter.fit(m, constraints.from_spec(m, SPEC))
+            result = fitter.fit(m, constraints.from_spec(m, SPEC), in_place=op == "fit_in_place")
             out["seconds"] = time.perf_counter() - t
             out["max_error"] = float(result.levels[-1]["max_error"]) if result.levels else None
         else:
@@ -226,11 +229,12 @@ def main():
             print(f"FK at {n} frames: peak {fk['peak_mb'] - fk['before_mb']:.0f} MB above the motion for a "
                   f"{fk['result_mb']:.0f} MB result: {(fk['peak_mb'] - fk['before_mb']) / fk['result_mb']:.2f}x "
                   "(target <= 3)")
-    fits = [(n, results[(n, "fit")]) for n in sizes if "seconds" in results.get((n, "fit"), {})]
-    if len(fits) > 1:
-        (n0, a), (n1, b) = fits[0], fits[-1]
-        print(f"fit at {n1} frames / at {n0}: {b['seconds']:.2f} s / {a['seconds']:.2f} s = "
-              f"{b['seconds'] / a['seconds']:.2f}x (target <= 3)")
+    for op in ("fit", "fit_in_place"):
+        fits = [(n, results[(n, op)]) for n in sizes if "seconds" in results.get((n, op), {})]
+        if len(fits) > 1:
+            (n0, a), (n1, b) = fits[0], fits[-1]
+            print(f"{op} at {n1} frames / at {n0}: {b['seconds']:.2f} s / {a['seconds']:.2f} s = "
+                  f"{b['seconds'] / a['seconds']:.2f}x (target <= 3)")
 
 
 if __name__ == "__main__":

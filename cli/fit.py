@@ -47,9 +47,11 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
         with Progress(levels, "fit") as bar:
+            # Only the thumbnail shows the source after the fit: otherwise the result
+            # may take over its arrays (no second copy of a long clip in memory).
             result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
                          coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
-                         on_level=level_logger(quiet, bar))
+                         on_level=level_logger(quiet, bar), in_place=not thumbnail)
         if not quiet:
             unmet = sum(not c["satisfied"] for c in result.constraints)
             log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "

@@ -45,13 +45,17 @@ POP_FACTOR = 1.2
 # The floor of the free joints' allowance: this fraction of the clip's 99th-percentile
 # joint acceleration (for joints that hardly move).
 FREE_ACCELERATION_FLOOR = 0.05
-# Clip-wide measures (the calibration pose, the body height) look at no more than this
-# many frames (evenly spread for the height), so that a long clip costs what its
-# constrained stretch does.
-MEASURE_FRAMES = 10000
+# Clip-wide measures (the calibration pose, the body height, the knees' and elbows'
+# bending) look at no more than this many frames (evenly spread but for the calibration
+# pose, which is at the start): enough to measure a body by, and a long clip then costs
+# what its constrained stretch does, not its length.
+MEASURE_FRAMES = 3000
 # The exact pass's pop test compares a frame with the motion within this many seconds
 # of it (the whole of any clip up to this long).
 POP_WINDOW_SECONDS = 10.0
+# ... and the joints a frame was not asked about with what they do within this many
+# seconds of it; its change fades out over as long.
+FREE_WINDOW_SECONDS = 0.1
 
 
 @dataclass
@@ -235,7 +239,7 @@ def _faded(num_frames, frames, disp, ramp):
 
 
 def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
-                unseen, pop_window_seconds, pop_factor=POP_FACTOR, free_window_seconds=0.1):
+                unseen, pop_window_seconds, pop_factor=POP_FACTOR, free_window_seconds=FREE_WINDOW_SECONDS):
     """Per-frame IK at the constrained frames off by at most ``limit``; returns the
     ``FrameEdits`` to apply to ``current`` and the number of frames set.
 
@@ -273,15 +277,14 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     fr = targets.frames[todo]
     cons = [targets.by_frame[r] for r in todo]
     sub = current[fr]
-    T, R, _ = ik.solve(sub, cons, settings, source_rotations=source_rot[fr], hinges=hinges)
+    T, R, _ = ik.solve(sub, cons, settings, source_rotations=source_rot[todo], hinges=hinges)
     disp = sub.replace(translations=T, rotations=quat.align(R, sub.rotations)).ominus(sub)
-    w = F if pop_window_seconds is None else max(1, int(round(pop_window_seconds / float(current.frame_time))))
-    wf = max(1, int(round(free_window_seconds / float(current.frame_time))))
+    w, wf = _pop_windows(current, pop_window_seconds, free_window_seconds)
     # Everything below is judged on the frames near the candidates (their fades, their
     # neighbours' accelerations, the windows those are measured against): the cost
     # follows the constrained stretch, not the clip.
     region, broken = _region(fr, max(w, wf) + 3, F)
-    calib = calibration_frames(source[:min(F, MEASURE_FRAMES)])
+    calib = calibration_frames(source[np.arange(min(F, MEASURE_FRAMES))])
     cur_r, src_r = current[region], source[region]
     zero = broken | (region <= calib)  # no acceleration there to judge by (see _frame_peaks)
     acc_cur, acc_src = _joint_acc(cur_r, broken), _joint_acc(src_r, broken)
@@ -323,7 +326,7 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
                 limb_settings = replace(settings, joint_weights=np.where(held, np.inf, settings.joint_weights))
                 part = sub[np.asarray(rows)]
                 Ti, Ri, _ = ik.solve(part, [cons[i] for i in rows], limb_settings,
-                                     source_rotations=source_rot[fr[rows]], hinges=hinges)
+                                     source_rotations=source_rot[todo[rows]], hinges=hinges)
                 disp[rows] = part.replace(translations=Ti, rotations=quat.align(Ri, part.rotations)).ominus(part)
             limb_only[drags] = True
             continue
@@ -333,13 +336,37 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     return FrameEdits(region[edits.frames], edits.displacement), int(keep.sum())
 
 
+def _pop_windows(motion, pop_window_seconds, free_window_seconds):
+    """The exact pass's two half-windows in frames: the pop test's (the whole clip for
+    None) and the free joints' (see ``_exact_pass``)."""
+    ft = float(motion.frame_time)
+    w = motion.num_frames if pop_window_seconds is None else max(1, int(round(pop_window_seconds / ft)))
+    return w, max(1, int(round(free_window_seconds / ft)))
+
+
+class _SourceRows:
+    """The source motion's rows by clip frame: ``rows[frames]`` equals
+    ``motion[frames]`` for frames among ``kept`` (sorted; None: every frame, read from
+    ``motion`` itself). A fit in place takes the rows it will compare with before its
+    first change, instead of a copy of the whole clip."""
+
+    def __init__(self, motion, kept=None):
+        self.kept = None if kept is None else np.asarray(kept)
+        self.motion = motion if kept is None else motion[self.kept]
+
+    def __getitem__(self, frames):
+        if self.kept is None:
+            return self.motion[frames]
+        return self.motion[np.searchsorted(self.kept, frames)]
+
+
 def _measured(motion):
     """``motion`` itself, or for a clip over ``MEASURE_FRAMES`` that many of its frames
     evenly spread: what clip-wide measures (the body height) look at."""
     F = motion.num_frames
     if F <= MEASURE_FRAMES:
         return motion
-    return motion[np.unique(np.linspace(0, F - 1, MEASURE_FRAMES).astype(int))]
+    return motion.replace(euler_hint=None)[np.unique(np.linspace(0, F - 1, MEASURE_FRAMES).astype(int))]
 
 
 def _region(frames, reach, num_frames):
@@ -374,7 +401,7 @@ def _joint_acc(motion, zero):
 def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
         method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=POP_WINDOW_SECONDS,
-        on_level=None):
+        on_level=None, in_place=False):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
     max_levels: at most this many levels. tolerance: position error (file units) that
@@ -400,6 +427,11 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     None: the whole clip however long. 0.1 is stricter: no sharper motion than nearby.
     on_level: None, or a callable given each level's record (the dict that lands in
     ``FitResult.levels``) as soon as that level is done, for live progress.
+    in_place: True lets the result reuse ``motion``'s arrays, changed where the warp
+    reaches, instead of a copy of them: for a long clip that copy is the one cost of
+    the fit that grows with its length (0.87 GB at 500k frames of 31 joints), and it
+    halves the memory. ``motion`` then no longer holds the source (keep a copy to
+    replay ``FitResult.warp`` on). The result is the same either way.
 
     A motion whose pelvis is not its root (a static root bone at the origin, a root bone
     carrying root motion) is fitted on its body (``body.carriage``): the helpers keep
@@ -416,7 +448,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     t_start = time.perf_counter()
     skel = motion.skeleton
     F = motion.num_frames
-    height = analysis.body_height(_measured(motion))
+    measured = _measured(motion)
+    height = analysis.body_height(measured)
     mpu = meters_per_unit if meters_per_unit is not None else motion.meters_per_unit
     tol = default_tolerance(motion, height, mpu) if tolerance is None else float(tolerance)
     if not tol > 0:
@@ -424,7 +457,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     ori_tol = np.radians(orientation_tolerance_deg)
     h0 = float(coarsest_frames_per_knot) if coarsest_frames_per_knot else default_coarsest_spacing(F, motion.fps)
     if limits is None:
-        limits = default_limits(_measured(motion))
+        limits = default_limits(measured)
     elif limits is False:
         limits = None
     hinges = {} if limits is None else {(h.upper, h.mid, h.end): h.axis for h in limits.hinges}
@@ -433,9 +466,15 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
                            joint_weights=_joint_weights(skel, joint_weights, height), limits=limits)
     targets = _Targets(constraints, motion)
     # Limits measured from the source pose refer to the source at the same frame.
-    source_rot = motion.rotations
+    source_rot = motion.rotations[targets.frames]
+    source = _SourceRows(motion)
+    if in_place and exact_pass:  # what the exact pass compares with: the rows near the constrained frames
+        w, wf = _pop_windows(motion, pop_window_seconds, FREE_WINDOW_SECONDS)
+        near = _region(targets.frames, max(w, wf) + 3, F)[0]
+        source = _SourceRows(motion, np.union1d(np.arange(min(F, MEASURE_FRAMES)), near))
     warp = Warp()
-    current = motion  # until a level changes it: then one copy, changed in place level by level
+    # Until a level changes it; then (unless in place) one copy, changed level by level.
+    current = motion
     levels = []
     got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
@@ -447,7 +486,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         t0 = time.perf_counter()
         level, samples = _fit_level(current, targets, pe, oe, tol, ori_tol, h, settings, source_rot, hinges, method)
         warp.levels.append(level)
-        if current is motion:
+        if current is motion and not in_place:
             current = motion.replace(translations=motion.translations.copy(), rotations=motion.rotations.copy())
         level.apply(current, in_place=True)  # m_k = m_{k-1} ⊕ w_k
         got, pe, oe = targets.errors(current)
@@ -458,7 +497,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
                 on_level(levels[-1])
     if exact_pass and len(levels) == len(spacings) and len(levels):
         edits, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol, exact_pass_limit * height,
-                                     settings, source_rot, hinges, motion, exact_pass_unseen * height,
+                                     settings, source_rot, hinges, source, exact_pass_unseen * height,
                                      pop_window_seconds=pop_window_seconds)
         edits.apply(current, in_place=True)
         got, pe, oe = targets.errors(current)
@@ -486,7 +525,7 @@ def _fit_level(current, targets, pe, oe, tol, ori_tol, spacing, settings, source
     frames = targets.frames[todo]
     sub = current[frames]
     T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], settings,
-                       source_rotations=source_rot[frames], hinges=hinges)
+                       source_rotations=source_rot[todo], hinges=hinges)
     samples = np.zeros((len(targets.frames), current.num_joints + 1, 3))
     samples[todo] = sub.replace(translations=T, rotations=R).ominus(sub)
     F = current.num_frames
@@ -494,7 +533,8 @@ def _fit_level(current, targets, pe, oe, tol, ori_tol, spacing, settings, source
         control = bspline.fit_ba(targets.frames, samples, spacing, F, weights=targets.channels[:, :, None])
     else:
         control = bspline.fit_lsq(targets.frames, samples, spacing, F)
-    return WarpLevel(float(spacing), control, targets.frames), len(todo)
+    rows = bspline.touched_rows(targets.frames, spacing, F)
+    return WarpLevel(float(spacing), control, targets.frames, rows), len(todo)
 
 
 def _error_fields(pe, oe, height):
@@ -562,6 +602,7 @@ def _fit_body(motion, body_motion, carry, constraints, joint_weights, limits, op
         limits = JointLimits(limits.max_angle[carry.keep], limits.from_source[carry.keep],
                              [Hinge(to_body[h.upper], to_body[h.mid], to_body[h.end], h.axis)
                               for h in limits.hinges if {h.upper, h.mid, h.end} <= set(to_body)])
-    res = fit(body_motion, cons, joint_weights=joint_weights, limits=limits, **options)
+    # The body motion is the fit's own (new arrays): no second copy of it.
+    res = fit(body_motion, cons, joint_weights=joint_weights, limits=limits, in_place=True, **options)
     res.motion = carry.restore(res.motion, same_frames=True)
     return res

@@ -78,15 +78,23 @@ def _apply_rows(motion, frames, displacement, in_place=False):
 class WarpLevel:
     """One level: knot spacing (frames per knot), control points ``(n_control, J+1, 3)``
     and the constrained frames ``(C,)`` (sorted) whose locality window bounds it (None:
-    no window, the bare spline)."""
+    no window, the bare spline). rows: None, or ``(n,)`` sorted control rows outside
+    which every control point is zero (``bspline.touched_rows`` of the samples fitted):
+    then nothing here reads the other rows, so that a level costs what its samples
+    do, not the length of the clip."""
 
     spacing: float
     control: np.ndarray
     window_frames: np.ndarray = None
+    rows: np.ndarray = None
 
     def frames_changed(self, num_frames):
         """(n,) sorted frames the level's nonzero control points reach."""
-        rows = np.flatnonzero(np.any(self.control.reshape(len(self.control), -1) != 0, axis=1))
+        c = self.control.reshape(len(self.control), -1)
+        if self.rows is None:
+            rows = np.flatnonzero(np.any(c, axis=1))
+        else:
+            rows = self.rows[np.any(c[self.rows], axis=1)]
         return bspline.support_frames(rows, self.spacing, num_frames)
 
     def displacement(self, num_frames, frames=None):

@@ -199,3 +199,22 @@ def test_support_frames_are_the_frames_that_depend_on_the_rows():
         rows = rng.choice(n, size=int(rng.integers(1, min(n, 5) + 1)), replace=False)
         assert np.array_equal(B.support_frames(rows, h, F), _depends_on(rows, h, F))
     assert len(B.support_frames([], 4.0, 50)) == 0
+
+
+def test_touched_rows_are_the_rows_a_fit_can_set():
+    """BA and least squares make exactly the rows the samples weight nonzero (generic
+    samples), and no other: so a level may read its control points there alone."""
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        F = int(rng.integers(10, 400))
+        h = float(rng.choice([1.0, 2.5, 4.0, 16.0, 64.0]))
+        frames = np.unique(rng.integers(0, F, size=int(rng.integers(1, 6))))
+        values = rng.normal(size=(len(frames), 2))
+        rows = B.touched_rows(frames, h, F)
+        first, w = B.locate(frames, h, F)
+        # Independently: the rows with a nonzero basis weight at some sample.
+        weighted = np.unique([f + k for f, ws in zip(first, w) for k in range(4) if ws[k] > 0])
+        for control in (B.fit_ba(frames, values, h, F), B.fit_lsq(frames, values, h, F)):
+            nonzero = np.flatnonzero(np.abs(control).max(axis=1) > 1e-12)
+            assert set(nonzero) <= set(rows)
+            assert set(weighted) <= set(nonzero)

@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+import relayout
 from conftest import CORPUS, need_corpus
 from mocapfit import constraints as C
 from mocapfit import metrics, topology
 from mocapfit.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.fitter import default_tolerance, fit
+from mocapfit.fitter import MEASURE_FRAMES, default_tolerance, fit
 from mocapfit.formats import load_motion
 from mocapfit.warp import FrameEdits, WarpLevel
 
@@ -346,3 +347,35 @@ def test_the_fit_result_warp_reproduces_the_fitted_motion(walk, walk_fit):
     # The frames it may change are the frames it changed.
     changed = np.any(np.abs(res.motion.rotations - walk.rotations) > 0, axis=(1, 2))
     assert not (changed & ~res.warp.changed_frames(walk.num_frames)).any()
+
+
+@pytest.mark.parametrize("copies, pop_window_seconds", [(1, None), (11, 0.5)])
+def test_a_fit_in_place_gives_the_same_result_in_the_source_arrays(walk, walk_fit, copies, pop_window_seconds):
+    """``in_place`` reuses the motion's arrays for the result (no copy of a long clip),
+    giving bit for bit the result of a fit that copies; that one leaves its source as
+    it was. On a clip longer than ``fitter.MEASURE_FRAMES`` with a short pop window the
+    exact pass reads only some source rows (the start, and the frames near the
+    constraints), which the fit in place keeps before changing the clip."""
+    cons, _ = walk_fit
+    m = relayout.looped(walk, copies) if copies > 1 else walk
+    assert (m.num_frames > MEASURE_FRAMES) == (copies > 1)
+    before_t, before_r = m.translations.copy(), m.rotations.copy()
+    copied = fit(m, cons, pop_window_seconds=pop_window_seconds)
+    assert np.array_equal(m.translations, before_t) and np.array_equal(m.rotations, before_r)
+    own = m.replace(translations=before_t.copy(), rotations=before_r.copy())
+    inplace = fit(own, cons, pop_window_seconds=pop_window_seconds, in_place=True)
+    assert inplace.motion.rotations is own.rotations and inplace.motion.translations is own.translations
+    assert np.array_equal(inplace.motion.translations, copied.motion.translations)
+    assert np.array_equal(inplace.motion.rotations, copied.motion.rotations)
+    assert inplace.levels[-1].get("exact_pass_frames", 0) > 0
+    assert [{k: v for k, v in lv.items() if k != "seconds"} for lv in inplace.levels] == \
+        [{k: v for k, v in lv.items() if k != "seconds"} for lv in copied.levels]
+    assert inplace.constraints == copied.constraints
+    # Its warp replayed on the source reproduces it, and each level's stated rows are
+    # every nonzero control row (scanning the whole control array finds the same frames).
+    again = inplace.warp.apply(m)
+    assert np.abs(again.rotations - inplace.motion.rotations).max() < 1e-12
+    for lv in inplace.warp.levels:
+        if isinstance(lv, WarpLevel):
+            scan = WarpLevel(lv.spacing, lv.control, lv.window_frames)
+            assert np.array_equal(scan.frames_changed(m.num_frames), lv.frames_changed(m.num_frames))
