@@ -235,11 +235,16 @@ def _parse_hierarchy(tk):
 
 def _keyword_value(tk, keyword, what):
     """The value after ``keyword:`` as written "Kw:", "Kw :", "Kw" ":" or "Kw:value"
-    (tokens split at whitespace only); returns the value and its token index."""
-    tok, off = tk.next(f"'{keyword}:'")
+    (tokens split at whitespace only, so only the last of several words can carry the
+    colon); returns the value and its token index. A wrong last word is shown after the
+    keyword's other words as spelled here, whatever their case in the file."""
+    *lead, last = keyword.split()
+    for word in lead:
+        tk.expect(word, f"'{keyword}:'")
+    tok, off = tk.next(f"'{last}:'")
     head, colon, rest = tok.partition(":")
-    if head.lower() != keyword.lower():
-        return None, off
+    if head.lower() != last.lower():
+        tk.error(f"expected '{keyword}:', found {_show(' '.join([*lead, tok]))}", off)
     if rest:
         return rest, off
     if not colon and tk.peek() == ":":
@@ -254,8 +259,6 @@ def _parse_motion_header(tk, joints):
     if tok.lower() != "motion":
         tk.error(f"expected 'MOTION' after the hierarchy, found {_show(tok)}", off)
     n_tok, n_off = _keyword_value(tk, "Frames", "the frame count")
-    if n_tok is None:
-        tk.error(f"expected 'Frames:', found {_show(tk.items[n_off])}", n_off)
     if not (n_tok.isascii() and n_tok.isdigit()) or len(n_tok) > _MAX_COUNT_DIGITS:
         tk.error(f"expected a whole frame count after 'Frames:', found {_show(n_tok)}", n_off)
     frames = int(n_tok)
@@ -264,12 +267,7 @@ def _parse_motion_header(tk, joints):
     if frames * joints > MAX_JOINT_FRAMES:
         tk.error(f"{frames} frames x {joints} joints is more than mocapfit holds in memory "
                  f"({MAX_JOINT_FRAMES:.0e} joint-frames)", n_off)
-    tok, off = tk.next("'Frame Time:'")
-    if tok.lower() != "frame":
-        tk.error(f"expected 'Frame Time:', found {_show(tok)}", off)
-    ft_tok, ft_off = _keyword_value(tk, "Time", "the frame time")
-    if ft_tok is None:
-        tk.error(f"expected 'Frame Time:', found {_show('Frame ' + tk.items[ft_off])}", ft_off)
+    ft_tok, ft_off = _keyword_value(tk, "Frame Time", "the frame time")
     try:
         ft = float(ft_tok)
     except ValueError:
