@@ -12,7 +12,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from mocapfit import Motion, Skeleton, quat
+from mocapfit import Skeleton, quat
 from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS
 from mocapfit.topology import point_names  # noqa: F401  (tests use relayout.point_names)
 
@@ -124,16 +124,50 @@ CMU = ("Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "
        "RightShoulder", "RightArm", "RightForeArm", "RightHand", "RightFingerBase", "RightHandIndex1", "RThumb")
 
 
-def _sided(center, legs, spine, arms, left, right):
-    """31 names from templates: ``legs``/``arms`` use ``{s}`` for the side word."""
-    out = [center]
-    for side in (left, right):
-        out += [x.format(s=side) for x in legs]
-    out += list(spine)
-    for side in (left, right):
-        out += [x.format(s=side) for x in arms]
-    return tuple(out)
+def _sided(spelling, sides, center, legs, spine, arms):
+    """31 names from a convention's words in CMU's order: ``spelling`` (e.g. "{n}_{s}") writes
+    a word ``{n}`` of side ``{s}``; the text before its first brace prefixes every name, since
+    a family that tags its bones tags the center and spine joints as well."""
+    prefix = spelling[:spelling.index("{")]
+    left, right = sides.split()
 
+    def of_sides(words):
+        return [spelling.format(s=side, n=w) for side in (left, right) for w in words.split()]
+
+    return (prefix + center, *of_sides(legs), *(prefix + w for w in spine.split()), *of_sides(arms))
+
+
+# The families that spell every joint of a side alike. Per convention: the spelling of a
+# side's joint, the left and right side words, then CMU's center joint, five leg joints,
+# six spine joints and seven arm joints.
+_SIDED = {
+    "3dsmax_biped": ("Bip01 {s} {n}", "L R", "Pelvis", "PelvisSide Thigh Calf Foot Toe0",
+                     "Spine Spine1 Spine2 Neck Neck1 Head",
+                     "Clavicle UpperArm Forearm Hand Finger1 Finger11 Finger0"),
+    "mixamo": ("mixamorig:{s}{n}", "Left Right", "Hips", "HipJoint UpLeg Leg Foot ToeBase",
+               "Spine Spine1 Spine2 Neck Neck1 Head", "Shoulder Arm ForeArm Hand HandIndex0 HandIndex1 HandThumb1"),
+    "unreal": ("{n}_{s}", "l r", "pelvis", "pelvis_side thigh calf foot ball",
+               "spine_01 spine_02 spine_03 neck_01 neck_02 head",
+               "clavicle upperarm lowerarm hand index_metacarpal index_01 thumb_01"),
+    "unity_humanoid": ("{s}{n}", "Left Right", "Hips", "Pelvis UpperLeg LowerLeg Foot Toes",
+                       "Spine Chest UpperChest Neck UpperNeck Head",
+                       "Shoulder UpperArm LowerArm Hand IndexMetacarpal IndexProximal ThumbProximal"),
+    "upperleg_L": ("{n}_{s}", "L R", "Hips", "HipRoot UpperLeg LowerLeg Foot Toes",
+                   "Spine Chest UpperChest Neck Neck2 Head", "Shoulder UpperArm LowerArm Hand Palm Index Thumb"),
+    "lafan1": ("{s}{n}", "Left Right", "Hips", "HipJoint UpLeg Leg Foot Toe", "Spine Spine1 Spine2 Neck Neck1 Head",
+               "Shoulder Arm ForeArm Hand HandPalm HandIndex HandThumb"),
+    "smpl": ("{s}_{n}", "L R", "Pelvis", "PelvisSide Hip Knee Ankle Foot", "Spine1 Spine2 Spine3 Neck Neck1 Head",
+             "Collar Shoulder Elbow Wrist Hand Index1 Thumb1"),
+    "xsens_mvn": ("{s}{n}", "Left Right", "Pelvis", "PelvisSide UpperLeg LowerLeg Foot Toe",
+                  "L5 L3 T8 Neck UpperNeck Head", "Shoulder UpperArm ForeArm Hand Carpal Index1 Thumb1"),
+    "rokoko": ("{s}{n}", "Left Right", "Hips", "HipJoint Thigh Shin Foot Toe", "Spine1 Spine2 Spine3 Spine4 Neck Head",
+               "Shoulder Arm ForeArm Hand FingerMetacarpal IndexProximal ThumbProximal"),
+    "blender_rigify": ("DEF-{n}.{s}", "L R", "spine", "pelvis thigh shin foot toe",
+                       "spine.001 spine.002 spine.003 spine.004 spine.005 spine.006",
+                       "shoulder upper_arm forearm hand palm.01 f_index.01 thumb.01"),
+    "eyesjapan": ("{s}{n}", "Left Right", "Hips", "HipRoot Hip Knee Ankle Toe", "Chest Chest2 Chest3 Neck Neck2 Head",
+                  "Collar Shoulder Elbow Wrist Palm Finger Thumb"),
+}
 
 NAMING = {
     "cmu_motionbuilder": CMU,
@@ -143,55 +177,7 @@ NAMING = {
                        "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "lhand", "LFingers",
                        "LThumb", "RightCollar", "RightShoulder", "RightElbow", "RightWrist", "rhand", "RFingers",
                        "RThumb"),
-    "3dsmax_biped": _sided("Bip01 Pelvis", ("Bip01 {s} PelvisSide", "Bip01 {s} Thigh", "Bip01 {s} Calf",
-                                            "Bip01 {s} Foot", "Bip01 {s} Toe0"),
-                           ("Bip01 Spine", "Bip01 Spine1", "Bip01 Spine2", "Bip01 Neck", "Bip01 Neck1",
-                            "Bip01 Head"),
-                           ("Bip01 {s} Clavicle", "Bip01 {s} UpperArm", "Bip01 {s} Forearm", "Bip01 {s} Hand",
-                            "Bip01 {s} Finger1", "Bip01 {s} Finger11", "Bip01 {s} Finger0"), "L", "R"),
-    "mixamo": tuple("mixamorig:" + n for n in _sided(
-        "Hips", ("{s}HipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase"),
-        ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head"),
-        ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}HandIndex0", "{s}HandIndex1", "{s}HandThumb1"),
-        "Left", "Right")),
-    "unreal": _sided("pelvis", ("pelvis_side_{s}", "thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"),
-                     ("spine_01", "spine_02", "spine_03", "neck_01", "neck_02", "head"),
-                     ("clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}", "index_metacarpal_{s}",
-                      "index_01_{s}", "thumb_01_{s}"), "l", "r"),
-    "unity_humanoid": _sided("Hips", ("{s}Pelvis", "{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toes"),
-                             ("Spine", "Chest", "UpperChest", "Neck", "UpperNeck", "Head"),
-                             ("{s}Shoulder", "{s}UpperArm", "{s}LowerArm", "{s}Hand", "{s}IndexMetacarpal",
-                              "{s}IndexProximal", "{s}ThumbProximal"), "Left", "Right"),
-    "upperleg_L": _sided("Hips", ("HipRoot_{s}", "UpperLeg_{s}", "LowerLeg_{s}", "Foot_{s}", "Toes_{s}"),
-                         ("Spine", "Chest", "UpperChest", "Neck", "Neck2", "Head"),
-                         ("Shoulder_{s}", "UpperArm_{s}", "LowerArm_{s}", "Hand_{s}", "Palm_{s}", "Index_{s}",
-                          "Thumb_{s}"), "L", "R"),
-    "lafan1": _sided("Hips", ("{s}HipJoint", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}Toe"),
-                     ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head"),
-                     ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}HandPalm", "{s}HandIndex",
-                      "{s}HandThumb"), "Left", "Right"),
-    "smpl": _sided("Pelvis", ("{s}_PelvisSide", "{s}_Hip", "{s}_Knee", "{s}_Ankle", "{s}_Foot"),
-                   ("Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head"),
-                   ("{s}_Collar", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist", "{s}_Hand", "{s}_Index1",
-                    "{s}_Thumb1"), "L", "R"),
-    "xsens_mvn": _sided("Pelvis", ("{s}PelvisSide", "{s}UpperLeg", "{s}LowerLeg", "{s}Foot", "{s}Toe"),
-                        ("L5", "L3", "T8", "Neck", "UpperNeck", "Head"),
-                        ("{s}Shoulder", "{s}UpperArm", "{s}ForeArm", "{s}Hand", "{s}Carpal", "{s}Index1",
-                         "{s}Thumb1"), "Left", "Right"),
-    "rokoko": _sided("Hips", ("{s}HipJoint", "{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe"),
-                     ("Spine1", "Spine2", "Spine3", "Spine4", "Neck", "Head"),
-                     ("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerMetacarpal",
-                      "{s}IndexProximal", "{s}ThumbProximal"), "Left", "Right"),
-    "blender_rigify": _sided("DEF-spine", ("DEF-pelvis.{s}", "DEF-thigh.{s}", "DEF-shin.{s}", "DEF-foot.{s}",
-                                           "DEF-toe.{s}"),
-                             ("DEF-spine.001", "DEF-spine.002", "DEF-spine.003", "DEF-spine.004",
-                              "DEF-spine.005", "DEF-spine.006"),
-                             ("DEF-shoulder.{s}", "DEF-upper_arm.{s}", "DEF-forearm.{s}", "DEF-hand.{s}",
-                              "DEF-palm.01.{s}", "DEF-f_index.01.{s}", "DEF-thumb.01.{s}"), "L", "R"),
-    "eyesjapan": _sided("Hips", ("{s}HipRoot", "{s}Hip", "{s}Knee", "{s}Ankle", "{s}Toe"),
-                        ("Chest", "Chest2", "Chest3", "Neck", "Neck2", "Head"),
-                        ("{s}Collar", "{s}Shoulder", "{s}Elbow", "{s}Wrist", "{s}Palm", "{s}Finger",
-                         "{s}Thumb"), "Left", "Right"),
+    **{convention: _sided(*words) for convention, words in _SIDED.items()},
     # Names that say nothing: the hierarchy and the rest pose must tell.
     "anonymous": tuple(f"bone{k:02d}" for k in range(31)),
 }
