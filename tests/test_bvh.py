@@ -10,6 +10,7 @@ from mocapfit.errors import InputError
 from mocapfit.formats.bvh import decimal_tokens, fixed6_lines, format_bvh, parse_bvh, read_bvh, write_bvh
 from mocapfit.formats.channels import channel_values
 
+from bvh_refusals import assert_refused_at
 from conftest import FIXTURES, corpus_files, need_corpus
 from rawbvh import raw_fk, read_raw
 
@@ -128,7 +129,6 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
     in any piece (a short line, a word, too many or too few lines) is still named at its
     line by the checked path."""
     import mocapfit.formats.bvh as bvh
-    import mocapfit.formats.channels as channels
 
     # The fixtures (real files of every layout the corpus has, 1 to ~1000 frames): piece
     # boundaries fall everywhere in them; the corpus' long clips would only repeat that.
@@ -263,14 +263,7 @@ MALFORMED = {
 @pytest.mark.parametrize("case", sorted(MALFORMED))
 def test_malformed_errors_name_the_line(case, tmp_path):
     data, line, text = MALFORMED[case]
-    path = tmp_path / f"{case}.bvh"
-    path.write_bytes(data)
-    with pytest.raises(InputError) as info:
-        read_bvh(path)
-    msg = str(info.value)
-    assert msg.startswith(f"{path}:{line}: "), msg
-    assert text in msg
-    assert "\n" not in msg
+    assert_refused_at(tmp_path / f"{case}.bvh", data, line, text)
 
 
 @pytest.mark.parametrize("path", corpus_files("bvh_malformed", "*.bvh"), ids=lambda p: p.name)

@@ -38,6 +38,7 @@ from mocapfit.errors import InputError
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.formats.bvh import channel_values, format_bvh, parse_bvh, read_bvh, write_bvh
 
+from bvh_refusals import assert_refused_at
 from conftest import FIXTURES, ROOT, time_limit
 
 SEED = 1212
@@ -174,13 +175,19 @@ def m_channel_count(rng, lines):
         lines[i] = re.sub(rb"(channels\s+)\S+", rb"\g<1>" + new, lines[i], flags=re.I)
 
 
-def m_channel_name(rng, lines):
-    i = _pick(rng, lines, rb"channels")
+def _replace_word(rng, lines, pattern, first, choices, indent=b""):
+    """One word from index ``first`` on, of a line matching ``pattern``, replaced by one of
+    ``choices``; the words before ``first`` (the keyword, the channel count) stay."""
+    i = _pick(rng, lines, pattern)
     if i is not None:
         words = lines[i].split()
-        if len(words) > 2:
-            words[rng.randrange(2, len(words))] = rng.choice(CHANNEL_WORDS)
-            lines[i] = b" ".join(words)
+        if len(words) > first:
+            words[rng.randrange(first, len(words))] = rng.choice(choices)
+            lines[i] = indent + b" ".join(words)
+
+
+def m_channel_name(rng, lines):
+    _replace_word(rng, lines, rb"channels", 2, CHANNEL_WORDS)
 
 
 def m_frames(rng, lines):
@@ -224,12 +231,7 @@ def m_value(rng, lines):
 
 
 def m_offset(rng, lines):
-    i = _pick(rng, lines, rb"offset")
-    if i is not None:
-        words = lines[i].split()
-        if len(words) > 1:
-            words[rng.randrange(1, len(words))] = rng.choice(HOSTILE_VALUES)
-            lines[i] = b"\t" + b" ".join(words)
+    _replace_word(rng, lines, rb"offset", 1, HOSTILE_VALUES, indent=b"\t")
 
 
 def m_big_valid(rng, lines):
@@ -545,13 +547,7 @@ PINNED = {
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_pinned_hostile_inputs_refused_at_their_line(name, tmp_path):
     data, line, text = PINNED[name]
-    path = tmp_path / f"{name}.bvh"
-    path.write_bytes(data)
-    with pytest.raises(InputError) as info:
-        read_bvh(path)
-    msg = str(info.value)
-    assert msg.startswith(f"{path}:{line}: ") and text in msg, msg
-    assert len(msg.splitlines()) == 1
+    assert_refused_at(tmp_path / f"{name}.bvh", data, line, text)
 
 
 def test_deep_wide_odd_names_and_bounds_accepted(tmp_path):
