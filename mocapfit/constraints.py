@@ -196,6 +196,78 @@ def merge_duplicates(constraints):
     return out
 
 
+class ConstraintSet:
+    """Constraints as arrays, for measuring where they stand on a motion, as often as a
+    fit needs to: frame (N,), point (N,), pos (N, 3) and ori (N, 4) per constraint (NaN
+    rows: none); frames (C,) the distinct constrained frames (sorted), row (N,) each
+    constraint's row among them and by_frame[r] the constraints of frames[r]."""
+
+    def __init__(self, constraints, motion):
+        F = motion.num_frames
+        P = motion.num_joints + len(motion.skeleton.end_site_parents)
+        for c in constraints:
+            if not 0 <= c.frame < F:
+                raise MocapfitError(f"constraint frame {c.frame} out of range 0..{F - 1}")
+            if not 0 <= c.point < P:
+                raise MocapfitError(f"constraint point {c.point} out of range 0..{P - 1}")
+        self.list = list(constraints)
+        self.skeleton = motion.skeleton
+        self.frame = np.array([c.frame for c in constraints], dtype=int)
+        self.point = np.array([c.point for c in constraints], dtype=int)
+        self.pos = np.array([c.position if c.position is not None else [np.nan] * 3 for c in constraints], float).reshape(-1, 3)
+        self.ori = np.array([c.orientation if c.orientation is not None else [np.nan] * 4 for c in constraints], float).reshape(-1, 4)
+        self.frames = np.unique(self.frame)
+        self.row = np.searchsorted(self.frames, self.frame)
+        self.by_frame = [[] for _ in self.frames]
+        for c, r in zip(self.list, self.row):
+            self.by_frame[r].append(c)
+
+    def per_frame_all(self, flags):
+        """(C,) True where every constraint of that constrained frame has its
+        ``flags (N,)`` True."""
+        out = np.ones(len(self.frames), dtype=bool)
+        np.logical_and.at(out, self.row, flags)
+        return out
+
+    def errors(self, motion):
+        """Achieved positions (N, 3) and position errors (N,) in file units (0 without a
+        position), orientation errors (N,) in radians (0 without an orientation): forward
+        kinematics of the constrained frames only."""
+        sub = motion[self.frames]
+        pts = sub.world_positions(include_end_sites=True)
+        got = pts[self.row, self.point]
+        pe = np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
+        oe = np.zeros(len(pe))
+        has_o = ~np.isnan(self.ori[:, 0])
+        if has_o.any():
+            _, wq = sub.fk()
+            oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
+        return got, pe, oe
+
+    def rows(self, got, pe, oe, tol=None, ori_tol=None):
+        """The report rows ``{"joint", "frame", "target", "achieved", "error"}`` (plus
+        orientation fields and a weight where set, and ``"satisfied"`` given the position
+        ``tol`` in file units and ``ori_tol`` in radians) from ``errors``' arrays."""
+        report = []
+        for c, g, e, o in zip(self.list, got, pe, oe):
+            d = {
+                "joint": point_name(self.skeleton, c.point),
+                "frame": int(c.frame),
+                "target": None if c.position is None else [float(x) for x in c.position],
+                "achieved": [float(x) for x in g],
+                "error": float(e),
+            }
+            if tol is not None:
+                d["satisfied"] = bool(e <= tol and o <= ori_tol)
+            if c.orientation is not None:
+                d["target_orientation"] = [float(x) for x in c.orientation]
+                d["orientation_error_deg"] = float(np.degrees(o))
+            if c.weight != 1.0:
+                d["weight"] = float(c.weight)
+            report.append(d)
+        return report
+
+
 def to_spec(skeleton, constraints):
     """A JSON-ready document (absolute positions, one entry per constraint) for ``constraints``;
     ``from_spec`` reads it back to the same constraints."""

@@ -19,7 +19,7 @@ import numpy as np
 from . import analysis, bspline, ik, quat
 from .blend import smootherstep
 from .carriage import calibration_frames, carriage
-from .constraints import Constraint
+from .constraints import Constraint, ConstraintSet
 from .errors import MocapfitError
 from .limbs import find_limbs, limb_of_point
 from .limits import Hinge, JointLimits, default_limits
@@ -128,59 +128,21 @@ def _joint_weights(skel, joint_weights, length):
     return arr
 
 
-class _Targets:
-    """Constraints as arrays for fast error evaluation: frames (N,), points (N,),
-    positions (N, 3) (NaN: none), orientations (N, 4) (NaN: none)."""
-
-    def __init__(self, constraints, motion):
-        F = motion.num_frames
-        P = motion.num_joints + len(motion.skeleton.end_site_parents)
-        for c in constraints:
-            if not 0 <= c.frame < F:
-                raise MocapfitError(f"constraint frame {c.frame} out of range 0..{F - 1}")
-            if not 0 <= c.point < P:
-                raise MocapfitError(f"constraint point {c.point} out of range 0..{P - 1}")
-        self.list = list(constraints)
-        self.frame = np.array([c.frame for c in constraints], dtype=int)
-        self.point = np.array([c.point for c in constraints], dtype=int)
-        self.pos = np.array([c.position if c.position is not None else [np.nan] * 3 for c in constraints], float).reshape(-1, 3)
-        self.ori = np.array([c.orientation if c.orientation is not None else [np.nan] * 4 for c in constraints], float).reshape(-1, 4)
-        self.frames = np.unique(self.frame)
-        self.row = np.searchsorted(self.frames, self.frame)  # constraint -> row among frames
-        self.by_frame = [[] for _ in self.frames]
-        skel = motion.skeleton
-        # Channels (displacement slots) each constrained frame speaks for: the root
-        # translation and the rotations that move its constrained points. Other
-        # channels get no sample there, so constraints on one limb do not pin another.
-        self.channels = np.zeros((len(self.frames), skel.num_joints + 1), dtype=bool)
-        for c, r in zip(self.list, self.row):
-            self.by_frame[r].append(c)
-            chain = rotation_chain(skel, c.point)
-            if c.position is not None:
-                self.channels[r, 0] = True
-                self.channels[r, 1 + np.asarray(chain, dtype=int)] = True
-            if c.orientation is not None:
-                self.channels[r, 1 + np.asarray(list(chain) + [c.point], dtype=int)] = True
-
-    def per_frame_all(self, flags):
-        """(len(frames),) True where every constraint of that constrained frame has its
-        ``flags (N,)`` True."""
-        out = np.ones(len(self.frames), dtype=bool)
-        np.logical_and.at(out, self.row, flags)
-        return out
-
-    def errors(self, motion):
-        """Achieved positions (N, 3), position errors (N,), orientation errors (N,) radians."""
-        sub = motion[self.frames]
-        pts = sub.world_positions(include_end_sites=True)
-        got = pts[self.row, self.point]
-        pe = np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
-        oe = np.zeros(len(pe))
-        has_o = ~np.isnan(self.ori[:, 0])
-        if has_o.any():
-            _, wq = sub.fk()
-            oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
-        return got, pe, oe
+def _speaking_channels(targets):
+    """(C, J+1) bool: the channels (displacement slots) each constrained frame of
+    ``targets`` (a ``ConstraintSet``) speaks for: the root translation and the rotations
+    that move its constrained points. Other channels get no sample there, so that
+    constraints on one limb do not pin another."""
+    skel = targets.skeleton
+    channels = np.zeros((len(targets.frames), skel.num_joints + 1), dtype=bool)
+    for c, r in zip(targets.list, targets.row):
+        chain = rotation_chain(skel, c.point)
+        if c.position is not None:
+            channels[r, 0] = True
+            channels[r, 1 + np.asarray(chain, dtype=int)] = True
+        if c.orientation is not None:
+            channels[r, 1 + np.asarray(list(chain) + [c.point], dtype=int)] = True
+    return channels
 
 
 def _frame_peaks(joint_acc, zero):
@@ -464,7 +426,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     settings = ik.Settings(tolerance=IK_TOLERANCE_FRACTION * tol, length=height,
                            orientation_tolerance=IK_TOLERANCE_FRACTION * ori_tol,
                            joint_weights=_joint_weights(skel, joint_weights, height), limits=limits)
-    targets = _Targets(constraints, motion)
+    targets = ConstraintSet(constraints, motion)
+    channels = _speaking_channels(targets)
     # Limits measured from the source pose refer to the source at the same frame.
     source_rot = motion.rotations[targets.frames]
     source = _SourceRows(motion)
@@ -484,7 +447,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         if not len(targets.list) or ((pe <= tol) & (oe <= ori_tol)).all():
             break
         t0 = time.perf_counter()
-        level, samples = _fit_level(current, targets, pe, oe, tol, ori_tol, h, settings, source_rot, hinges, method)
+        level, samples = _fit_level(current, targets, channels, pe, oe, tol, ori_tol, h, settings, source_rot,
+                                     hinges, method)
         warp.levels.append(level)
         if current is motion and not in_place:
             current = motion.replace(translations=motion.translations.copy(), rotations=motion.rotations.copy())
@@ -509,17 +473,18 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
         record["seconds"] = time.perf_counter() - t0
         if on_level is not None:
             on_level(record)
-    return FitResult(motion=current, levels=levels, constraints=_constraint_report(skel, targets, got, pe, oe, tol, ori_tol),
+    return FitResult(motion=current, levels=levels, constraints=targets.rows(got, pe, oe, tol, ori_tol),
                      body_height=float(height), units=unit_name(mpu), tolerance=float(tol), warp=warp,
                      initial=initial, seconds=time.perf_counter() - t_start)
 
 
-def _fit_level(current, targets, pe, oe, tol, ori_tol, spacing, settings, source_rot, hinges, method):
+def _fit_level(current, targets, channels, pe, oe, tol, ori_tol, spacing, settings, source_rot, hinges, method):
     """One level of ALGORITHM.md §5 from m_{k-1} = ``current``: IK at the constrained
     frames not yet met (starting from, and staying near, their current poses), samples
     ``IK pose ⊖ m_{k-1}`` there and zero at the frames already met (pinning the curve),
     one BA (or least-squares) fit of them all. Returns the ``WarpLevel`` w_k (windowed to
-    the constrained frames) and the number of IK samples."""
+    the constrained frames) and the number of IK samples. targets: the
+    ``ConstraintSet``; channels: its ``_speaking_channels`` (C, J+1) bool."""
     met = (pe <= tol) & (oe <= ori_tol)
     todo = np.flatnonzero(~targets.per_frame_all(met))
     frames = targets.frames[todo]
@@ -530,7 +495,7 @@ def _fit_level(current, targets, pe, oe, tol, ori_tol, spacing, settings, source
     samples[todo] = sub.replace(translations=T, rotations=R).ominus(sub)
     F = current.num_frames
     if method == "ba":
-        control = bspline.fit_ba(targets.frames, samples, spacing, F, weights=targets.channels[:, :, None])
+        control = bspline.fit_ba(targets.frames, samples, spacing, F, weights=channels[:, :, None])
     else:
         control = bspline.fit_lsq(targets.frames, samples, spacing, F)
     rows = bspline.touched_rows(targets.frames, spacing, F)
@@ -556,28 +521,6 @@ def _level_record(k, spacing, samples, targets, pe, oe, height, level, num_frame
     record.update(_error_fields(pe, oe, height))
     record["frames_changed"] = int(len(level.frames_changed(num_frames)))
     return record
-
-
-def _constraint_report(skel, targets, got, pe, oe, tol, ori_tol):
-    """Per constraint ``{"joint", "frame", "target", "achieved", "error", "satisfied"}``
-    (plus orientation fields and a weight where set); errors in file units."""
-    report = []
-    for c, g, e, o in zip(targets.list, got, pe, oe):
-        d = {
-            "joint": point_name(skel, c.point),
-            "frame": int(c.frame),
-            "target": None if c.position is None else [float(x) for x in c.position],
-            "achieved": [float(x) for x in g],
-            "error": float(e),
-            "satisfied": bool(e <= tol and o <= ori_tol),
-        }
-        if c.orientation is not None:
-            d["target_orientation"] = [float(x) for x in c.orientation]
-            d["orientation_error_deg"] = float(np.degrees(o))
-        if c.weight != 1.0:
-            d["weight"] = float(c.weight)
-        report.append(d)
-    return report
 
 
 def _fit_body(motion, body_motion, carry, constraints, joint_weights, limits, options):

@@ -4,7 +4,7 @@ are in ``metrics``: accelerations, foot sliding).
 Stitch: ``motion_metrics`` (sliding, peak acceleration over the changed frames, constraint
 error), ``stitch_metrics`` (the output beside the crossfade and the naive cut) and
 ``constraint_rows``. Retarget: ``retarget_report`` with its bone-direction, sliding, floor
-and stride figures. Every constraint error is ``constraint_errors``. Positions and
+and stride figures. Every constraint error is ``constraints.ConstraintSet.errors``. Positions and
 errors are in file units, frames 0-based with exclusive ends.
 """
 
@@ -14,6 +14,7 @@ import numpy as np
 
 from . import quat
 from .analysis import body_height
+from .constraints import ConstraintSet
 from .contacts import foot_points
 from .metrics import foot_sliding, joint_accelerations
 from .motion import Motion
@@ -33,27 +34,14 @@ STILL_JOINT_DEG = 1e-6
 
 # -- constraints ---------------------------------------------------------------------
 
-def constraint_errors(positions, constraints):
-    """Where position constraints stand on a motion.
-
-    positions (F, P, 3): its world positions of every point (file units); constraints:
-    Constraints with a position. Returns (points (C,), frames (C,), targets (C, 3),
-    achieved (C, 3), errors (C,)) arrays, errors as distances in file units."""
-    pts = np.array([c.point for c in constraints])
-    fr = np.array([c.frame for c in constraints])
-    tgt = np.array([c.position for c in constraints])
-    ach = positions[fr, pts]
-    return pts, fr, tgt, ach, np.linalg.norm(ach - tgt, axis=-1)
-
-
-def constraint_rows(motion, constraints, names):
-    """The report rows {"joint", "frame", "target", "achieved", "error"} of constraints
-    on ``motion`` (file units); ``names``: one per point column."""
+def constraint_rows(motion, constraints):
+    """The report rows {"joint", "frame", "target", "achieved", "error"} (and the
+    orientation fields of constraints with one) of ``constraints`` on ``motion``, as the
+    fitter reports them (file units; ``constraints.ConstraintSet.rows``)."""
     if not constraints:
         return []
-    pts, fr, tgt, ach, err = constraint_errors(motion.world_positions(include_end_sites=True), constraints)
-    return [{"joint": names[p], "frame": int(f), "target": t.tolist(), "achieved": a.tolist(), "error": float(e)}
-            for p, f, t, a, e in zip(pts, fr, tgt, ach, err)]
+    targets = ConstraintSet(constraints, motion)
+    return targets.rows(*targets.errors(motion))
 
 
 # -- stitch --------------------------------------------------------------------------
@@ -109,7 +97,7 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
         "transition_frames_measured": [int(frames.min()), int(frames.max()) + 1] if len(frames) else [],
     }
     if constraints:
-        err = constraint_errors(pos, constraints)[-1]
+        err = ConstraintSet(constraints, motion).errors(motion)[1]
         out["max_constraint_error"] = float(err.max())
         out["max_constraint_error_pct_height"] = float(100.0 * err.max() / height)
         out["mean_constraint_error"] = float(err.mean())

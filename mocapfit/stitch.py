@@ -253,7 +253,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     if method == "warp":
         t0 = time.perf_counter()
         motion, reach, levels, crows, fitter_units = _warp(
-            m0, cons, names, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
+            m0, cons, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
             coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
             joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
             **(fit_options or {}))
@@ -262,7 +262,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             units["fitter"] = fitter_units
     else:
         motion, reach = m0, (0, 0)
-        crows = constraint_rows(motion, cons, names)
+        crows = constraint_rows(motion, cons)
     cut, joins = _cut_motion([s.aligned for s in segs], junctions) if compare else (None, [])
     metrics = stitch_metrics(motion, m0 if method != "crossfade" else None, cut, joins, mask, feet, windows,
                              source_peak, lengths.height, ft, cons, reach, meters_per_unit, compare)
@@ -290,7 +290,7 @@ def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance,
     return plants.drop_short_runs(mask, windows, min_len, gap)
 
 
-def _warp(m0, cons, names, spacing, ramp_frames, **fit_args):
+def _warp(m0, cons, spacing, ramp_frames, **fit_args):
     """The warp: ``fitter.fit`` of the initial motion ``m0`` to the constraints
     (``fit_args``), confined to the constrained stretch with a ramp of ``ramp_frames``
     (default half the coarsest knot ``spacing``, frames). Returns (motion, changed
@@ -299,7 +299,7 @@ def _warp(m0, cons, names, spacing, ramp_frames, **fit_args):
     motion, reach = confine(m0, res.motion, [c.frame for c in cons],
                             int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
     rep = res.to_dict()
-    crows = rep.get("constraints") or constraint_rows(motion, cons, names)
+    crows = rep.get("constraints") or constraint_rows(motion, cons)
     return motion, reach, rep.get("levels", []), crows, rep.get("units")
 
 

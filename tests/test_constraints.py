@@ -44,3 +44,33 @@ def test_positions_beyond_any_motion_are_refused(walk):
                     source="c.json")
     with pytest.raises(InputError, match=r"constraints\[0\].offset"):
         C.from_spec(walk, {"constraints": [{"joint": "LeftHand", "frame": 1, "offset": [0, -2e9, 0]}]})
+
+
+def test_constraint_set_errors_and_rows_against_full_clip_kinematics(walk):
+    """``ConstraintSet.errors`` (FK of the constrained frames alone) agrees with the
+    whole clip's forward kinematics; rows carry what the reports show."""
+    rng = np.random.default_rng(3)
+    pos, rot = walk.fk()
+    end = walk.world_positions(include_end_sites=True)
+    cons = []
+    for _ in range(12):
+        f, j = int(rng.integers(0, walk.num_frames)), int(rng.integers(0, walk.num_joints))
+        q = quat.normalize(rot[f, j] + rng.normal(0, 0.1, 4))
+        cons.append(C.Constraint(point=j, frame=f, position=pos[f, j] + rng.normal(0, 1.0, 3), orientation=q))
+    tip = walk.num_joints  # the first End Site
+    cons.append(C.Constraint(point=tip, frame=5, position=end[5, tip] + [0.0, 2.0, 0.0], weight=2.0))
+    targets = C.ConstraintSet(cons, walk)
+    got, pe, oe = targets.errors(walk)
+    for c, g, e, o in zip(cons, got, pe, oe):
+        assert np.allclose(g, end[c.frame, c.point], atol=1e-9)
+        assert e == pytest.approx(np.linalg.norm(end[c.frame, c.point] - c.position), abs=1e-9)
+        if c.orientation is not None:
+            d = abs(float(np.dot(rot[c.frame, c.point], c.orientation)))
+            assert o == pytest.approx(2 * np.arccos(min(d, 1.0)), abs=1e-6)
+    assert pe[-1] == pytest.approx(2.0) and oe[-1] == 0.0
+    rows = targets.rows(got, pe, oe, tol=1.0, ori_tol=np.radians(5))
+    assert rows[-1]["joint"].endswith("_End") and rows[-1]["weight"] == 2.0 and rows[-1]["satisfied"] is False
+    assert all(r["satisfied"] == (r["error"] <= 1.0 and r["orientation_error_deg"] <= 5) for r in rows[:-1])
+    assert "satisfied" not in targets.rows(got, pe, oe)[0]
+    with pytest.raises(Exception, match="out of range"):
+        C.ConstraintSet([C.Constraint(point=0, frame=walk.num_frames, position=np.zeros(3))], walk)

@@ -453,7 +453,7 @@ def test_smootherstep_is_a_c2_ramp():
 
 def test_report_and_plants_need_neither_the_fitter_nor_the_stitch():
     """report.py and plants.py sit below the jobs: importing them loads no fitter,
-    retarget or stitch (so the fitter can use report.constraint_errors without a circle)."""
+    retarget or stitch (the jobs import them, never the other way round)."""
     import subprocess
     import sys
 
