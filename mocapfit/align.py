@@ -105,6 +105,9 @@ def align_points(points_a, points_b, up, weights=None):
 
 
 def _transform(theta, shift, up):
+    """The ``GroundTransform`` turning by ``theta`` radians about axis ``up`` (0-2) and
+    moving by ``shift``, a complex number: (real, imag) along the two ground axes after
+    ``up`` in cyclic order, file units."""
     offset = np.zeros(3)
     offset[(up + 1) % 3] = shift.real
     offset[(up + 2) % 3] = shift.imag

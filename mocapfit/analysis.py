@@ -27,10 +27,13 @@ STANDING_PELVIS = 0.8  # pelvis height above the feet, in leg lengths, to count 
 
 
 def _positions(motion, positions):
+    """``positions`` ``(F, J+E, 3)`` world positions with End Sites (file units), computed
+    from ``motion`` when None."""
     return motion.world_positions(include_end_sites=True) if positions is None else positions
 
 
 def _body(motion):
+    """The motion's ``Body``, or None without a head, a foot or a pelvis to measure by."""
     b = body_of(motion.skeleton)
     if b.head is None or not b.foot_points() or b.pelvis is None:
         return None

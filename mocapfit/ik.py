@@ -61,6 +61,8 @@ def _skew_apply(v, m):
 
 
 def _unit(v, eps=1e-12):
+    """``(v / |v|, |v|)`` for vectors ``v (..., 3)``: unit vectors (..., 3) and lengths (...,);
+    a vector shorter than ``eps`` is divided by ``eps``, not by zero."""
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(n, eps), n[..., 0]
 
@@ -90,9 +92,12 @@ class _State:
         self._world = None
 
     def touch(self):
+        """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
         self._world = None
 
     def world(self):
+        """``(points (B, P, 3), joint positions (B, J, 3), joint matrices (B, J, 3, 3))``
+        in world space (P: joints, then End Sites), cached until ``touch``."""
         if self._world is None:
             wp, wm = world_transforms(self.skel, self.T, self.R)
             par = self.skel.end_site_parents
@@ -105,6 +110,7 @@ class _State:
         return self._world
 
     def world_quats(self):
+        """(B, J, 4) world joint rotations, quaternions (x, y, z, w)."""
         return world_rotations(self.skel.parents, self.R)
 
 

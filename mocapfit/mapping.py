@@ -35,6 +35,7 @@ ESSENTIAL = (
 
 
 def _rest_positions(skeleton):
+    """(J, 3) world joint positions of the rest pose (offsets, no rotation), file units."""
     J = skeleton.num_joints
     return world_positions(skeleton, skeleton.offsets[None], quat.identity((1, J)))[0]
 

@@ -16,6 +16,7 @@ def identity(shape=()):
 
 
 def normalize(q):
+    """``q (..., 4)`` scaled to unit length (x, y, z, w)."""
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 

@@ -183,6 +183,8 @@ def _frame_align(skeleton, ends, bt, bs):
         return _kabsch(unit_vectors(bt), unit_vectors(bs))
 
     def frame(b):
+        """(3, 3) body frame (columns: along the main bone, lateral, their cross) from
+        bone vectors ``b (P, 3)``, or None where they are degenerate."""
         x = unit_vectors(b[main])
         lat = b[left[0]] - b[right[0]]
         y = lat - np.dot(lat, x) * x

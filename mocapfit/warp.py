@@ -122,9 +122,11 @@ class FrameEdits:
     displacement: np.ndarray
 
     def frames_changed(self, num_frames):
+        """(n,) the frames set (``num_frames`` is for the same call as ``WarpLevel``'s)."""
         return np.asarray(self.frames)
 
     def apply(self, motion, in_place=False):
+        """``motion`` with the edits applied (⊕) at their frames (see ``_apply_rows``)."""
         return _apply_rows(motion, self.frames, self.displacement, in_place)
 
 
