@@ -35,6 +35,7 @@ from mocapfit.cli.info import describe  # noqa: E402
 from mocapfit.errors import InputError  # noqa: E402
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
+from mocapfit.formats.usd_pxr import Diagnostics  # noqa: E402
 from mocapfit.formats.bvh import read_bvh  # noqa: E402
 
 from conftest import FIXTURES, ROOT, time_limit  # noqa: E402
@@ -740,7 +741,7 @@ def test_usd_diagnostics_kept_off_stderr(trap, monkeypatch, capfd):
     elif not hasattr(pxr.Tf, "DiagnosticTrap"):
         pytest.skip("this usd-core has no Tf.DiagnosticTrap")
     capfd.readouterr()
-    with U._Diagnostics(pxr) as diagnostics:
+    with Diagnostics(pxr) as diagnostics:
         pxr.Tf.Warn("first")
         assert diagnostics.take() == ["first"]
         pxr.Tf.Warn("second")

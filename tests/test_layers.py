@@ -155,8 +155,18 @@ def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name(
     assert private == [], "private names imported across modules: " + "; ".join(
         f"{m}:{line} {what}" for m, line, what in private)
     # The edges this test exists for: the readers share channels.py, nothing imports back.
-    assert {"formats.channels", "formats.atomic"} <= graph["formats.bvh"] & graph["formats.usd"]
-    assert graph["formats.atomic"] == set() and "formats.io" not in graph["formats.bvh"] | graph["formats.usd"]
+    # USD support is formats/usd.py (the public face) over formats/usd_*.py: as one group.
+    usd = {m for m in graph if m == "formats.usd" or m.startswith("formats.usd_")}
+    assert {"formats.usd_build", "formats.usd_export", "formats.usd_read", "formats.usd_checks",
+            "formats.usd_inspect", "formats.usd_pxr", "formats.usd_layout"} <= usd
+    usd_imports = set().union(*(graph[m] for m in usd)) - usd
+    assert {"formats.channels", "formats.atomic"} <= graph["formats.bvh"] & usd_imports
+    assert graph["formats.atomic"] == set() and "formats.io" not in graph["formats.bvh"] | usd_imports
+    # The face only gathers: no USD module imports it back, and the rest of the package
+    # imports USD through it; the pxr boundary and the shared layout import no format module.
+    assert graph["formats.usd"] <= usd and not any("formats.usd" in graph[m] for m in usd)
+    assert all(graph[m] & usd <= {"formats.usd"} for m in set(graph) - usd)
+    assert graph["formats.usd_pxr"] == graph["formats.usd_layout"] == set()
 
 
 def test_formats_imports_inside_functions_only_what_stays_lazy():

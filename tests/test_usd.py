@@ -28,6 +28,7 @@ from mocapfit import analysis, quat  # noqa: E402
 from mocapfit.errors import InputError, MissingExtraError, MocapfitError  # noqa: E402
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
+from mocapfit.formats import usd_build, usd_checks, usd_export  # noqa: E402
 from mocapfit.formats.bvh import read_bvh, write_bvh  # noqa: E402
 from mocapfit.formats.channels import channel_values, from_euler  # noqa: E402
 from mocapfit.motion import Motion  # noqa: E402
@@ -173,7 +174,7 @@ def test_lossless_values_stored_as_whole_number_differences(ext, tmp_path, monke
     assert custom["version"] == U.FORMAT_VERSION == 2 and custom["channelDecimals"] == 4
     attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
     stored = np.array([attr.Get(t) for t in range(m.num_frames)])
-    values = U._index_order_values(m)
+    values = usd_build._index_order_values(m)
     assert np.array_equal(stored, np.rint(stored)) and np.array_equal(stored[0], np.rint(values[0] * 1e4))
     assert np.array_equal(np.cumsum(stored, axis=0) / 1e4, values)
     back = U.read_usd(usd)
@@ -185,7 +186,7 @@ def test_lossless_values_stored_as_whole_number_differences(ext, tmp_path, monke
     assert out.read_bytes() == direct.read_bytes()
     if ext == ".usdc":  # the same stage with the doubles themselves, for the size
         doubles = tmp_path / "doubles.usdc"
-        monkeypatch.setattr(U, "_decimal_integers", lambda values: (None, None))
+        monkeypatch.setattr(usd_build, "_decimal_integers", lambda values: (None, None))
         U.write_usd(m, doubles)
         assert usd.stat().st_size < 0.75 * doubles.stat().st_size
         assert "channelDecimals" not in Usd.Stage.Open(str(doubles)).GetPrimAtPath(
@@ -196,12 +197,12 @@ def test_lossless_values_stored_as_whole_number_differences(ext, tmp_path, monke
 
 def test_decimal_integers_exact_or_none():
     v = np.array([[10.4194, -30.1003, 0.0], [-21.0, 1e-4, 123456.5]])
-    d, k = U._decimal_integers(v)
+    d, k = usd_build._decimal_integers(v)
     assert d == 4 and np.array_equal(k / 1e4, v)
-    assert U._decimal_integers(np.array([[1.0, 2.0]]))[0] == 0
-    assert U._decimal_integers(np.array([[0.1 + 0.2]]))[0] is None  # 0.30000000000000004: a computed double
-    assert U._decimal_integers(np.array([[1e-10]]))[0] is None  # beyond MAX_DECIMALS
-    assert U._decimal_integers(np.zeros((3, 0)))[0] is None
+    assert usd_build._decimal_integers(np.array([[1.0, 2.0]]))[0] == 0
+    assert usd_build._decimal_integers(np.array([[0.1 + 0.2]]))[0] is None  # 0.30000000000000004: a computed double
+    assert usd_build._decimal_integers(np.array([[1e-10]]))[0] is None  # beyond MAX_DECIMALS
+    assert usd_build._decimal_integers(np.zeros((3, 0)))[0] is None
 
 
 def test_lossless_computed_values_and_version_1_files(tmp_path):
@@ -537,7 +538,7 @@ def test_corpus_usd_reads_and_converts(path, tmp_path):
         b = read_bvh(out)
         stage = Usd.Stage.Open(str(path))
         q = skel_query(stage, s["path"])
-        times, ft = U._frame_times(stage, stage.GetPrimAtPath(s["path"]), q.GetAnimQuery(), pxr)
+        times, ft = usd_checks.frame_times(stage, stage.GetPrimAtPath(s["path"]), q.GetAnimQuery(), pxr)
         times = [t.GetValue() if isinstance(t, Usd.TimeCode) else t for t in times]
         ref = usd_world(path, s["path"], [0.0 if np.isnan(t) else t for t in times])
         extra = b.num_joints - s["joints"]  # a common root added above several roots
@@ -757,20 +758,20 @@ def test_export_by_a_child_process_gives_the_same_bytes(ext, tmp_path, monkeypat
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     here, child = tmp_path / "a" / f"m{ext}", tmp_path / "b" / f"m{ext}"
-    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", float("inf"))
+    monkeypatch.setattr(usd_export, "IN_PROCESS_EXPORT_SECONDS", float("inf"))
     U.write_usd(m, here)
-    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+    monkeypatch.setattr(usd_export, "IN_PROCESS_EXPORT_SECONDS", 0.0)
     calls = []
-    real = U._export_in_child
-    monkeypatch.setattr(U, "_export_in_child", lambda *a: calls.append(a) or real(*a))
+    real = usd_export._export_in_child
+    monkeypatch.setattr(usd_export, "_export_in_child", lambda *a: calls.append(a) or real(*a))
     U.write_usd(m, child)
     assert len(calls) == 1
     assert here.read_bytes() == child.read_bytes()
     if ext != ".usdz":  # the child read the file back: the transaction's check does not open it again
-        monkeypatch.setattr(U, "list_skeletons", lambda *a: pytest.fail("opened again"))
+        monkeypatch.setattr(usd_export, "list_skeletons", lambda *a: pytest.fail("opened again"))
         U.check_written(child)
         monkeypatch.undo()
-        monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+        monkeypatch.setattr(usd_export, "IN_PROCESS_EXPORT_SECONDS", 0.0)
     U.check_written(child)  # .usda: in a child process (a big text), else in process
     assert sorted(p.name for p in child.parent.iterdir()) == [child.name]
     back = U.read_usd(child)
@@ -783,7 +784,7 @@ def test_export_child_error_is_one_input_error(tmp_path, monkeypatch):
     m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
     (tmp_path / "file").write_text("")
     with pytest.raises(InputError) as e:
-        U._export_in_child(m, True, tmp_path / "file" / "x.usda", tmp_path / "x.usda")
+        usd_export._export_in_child(m, True, tmp_path / "file" / "x.usda", tmp_path / "x.usda")
     assert str(e.value).startswith(f"{tmp_path / 'x.usda'}: USD could not write the file")
     assert "\n" not in str(e.value)
 
@@ -791,10 +792,10 @@ def test_export_child_error_is_one_input_error(tmp_path, monkeypatch):
 def test_written_check_of_a_big_text_stage_in_a_child(tmp_path, monkeypatch):
     """The read-back check of a big .usda runs in a child; a damaged file is one
     InputError naming it."""
-    monkeypatch.setattr(U, "IN_PROCESS_EXPORT_SECONDS", 0.0)
+    monkeypatch.setattr(usd_export, "IN_PROCESS_EXPORT_SECONDS", 0.0)
     good, bad = tmp_path / "good.usda", tmp_path / "bad.usda"
     U.write_usd(read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh"), good)
-    U._checked.clear()
+    usd_export._checked.clear()
     U.check_written(good)
     bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(InputError) as e:

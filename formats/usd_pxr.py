@@ -1,0 +1,171 @@
+"""The boundary with ``pxr``: importing it lazily (so that BVH-only work and ``--help``
+never load it), opening a stage, and keeping what USD prints off the terminal while
+turning it, and values from the file, into one-line message text. Reading, listing and
+validating stages all go through here, so USD's output is handled in one place."""
+
+import contextlib
+import io
+import os
+import re
+from pathlib import Path
+
+from mocapfit.errors import InputError, MissingExtraError
+
+
+def load_pxr():
+    """The pxr modules, or MissingExtraError naming the extra that brings them."""
+    try:  # (each submodule, so that ``pxr.Gf`` and the rest are bound on the package)
+        import pxr.Gf
+        import pxr.Sdf
+        import pxr.Tf
+        import pxr.Usd
+        import pxr.UsdGeom
+        import pxr.UsdSkel
+        import pxr.Vt
+    except ImportError:
+        raise MissingExtraError("USD support", "usd", "usd-core") from None
+    return pxr
+
+
+class Diagnostics:
+    """Keeps USD's own warnings and errors off the terminal while a stage is read.
+
+    USD's C++ code prints them to stderr, several lines for one problem, and goes on
+    (an animation array of the wrong length quietly becomes the rest pose); the reader
+    checks for those problems itself and says what is wrong in one line. ``take()``
+    returns, and forgets, the messages collected so far.
+    """
+
+    def __init__(self, pxr):
+        self._trap = self._ctx = self._delegate = None
+        if hasattr(pxr.Tf, "DiagnosticTrap"):  # newer usd-core
+            self._trap = pxr.Tf.DiagnosticTrap()
+        else:
+            from pxr import UsdUtils
+
+            self._delegate = UsdUtils.CoalescingDiagnosticDelegate()
+
+    def __enter__(self):
+        if self._trap is not None:
+            self._ctx = self._trap.__enter__()
+        return self
+
+    def take(self):
+        if self._ctx is not None:
+            found = list(self._ctx.GetErrors()) + list(self._ctx.GetWarnings())
+            self._ctx.Clear()
+        elif self._delegate is not None:
+            found = self._delegate.TakeUncoalescedDiagnostics()
+        else:
+            found = []
+        return [_commentary(d) for d in found]
+
+    def __exit__(self, *exc):
+        self.take()
+        if self._trap is not None:
+            self._trap.__exit__(None, None, None)
+        self._delegate = None
+        return False
+
+
+def _commentary(diagnostic):
+    try:
+        return diagnostic.commentary
+    except UnicodeDecodeError:  # USD quoting the file's own bytes
+        return "(a message quoting text that is not UTF-8)"
+
+
+def one_line(text):
+    return " ".join(str(text).split())
+
+
+def show(value, limit=60):
+    """A value from the file as message text: on one line, escaped, not too long."""
+    text = str(value)
+    text = text if text.isprintable() else repr(text)[1:-1]
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def usd_messages(exc):
+    """The messages of a ``Tf.ErrorException``, on one line."""
+    try:
+        text = one_line(exc)
+    except UnicodeDecodeError:  # USD quoting the file's own bytes
+        return "its message quotes text that is not UTF-8"
+    # "Error in 'Func' at line N in file F : 'message'" -> the messages only
+    msgs = re.findall(r" in file \S+ : '(.*?)'(?= Error in |$)", text) or [text[:300]]
+    return show("; ".join(msgs), 300)
+
+
+def fetch_text(fetch, path, field):
+    """``fetch()``, a pxr call returning data that holds text. Where the file's text is
+    not UTF-8, Boost.Python prints the UnicodeDecodeError to ``sys.stderr`` and gives
+    None (a whole customData dictionary goes missing); that becomes an InputError."""
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        value = fetch()
+    if buf.getvalue():
+        raise InputError(f"text that is not UTF-8 ({show(one_line(buf.getvalue()), 120)})", path, field=field)
+    return value
+
+
+def typed(value, vt_type, path, field, t=None):
+    """``value`` (from a pxr ``Get``) if it is None or a ``vt_type`` array, else
+    InputError: a damaged file can hold another type where the schema fixes one (UsdSkel
+    ignores such a value, with a warning)."""
+    if value is None or isinstance(value, vt_type):
+        return value
+    at = "" if t is None else f" at time code {show_tc(t)}"
+    raise InputError(f"holds a {type(value).__name__}{at}, not a {vt_type.__name__}", path, field=field)
+
+
+def show_tc(t):
+    """A time code for a message."""
+    return "default" if t is None or (hasattr(t, "IsDefault") and t.IsDefault()) else f"{float(t):g}"
+
+
+@contextlib.contextmanager
+def usd_quiet(pxr):
+    """Keep what USD prints while a stage is read off the terminal: Tf's diagnostics
+    (trapped: ``diagnostics.take()``), C code's writes to file descriptor 2 (discarded:
+    a damaged .usdc makes the crate reader fprintf "failed call to posix_madvise(...)")
+    and Boost.Python's reports of values it cannot convert (printed to ``sys.stderr``,
+    the value then missing: collected in ``printed``). Yields (diagnostics, printed).
+    Python warnings issued inside would be lost: hold them (``catch_warnings``)."""
+    printed = io.StringIO()
+    with Diagnostics(pxr) as diagnostics, _c_stderr_discarded(), contextlib.redirect_stderr(printed):
+        yield diagnostics, printed
+
+
+@contextlib.contextmanager
+def _c_stderr_discarded():
+    """Discard what is written to file descriptor 2 inside the block."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to protect
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
+
+
+def open_stage(path, pxr):
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found" if not path.exists() else "not a file", path)
+    if path.stat().st_size == 0:
+        raise InputError("the file is empty, not a USD stage", path)
+    try:
+        stage = pxr.Usd.Stage.Open(str(path))
+    except pxr.Tf.ErrorException as e:
+        raise InputError(f"USD cannot open the stage: {usd_messages(e)}", path) from None
+    if stage is None:
+        raise InputError("USD cannot open the stage", path)
+    return stage
