@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from mocapfit.cli.jobs import API_ONLY, JOB_TYPES, _Kind, expand_plan, load_plan, run_job
+from mocapfit.cli.jobs import API_ONLY, JOB_TYPES, expand_plan, load_plan, run_job
+from mocapfit.cli.plan_options import JobKind
 from mocapfit.errors import InputError
 
 from conftest import FIXTURES
@@ -162,7 +163,7 @@ def _click_message(type_, option, text):
         with pytest.raises(click.BadParameter) as e:
             parse_units(text)
         return e.value.message
-    kind = _Kind(type_, ("plan", None, "jobs[0]"))
+    kind = JobKind(type_, ("plan", None, "jobs[0]"))
     param = kind.cli[option]
     with pytest.raises(click.BadParameter) as e:
         param.type.convert(text, param, kind.ctx)
@@ -244,7 +245,7 @@ def test_every_run_parameter_has_its_command_line_parameter():
     # parameter of its command (CLI_NAMES maps the few named otherwise). A new option
     # without one would go unchecked: it must be mapped, or listed as API-only.
     for type_ in JOB_TYPES:
-        kind = _Kind(type_, ("plan", None, "jobs[0]"))
+        kind = JobKind(type_, ("plan", None, "jobs[0]"))
         assert [k for k in kind.params if k not in kind.cli and (type_, k) not in API_ONLY] == [], type_
 
 
