@@ -362,7 +362,7 @@ def save_outputs(motion, paths, out, metres_per_unit=None, quiet=False):
 
     motion = ensure_units(with_units(motion, metres_per_unit), paths, quiet)
     for p in paths:
-        save_motion(motion, out.temp(p))
+        save_motion(motion, out.temp(p), name=p)
 
 
 @contextlib.contextmanager

@@ -43,7 +43,7 @@ def run_convert(src, dst, units=None, skeleton=None, thumbnail=None, quiet=False
     with job_outputs([dst], thumbnail=thumbnail, inputs=[src], quiet=quiet) as out:
         options = {"skeleton": skeleton} if skeleton else {}
         motion = ensure_units(with_units(load(src, **options), mpu), [dst])
-        save_motion(motion, out.temp(dst))
+        save_motion(motion, out.temp(dst), name=dst)
         report = {"input": str(src), "output": str(dst), "frames": motion.num_frames, "joints": motion.num_joints,
                   "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
         if thumbnail:

@@ -31,12 +31,13 @@ def load_motion(path, **options):
     return read_usd(path, **options)
 
 
-def save_motion(motion, path, **options):
-    """Write a motion to BVH or USD (by extension), atomically."""
+def save_motion(motion, path, name=None, **options):
+    """Write a motion to BVH or USD (by extension), atomically. name: the path the file
+    will have when ``path`` is a temporary of it (see ``write_usd``)."""
     kind = _kind(path)
     if kind == "bvh":
         return write_bvh(motion, path)
-    return write_usd(motion, path, **options)
+    return write_usd(motion, path, name=name, **options)
 
 
 def check_motion_paths(paths):

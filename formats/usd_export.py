@@ -23,10 +23,12 @@ from .usd_inspect import list_skeletons
 from .usd_pxr import load_pxr
 
 
-def write_usd(motion, path, lossless=True):
+def write_usd(motion, path, lossless=True, name=None):
     """Write ``motion`` as UsdSkel to ``path`` (.usda text, .usdc/.usd binary, .usdz
     package, by extension), atomically. ``lossless`` adds the double-precision channel
-    values that make USD->BVH reproduce the source's channels to 1e-6.
+    values that make USD->BVH reproduce the source's channels to 1e-6. name: the path
+    the file will have when ``path`` is a temporary of it (a .usdz package's layer is
+    named after it, so that the bytes do not depend on the temporary's name).
 
     A stage whose export would hold the interpreter for long is built and exported
     by a child process (see ``_write_layer``), so that SIGTERM and Ctrl-C still act
@@ -41,7 +43,8 @@ def write_usd(motion, path, lossless=True):
     with atomic_output(path) as tmp:
         if ext == ".usdz":
             with tempfile.TemporaryDirectory() as d:
-                inner = Path(d) / (pxr.Tf.MakeValidIdentifier(path.stem) + ".usdc")
+                stem = Path(name).stem if name is not None else path.stem
+                inner = Path(d) / (pxr.Tf.MakeValidIdentifier(stem) + ".usdc")
                 _write_layer(motion, lossless, inner, path)
                 # The zip entry records the file's mtime: a fixed one keeps output deterministic.
                 # (zip stores local time, so 2000-01-01 00:00 in the local zone)

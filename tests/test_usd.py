@@ -347,6 +347,24 @@ def test_formats_validate_and_are_deterministic(ext, tmp_path):
         assert (entry.filename, entry.date_time, entry.compress_type) == ("a.usdc", (2000, 1, 1, 0, 0, 0), 0)
 
 
+def test_a_package_written_through_its_temporary_is_named_after_its_output(tmp_path):
+    """The CLI writes every output to a temporary beside it; a .usdz package's layer is
+    still named after the output, so two runs give the same bytes."""
+    from click.testing import CliRunner
+
+    from mocapfit.cli.main import cli
+
+    a, b = tmp_path / "walk.usdz", tmp_path / "again" / "walk.usdz"
+    b.parent.mkdir()
+    for out in (a, b):
+        res = CliRunner().invoke(cli, ["convert", str(FIXTURES / "bartekk_example_wisc_classic.bvh"), str(out), "-q"])
+        assert res.exit_code == 0, res.output
+    assert a.read_bytes() == b.read_bytes()
+    import zipfile
+
+    assert zipfile.ZipFile(a).namelist() == ["walk.usdc"]
+
+
 def motion_numbers_from(motion):
     return channel_values(motion)[0]
 
