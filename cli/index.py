@@ -76,7 +76,7 @@ def _pool_map(processes):
     left to the parent), and its closer."""
     import multiprocessing as mp
 
-    from .jobs import stop_pool, worker_init
+    from .executors import stop_pool, worker_init
 
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
