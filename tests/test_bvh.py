@@ -128,13 +128,13 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
     array: pieces of a few lines read every file exactly as one piece does, and a fault
     in any piece (a short line, a word, too many or too few lines) is still named at its
     line by the checked path."""
-    import mocapfit.formats.bvh as bvh
+    import mocapfit.formats.bvh_block as bvh_block
 
     # The fixtures (real files of every layout the corpus has, 1 to ~1000 frames): piece
     # boundaries fall everywhere in them; the corpus' long clips would only repeat that.
     files = sorted(FIXTURES.glob("*.bvh"))
     whole = {p: read_bvh(p) for p in files}
-    monkeypatch.setattr(bvh, "_BLOCK_BYTES", 300)  # a few frame lines per piece
+    monkeypatch.setattr(bvh_block, "_BLOCK_BYTES", 300)  # a few frame lines per piece
     for p, m in whole.items():
         m2 = read_bvh(p)
         assert np.array_equal(m2.translations, m.translations), p.name
@@ -165,7 +165,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
     """The writer converts hinted frames to Euler angles and formats the MOTION block a
     block of frames at a time, and streams it to the file: blocks of a few frames give
     the very text of one block, with a hint on every frame, none, or some missing."""
-    import mocapfit.formats.bvh as bvh
+    import mocapfit.formats.bvh_write as bvh_write
     import mocapfit.formats.channels as channels
 
     motions = []
@@ -176,7 +176,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
         motions += [m, m.replace(euler_hint=None), m.replace(euler_hint=hint)]
     whole = [format_bvh(m) for m in motions]
     monkeypatch.setattr(channels, "_EULER_BLOCK", 7)
-    monkeypatch.setattr(bvh, "_TEXT_ROWS", 5)
+    monkeypatch.setattr(bvh_write, "_TEXT_ROWS", 5)
     for k, (m, text) in enumerate(zip(motions, whole)):
         assert format_bvh(m) == text
         out = tmp_path / f"m{k}.bvh"

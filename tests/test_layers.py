@@ -155,18 +155,29 @@ def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name(
     assert private == [], "private names imported across modules: " + "; ".join(
         f"{m}:{line} {what}" for m, line, what in private)
     # The edges this test exists for: the readers share channels.py, nothing imports back.
-    # USD support is formats/usd.py (the public face) over formats/usd_*.py: as one group.
+    # BVH and USD support are each a public face (formats/bvh.py, formats/usd.py) over
+    # modules of one job each (formats/bvh_*.py, formats/usd_*.py): each as one group.
+    bvh = {m for m in graph if m == "formats.bvh" or m.startswith("formats.bvh_")}
+    assert {"formats.bvh_read", "formats.bvh_block", "formats.bvh_decimals", "formats.bvh_syntax",
+            "formats.bvh_write"} <= bvh
     usd = {m for m in graph if m == "formats.usd" or m.startswith("formats.usd_")}
     assert {"formats.usd_build", "formats.usd_export", "formats.usd_read", "formats.usd_checks",
             "formats.usd_inspect", "formats.usd_pxr", "formats.usd_layout"} <= usd
+    bvh_imports = set().union(*(graph[m] for m in bvh)) - bvh
     usd_imports = set().union(*(graph[m] for m in usd)) - usd
-    assert {"formats.channels", "formats.atomic"} <= graph["formats.bvh"] & usd_imports
-    assert graph["formats.atomic"] == set() and "formats.io" not in graph["formats.bvh"] | usd_imports
-    # The face only gathers: no USD module imports it back, and the rest of the package
-    # imports USD through it; the pxr boundary and the shared layout import no format module.
-    assert graph["formats.usd"] <= usd and not any("formats.usd" in graph[m] for m in usd)
-    assert all(graph[m] & usd <= {"formats.usd"} for m in set(graph) - usd)
+    assert {"formats.channels", "formats.atomic"} <= bvh_imports & usd_imports
+    assert graph["formats.atomic"] == set() and "formats.io" not in bvh_imports | usd_imports
+    # Each face only gathers: no module of its group imports it back, and the rest of the
+    # package imports the group through it (the BVH face also passes on channel_values);
+    # the pxr boundary, the shared layout, the BVH syntax and decimals import no format module.
+    for group, face, also in ((bvh, "formats.bvh", {"formats.channels"}), (usd, "formats.usd", set())):
+        assert graph[face] <= group | also and not any(face in graph[m] for m in group)
+        assert all(graph[m] & group <= {face} for m in set(graph) - group)
     assert graph["formats.usd_pxr"] == graph["formats.usd_layout"] == set()
+    assert graph["formats.bvh_syntax"] == graph["formats.bvh_decimals"] == set()
+    # The writer does not depend on the reader's modules (nor they on it).
+    assert graph["formats.bvh_write"] & bvh == {"formats.bvh_syntax"}
+    assert not any("formats.bvh_write" in graph[m] for m in bvh - {"formats.bvh"})
 
 
 def test_formats_imports_inside_functions_only_what_stays_lazy():
