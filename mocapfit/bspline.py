@@ -49,13 +49,6 @@ def locate(frames, spacing, num_frames):
     return cell.astype(int), basis(t - cell)
 
 
-def touched_rows(frames, spacing, num_frames):
-    """(n,) sorted control rows that samples at ``frames`` weight: the only rows a fit
-    to them (BA, or least squares with its damping) can make nonzero."""
-    first, _ = locate(np.asarray(frames, dtype=float).reshape(-1), spacing, num_frames)
-    return np.unique((first[:, None] + np.arange(4)).reshape(-1))
-
-
 def basis_matrix(frames, spacing, num_frames):
     """Sparse ``(len(frames), n_control)`` matrix A with ``A @ control = values``."""
     import scipy.sparse as sp  # only the least-squares fit and tests need a matrix

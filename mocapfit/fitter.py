@@ -498,8 +498,7 @@ def _fit_level(current, targets, channels, pe, oe, tol, ori_tol, spacing, settin
         control = bspline.fit_ba(targets.frames, samples, spacing, F, weights=channels[:, :, None])
     else:
         control = bspline.fit_lsq(targets.frames, samples, spacing, F)
-    rows = bspline.touched_rows(targets.frames, spacing, F)
-    return WarpLevel(float(spacing), control, targets.frames, rows), len(todo)
+    return WarpLevel(float(spacing), control, targets.frames), len(todo)
 
 
 def _error_fields(pe, oe, height):

@@ -78,24 +78,29 @@ def _apply_rows(motion, frames, displacement, in_place=False):
 class WarpLevel:
     """One level: knot spacing (frames per knot), control points ``(n_control, J+1, 3)``
     and the constrained frames ``(C,)`` (sorted) whose locality window bounds it (None:
-    no window, the bare spline). rows: None, or ``(n,)`` sorted control rows outside
-    which every control point is zero (``bspline.touched_rows`` of the samples fitted):
-    then nothing here reads the other rows, so that a level costs what its samples
-    do, not the length of the clip."""
+    no window, the bare spline)."""
 
     spacing: float
     control: np.ndarray
     window_frames: np.ndarray = None
-    rows: np.ndarray = None
 
     def frames_changed(self, num_frames):
-        """(n,) sorted frames the level's nonzero control points reach."""
+        """(n,) sorted frames the level's nonzero control points reach (within the
+        window: only the rows that weigh on it are read, so that a windowed level costs
+        what its constrained frames do, not the length of the clip)."""
         c = self.control.reshape(len(self.control), -1)
-        if self.rows is None:
-            rows = np.flatnonzero(np.any(c, axis=1))
-        else:
-            rows = self.rows[np.any(c[self.rows], axis=1)]
-        return bspline.support_frames(rows, self.spacing, num_frames)
+        rows = np.arange(len(c)) if self.window_frames is None else self._window_rows(num_frames)
+        return bspline.support_frames(rows[np.any(c[rows], axis=1)], self.spacing, num_frames)
+
+    def _window_rows(self, num_frames):
+        """(n,) sorted control rows that weigh on a frame inside the locality window:
+        row r weighs on knot cells r-3 .. r, and the frames within ``WINDOW_ZERO_SPANS``
+        of a window frame lie within as many cells of its own (one more row either side
+        against rounding); the other rows reach only frames the window sets to zero."""
+        first, _ = bspline.locate(self.window_frames, self.spacing, num_frames)
+        reach = int(np.ceil(WINDOW_ZERO_SPANS)) + 1
+        rows = (np.asarray(first).reshape(-1, 1) + np.arange(-reach, reach + 4)).reshape(-1)
+        return np.unique(np.clip(rows, 0, len(self.control) - 1))
 
     def displacement(self, num_frames, frames=None):
         """The level's displacement ``(len(frames), J+1, 3)`` (every frame by default)."""

@@ -6,7 +6,7 @@ import pytest
 from mocapfit import bspline as B
 from mocapfit import quat
 from mocapfit.formats import load_motion
-from mocapfit.warp import Warp, default_coarsest_spacing, level_spacings
+from mocapfit.warp import Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 WALK = "cmu_02_01_walk_mb_bartekk.bvh"
 
@@ -201,20 +201,27 @@ def test_support_frames_are_the_frames_that_depend_on_the_rows():
     assert len(B.support_frames([], 4.0, 50)) == 0
 
 
-def test_touched_rows_are_the_rows_a_fit_can_set():
-    """BA and least squares make exactly the rows the samples weight nonzero (generic
-    samples), and no other: so a level may read its control points there alone."""
+def test_a_windowed_level_reads_every_row_a_fit_can_set():
+    """BA and least squares make nonzero exactly the rows the samples weight (generic
+    samples), and a level windowed to those frames finds every one of them: its
+    changed frames are those of a scan of the whole control array (and a control row
+    set far outside the window changes no frame the window lets through)."""
     rng = np.random.default_rng(5)
     for _ in range(60):
         F = int(rng.integers(10, 400))
         h = float(rng.choice([1.0, 2.5, 4.0, 16.0, 64.0]))
         frames = np.unique(rng.integers(0, F, size=int(rng.integers(1, 6))))
         values = rng.normal(size=(len(frames), 2))
-        rows = B.touched_rows(frames, h, F)
         first, w = B.locate(frames, h, F)
         # Independently: the rows with a nonzero basis weight at some sample.
         weighted = np.unique([f + k for f, ws in zip(first, w) for k in range(4) if ws[k] > 0])
         for control in (B.fit_ba(frames, values, h, F), B.fit_lsq(frames, values, h, F)):
-            nonzero = np.flatnonzero(np.abs(control).max(axis=1) > 1e-12)
-            assert set(nonzero) <= set(rows)
-            assert set(weighted) <= set(nonzero)
+            nonzero = np.flatnonzero(np.abs(control).max(axis=1) > 0)
+            assert set(weighted) <= set(np.flatnonzero(np.abs(control).max(axis=1) > 1e-12))
+            level = WarpLevel(h, control, frames)
+            assert np.array_equal(level.frames_changed(F), B.support_frames(nonzero, h, F))
+    F, h = 400, 4.0
+    control = np.zeros((B.num_control(h, F), 1))
+    control[90] = 1.0  # cells 87..90: frames 348..363, far from frame 10's window
+    assert len(WarpLevel(h, control, np.array([10])).frames_changed(F)) == 0
+    assert len(WarpLevel(h, control, None).frames_changed(F)) > 0

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 import relayout
 from conftest import CORPUS, need_corpus
 from mocapfit import constraints as C
-from mocapfit import metrics, topology
+from mocapfit import bspline, metrics, topology
 from mocapfit.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.fitter import MEASURE_FRAMES, default_tolerance, fit
@@ -371,11 +371,13 @@ def test_a_fit_in_place_gives_the_same_result_in_the_source_arrays(walk, walk_fi
     assert [{k: v for k, v in lv.items() if k != "seconds"} for lv in inplace.levels] == \
         [{k: v for k, v in lv.items() if k != "seconds"} for lv in copied.levels]
     assert inplace.constraints == copied.constraints
-    # Its warp replayed on the source reproduces it, and each level's stated rows are
-    # every nonzero control row (scanning the whole control array finds the same frames).
+    # Its warp replayed on the source reproduces it, and each level, which reads only
+    # the control rows near its window, finds every nonzero one (as a scan of the whole
+    # control array does).
     again = inplace.warp.apply(m)
     assert np.abs(again.rotations - inplace.motion.rotations).max() < 1e-12
     for lv in inplace.warp.levels:
         if isinstance(lv, WarpLevel):
-            scan = WarpLevel(lv.spacing, lv.control, lv.window_frames)
-            assert np.array_equal(scan.frames_changed(m.num_frames), lv.frames_changed(m.num_frames))
+            nonzero = np.flatnonzero(np.any(lv.control.reshape(len(lv.control), -1) != 0, axis=1))
+            scan = bspline.support_frames(nonzero, lv.spacing, m.num_frames)
+            assert np.array_equal(scan, lv.frames_changed(m.num_frames))
