@@ -200,10 +200,12 @@ def _faded(num_frames, frames, disp, ramp):
     return FrameEdits(t, D)
 
 
-def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source,
+def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_rot, hinges, source, calib,
                 unseen, pop_window_seconds, pop_factor=POP_FACTOR, free_window_seconds=FREE_WINDOW_SECONDS):
     """Per-frame IK at the constrained frames off by at most ``limit``; returns the
-    ``FrameEdits`` to apply to ``current`` and the number of frames set.
+    ``FrameEdits`` to apply to ``current`` and the number of frames set. source: the
+    source motion's rows by frame (``_SourceRows``); calib: how many leading frames are
+    a calibration pose (``carriage.calibration_frames``).
 
     Every such constrained frame (met ones too, so that a run of them has no holes) is
     set to its IK pose, and the change fades out over ``free_window_seconds`` into the
@@ -246,7 +248,6 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
     # neighbours' accelerations, the windows those are measured against): the cost
     # follows the constrained stretch, not the clip.
     region, broken = _region(fr, max(w, wf) + 3, F)
-    calib = calibration_frames(source[np.arange(min(F, MEASURE_FRAMES))])
     cur_r, src_r = current[region], source[region]
     zero = broken | (region <= calib)  # no acceleration there to judge by (see _frame_peaks)
     acc_cur, acc_src = _joint_acc(cur_r, broken), _joint_acc(src_r, broken)
@@ -411,7 +412,8 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     skel = motion.skeleton
     F = motion.num_frames
     measured = _measured(motion)
-    height = analysis.body_height(measured)
+    measured_pos = measured.world_positions(include_end_sites=True)
+    height = analysis.body_height(measured, measured_pos)
     mpu = meters_per_unit if meters_per_unit is not None else motion.meters_per_unit
     tol = default_tolerance(motion, height, mpu) if tolerance is None else float(tolerance)
     if not tol > 0:
@@ -431,10 +433,14 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     # Limits measured from the source pose refer to the source at the same frame.
     source_rot = motion.rotations[targets.frames]
     source = _SourceRows(motion)
-    if in_place and exact_pass:  # what the exact pass compares with: the rows near the constrained frames
-        w, wf = _pop_windows(motion, pop_window_seconds, FREE_WINDOW_SECONDS)
-        near = _region(targets.frames, max(w, wf) + 3, F)[0]
-        source = _SourceRows(motion, np.union1d(np.arange(min(F, MEASURE_FRAMES)), near))
+    if exact_pass:
+        # The calibration pose at the start (the exact pass judges no pop there), found
+        # on the frames measured above where they are the clip.
+        calib = (calibration_frames(measured, measured_pos) if measured is motion
+                 else calibration_frames(motion[:MEASURE_FRAMES]))
+        if in_place:  # what the exact pass compares with: the rows near the constrained frames
+            w, wf = _pop_windows(motion, pop_window_seconds, FREE_WINDOW_SECONDS)
+            source = _SourceRows(motion, _region(targets.frames, max(w, wf) + 3, F)[0])
     warp = Warp()
     # Until a level changes it; then (unless in place) one copy, changed level by level.
     current = motion
@@ -461,7 +467,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
                 on_level(levels[-1])
     if exact_pass and len(levels) == len(spacings) and len(levels):
         edits, n_exact = _exact_pass(current, targets, pe, oe, tol, ori_tol, exact_pass_limit * height,
-                                     settings, source_rot, hinges, source, exact_pass_unseen * height,
+                                     settings, source_rot, hinges, source, calib, exact_pass_unseen * height,
                                      pop_window_seconds=pop_window_seconds)
         edits.apply(current, in_place=True)
         got, pe, oe = targets.errors(current)
