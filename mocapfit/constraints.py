@@ -229,14 +229,18 @@ class ConstraintSet:
         np.logical_and.at(out, self.row, flags)
         return out
 
+    def position_errors(self, points):
+        """Achieved positions (N, 3) and position errors (N,) in file units (0 without a
+        position) from ``points (C, P, 3)``: every point's world position at ``frames``."""
+        got = points[self.row, self.point]
+        return got, np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
+
     def errors(self, motion):
         """Achieved positions (N, 3) and position errors (N,) in file units (0 without a
         position), orientation errors (N,) in radians (0 without an orientation): forward
         kinematics of the constrained frames only."""
         sub = motion[self.frames]
-        pts = sub.world_positions(include_end_sites=True)
-        got = pts[self.row, self.point]
-        pe = np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
+        got, pe = self.position_errors(sub.world_positions(include_end_sites=True))
         oe = np.zeros(len(pe))
         has_o = ~np.isnan(self.ori[:, 0])
         if has_o.any():

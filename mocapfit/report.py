@@ -97,7 +97,8 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
         "transition_frames_measured": [int(frames.min()), int(frames.max()) + 1] if len(frames) else [],
     }
     if constraints:
-        err = ConstraintSet(constraints, motion).errors(motion)[1]
+        targets = ConstraintSet(constraints, motion)
+        err = targets.position_errors(pos[targets.frames])[1]
         out["max_constraint_error"] = float(err.max())
         out["max_constraint_error_pct_height"] = float(100.0 * err.max() / height)
         out["mean_constraint_error"] = float(err.mean())

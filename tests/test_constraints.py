@@ -68,6 +68,9 @@ def test_constraint_set_errors_and_rows_against_full_clip_kinematics(walk):
             d = abs(float(np.dot(rot[c.frame, c.point], c.orientation)))
             assert o == pytest.approx(2 * np.arccos(min(d, 1.0)), abs=1e-6)
     assert pe[-1] == pytest.approx(2.0) and oe[-1] == 0.0
+    # From positions already at hand (the whole clip's): the same.
+    got2, pe2 = targets.position_errors(end[targets.frames])
+    assert np.allclose(got2, got, atol=1e-9) and np.allclose(pe2, pe, atol=1e-9)
     rows = targets.rows(got, pe, oe, tol=1.0, ori_tol=np.radians(5))
     assert rows[-1]["joint"].endswith("_End") and rows[-1]["weight"] == 2.0 and rows[-1]["satisfied"] is False
     assert all(r["satisfied"] == (r["error"] <= 1.0 and r["orientation_error_deg"] <= 5) for r in rows[:-1])
