@@ -20,14 +20,14 @@ and the export child's protocol sits in one place. Where each part lives:
 - ``usd_pxr``: the lazy pxr import, opening a stage, USD's diagnostics kept off the
   terminal, values from a file as message text.
 
-The constants below are the same objects as in their modules, for reading; a setting
-is read where it lives, so a test that changes one (``IN_PROCESS_EXPORT_SECONDS``) sets
-it on ``usd_export``.
+The constants below are the same objects as in their modules, for reading. The export
+child's tunables (``usd_export.IN_PROCESS_EXPORT_SECONDS``) are not re-exported: a
+setting is read where it lives, and a copy here would take a change without effect.
 """
 
 from .usd_build import build_stage, joint_paths
 from .usd_checks import MAX_SCALE, READ_MAX_FRAMES, READ_MAX_JOINT_FRAMES
-from .usd_export import EXPORT_STARTED_FIFO_ENV, IN_PROCESS_EXPORT_SECONDS, check_written, write_usd
+from .usd_export import EXPORT_STARTED_FIFO_ENV, check_written, write_usd
 from .usd_inspect import list_skeletons, validate_usd
 from .usd_layout import (ANIMATION_PATH, CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, FORMAT_VERSION, MAX_DECIMALS,
                          ROOT_PATH, SKELETON_PATH, VALUES_ATTR)
@@ -36,6 +36,6 @@ from .usd_read import ORTHONORMAL_TOL, POSITION_CHANNELS, read_usd
 __all__ = [
     "read_usd", "write_usd", "list_skeletons", "validate_usd", "build_stage", "joint_paths", "check_written",
     "ROOT_PATH", "SKELETON_PATH", "ANIMATION_PATH", "CUSTOM_KEY", "VALUES_ATTR", "FORMAT_VERSION", "MAX_DECIMALS",
-    "DEFAULT_METERS_PER_UNIT", "POSITION_CHANNELS", "IN_PROCESS_EXPORT_SECONDS", "EXPORT_STARTED_FIFO_ENV",
+    "DEFAULT_METERS_PER_UNIT", "POSITION_CHANNELS", "EXPORT_STARTED_FIFO_ENV",
     "READ_MAX_FRAMES", "READ_MAX_JOINT_FRAMES", "MAX_SCALE", "ORTHONORMAL_TOL",
 ]
