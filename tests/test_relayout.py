@@ -282,3 +282,32 @@ def test_convert_carries_a_static_root_through(tmp_path, ext):
     assert np.abs(back.translations[:, 0]).max() == 0.0
     assert np.abs(back.world_positions(True) - m.world_positions(True)).max() < 1e-6 * AWAY
     assert analysis.up_axis_index(back) == 1
+
+
+@pytest.mark.parametrize("layout", ["a_static_root_20m", "b_z_up_metres", "c_six_channels", "d_smpl_names"])
+def test_fit_in_place_on_re_laid_clips_is_the_same_fit(layout):
+    """``fit(..., in_place=True)`` (what ``mocapfit fit`` runs) on the walk as other
+    studios ship it: bit for bit the fit that copies, and level by level the errors of
+    the original's fit (in metres for the Z-up re-layout)."""
+    from mocapfit import constraints as C
+    from mocapfit.fitter import fit
+
+    walk = load_motion(WALK)[:150]
+    fn, mpu, _ = LAYOUTS[layout]
+    names = dict(zip(R.CMU, R.NAMING["smpl"])) if layout == "d_smpl_names" else {}
+
+    def spec(name=lambda j: j):  # a strict plant of the left foot (the capture slides)
+        return {"constraints": [{"joint": name(j), "frames": [20, 60], "hold": True}
+                                for j in ("LeftFoot", "LeftToeBase")]}
+
+    ref = fit(walk, C.from_spec(walk, spec()), meters_per_unit=MPU)
+    m = fn(walk)
+    cons = C.from_spec(m, spec(lambda j: names.get(j, j)))
+    copied = fit(m, cons, meters_per_unit=mpu)
+    own = m.replace(translations=m.translations.copy(), rotations=m.rotations.copy())
+    inplace = fit(own, cons, meters_per_unit=mpu, in_place=True)
+    assert np.array_equal(inplace.motion.rotations, copied.motion.rotations)
+    assert np.array_equal(inplace.motion.translations, copied.motion.translations)
+    assert inplace.satisfied and len(inplace.levels) == len(ref.levels)
+    assert [lv["max_error"] * mpu for lv in inplace.levels] == pytest.approx(
+        [lv["max_error"] * MPU for lv in ref.levels], rel=1e-6, abs=1e-9)
