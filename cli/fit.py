@@ -37,6 +37,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit
+    from mocapfit.warp import default_levels
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
         mpu = parse_units(units) if isinstance(units, str) else units
@@ -46,7 +47,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         lim = L.from_spec(motion, spec, source=constraints)
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
-        with Progress(levels, "fit") as bar:
+        with Progress(levels or default_levels(motion.num_frames, motion.fps), "fit") as bar:
             # Only the thumbnail shows the source after the fit: otherwise the result
             # may take over its arrays (no second copy of a long clip in memory).
             result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
@@ -80,7 +81,8 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
               help="Output motion (.bvh, or .usda/.usdc/.usdz); repeat for several.")
 @click.option("--report", default=None, type=click.Path(dir_okay=False),
               help="Write the JSON report here ('-' for stdout).")
-@click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 12), help="Maximum number of levels.")
+@click.option("--levels", default=None, type=click.IntRange(1, 12),
+              help="Maximum fitter levels [default: down to one frame per knot: 5 at 30 fps, 7 at 120 fps].")
 @click.option("--tolerance", default=None, type=FiniteFloat(min=0, min_open=True),
               help="Position error (file units) that counts as met. Default: 1 mm with --units, "
                    "else 0.05 % of the body height.")

@@ -105,13 +105,14 @@ def _plan_lines(plan):
 
 
 def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method="warp", fps=None, units=None,
-                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1):
+                 levels=None, tolerance=None, thumbnail=None, dry_run=False, refine=0.1):
     """``stitch --library LIB --sequence TEXT``: plan the sequence on the library, then
     (unless ``dry_run``) stitch it and write the outputs as ``run_stitch`` does. Returns
     the report: the stitch's, with "sequence" (plan, pieces, junctions and their
     metrics, segments) and "library"."""
     options = dict(locals())
     from mocapfit.library import plan_sequence, stitch_plan  # numpy: not for --help
+    from mocapfit.warp import default_levels
 
     if not sequence:
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
@@ -136,7 +137,8 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
 
         mpu, how = stitch_metres_per_unit(first, units, body_height(first))
         log(f"units: 1 file unit = {mpu:.6g} m ({how})")
-        with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
+        total = levels or default_levels(first.num_frames, fps or first.fps)
+        with Progress(total if method == "warp" else 1, "stitch: fitting") as bar:
             res, seq = stitch_plan(plan, read, blend_seconds=blend, refine_seconds=refine, method=method, fps=fps,
                                    meters_per_unit=mpu, max_levels=levels, tolerance=tolerance,
                                    fit_options={"on_level": level_logger(bar=bar)})

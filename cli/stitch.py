@@ -64,7 +64,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     if dry_run:
         raise MocapfitError("--dry-run plans a --library --sequence stitch; without them there is nothing to plan")
     from mocapfit.analysis import body_height
-    from mocapfit.stitch import stitch
+    from mocapfit.stitch import same_rig, stitch
+    from mocapfit.warp import default_levels
 
     if len(inputs) < 2:
         raise MocapfitError("stitch needs at least two input clips")
@@ -76,9 +77,10 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
             f"{'given' if tolerance is not None else '1 mm'}")
         for k, (p, c) in enumerate(zip(inputs, clips)):
-            if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
+            if k and not same_rig(clips[0].skeleton, c.skeleton):
                 raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
-        with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
+        total = levels or default_levels(clips[0].num_frames, fps or clips[0].fps)
+        with Progress(total if method == "warp" else 1, "stitch: fitting") as bar:
             res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
                          meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
                          fit_options={"on_level": level_logger(bar=bar)})
@@ -125,7 +127,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
 @click.option("--fps", default=None, type=FiniteFloat(min=0.0, min_open=True),
               help="Output frame rate; clips are resampled to it (default: the first clip's).")
 @units_option
-@click.option("--levels", default=5, show_default=True, type=click.IntRange(min=1), help="Maximum fitter levels.")
+@click.option("--levels", default=None, type=click.IntRange(min=1),
+              help="Maximum fitter levels [default: down to one frame per knot: 5 at 30 fps, 7 at 120 fps].")
 @click.option("--tolerance", default=None, type=FiniteFloat(min=0.0, min_open=True),
               help="Constraint tolerance in file units (default 1 mm).")
 @click.option("--search", default=1.5, show_default=True, type=FiniteFloat(min=0.0, min_open=True),

@@ -134,6 +134,30 @@ def body_height(motion, positions=None, up=None):
     return float(np.median(h[stand] if stand.any() else h))
 
 
+def rest_height(skeleton):
+    """The body's height (file units) in its rest pose, from the bones alone: the head top
+    above the lowest foot point along the feet→head direction of that pose; None without
+    a recognisable head, feet and pelvis. Unlike ``body_height`` it does not depend on
+    which frames a clip holds (a measure for decisions that must not change where a
+    clip is cut), and a rest pose stands straighter than a walk: a few % taller."""
+    from .motion import Motion  # the motion model sits above the body model
+
+    b = body_of(skeleton)
+    if b.head is None or not b.foot_points() or b.pelvis is None:
+        return None
+    pos = Motion.rest(skeleton).world_positions(include_end_sites=True)[0]
+    feet = b.foot_points()
+    ankles = [a for a in (b.get("ankle", s) for s in ("L", "R")) if a is not None]
+    up = pos[b.head] - pos[ankles].mean(axis=0)
+    n = np.linalg.norm(up)
+    if not n > 0:
+        return None
+    up = up / n
+    top, lift = b.head_top()
+    height = float(pos[top] @ up - (pos[feet] @ up).min()) + (lift or 0.0)
+    return height if height > 0 else None
+
+
 def floor_level(motion, positions=None, up=None):
     """Height of the floor along the up axis (file units): the 1st percentile over
     frames of the lowest foot point (so a calibration frame or a jump does not set

@@ -8,19 +8,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .analysis import body_height, up_axis_index
+from .analysis import body_height, rest_height, up_axis_index
 from .bodymodel import body_of
 
 # Default thresholds (fractions of body height; seconds). Chosen on CMU walks, runs and
-# stand/step clips at 30 and 120 fps: stance toes sit within 0.03 h of their lowest level
-# and move below 0.1 h/s; swing feet pass 0.5 h/s within a few frames of lift-off.
+# stand/step clips at 30 and 120 fps: stance soles sit within 0.03 h of the floor and stance
+# points move below 0.1 h/s; swing feet pass 0.5 h/s within a few frames of lift-off.
 DEFAULTS = dict(
-    height_enter=0.04,   # enter a plant below floor + 0.04 h ...
+    height_enter=0.04,   # enter a plant with the foot's sole below floor + 0.04 h ...
     height_exit=0.07,    # ... stay in it up to floor + 0.07 h (hysteresis)
     speed_enter=0.15,    # enter below 0.15 h per second ...
     speed_exit=0.30,     # ... stay up to 0.30 h per second
     min_duration=0.05,   # seconds; shorter candidate plants are dropped
-    floor_percentile=1.0,  # a point's floor level: this percentile of its height
+    hold_seconds=0.05,   # a loose frame joins a plant within this time of a strict frame
+    floor_percentile=1.0,  # without a slow frame, the floor: this percentile of the lowest sole
     smooth_seconds=1 / 30,  # speed is averaged over about this window (mocap jitter)
 )
 # A minimum duration that is a whole number of frames up to rounding error is that many
@@ -77,18 +78,26 @@ def min_plant_frames(frame_time, **thresholds):
     return max(1, int(np.ceil(th["min_duration"] / (float(frame_time) or 1.0) - WHOLE_FRAME_SLACK)))
 
 
-def contact_mask(motion, points=None, up=None, height=None, positions=None, **thresholds):
+def contact_mask(motion, points=None, up=None, height=None, positions=None, floor=None, **thresholds):
     """Per-frame plant state ``(F, K) bool`` of the K ``points``, the points list and the
     world positions ``(F, P, 3)`` (file units) it was judged on.
 
     points: point columns (default ``foot_points``); up: vertical axis index; height:
-    body height (file units); positions: ``motion.world_positions(include_end_sites=True)``
-    when the caller has it already.
+    body height (file units; default ``analysis.rest_height``, the bones', else
+    ``body_height``); positions:
+    ``motion.world_positions(include_end_sites=True)`` when the caller has it already;
+    floor: the floor's height (file units; default ``_floor``: the median sole of the
+    stance frames).
 
-    A frame is in a plant when it lies in a run of frames that meet the loose (exit)
-    condition and that contains at least one frame meeting the strict (enter) condition
-    (hysteresis, computed run-wise so it is vectorised), and the run lasts at least
-    ``min_duration`` seconds. ``thresholds`` override DEFAULTS.
+    A point is planted where its foot is down and the point itself is slow: the foot's
+    sole (its lowest point at that frame) near the floor and the point's speed low. A
+    frame meeting the strict (enter) condition is planted, and so are the frames of the
+    same run of the loose (exit) condition within ``hold_seconds`` of one (hysteresis);
+    runs shorter than ``min_duration`` are dropped. Every test looks at the frame and a
+    few frames around it only (the speed's box filter, the hysteresis reach), so the same
+    frames get the same plants wherever a clip is cut, beyond that reach from the cut
+    (the default height is the skeleton's, the default floor a median of stance frames).
+    ``thresholds`` override DEFAULTS.
     """
     unknown = set(thresholds) - set(DEFAULTS)
     if unknown:
@@ -96,7 +105,9 @@ def contact_mask(motion, points=None, up=None, height=None, positions=None, **th
     th = {**DEFAULTS, **thresholds}
     pos_all = motion.world_positions(include_end_sites=True) if positions is None else positions
     up = up_axis_index(motion, pos_all) if up is None else up
-    height = body_height(motion, pos_all, up) if height is None else float(height)
+    if height is None:
+        height = rest_height(motion.skeleton) or body_height(motion, pos_all, up)
+    height = float(height)
     points = foot_points(motion.skeleton) if points is None else [int(p) for p in points]
     F = pos_all.shape[0]
     if not points or F == 0:
@@ -111,21 +122,70 @@ def contact_mask(motion, points=None, up=None, height=None, positions=None, **th
         pad = np.pad(speed, ((w // 2, w - 1 - w // 2), (0, 0)), mode="edge")
         c = np.cumsum(np.vstack([np.zeros((1, speed.shape[1])), pad]), axis=0)
         speed = (c[w:] - c[:-w]) / w
-    y = P[..., up]
-    floor = np.percentile(y, th["floor_percentile"], axis=0)  # (K,)
-    rel_h = (y - floor) / height
+    sole = _sole_heights(P[..., up], _feet_of(motion.skeleton, points))  # (F, K)
+    if floor is None:
+        floor = _floor(sole.min(axis=1), (speed / height <= th["speed_enter"]).any(axis=1),
+                       th["floor_percentile"])
+    rel_h = (sole - float(floor)) / height
     rel_v = speed / height
     strict = (rel_h <= th["height_enter"]) & (rel_v <= th["speed_enter"])
     loose = (rel_h <= th["height_exit"]) & (rel_v <= th["speed_exit"])
+    reach = int(round(th["hold_seconds"] / dt))
+    mask = loose & (_frames_to_strict(strict, loose) <= reach)
     min_len = min_plant_frames(dt, **thresholds)
-    mask = np.zeros_like(loose)
-    cs = np.vstack([np.zeros((1, len(points)), dtype=int), np.cumsum(strict, axis=0)])
-    for k, (starts, ends) in enumerate(column_runs(loose)):
-        has_strict = cs[ends, k] - cs[starts, k] > 0
-        keep = has_strict & (ends - starts >= min_len)
-        for s, e in zip(starts[keep], ends[keep]):
-            mask[s:e, k] = True
+    for k, (starts, ends) in enumerate(column_runs(mask)):
+        for s, e in zip(starts, ends):
+            if e - s < min_len:
+                mask[s:e, k] = False
     return mask, points, pos_all
+
+
+def _floor(lowest, slow, percentile):
+    """The floor's height (file units) from the lowest sole per frame ``lowest (F,)`` and
+    ``slow (F,)`` bool (some foot point slow: the stance frames): their median (the
+    ``percentile`` of all frames when none is slow). A median of the many stance frames
+    moves far less than the plant thresholds when a clip is cut elsewhere (no plant of
+    240 random cuts of four CMU and Eyes Japan clips changes); a low percentile of all
+    frames moves with whichever frames are the lowest."""
+    if not slow.any():
+        return float(np.percentile(lowest, percentile))
+    return float(np.median(lowest[slow]))
+
+
+def _feet_of(skeleton, points):
+    """(K,) foot id of each of ``points``: 0 for the left foot's points, 1 for the right's
+    (``body.foot_points``), 2 + k for a point on neither (a foot of its own)."""
+    b = body_of(skeleton)
+    left, right = set(b.foot_points("L")), set(b.foot_points("R"))
+    return np.array([0 if p in left else 1 if p in right else 2 + k for k, p in enumerate(points)])
+
+
+def _sole_heights(y, feet):
+    """(F, K) the height of each point's foot sole: the lowest of that foot's points at
+    each frame, from heights ``y (F, K)`` (file units) and foot ids ``feet (K,)``."""
+    out = np.empty_like(y)
+    for f in np.unique(feet):  # two feet, not frames
+        cols = feet == f
+        out[:, cols] = y[:, cols].min(axis=1, keepdims=True)
+    return out
+
+
+def _frames_to_strict(strict, loose):
+    """(F, K) frames from each frame to the nearest strict frame within the same run of
+    ``loose`` (both (F, K) bool; a strict frame is loose), ``F + 1`` where there is none:
+    the latest strict frame at or before each frame and the earliest at or after it,
+    kept where no frame between them is outside the loose run."""
+    F = strict.shape[0]
+    big = F + 1
+
+    def latest(s, l):
+        t = np.arange(len(s))[:, None]
+        last = np.maximum.accumulate(np.where(s, t, -1), axis=0)  # (F, K), -1: none yet
+        breaks = np.cumsum(~l, axis=0)  # frames outside the loose runs so far
+        same_run = (last >= 0) & (breaks == np.take_along_axis(breaks, np.maximum(last, 0), axis=0))
+        return np.where(same_run, t - last, big)
+
+    return np.minimum(latest(strict, loose), latest(strict[::-1], loose[::-1])[::-1])
 
 
 def contacts_from_mask(mask, points, positions):
@@ -140,14 +200,14 @@ def contacts_from_mask(mask, points, positions):
     return out
 
 
-def detect_contacts(motion, points=None, up=None, height=None, **thresholds):
+def detect_contacts(motion, points=None, up=None, height=None, floor=None, **thresholds):
     """Foot plants of ``motion``: a list of Contact sorted by start frame, then point.
 
     points: columns of ``world_positions(include_end_sites=True)`` to examine (default
         ``foot_points(motion.skeleton)``); up: vertical axis index (default estimated);
     height: body height in file units (default estimated); thresholds: see DEFAULTS.
     """
-    mask, points, pos = contact_mask(motion, points, up, height, **thresholds)
+    mask, points, pos = contact_mask(motion, points, up, height, floor=floor, **thresholds)
     return contacts_from_mask(mask, points, pos)
 
 

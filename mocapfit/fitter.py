@@ -26,7 +26,7 @@ from .limits import Hinge, JointLimits, default_limits
 from .metrics import joint_accelerations
 from .topology import descendants, point_joint, point_name, rotation_chain
 from .units import unit_name
-from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings
+from .warp import FrameEdits, Warp, WarpLevel, default_coarsest_spacing, level_spacings, levels_to_finest
 
 ORIENTATION_TOLERANCE_DEG = 0.1
 # Without a known unit the position tolerance is this fraction of the body height
@@ -361,13 +361,15 @@ def _joint_acc(motion, zero):
     return out
 
 
-def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_per_knot=None,
+def fit(motion, constraints, *, max_levels=None, tolerance=None, coarsest_frames_per_knot=None,
         joint_weights=None, limits=None, meters_per_unit=None, orientation_tolerance_deg=ORIENTATION_TOLERANCE_DEG,
         method="ba", exact_pass=True, exact_pass_limit=0.05, exact_pass_unseen=0.005, pop_window_seconds=POP_WINDOW_SECONDS,
         on_level=None, in_place=False):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``).
 
-    max_levels: at most this many levels. tolerance: position error (file units) that
+    max_levels: at most this many levels (None: as many as it takes the knot spacing,
+    halving per level, to reach one frame per knot, ``warp.levels_to_finest``: 5 at
+    30 fps, 7 at 120 fps). tolerance: position error (file units) that
     counts as met; None: 1 mm when ``meters_per_unit`` (or ``motion.meters_per_unit``) is
     known, else 0.05 % of the estimated body height. coarsest_frames_per_knot: knot
     spacing of level 1 (default: about 0.5 s, a power of two). joint_weights: None, a
@@ -447,7 +449,7 @@ def fit(motion, constraints, *, max_levels=5, tolerance=None, coarsest_frames_pe
     levels = []
     got, pe, oe = targets.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     initial = {"max_error": float(pe.max(initial=0.0)), "mean_error": float(pe.mean()) if len(pe) else 0.0}
-    spacings = level_spacings(h0, max_levels)
+    spacings = level_spacings(h0, levels_to_finest(h0) if max_levels is None else int(max_levels))
     last = len(spacings) - 1
     for k, h in enumerate(spacings):  # ALGORITHM.md §5, level by level
         if not len(targets.list) or ((pe <= tol) & (oe <= ori_tol)).all():

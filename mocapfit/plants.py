@@ -188,23 +188,33 @@ def nudge_for_plants(T, TA, i, j, n, mask_a, mask_b, pos_a, pos_b, feet, up, gap
     TA: A's ground transform; i, j: A's and B's first blend frames; n: blend frames;
     mask_a (Fa, K), mask_b (Fb, K): the clips' plant masks of the points ``feet (K,)``;
     pos_a (Fa, P, 3), pos_b (Fb, P, 3): the clips' own world positions (file units).
-    For every foot point with a plant of A touching A's blend frames ``[i, i+n)`` (within
-    ``gap`` frames) and a plant of B touching B's ``[j, j+n)``, the difference of the two
-    plants' mean positions; B moves on the floor by the mean of those differences.
-    Returns a GroundTransform."""
-    diffs = []
-    for q in range(len(feet)):
-        sa, ea = runs(mask_a[:, q])
-        sb, eb = runs(mask_b[:, q])
-        ta = [(s, e) for s, e in zip(sa, ea) if s < i + max(n, 1) + gap and e > i - gap]
-        tb = [(s, e) for s, e in zip(sb, eb) if s < j + max(n, 1) + gap and e > j - gap]
-        if not ta or not tb:
-            continue
-        (a0, a1), (b0, b1) = ta[-1], tb[0]  # A's last and B's first plant there
-        pa = TA.apply_points(pos_a[a0:a1, feet[q]].mean(axis=0))
-        pb = T.apply_points(pos_b[b0:b1, feet[q]].mean(axis=0))
-        diffs.append(pa - pb)
-    if not diffs:
+    Where feet are planted in both clips at the same frames of the junction (A's frame
+    ``i + p`` and B's ``j + p`` for p in ``[-gap, n + gap)``), B moves on the floor by the
+    mean difference of those planted points (so a clip joined to itself at the same frame
+    is not moved). Otherwise, for every foot point with a plant of A touching A's blend
+    frames (within ``gap`` frames) and a plant of B touching B's, the difference of the
+    two plants' mean positions, averaged. Returns a GroundTransform."""
+    p = np.arange(-gap, max(n, 1) + gap)
+    p = p[(i + p >= 0) & (i + p < len(mask_a)) & (j + p >= 0) & (j + p < len(mask_b))]
+    both = mask_a[i + p] & mask_b[j + p]  # (len(p), K)
+    if both.any():
+        r, k = np.nonzero(both)
+        pts = np.asarray(feet)[k]
+        diffs = TA.apply_points(pos_a[i + p[r], pts]) - T.apply_points(pos_b[j + p[r], pts])
+    else:
+        diffs = []
+        for q in range(len(feet)):
+            sa, ea = runs(mask_a[:, q])
+            sb, eb = runs(mask_b[:, q])
+            ta = [(s, e) for s, e in zip(sa, ea) if s < i + max(n, 1) + gap and e > i - gap]
+            tb = [(s, e) for s, e in zip(sb, eb) if s < j + max(n, 1) + gap and e > j - gap]
+            if not ta or not tb:
+                continue
+            (a0, a1), (b0, b1) = ta[-1], tb[0]  # A's last and B's first plant there
+            pa = TA.apply_points(pos_a[a0:a1, feet[q]].mean(axis=0))
+            pb = T.apply_points(pos_b[b0:b1, feet[q]].mean(axis=0))
+            diffs.append(pa - pb)
+    if not len(diffs):
         return T
     d = np.mean(diffs, axis=0)
     d[up] = 0.0
@@ -231,21 +241,27 @@ def _held_runs(plant_runs, in_win, group):
     return hold
 
 
-def junction_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf, source_feet=None):
+def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up):
     """Constraints for the fitter on the initial motion ``m0``'s timeline.
 
-    out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; windows:
-    [(out_start, out_end)] transitions (a cut: out_start == out_end); pin: frames;
-    merge_distance: file units; source_feet (F, K, 3): the shown source's foot positions
-    (file units), for judging whether a plant strays (inside a blend window the initial
-    motion's feet slide by the blend itself).
+    out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; junctions:
+    the stitch's ``Junction`` records (``window``, ``a``, ``b``, ``beta``); sides: per
+    junction the (A, B) segments (``aligned``, ``aligned_positions``, ``mask``); pin:
+    frames; up: vertical axis index.
 
-    Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held at
-    one world point each (see ``rigid_targets``). Other plants within ``pin`` frames of
-    those are pinned frame by frame at the initial motion's own positions. Returns
-    (constraints, contact report rows {"point", "start", "end", "position", "kind"})."""
+    Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held, and
+    so is every plant of the same foot that overlaps a held one. A held foot follows its
+    sources' own path (``_source_foot_path``): A's where only A plants it, B's where only B
+    does, and where one plant spans the junction both sources' paths moved onto one
+    common spot and blended, so a still foot stays still, a creeping one creeps as the
+    sources do, and where the sources agree the targets are the initial motion itself
+    (no warp). Other plants within ``pin`` frames of the held ones are pinned at the
+    initial motion's own pose. Every point and joint of a constrained foot is
+    constrained together (one rigid foot). Returns (constraints sorted by (frame, point),
+    contact report rows {"point", "start", "end", "position", "kind"})."""
     F = m0.num_frames
-    pos = m0.world_positions(include_end_sites=True)
+    skel = m0.skeleton
+    windows = [jn.window for jn in junctions]
     in_win = np.zeros(F, dtype=bool)
     for s, e in windows:
         in_win[max(0, s - 1):min(F, e + 1)] = True
@@ -253,24 +269,61 @@ def junction_constraints(m0, out_mask, feet, windows, pin, merge_distance=np.inf
     for q in range(len(feet)):
         starts, ends = runs(out_mask[:, q])
         plant_runs += [(q, int(s), int(e)) for s, e in zip(starts, ends)]
-    group = foot_groups(feet, m0.skeleton)
+    group = foot_groups(feet, skel)
     hold = _held_runs(plant_runs, in_win, group)
     held = [r for r, h in zip(plant_runs, hold) if h]
     others = [r for r, h in zip(plant_runs, hold) if not h]
-    rows = []
-    targets, refs = rigid_targets(held, pos[:, feet], feet, m0.skeleton, merge_distance, source_feet)
-    for (q, s, e), target in zip(held, targets):
-        rows.append({"point": int(feet[q]), "start": s, "end": e, "position": target.tolist(), "kind": "held"})
     pinned = []
     if held:
         zone_lo = min(s for _, s, _ in held) - pin
         zone_hi = max(e for _, _, e in held) + pin
         pinned = [(q, s, e) for q, s, e in others if e > zone_lo and s < zone_hi]
-        for q, s, e in pinned:
-            rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
-    cons = foot_constraints(m0, pos, feet, group, held, targets, refs, pinned)
+    J = skel.num_joints
+    cons, rows = [], []
+    held_frames = np.zeros((F, len(feet)), dtype=bool)
+    for g in sorted(set(int(x) for x in group)):
+        ks = [k for k in range(len(feet)) if group[k] == g]
+        pts = [int(feet[k]) for k in ks]
+        members = [n for n, (q, s, e) in enumerate(held) if group[q] == g]
+        for comp in _overlap_components(members, held):
+            frames = np.unique(np.concatenate([np.arange(held[n][1], held[n][2]) for n in comp]))
+            w = _nearest_window(windows, frames)
+            P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up, J)
+            held_frames[frames[:, None], np.asarray(ks)[None]] = True
+            cons += _pose_constraints(frames, pts, P, Q, J)
+            for n in comp:
+                q, s, e = held[n]
+                mid = frames.searchsorted((s + e - 1) // 2)
+                rows.append({"point": int(feet[q]), "start": s, "end": e,
+                             "position": P[mid, ks.index(q)].tolist(), "kind": "held"})
+    for q, s, e in pinned:
+        rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
+    cons += _pinned_constraints(m0, pinned, feet, group, held_frames)
+    cons.sort(key=lambda c: (c.frame, c.point))
     rows.sort(key=lambda r: (r["start"], r["point"]))
     return cons, rows
+
+
+def _pinned_constraints(m0, pinned, feet, group, held_frames):
+    """The initial motion's own pose of every point and joint of a foot at the frames
+    where one of its points is pinned (``pinned`` [(k, start, end)]) and none is held
+    (``held_frames (F, K)`` bool): constraints it already meets, so the warp keeps them."""
+    F, J = m0.num_frames, m0.skeleton.num_joints
+    pin_at = np.zeros((F, len(feet)), dtype=bool)
+    for q, s, e in pinned:
+        foot = group == group[q]
+        pin_at[s:e, foot] |= ~held_frames[s:e][:, foot].any(axis=1, keepdims=True)
+    frames = np.flatnonzero(pin_at.any(axis=1))
+    if not len(frames):
+        return []
+    sub = m0[frames]
+    pos = sub.world_positions(include_end_sites=True)
+    _, wq = sub.fk()
+    out = []
+    for r, k in zip(*np.nonzero(pin_at[frames])):
+        p = int(feet[k])
+        out.append(Constraint(p, int(frames[r]), pos[r, p].copy(), wq[r, p].copy() if p < J else None))
+    return out
 
 
 def _overlap_components(members, held):
@@ -291,204 +344,127 @@ def _overlap_components(members, held):
     return comps
 
 
-def _reference_frame(comp, held, num_frames):
-    """The middle one of the frames where most plants of ``comp`` are planted: holding
-    the foot there departs least from the captured (slightly drifting) plant, so the leg
-    stays within reach at both ends."""
-    count = np.zeros(num_frames, dtype=int)
-    for n in comp:
-        count[held[n][1]:held[n][2]] += 1
-    best = np.flatnonzero(count == count.max())
-    return int(best[len(best) // 2])
+def _nearest_window(windows, frames):
+    """Index of the window of ``windows`` [(out_start, out_end)] nearest to ``frames``
+    (sorted output frames): a held plant belongs to the junction it touches."""
+    lo, hi = int(frames[0]), int(frames[-1])
+    return int(np.argmin([max(s - hi, lo - max(e, s + 1) + 1, 0) for s, e in windows]))
 
 
-def _strays(comp, held, r, stray_pos, merge_distance):
-    """(keep, split): the plants of ``comp`` that stay with reference frame ``r`` and
-    those that stray from it, judged on ``stray_pos (F, K, 3)`` (file units): a point
-    drifting by more than ``merge_distance`` during its plant, or whose spot (at its own
-    frame nearest ``r``) is that far from its position at ``r`` (the foot pivoted between
-    this plant and the reference). If every plant strays, the longest keeps ``r``."""
-    keep, split = [], []
-    for n in comp:
-        q, s, e = held[n]
-        own = min(max(r, s), e - 1)
-        far = max(np.linalg.norm(stray_pos[s:e, q] - stray_pos[own, q], axis=-1).max(),
-                  np.linalg.norm(stray_pos[own, q] - stray_pos[r, q])) > merge_distance
-        (split if far and len(comp) > 1 else keep).append(n)
-    if not keep:
-        longest = max(comp, key=lambda n: held[n][2] - held[n][1])
-        keep, split = [longest], [n for n in comp if n != longest]
-    return keep, split
+def _yaw(angle, up):
+    """(..., 4) quaternions turning by ``angle`` (radians, any shape) about axis ``up``."""
+    v = np.zeros(np.shape(angle) + (3,))
+    v[..., up] = angle
+    return quat.exp(v)
 
 
-def rigid_targets(held, foot_pos, feet, skeleton, merge_distance=np.inf, stray_pos=None):
-    """One world target (3,) and one reference frame per held plant ``(q, start, end)``
-    (``q`` an index into ``feet (K,)``), consistent with one rigid foot.
-
-    The points of a foot whose plants overlap in time all take their positions at one
-    reference frame, the middle one of the frames where most of them are planted. A plant
-    not planted at that frame takes its position at its own frame nearest to it.
-    ``foot_pos (F, K, 3)`` (file units). A plant strays from its component's spot when its
-    point drifts by more than ``merge_distance`` during the plant, or when its spot lies
-    farther than that from where the foot's pose at the reference frame puts the point
-    (the foot pivoted in between, e.g. about the heel, then planted its toe elsewhere): a
-    straying plant gets its own reference, as holding it at the component's would pose
-    the foot as at the reference while the point sits at its own spot. This is judged on
-    ``stray_pos (F, K, 3)`` (default ``foot_pos``): the captured feet, not the
-    crossfade's, whose planted feet slide through a blend window. Returns (targets,
-    reference frames), lists parallel to ``held``."""
-    group = foot_groups(feet, skeleton)
-    sp = foot_pos if stray_pos is None else stray_pos
-    out = [None] * len(held)
-    refs = [None] * len(held)
-    by_group = {}
-    for n, (q, s, e) in enumerate(held):
-        by_group.setdefault(int(group[q]), []).append(n)
-    for members in by_group.values():
-        comps = _overlap_components(members, held)
-        while comps:
-            comp = comps.pop(0)
-            r = _reference_frame(comp, held, len(foot_pos))
-            keep, split = _strays(comp, held, r, sp, merge_distance)
-            for n in keep:
-                q, s, e = held[n]
-                out[n] = foot_pos[min(max(r, s), e - 1), q].copy()
-                refs[n] = r
-            # Plants that stray from this spot (the foot pivoted or stepped while
-            # another of its points stayed down) get their own reference each.
-            comps = [[n] for n in split] + comps
-    return out, refs
+def _ground_fit(xa, xb, up):
+    """The rigid ground motion (a turn about the vertical, then a shift) that best maps
+    points ``xa (N, 3)`` onto ``xb (N, 3)`` (file units): (theta radians, A's centroid
+    (3,), B's centroid (3,)), so that ``xb ≈ R(theta)(xa − ca) + cb``."""
+    ca, cb = xa.mean(axis=0), xb.mean(axis=0)
+    a, b = np.delete(xa - ca, up, axis=1), np.delete(xb - cb, up, axis=1)
+    # The turn about the vertical: the sign of the 2D cross product depends on which
+    # two axes remain, in cyclic order after ``up``.
+    if up == 1:
+        a, b = a[:, ::-1], b[:, ::-1]
+    cross = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    dot = float(np.sum(a * b))
+    theta = float(np.arctan2(cross, dot)) if (cross or dot) else 0.0
+    return theta, ca, cb
 
 
-def _nearest_flat(col, t):
-    """The frame nearest ``t`` where ``col (F,)`` bool is True; None if there is none."""
-    idx = np.flatnonzero(col)
-    if len(idx) == 0:
-        return None
-    return int(idx[np.argmin(np.abs(idx - t))])
+def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
+    """A held foot's path at output ``frames`` (sorted): positions ``(T, C, 3)`` of its
+    points ``pts`` (file units) and world rotations ``(T, C, 4)`` (identity for End Sites).
+
+    comp: the held plants [(k, start, end)] (``k`` an index into the feet) of one rigid
+    foot, overlapping in time; ks: the feet indices of ``pts``; jn: the junction they touch,
+    between segments A and B. The sources' own frames of an output frame t are
+    ``a + t − window start`` in A and ``b + t − window start`` in B (clamped to the clips).
+    Plants that all end before the junction's dominance switch follow A's foot, those that
+    all start at it or later B's. A foot planted across the switch is one plant: the
+    ground motion D (turn and shift) that maps A's planted foot onto B's over the frames
+    both plant it is split at λ, the plant's mean B weight, A's path moved by D^λ and B's by
+    D^(λ−1) onto one common spot, then blended with the window's weights. Where the
+    sources agree (D the identity), that is the initial motion's own foot."""
+    ws, n = jn.window[0], jn.frames
+    beta = np.concatenate([[0.0], jn.beta, [1.0]]) if n else np.array([0.0, 1.0])
+    fa = np.clip(jn.a + frames - ws, 0, A.aligned.num_frames - 1)
+    fb = np.clip(jn.b + frames - ws, 0, B.aligned.num_frames - 1)
+    bt = beta[np.clip(frames - ws + 1, 0, len(beta) - 1)]
+    c = ws + (int(np.argmax(jn.beta >= DOMINANT)) if n else 0)
+    PA, QA = _foot_pose(A, fa, pts, J)
+    if all(e <= c for _, _, e in comp):
+        return PA, QA
+    PB, QB = _foot_pose(B, fb, pts, J)
+    if all(s >= c for _, s, _ in comp):
+        return PB, QB
+    both = A.mask[fa][:, ks] & B.mask[fb][:, ks]  # (T, C): the sources plant it at once
+    if both.any():
+        xa, xb = PA[both], PB[both]
+    else:
+        # Planted in turn (the gap between them filled): A's last planted pose, B's first.
+        ta, tb = np.flatnonzero(frames < c)[-1], np.flatnonzero(frames >= c)[0]
+        xa, xb = PA[ta], PB[tb]
+    theta, ca, cb = _ground_fit(xa, xb, up)
+    lam = float(bt.mean())
+    common = ca + lam * (cb - ca)
+    ra, rb = _yaw(lam * theta, up), _yaw((lam - 1.0) * theta, up)
+    pa = quat.rotate(ra, PA - ca) + common
+    pb = quat.rotate(rb, PB - cb) + common
+    P = pa * (1.0 - bt)[:, None, None] + pb * bt[:, None, None]
+    Q = quat.slerp(quat.mul(ra, QA), quat.mul(rb, QB), np.broadcast_to(bt[:, None], QA.shape[:2]))
+    return _rigid_chain(P, Q, pts, A.aligned, fa, B.aligned, fb, bt), Q
 
 
-def _foot_chain(skel, feet, group, g):
-    """Foot ``g``'s points top-down: (chain, pts, direct, offs): the indices into
-    ``feet``, their point columns, whether they form a parent-child chain of joints
-    (ending in a joint or an End Site), and each point's offset (3,) from its owner."""
+def _rigid_chain(P, Q, pts, ma, fa, mb, fb, bt):
+    """Foot positions ``P (T, C, 3)`` made consistent with the bones: each point whose
+    owner joint is among ``pts`` sits at the owner's position plus the owner's blended
+    world rotation ``Q (T, C, 4)`` applied to its local offset (A's and B's local
+    translations at frames ``fa``/``fb`` blended with B weights ``bt (T,)``; an End Site's
+    rest offset), top-down; the topmost point keeps its blended position. Linear blends
+    of two foot shapes (toes bent differently) would otherwise ask for bone lengths the
+    foot does not have."""
+    skel = ma.skeleton
     J = skel.num_joints
-    ks = [k for k in range(len(feet)) if group[k] == g]
-    chain = sorted(ks, key=lambda k: len(skel.chain(point_joint(skel, feet[k]))) + (feet[k] >= J))
-    pts = [int(feet[k]) for k in chain]
-    direct = (all(point_owner(skel, pts[i + 1]) == pts[i] for i in range(len(pts) - 1))
-              and all(p < J for p in pts[:-1]))
-    offs = [point_offset(skel, p) for p in pts]
-    return chain, pts, direct, offs
-
-
-def _foot_schedule(F, chain, held, targets, refs, pinned):
-    """Per frame, for the foot's points ``chain``: held_at (F, C) bool, their targets
-    (F, C, 3) (NaN where not held), the reference frame (F,) (-1: none) and pin_at (F,)
-    bool (some point pinned, none held)."""
-    held_at = np.zeros((F, len(chain)), dtype=bool)
-    tgt = np.full((F, len(chain), 3), np.nan)
-    ref = np.full(F, -1)
-    for (q, s, e), x, r in zip(held, targets, refs):
-        if q in chain:
-            i = chain.index(q)
-            held_at[s:e, i] = True
-            tgt[s:e, i] = x
-            ref[s:e] = r
-    pin_at = np.zeros(F, dtype=bool)
-    for q, s, e in pinned:
-        if q in chain:
-            pin_at[s:e] = True
-    pin_at &= ~held_at.any(axis=1)
-    return held_at, tgt, ref, pin_at
-
-
-def _flat_segments(held_at):
-    """flat (F, C) bool: segment i lies on the floor at t (a held point at or below its
-    joint and one strictly below it), from ``held_at (F, C)`` bool."""
-    C = held_at.shape[1]
-    first_held = np.where(held_at.any(axis=1), np.argmax(held_at, axis=1), C)
-    below = np.zeros_like(held_at)
-    for i in range(C):
-        below[:, i] = held_at[:, i + 1:].any(axis=1)
-    return (first_held[:, None] <= np.arange(C)[None]) & below
-
-
-def _rigid_foot_pose(t, held_at, tgt, ref, flat, wq, pts, offs, J):
-    """The foot's pose at frame ``t``: positions P (C, 3) (file units) and world rotations
-    Q (list of (4,)) of its joints. The highest held point sits on its target; a segment
-    with a held point below its joint keeps its orientation at the reference frame (flat
-    on the floor); the others keep the captured rotation since the nearest flat frame,
-    applied to that frame's reference orientation (``wq (F, J, 4)``: the initial motion's
-    world rotations)."""
-    H = np.flatnonzero(held_at[t])
-    h = int(H[0])
-    r = int(ref[t])
-    Q = []
-    for i in range(len(pts)):
-        if pts[i] >= J:
+    P = P.copy()
+    depth = [len(skel.chain(point_joint(skel, p))) + (p >= J) for p in pts]
+    for i in sorted(range(len(pts)), key=lambda i: depth[i]):
+        p = pts[i]
+        owner = point_owner(skel, p)
+        if owner not in pts:
             continue
-        if i >= h and (H > i).any():
-            # Flat on the floor (a held point lies below the joint): as at the
-            # reference frame.
-            Q.append(wq[r, pts[i]])
-            continue
-        # Rolling (heel strike, heel off): the captured rotation since the nearest flat
-        # frame, applied to the reference orientation, so the orientation is continuous
-        # where the foot stops or starts rolling.
-        f = _nearest_flat(flat[:, i], t)
-        if f is None:
-            Q.append(wq[t, pts[i]])
+        io = pts.index(owner)
+        if p < J:
+            off = ma.translations[fa, p] * (1.0 - bt)[:, None] + mb.translations[fb, p] * bt[:, None]
         else:
-            delta = quat.mul(quat.conj(wq[f, pts[i]]), wq[t, pts[i]])
-            Q.append(quat.normalize(quat.mul(wq[int(ref[f]), pts[i]], delta)))
-    P = np.empty((len(pts), 3))
-    P[h] = tgt[t, h]
-    for i in range(h, len(pts) - 1):
-        P[i + 1] = P[i] + quat.rotate(Q[i], offs[i + 1])
-    for i in range(h - 1, -1, -1):
-        P[i] = P[i + 1] - quat.rotate(Q[i], offs[i + 1])
+            off = np.broadcast_to(point_offset(skel, p), (len(bt), 3))
+        P[:, i] = P[:, io] + quat.rotate(Q[:, io], off)
+    return P
+
+
+def _foot_pose(seg, frames, pts, J):
+    """The aligned segment's foot at its ``frames``: positions ``(T, C, 3)`` of points
+    ``pts`` and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
+    P = seg.aligned_positions[frames][:, pts]
+    _, wq = seg.aligned[frames].fk()
+    joints = [p if p < J else 0 for p in pts]
+    Q = wq[:, joints].copy()
+    Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q
 
 
-def foot_constraints(m0, pos, feet, group, held, targets, refs, pinned):
-    """Per-frame constraints that pose each constrained foot rigidly.
-
-    m0: the initial motion; pos (F, P, 3): its world positions (file units); feet (K,):
-    foot point columns; group (K,): ``foot_groups``; held: [(q, start, end)] with one
-    target (3,) and reference frame each (``rigid_targets``); pinned: [(q, start, end)].
-
-    For every frame where some point of a foot is held or pinned, every point of that
-    foot gets a position constraint and every joint of it an orientation constraint, all
-    from one rigid foot pose (``_rigid_foot_pose``), so the targets never disagree with
-    the bone lengths. Pinned frames take the initial motion's own pose (already met).
-    A foot whose points are not a parent-child chain falls back to position-only
-    constraints of the planted points. Returns the constraints sorted by (frame, point)."""
-    skel = m0.skeleton
-    J = skel.num_joints
-    F = m0.num_frames
-    _, wq = m0.fk()
-    cons = []
-    for g in sorted(set(int(x) for x in group)):
-        chain, pts, direct, offs = _foot_chain(skel, feet, group, g)
-        held_at, tgt, ref, pin_at = _foot_schedule(F, chain, held, targets, refs, pinned)
-        flat = _flat_segments(held_at)
-        for t in np.flatnonzero(held_at.any(axis=1) | pin_at):
-            if pin_at[t]:
-                P = pos[t, pts]
-                Q = [wq[t, p] for p in pts[:-1]] + ([wq[t, pts[-1]]] if pts[-1] < J else [])
-            elif not direct:
-                for i in np.flatnonzero(held_at[t]):
-                    cons.append(Constraint(pts[i], int(t), tgt[t, i].copy()))
-                continue
-            else:
-                P, Q = _rigid_foot_pose(t, held_at, tgt, ref, flat, wq, pts, offs, J)
-            for i, p in enumerate(pts):
-                ori = Q[i] if (i < len(Q) and p < J) else None
-                cons.append(Constraint(p, int(t), np.array(P[i], dtype=float),
-                                       None if ori is None else np.array(ori, dtype=float)))
-    cons.sort(key=lambda c: (c.frame, c.point))
-    return cons
+def _pose_constraints(frames, pts, P, Q, J):
+    """A position constraint per point of ``pts`` and an orientation constraint per joint
+    among them at every one of ``frames`` from the foot path ``P (T, C, 3)``,
+    ``Q (T, C, 4)``."""
+    out = []
+    for r, t in enumerate(frames.tolist()):
+        for i, p in enumerate(pts):
+            out.append(Constraint(p, t, np.array(P[r, i], dtype=float),
+                                  np.array(Q[r, i], dtype=float) if p < J else None))
+    return out
 
 
 # -- carried plants (retarget) ---------------------------------------------------------

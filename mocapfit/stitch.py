@@ -56,8 +56,8 @@ from .warp import default_coarsest_spacing
 
 # The transition search (find_transition, window_alignment) and the records are
 # transitions.py's, public here too.
-__all__ = ["METHODS", "Junction", "Segment", "StitchResult", "confine", "find_transition", "prepare", "stitch",
-           "window_alignment"]
+__all__ = ["METHODS", "Junction", "Segment", "StitchResult", "confine", "find_transition", "prepare", "same_rig",
+           "stitch", "window_alignment"]
 
 METHODS = ("warp", "crossfade")
 # --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
@@ -165,7 +165,7 @@ def prepare(motion, trim_start=0, frame_time=None):
 
 def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_start=0,
            up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
-           max_levels=5, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
+           max_levels=None, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
            contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.04,
            ramp_frames=None, fit_options=None, poor_match=0.25):
     """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
@@ -187,7 +187,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         fitter then uses 0.05 % of body height as its tolerance).
     search_seconds: how far from A's end / B's start to look for transition frames.
     min_keep_seconds: at least this much of each clip is kept outside the blends.
-    max_levels, tolerance, coarsest_frames_per_knot: passed to the fitter.
+    max_levels, tolerance, coarsest_frames_per_knot: passed to the fitter (max_levels None:
+        down to one frame per knot at any frame rate).
     pin_seconds: neighbouring plants within this distance of the held ones are pinned
         at their own positions (default: half a coarsest knot span).
     ramp_frames: beyond the first and last constrained frames the warp fades out over
@@ -230,7 +231,9 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     feet = foot_points(base.skeleton)
     th = dict(contact_thresholds or {})
     for seg in segs:
-        seg.mask, _, seg.positions = contact_mask(seg.motion, feet, lengths.up, lengths.height, **th)
+        # The skeleton's height, not the clip's measured one: plants must not depend on
+        # where a clip is cut (contacts.contact_mask).
+        seg.mask, _, seg.positions = contact_mask(seg.motion, feet, lengths.up, **th)
     junctions = choose_junctions(segs, at, feet, lengths, poor_match)
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
     windows = [jn.window for jn in junctions]
@@ -240,7 +243,9 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = plants.junction_constraints(m0, mask, feet, windows, pin, merge_distance, src_feet)
+    cons, contacts = plants.junction_constraints(m0, mask, feet, junctions,
+                                                 [(segs[k], segs[k + 1]) for k in range(len(junctions))],
+                                                 pin, lengths.up)
     names = point_names(base.skeleton)
     for c in contacts:
         c["joint"] = names[c["point"]]
@@ -312,10 +317,24 @@ def _checked(clips, method):
     if len(clips) < 2:
         raise MocapfitError("stitch needs at least two clips")
     for k, c in enumerate(clips[1:], 1):
-        if not clips[0].skeleton.same_hierarchy(c.skeleton):
+        if not same_rig(clips[0].skeleton, c.skeleton):
             raise MocapfitError(f"clip {k} has a different joint hierarchy from clip 0: stitch needs one skeleton")
     body_of(clips[0].skeleton).require(("pelvis", "hip", "knee", "ankle"), "stitch")
     return clips
+
+
+def same_rig(a, b):
+    """True when two skeletons are one rig for the stitch: the same joint names and
+    parents, or the same parents and End Sites with every body role (pelvis, legs, arms,
+    spine, head) on the same joints, the other names spelled otherwise (CMU files of two
+    subjects name the finger joints 'LeftHandIndex1' or 'LFingers'). The output takes
+    clip 0's names."""
+    if a.same_hierarchy(b):
+        return True
+    if not (np.array_equal(a.parents, b.parents) and np.array_equal(a.end_site_parents, b.end_site_parents)):
+        return False
+    ra, rb = body_of(a), body_of(b)
+    return bool(ra.roles) and ra.roles == rb.roles and ra.chains == rb.chains
 
 
 def _stitch_bodies(carried, options):

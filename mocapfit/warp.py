@@ -32,6 +32,19 @@ def default_coarsest_spacing(num_frames, fps, seconds=0.5):
     return float(max(h, 1.0))
 
 
+def levels_to_finest(coarsest, finest=1.0):
+    """How many levels, knot spacing halving from ``coarsest`` frames per knot, it takes
+    to reach ``finest`` (one frame per knot): 5 from 16 (30 fps), 7 from 64 (120 fps).
+    Levels count in frames, not seconds, so every frame rate ends as fine."""
+    return max(1, int(np.ceil(np.log2(max(coarsest, finest) / finest) - 1e-9)) + 1)
+
+
+def default_levels(num_frames, fps):
+    """The fitter's default number of levels for a clip of ``num_frames`` at ``fps``:
+    from the default coarsest spacing down to one frame per knot."""
+    return levels_to_finest(default_coarsest_spacing(num_frames, fps))
+
+
 def level_spacings(coarsest, levels, finest=1.0):
     """Knot spacings halving per level: coarsest, coarsest/2, … (never below ``finest``)."""
     return [max(coarsest / 2 ** k, finest) for k in range(levels)]

@@ -221,7 +221,7 @@ def test_progress_bar_on_a_terminal_only(tmp_path):
     os.close(master)
     tty = b"".join(chunks).decode()
     assert p.returncode == 0
-    assert "\rfit [" in tty and "] 1/5" in tty and "level 1:" in tty
+    assert "\rfit [" in tty and "] 1/7" in tty and "level 1:" in tty
     piped = run(*_fit_args(tmp_path)).stderr
     assert "\r" not in piped and "fit [" not in piped and "level 1:" in piped
 

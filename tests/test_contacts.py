@@ -76,14 +76,22 @@ def test_hysteresis_and_minimum_duration_on_known_signal():
     m = _point_motion(y, x, fps)
     # Speeds: the jumps between 0.5 H and the floor are fast at the run edges; smoothing
     # over 1/30 s = 1 frame at 30 fps leaves them as they are.
-    cs = detect_contacts(m, points=[1], height=H)
+    # One foot that also hangs still in the air (no other foot on the floor then): the
+    # floor is given, not taken from the still frames.
+    cs = detect_contacts(m, points=[1], height=H, hold_seconds=1.0, floor=0.0)
     spans = [(c.start, c.end) for c in cs]
     # Frames next to a jump have a central-difference speed of 0.25 H/frame = 7.5 H/s,
     # far above the exit threshold, so each run loses its edge frames.
     assert spans == [(11, 49)]
+    # Hysteresis reaches hold_seconds (default 0.05 s: 2 frames at 30 fps) from the last
+    # strict frame (39: on the floor, 0.09 H/s), so that a plant depends only on frames
+    # near it, never on where the clip was cut.
+    assert [(c.start, c.end) for c in detect_contacts(m, points=[1], height=H, floor=0.0)] == [(11, 42)]
     # The short touch is dropped because its edge frames are fast: only its frames
     # with zero speed count; with no speed limit it appears.
-    cs2 = detect_contacts(m, points=[1], height=H, speed_enter=100.0, speed_exit=100.0)
+    # Without a speed limit every frame is a stance frame: the floor is given.
+    cs2 = detect_contacts(m, points=[1], height=H, speed_enter=100.0, speed_exit=100.0, hold_seconds=1.0,
+                          floor=0.0)
     spans2 = [(c.start, c.end) for c in cs2]
     assert (10, 50) in spans2 and (75, 77) in spans2
     assert not any(s <= 60 < e for s, e in spans2)  # the 0.05 H dip never met the enter height
@@ -98,7 +106,7 @@ def test_minimum_duration_in_seconds():
     y = np.full(60, 0.5)
     y[20:23] = 0.0  # 3 frames
     m = _point_motion(y, np.zeros(60), fps=30)
-    fast = dict(speed_enter=100.0, speed_exit=100.0)
+    fast = dict(speed_enter=100.0, speed_exit=100.0, floor=0.0)  # every frame slow: the floor given
     assert [(c.start, c.end) for c in detect_contacts(m, [1], height=1.0, min_duration=0.1, **fast)] == [(20, 23)]
     assert detect_contacts(m, [1], height=1.0, min_duration=0.11, **fast) == []
 

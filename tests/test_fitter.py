@@ -59,7 +59,8 @@ def _check_must_show(motion, cons, result):
     tol = default_tolerance(motion)
     assert tol == pytest.approx(0.0005 * body_height(motion))
     levels = result.levels
-    assert 1 <= len(levels) <= 5
+    # At most the levels that reach one frame per knot (5 at 30 fps, 7 at 120 fps).
+    assert 1 <= len(levels) <= 1 + int(np.log2(levels[0]["frames_per_knot"]))
     # Every constraint holds within the default tolerance ...
     assert result.satisfied
     assert max(c["error"] for c in result.constraints) <= tol
@@ -323,8 +324,10 @@ def test_exact_pass_moves_nothing_it_was_not_asked_about(walk):
         if f % 2:
             x[1] -= 0.004 * h  # below the straight leg's reach at mid-stance
         cons.append(C.Constraint(lf, f, x))
-    spline = fit(walk, cons, exact_pass=False)
-    exact = fit(walk, cons)
+    # Five levels end at 4 frames per knot at 120 fps: too coarse for a target that
+    # alternates frame by frame, which is the exact pass's case.
+    spline = fit(walk, cons, max_levels=5, exact_pass=False)
+    exact = fit(walk, cons, max_levels=5)
     assert exact.levels[-1]["exact_pass_frames"] >= 35
     p0, p1 = spline.motion.world_positions(True), exact.motion.world_positions(True)
     assert np.abs(p1[:, [head, rtoe]] - p0[:, [head, rtoe]]).max() < 1e-9

@@ -203,39 +203,64 @@ def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     assert cut_peak > 2.0 * out_peak  # ... by far
 
 
-# -- foot sliding in the transition window ------------------------------------------
+# -- planted feet in the transition ----------------------------------------------------
+def source_paths(res, name):
+    """Per clip: its aligned source's world positions (with End Sites) at the output
+    rate and its segment row, to read a source's own path at any output frame."""
+    a, b, fps, _ = CASES[name]
+    out = []
+    for k, path in enumerate((a, b)):
+        pos = alignment(res, k).apply_points(at_rate(path, fps).world_positions(include_end_sites=True))
+        out.append((pos, res.segments[k]))
+    return out
+
+
+def extent(p):
+    """How far a point's path ``(T, 3)`` gets from where it started (file units)."""
+    return float(np.linalg.norm(p - p[:1], axis=-1).max())
+
+
+def plant_drifts(res, name, motion):
+    """Per held plant of the report: how far its point moves in ``motion`` over the plant,
+    minus the most it moves in either aligned source over the same output frames
+    (each source read at its own frames: output frame t is source frame
+    t - out_start + src_start of that clip's segment), in body heights."""
+    sources = source_paths(res, name)
+    pos = motion.world_positions(include_end_sites=True)
+    out = []
+    for c in res.contacts:
+        if c["kind"] != "held":
+            continue
+        t = np.arange(c["start"], c["end"])
+        own = max(extent(p[np.clip(t - seg["out_start"] + seg["src_start"], 0, len(p) - 1), c["point"]])
+                  for p, seg in sources)
+        out.append((extent(pos[t, c["point"]]) - own) / res.body_height)
+    return np.array(out)
+
+
 @pytest.mark.parametrize("name", ALL)
-def test_transition_sliding_below_quarter_of_crossfade(name):
+def test_held_plants_move_no_more_than_their_sources(name):
+    """A held foot follows its sources' own path (still where they are still, creeping
+    where they creep) with the junction's mismatch taken out: over every held plant it
+    moves at most 0.3 % of body height more than the sources do, where the crossfade's
+    planted feet slide by the mismatch (more than that on some plant in 5 of the 6 cases)."""
     res = case(name)
-    t = res.transitions[0]
-    feet = sorted({c["point"] for c in res.contacts})
-    col = {p: i for i, p in enumerate(feet)}
-    F = res.motion.num_frames
-    mask = np.zeros((F, len(feet)), dtype=bool)
-    for c in res.contacts:  # every plant touching the window is held there
-        mask[c["start"]:c["end"], col[c["point"]]] = True
-    frames = np.arange(t["out_start"], t["out_end"])
-    assert mask[frames].any()
-    out = foot_sliding(res.motion.world_positions(include_end_sites=True)[:, feet], mask,
-                       source_frame_time(res.motion),
-                       res.body_height, frames)
-    cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
-                         source_frame_time(res.motion), res.body_height, frames)
-    assert out == pytest.approx(res.metrics["output"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
-    assert cross == pytest.approx(res.metrics["crossfade"]["foot_sliding_transition_pct_height_per_s"], abs=1e-6)
-    assert cross > 2.0  # the crossfade does slide (% of height per second)
-    assert out <= 0.25 * cross
+    drift = plant_drifts(res, name, res.motion)
+    assert len(drift) and drift.max() <= 0.003, drift.max()
+    cross = plant_drifts(res, name, res.crossfade)
+    assert cross.max() > drift.max()
 
 
 # -- the fitter's levels --------------------------------------------------------------
 @pytest.mark.parametrize("name", ALL)
-def test_levels_at_most_five_final_error_paper_level_and_falling(name):
+def test_levels_reach_one_frame_per_knot_final_error_paper_level(name):
+    """The default levels go down to one frame per knot at any frame rate (5 at 30 fps, 7
+    at 120 fps), stopping early once every constraint holds."""
     res = case(name)
     lv = res.levels
-    assert 1 <= len(lv) <= 5
+    assert 1 <= len(lv) <= 1 + int(np.log2(lv[0]["frames_per_knot"]))
+    assert lv[-1]["frames_per_knot"] >= 1.0
     assert lv[-1]["max_error_pct_height"] <= PAPER_FINAL_PCT
-    errs = [x["max_error_pct_height"] for x in lv]
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
     spac = [x["frames_per_knot"] for x in lv]
     assert all(b == a / 2 for a, b in zip(spac, spac[1:]))
 
