@@ -45,6 +45,7 @@ from .carriage import calibration_frames, carriage
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .fitter import fit
+from .flight import ballistic
 from .metrics import joint_accelerations
 from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
 from .resample import resample, source_frame_time
@@ -262,6 +263,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
             joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
             **(fit_options or {}))
+        sides = [(segs[k], segs[k + 1]) for k in range(len(junctions))]
+        motion, flown = ballistic(motion, mask, junctions, sides, lengths.up)
+        if flown != (0, 0):
+            reach = (min(reach[0], flown[0]), max(reach[1], flown[1])) if reach != (0, 0) else flown
         timings["fit_seconds"] = time.perf_counter() - t0
         if fitter_units:
             units["fitter"] = fitter_units

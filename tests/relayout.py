@@ -259,3 +259,27 @@ def at_30(motion):
     from mocapfit.resample import resample
 
     return resample(motion, frame_time=Fraction(1, 30))
+
+
+def twisted(motion, joints, degrees=110.0, axis=(0.3, 1.0, 0.2)):
+    """The same world motion with each of ``joints`` (names) re-parameterised: its local
+    rotations times a fixed turn R (``degrees`` about ``axis``), its children's offsets,
+    local translations and rotations by R⁻¹, so that forward kinematics is unchanged and
+    only the local numbers differ (a twisted spine, a flipped arm convention)."""
+    skel = motion.skeleton
+    ax = np.asarray(axis, dtype=float)
+    R = quat.exp(np.radians(degrees) * ax / np.linalg.norm(ax))
+    Ri = quat.conj(R)
+    t, r = motion.translations.copy(), motion.rotations.copy()
+    offsets, end_offsets = skel.offsets.copy(), skel.end_site_offsets.copy()
+    for name in joints:
+        j = skel.index(name)
+        r[:, j] = quat.mul(r[:, j], R)
+        for c in skel.children(j):
+            offsets[c] = quat.rotate(Ri, offsets[c])
+            t[:, c] = quat.rotate(Ri, t[:, c])
+            r[:, c] = quat.mul(Ri, r[:, c])
+        for e in np.flatnonzero(skel.end_site_parents == j):
+            end_offsets[e] = quat.rotate(Ri, end_offsets[e])
+    sk = skel.replace(offsets=offsets, end_site_offsets=end_offsets)
+    return motion.replace(skeleton=sk, translations=t, rotations=r, euler_hint=None)

@@ -1,0 +1,93 @@
+"""Flight across a junction: where no foot touches the floor, the body is ballistic.
+
+A blend of two flights (A's jump and B's) mixes two parabolas with the window's C² weight,
+which is no parabola: the body would float or sink against gravity. ``ballistic`` puts
+the root's height back on one parabola over each flight of the output that a transition
+window touches: the parabola with the sources' own curvature (their gravity, in file
+units per frame², measured on their flights) through the flight's first and last frames.
+Only what the blend added is taken out (the sources' own deviation from their fitted
+parabolas, capture noise, stays), so a clip joined to itself in mid-air is unchanged.
+
+Frames are output frames, 0-based, ends exclusive; heights in file units.
+"""
+
+import numpy as np
+
+from .contacts import runs
+
+# A flight shorter than this many frames is not fitted (a parabola needs a few samples).
+MIN_FLIGHT_FRAMES = 5
+
+
+def _parabola(t, y):
+    """(a, b, c) of the least-squares parabola ``a t² + b t + c`` through ``y (T,)`` at
+    frames ``t (T,)``."""
+    return np.polyfit(np.asarray(t, dtype=float), y, 2)
+
+
+def _source_flight(mask, frame):
+    """(start, end) of the run of frames without any plant in ``mask (F, K)`` that holds
+    ``frame``, or None when the source has a plant there (or too short a flight)."""
+    if not 0 <= frame < len(mask) or mask[frame].any():
+        return None
+    s, e = runs(~mask.any(axis=1))
+    k = int(np.searchsorted(e, frame, side="right"))
+    if k >= len(s) or not s[k] <= frame < e[k] or e[k] - s[k] < MIN_FLIGHT_FRAMES:
+        return None
+    return int(s[k]), int(e[k])
+
+
+def ballistic(motion, out_mask, junctions, sides, up):
+    """``motion`` with its root's height on one parabola over every flight that touches a
+    junction's window, and the [lo, hi) output frames it changed (``(0, 0)`` for none).
+
+    out_mask (F, K) bool: the output plant mask; junctions: the stitch's ``Junction``
+    records; sides: per junction its (A, B) segments (``aligned``, ``mask``); up:
+    vertical axis index. For an output flight [s, e) (no foot planted) overlapping a
+    window: Y(t) = (1−β) pA(t) + β pB(t) blends the parabolas fitted to A's and B's own
+    flights at their frames of output frame t (β: B's weight, 0 before the window, 1
+    after); P is the parabola of the two sources' mean curvature through Y(s) and
+    Y(e−1); the root height moves by P − Y, zero at both ends of the flight."""
+    F = motion.num_frames
+    flying = ~out_mask.any(axis=1)
+    starts, ends = runs(flying)
+    t_root = motion.translations
+    changed = []
+    for jn, (A, B) in zip(junctions, sides):
+        ws, we = jn.window
+        for s, e in zip(starts, ends):
+            if e - s < MIN_FLIGHT_FRAMES or e < ws or s > we:
+                continue
+            t = np.arange(s, e)
+            fa, fb = jn.a + t - ws, jn.b + t - ws
+            fit_a = _fit_at(A, fa, up)
+            fit_b = _fit_at(B, fb, up)
+            if fit_a is None or fit_b is None:
+                continue
+            beta = np.concatenate([[0.0], jn.beta, [1.0]]) if jn.frames else np.array([0.0, 1.0])
+            bt = beta[np.clip(t - ws + 1, 0, len(beta) - 1)]
+            Y = (1.0 - bt) * np.polyval(fit_a, fa) + bt * np.polyval(fit_b, fb)
+            curv = 0.5 * (fit_a[0] + fit_b[0])
+            u = (t - s).astype(float)
+            T = float(e - 1 - s)
+            P = Y[0] + (Y[-1] - Y[0]) * u / T + curv * u * (u - T)
+            if not changed:
+                t_root = t_root.copy()
+            t_root[s:e, 0, up] += P - Y
+            changed.append((int(s), int(e)))
+    if not changed:
+        return motion, (0, 0)
+    lo, hi = min(s for s, _ in changed), max(e for _, e in changed)
+    return motion.replace(translations=t_root), (lo, min(hi, F))
+
+
+def _fit_at(seg, frames, up):
+    """The parabola (a, b, c) fitted to the segment's root height over its own flight
+    that holds one of ``frames`` (its frames of a flight of the output), or None."""
+    F = seg.aligned.num_frames
+    for f in frames[(frames >= 0) & (frames < F)]:
+        run = _source_flight(seg.mask, int(f))
+        if run is not None:
+            s, e = run
+            return _parabola(np.arange(s, e), seg.aligned.translations[s:e, 0, up])
+    return None
