@@ -159,6 +159,9 @@ def clip_rows(segs):
         if s.retargeted is not None:
             out[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * s.retargeted:.1f} % of the "
                                     "leg length: retargeted onto clip 0's skeleton first")
+        if s.reframed:
+            out[k]["reframed"] = ("the same bones in other joint frames than clip 0's: re-expressed in clip 0's "
+                                  "frames (world pose unchanged) before the blend")
     return out
 
 

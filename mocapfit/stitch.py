@@ -48,6 +48,7 @@ from .fitter import fit
 from .flight import ballistic
 from .metrics import joint_accelerations
 from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
+from .reframe import reframe
 from .resample import resample, source_frame_time
 from .retarget import retarget
 from .topology import point_names
@@ -366,12 +367,19 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
         m, first = prepare(c, tr, ft)
         m = m.replace(frame_time=ft)
         differ = _bone_difference(base.skeleton, c.skeleton)
-        retargeted = None
+        retargeted, reframed = None, False
+        if differ > RETARGET_BONE_DIFFERENCE:
+            # The same bones in other joint frames (a twisted spine, flipped arm axes):
+            # the clip re-expressed in clip 0's frames, world pose unchanged, so the
+            # blend mixes rotations of one convention; other bones are retargeted.
+            m2, residual = reframe(m, base.skeleton)
+            if residual <= RETARGET_BONE_DIFFERENCE * _leg_length(base.skeleton):
+                m, differ, reframed = m2, 0.0, True
         if differ > RETARGET_BONE_DIFFERENCE:
             m = retarget(m, segs[0].motion, contact_thresholds=contact_thresholds).motion
             m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
             retargeted = differ
-        segs.append(Segment(m, first, source_frame_time(c), retargeted))
+        segs.append(Segment(m, first, source_frame_time(c), retargeted, reframed=reframed))
     return segs
 
 
@@ -442,12 +450,17 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
     return m0, np.concatenate(masks), np.concatenate(src), segments, transitions
 
 
+def _leg_length(skeleton):
+    """The skeleton's leg length (file units; the sum of its bones without legs, else 1):
+    the scale bone differences are judged by."""
+    return body_of(skeleton).leg_length() or float(np.linalg.norm(skeleton.offsets, axis=1).sum()) or 1.0
+
+
 def _bone_difference(a, b):
     """The largest difference between two same-hierarchy skeletons' bone offsets, as a
     fraction of ``a``'s leg length (0 for the same bones)."""
-    legs = body_of(a).leg_length() or float(np.linalg.norm(a.offsets, axis=1).sum()) or 1.0
     d = np.linalg.norm(a.offsets[1:] - b.offsets[1:], axis=1)
-    return float(d.max(initial=0.0) / legs)
+    return float(d.max(initial=0.0) / _leg_length(a))
 
 
 def _default_spacing(motion):

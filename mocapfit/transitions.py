@@ -51,6 +51,7 @@ class Segment:
     transform: GroundTransform = None
     aligned: object = None  # motion moved by transform
     aligned_positions: np.ndarray = None  # (F_k, P, 3) positions moved by transform
+    reframed: bool = False  # re-expressed in clip 0's joint frames (same bones, other frames)
 
 
 @dataclass

@@ -167,3 +167,38 @@ def test_flight_across_a_junction_is_ballistic(jumps):
     fit = np.polyval(np.polyfit(t, y, 2), t)
     assert np.abs(fit - y).max() <= 0.01 * res.body_height
     assert not [c for c in res.constraints if a <= c["frame"] < b]
+
+
+def test_reframe_re_expresses_a_twisted_rig_in_the_other_rigs_frames():
+    """The walk with three joints' frames twisted, re-expressed in the untwisted rig's
+    frames: the same world positions, the untwisted offsets, and the original local
+    rotations on every joint whose frame the offsets fix (two or more bones: the hips,
+    the spine's, the shoulders'); single-bone joints may differ by a twist about it."""
+    from mocapfit.reframe import reframe
+
+    a = clip(WALK)
+    t = R.twisted(a, ["Spine", "LeftArm", "Spine1"])
+    back, residual = reframe(t, a.skeleton)
+    assert residual < 1e-9
+    assert np.abs(back.skeleton.offsets - a.skeleton.offsets).max() < 1e-9
+    assert np.abs(back.world_positions(True) - a.world_positions(True)).max() < 1e-9
+    from mocapfit import quat
+
+    sk = a.skeleton
+    fixed = {j for j in range(a.num_joints) if len(sk.children(j)) + int((sk.end_site_parents == j).sum()) >= 2}
+    # A joint's local rotation is the original where its frame and its parent's are fixed.
+    both = [j for j in sorted(fixed) if sk.parents[j] < 0 or sk.parents[j] in fixed]
+    assert sk.index("Hips") in both and len(both) >= 2
+    assert quat.angle_between(back.rotations[:, both], a.rotations[:, both]).max() < 1e-6
+
+
+def test_one_clip_of_a_twisted_rig_is_reframed_not_retargeted():
+    a, b = clip(WALK), clip(RUN)
+    ta = R.twisted(a, ["Spine", "LeftArm", "RightShoulder"])
+    r0 = stitch([a, b], meters_per_unit=CMU_MPU)
+    r1 = stitch([ta, b], meters_per_unit=CMU_MPU)
+    assert "reframed" in r1.clips[1] and "retargeted" not in r1.clips[1]
+    assert r1.metrics["output"]["acceleration_ratio"] <= 1.01 * r0.metrics["output"]["acceleration_ratio"]
+    assert r1.metrics["output"]["max_constraint_error_mm"] <= 1.0
+    dev = np.abs(r1.motion.world_positions(True) - r0.motion.world_positions(True)).max()
+    assert dev <= 0.01 * r0.body_height  # the shortest twist of single-bone joints (the arm's)
