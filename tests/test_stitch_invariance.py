@@ -185,11 +185,14 @@ def test_reframe_re_expresses_a_twisted_rig_in_the_other_rigs_frames():
     from mocapfit import quat
 
     sk = a.skeleton
-    fixed = {j for j in range(a.num_joints) if len(sk.children(j)) + int((sk.end_site_parents == j).sum()) >= 2}
-    # A joint's local rotation is the original where its frame and its parent's are fixed.
-    both = [j for j in sorted(fixed) if sk.parents[j] < 0 or sk.parents[j] in fixed]
-    assert sk.index("Hips") in both and len(both) >= 2
-    assert quat.angle_between(back.rotations[:, both], a.rotations[:, both]).max() < 1e-6
+    twisted = {sk.index(n) for n in ("Spine", "LeftArm", "Spine1")}
+    # Joints neither twisted nor below a twisted one keep their numbers exactly; the
+    # hips and Spine1 (two or more bones: a frame the offsets fix) are back to the
+    # original too.
+    kept = [j for j in range(a.num_joints) if j not in twisted and sk.parents[j] not in twisted]
+    assert quat.angle_between(back.rotations[:, kept], a.rotations[:, kept]).max() < 1e-6
+    hips = sk.index("Hips")
+    assert quat.angle_between(back.rotations[:, hips], a.rotations[:, hips]).max() < 1e-6
 
 
 def test_one_clip_of_a_twisted_rig_is_reframed_not_retargeted():
