@@ -11,6 +11,7 @@ from .common import (
     quiet_option, save_outputs, units_option, with_units,
 )
 from .render import thumbnail_option, write_thumbnail
+from .strict import check_limits, strict_option
 
 
 def read_constraints_file(path):
@@ -27,16 +28,18 @@ def read_constraints_file(path):
 
 
 def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=None, units=None,
-            coarsest_frames_per_knot=None, skeleton=None, thumbnail=None, quiet=False):
+            coarsest_frames_per_knot=None, skeleton=None, thumbnail=None, quiet=False, strict=False):
     """Do the whole ``fit`` job: read ``input`` and the ``constraints`` JSON file, fit,
     write every output motion, the report (if ``report``) and a thumbnail (if
     ``thumbnail``: the source and the fitted motion overlaid around the constrained
     frames), all as one transaction, and return the report dict. ``units``: metres per
-    file unit (float) or a unit name, or None."""
+    file unit (float) or a unit name, or None. The fit's limits (``violations``) are
+    warnings and the report's ``ok``/``violations``; ``strict`` fails the job instead."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit import constraints as C
     from mocapfit import limits as L
     from mocapfit.fitter import fit
+    from mocapfit.violations import fit_violations, source_peak
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
         mpu = parse_units(units) if isinstance(units, str) else units
@@ -46,6 +49,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         lim = L.from_spec(motion, spec, source=constraints)
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
+        peak = source_peak(motion)  # before the fit: in place, it overwrites the source
         with Progress(levels, "fit") as bar:
             # Only the thumbnail shows the source after the fit: otherwise the result
             # may take over its arrays (no second copy of a long clip in memory).
@@ -57,8 +61,10 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
             log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
                 f"(tolerance {result.tolerance:.4g} units, initial max error {result.initial['max_error']:.4g}) "
                 f"in {result.seconds:.3f} s")
+        limits = check_limits(fit_violations(result, peak, motion.meters_per_unit), strict)
         save_outputs(result.motion, outputs, out, quiet=quiet)
         data = result.to_dict()
+        data.update(limits)
         data["input"] = str(input)
         data["outputs"] = [str(p) for p in outputs]
         if thumbnail:
@@ -89,15 +95,17 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
 @units_option
 @click.option("--skeleton", default=None, metavar="PATH", help="USD input: the Skeleton prim to read.")
 @thumbnail_option
+@strict_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @quiet_option
-def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, thumbnail, as_json):
+def fit(input, constraints, outputs, report, levels, tolerance, coarsest, units, skeleton, thumbnail, strict,
+        as_json):
     """Warp INPUT so that the constraints hold, keeping the motion's detail.
 
     Levels of B-spline displacement maps, coarse to fine (Lee & Shin 1999), with
     per-frame IK at the constrained frames. One summary line per level on stderr."""
     data = run_fit(input, constraints, outputs, report=report, levels=levels, tolerance=tolerance,
                    units=parse_units(units), coarsest_frames_per_knot=coarsest, skeleton=skeleton,
-                   thumbnail=thumbnail)
+                   thumbnail=thumbnail, strict=strict)
     if as_json:
         emit_json(data)

@@ -105,7 +105,7 @@ def _plan_lines(plan):
 
 
 def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method="warp", fps=None, units=None,
-                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1):
+                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1, strict=False):
     """``stitch --library LIB --sequence TEXT``: plan the sequence on the library, then
     (unless ``dry_run``) stitch it and write the outputs as ``run_stitch`` does. Returns
     the report: the stitch's, with "sequence" (plan, pieces, junctions and their
@@ -152,5 +152,5 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
                 + ("" if j["plants_held"] else " (plants NOT held)"))
         for s in seq["segments"]:
             log(f"segment '{s['tag']}': {s['output_seconds']:.2f} s in the output")
-        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options)
+        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options, tolerance=tolerance, strict=strict)
     return rep

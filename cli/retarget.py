@@ -3,7 +3,7 @@
     mocapfit retarget SRC --to TARGET -o OUT.bvh [-o OUT.usda] [--map MAP.json]
         [--report R.json] [--thumbnail T.png] [--show-map]
         [--source-rest-frame N | --source-rest FILE] [--target-rest-frame N | --target-rest FILE]
-        [--levels N] [--tolerance T] [--no-plants] [--no-align] [--hands] [--units U] [--json]
+        [--levels N] [--tolerance T] [--no-plants] [--no-align] [--hands] [--units U] [--strict] [--json]
 """
 
 from collections import namedtuple
@@ -17,6 +17,7 @@ from .common import (
     quiet_option, save_outputs, units_option,
 )
 from .render import thumbnail_option
+from .strict import check_limits, strict_option
 
 _Plant = namedtuple("_Plant", "point start end position")
 
@@ -42,15 +43,18 @@ def _rest(skeleton, label, frame, path, own_motion, own_path):
 
 def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=None, show_map=False,
                  source_rest_frame=None, target_rest_frame=None, source_rest=None, target_rest=None,
-                 levels=7, tolerance=None, plants=True, align=True, units=None, hands=False):
+                 levels=7, tolerance=None, plants=True, align=True, units=None, hands=False, strict=False):
     """The whole job: load SRC and the target character TO (BVH or USD), build the
     joint map (automatic, or ``map_path`` over it), retarget, write every output (by
     extension), the JSON report and an optional thumbnail. With ``show_map`` only the
-    map is computed and returned. Returns the report dict."""
+    map is computed and returned. Returns the report dict. The retarget's limits
+    (``violations``) are warnings and the report's ``ok``/``violations``; ``strict``
+    fails the job instead."""
     options = dict(locals())
     from mocapfit.mapping import build_map
     from mocapfit.report import retarget_report as make_report
     from mocapfit.retarget import retarget
+    from mocapfit.violations import retarget_violations
 
     if not show_map and not outputs:
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")
@@ -79,6 +83,8 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
             f"{rep['bone_direction_deg']['max_aligned']:.2f} deg; plant sliding "
             f"{rep['sliding_pct_height_per_s']['target_mean']:.2f} %h/s "
             f"(source {rep['sliding_pct_height_per_s']['source_mean']:.2f})")
+        rep.update(check_limits(retarget_violations(res, mpu if mpu is not None else target.meters_per_unit),
+                                strict))
         save_outputs(res.motion, outputs, out, mpu)
         if thumbnail:
             rep["thumbnail"] = _thumbnail(res, thumbnail, to, out)
@@ -144,15 +150,17 @@ def _thumbnail(res, path, to, out):
               help="Also hold both hands at the source's hand positions relative to the hips, scaled "
                    "(arms of other proportions bend to reach).")
 @units_option
+@strict_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report (or the map) as JSON on stdout.")
 @quiet_option
 def retarget(src, to, outputs, map_path, report, thumbnail, show_map, source_rest_frame, target_rest_frame,
-             source_rest, target_rest, levels, tolerance, plants, align, hands, units, as_json):
+             source_rest, target_rest, levels, tolerance, plants, align, hands, units, strict, as_json):
     """Retarget SRC onto the skeleton of TARGET; write OUT in TARGET's layout."""
     rep = run_retarget(src, to, outputs, map_path=map_path, report=report, thumbnail=thumbnail,
                        show_map=show_map, source_rest_frame=source_rest_frame,
                        target_rest_frame=target_rest_frame, source_rest=source_rest, target_rest=target_rest,
-                       levels=levels, tolerance=tolerance, plants=plants, align=align, units=units, hands=hands)
+                       levels=levels, tolerance=tolerance, plants=plants, align=align, units=units, hands=hands,
+                       strict=strict)
     if show_map:
         if as_json:
             emit_json({k: v for k, v in rep.items() if k != "text"})

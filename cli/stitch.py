@@ -3,7 +3,7 @@
     mocapfit stitch A.bvh B.bvh [C.bvh …] -o OUT.bvh [-o OUT.usda] [--report R.json]
         [--at A_FRAME:B_FRAME …] [--blend SECONDS] [--method warp|crossfade]
         [--trim-start N] [--fps F] [--units U] [--levels N] [--tolerance T]
-        [--thumbnail T.png] [--json]
+        [--thumbnail T.png] [--strict] [--json]
     mocapfit stitch --library LIB.sqlite --sequence "walk:3s, run:2s, turn-left, walk" -o OUT.bvh
         [--dry-run] (docs/library.md)
 """
@@ -15,6 +15,7 @@ from mocapfit.errors import InputError, MocapfitError
 from .common import FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, units_option
 from .render import thumbnail_option
 from .stitch_output import finish_stitch, stitch_metres_per_unit
+from .strict import strict_option
 
 
 def parse_at(values, junctions):
@@ -44,13 +45,14 @@ def parse_at(values, junctions):
 
 def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="warp", trim_start=0,
                fps=None, units=None, levels=5, tolerance=None, thumbnail=None, search=1.5, library=None,
-               sequence=None, dry_run=False):
+               sequence=None, dry_run=False, strict=False):
     """The whole job: load ``inputs`` (paths), stitch, write every output (by extension),
     the JSON report and an optional thumbnail PNG. Returns the report dict.
 
     at: None, or per junction None / (a_frame, b_frame) in file frames. units: a name
     or number as for --units (None: the files' own, else guessed from body height and
-    said in the report).
+    said in the report). The stitch's limits (``violations``) are warnings and the
+    report's ``ok``/``violations``; ``strict`` fails the job instead.
     """
     options = dict(locals())
     if library is not None or sequence is not None:
@@ -60,7 +62,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         from .library import run_sequence
 
         return run_sequence(library, sequence, outputs, report=report, blend=blend, method=method, fps=fps,
-                            units=units, levels=levels, tolerance=tolerance, thumbnail=thumbnail, dry_run=dry_run)
+                            units=units, levels=levels, tolerance=tolerance, thumbnail=thumbnail, dry_run=dry_run,
+                            strict=strict)
     if dry_run:
         raise MocapfitError("--dry-run plans a --library --sequence stitch; without them there is nothing to plan")
     from mocapfit.analysis import body_height
@@ -101,7 +104,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         if "crossfade" in rep["metrics"]:
             line += f" (crossfade {rep['metrics']['crossfade']['foot_sliding_transition_pct_height_per_s']:.2f})"
         log(line)
-        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options)
+        finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options, tolerance=tolerance, strict=strict)
     return rep
 
 
@@ -136,10 +139,11 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
 @click.option("--sequence", default=None, metavar="TEXT",
               help="With --library: segments 'TAG[:SECONDS], ...', e.g. 'walk:3s, run:2s, turn-left, walk'.")
 @click.option("--dry-run", is_flag=True, help="With --library: print the plan (clips, frames, costs); stitch nothing.")
+@strict_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option
 def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
-           thumbnail, library, sequence, dry_run, as_json):
+           thumbnail, library, sequence, dry_run, strict, as_json):
     """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions;
     or, with --library and --sequence, clips chosen from a library."""
     if library is not None or sequence is not None:
@@ -149,7 +153,7 @@ def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, l
             raise click.UsageError("Missing option '-o' / '--output' (or give --dry-run).")
         rep = run_stitch((), outputs, report=report, blend=blend, method=method, fps=fps, units=units,
                          levels=levels, tolerance=tolerance, thumbnail=thumbnail, library=library,
-                         sequence=sequence, dry_run=dry_run)
+                         sequence=sequence, dry_run=dry_run, strict=strict)
         if as_json:
             emit_json(rep)
         return
@@ -161,6 +165,6 @@ def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, l
         raise click.UsageError("--dry-run needs --library and --sequence")
     rep = run_stitch(inputs, outputs, report=report, at=parse_at(at, len(inputs) - 1), blend=blend,
                      method=method, trim_start=trim_start, fps=fps, units=units, levels=levels,
-                     tolerance=tolerance, thumbnail=thumbnail, search=search)
+                     tolerance=tolerance, thumbnail=thumbnail, search=search, strict=strict)
     if as_json:
         emit_json(rep)

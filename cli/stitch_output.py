@@ -17,10 +17,17 @@ def stitch_metres_per_unit(motion, units_text, height):
     return mpu, f"guessed '{name}' from the body height ({height:.3g} units = {height * mpu:.2f} m)"
 
 
-def finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options):
-    """A stitch job's last step (``run_stitch``'s and a library sequence's): the motion
-    to every output, the thumbnail, provenance into the report ``rep`` and the report
-    itself, all into the job's transaction ``out``."""
+def finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options, tolerance=None, strict=False):
+    """A stitch job's last step (``run_stitch``'s and a library sequence's): its limits
+    checked (``violations.stitch_violations`` with the ``tolerance`` it was given:
+    warnings and the report's ``ok``/``violations``, or with ``strict`` a failed job),
+    then the motion to every output, the thumbnail, provenance into the report ``rep``
+    and the report itself, all into the job's transaction ``out``."""
+    from mocapfit.violations import stitch_violations
+
+    from .strict import check_limits
+
+    rep.update(check_limits(stitch_violations(res, tolerance), strict))
     if outputs:
         save_outputs(res.motion, outputs, out, mpu)
         rep["outputs"] = [str(p) for p in outputs]
