@@ -167,8 +167,10 @@ def acceleration_violations(motion, frames, reference_peak, factor=ACCELERATION_
 
 
 def held_plant_violations(motion, contacts, tolerance, meters_per_unit=None, body_height=None):
-    """One record per held plant whose point strays from where it is held by more than
-    ``tolerance`` (file units) at some frame of the plant, naming the frame of the worst.
+    """One record per held plant whose point strays from the spot it is held at (the
+    row's ``position``) by more than ``tolerance`` (file units) at some frame of the
+    plant, naming the frame of the worst: a foot that slides during the plant, or one
+    held somewhere else than the report says.
 
     contacts: rows ``{"point", "joint", "start", "end", "position", "kind"}`` (a stitch's
     ``contacts``; ``point`` a column of ``world_positions(include_end_sites=True)``,
@@ -189,7 +191,7 @@ def held_plant_violations(motion, contacts, tolerance, meters_per_unit=None, bod
             frame = int(c["start"]) + k
             out.append(_record("plant_held", c["joint"], frame, d[k], tolerance, "file units",
                                f"{c['joint']} frame {frame}: held plant (frames {c['start']}-{c['end'] - 1}) "
-                               f"moves {_length(d[k], meters_per_unit, body_height)} > tolerance "
+                               f"strays {_length(d[k], meters_per_unit, body_height)} from its spot > tolerance "
                                f"{_length(tolerance, meters_per_unit, body_height)}",
                                frames=[int(c["start"]), int(c["end"])]))
     return out
