@@ -49,7 +49,8 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
         lim = L.from_spec(motion, spec, source=constraints)
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
-        peak = source_peak(motion)  # before the fit: in place, it overwrites the source
+        # Before the fit, which in place overwrites the source.
+        peak = source_peak(motion, near=[c.frame for c in cons])
         with Progress(levels, "fit") as bar:
             # Only the thumbnail shows the source after the fit: otherwise the result
             # may take over its arrays (no second copy of a long clip in memory).

@@ -23,7 +23,7 @@ result; the checks themselves are ``constraint_violations``,
 import numpy as np
 
 from .carriage import calibration_frames
-from .fitter import MEASURE_FRAMES, ORIENTATION_TOLERANCE_DEG, default_tolerance
+from .fitter import MEASURE_FRAMES, ORIENTATION_TOLERANCE_DEG, POP_WINDOW_SECONDS, default_tolerance
 from .metrics import joint_accelerations
 
 # Peak joint acceleration over the frames a job changed above this factor of its
@@ -132,15 +132,28 @@ def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES):
     return best
 
 
-def source_peak(motion):
+def source_peak(motion, near=None, reach_seconds=POP_WINDOW_SECONDS):
     """(peak, calibration): a source clip's largest joint acceleration (file units/s²)
     beyond its leading calibration pose (``carriage.calibration_frames``, looked for in
     its first ``fitter.MEASURE_FRAMES`` frames as the fitter does: CMU's T-pose frame 0,
     whose jump into the motion is no measure of what the motion does), and how many
-    frames that pose is."""
+    frames that pose is. near: None (the whole clip), or frames (ints) the peak is
+    taken within ``reach_seconds`` of, as the fitter judges a pop (the whole of a clip
+    up to twice that long): a long clip then costs its constrained stretch."""
     F = motion.num_frames
     calibration = calibration_frames(motion if F <= MEASURE_FRAMES else motion[:MEASURE_FRAMES])
-    return peak_joint_acceleration(motion, _beyond(F, calibration))[0], calibration
+    counted = _beyond(F, calibration)
+    if near is not None:
+        counted &= _within(F, np.asarray(near, dtype=int), int(round(reach_seconds / float(motion.frame_time))))
+    return peak_joint_acceleration(motion, counted)[0], calibration
+
+
+def _within(num_frames, frames, reach):
+    """(F,) bool: the frames within ``reach`` frames of any of ``frames``."""
+    cover = np.zeros(num_frames + 1, dtype=int)
+    np.add.at(cover, np.clip(frames - reach, 0, num_frames), 1)
+    np.add.at(cover, np.clip(frames + reach + 1, 0, num_frames), -1)
+    return np.cumsum(cover)[:num_frames] > 0
 
 
 def _beyond(num_frames, calibration):
@@ -214,9 +227,9 @@ def fit_violations(result, peak_and_calibration, meters_per_unit=None):
     """The limits of a fit (``fitter.FitResult``): every constraint within the fit's
     tolerance, and the peak joint acceleration over the frames the warp changed (and
     their neighbours) at most ``ACCELERATION_FACTOR`` × the source clip's largest peak.
-    peak_and_calibration: ``source_peak`` of the source, measured before the fit (a fit
-    in place no longer has the source); meters_per_unit: for the messages (None: file
-    units)."""
+    peak_and_calibration: ``source_peak`` of the source near the constrained frames,
+    measured before the fit (a fit in place no longer has the source); meters_per_unit:
+    for the messages (None: file units)."""
     peak, calibration = peak_and_calibration
     F = result.motion.num_frames
     out = constraint_violations(result.constraints, result.tolerance, meters_per_unit, result.body_height)
