@@ -179,6 +179,12 @@ def test_results_within_their_limits_are_ok_and_silent(tmp_path):
     rep = json.loads(out)
     assert code == 0 and rep["ok"] is True and rep["violations"] == [] and warnings(stderr) == []
     assert rep["satisfied"] is True
+    code, out, stderr = run("retarget", RUN, "--to", FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh",
+                            "-o", tmp_path / "r.bvh", "--json", "--strict")
+    rep = json.loads(out)
+    assert code == 0 and rep["ok"] is True and rep["violations"] == [] and warnings(stderr) == []
+    assert rep["constraints"] > 0 and rep["max_constraint_error"] < 1e-6  # the plants held, as checked
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bvh", "r.bvh", "s.bvh"]
 
 
 def _chain(frames, dt):
