@@ -62,7 +62,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
             log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "
                 f"(tolerance {result.tolerance:.4g} units, initial max error {result.initial['max_error']:.4g}) "
                 f"in {result.seconds:.3f} s")
-        limits = check_limits(fit_violations(result, peak, motion.meters_per_unit), strict)
+        limits = check_limits(fit_violations(result, peak, motion.meters_per_unit), strict, quiet)
         save_outputs(result.motion, outputs, out, quiet=quiet)
         data = result.to_dict()
         data.update(limits)

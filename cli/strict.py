@@ -16,13 +16,14 @@ strict_option = click.option(
          "says \"ok\": false.")
 
 
-def check_limits(violations, strict=False):
-    """Log one warning line per violation record (``mocapfit.violations``) and return
-    the report's ``{"ok", "violations"}``; with ``strict``, any violation raises a
-    one-line MocapfitError instead, inside the job's output transaction, so that the
-    job fails and none of its outputs is written."""
-    for v in violations:
-        log(f"warning: {v['message']}")
+def check_limits(violations, strict=False, quiet=False):
+    """Log one warning line per violation record (``mocapfit.violations``; none when
+    ``quiet``) and return the report's ``{"ok", "violations"}``; with ``strict``, any
+    violation raises a one-line MocapfitError instead, inside the job's output
+    transaction, so that the job fails and none of its outputs is written."""
+    if not quiet:
+        for v in violations:
+            log(f"warning: {v['message']}")
     if strict and violations:
         n = len(violations)
         raise MocapfitError(f"--strict: {n} limit{'s' if n > 1 else ''} broken"
