@@ -103,6 +103,7 @@ class StitchResult:
     timings: dict = field(default_factory=dict)
     clips: list = field(default_factory=list)
     changed_frames: tuple = (0, 0)  # [lo, hi): the output frames the warp may change
+    tolerance: float = None  # the fitter's constraint tolerance (file units); None without a warp
 
     def to_dict(self):
         return {
@@ -121,6 +122,7 @@ class StitchResult:
             "levels": self.levels,
             "metrics": self.metrics,
             "timings": self.timings,
+            "tolerance": self.tolerance,
         }
 
 
@@ -256,10 +258,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     J = base.skeleton.num_joints
     source_peak = max(float(joint_accelerations(s.aligned.world_positions()[:, :J], ft).max()) for s in segs)
     timings = {"prepare_seconds": time.perf_counter() - t_start}
-    levels = []
+    levels, tolerance_used = [], None
     if method == "warp":
         t0 = time.perf_counter()
-        motion, reach, levels, crows, fitter_units = _warp(
+        motion, reach, levels, crows, fitter_units, tolerance_used = _warp(
             m0, cons, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
             coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
             joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
@@ -285,7 +287,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
                         constraints=crows, levels=levels, metrics=metrics, body_height=lengths.height,
                         units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_rows(segs),
-                        changed_frames=reach)
+                        changed_frames=reach, tolerance=tolerance_used)
 
 
 def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len):
@@ -305,13 +307,14 @@ def _warp(m0, cons, spacing, ramp_frames, **fit_args):
     """The warp: ``fitter.fit`` of the initial motion ``m0`` to the constraints
     (``fit_args``), confined to the constrained stretch with a ramp of ``ramp_frames``
     (default half the coarsest knot ``spacing``, frames). Returns (motion, changed
-    frames [lo, hi), the fitter's levels, the constraint rows, the fitter's units)."""
+    frames [lo, hi), the fitter's levels, the constraint rows, the fitter's units, its
+    tolerance in file units)."""
     res = fit(m0, cons, **fit_args)
     motion, reach = confine(m0, res.motion, [c.frame for c in cons],
                             int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
     rep = res.to_dict()
     crows = rep.get("constraints") or constraint_rows(motion, cons)
-    return motion, reach, rep.get("levels", []), crows, rep.get("units")
+    return motion, reach, rep.get("levels", []), crows, rep.get("units"), res.tolerance
 
 
 def _checked(clips, method):

@@ -179,32 +179,35 @@ def acceleration_violations(motion, frames, reference_peak, factor=ACCELERATION_
                     peak=peak, source_peak=float(reference_peak))]
 
 
-def held_plant_violations(motion, contacts, tolerance, meters_per_unit=None, body_height=None):
-    """One record per held plant whose point strays from the spot it is held at (the
-    row's ``position``) by more than ``tolerance`` (file units) at some frame of the
-    plant, naming the frame of the worst: a foot that slides during the plant, or one
-    held somewhere else than the report says.
+def held_plant_violations(motion, contacts, constraints, tolerance, meters_per_unit=None, body_height=None):
+    """One record per held plant whose point strays from the path it is held on by more
+    than ``tolerance`` (file units) at some frame of the plant, naming the frame of the
+    worst: a foot that slides off its hold.
 
-    contacts: rows ``{"point", "joint", "start", "end", "position", "kind"}`` (a stitch's
+    contacts: rows ``{"point", "joint", "start", "end", "kind"}`` (a stitch's
     ``contacts``; ``point`` a column of ``world_positions(include_end_sites=True)``,
-    frames [start, end) of ``motion``, ``position`` (3,) file units); only ``kind ==
-    "held"`` rows count."""
-    held = [c for c in contacts if c.get("kind") == "held" and c.get("position") is not None
-            and c["end"] > c["start"]]
+    frames [start, end) of ``motion``); only ``kind == "held"`` rows count. constraints:
+    the stitch's constraint rows ``{"joint", "frame", "target"}``: a held foot follows
+    its sources' own path, so the spot it must be at is the target of its frame."""
+    targets = {(c["joint"], int(c["frame"])): c["target"] for c in constraints if c.get("target") is not None}
+    held = [c for c in contacts if c.get("kind") == "held" and c["end"] > c["start"]]
     if not held:
         return []
     frames = np.unique(np.concatenate([np.arange(c["start"], c["end"]) for c in held]))
     pos = motion[frames].world_positions(include_end_sites=True)
     out = []
     for c in held:
-        rows = np.searchsorted(frames, np.arange(c["start"], c["end"]))
-        d = np.linalg.norm(pos[rows, int(c["point"])] - np.asarray(c["position"], dtype=float), axis=-1)
+        own = [(f, targets[(c["joint"], f)]) for f in range(c["start"], c["end"]) if (c["joint"], f) in targets]
+        if not own:
+            continue
+        fr = np.array([f for f, _ in own])
+        d = np.linalg.norm(pos[np.searchsorted(frames, fr), int(c["point"])] - np.array([x for _, x in own]), axis=-1)
         k = int(np.argmax(d))
         if d[k] > tolerance:
-            frame = int(c["start"]) + k
+            frame = int(fr[k])
             out.append(_record("plant_held", c["joint"], frame, d[k], tolerance, "file units",
                                f"{c['joint']} frame {frame}: held plant (frames {c['start']}-{c['end'] - 1}) "
-                               f"strays {_length(d[k], meters_per_unit, body_height)} from its spot > tolerance "
+                               f"strays {_length(d[k], meters_per_unit, body_height)} from its hold > tolerance "
                                f"{_length(tolerance, meters_per_unit, body_height)}",
                                frames=[int(c["start"]), int(c["end"])]))
     return out
@@ -240,8 +243,11 @@ def fit_violations(result, peak_and_calibration, meters_per_unit=None):
 
 
 def stitch_tolerance(result, tolerance=None):
-    """The constraint tolerance (file units) a stitch's fitter used: ``tolerance`` as
-    given, else the fitter's default for the stitch's unit and body height."""
+    """The constraint tolerance (file units) a stitch's fitter used (``result.tolerance``),
+    else ``tolerance`` as given, else the fitter's default for the stitch's unit and
+    body height."""
+    if getattr(result, "tolerance", None) is not None:
+        return float(result.tolerance)
     if tolerance is not None:
         return float(tolerance)
     return default_tolerance(result.motion, result.body_height, result.units.get("meters_per_unit"))
@@ -253,7 +259,7 @@ def stitch_violations(result, tolerance=None):
     ``changed_frames``, and their neighbours) at most ``ACCELERATION_FACTOR`` × the
     sources' largest peak (the report's ``peak_acceleration_sources``). The warp also
     promises its plants: every constraint within the fitter's tolerance
-    (``stitch_tolerance``) and every held plant's point still within it of its spot."""
+    (``stitch_tolerance``) and every held plant's point still within it of its hold."""
     motion = result.motion
     F = motion.num_frames
     mpu = result.units.get("meters_per_unit")
@@ -267,7 +273,7 @@ def stitch_violations(result, tolerance=None):
     if result.method == "warp":
         tol = stitch_tolerance(result, tolerance)
         out += constraint_violations(result.constraints, tol, mpu, result.body_height)
-        out += held_plant_violations(motion, result.contacts, tol, mpu, result.body_height)
+        out += held_plant_violations(motion, result.contacts, result.constraints, tol, mpu, result.body_height)
     return _sorted(out)
 
 

@@ -147,13 +147,16 @@ def test_stitch_below_reach_warns_once_per_violation_and_exits_0(tight_stitch):
     assert code == 0 and (folder / "out.bvh").exists()
     check_reported(report, stderr, 1e-9)
     assert of_limit(report, "constraint_tolerance")
-    # Every held plant whose point leaves its spot by more than 1e-9 units: measured here
-    # on the written file, whose decimals move a held point by well under 1e-4 units.
+    # Every held plant whose point leaves its hold (the constraint target of each of its
+    # frames: a held foot follows its sources' path) by more than 1e-9 units: measured
+    # here on the written file, whose decimals move a held point by well under 1e-4 units.
     pos = load_motion(folder / "out.bvh").world_positions(include_end_sites=True)
+    targets = {(c["joint"], c["frame"]): c["target"] for c in report["constraints"]}
     moved = {}
     for c in report["contacts"]:
         if c["kind"] == "held":
-            d = np.linalg.norm(pos[c["start"]:c["end"], c["point"]] - c["position"], axis=-1)
+            fr = [f for f in range(c["start"], c["end"]) if (c["joint"], f) in targets]
+            d = np.linalg.norm(pos[fr, c["point"]] - np.array([targets[(c["joint"], f)] for f in fr]), axis=-1)
             moved[(c["joint"], c["start"])] = d.max()
     plants = {(v["joint"], v["frames"][0]): v for v in of_limit(report, "plant_held")}
     assert plants.keys() == {k for k, d in moved.items() if d > 1e-4}
