@@ -394,19 +394,26 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
     fb = np.clip(jn.b + frames - ws, 0, B.aligned.num_frames - 1)
     bt = beta[np.clip(frames - ws + 1, 0, len(beta) - 1)]
     c = ws + (int(np.argmax(jn.beta >= DOMINANT)) if n else 0)
-    PA, QA = _foot_pose(A, fa, pts, J)
     if all(e <= c for _, _, e in comp):
-        return PA, QA
-    PB, QB = _foot_pose(B, fb, pts, J)
+        return _foot_pose(A, fa, pts, J)
     if all(s >= c for _, s, _ in comp):
-        return PB, QB
-    both = A.mask[fa][:, ks] & B.mask[fb][:, ks]  # (T, C): the sources plant it at once
+        return _foot_pose(B, fb, pts, J)
+    # Each source's own plant of this foot at the switch: its path within it, held at
+    # its ends beyond it (A's foot lifts before the plant ends in the output, B's lands
+    # after it starts; other plants of the clip, a step later, are another spot).
+    ext_a = _plant_extent(A.mask[:, ks], int(jn.a + c - 1 - ws), before=True)
+    ext_b = _plant_extent(B.mask[:, ks], int(jn.b + c - ws), before=False)
+    if ext_a is None or ext_b is None:
+        return _foot_pose(A if ext_b is None else B, fa if ext_b is None else fb, pts, J)
+    ca_, cb_ = np.clip(fa, *ext_a), np.clip(fb, *ext_b)
+    PA, QA = _foot_pose(A, ca_, pts, J)
+    PB, QB = _foot_pose(B, cb_, pts, J)
+    both = (fa == ca_) & (fb == cb_)  # (T,): frames inside both sources' plants
     if both.any():
-        xa, xb = PA[both], PB[both]
+        xa, xb = PA[both].reshape(-1, 3), PB[both].reshape(-1, 3)
     else:
         # Planted in turn (the gap between them filled): A's last planted pose, B's first.
-        ta, tb = np.flatnonzero(frames < c)[-1], np.flatnonzero(frames >= c)[0]
-        xa, xb = PA[ta], PB[tb]
+        xa, xb = PA[np.argmax(fa >= ext_a[1]) - 1 if (fa >= ext_a[1]).any() else -1], PB[int(np.argmax(fb >= ext_b[0]))]
     theta, ca, cb = _ground_fit(xa, xb, up)
     lam = float(bt.mean())
     common = ca + lam * (cb - ca)
@@ -415,7 +422,31 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
     pb = quat.rotate(rb, PB - cb) + common
     P = pa * (1.0 - bt)[:, None, None] + pb * bt[:, None, None]
     Q = quat.slerp(quat.mul(ra, QA), quat.mul(rb, QB), np.broadcast_to(bt[:, None], QA.shape[:2]))
-    return _rigid_chain(P, Q, pts, A.aligned, fa, B.aligned, fb, bt), Q
+    return _rigid_chain(P, Q, pts, A.aligned, ca_, B.aligned, cb_, bt), Q
+
+
+def _plant_extent(mask, frame, before):
+    """(first, last) frames of the run of ``mask (F, C)``'s any-column plant (a foot
+    planted by any of its points) holding ``frame``, else the nearest one on the side
+    given (``before``: the last ending at or before it; else the first starting at or
+    after it); None where there is none."""
+    starts, ends = runs(mask.any(axis=1))
+    if not len(starts):
+        return None
+    inside = np.flatnonzero((starts <= frame) & (frame < ends))
+    if len(inside):
+        k = int(inside[0])
+    elif before:
+        k = np.flatnonzero(ends <= frame)
+        if not len(k):
+            return None
+        k = int(k[-1])
+    else:
+        k = np.flatnonzero(starts >= frame)
+        if not len(k):
+            return None
+        k = int(k[0])
+    return int(starts[k]), int(ends[k]) - 1
 
 
 def _rigid_chain(P, Q, pts, ma, fa, mb, fb, bt):
