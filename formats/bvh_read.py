@@ -3,7 +3,7 @@ them and the block's values.
 
 Any file either becomes a Motion meeting ``validate.check_motion`` (at least one frame,
 frame time 1e-4..10 s, lengths within ±1e9 units, Euler angles within ±1e6 degrees,
-names without control characters, any nesting depth) or raises one ``InputError``
+names without control characters, joints nested at most MAX_DEPTH levels) or raises one ``InputError``
 naming the file and line. The header's tokens (keywords case-insensitive, any
 whitespace, line endings CR/LF/CRLF/mixed) come from ``bvh_syntax``, the MOTION block's
 values from ``bvh_block``. Position channels on a joint replace its OFFSET for that
@@ -14,7 +14,7 @@ from pathlib import Path
 
 from mocapfit.errors import InputError
 from mocapfit.skeleton import Skeleton
-from mocapfit.validate import MAX_JOINT_FRAMES, MAX_LENGTH, check_frame_time, check_motion
+from mocapfit.validate import MAX_DEPTH, MAX_JOINT_FRAMES, MAX_LENGTH, check_frame_time, check_motion
 
 from .bvh_block import block_start, parse_motion_block
 from .bvh_syntax import CONTROL, Tokens, show
@@ -52,7 +52,7 @@ def parse_bvh(data, path="<bvh>"):
 
 
 def _parse_hierarchy(tk):
-    """The Skeleton of the HIERARCHY block; joints nest by an explicit stack (any depth)."""
+    """The Skeleton of the HIERARCHY block; joints nest by an explicit stack (at most MAX_DEPTH levels)."""
     tok, off = tk.next("'HIERARCHY'")
     if tok.lower() != "hierarchy":
         tk.error(f"expected 'HIERARCHY' at the start of a BVH file, found {show(tok)}", off)
@@ -124,6 +124,8 @@ def _parse_hierarchy(tk):
         if low == "}":
             open_joints.pop()
         elif low == "joint":
+            if len(open_joints) >= MAX_DEPTH:  # refused here, before reading thousands more levels
+                tk.error(f"joints nest more than {MAX_DEPTH} levels deep (the most mocapfit reads)", off)
             open_joints.append(joint_head(open_joints[-1]))
         elif low == "end":
             tk.expect("Site", "'Site' after 'End'")

@@ -36,12 +36,20 @@ class _Tree:
         # tips: End Sites and childless joints without one, per subtree.
         self.tips = np.zeros(J, dtype=int)
         self.reach = np.zeros(J)  # longest summed bone length down to a tip
+        # nxt: the next point of each joint's main line (-1: none); line_joints: the kept
+        # joints on main_path(j), so a query per joint stays linear in depth overall.
+        self.nxt = np.full(J, -1, dtype=int)
+        self.line_joints = np.zeros(J, dtype=int)
         for j in range(J - 1, -1, -1):
             own = len(self.ends[j]) + (1 if not self.kids[j] and not self.ends[j] else 0)
             self.tips[j] = own + sum(self.tips[c] for c in self.kids[j])
-            cand = [self.length[c] + self.reach[c] for c in self.kids[j]]
-            cand += [self.end_length[e - J] for e in self.ends[j]]
-            self.reach[j] = max(cand, default=0.0)
+            opts = [(self.length[k] + self.reach[k], k) for k in self.kids[j]]
+            opts += [(self.end_length[e - J], e) for e in self.ends[j]]
+            if opts:
+                self.reach[j], self.nxt[j] = max(opts)
+            below = self.nxt[j]
+            self.line_joints[j] = int(self.length[j] > self.eps) + (self.line_joints[below] if 0 <= below < J else 0)
+        self.depths = skel.depths()
 
     def bone(self, p):
         """Rest length of the bone ending at point p (a joint or End Site column)."""
@@ -50,17 +58,10 @@ class _Tree:
     def main_path(self, c):
         """Points from joint c down its longest line to a tip (End Site last if any)."""
         out = [c]
-        j = c
-        while True:
-            opts = [(self.length[k] + self.reach[k], k) for k in self.kids[j]]
-            opts += [(self.end_length[e - self.J], e) for e in self.ends[j]]
-            if not opts:
-                return out
-            _, nxt = max(opts)
-            out.append(nxt)
-            if nxt >= self.J:
-                return out
-            j = nxt
+        while c < self.J and self.nxt[c] >= 0:
+            c = int(self.nxt[c])
+            out.append(c)
+        return out
 
     def kept(self, path):
         """The points of a path at distinct rest positions (zero-length joints dropped:
@@ -68,7 +69,7 @@ class _Tree:
         return [p for p in path if self.bone(p) > self.eps]
 
     def depth(self, j):
-        return len(self.skel.chain(j))
+        return int(self.depths[j])
 
 
 def _within(skel, j):
@@ -124,7 +125,7 @@ def _three(tree, top, branch, named, end):
 
 
 def _leg_like(tree, c):
-    return tree.tips[c] <= 3 and len([p for p in tree.kept(tree.main_path(c)) if p < tree.J]) >= 3
+    return tree.tips[c] <= 3 and tree.line_joints[c] >= 3
 
 
 def _pick_pair(tree, cands):
@@ -300,7 +301,7 @@ def _chest_and_arms(tree, named, pel, torso, in_legs):
             start = max(rest, key=lambda c: tree.tips[c]) if rest else None
         j = start
         while j is not None:
-            arms = [c for c in tree.kids[j] if len([p for p in tree.kept(tree.main_path(c)) if p < J]) >= 3]
+            arms = [c for c in tree.kids[j] if tree.line_joints[c] >= 3]
             if len(arms) >= 2 and len(tree.kids[j]) >= 3:
                 # Three arm-like branches (a long neck chain): the pair most alike are arms.
                 arms = _pick_pair(tree, arms)

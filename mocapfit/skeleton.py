@@ -75,6 +75,20 @@ class Skeleton:
             out.append(int(self.parents[out[-1]]))
         return out[::-1]
 
+    def depths(self):
+        """(J,) int: joints on each joint's chain from the root (the root 1), i.e.
+        ``len(chain(j))``; by pointer doubling, so O(J log depth) whatever the nesting."""
+        jump = self.parents.copy()
+        depth = np.ones(self.num_joints, dtype=int)
+        live = np.flatnonzero(jump >= 0)
+        while live.size:
+            # depth[j] counts the joints from j up to (not including) jump[j]
+            up = jump[live]
+            depth[live] += depth[up]
+            jump[live] = jump[up]
+            live = live[jump[live] >= 0]
+        return depth
+
     def end_site_of(self, j):
         """Index into the End Site arrays of joint ``j``'s End Site, or None."""
         hits = np.flatnonzero(self.end_site_parents == j)

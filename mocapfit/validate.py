@@ -25,6 +25,10 @@ MAX_METERS_PER_UNIT = 1e9
 # frame rate a USD stage can state).
 MIN_FRAME_TIME = Fraction(1, 10000)
 MAX_FRAME_TIME = Fraction(10)
+# Joints nest at most this many levels (the root is level 1): a real rig nests tens (a
+# spine, neck and finger: under 40; a long tail or tentacle a few hundred), and a bound
+# far above them keeps every walk of a chain (IK, limbs, the body's roles) short.
+MAX_DEPTH = 1000
 
 
 def check_lengths(values, source, field):
@@ -80,6 +84,10 @@ def check_motion(motion, source):
     if len(ends) and (ends.min() < 0 or ends.max() >= skel.num_joints):
         raise InputError(f"an End Site's parent index is outside 0..{skel.num_joints - 1}", source,
                          field="end sites")
+    if skel.num_joints > MAX_DEPTH and skel.depths().max() > MAX_DEPTH:
+        j = int(skel.depths().argmax())
+        raise InputError(f"joint {skel.names[j]!r} nests {skel.depths()[j]} levels deep, more than the "
+                         f"{MAX_DEPTH} mocapfit reads", source, field="joints")
     check_frame_time(motion.frame_time, source)
     check_lengths(skel.offsets, source, "joint offsets")
     check_lengths(skel.end_site_offsets, source, "End Site offsets")

@@ -4,7 +4,7 @@ Seeded mutations of the fixture BVHs (cut to a few frames, or whole): truncation
 flipped or inserted bytes, deleted/duplicated/swapped lines, wrong channel counts and
 names, wrong ``Frames:``, NaN/inf/1e308 and other hostile literals in values and
 OFFSETs, zero frames, hostile frame times, odd joint names, CRLF/CR/tabs/blank lines,
-trailing garbage, keyword case and spacing, and generated deep (up to 5000) and wide
+trailing garbage, keyword case and spacing, and generated deep (up to 5000: beyond MAX_DEPTH refused) and wide
 hierarchies. Each case must either
 
 * read, describe (``info``'s numbers all finite), write as BVH and read back to the
@@ -37,6 +37,7 @@ from mocapfit.cli.info import describe
 from mocapfit.errors import InputError
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.formats.bvh import channel_values, format_bvh, parse_bvh, read_bvh, write_bvh
+from mocapfit.validate import MAX_DEPTH
 
 from bvh_refusals import assert_refused_at
 from conftest import FIXTURES, ROOT, time_limit
@@ -551,11 +552,12 @@ def test_pinned_hostile_inputs_refused_at_their_line(name, tmp_path):
 
 
 def test_deep_wide_odd_names_and_bounds_accepted(tmp_path):
-    # 5000 nested joints (was a RecursionError at ~1000): FK reaches one unit per joint.
-    m = parse_bvh(deep_chain(5000, frames=1))
-    assert m.num_joints == 5001 and m.skeleton.parents[-1] == 4999
+    # MAX_DEPTH nested joints, the most read (was a RecursionError at ~1000; deeper is
+    # refused, tests/test_depth.py): FK reaches one unit per joint.
+    m = parse_bvh(deep_chain(MAX_DEPTH - 1, frames=1))
+    assert m.num_joints == MAX_DEPTH and m.skeleton.parents[-1] == MAX_DEPTH - 2
     rest = m.replace(rotations=quat.identity(m.rotations.shape[:2]))
-    assert rest.world_positions(True)[0, -1, 1] == pytest.approx(5001.0 + m.translations[0, 0, 1])
+    assert rest.world_positions(True)[0, -1, 1] == pytest.approx(MAX_DEPTH + m.translations[0, 0, 1])
     text = format_bvh(m)
     # Indentation stops at 64 tabs (+2 inside an End Site): linear, not quadratic, text.
     assert max(len(line) - len(line.lstrip("\t")) for line in text.splitlines()) == 66
