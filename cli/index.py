@@ -59,6 +59,43 @@ def motion_files(sources):
     return out
 
 
+def read_motion_bytes(path, data):
+    """The index's and the library stitch's reader: a BVH clip parsed from the very bytes
+    the library hashed (``data``); USD opened by path (the caller checks the file is
+    still the one hashed)."""
+    from mocapfit.formats import BVH_EXTENSIONS, load_motion
+    from mocapfit.formats.bvh import parse_bvh
+
+    if str(path).lower().endswith(BVH_EXTENSIONS):
+        return parse_bvh(data, path)
+    return load_motion(path)
+
+
+_FS_IOC_GETFLAGS = 0x80086601  # Linux: the inode flags chattr sets
+_APPEND_ONLY_FLAGS = 0x10 | 0x20  # FS_IMMUTABLE_FL, FS_APPEND_FL
+
+
+def _append_only(folder):
+    """Whether ``folder`` is append-only or immutable (chattr +a / +i): files can be
+    added but never removed, so SQLite's journal (and a new library's temporary) would
+    stay there for good. False where the flags cannot be read."""
+    try:
+        import array
+        import fcntl
+
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except (ImportError, OSError):
+        return False
+    try:
+        flags = array.array("i", [0])
+        fcntl.ioctl(fd, _FS_IOC_GETFLAGS, flags, True)
+        return bool(flags[0] & _APPEND_ONLY_FLAGS)
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
 def _check_output(path, files):
     folder = os.path.dirname(os.path.abspath(path))
     if os.path.isdir(path):
@@ -67,6 +104,11 @@ def _check_output(path, files):
         raise InputError("the output folder does not exist", path)
     if not os.access(folder, os.W_OK):
         raise InputError("the output folder is not writable", path)
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise InputError("is not a regular file: give the library file's name (LIB.sqlite)", path)
+    if _append_only(folder):
+        raise InputError("the output folder is append-only (files cannot be removed from it, so SQLite's "
+                         "journal would stay): index into another folder", path)
     if any(os.path.abspath(path) == p for p, _ in files):
         raise InputError("the library would overwrite one of its inputs", path)
 
@@ -122,11 +164,26 @@ def _dask_map(scheduler):
     return run, client.close
 
 
-def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
-    """Index the motion files of ``sources`` into the library ``output``; returns the
-    report dict (``library.IndexReport.to_dict`` plus the library's stats)."""
+def _build(output, files, **kw):
+    """``library.build_index`` into ``output``; a new library is built in a temporary
+    beside it and renamed into place when whole, so that a failed or interrupted first
+    index leaves no file (and two first runs at once leave one whole library, each
+    run's clips once)."""
     from mocapfit import library
-    from mocapfit.formats import load_motion
+    from mocapfit.formats.atomic import atomic_output
+
+    if os.path.exists(output):
+        return library.build_index(output, files, read_motion_bytes, **kw)
+    with atomic_output(output) as tmp:
+        return library.build_index(tmp, files, read_motion_bytes, **kw)
+
+
+def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=None):
+    """Index the motion files of ``sources`` into the library ``output``; returns the
+    report dict (``library.IndexReport.to_dict`` plus the library's stats). ``wait``:
+    seconds to wait for another index writing ``output`` (default LOCK_TIMEOUT)."""
+    from mocapfit import library
+    from mocapfit.library_store import LOCK_TIMEOUT
 
     files = motion_files(sources)
     _check_output(output, files)
@@ -144,8 +201,8 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
                 bar.advance(what=os.path.basename(path))
 
         try:
-            rep = library.build_index(output, files, load_motion, map=run_map, on_file=on_file, k=k,
-                                      window_seconds=window)
+            rep = _build(output, files, map=run_map, on_file=on_file, k=k, window_seconds=window,
+                         lock_timeout=LOCK_TIMEOUT if wait is None else wait)
         finally:
             close()
     out = rep.to_dict()
@@ -176,11 +233,13 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
               help="Transitions kept per clip, exit window and target tag.")
 @click.option("--window", default=1.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
               metavar="SECONDS", help="Exit window: the k best transitions are kept per this much of each clip.")
+@click.option("--wait", default=None, type=click.FloatRange(min=0.0, max=86400.0), metavar="SECONDS",
+              help="How long to wait for another index writing the same library (default 60).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option
-def index(sources, output, jobs, scheduler, k, window, as_json):
+def index(sources, output, jobs, scheduler, k, window, wait, as_json):
     """Index motion files (folders, globs, files) into the library LIB.sqlite: clips, tags,
     skeletons, pose features and candidate transitions."""
-    rep = run_index(sources, output, jobs=jobs, scheduler=scheduler, k=k, window=window)
+    rep = run_index(sources, output, jobs=jobs, scheduler=scheduler, k=k, window=window, wait=wait)
     if as_json:
         emit_json(rep)

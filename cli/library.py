@@ -12,7 +12,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 
-from .common import Progress, emit_json, job_outputs, level_logger, load, log, provenance, quiet_option
+from .common import Progress, emit_json, job_outputs, level_logger, log, provenance, quiet_option
 from .stitch_output import finish_stitch, stitch_metres_per_unit
 
 
@@ -130,7 +130,14 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         raise MocapfitError("give -o OUT for the stitched motion (or --dry-run to print the plan)")
     inputs = sorted({p["path"] for p in plan.pieces}) + [str(library)]
     with job_outputs(outputs, report, thumbnail, inputs=inputs) as out:
-        read = functools.lru_cache(maxsize=None)(load)
+        from mocapfit.library_store import indexed_reader
+
+        from .index import read_motion_bytes
+
+        # Each clip checked against the library (size, time, hash) and parsed from the bytes hashed.
+        read = functools.lru_cache(maxsize=None)(indexed_reader(library, read_motion_bytes))
+        for path in inputs[:-1]:  # every clip checked before any work
+            read(path)
         first = read(plan.pieces[0]["path"])
         from mocapfit.analysis import body_height
 

@@ -10,32 +10,44 @@ Reading files is the caller's: ``read(path) -> Motion`` (the CLI passes
 from dataclasses import dataclass, field
 import json
 import os
+import stat
 import time
 
 from .body import joint_roles
 from .errors import MocapfitError
 from .library_candidates import find_transitions
 from .library_features import clip_features
-from .library_store import Library, file_hash, store_clip, store_transitions
+from .library_store import (LOCK_TIMEOUT, MAX_FILE_BYTES, FileUnreadable, Library, parse_snapshot, snapshot,
+                            stamp_of, store_clip, store_transitions)
 from .library_tags import path_tags
 
 
 def read_clip(item):
-    """Worker: ``item = (path, read)`` -> ("ok", path, (ClipFeatures, skeleton names,
-    roles)) or ("error", path, one-line message). Never raises for a bad file (even
-    for a reader's internal error on it); KeyboardInterrupt and SystemExit pass."""
-    path, read = item
+    """Worker: ``item = (path, read[, max_bytes])`` -> (status, path, payload, Stamp of
+    the bytes read or None): ("ok", path, (ClipFeatures, skeleton names, roles), stamp),
+    ("error", path, one-line message, stamp) for a file whose bytes do not read as a
+    clip, ("unreadable", path, one-line message, None) for one that is gone, not a
+    regular file, too large or changed while it was read. Never raises for a bad file
+    (even for a reader's internal error on it); KeyboardInterrupt and SystemExit pass.
+    ``read`` is ``read(path, data)`` (parses the bytes hashed) or ``read(path)``
+    (``library_store.parse_snapshot``)."""
+    path, read, max_bytes = (*item, MAX_FILE_BYTES)[:3]
+    stamp = None
     try:
-        motion = read(path)
+        data, stamp = snapshot(path, max_bytes)
+        motion = parse_snapshot(path, read, data, stamp)
+        del data
         feat = clip_features(motion)
         roles = [None if r is None else list(r) for r in joint_roles(motion.skeleton)]
-        return "ok", path, (feat, list(motion.skeleton.names), roles)
+        return "ok", path, (feat, list(motion.skeleton.names), roles), stamp
+    except FileUnreadable as e:
+        return "unreadable", path, " ".join(str(e).split()), None
     except MocapfitError as e:
-        return "error", path, " ".join(str(e).split())
+        return "error", path, " ".join(str(e).split()), stamp
     except OSError as e:
-        return "error", path, f"{path}: {e.strerror or ' '.join(str(e).split())}"
+        return "unreadable", path, f"{path}: {e.strerror or ' '.join(str(e).split())}", None
     except Exception as e:  # noqa: BLE001 - a reader's bug on one file must not stop the index
-        return "error", path, f"{path}: internal error: {type(e).__name__}: {' '.join(str(e).split())}"
+        return "error", path, f"{path}: internal error: {type(e).__name__}: {' '.join(str(e).split())}", stamp
 
 
 @dataclass
@@ -71,35 +83,41 @@ class _Run:
     touched: set = field(default_factory=set)  # signatures whose transitions are searched again
 
 
-def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seconds=1.0):
+def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seconds=1.0,
+                max_bytes=MAX_FILE_BYTES, lock_timeout=LOCK_TIMEOUT):
     """Index ``files`` (a list of ``(path, label)``: the tags come from the label) into
-    the library ``db_path`` (made if absent). ``read(path) -> Motion`` reads one file
-    (picklable when ``map`` runs in other processes); ``map(fn, items)`` yields
+    the library ``db_path`` (made if absent). ``read(path, data) -> Motion`` parses one
+    file's bytes as read and hashed (or ``read(path) -> Motion`` reads it again, checked
+    unchanged after); picklable when ``map`` runs in other processes. Only regular files
+    of at most ``max_bytes`` are read. ``map(fn, items)`` yields
     ``fn(item)`` for each (any order; default the built-in). ``on_file(status, path,
     message)`` is called per file: "read", "unchanged", "skipped", "removed".
 
     Incremental: a file whose size and modification time (else content hash) are as
     indexed is not read again; clips no longer among ``files`` are removed; a file that
-    fails to read is skipped (one message) and never stops the index. The candidate
-    transitions of every skeleton signature that gained, changed or lost a clip are
-    searched again from the stored features. One SQLite transaction: an interrupted run
+    fails to read, vanishes, changes while read or has a name that is not UTF-8 is
+    skipped (one message) and never stops the index. The candidate transitions of every
+    skeleton signature that gained, changed or lost a clip are searched again from the
+    stored features. One SQLite transaction, taken before the library is read (another
+    index into the same file waits for it, up to ``lock_timeout`` seconds): an interrupted run
     leaves the library as it was. Returns an :class:`IndexReport`."""
     t0 = time.perf_counter()
     rep = IndexReport()
-    lib = Library(db_path, create=True)
+    lib = Library(db_path, create=True, timeout=lock_timeout)
     db = lib.db
     try:
+        db.execute("BEGIN IMMEDIATE")  # the write lock first: two runs never read the same old rows
         run = _Run(db, rep, on_file or (lambda *a: None),
                    {p: (cid, h, size, mt, sig) for cid, p, h, size, mt, sig in
                     db.execute("SELECT id, path, hash, size, mtime_ns, signature FROM clips")},
                    {p: (h, size, mt, err) for p, h, size, mt, err in
                     db.execute("SELECT path, hash, size, mtime_ns, error FROM skipped")})
         for path, label in files:
-            _scan(run, os.path.abspath(str(path)), str(label))
+            _scan(run, os.path.abspath(str(path)), str(label), max_bytes)
         _drop_vanished(run)
         to_read = _to_read(run)
         t1 = time.perf_counter()
-        _read_files(run, to_read, read, map)
+        _read_files(run, to_read, read, map, max_bytes)
         t2 = time.perf_counter()
         for sig in sorted(run.touched):
             _search_signature(lib, sig, k, window_seconds)
@@ -112,16 +130,38 @@ def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seco
         t3 = time.perf_counter()
         rep.seconds = {"scan": t1 - t0, "read": t2 - t1, "transitions": t3 - t2, "total": t3 - t0}
     except BaseException:
-        db.rollback()
+        try:
+            db.rollback()
+        except MocapfitError:  # the error that stopped the run is the one to report
+            pass
         raise
     finally:
         lib.close()
     return rep
 
 
-def _scan(run, path, label):
+def _skip(run, path, message):
+    run.rep.skipped.append({"path": path, "error": message, "unchanged": False})
+    run.note("skipped", path, message)
+
+
+def shown_path(path):
+    """``path`` as text a message and JSON can carry: bytes that are not UTF-8 shown as
+    ``\\xNN`` escapes."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def _scan(run, path, label, max_bytes):
     """Queue input ``path``: to read, or unchanged (same size and mtime, or same hash:
-    its stored size and mtime are updated); a path that cannot be stat'ed is skipped."""
+    its stored size and mtime are updated); a path that cannot be stat'ed, is not a
+    regular file or whose name is not UTF-8 (SQLite holds text) is skipped."""
+    try:
+        path.encode("utf-8")
+        label.encode("utf-8")
+    except UnicodeEncodeError:
+        shown = shown_path(path)
+        _skip(run, shown, f"{shown}: the file name is not UTF-8 (rename it to index it)")
+        return
     if path in run.wanted:
         return
     run.wanted.add(path)
@@ -129,8 +169,10 @@ def _scan(run, path, label):
     try:
         st = os.stat(path)
     except OSError as e:
-        run.rep.skipped.append({"path": path, "error": f"{path}: {e.strerror}", "unchanged": False})
-        run.note("skipped", path, f"{path}: {e.strerror}")
+        _skip(run, path, f"{path}: {e.strerror}")
+        return
+    if not stat.S_ISREG(st.st_mode):
+        _skip(run, path, f"{path}: not a regular file")
         return
     run.stat_of[path] = (st.st_size, st.st_mtime_ns)
     prev = run.known.get(path) or run.bad.get(path)
@@ -141,7 +183,11 @@ def _scan(run, path, label):
     if (size, mt) == run.stat_of[path]:
         run.todo.append((path, None, True))
         return
-    h = file_hash(path)
+    try:
+        h = stamp_of(path, max_bytes).hash
+    except FileUnreadable as e:
+        _skip(run, path, " ".join(str(e).split()))
+        return
     if h == h_prev:
         table = "clips" if path in run.known else "skipped"
         run.db.execute(f"UPDATE {table} SET size=?, mtime_ns=? WHERE path=?", (*run.stat_of[path], path))
@@ -184,14 +230,17 @@ def _to_read(run):
     return to_read
 
 
-def _read_files(run, to_read, read, map):
+def _read_files(run, to_read, read, map, max_bytes):
     """Read ``to_read`` ([(path, hash or None)]) by ``map(read_clip, ...)`` and store each
-    clip, or its error as a skipped file."""
+    clip, or its error as a skipped file, with the hash, size and modification time of
+    the bytes read; a file unreadable now (gone, changed while read) is skipped and its
+    rows left as they were."""
     db, rep = run.db, run.rep
-    hashes = {p: h for p, h in to_read}
-    for status, path, payload in map(read_clip, [(p, read) for p, _ in to_read]):
-        h = hashes[path] or file_hash(path)
-        size, mt = run.stat_of[path]
+    for status, path, payload, stamp in map(read_clip, [(p, read, max_bytes) for p, _ in to_read]):
+        if status == "unreadable":
+            _skip(run, path, payload)
+            continue
+        h, size, mt = stamp.hash, stamp.size, stamp.mtime_ns
         if status == "error":
             db.execute("DELETE FROM clips WHERE path=?", (path,))
             if path in run.known:

@@ -7,11 +7,14 @@ Feature arrays are stored as float32 blobs; times are seconds; "file frames" are
 0-based frames of a clip at its own rate.
 """
 
+from collections import namedtuple
 from fractions import Fraction
 import hashlib
+import inspect
 import json
 import os
 import sqlite3
+import stat
 import time
 
 import numpy as np
@@ -22,6 +25,11 @@ from .library_tags import clip_matches, path_tags
 
 SCHEMA_VERSION = 1
 HASH_CHUNK = 1 << 20  # bytes read at a time for a file's hash
+# A clip file larger than this is not read (a library holds takes, not 30 GB dumps; a
+# link to /dev/zero is refused as not a regular file before this).
+MAX_FILE_BYTES = 1 << 30
+# Seconds a command waits for another one writing the library (an index) to finish.
+LOCK_TIMEOUT = 60.0
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -92,6 +100,252 @@ def file_hash(path):
     return h.hexdigest()
 
 
+class FileUnreadable(MocapfitError):
+    """A clip file that cannot be read as it is now (gone, not a regular file, too large,
+    changed while it was read): one line, the file is skipped and the run goes on."""
+
+
+# What a read saw of a file: sha256 of the bytes read, their count, the modification
+# time (ns) and ``ident`` (device, inode, size, mtime, ctime) to tell whether the file
+# is still the one read.
+Stamp = namedtuple("Stamp", "hash size mtime_ns ident")
+
+
+def _ident(st):
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def _kind(mode):
+    for test, what in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return what
+    return "not a regular file"
+
+
+def _open_regular(path, max_bytes):
+    """(fd, stat) of ``path`` opened for reading without blocking (a FIFO opens at once)
+    when it is a regular file of at most ``max_bytes``; else FileUnreadable."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        raise FileUnreadable(f"{path}: {e.strerror}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise FileUnreadable(f"{path}: {_kind(st.st_mode)}, not a regular file")
+    if st.st_size > max_bytes:
+        os.close(fd)
+        raise FileUnreadable(f"{path}: {st.st_size} bytes, more than the {max_bytes} a library clip may have")
+    return fd, st
+
+
+def snapshot(path, max_bytes=MAX_FILE_BYTES):
+    """(bytes, Stamp) of the regular file ``path``, read once through one descriptor: the
+    hash is of exactly these bytes. FileUnreadable when it is not a regular file, is
+    larger than ``max_bytes``, cannot be opened or changes size while read."""
+    fd, st = _open_regular(path, max_bytes)
+    buf = bytearray(st.st_size + 1)  # one byte more: a file that grew is seen
+    view, n = memoryview(buf), 0
+    try:
+        while n < len(buf):
+            got = os.readv(fd, [view[n:]])
+            if not got:
+                break
+            n += got
+    except OSError as e:
+        raise FileUnreadable(f"{path}: {e.strerror}") from None
+    finally:
+        view.release()
+        os.close(fd)
+    if n != st.st_size:
+        raise FileUnreadable(f"{path}: changed while it was read")
+    del buf[n:]
+    data = bytes(buf)
+    return data, Stamp(hashlib.sha256(data).hexdigest(), st.st_size, st.st_mtime_ns, _ident(st))
+
+
+def stamp_of(path, max_bytes=MAX_FILE_BYTES):
+    """The Stamp of the regular file ``path``, hashed in chunks (nothing kept); the
+    same refusals as :func:`snapshot`."""
+    fd, st = _open_regular(path, max_bytes)
+    h = hashlib.sha256()
+    try:
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            for chunk in iter(lambda: f.read(HASH_CHUNK), b""):
+                h.update(chunk)
+    except OSError as e:
+        raise FileUnreadable(f"{path}: {e.strerror}") from None
+    if not still_same(path, _ident(st)):
+        raise FileUnreadable(f"{path}: changed while it was read")
+    return Stamp(h.hexdigest(), st.st_size, st.st_mtime_ns, _ident(st))
+
+
+def still_same(path, ident):
+    """Whether ``path`` is still the file ``ident`` (a Stamp's) describes: same device,
+    inode, size, modification and change time (a rename over it, a rewrite in place or
+    a ``touch`` back to the old time all change one)."""
+    try:
+        return _ident(os.stat(path)) == ident
+    except OSError:
+        return False
+
+
+def _takes_bytes(read):
+    """Whether the reader is ``read(path, data)`` (parses the bytes given) rather than
+    ``read(path)``."""
+    try:
+        params = inspect.signature(read).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(positional) >= 2 or any(p.kind == p.VAR_POSITIONAL for p in params)
+
+
+def parse_snapshot(path, read, data, stamp):
+    """The Motion of ``path`` whose bytes ``data`` (Stamp ``stamp``) were read by
+    :func:`snapshot`: ``read(path, data)`` parses these very bytes (a USD reader may
+    still open the path); a ``read(path)`` reads the file again. Either way the file
+    must then still be the one hashed, whatever the read gave (else FileUnreadable: it
+    changed while it was read)."""
+    gone = FileUnreadable(f"{path}: changed while it was read")
+    try:
+        motion = read(path, data) if _takes_bytes(read) else read(path)
+    except Exception:
+        if not still_same(path, stamp.ident):
+            raise gone from None
+        raise
+    if not still_same(path, stamp.ident):
+        raise gone
+    return motion
+
+
+def read_stamped(path, read, max_bytes=MAX_FILE_BYTES):
+    """(Motion, Stamp) of ``path``: :func:`snapshot` then :func:`parse_snapshot`."""
+    data, st = snapshot(path, max_bytes)
+    return parse_snapshot(path, read, data, st), st
+
+
+def indexed_reader(library, read):
+    """A ``read(path) -> Motion`` for the clips of ``library`` (a path or Library) that
+    refuses, in one MocapfitError naming the file and ``mocapfit index`` as the fix, a
+    file whose size, modification time or contents are no longer as indexed (the stitch
+    would cut another take at the planned frames); ``read`` is ``read(path, data)`` or
+    ``read(path)`` as for :func:`read_stamped`."""
+    own = not isinstance(library, Library)
+    lib = Library(library) if own else library
+    try:
+        stored = {p: (h, size, mt) for p, h, size, mt in lib.db.execute("SELECT path, hash, size, mtime_ns FROM clips")}
+    finally:
+        if own:
+            lib.close()
+    name = lib.path
+
+    def changed(path, why):
+        return MocapfitError(f"{path}: {why} since it was indexed into {name}: run mocapfit index on it again")
+
+    def read_indexed(path):
+        path = os.path.abspath(str(path))
+        if path not in stored:
+            raise MocapfitError(f"{path}: not a clip of {name} (see mocapfit library LIB list)")
+        h, size, mt = stored[path]
+        try:
+            st = os.stat(path)
+        except OSError as e:
+            raise changed(path, f"{e.strerror.lower()}") from None
+        if (st.st_size, st.st_mtime_ns) != (size, mt):
+            raise changed(path, "its size or modification time changed")
+        try:
+            motion, now = read_stamped(path, read)
+        except FileUnreadable as e:
+            raise changed(path, str(e).removeprefix(f"{path}: ")) from None
+        if (now.hash, now.size, now.mtime_ns) != (h, size, mt):
+            raise changed(path, "its contents changed")
+        return motion
+
+    return read_indexed
+
+
+class _Cursor(sqlite3.Cursor):
+    """A cursor whose SQLite errors are one-line MocapfitErrors naming the library."""
+
+    def execute(self, *args):
+        try:
+            return super().execute(*args)
+        except sqlite3.Error as e:
+            raise library_error(self.connection.path, e, self.connection.timeout) from None
+
+    def __next__(self):
+        try:
+            return super().__next__()
+        except sqlite3.Error as e:
+            raise library_error(self.connection.path, e, self.connection.timeout) from None
+
+    def fetchone(self):
+        try:
+            return super().fetchone()
+        except sqlite3.Error as e:
+            raise library_error(self.connection.path, e, self.connection.timeout) from None
+
+    def fetchall(self):
+        try:
+            return super().fetchall()
+        except sqlite3.Error as e:
+            raise library_error(self.connection.path, e, self.connection.timeout) from None
+
+
+class _Connection(sqlite3.Connection):
+    """The library's connection: every SQLite error (a damaged file, a read-only one, a
+    full disk, another writer past LOCK_TIMEOUT) becomes one MocapfitError naming the
+    library, whichever command or module runs the query."""
+
+    path = "<library>"
+    timeout = LOCK_TIMEOUT
+
+    def cursor(self, factory=_Cursor):
+        return super().cursor(factory)
+
+    def _guard(self, method, *args):
+        try:
+            return method(*args)
+        except sqlite3.Error as e:
+            raise library_error(self.path, e, self.timeout) from None
+
+    def execute(self, *args):
+        return self._guard(self.cursor().execute, *args)
+
+    def executemany(self, *args):
+        return self._guard(super().executemany, *args)
+
+    def executescript(self, *args):
+        return self._guard(super().executescript, *args)
+
+    def commit(self):
+        return self._guard(super().commit)
+
+    def rollback(self):
+        return self._guard(super().rollback)
+
+
+def library_error(path, e, timeout=LOCK_TIMEOUT):
+    """One line for SQLite error ``e`` on the library ``path`` (``timeout``: the seconds
+    waited for a lock): what happened and what to do."""
+    text = " ".join(str(e).split()) or type(e).__name__
+    low = text.lower()
+    if "locked" in low or "busy" in low:
+        what = (f"another mocapfit command is writing this library (waited {timeout:g} s): "
+                "try again when it ends")
+    elif "readonly" in low or "read-only" in low:
+        what = f"the library cannot be written ({text})"
+    elif "full" in low:
+        what = f"the disk is full ({text}): the library is left as it was"
+    elif any(w in low for w in ("malformed", "not a database", "no such table", "no such column", "corrupt")):
+        what = f"the library is damaged ({text}): index again into a new file"
+    else:
+        what = f"library error ({text})"
+    return MocapfitError(f"{path}: {what}")
+
+
 def _blob(a):
     """An array's float32 bytes (C order)."""
     return np.ascontiguousarray(a, dtype=np.float32).tobytes()
@@ -106,16 +360,21 @@ class Library:
     """An index file (SQLite). ``Library(path)`` opens one (``create=True`` makes it);
     a file of another schema version is refused in one line."""
 
-    def __init__(self, path, create=False):
+    def __init__(self, path, create=False, timeout=LOCK_TIMEOUT):
         self.path = str(path)
         if not create and not os.path.isfile(self.path):
             raise MocapfitError(f"{self.path}: no such library (make one with mocapfit index)")
         try:
-            self.db = sqlite3.connect(self.path)
+            self.db = sqlite3.connect(self.path, timeout=timeout, factory=_Connection)
+            self.db.path, self.db.timeout = self.path, timeout
             self.db.execute("PRAGMA foreign_keys = ON")
             have = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        except sqlite3.DatabaseError as e:
-            raise MocapfitError(f"{self.path}: not a mocapfit library ({e})") from None
+        except (sqlite3.Error, MocapfitError) as e:
+            if hasattr(self, "db"):
+                self.db.close()
+            if "not a database" in str(e):
+                raise MocapfitError(f"{self.path}: not a mocapfit library (file is not a database)") from None
+            raise library_error(self.path, e) if isinstance(e, sqlite3.Error) else e from None
         if "meta" in have:
             row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
             version = int(row[0]) if row else None
