@@ -1,8 +1,11 @@
 """The ``mocapfit`` click group. Subcommands live one per module and load lazily,
 so ``mocapfit info`` never pays for importing pxr or pyvista."""
 
+import contextlib
 import importlib
+import signal
 import sys
+import threading
 
 import click
 
@@ -61,8 +64,84 @@ def cli():
     """
 
 
+class _DeferSignalsInImports:
+    """A ``sys.meta_path`` finder that loads the packages whose C++ initialisation calls
+    back into Python (pxr: Tf's module post-processing and plugin registration, vtk) with
+    SIGTERM and Ctrl-C held, then delivers a held one as soon as the import returns.
+    Raised inside that initialisation, the KeyboardInterrupt would be caught and printed
+    by the C++ side (and the command would run on to exit 0)."""
+
+    PACKAGES = ("pxr", "vtkmodules")
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname.partition(".")[0] not in self.PACKAGES:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(fullname, path, target)
+            if spec is not None:
+                if spec.loader is not None:
+                    spec.loader = _HeldLoader(spec.loader)
+                return spec
+        return None
+
+
+class _HeldLoader:
+    """A loader running another's ``create_module`` and ``exec_module`` with signals held."""
+
+    def __init__(self, loader):
+        self._loader = loader
+
+    def __getattr__(self, name):
+        return getattr(self._loader, name)
+
+    def create_module(self, spec):
+        with _signals_held():
+            return self._loader.create_module(spec)
+
+    def exec_module(self, module):
+        with _signals_held():
+            self._loader.exec_module(module)
+
+
+_held = {"depth": 0, "saved": {}, "pending": []}
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM noted, not acted on, inside the block (nested blocks: the
+    outermost one); on leaving it the first one noted goes to the handler that was set
+    (the KeyboardInterrupt of ``sigterm_interrupts``). Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    if _held["depth"] == 0:
+        _held["saved"] = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in _held["saved"]:
+            signal.signal(s, lambda signum, frame: _held["pending"].append(signum))
+    _held["depth"] += 1
+    try:
+        yield
+    finally:
+        _held["depth"] -= 1
+        if _held["depth"] == 0:
+            for s, handler in _held["saved"].items():
+                signal.signal(s, handler)
+            if _held["pending"]:
+                signum = _held["pending"][0]
+                _held["pending"].clear()
+                handler = _held["saved"][signum]
+                if callable(handler):
+                    handler(signum, None)
+                elif handler == signal.SIG_DFL:
+                    signal.raise_signal(signum)
+
+
 def main(argv=None):
     """The console entry point. Ctrl-C and SIGTERM print one line and exit 130."""
+    if not any(isinstance(f, _DeferSignalsInImports) for f in sys.meta_path):
+        sys.meta_path.insert(0, _DeferSignalsInImports())
     try:
         with sigterm_interrupts():
             # standalone_mode=False: click would turn Ctrl-C into "Aborted!" and exit 1.
