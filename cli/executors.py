@@ -7,7 +7,9 @@ batch puts them back in plan order.
 
 import importlib.util
 import os
+import select
 import signal
+import sys
 import threading
 import time
 
@@ -17,15 +19,68 @@ from .job_types import JOB_TYPES
 from .one_job import one_line, run_job
 
 
-def worker_init():
-    # Ctrl-C is the parent's to handle (it terminates the pool); SIGTERM unwinds the job
-    # so that atomic_output removes its temporary file: no stray partial files.
+def worker_init(parent_pid=None):
+    """A pool worker's start: Ctrl-C is the parent's to handle (it terminates the pool);
+    SIGTERM unwinds the job so that atomic_output removes its temporary file (no stray
+    partial files); the worker ends when ``parent_pid`` (the batch or index process; the
+    pool's parent by default) does (:func:`_die_with_parent`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def _term(signum, frame):
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, _term)
+    _die_with_parent(parent_pid or os.getppid())
+
+
+PARENT_POLL_SECONDS = 0.2  # how often a worker without pidfd_open looks for its parent
+_UNWIND_SECONDS = 2.0  # a job's time to unwind after its parent is gone, then the worker leaves
+
+
+def _die_with_parent(parent):
+    """A worker outlives no parent: killed (SIGKILL even), the parent takes no more
+    results, and a job running on would write outputs nobody asked for any more. When
+    ``parent`` ends the worker gets SIGTERM (its job unwinds), and ends anyway
+    ``_UNWIND_SECONDS`` later. The pool's workers are forked by the forkserver, which
+    lives as long as they do, so the kernel's parent-death signal (PR_SET_PDEATHSIG, set
+    on Linux for a pool started without the forkserver) is not enough: a watchdog thread
+    waits on a pidfd of ``parent`` (Linux 5.3+; else it polls)."""
+    direct = parent == os.getppid()
+    if sys.platform.startswith("linux") and direct:
+        try:
+            import ctypes
+
+            pr_set_pdeathsig = 1
+            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    try:
+        pidfd = os.pidfd_open(parent)
+    except (AttributeError, OSError):
+        pidfd = None
+
+    def gone():
+        if pidfd is not None:  # readable once the parent has ended (a zombie too)
+            return bool(select.select([pidfd], [], [])[0])
+        time.sleep(PARENT_POLL_SECONDS)
+        if direct and os.getppid() != parent:
+            return True
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:  # another user's process has the pid: still there
+            pass
+        return False
+
+    def watch():
+        while not gone():
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(_UNWIND_SECONDS)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mocapfit-parent-watch", daemon=True).start()
 
 
 def _preload_modules(jobs):
@@ -55,7 +110,7 @@ def run_local(jobs, processes, tasks_per_worker=None):
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     if ctx.get_start_method() == "forkserver":
         ctx.set_forkserver_preload(_preload_modules(jobs))
-    pool = ctx.Pool(processes, initializer=worker_init, maxtasksperchild=tasks_per_worker)
+    pool = ctx.Pool(processes, initializer=worker_init, initargs=(os.getpid(),), maxtasksperchild=tasks_per_worker)
     finished = False
     try:
         yield from pool.imap_unordered(run_job, jobs, chunksize=1)
@@ -91,21 +146,53 @@ def stop_pool(pool, grace=3.0):
         killer.cancel()
 
 
-def run_dask(jobs, scheduler):
-    """Yield results as jobs finish on the Dask cluster at ``scheduler`` (an address
-    like tcp://host:8786, or a ``distributed.Client``); the workers need mocapfit
-    installed and the plan's paths visible (a shared file system)."""
+def dask_client(scheduler):
+    """(client, own) for ``scheduler``: a ``distributed.Client`` as it is (own False), or
+    an address, checked before any connection (a mistyped one would be a 60 s wait and
+    a TimeoutError) and connected to (own True). One-line MocapfitError for a missing
+    ``distributed``, an address that is not ``[scheme://]host:port`` or one that does
+    not answer."""
+    if hasattr(scheduler, "submit"):
+        return scheduler, False
+    address = scheduler_address(scheduler)
+    from distributed import Client
+
     try:
-        from distributed import Client, as_completed
+        return Client(address, set_as_default=False), True
+    except (OSError, TimeoutError, ValueError) as e:
+        raise MocapfitError(f"--scheduler {address}: cannot connect ({' '.join(str(e).split())})") from None
+
+
+def scheduler_address(scheduler):
+    """``scheduler`` as a checked Dask address (``[scheme://]host:port``), else one-line
+    MocapfitError; MissingExtraError without ``distributed``."""
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+        from distributed.comm.registry import backends
     except ImportError:
         from mocapfit.errors import MissingExtraError
 
         raise MissingExtraError("--scheduler", "distributed", "distributed") from None
-    own = not hasattr(scheduler, "submit")
+    address = str(scheduler)
     try:
-        client = Client(scheduler, set_as_default=False) if own else scheduler
-    except OSError as e:
-        raise MocapfitError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+        scheme, where = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown scheme '{scheme}://' (known: {', '.join(sorted(backends))})")
+        if scheme != "inproc":
+            parse_host_port(where)
+    except (ValueError, TypeError) as e:
+        raise MocapfitError(f"--scheduler {address}: not a Dask scheduler address ({' '.join(str(e).split())}; "
+                            "expected e.g. tcp://farm-head:8786)") from None
+    return address
+
+
+def run_dask(jobs, scheduler):
+    """Yield results as jobs finish on the Dask cluster at ``scheduler`` (an address
+    like tcp://host:8786, or a ``distributed.Client``); the workers need mocapfit
+    installed and the plan's paths visible (a shared file system)."""
+    client, own = dask_client(scheduler)
+    from distributed import as_completed
+
     try:
         token = f"{os.getpid()}-{time.time_ns()}"
         futures = client.map(run_job, jobs, pure=False, key=[f"mocapfit-job-{token}-{j['index']}" for j in jobs])

@@ -14,7 +14,7 @@ import os
 
 import click
 
-from mocapfit.errors import InputError, MocapfitError
+from mocapfit.errors import InputError
 
 from .common import Progress, emit_json, log, quiet_option
 
@@ -124,7 +124,7 @@ def _pool_map(processes):
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     if ctx.get_start_method() == "forkserver":
         ctx.set_forkserver_preload(["numpy", "scipy.spatial", "mocapfit.library", "mocapfit.formats.bvh"])
-    pool = ctx.Pool(processes, initializer=worker_init)
+    pool = ctx.Pool(processes, initializer=worker_init, initargs=(os.getpid(),))
     state = {"done": False}
 
     def run(fn, items):
@@ -144,16 +144,10 @@ def _pool_map(processes):
 def _dask_map(scheduler):
     """A ``map`` over a Dask cluster (``mocapfit[distributed]``; the files must be
     visible to its workers), and its closer."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        from mocapfit.errors import MissingExtraError
+    from .executors import dask_client
 
-        raise MissingExtraError("--scheduler", "distributed", "distributed") from None
-    try:
-        client = Client(scheduler, set_as_default=False)
-    except OSError as e:
-        raise MocapfitError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    client, _ = dask_client(scheduler)
+    from distributed import as_completed
 
     def run(fn, items):
         futures = client.map(fn, items, pure=False)

@@ -16,7 +16,7 @@ from mocapfit import __version__
 from mocapfit.errors import InputError
 
 from .common import sigterm_interrupts
-from .executors import run_dask, run_local, stop_pool, worker_init
+from .executors import run_dask, run_local, scheduler_address, stop_pool, worker_init
 from .job_types import JOB_TYPES
 from .main_guard import check_main_guard
 from .one_job import one_line, run_job
@@ -66,6 +66,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
     t0 = time.perf_counter()
     if scheduler is None and not dry_run:
         check_main_guard()
+    elif scheduler is not None and not hasattr(scheduler, "submit"):
+        scheduler_address(scheduler)  # a mistyped address: one line now, before any plan is read
     if isinstance(plan, dict):
         plan_path = plan.get("_path", "-")
         data = plan
