@@ -31,6 +31,10 @@ COMMANDS = {
 }
 
 
+class _Interrupted(BaseException):
+    """Ctrl-C or SIGTERM on its way from a command to :func:`main`."""
+
+
 class LazyGroup(click.Group):
     def list_commands(self, ctx):
         return sorted(COMMANDS)
@@ -48,6 +52,9 @@ class LazyGroup(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except KeyboardInterrupt:
+            # Past click's own handler, which would print an empty line first.
+            raise _Interrupted from None
         except MocapfitError as e:
             # One line, no traceback: bad input and failed jobs exit 1.
             click.echo(f"mocapfit: error: {e}", err=True)
@@ -146,7 +153,7 @@ def main(argv=None):
         with sigterm_interrupts():
             # standalone_mode=False: click would turn Ctrl-C into "Aborted!" and exit 1.
             code = cli.main(args=argv, prog_name="mocapfit", standalone_mode=False)
-    except (KeyboardInterrupt, click.exceptions.Abort):
+    except (KeyboardInterrupt, _Interrupted, click.exceptions.Abort):
         click.echo("mocapfit: interrupted", err=True)
         sys.exit(130)
     except click.exceptions.ClickException as e:
