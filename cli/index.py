@@ -1,7 +1,7 @@
 """``mocapfit index``: build or update a library's transition index (docs/library.md).
 
     mocapfit index DIR_OR_GLOB_OR_FILE… -o LIB.sqlite [--jobs N] [--scheduler ADDRESS]
-        [-k K] [--window SECONDS] [--json]
+        [-k K] [--window SECONDS] [--wait SECONDS] [--json]
 
 Folders are searched recursively for motion files (BVH and USD by extension); a glob is
 expanded (``**`` included). Tags come from each file's path below the folder (or the
@@ -10,11 +10,12 @@ these files: a file indexed before and not given now is removed.
 """
 
 import glob
+import math
 import os
 
 import click
 
-from mocapfit.errors import InputError
+from mocapfit.errors import InputError, MocapfitError
 
 from .common import Progress, emit_json, log, quiet_option
 
@@ -169,7 +170,10 @@ def _build(output, files, **kw):
     if os.path.exists(output):
         return library.build_index(output, files, read_motion_bytes, **kw)
     with atomic_output(output) as tmp:
-        return library.build_index(tmp, files, read_motion_bytes, **kw)
+        try:
+            return library.build_index(tmp, files, read_motion_bytes, **kw)
+        except MocapfitError as e:  # named as the user's file, not its temporary
+            raise MocapfitError(str(e).replace(tmp, str(output))) from None
 
 
 def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=None):
@@ -214,6 +218,12 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
     return out
 
 
+def _finite(param, value):
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"{value!r} is not a finite number of seconds", param=param)
+    return value
+
+
 @click.command()
 @click.argument("sources", nargs=-1, required=True)
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
@@ -228,6 +238,7 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
 @click.option("--window", default=1.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
               metavar="SECONDS", help="Exit window: the k best transitions are kept per this much of each clip.")
 @click.option("--wait", default=None, type=click.FloatRange(min=0.0, max=86400.0), metavar="SECONDS",
+              callback=lambda ctx, param, v: _finite(param, v),
               help="How long to wait for another index writing the same library (default 60).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option

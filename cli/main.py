@@ -59,6 +59,13 @@ class LazyGroup(click.Group):
             # One line, no traceback: bad input and failed jobs exit 1.
             click.echo(f"mocapfit: error: {e}", err=True)
             ctx.exit(1)
+        except Exception as e:
+            sqlite3 = sys.modules.get("sqlite3")
+            if sqlite3 is None or not isinstance(e, sqlite3.Error):
+                raise
+            # A library query outside Library's connection (which names the file itself).
+            click.echo(f"mocapfit: error: library error ({' '.join(str(e).split())})", err=True)
+            ctx.exit(1)
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -286,7 +286,7 @@ def _chest_and_arms(tree, named, pel, torso, in_legs):
     both sides: their common ancestor; else up the torso (``torso``, else the pelvis's
     non-leg child with most tips; ``in_legs`` (J,) bool) to the first joint with three
     children or more, two of them arm-like."""
-    skel, J = tree.skel, tree.J
+    skel = tree.skel
     arm_named = {s: _first(named, s, "shoulder") or _first(named, s, "clavicle") or _first(named, s, "elbow")
                  for s in SIDES}
     chest, arm_branch = None, {}

@@ -389,10 +389,14 @@ class Library:
             self.db.close()
             raise MocapfitError(f"{self.path}: an empty file, not a mocapfit library")
         else:
-            self.db.executescript(SCHEMA)
-            self.set_meta(schema_version=SCHEMA_VERSION, feature_rate=FEATURE_RATE, window_samples=WINDOW_SAMPLES,
-                          created=time.time())
-            self.db.commit()
+            try:
+                self.db.executescript(SCHEMA)
+                self.set_meta(schema_version=SCHEMA_VERSION, feature_rate=FEATURE_RATE, window_samples=WINDOW_SAMPLES,
+                              created=time.time())
+                self.db.commit()
+            except BaseException:  # a full disk, Ctrl-C: the file is not left open
+                self.db.close()
+                raise
 
     def close(self):
         self.db.close()
