@@ -380,3 +380,20 @@ def test_stitch_refuses_a_clip_changed_since_indexing_until_it_is_indexed_again(
     code, out, err = invoke(*seq)
     assert code == 0, err
     assert load_motion(tmp_path / "out.bvh").num_frames > 100
+
+
+def test_a_read_only_library_is_one_line_for_index_and_still_reads(small_library, clip_bytes):
+    root, db = small_library
+    (root / "run.bvh").write_bytes(clip_bytes[3])
+    before = db.read_bytes()
+    if not _chattr("+i", db):  # immutable: refused to root as well, unlike a mode of 0444
+        pytest.skip("chattr +i is not available here")
+    try:
+        code, out, err = invoke("index", root, "-o", db)
+        assert (code, out, err) == (1, "", f"mocapfit: error: {db}: the library cannot be written "
+                                           "(attempt to write a readonly database)\n")
+        code, out, err = invoke("library", db, "stats")
+        assert code == 0 and "1 clips" in out, err
+    finally:
+        _chattr("-i", db)
+    assert db.read_bytes() == before and sorted(p.name for p in db.parent.iterdir()) == ["clips", "lib.sqlite"]
