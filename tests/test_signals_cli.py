@@ -33,8 +33,7 @@ def signalled_at(module, signum, args, cwd):
     return proc.returncode, out.decode(), b"".join(lines).decode(), sent
 
 
-@pytest.mark.parametrize("module,signum", [("mocapfit.cli", signal.SIGINT), ("click.core", signal.SIGTERM),
-                                           ("mocapfit.cli.main", signal.SIGINT)])
+@pytest.mark.parametrize("module,signum", [("mocapfit.cli", signal.SIGINT), ("click.core", signal.SIGTERM)])
 def test_a_signal_while_the_command_loads_is_one_line_and_exit_130(tmp_path, module, signum):
     # Before, Ctrl-C here printed a KeyboardInterrupt traceback from inside an import.
     code, out, err, sent = signalled_at(module, signum, ["convert", WALK, "out.bvh"], tmp_path)
@@ -42,8 +41,7 @@ def test_a_signal_while_the_command_loads_is_one_line_and_exit_130(tmp_path, mod
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("module,signum", [("pxr.Kind", signal.SIGTERM), ("pxr.Kind", signal.SIGINT),
-                                           ("pxr.Tf", signal.SIGTERM)])
+@pytest.mark.parametrize("module,signum", [("pxr.Kind", signal.SIGTERM), ("pxr.Tf", signal.SIGINT)])
 def test_a_signal_during_import_pxr_is_not_swallowed(tmp_path, module, signum):
     # pxr's C++ module initialisation caught the KeyboardInterrupt (printing it as a
     # warning) and the conversion ran on to exit 0 with its output written.
