@@ -165,8 +165,10 @@ def _build(output, files, **kw):
     index leaves no file (and two first runs at once leave one whole library, each
     run's clips once)."""
     from mocapfit import library
-    from mocapfit.formats.atomic import atomic_output
+    from mocapfit.formats.atomic import atomic_output, remove_stale_temporaries
 
+    # A killed first index's temporary and its journal (its process is gone) go first.
+    remove_stale_temporaries(os.path.dirname(os.path.abspath(output)))
     if os.path.exists(output):
         return library.build_index(output, files, read_motion_bytes, **kw)
     with atomic_output(output) as tmp:

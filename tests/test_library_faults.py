@@ -397,3 +397,19 @@ def test_a_read_only_library_is_one_line_for_index_and_still_reads(small_library
     finally:
         _chattr("-i", db)
     assert db.read_bytes() == before and sorted(p.name for p in db.parent.iterdir()) == ["clips", "lib.sqlite"]
+
+
+def test_a_killed_first_index_leaves_what_the_next_one_removes(tmp_path, clip_bytes):
+    # SIGKILL leaves no chance to clean: the next index removes the temporary library and
+    # its journal (named with the dead run's pid), and nothing of a live run.
+    root = tmp_path / "clips"
+    root.mkdir()
+    (root / "walk.bvh").write_bytes(clip_bytes[0])
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = [f".lib.sqlite.mocapfit-{dead.pid}-0123abcd.sqlite{end}" for end in ("", "-journal")]
+    live = f".lib.sqlite.mocapfit-{os.getpid()}-0123abcd.sqlite"
+    for name in stale + [live]:
+        (tmp_path / name).write_bytes(b"x")
+    assert invoke("index", root, "-o", tmp_path / "lib.sqlite")[0] == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live, "clips", "lib.sqlite"])
