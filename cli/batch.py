@@ -6,8 +6,10 @@ import sys
 
 import click
 
+from .collisions import check_batch_output
 from .common import Progress, emit_json, json_text, log, quiet_option
 from .jobs import run_batch
+from .plans import job_reads
 
 
 def _line(r):
@@ -89,18 +91,29 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         if bar is not None:
             bar.advance(what=r["status"])
 
-    with _quiet_distributed() if scheduler else contextlib.nullcontext():
-        report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,
-                           dry_run=dry_run, on_result=on_result, on_plan=on_plan,
-                           tasks_per_worker=tasks_per_worker)
-    if state["bar"] is not None:
-        state["bar"].__exit__(None, None, None)
-    s = report["summary"]
-    if as_json:
-        sys.stdout.write(json_text({"summary": s, "mocapfit_version": report["mocapfit_version"],
-                                    "options": report["options"]}, indent=None) + "\n")
-    if report_path:
-        emit_json(report, report_path)
+    with contextlib.ExitStack() as stack:
+        def on_jobs(todo):
+            # The report is an output like any job's: refused before any job runs if it
+            # is the plan, a file a job reads or writes; written whole at the end, or not.
+            if report_path not in (None, "-"):
+                from mocapfit.formats.atomic import output_transaction
+
+                check_batch_output(report_path, todo)
+                reads = [f for j in todo for f in job_reads(j["inputs"], j["kwargs"])]
+                state["out"] = stack.enter_context(output_transaction([report_path], inputs=[plan, *reads]))
+
+        with _quiet_distributed() if scheduler else contextlib.nullcontext():
+            report = run_batch(plan, jobs=processes, scheduler=scheduler, skip_existing=skip_existing,
+                               dry_run=dry_run, on_result=on_result, on_plan=on_plan,
+                               tasks_per_worker=tasks_per_worker, on_jobs=on_jobs)
+        if state["bar"] is not None:
+            state["bar"].__exit__(None, None, None)
+        s = report["summary"]
+        if as_json:
+            sys.stdout.write(json_text({"summary": s, "mocapfit_version": report["mocapfit_version"],
+                                        "options": report["options"]}, indent=None) + "\n")
+        if report_path:
+            emit_json(report, state["out"].temp(report_path) if state.get("out") else report_path)
     where = f"scheduler {scheduler}" if scheduler else f"--jobs {report['options']['jobs']}"
     rate = f", {s['jobs_per_second']:g} jobs/s" if s["jobs_per_second"] else ""
     log(f"mocapfit {report['mocapfit_version']} batch {plan} ({where}): {s['total']} jobs, {s['ok']} ok, "

@@ -45,3 +45,15 @@ def check_reads(jobs, writers, plan_path):
             raise InputError(f"reads '{r}', which {other} writes: the jobs of a plan run in any "
                              "order, so run the jobs that use outputs in a later plan",
                              plan_path, None, f"jobs[{j['entry']}]")
+
+
+def check_batch_output(path, jobs, option="--report"):
+    """InputError naming ``path`` (a file the batch itself writes: its ``--report``) when
+    a job of the plan writes it too: the two would race. (That it is no file a job or
+    the plan reads, the batch's output transaction checks: ``formats.atomic.Outputs``.)"""
+    mine = set(file_keys(path))
+    for j in jobs:
+        for w in j["outputs"]:
+            if mine.intersection(file_keys(w)):
+                raise InputError(f"{option}: is also an output of job {j['index']} ({j['id']}): refusing to write "
+                                 "it twice", path)

@@ -1,6 +1,7 @@
 """Options and helpers shared by the subcommands."""
 
 import contextlib
+import contextvars
 import json
 import os
 import signal
@@ -16,26 +17,43 @@ def parse_units(text):
     """Metres per file unit from a name in UNITS or a number; None for None."""
     if text is None:
         return None
-    key = text.strip().lower()
+    key = str(text).strip().lower()
     if key in UNITS:
         return UNITS[key]
     try:
         value = float(key)
     except ValueError:
-        raise click.BadParameter(
+        raise OneLineBadParameter(
             f"'{text}' is neither a unit ({', '.join(sorted(set(UNITS)))}) nor metres per unit as a number",
             param_hint="--units",
         ) from None
     from mocapfit.validate import MAX_METERS_PER_UNIT, MIN_METERS_PER_UNIT, meters_per_unit_ok
 
     if not meters_per_unit_ok(value):
-        raise click.BadParameter(f"metres per unit must be a number from {MIN_METERS_PER_UNIT:g} to "
-                                 f"{MAX_METERS_PER_UNIT:g}", param_hint="--units")
+        raise OneLineBadParameter(f"metres per unit must be a finite number from {MIN_METERS_PER_UNIT:g} to "
+                                  f"{MAX_METERS_PER_UNIT:g}, got '{text}'", param_hint="--units")
     return value
 
 
-class FiniteFloat(click.FloatRange):
-    """click's FloatRange that also refuses nan and inf (which pass its comparisons)."""
+class OneLineBadParameter(click.BadParameter):
+    """A refused option value as one line on stderr ("mocapfit: error: Invalid value for
+    '--units': ..."), exit 2 (a usage error), without click's usage and help lines: a
+    log or a batch shows the one line that says what is wrong."""
+
+    def show(self, file=None):
+        click.echo(f"mocapfit: error: {self.format_message()}", err=True, file=file)
+
+
+class _OneLine:
+    """Mixin: this ParamType's refusals are :class:`OneLineBadParameter`."""
+
+    def fail(self, message, param=None, ctx=None):
+        raise OneLineBadParameter(message, ctx=ctx, param=param)
+
+
+class FiniteFloat(_OneLine, click.FloatRange):
+    """click's FloatRange that also refuses nan and inf (which pass its comparisons):
+    the type of every option that means a finite number (tolerances, windows, rates)."""
 
     name = "finite float"
 
@@ -48,8 +66,50 @@ class FiniteFloat(click.FloatRange):
         return rv
 
 
+# The frame rates every motion keeps (validate.MIN_FRAME_TIME..MAX_FRAME_TIME restated:
+# validate imports numpy, which --help must not; tests/test_trust_inputs.py holds them equal).
+MIN_FPS, MAX_FPS = 0.1, 10000.0
+
+
+def fps_type():
+    """The type of every ``--fps``: a finite rate from MIN_FPS to MAX_FPS."""
+    return FiniteFloat(min=MIN_FPS, max=MAX_FPS)
+
+
+class UnitsType(_OneLine, click.ParamType):
+    """``--units``: a unit name or metres per unit, checked by :func:`parse_units`; the
+    text is passed on as given (reports say "--units cm")."""
+
+    name = "unit"
+
+    def convert(self, value, param, ctx):
+        if value is None:
+            return None
+        try:
+            parse_units(value)
+        except click.BadParameter as e:
+            self.fail(e.message, param, ctx)
+        return value
+
+
+class OptionText(_OneLine, click.ParamType):
+    """An option's free text (``--sequence``), bounded and without control characters
+    (``textinput.check_option_text``)."""
+
+    name = "text"
+
+    def convert(self, value, param, ctx):
+        from mocapfit.errors import InputError
+        from mocapfit.textinput import check_option_text
+
+        try:
+            return check_option_text(str(value), param.opts[0] if param is not None and param.opts else "text")
+        except InputError as e:
+            self.fail(e.message, param, ctx)
+
+
 units_option = click.option(
-    "--units", "units", default=None, metavar="UNIT",
+    "--units", "units", default=None, metavar="UNIT", type=UnitsType(),
     help="Length of one file unit: m, cm, mm, in, ft, cmu (CMU's 1/0.45 in), or metres per unit "
          "as a number. BVH files carry no units; without this, the unit is guessed from the body "
          "height (a person is about 1.7 m tall) and the guess is logged.",
@@ -78,7 +138,7 @@ def ensure_units(motion, paths, quiet=False):
     height = analysis.body_height(motion)
     mpu, name = analysis.guess_meters_per_unit(height)
     if not quiet:
-        log(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
+        note(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
             f"{height * mpu:.2f} m tall; pass --units to set it")
     return motion.replace(meters_per_unit=mpu)
 
@@ -365,19 +425,78 @@ def save_outputs(motion, paths, out, metres_per_unit=None, quiet=False):
         save_motion(motion, out.temp(p), name=p)
 
 
+# Lines a job's transaction holds until its outputs are written (see note()): one list
+# per running job_outputs, per thread (Dask runs jobs side by side in threads).
+_NOTES = contextvars.ContextVar("mocapfit.notes", default=None)
+
+
+def note(message):
+    """Log ``message`` when the running job's outputs have been written (at once outside
+    a job): what a job assumed (the units guess) must not be printed before a refusal."""
+    notes = _NOTES.get()
+    if notes is None:
+        log(message)
+    else:
+        notes.append(message)
+
+
+def have_module(name):
+    """Whether the module ``name`` is installed, found without importing it (pxr costs
+    0.3 s of a start); the one place the CLI asks, so a test can pretend one is not."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+# Output kinds and the extras (what, extra, package, module) their writers need.
+_PICTURE_EXTRAS = (("Rendering", "render", "pyvista", "pyvista"), ("Rendering", "render", "pillow", "PIL"))
+_EXTRAS = {".png": _PICTURE_EXTRAS, ".gif": _PICTURE_EXTRAS,
+           ".mp4": (*_PICTURE_EXTRAS, ("MP4 output", "mp4", "imageio-ffmpeg", "imageio_ffmpeg"))}
+_USD_EXTRA = ("USD support", "usd", "usd-core", "pxr")
+
+
+def check_extras(motion_paths=(), pictures=()):
+    """MissingExtraError before any work when a motion file of ``motion_paths`` (read or
+    written) is USD and usd-core is missing, or a picture of ``pictures`` (.png, .gif,
+    .mp4) needs pyvista, Pillow or imageio-ffmpeg and it is missing."""
+    from mocapfit.errors import MissingExtraError
+
+    usd = (".usd", ".usda", ".usdc", ".usdz")  # formats.USD_EXTENSIONS (formats imports numpy)
+    needed = [_USD_EXTRA] if any(str(p).lower().endswith(usd) for p in motion_paths if p) else []
+    for p in pictures:
+        if p not in (None, "-"):
+            needed += _EXTRAS.get(os.path.splitext(str(p))[1].lower(), ())
+    for what, extra, package, module in needed:
+        if not have_module(module):
+            raise MissingExtraError(what, extra, package)
+
+
 @contextlib.contextmanager
 def job_outputs(outputs=(), report=None, thumbnail=None, inputs=(), quiet=False):
     """All files a job writes, as one transaction (``formats.atomic.output_transaction``):
-    checked before any work (folders, names, not an input, motion file types), written
-    to temporaries, read back, renamed together at the end and then logged; on failure
-    none exists. Yields the ``Outputs``; ``report`` '-' means stdout (not a file)."""
+    checked before any work (folders, names, not an input, motion file types, the extras
+    their writers and the inputs' readers need), written to temporaries, read back,
+    renamed together at the end and then logged (after the job's :func:`note` lines); on
+    failure none exists and nothing is logged. Yields the ``Outputs``; ``report`` '-'
+    means stdout (not a file)."""
     from mocapfit.formats.atomic import output_transaction
     from mocapfit.formats.io import check_motion_paths, verify_written
 
     check_motion_paths(outputs)
+    check_extras([*outputs, *inputs], [thumbnail])
     paths = [*outputs, report, thumbnail]
-    with output_transaction(paths, inputs, verify=verify_written) as out:
-        yield out
+    notes = []
+    token = _NOTES.set(notes)
+    try:
+        with output_transaction(paths, inputs, verify=verify_written) as out:
+            yield out
+    finally:
+        _NOTES.reset(token)
+    for line in notes:
+        log(line)
     if not quiet:
         for p in paths:
             if p not in (None, "-"):

@@ -1,8 +1,6 @@
 """``mocapfit diff``: how far apart two motions are; exit 0 within the tolerance, 1 beyond
 it, 2 for bad input."""
 
-import json
-
 import click
 
 from mocapfit import __version__
@@ -29,16 +27,17 @@ def parse_tolerance(text):
 
 
 def _read_map(path):
+    """The joint map of the file ``path`` (None for None): ``{"a": "b"}`` or, as a
+    retarget map file, ``{"map": {"a": "b"}}``; read strictly (``textinput.load_json``)."""
     if path is None:
         return None
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except OSError as e:
-        raise InputError(e.strerror or str(e), path) from None
-    except json.JSONDecodeError as e:
-        raise InputError(e.msg, path, e.lineno) from None
-    data = data.get("map", data) if isinstance(data, dict) else data
+    from mocapfit.mapping import MAP_KEYS
+    from mocapfit.textinput import check_keys, load_json
+
+    data = load_json(path, "map file")
+    if isinstance(data, dict) and "map" in data:
+        check_keys(data, MAP_KEYS, path)
+        data = data["map"]
     if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
         raise InputError('expected {"joint in A": "joint in B", ...}', path)
     return data

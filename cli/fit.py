@@ -1,29 +1,12 @@
 """``mocapfit fit``: warp a motion to meet constraints (hierarchical B-spline fitting)."""
 
-import json
-
 import click
-
-from mocapfit.errors import InputError
 
 from .common import (
     FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance,
     quiet_option, save_outputs, units_option, with_units,
 )
 from .render import thumbnail_option, write_thumbnail
-
-
-def read_constraints_file(path):
-    """The parsed JSON document of a constraints file; InputError naming it if bad."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            text = fh.read()
-    except OSError as e:
-        raise InputError(f"cannot read constraints: {e.strerror}", path) from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"invalid JSON: {e.msg}", path, line=e.lineno) from None
 
 
 def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=None, units=None,
@@ -40,8 +23,8 @@ def run_fit(input, constraints, outputs=(), report=None, levels=5, tolerance=Non
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
         mpu = parse_units(units) if isinstance(units, str) else units
+        spec = C.read_spec(constraints)  # a few bytes of text, refused before the clip is read
         motion = with_units(load(input, **({"skeleton": skeleton} if skeleton else {})), mpu)
-        spec = read_constraints_file(constraints)
         cons = C.from_spec(motion, spec, source=constraints)
         lim = L.from_spec(motion, spec, source=constraints)
         if not quiet:

@@ -52,13 +52,14 @@ def _make_folders(job, results):
 
 
 def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
-              on_plan=None, tasks_per_worker=None):
+              on_plan=None, tasks_per_worker=None, on_jobs=None):
     """Run a plan (a path, "-" or an already loaded dict with ``"_path"``).
 
     jobs: local worker processes (default: the CPU count); scheduler: a Dask scheduler
     address (the local pool when None). on_result(result): called for each job in plan
     order as soon as it and every job before it are done (for streaming JSON lines);
-    on_plan(count): called once the plan is expanded.
+    on_plan(count): called once the plan is expanded; on_jobs(jobs): then, with its jobs,
+    before any runs (``mocapfit batch`` checks its --report against every job's files).
     Returns the batch report: version, options, every job's result, a summary.
     From a script, a local run must be under ``if __name__ == "__main__":`` (its
     workers re-import the script); unguarded, it raises MocapfitError at once.
@@ -72,6 +73,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
     else:
         plan_path, data = str(plan), load_plan(plan)
     todo = expand_plan(data, plan_path)
+    if on_jobs:
+        on_jobs(todo)
     if on_plan:
         on_plan(len(todo))
     processes = jobs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()) or 1

@@ -36,6 +36,11 @@ def _resolve(base, p):
     return str(p if p.is_absolute() else base / p)
 
 
+def job_reads(inputs, kwargs):
+    """Every file a job reads: its inputs and the files its options name (READ_PARAMS)."""
+    return list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
+
+
 def _paths(value, field, where, allow_lists=False):
     """The path strings of an input/output field: a string or a non-empty list of
     strings (with ``allow_lists``, also a list of such lists: stitch's clip groups)."""
@@ -192,7 +197,7 @@ def expand_plan(plan, plan_path):
                                                    (plan_path, None, in_field))
             label = f"jobs[{e}] #{k}"
             claim_outputs(writers, writes, label, where)
-            reads = list(inputs) + [kwargs[rp] for rp in READ_PARAMS if isinstance(kwargs.get(rp), str)]
+            reads = job_reads(inputs, kwargs)
             names = "+".join(Path(p).name for p in inputs) or _library_id(kwargs)
             jobs.append({"index": len(jobs), "entry": e, "id": f"{type_}:{names}", "type": type_, "inputs": inputs,
                          "outputs": writes, "kwargs": kwargs, "_reads": reads, "_label": label})

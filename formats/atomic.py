@@ -16,12 +16,54 @@ from mocapfit.errors import InputError
 
 
 def output_folder(path):
-    """The folder ``path`` will be written in; InputError naming it if it is missing."""
+    """The folder ``path`` will be written in; InputError naming it if it is missing, or
+    if it takes new files but never lets one be replaced or removed (append-only)."""
     directory = Path(path).parent
     if not directory.is_dir():
         raise InputError("output folder does not exist" if not directory.exists() else "is not a folder",
                          directory)
+    flag = _locked(directory)
+    if flag:
+        raise InputError(f"cannot write in {directory}: the folder is {flag} (chattr +{flag[0]}): its files "
+                         "cannot be replaced or removed", path)
     return directory
+
+
+# Linux's inode flags (FS_IOC_GETFLAGS): in an append-only folder a temporary can be
+# made but never renamed or removed, so it is refused before anything is made there.
+_FS_IOC_GETFLAGS = 0x80086601
+_LOCK_FLAGS = ((0x10, "immutable"), (0x20, "append-only"))
+
+
+def _locked(directory):
+    """"append-only" or "immutable" where the folder has that flag, else None (also
+    where flags cannot be read: other systems, other file systems)."""
+    if not hasattr(os, "O_DIRECTORY"):
+        return None
+    try:
+        import array
+        import fcntl
+
+        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    except (ImportError, OSError):
+        return None
+    try:
+        buf = array.array("i", [0, 0])  # the kernel writes an int; the ioctl's size says long
+        fcntl.ioctl(fd, _FS_IOC_GETFLAGS, buf, True)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return next((name for bit, name in _LOCK_FLAGS if buf[0] & bit), None)
+
+
+def _remove(names):
+    """Remove the temporaries ``names``; whatever the file system says (gone already, a
+    read-only or vanished folder), never raise: a cleanup must not hide the error that
+    caused it."""
+    for name in names:
+        with contextlib.suppress(OSError):
+            os.unlink(name)
 
 
 # Temporaries are named ".<name>.mocapfit-<pid>-<random><ext>": hidden, recognisable, and
@@ -105,10 +147,13 @@ def atomic_output(path):
         tmp = _create_temp(path, made.append)
         yield tmp
         _replace(tmp, path)
+    except OSError as e:
+        _remove(made)
+        if e.filename not in (None, *made) or not e.strerror:
+            raise
+        raise InputError(f"cannot write the file: {e.strerror}", path) from None  # a full disk, a quota
     except BaseException:
-        for tmp in made:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+        _remove(made)
         raise
 
 
@@ -186,7 +231,11 @@ class Outputs:
 
     def commit(self):
         for p, tmp in self._temps.items():
-            if os.path.getsize(tmp) == 0:
+            try:
+                empty = os.path.getsize(tmp) == 0
+            except OSError as e:
+                raise InputError(f"cannot write the file: {e.strerror}", p) from None
+            if empty:
                 raise InputError("nothing was written to this output", p)
             if self._verify is not None:
                 self._verify(tmp, p)
@@ -199,8 +248,8 @@ class Outputs:
                 backup = None  # p is new: a rollback removes it
                 if os.path.isfile(p):
                     backup = _create_temp(p, self._made.append)
-                    os.unlink(backup)
                     try:
+                        os.unlink(backup)
                         os.link(p, backup)
                     except OSError:  # no hard links here (FAT, some network shares)
                         backup = False  # p existed; a rollback cannot restore it
@@ -221,10 +270,23 @@ class Outputs:
         self._temps, self._made = {}, []
 
     def abort(self):
-        for tmp in self._made:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+        _remove(self._made)
         self._temps, self._made = {}, []
+
+    def as_input_error(self, e):
+        """The one line for an error raised while writing this job's temporaries: a
+        temporary's name replaced by the output's (a writer names the file it was given);
+        the file system's refusal (a full disk, a read-only folder) made an InputError.
+        None for anything else."""
+        shown = {tmp: p for p, tmp in self._temps.items()}
+        if isinstance(e, InputError):
+            return InputError(e.message, shown[e.path], e.line, e.field) if e.path in shown else None
+        if not isinstance(e, OSError) or not e.strerror:
+            return None
+        if e.filename is None:
+            return InputError(f"cannot write the file: {e.strerror}", ", ".join(self.paths))
+        return InputError(f"cannot write the file: {e.strerror}" if e.filename in shown else e.strerror,
+                          shown.get(e.filename, e.filename))
 
 
 @contextlib.contextmanager
@@ -235,6 +297,9 @@ def output_transaction(paths, inputs=(), verify=None):
     try:
         yield out
         out.commit()
-    except BaseException:
+    except BaseException as e:
+        better = out.as_input_error(e)
         out.abort()
+        if better is not None:
+            raise better from None
         raise

@@ -18,20 +18,31 @@ at ``first``), ``offset: [dx, dy, dz]`` (the source world position at each frame
 that vector) and ``position: [x, y, z]`` (absolute); optional ``orientation``: a world
 quaternion ``[x, y, z, w]`` or the string ``"hold"`` (the source world rotation at
 ``first``), joints only; optional ``weight`` > 0 (default 1). All in file units.
-Optional ``"comment"`` / ``"note"`` / ``"name"`` strings are ignored.
+Optional ``"comment"`` / ``"note"`` / ``"name"`` strings are ignored, in an entry and
+at the top level, where ``"limits"`` and ``"hinges"`` (``mocapfit.limits``) are the other
+keys. Any other key is refused (the closest known one suggested): a typo is never a
+silently ignored constraint. :func:`read_spec` reads a file strictly
+(``mocapfit.textinput``: UTF-8, bounded, no key given twice, finite numbers).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import quat
+from . import quat, textinput
 from .errors import InputError, MocapfitError
 from .topology import point_index, point_name
 from .validate import check_lengths
 
-_KNOWN_KEYS = {"joint", "frame", "frames", "hold", "offset", "position", "orientation", "weight",
-               "comment", "note", "name"}
+_NOTES = {"comment", "note", "name"}
+_KNOWN_KEYS = {"joint", "frame", "frames", "hold", "offset", "position", "orientation", "weight", *_NOTES}
+DOCUMENT_KEYS = {"constraints", "limits", "hinges", *_NOTES}  # a constraints document's top level
+
+
+def read_spec(path):
+    """The parsed JSON document of the constraints file ``path``, read strictly
+    (``textinput.load_json``); InputError (MissingFileError if absent) naming it."""
+    return textinput.load_json(path, "constraints file")
 
 
 @dataclass(frozen=True)
@@ -90,6 +101,8 @@ def from_spec(motion, spec, source="constraints"):
     Raises InputError naming ``source`` and the entry's field (e.g.
     ``constraints[2].joint``) for unknown joints, out-of-range frames and wrong shapes.
     """
+    if isinstance(spec, dict):
+        textinput.check_keys(spec, DOCUMENT_KEYS, source)  # first: "constraint" is a typo of "constraints"
     if not isinstance(spec, dict) or "constraints" not in spec:
         raise InputError('expected a JSON object {"constraints": [...]}', source)
     entries = spec["constraints"]
@@ -103,10 +116,7 @@ def from_spec(motion, spec, source="constraints"):
         where = f"constraints[{i}]"
         if not isinstance(entry, dict):
             raise InputError("each constraint must be a JSON object", source, field=where)
-        unknown = sorted(set(entry) - _KNOWN_KEYS)
-        if unknown:
-            raise InputError(f"unknown field(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})",
-                             source, field=where)
+        textinput.check_keys(entry, _KNOWN_KEYS, source, at=where, what="field")
         if "joint" not in entry or not isinstance(entry["joint"], str):
             raise InputError("missing joint name", source, field=f"{where}.joint")
         try:

@@ -32,3 +32,14 @@ class MissingExtraError(MocapfitError):
         super().__init__(
             f"{what} needs the '{module}' package: run pip install -e '.[{extra}]' in the mocapfit clone"
         )
+
+
+class MissingFileError(InputError, FileNotFoundError):
+    """An input file that does not exist: an InputError (one line from the CLI) that
+    Python code may catch as the FileNotFoundError it is."""
+
+    def __init__(self, message, path=None, line=None, field=None):
+        super().__init__(message, path, line, field)
+        self.errno, self.strerror, self.filename = 2, message, self.path  # ENOENT, as open() says
+
+    __str__ = Exception.__str__  # OSError's would be "[Errno 2] ...": keep "PATH: MESSAGE"

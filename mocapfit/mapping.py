@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import quat
+from . import quat, textinput
 from .bodymodel import joint_roles
 from .errors import InputError, MocapfitError
 from .fk import world_positions
@@ -213,26 +213,28 @@ def check_essential(jmap, target_label="target", source_label="source"):
     return jmap
 
 
+# The top level of a map file (besides notes a studio keeps in it).
+MAP_KEYS = {"map", "auto", "comment", "note", "name"}
+
+
 def load_map_file(path, source, target, base=None):
     """Apply a JSON map file to ``base`` (default: the automatic map) and return it.
 
     Format: ``{"map": {"SourceJoint": "TargetJoint" | null, ...}, "auto": true}``.
     Each entry sets which target joint a source joint drives (null: it drives none);
     with ``"auto": false`` only the listed pairs are used. Unknown joints, a target
-    joint given twice and wrong types are InputErrors naming the entry.
+    joint given twice and wrong types are InputErrors naming the entry; the file is read
+    strictly (``textinput.load_json``: UTF-8, bounded, no key given twice), and an
+    unknown top-level key is refused with the closest known one suggested.
     """
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except OSError as e:
-        raise InputError(f"cannot read map file: {e.strerror}", path) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON: {e.msg}", path, line=e.lineno) from None
+    data = textinput.load_json(path, "map file")
     return apply_map(data, source, target, base=base, path=path)
 
 
 def apply_map(data, source, target, base=None, path="<map>"):
     """:func:`load_map_file` on already-parsed JSON ``data``."""
+    if isinstance(data, dict):
+        textinput.check_keys(data, MAP_KEYS, path)
     if not isinstance(data, dict) or not isinstance(data.get("map"), dict):
         raise InputError('expected an object {"map": {"SourceJoint": "TargetJoint", ...}}', path, field="map")
     auto = data.get("auto", True)
@@ -246,17 +248,18 @@ def apply_map(data, source, target, base=None, path="<map>"):
     tnames = {n: j for j, n in enumerate(target.names)}
     given_t = {}
     for sname, tname in data["map"].items():
-        field = f"map.{sname}"
+        field = f"map.{textinput.shown(sname, 60)}"
         if sname not in snames:
-            raise InputError(f"unknown source joint '{sname}'", path, field=field)
+            raise InputError(f"unknown source joint '{textinput.shown(sname, 60)}'", path, field=field)
         s = snames[sname]
         source_of[source_of == s] = -1
         if tname is None:
             continue
         if not isinstance(tname, str):
-            raise InputError(f"expected a target joint name or null, got {json.dumps(tname)}", path, field=field)
+            raise InputError(f"expected a target joint name or null, got {textinput.shown(json.dumps(tname), 60)}", path,
+                             field=field)
         if tname not in tnames:
-            raise InputError(f"unknown target joint '{tname}'", path, field=field)
+            raise InputError(f"unknown target joint '{textinput.shown(tname, 60)}'", path, field=field)
         t = tnames[tname]
         if t in given_t:
             raise InputError(f"target joint '{tname}' is already driven by '{given_t[t]}'", path, field=field)

@@ -260,7 +260,7 @@ def test_every_run_parameter_has_its_command_line_parameter():
     ("deep.json", b"[" * 100000, ": nested too deeply to be a plan"),
     ("deep.toml", b"a = " + b"[" * 100000, ": nested too deeply to be a plan"),
     ("twice.json", b'{"jobs": [], "jobs": []}', ": key 'jobs' is given twice in one object"),
-    ("nan.json", b'{"jobs": [{"type": "fit", "levels": NaN}]}', ": NaN is not a JSON value"),
+    ("nan.json", b'{"jobs": [{"type": "fit", "levels": NaN}]}', ": jobs[0].levels: NaN is not a JSON value"),
 ])
 def test_plan_files_are_decoded_strictly(folder, name, data, message):
     (folder / name).write_bytes(data)

@@ -156,7 +156,9 @@ def test_map_file_overrides(tmp_path, skels):
     ({"map": {"LeftHand": "Nope"}}, "map.LeftHand", "unknown target joint 'Nope'"),
     ({"map": {"LeftHand": "Head", "RightHand": "Head"}}, "map.RightHand", "already driven by 'LeftHand'"),
     ({"map": {"LeftHand": 3}}, "map.LeftHand", "expected a target joint name or null"),
-    ({"joints": {}}, "map", "expected an object"),
+    ({"joints": {}}, "joints", "unknown key 'joints'"),
+    ({"mapp": {}}, "mapp", "unknown key 'mapp' (did you mean 'map'?)"),
+    ({"auto": True}, "map", "expected an object"),
     ({"map": {}, "auto": "yes"}, "auto", "true or false"),
 ])
 def test_map_file_errors_name_the_entry(tmp_path, skels, doc, field, message):
@@ -170,7 +172,7 @@ def test_map_file_errors_name_the_entry(tmp_path, skels, doc, field, message):
 def test_bad_json_names_the_line(tmp_path, skels):
     path = tmp_path / "bad.json"
     path.write_text('{"map": {\n  "LeftHand": "lhand",\n}}')
-    with pytest.raises(InputError, match=r"bad\.json:3: not valid JSON"):
+    with pytest.raises(InputError, match=r"bad\.json:3: invalid JSON"):
         load_map_file(path, skels["cmu"], skels["max"])
 
 
