@@ -9,7 +9,10 @@ The plan is made from the corpus clips (../shared/corpus/bvh, else fixtures/): c
 jobs cycle through every clip, alternately to .bvh and .usda (BVH only without usd-core);
 every --stitch-every'th job is a stitch (warp) of two clips on one skeleton, with its JSON
 report. Each --jobs run goes through ``run_batch`` (what ``mocapfit batch`` calls, pool
-start-up included) into its own folder. Prints, per run: seconds, jobs/s and the ratio to
+start-up included) into its own folder, after an untimed warm-up: the plan's first --warmup
+jobs at the largest --jobs, which pays what only the first run of a process would (the
+imports, the forkserver and its preloaded modules, the clips into the page cache), so the
+baseline is not charged for it (unwarmed, --jobs 2 showed 3.6x over --jobs 1 on 2 cores). Prints, per run: seconds, jobs/s and the ratio to
 the first run (the baseline, same process); the sum of the jobs' own seconds (the work, so
 wall vs work shows the pool's overhead); whether every output is byte-identical to the
 first run's; and for each worker, its peak RSS after the first half of its jobs and at its end, and the
@@ -98,6 +101,7 @@ def main(argv=None):
     ap.add_argument("--jobs", default="1,2", help="worker counts to run, the first is the baseline")
     ap.add_argument("--formats", default=None, help="convert outputs, e.g. bvh,usda (default: both if usd-core)")
     ap.add_argument("--keep", default=None, help="run in this folder and keep the outputs")
+    ap.add_argument("--warmup", type=int, default=10, help="untimed jobs run first (default 10; 0: none)")
     args = ap.parse_args(argv)
 
     from mocapfit import __version__
@@ -112,6 +116,13 @@ def main(argv=None):
     print(f"mocapfit {__version__}: {args.n} jobs ({n_convert} convert to {'/'.join(formats)}, {n_stitch} stitch) "
           f"from {len(clips())} {src} clips; CPUs here: {len(os.sched_getaffinity(0))}; load average "
           f"{os.getloadavg()[0]:.2f} (other work distorts the ratios)")
+    if args.warmup > 0:
+        folder = where / "warmup"
+        folder.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        run_batch({"jobs": plan["jobs"][:args.warmup], "_path": str(folder / "plan.json")}, jobs=max(counts))
+        print(f"warm-up: {min(args.warmup, len(plan['jobs']))} jobs at --jobs {max(counts)} in "
+              f"{time.perf_counter() - t:.2f} s (not counted)")
     baseline, first = None, None
     for j in counts:
         folder = where / f"jobs{j}"

@@ -44,14 +44,14 @@ class OneLineBadParameter(click.BadParameter):
         click.echo(f"mocapfit: error: {self.format_message()}", err=True, file=file)
 
 
-class _OneLine:
-    """Mixin: this ParamType's refusals are :class:`OneLineBadParameter`."""
+class OneLineType:
+    """Mixin of a ParamType whose refusals are :class:`OneLineBadParameter` (one line)."""
 
     def fail(self, message, param=None, ctx=None):
         raise OneLineBadParameter(message, ctx=ctx, param=param)
 
 
-class FiniteFloat(_OneLine, click.FloatRange):
+class FiniteFloat(OneLineType, click.FloatRange):
     """click's FloatRange that also refuses nan and inf (which pass its comparisons):
     the type of every option that means a finite number (tolerances, windows, rates)."""
 
@@ -76,7 +76,7 @@ def fps_type():
     return FiniteFloat(min=MIN_FPS, max=MAX_FPS)
 
 
-class UnitsType(_OneLine, click.ParamType):
+class UnitsType(OneLineType, click.ParamType):
     """``--units``: a unit name or metres per unit, checked by :func:`parse_units`; the
     text is passed on as given (reports say "--units cm")."""
 
@@ -92,7 +92,7 @@ class UnitsType(_OneLine, click.ParamType):
         return value
 
 
-class OptionText(_OneLine, click.ParamType):
+class OptionText(OneLineType, click.ParamType):
     """An option's free text (``--sequence``), bounded and without control characters
     (``textinput.check_option_text``)."""
 

@@ -1,17 +1,21 @@
 """``mocapfit diff``: how far apart two motions are; exit 0 within the tolerance, 1 beyond
 it, 2 for bad input."""
 
+import math
+
 import click
 
 from mocapfit import __version__
 from mocapfit.compare import compare_motions
 from mocapfit.errors import InputError, MocapfitError
+from mocapfit.textinput import shown
 
-from .common import emit_json, load, quiet_option
+from .common import OneLineType, emit_json, load, quiet_option
 
 
 def parse_tolerance(text):
-    """``(tolerance, tolerance_pct)`` from "0.5" (file units) or "0.1%" (of body height)."""
+    """``(tolerance, tolerance_pct)`` from "0.5" (file units) or "0.1%" (of body height):
+    a finite number, not negative."""
     if text is None:
         return None, None
     s = str(text).strip()
@@ -19,11 +23,26 @@ def parse_tolerance(text):
     try:
         value = float(s[:-1] if pct else s)
     except ValueError:
-        raise InputError(f"'{text}' is not a number of file units or a percentage like 0.1%",
+        raise InputError(f"'{shown(str(text), 60)}' is not a number of file units or a percentage like 0.1%",
                          field="--tolerance") from None
-    if not value >= 0:
+    if not math.isfinite(value):
+        raise InputError(f"'{text}' is not a finite number", field="--tolerance")
+    if value < 0:
         raise InputError("must not be negative", field="--tolerance")
     return (None, value) if pct else (value, None)
+
+
+class ToleranceType(OneLineType, click.ParamType):
+    """``diff --tolerance``: checked by :func:`parse_tolerance`, passed on as its text."""
+
+    name = "tolerance"
+
+    def convert(self, value, param, ctx):
+        try:
+            parse_tolerance(value)
+        except InputError as e:
+            self.fail(e.message, param, ctx)
+        return value
 
 
 def _read_map(path):
@@ -61,7 +80,7 @@ def run_diff(a, b, tolerance=None, map=None, skeleton_a=None, skeleton_b=None,
 @click.command()
 @click.argument("a", type=click.Path(dir_okay=False))
 @click.argument("b", type=click.Path(dir_okay=False))
-@click.option("--tolerance", "-t", default=None, metavar="T",
+@click.option("--tolerance", "-t", default=None, metavar="T", type=ToleranceType(),
               help="Allowed max joint distance: file units of A (e.g. 0.05) or percent of A's body height "
                    "(e.g. 0.1%). Default: 1 mm when A's units are known, else 0.05% of its body height.")
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON on stdout.")

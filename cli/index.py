@@ -16,7 +16,7 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import Progress, emit_json, log, quiet_option
+from .common import FiniteFloat, Progress, emit_json, log, quiet_option
 
 
 def motion_files(sources):
@@ -174,7 +174,7 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
                    "mocapfit[distributed] and the files visible to the workers.")
 @click.option("-k", "k", default=4, show_default=True, type=click.IntRange(min=1, max=64),
               help="Transitions kept per clip, exit window and target tag.")
-@click.option("--window", default=1.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+@click.option("--window", default=1.0, show_default=True, type=FiniteFloat(min=0.1, max=60.0),
               metavar="SECONDS", help="Exit window: the k best transitions are kept per this much of each clip.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option

@@ -10,7 +10,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 
-from .common import FiniteFloat, Progress, emit_json, load, log, quiet_option
+from .common import Progress, check_extras, emit_json, fps_type, load, log, quiet_option
 
 PICTURE_KINDS = (".png",)
 ANIMATION_KINDS = (".gif", ".mp4")
@@ -56,6 +56,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
     kind = Path(output).suffix.lower()
     if kind not in PICTURE_KINDS + ANIMATION_KINDS:
         raise MocapfitError(f"{output}: output must end in .png (filmstrip), .gif or .mp4 (animation)")
+    check_extras(inputs, [output])  # pyvista, Pillow (imageio-ffmpeg, usd-core) before any file is read
     motions = [load(p, **(load_options or {})) for p in inputs]
     labels = list(labels) if labels else [Path(p).stem for p in inputs]
     if kind in PICTURE_KINDS:
@@ -88,7 +89,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
 @click.option("--highlight", default=None, metavar="START:END",
               help="Frames of a transition (END exclusive), drawn on a tinted background.")
 @click.option("--size", default=None, metavar="WxH", help="Image size in pixels (default 1280x480; GIF 640x480).")
-@click.option("--fps", type=FiniteFloat(min=0, min_open=True), default=None,
+@click.option("--fps", type=fps_type(), default=None,
               help="Animation frame rate (default the motion's, at most 25 for GIF, 30 for MP4).")
 @click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,
               help="follow: centred on the character; fixed: one view of the whole motion.")

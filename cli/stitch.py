@@ -12,7 +12,10 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, quiet_option, units_option
+from .common import (
+    FiniteFloat, OptionText, Progress, emit_json, fps_type, job_outputs, level_logger, load, log, quiet_option,
+    units_option,
+)
 from .render import thumbnail_option
 from .stitch_output import finish_stitch, stitch_metres_per_unit
 
@@ -70,14 +73,14 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         raise MocapfitError("stitch needs at least two input clips")
     with job_outputs(outputs, report, thumbnail, inputs=inputs) as out:
         clips = [load(p) for p in inputs]
+        for k, (p, c) in enumerate(zip(inputs, clips)):  # refused before the units line is printed
+            if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
+                raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
         first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
         height = body_height(first)
         mpu, how = stitch_metres_per_unit(clips[0], units, height)
         log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
             f"{'given' if tolerance is not None else '1 mm'}")
-        for k, (p, c) in enumerate(zip(inputs, clips)):
-            if k and not clips[0].skeleton.same_hierarchy(c.skeleton):
-                raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
         with Progress(levels if method == "warp" else 1, "stitch: fitting") as bar:
             res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
                          meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
@@ -122,7 +125,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
                    "crossfade: the plain aligned slerp blend.")
 @click.option("--trim-start", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Drop the first N frames of every clip (CMU files start with a T-pose frame: use 1).")
-@click.option("--fps", default=None, type=FiniteFloat(min=0.0, min_open=True),
+@click.option("--fps", default=None, type=fps_type(),
               help="Output frame rate; clips are resampled to it (default: the first clip's).")
 @units_option
 @click.option("--levels", default=5, show_default=True, type=click.IntRange(min=1), help="Maximum fitter levels.")
@@ -133,7 +136,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
 @thumbnail_option
 @click.option("--library", default=None, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
               help="Choose the clips and transitions from this library (mocapfit index) by --sequence.")
-@click.option("--sequence", default=None, metavar="TEXT",
+@click.option("--sequence", default=None, metavar="TEXT", type=OptionText(),
               help="With --library: segments 'TAG[:SECONDS], ...', e.g. 'walk:3s, run:2s, turn-left, walk'.")
 @click.option("--dry-run", is_flag=True, help="With --library: print the plan (clips, frames, costs); stitch nothing.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")

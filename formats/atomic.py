@@ -7,10 +7,16 @@ renamed together, or none. Knows no file format: the read-back check is passed i
 (``formats.io.verify_written``).
 """
 
+import array
 import contextlib
 import os
 import re
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # not a Unix: no inode flags to read
+    fcntl = None
 
 from mocapfit.errors import InputError
 
@@ -38,14 +44,11 @@ _LOCK_FLAGS = ((0x10, "immutable"), (0x20, "append-only"))
 def _locked(directory):
     """"append-only" or "immutable" where the folder has that flag, else None (also
     where flags cannot be read: other systems, other file systems)."""
-    if not hasattr(os, "O_DIRECTORY"):
+    if fcntl is None or not hasattr(os, "O_DIRECTORY"):
         return None
     try:
-        import array
-        import fcntl
-
         fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    except (ImportError, OSError):
+    except OSError:
         return None
     try:
         buf = array.array("i", [0, 0])  # the kernel writes an int; the ioctl's size says long

@@ -1,8 +1,9 @@
 """Load, save and read back motions by file extension (atomic output: ``formats.atomic``)."""
 
+import os
 from pathlib import Path
 
-from mocapfit.errors import InputError
+from mocapfit.errors import InputError, MissingFileError
 
 from .bvh import read_bvh, write_bvh
 from .usd import check_written, read_usd, write_usd
@@ -24,11 +25,16 @@ def _kind(path):
 
 
 def load_motion(path, **options):
-    """Read a motion from a BVH or USD file (by extension). USD options: ``skeleton``."""
+    """Read a motion from a BVH or USD file (by extension). USD options: ``skeleton``.
+    A file that does not exist raises MissingFileError (an InputError that is also a
+    FileNotFoundError)."""
     kind = _kind(path)
-    if kind == "bvh":
-        return read_bvh(path)
-    return read_usd(path, **options)
+    try:
+        return read_bvh(path) if kind == "bvh" else read_usd(path, **options)
+    except InputError as e:
+        if e.line is None and e.field is None and not os.path.lexists(path):
+            raise MissingFileError(e.message, e.path) from None
+        raise
 
 
 def save_motion(motion, path, name=None, **options):
