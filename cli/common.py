@@ -254,15 +254,20 @@ def json_text(data, indent=2):
     return json.dumps(strict_json(data), indent=indent, sort_keys=False, allow_nan=False, default=_json_default)
 
 
-def emit_json(data, path=None):
-    """Write a JSON report to ``path`` atomically, or to stdout when path is None or '-'."""
+def emit_json(data, path=None, inputs=()):
+    """Write a JSON report to ``path``, or to stdout when path is None or '-': as an
+    output like any other (``formats.atomic.output_transaction``: refused if it is one
+    of ``inputs``, written whole or not at all). Inside a job, ``path`` is the job's
+    ``out.temp(report)``, which its transaction has checked."""
     text = json_text(data) + "\n"
     if path in (None, "-"):
         sys.stdout.write(text)
     else:
-        from mocapfit.formats.atomic import write_text_atomic
+        from mocapfit.formats.atomic import output_transaction
 
-        write_text_atomic(path, text)
+        with output_transaction([path], inputs) as out, open(out.temp(path), "w", encoding="utf-8",
+                                                              newline="\n") as fh:
+            fh.write(text)
 
 
 def _json_default(obj):

@@ -124,7 +124,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         rep = {"dry_run": True, "library": str(library), "sequence": {"plan": plan.to_dict()}}
         rep.update(provenance(options))
         if report:
-            emit_json(rep, report if report != "-" else None)
+            emit_json(rep, report if report != "-" else None, inputs=[library])
         return rep
     if not outputs:
         raise MocapfitError("give -o OUT for the stitched motion (or --dry-run to print the plan)")
