@@ -1,0 +1,220 @@
+"""One reader for every text input (issue 22): constraints files, map files and plans
+read by ``mocapfit.textinput`` (strict UTF-8, bounded size, depth and integer digits,
+finite numbers, no key twice, unknown keys refused with the closest suggested), and
+option values through the shared one-line ParamTypes of ``cli/common.py``. Every
+refusal is one line naming the file and the field (or line), no traceback, no output."""
+
+import hashlib
+import json
+import shutil
+
+import pytest
+from click.testing import CliRunner
+
+from mocapfit import textinput
+from mocapfit.cli.main import cli
+from mocapfit.errors import InputError
+
+from conftest import FIXTURES
+
+WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
+RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
+CONSTRAINTS = FIXTURES / "fit_walk_constraints.json"
+GOOD = json.loads(CONSTRAINTS.read_text())["constraints"]
+
+
+def mocapfit(*args):
+    r = CliRunner().invoke(cli, [str(a) for a in args])
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    return r.exit_code, r.stdout, r.stderr
+
+
+def one_line(result, code, *words):
+    got, _, err = result
+    assert got == code, err
+    assert err.count("\n") == 1 and err.startswith("mocapfit: error: ") and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+# ----------------------------------------------------------------- the reader
+@pytest.mark.parametrize("data, where, message", [
+    (b'{"a": 1, "a": 2}', None, "key 'a' is given twice in one object"),
+    (b'{"jobs": [{"type": "fit", "x": {"k": 1, "k": 1}}]}', "jobs[0].x", "key 'k' is given twice in one object"),
+    (b'{"frame": ' + b"9" * 5000 + b"}", "frame", "an integer of 5000 digits (at most 18)"),
+    (b'{"frame": -' + b"9" * 19 + b"}", "frame", "an integer of 19 digits"),
+    (b'{"p": [0, 1e400]}', "p[1]", "inf is not a finite number"),
+    (b'{"p": [0, -1e309]}', "p[1]", "-inf is not a finite number"),
+    (b'{"w": NaN}', "w", "NaN is not a JSON value"),
+    (b'{"w": Infinity}', "w", "Infinity is not a JSON value"),
+    (b'[-Infinity]', "[0]", "-Infinity is not a JSON value"),
+    (b'{"a": ' + b"[" * 70 + b"]" * 70 + b"}", "a" + "[0]" * 63, "nested too deeply to be a file (more than 64"),
+    (b"[" * 100000, None, "nested too deeply to be a file"),
+    (b'{"a": 1,}', 1, "invalid JSON: Expecting property name"),
+    (b'{\n"a": "caf\xe9"}', 2, "not UTF-8 text: byte 0xe9 at offset 11"),
+    ('{"a": 1}'.encode("utf-16"), 1, "not UTF-8 text: byte 0xff at offset 0 (it looks like UTF-16"),
+    (b'{"a": 1}\x00', 1, "contains NUL bytes"),
+])
+def test_a_document_is_read_strictly_one_line_naming_the_field(tmp_path, data, where, message):
+    path = tmp_path / "doc.json"
+    path.write_bytes(data)
+    with pytest.raises(InputError) as e:
+        textinput.load_json(path)
+    at = "" if where is None else (f":{where}" if isinstance(where, int) else f": {where}")
+    assert str(e.value) == f"{path}{at}: {message}" or str(e.value).startswith(f"{path}{at}: {message}"), e.value
+    assert "\n" not in str(e.value)
+
+
+def test_a_document_of_the_bounds_is_read(tmp_path):
+    path = tmp_path / "doc.json"
+    deep = "[" * 64 + "]" * 64  # 64 levels: the bound itself
+    path.write_bytes(b"\xef\xbb\xbf" + json.dumps({"n": 10**18 - 1, "m": -(10**18 - 1), "x": 1.5e308,
+                                                      "s": "\u65e5\u672c"}).encode()[:-1] + b', "d": ' +
+                     deep[2:-2].encode() + b"}")
+    doc = textinput.load_json(path)
+    assert doc["n"] == 10**18 - 1 and doc["x"] == 1.5e308 and doc["s"] == "\u65e5\u672c"
+
+
+def test_a_document_is_read_with_a_bounded_size(tmp_path):
+    path = tmp_path / "doc.json"
+    path.write_bytes(b"[" + b"0," * 600 + b"0]")
+    assert len(textinput.load_json(path)) == 601
+    with pytest.raises(InputError, match=r"doc\.json: larger than 0 MiB"):
+        textinput.read_bytes(path, limit=1000)
+    with pytest.raises(InputError, match="cannot read file: is a folder"):
+        textinput.read_bytes(tmp_path)
+
+
+@pytest.mark.parametrize("word, known, hint", [
+    ("limit", {"constraints", "limits", "hinges"}, " (did you mean 'limits'?)"),
+    ("hinge", {"constraints", "limits", "hinges"}, " (did you mean 'hinges'?)"),
+    ("zzz", {"constraints", "limits", "hinges"}, ""),
+])
+def test_the_closest_known_key_is_suggested(word, known, hint):
+    assert textinput.suggestion(word, known) == hint
+
+
+# ----------------------------------------------------------------- constraints files
+@pytest.fixture
+def walk():
+    from mocapfit.formats import load_motion
+
+    return load_motion(WALK)
+
+
+@pytest.mark.parametrize("text, where, message", [
+    ('{"constraints": %s, "constraints": []}' % json.dumps(GOOD), "", "key 'constraints' is given twice"),
+    ('{"constraints": %s, "limit": {}}' % json.dumps(GOOD), " limit:", "unknown key 'limit' (did you mean 'limits'?)"),
+    ('{"constraints": %s, "hinge": false}' % json.dumps(GOOD), " hinge:",
+     "unknown key 'hinge' (did you mean 'hinges'?); known: comment, constraints, hinges, limits, name, note"),
+    ('{"constraint": []}', " constraint:", "unknown key 'constraint' (did you mean 'constraints'?)"),
+    ('{"constraints": [{"joint": "LeftFoot", "frame": 3, "hlod": true}]}', " constraints[0].hlod:",
+     "unknown field 'hlod' (did you mean 'hold'?)"),
+    ('{"constraints": [{"joint": "LeftFoot", "frame": 3, "hold": true, "hold": true}]}', " constraints[0]:",
+     "key 'hold' is given twice"),
+    ('{"constraints": [{"joint": "LeftFoot", "frame": %s, "hold": true}]}' % ("1" * 5000), " constraints[0].frame:",
+     "an integer of 5000 digits"),
+    ('{"constraints": [{"joint": "LeftFoot", "frame": 3, "position": [0, 1e999, 0]}]}',
+     " constraints[0].position[1]:", "inf is not a finite number"),
+])
+def test_a_bad_constraints_file_is_one_line_and_nothing_is_written(tmp_path, walk, text, where, message):
+    from mocapfit import constraints as C
+
+    path = tmp_path / "c.json"
+    path.write_text(text)
+    with pytest.raises(InputError) as e:
+        C.from_spec(walk, C.read_spec(path), source=path)
+    assert str(e.value).startswith(f"{path}:{where} {message}"), e.value
+    one_line(mocapfit("fit", WALK, "-c", path, "-o", tmp_path / "o.bvh", "--report", tmp_path / "r.json"), 1,
+             f"{path}:{where} {message}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
+
+
+def test_a_constraints_file_with_notes_limits_and_hinges_is_read(walk, tmp_path):
+    from mocapfit import constraints as C
+
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"comment": "pinned feet", "name": "take 3", "constraints": GOOD,
+                                "limits": {"Spine": {"max_angle": 20}}, "hinges": False}))
+    assert len(C.from_spec(walk, C.read_spec(path), source=path)) == len(C.from_spec(walk, {"constraints": GOOD}))
+
+
+# ----------------------------------------------------------------- map files
+@pytest.mark.parametrize("data, message", [
+    (b'{"map": {"LeftHand": "LeftHand"}, "map": {}}', "key 'map' is given twice"),
+    (b'{"map": {}, "automatic": false}', "unknown key 'automatic' (did you mean 'auto'?)"),
+    (b'{"map": {"Hips": "Hips", "Hips": "Hips"}}', "map: key 'Hips' is given twice"),
+    (b'{"map": {"Hips": ' + b"7" * 5000 + b"}}", "map.Hips: an integer of 5000 digits"),
+    (b'{"map": {"Hips": "H\xfcfte"}}', ":1: not UTF-8 text: byte 0xfc"),
+    (b'{"map": ' + b"[" * 5000 + b"}", "nested too deeply to be a map file"),
+])
+def test_a_bad_map_file_is_one_line_for_retarget_exit_1_and_for_diff_exit_2(tmp_path, data, message):
+    path = tmp_path / "m.json"
+    path.write_bytes(data)
+    one_line(mocapfit("retarget", WALK, "--to", RUN, "--map", path, "-o", tmp_path / "o.bvh"), 1, "m.json", message)
+    one_line(mocapfit("diff", WALK, WALK, "--map", path), 2, "m.json", message)  # 2: could not compare
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def test_an_unreadable_or_missing_map_is_bad_input_for_diff(tmp_path):
+    one_line(mocapfit("diff", WALK, WALK, "--map", tmp_path / "nope.json"), 2,
+             "nope.json: cannot read map file: no such file")
+    one_line(mocapfit("diff", WALK, WALK, "--map", tmp_path), 2, "cannot read map file: is a folder")
+    (tmp_path / "m.json").write_text('{"map": {"Hips": "Hips"}}')
+    assert mocapfit("diff", WALK, WALK, "--map", tmp_path / "m.json")[0] == 0
+
+
+# ----------------------------------------------------------------- option values
+@pytest.mark.parametrize("args, option, words", [
+    (["convert", WALK, "{tmp}/o.bvh", "--units", "nan"], "--units", ["finite number", "got 'nan'"]),
+    (["fit", WALK, "-c", CONSTRAINTS, "-o", "{tmp}/o.bvh", "--units", "inf"], "--units", ["got 'inf'"]),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--units", "-1"], "--units", ["got '-1'"]),
+    (["retarget", WALK, "--to", RUN, "-o", "{tmp}/o.bvh", "--units", "furlong"], "--units", ["neither a unit"]),
+    (["diff", WALK, WALK, "-t", "inf"], "'--tolerance' / '-t'", ["'inf' is not a finite number"]),
+    (["diff", WALK, WALK, "-t", "1e309"], "'--tolerance' / '-t'", ["'1e309' is not a finite number"]),
+    (["diff", WALK, WALK, "-t", "+inf"], "'--tolerance' / '-t'", ["'+inf' is not a finite number"]),
+    (["diff", WALK, WALK, "-t", "nan%"], "'--tolerance' / '-t'", ["'nan%' is not a finite number"]),
+    (["diff", WALK, WALK, "-t", "-1"], "'--tolerance' / '-t'", ["must not be negative"]),
+    (["fit", WALK, "-c", CONSTRAINTS, "-o", "{tmp}/o.bvh", "--tolerance", "nan"], "--tolerance", ["not a finite"]),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--fps", "1e-9"], "--fps", ["not in the range 0.1<=x<=10000"]),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--fps", "inf"], "--fps", ["inf is not in the range"]),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--fps", "nan"], "--fps", ["'nan' is not a finite number"]),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--blend", "nan"], "--blend", ["not a finite number"]),
+    (["render", WALK, "-o", "{tmp}/o.gif", "--fps", "1e9"], "--fps", ["not in the range"]),
+    (["index", FIXTURES, "-o", "{tmp}/lib.sqlite", "--window", "nan"], "--window", ["not a finite number"]),
+    (["stitch", "--library", "{tmp}/lib.sqlite", "--sequence", "walk\x07", "--dry-run"], "--sequence",
+     ["control character U+0007"]),
+    (["stitch", "--library", "{tmp}/lib.sqlite", "--sequence", "w" * 70000, "--dry-run"], "--sequence",
+     ["70000 characters; at most 65536"]),
+])
+def test_a_refused_option_value_is_one_line_exit_2_before_any_work(tmp_path, args, option, words):
+    err = one_line(mocapfit(*[str(a).format(tmp=tmp_path) for a in args]), 2,
+                   f"Invalid value for {option if option.startswith(chr(39)) else repr(option)}", *words)
+    assert "Usage:" not in err and "units:" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_plan_option_is_refused_by_the_same_type(tmp_path):
+    from mocapfit.cli.jobs import expand_plan
+
+    plan = {"jobs": [{"type": "diff", "input": str(WALK), "b": str(WALK), "tolerance": "1e309"}]}
+    with pytest.raises(InputError, match=r"plan\.json: jobs\[0\]\.tolerance: '1e309' is not a finite number"):
+        expand_plan(plan, str(tmp_path / "plan.json"))
+
+
+def test_the_frame_rate_bounds_are_the_frame_times_every_motion_keeps():
+    from mocapfit.cli.common import MAX_FPS, MIN_FPS
+    from mocapfit.validate import MAX_FRAME_TIME, MIN_FRAME_TIME
+
+    assert (MIN_FPS, MAX_FPS) == (float(1 / MAX_FRAME_TIME), float(1 / MIN_FRAME_TIME))
+
+
+def test_a_stitch_of_two_skeletons_is_refused_before_its_units_line(tmp_path):
+    other = FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh"
+    a = tmp_path / "a.bvh"
+    shutil.copy(WALK, a)
+    before = hashlib.sha256(a.read_bytes()).hexdigest()
+    one_line(mocapfit("stitch", a, other, "-o", tmp_path / "o.bvh"), 1,
+             "joint hierarchy differs from the first clip's")
+    assert hashlib.sha256(a.read_bytes()).hexdigest() == before and sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh"]
