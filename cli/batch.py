@@ -7,7 +7,7 @@ import sys
 import click
 
 from .collisions import check_batch_output
-from .common import Progress, emit_json, json_text, log, quiet_option
+from .common import Progress, SchedulerAddress, emit_json, json_text, log, quiet_option
 from .jobs import run_batch
 from .plans import job_reads
 
@@ -42,7 +42,7 @@ def _quiet_distributed():
 @click.argument("plan", type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--jobs", "-j", "processes", type=click.IntRange(min=1), default=None,
               help="Worker processes on this machine (default: the CPU count).")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
+@click.option("--scheduler", default=None, metavar="ADDRESS", type=SchedulerAddress(),
               help="Run the jobs on a Dask cluster (e.g. tcp://farm-head:8786) instead of local processes; "
                    "needs mocapfit[distributed] and the plan's paths visible to the workers.")
 @click.option("--skip-existing", is_flag=True, help="Skip jobs whose outputs all exist (resume a run).")

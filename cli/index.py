@@ -16,7 +16,7 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import FiniteFloat, Progress, emit_json, log, quiet_option
+from .common import FiniteFloat, Progress, SchedulerAddress, emit_json, log, quiet_option
 
 
 def motion_files(sources):
@@ -169,7 +169,7 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0):
               help="The library file (made if absent, else updated: only new or changed files are read).")
 @click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(min=1),
               help="Worker processes reading files.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
+@click.option("--scheduler", default=None, metavar="ADDRESS", type=SchedulerAddress(),
               help="Read the files on a Dask cluster (e.g. tcp://farm-head:8786) instead; needs "
                    "mocapfit[distributed] and the files visible to the workers.")
 @click.option("-k", "k", default=4, show_default=True, type=click.IntRange(min=1, max=64),
