@@ -273,6 +273,7 @@ def test_non_finite_numbers_are_usage_errors(tmp_path, args):
 
 def test_a_resampling_beyond_any_capture_rate_is_one_line(tmp_path):
     r = run("stitch", WALK, FIXTURES / "cmu_02_03_run_mb.bvh", "--fps", "100000", "-o", tmp_path / "o.bvh")
-    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1] == \
-        "mocapfit: error: a frame rate of 100000 fps is outside 0.1..10000 fps"
+    # Refused by the option's type (cli.common.fps_type), before any clip is read: one line, a usage error.
+    assert r.returncode == 2 and r.stderr == \
+        "mocapfit: error: Invalid value for '--fps': 100000.0 is not in the range 0.1<=x<=10000.0.\n"
     assert list(tmp_path.iterdir()) == []
