@@ -44,6 +44,14 @@ class OneLineBadParameter(click.BadParameter):
         click.echo(f"mocapfit: error: {self.format_message()}", err=True, file=file)
 
 
+class OneLineUsageError(click.UsageError):
+    """Any refused option value (``message``: click's words for it) as one line, exit 2:
+    what the command group turns every ``click.BadParameter`` into."""
+
+    def show(self, file=None):
+        click.echo(f"mocapfit: error: {self.message}", err=True, file=file)
+
+
 class OneLineType:
     """Mixin of a ParamType whose refusals are :class:`OneLineBadParameter` (one line)."""
 

@@ -9,7 +9,7 @@ import click
 from mocapfit import __version__
 from mocapfit.errors import MocapfitError
 
-from .common import quiet_option, sigterm_interrupts
+from .common import OneLineUsageError, quiet_option, sigterm_interrupts
 
 # name -> ("module:function", one-line help). A command's module is imported only when
 # it runs; `mocapfit --help` lists these lines instead of importing every module (which
@@ -45,6 +45,10 @@ class LazyGroup(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except click.BadParameter as e:
+            # A refused value (click's own types too: --levels 0, a missing -o) is one line,
+            # as every other refusal is; still a usage error, exit 2.
+            raise OneLineUsageError(e.format_message()) from None
         except MocapfitError as e:
             # One line, no traceback: bad input and failed jobs exit 1.
             click.echo(f"mocapfit: error: {e}", err=True)
