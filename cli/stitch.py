@@ -13,7 +13,7 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 
 from .common import (
-    FiniteFloat, OptionText, Progress, emit_json, fps_type, job_outputs, level_logger, load, log, quiet_option,
+    FiniteFloat, OptionText, Progress, check_extras, emit_json, fps_type, job_outputs, level_logger, load, log, quiet_option,
     units_option,
 )
 from .render import thumbnail_option
@@ -56,6 +56,7 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
     said in the report).
     """
     options = dict(locals())
+    check_extras(outputs, [thumbnail])  # usd-core, pyvista: before a library is planned or a clip read
     if library is not None or sequence is not None:
         # Clips and transitions chosen from a library (docs/library.md).
         if inputs:

@@ -229,3 +229,18 @@ def test_a_scheduler_address_is_taken_as_given(address):
     from mocapfit.cli.common import SchedulerAddress
 
     assert SchedulerAddress().convert(f" {address} ", None, None) == address
+
+
+@pytest.mark.parametrize("args, message", [
+    (["fit", WALK, "-c", CONSTRAINTS, "-o", "{tmp}/o.bvh", "--levels", "0"],
+     "Invalid value for '--levels': 0 is not in the range 1<=x<=12."),
+    (["render", WALK, "-o", "{tmp}/o.png", "--size", "5x5"], "Invalid value for --size: 5x5: each side must be 16"),
+    (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--at", "1:2:3"], "Invalid value for --at: '1:2:3' is not A_FRAME"),
+    (["fit", WALK, "-c", CONSTRAINTS, "-o", "{tmp}/o.bvh", "--thumbnail", "{tmp}/t.gif"],
+     "Invalid value for --thumbnail: "),
+    (["fit", WALK, "-c", CONSTRAINTS], "Missing option '-o' / '--output'."),
+])
+def test_click_s_own_refusals_are_one_line_too(tmp_path, args, message):
+    err = one_line(mocapfit(*[str(a).format(tmp=tmp_path) for a in args]), 2, message)
+    assert err.startswith(f"mocapfit: error: {message}")
+    assert list(tmp_path.iterdir()) == []

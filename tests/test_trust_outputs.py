@@ -211,6 +211,7 @@ def test_the_units_guess_is_printed_once_the_outputs_are_written(tmp_path, fake_
      ["Rendering needs the 'pyvista' package", ".[render]"]),
     ("PIL", ["retarget", WALK, "--to", RUN, "-o", "{tmp}/r.bvh", "--thumbnail", "{tmp}/t.png"], ["'pillow'"]),
     ("pyvista", ["render", WALK, "-o", "{tmp}/w.gif"], ["pyvista"]),
+    ("pxr", ["stitch", "--library", "{tmp}/lib.sqlite", "--sequence", "walk", "-o", "{tmp}/s.usdc"], ["usd-core"]),
     ("imageio_ffmpeg", ["render", WALK, "-o", "{tmp}/w.mp4"], ["MP4 output needs the 'imageio-ffmpeg'"]),
 ])
 def test_a_missing_extra_is_found_before_any_input_is_read(tmp_path, monkeypatch, missing, job, words):
