@@ -9,6 +9,7 @@ unguarded local run. The names other code imports from here (``run_batch``,
 ``expand_plan``, ``run_job``, ...) stay importable from here.
 """
 
+import contextlib
 import os
 import time
 
@@ -34,13 +35,19 @@ def outputs_exist(job):
     return bool(job["outputs"]) and all(os.path.exists(p) for p in job["outputs"])
 
 
-def _make_folders(job, results):
-    """Create the folders of ``job``'s outputs; where the file system refuses (a name
-    too long, a file in the way, a read-only folder), record the job as failed (one
-    line) and return True: that job does not run, the others do."""
+def _make_folders(job, results, made):
+    """Create the folders of ``job``'s outputs (appending those made to ``made``, so that
+    the ones a failed job leaves empty are removed: ``_remove_empty``); where the file
+    system refuses (a name too long, a file in the way, a read-only folder), record the
+    job as failed (one line) and return True: that job does not run, the others do."""
     for d in sorted({os.path.dirname(p) for p in job["outputs"]}):
+        missing, up = [], d
+        while up and not os.path.isdir(up) and up != os.path.dirname(up):
+            missing.append(up)
+            up = os.path.dirname(up)
         try:
             os.makedirs(d, exist_ok=True)
+            made.extend(missing)
         except OSError as e:
             results[job["index"]] = {"index": job["index"], "id": job["id"], "type": job["type"],
                                      "inputs": job["inputs"], "outputs": job["outputs"], "status": "failed",
@@ -49,6 +56,13 @@ def _make_folders(job, results):
                                      "seconds": 0.0}
             return True
     return False
+
+
+def _remove_empty(folders):
+    """Remove those of ``folders`` (made by this run) that are empty, deepest first."""
+    for d in sorted(set(folders), key=len, reverse=True):
+        with contextlib.suppress(OSError):
+            os.rmdir(d)
 
 
 def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
@@ -101,7 +115,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
                 on_result(results[emitted])
             emitted += 1
 
-    pending = [j for j in pending if not _make_folders(j, results)]
+    made = []  # output folders this run created
+    pending = [j for j in pending if not _make_folders(j, results, made)]
     flush()
     if pending:
         stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
@@ -113,6 +128,7 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
                     flush()
             finally:
                 stream.close()  # on an interrupt: terminate the workers before returning
+                _remove_empty(made)  # what failed jobs left: a failed job leaves no trace
     seconds = time.perf_counter() - t0
     counts = {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped", "planned")}
     ran = counts["ok"] + counts["failed"]

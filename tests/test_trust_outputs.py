@@ -92,6 +92,18 @@ def test_a_batch_report_is_written_whole_after_the_jobs(studio, monkeypatch):
     assert listing(studio / "x") == ["report.json"]
 
 
+def test_a_failed_batch_job_leaves_no_folder_it_made(studio, monkeypatch):
+    monkeypatch.chdir(studio)
+    (studio / "bad.bvh").write_text("not a BVH\n")
+    (studio / "plan.json").write_text(json.dumps({"jobs": [
+        {"type": "convert", "input": "bad.bvh", "output": "new/deeper/{stem}.bvh"},
+        {"type": "convert", "input": "run.bvh", "output": "kept/{stem}.bvh"}]}))
+    files = listing(studio)
+    code, out, err = mocapfit("batch", "plan.json", "-q", "--jobs", "1")
+    assert code == 1 and "bad.bvh:1: expected 'HIERARCHY'" in out.splitlines()[0], out
+    assert listing(studio) == sorted(files + ["kept", "kept/run.bvh"])  # no new/, no new/deeper/
+
+
 def test_a_dry_run_report_of_a_library_sequence_cannot_replace_the_library(tmp_path):
     lib = tmp_path / "lib.sqlite"
     lib.write_bytes(b"not touched")
