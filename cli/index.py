@@ -67,7 +67,10 @@ def _check_output(path, files):
         raise InputError("the output folder does not exist", path)
     if not os.access(folder, os.W_OK):
         raise InputError("the output folder is not writable", path)
-    if any(os.path.abspath(path) == p for p, _ in files):
+    from mocapfit.formats.atomic import file_keys
+
+    mine = set(file_keys(path))  # x/../clip.bvh, a symlink or a hard link of an input too
+    if any(mine.intersection(file_keys(p)) for p, _ in files):
         raise InputError("the library would overwrite one of its inputs", path)
 
 

@@ -261,3 +261,11 @@ def test_a_missing_input_is_a_file_not_found_error_from_python_and_one_line_from
     refused(mocapfit("fit", WALK, "-c", tmp_path / "nope.json", "-o", tmp_path / "o.bvh"), 1,
             "nope.json: cannot read constraints file: no such file")
     assert listing(tmp_path) == []
+
+
+def test_a_library_onto_an_input_however_named_is_refused(studio):
+    (studio / "lib.sqlite").symlink_to(studio / "walk.bvh")
+    before = digest(studio / "walk.bvh")
+    for out in (studio / "lib.sqlite", studio / "x" / ".." / "walk.bvh"):
+        refused(mocapfit("index", studio / "walk.bvh", "-o", out), 1, "the library would overwrite one of its inputs")
+    assert digest(studio / "walk.bvh") == before
