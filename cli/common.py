@@ -23,43 +23,29 @@ def parse_units(text):
     try:
         value = float(key)
     except ValueError:
-        raise OneLineBadParameter(
+        raise click.BadParameter(
             f"'{text}' is neither a unit ({', '.join(sorted(set(UNITS)))}) nor metres per unit as a number",
             param_hint="--units",
         ) from None
     from mocapfit.validate import MAX_METERS_PER_UNIT, MIN_METERS_PER_UNIT, meters_per_unit_ok
 
     if not meters_per_unit_ok(value):
-        raise OneLineBadParameter(f"metres per unit must be a finite number from {MIN_METERS_PER_UNIT:g} to "
-                                  f"{MAX_METERS_PER_UNIT:g}, got '{text}'", param_hint="--units")
+        raise click.BadParameter(f"metres per unit must be a finite number from {MIN_METERS_PER_UNIT:g} to "
+                                 f"{MAX_METERS_PER_UNIT:g}, got '{text}'", param_hint="--units")
     return value
 
 
-class OneLineBadParameter(click.BadParameter):
-    """A refused option value as one line on stderr ("mocapfit: error: Invalid value for
-    '--units': ..."), exit 2 (a usage error), without click's usage and help lines: a
-    log or a batch shows the one line that says what is wrong."""
-
-    def show(self, file=None):
-        click.echo(f"mocapfit: error: {self.format_message()}", err=True, file=file)
-
-
 class OneLineUsageError(click.UsageError):
-    """Any refused option value (``message``: click's words for it) as one line, exit 2:
-    what the command group turns every ``click.BadParameter`` into."""
+    """A refused option value (``message``: click's words for it, "Invalid value for
+    '--units': ...") as one line, exit 2, without click's usage and help lines: what the
+    command group (``cli.main``) turns every ``click.BadParameter`` into, so that a log or
+    a batch shows the one line that says what is wrong."""
 
     def show(self, file=None):
         click.echo(f"mocapfit: error: {self.message}", err=True, file=file)
 
 
-class OneLineType:
-    """Mixin of a ParamType whose refusals are :class:`OneLineBadParameter` (one line)."""
-
-    def fail(self, message, param=None, ctx=None):
-        raise OneLineBadParameter(message, ctx=ctx, param=param)
-
-
-class FiniteFloat(OneLineType, click.FloatRange):
+class FiniteFloat(click.FloatRange):
     """click's FloatRange that also refuses nan and inf (which pass its comparisons):
     the type of every option that means a finite number (tolerances, windows, rates)."""
 
@@ -84,7 +70,7 @@ def fps_type():
     return FiniteFloat(min=MIN_FPS, max=MAX_FPS)
 
 
-class UnitsType(OneLineType, click.ParamType):
+class UnitsType(click.ParamType):
     """``--units``: a unit name or metres per unit, checked by :func:`parse_units`; the
     text is passed on as given (reports say "--units cm")."""
 
@@ -100,7 +86,7 @@ class UnitsType(OneLineType, click.ParamType):
         return value
 
 
-class SchedulerAddress(OneLineType, click.ParamType):
+class SchedulerAddress(click.ParamType):
     """``--scheduler``: a Dask scheduler's address, ``[PROTOCOL://]HOST:PORT`` (tcp, tls,
     ws, wss, ucx; HOST a name, an IPv4 or a bracketed IPv6 address), refused before any
     connection is tried (distributed takes "nonsense" for a while, then times out)."""
@@ -121,7 +107,7 @@ class SchedulerAddress(OneLineType, click.ParamType):
         return text
 
 
-class OptionText(OneLineType, click.ParamType):
+class OptionText(click.ParamType):
     """An option's free text (``--sequence``), bounded and without control characters
     (``textinput.check_option_text``)."""
 

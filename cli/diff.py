@@ -10,7 +10,7 @@ from mocapfit.compare import compare_motions
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.textinput import shown
 
-from .common import OneLineType, emit_json, load, quiet_option
+from .common import emit_json, load, quiet_option
 
 
 def parse_tolerance(text):
@@ -32,7 +32,7 @@ def parse_tolerance(text):
     return (None, value) if pct else (value, None)
 
 
-class ToleranceType(OneLineType, click.ParamType):
+class ToleranceType(click.ParamType):
     """``diff --tolerance``: checked by :func:`parse_tolerance`, passed on as its text."""
 
     name = "tolerance"
