@@ -18,7 +18,7 @@ try:
 except ImportError:  # not a Unix: no inode flags to read
     fcntl = None
 
-from mocapfit.errors import InputError
+from mocapfit.errors import InputError, MissingFileError
 
 
 def output_folder(path):
@@ -288,8 +288,9 @@ class Outputs:
             return None
         if e.filename is None:
             return InputError(f"cannot write the file: {e.strerror}", ", ".join(self.paths))
-        return InputError(f"cannot write the file: {e.strerror}" if e.filename in shown else e.strerror,
-                          shown.get(e.filename, e.filename))
+        if e.filename in shown:
+            return InputError(f"cannot write the file: {e.strerror}", shown[e.filename])
+        return (MissingFileError if isinstance(e, FileNotFoundError) else InputError)(e.strerror, e.filename)
 
 
 @contextlib.contextmanager

@@ -269,3 +269,20 @@ def test_a_library_onto_an_input_however_named_is_refused(studio):
     for out in (studio / "lib.sqlite", studio / "x" / ".." / "walk.bvh"):
         refused(mocapfit("index", studio / "walk.bvh", "-o", out), 1, "the library would overwrite one of its inputs")
     assert digest(studio / "walk.bvh") == before
+
+
+def test_a_writer_s_error_names_the_output_not_its_temporary(tmp_path):
+    from mocapfit.formats.atomic import output_transaction
+
+    out_path = tmp_path / "o.bvh"
+    for raised, expected in [
+            (lambda out: InputError("bad value", out.temp(str(out_path)), line=3), f"{out_path}:3: bad value"),
+            (lambda out: OSError(errno.ENOSPC, "No space left on device", out.temp(str(out_path))),
+             f"{out_path}: cannot write the file: No space left on device"),
+            (lambda out: OSError(errno.ENOENT, "No such file or directory", str(tmp_path / "in.bvh")),
+             f"{tmp_path / 'in.bvh'}: No such file or directory")]:
+        with pytest.raises(InputError) as e:
+            with output_transaction([out_path]) as out:
+                raise raised(out)
+        assert str(e.value) == expected and listing(tmp_path) == []
+    assert isinstance(e.value, FileNotFoundError)  # an input gone mid-job is still a FileNotFoundError
