@@ -49,6 +49,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
     .gif or .mp4 animation. size: (width, height) or None for the default of the kind;
     highlight: (start, end). Returns the JSON-ready summary."""
     from mocapfit import render
+    from mocapfit.formats.atomic import check_outputs
 
     inputs = [str(inputs)] if isinstance(inputs, (str, Path)) else [str(p) for p in inputs]
     if not inputs:
@@ -57,6 +58,7 @@ def run_render(inputs, output, *, frames=None, around=None, size=None, fps=None,
     if kind not in PICTURE_KINDS + ANIMATION_KINDS:
         raise MocapfitError(f"{output}: output must end in .png (filmstrip), .gif or .mp4 (animation)")
     check_extras(inputs, [output])  # pyvista, Pillow (imageio-ffmpeg, usd-core) before any file is read
+    check_outputs([output], inputs)  # its folder, its name, not an input: before any work
     motions = [load(p, **(load_options or {})) for p in inputs]
     labels = list(labels) if labels else [Path(p).stem for p in inputs]
     if kind in PICTURE_KINDS:

@@ -193,6 +193,27 @@ def _same_file(a, b):
     return not set(file_keys(a)).isdisjoint(file_keys(b))
 
 
+def check_outputs(paths, inputs=()):
+    """The output paths of ``paths`` (None and '-', stdout, left out) as strings, once
+    each is checked as :class:`Outputs` checks them, before any work and without making
+    a file: its folder exists and takes new files (not append-only), it is no folder,
+    its name fits, and it is neither another output nor one of ``inputs`` by any name.
+    For a writer that makes its file itself (``mocapfit render``)."""
+    paths = [str(p) for p in paths if p not in (None, "-")]
+    for k, p in enumerate(paths):
+        directory = output_folder(p)
+        if os.path.isdir(p):
+            raise InputError("is a folder, not a file that can be written", p)
+        _check_name_length(p, directory)
+        for q in paths[:k]:
+            if _same_file(p, q):
+                raise InputError(f"named twice as an output (also as '{q}')", p)
+        for q in inputs:
+            if q not in (None, "-") and _same_file(p, str(q)):
+                raise InputError(f"is also an input ('{q}'): refusing to overwrite it", p)
+    return paths
+
+
 class Outputs:
     """Every file one job writes, as one transaction (use :func:`output_transaction`).
 
@@ -205,18 +226,7 @@ class Outputs:
     """
 
     def __init__(self, paths, inputs=(), verify=None):
-        self.paths = [str(p) for p in paths if p not in (None, "-")]
-        for k, p in enumerate(self.paths):
-            directory = output_folder(p)
-            if os.path.isdir(p):
-                raise InputError("is a folder, not a file that can be written", p)
-            _check_name_length(p, directory)
-            for q in self.paths[:k]:
-                if _same_file(p, q):
-                    raise InputError(f"named twice as an output (also as '{q}')", p)
-            for q in inputs:
-                if q not in (None, "-") and _same_file(p, str(q)):
-                    raise InputError(f"is also an input ('{q}'): refusing to overwrite it", p)
+        self.paths = check_outputs(paths, inputs)
         self._verify = verify
         self._temps = {}
         self._made = []  # every temporary name, recorded before its file is created

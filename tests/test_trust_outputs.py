@@ -286,3 +286,16 @@ def test_a_writer_s_error_names_the_output_not_its_temporary(tmp_path):
                 raise raised(out)
         assert str(e.value) == expected and listing(tmp_path) == []
     assert isinstance(e.value, FileNotFoundError)  # an input gone mid-job is still a FileNotFoundError
+
+
+def test_a_render_output_is_checked_before_any_input_is_read(tmp_path, monkeypatch):
+    import mocapfit.formats as formats
+
+    monkeypatch.setattr(formats, "load_motion", lambda *a, **k: pytest.fail("an input was read"))
+    (tmp_path / "w.png").mkdir()
+    refused(mocapfit("render", WALK, "-o", tmp_path / "w.png"), 2, "w.png' is a directory")  # click's check
+    refused(mocapfit("render", WALK, "-o", tmp_path / "none" / "w.gif"), 1, "output folder does not exist")
+    refused(mocapfit("render", WALK, "-o", tmp_path / ("n" * 300 + ".png")), 1, "file name too long")
+    (tmp_path / "link.png").symlink_to(WALK)
+    refused(mocapfit("render", WALK, "-o", tmp_path / "link.png"), 1, "is also an input")
+    assert listing(tmp_path) == ["link.png", "w.png"]
