@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from mocapfit.errors import InputError
-from mocapfit.textinput import check_tree, decode, parse_json, read_bytes, shown
+from mocapfit.textinput import MAX_INT_DIGITS, check_tree, decode, parse_json, read_bytes, shown
 
 __all__ = ["kind_of", "load_plan", "shown"]
 
@@ -33,9 +33,10 @@ def load_plan(path):
             plan = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise InputError(str(e), path) from None
-        except (RecursionError, ValueError) as e:  # nested deep; an integer of thousands of digits
-            raise InputError("nested too deeply to be a plan" if isinstance(e, RecursionError) else str(e),
-                             path) from None
+        except RecursionError:
+            raise InputError("nested too deeply to be a plan", path) from None
+        except ValueError:  # int() of an integer of thousands of digits
+            raise InputError(f"an integer of thousands of digits (at most {MAX_INT_DIGITS})", path) from None
         check_tree(plan, path, "plan")
     else:
         plan = parse_json(text, path, "plan")

@@ -244,3 +244,20 @@ def test_click_s_own_refusals_are_one_line_too(tmp_path, args, message):
     err = one_line(mocapfit(*[str(a).format(tmp=tmp_path) for a in args]), 2, message)
     assert err.startswith(f"mocapfit: error: {message}")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[[jobs]]\ntype = "fit"\nlevels = 99999999999999999999999\n', "jobs[0].levels: an integer of 23 digits"),
+    ('[[jobs]]\ntype = "fit"\ntolerance = nan\n', "jobs[0].tolerance: nan is not a finite number"),
+    ('[[jobs]]\ntype = "fit"\ntolerance = -inf\n', "jobs[0].tolerance: -inf is not a finite number"),
+    ("a = " + "9" * 5000 + "\n", "an integer of thousands of digits (at most 18)"),
+    ("a = " + "[" * 70 + "]" * 70 + "\n", "nested too deeply to be a plan (more than 64 levels)"),
+])
+def test_a_toml_plan_is_read_as_strictly_as_json(tmp_path, text, message):
+    from mocapfit.cli.jobs import load_plan
+
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    with pytest.raises(InputError) as e:
+        load_plan(path)
+    assert str(e.value).startswith(f"{path}: ") and message in str(e.value) and "\n" not in str(e.value), e.value
