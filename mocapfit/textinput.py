@@ -90,6 +90,11 @@ def _int(text):
     return int(text)
 
 
+def _float(text):
+    value = float(text)
+    return value if math.isfinite(value) else _Refused(f"{shown(text, 40)} is too large to be a finite number")
+
+
 def _constant(name):
     return _Refused(f"{name} is not a JSON value")
 
@@ -98,7 +103,8 @@ def parse_json(text, source, what="file"):
     """The value of the JSON ``text`` (see the module's checks); InputError naming
     ``source`` and the line (a syntax error) or the field (a refused value)."""
     try:
-        value = json.loads(text, object_pairs_hook=_pairs, parse_int=_int, parse_constant=_constant)
+        value = json.loads(text, object_pairs_hook=_pairs, parse_int=_int, parse_float=_float,
+                           parse_constant=_constant)
     except json.JSONDecodeError as e:
         raise InputError(f"invalid JSON: {e.msg}", source, e.lineno) from None
     except RecursionError:

@@ -44,8 +44,9 @@ def one_line(result, code, *words):
     (b'{"jobs": [{"type": "fit", "x": {"k": 1, "k": 1}}]}', "jobs[0].x", "key 'k' is given twice in one object"),
     (b'{"frame": ' + b"9" * 5000 + b"}", "frame", "an integer of 5000 digits (at most 18)"),
     (b'{"frame": -' + b"9" * 19 + b"}", "frame", "an integer of 19 digits"),
-    (b'{"p": [0, 1e400]}', "p[1]", "inf is not a finite number"),
-    (b'{"p": [0, -1e309]}', "p[1]", "-inf is not a finite number"),
+    (b'{"p": [0, 1e400]}', "p[1]", "1e400 is too large to be a finite number"),
+    (b'{"p": [0, -1e309]}', "p[1]", "-1e309 is too large to be a finite number"),
+    (b'{"p": ' + b"9" * 400 + b'.5}', "p", "9999999999999999999999999999999999999999... (402 characters) is too large"),
     (b'{"w": NaN}', "w", "NaN is not a JSON value"),
     (b'{"w": Infinity}', "w", "Infinity is not a JSON value"),
     (b'[-Infinity]', "[0]", "-Infinity is not a JSON value"),
@@ -116,7 +117,7 @@ def walk():
     ('{"constraints": [{"joint": "LeftFoot", "frame": %s, "hold": true}]}' % ("1" * 5000), " constraints[0].frame:",
      "an integer of 5000 digits"),
     ('{"constraints": [{"joint": "LeftFoot", "frame": 3, "position": [0, 1e999, 0]}]}',
-     " constraints[0].position[1]:", "inf is not a finite number"),
+     " constraints[0].position[1]:", "1e999 is too large to be a finite number"),
 ])
 def test_a_bad_constraints_file_is_one_line_and_nothing_is_written(tmp_path, walk, text, where, message):
     from mocapfit import constraints as C
