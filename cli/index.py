@@ -17,7 +17,7 @@ import click
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .common import Progress, emit_json, log, quiet_option
+from .common import FiniteFloat, Progress, SchedulerAddress, emit_json, log, quiet_option
 
 
 def motion_files(sources):
@@ -110,7 +110,10 @@ def _check_output(path, files):
     if _append_only(folder):
         raise InputError("the output folder is append-only (files cannot be removed from it, so SQLite's "
                          "journal would stay): index into another folder", path)
-    if any(os.path.abspath(path) == p for p, _ in files):
+    from mocapfit.formats.atomic import file_keys
+
+    mine = set(file_keys(path))  # x/../clip.bvh, a symlink or a hard link of an input too
+    if any(mine.intersection(file_keys(p)) for p, _ in files):
         raise InputError("the library would overwrite one of its inputs", path)
 
 
@@ -232,12 +235,12 @@ def _finite(param, value):
               help="The library file (made if absent, else updated: only new or changed files are read).")
 @click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(min=1),
               help="Worker processes reading files.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
+@click.option("--scheduler", default=None, metavar="ADDRESS", type=SchedulerAddress(),
               help="Read the files on a Dask cluster (e.g. tcp://farm-head:8786) instead; needs "
                    "mocapfit[distributed] and the files visible to the workers.")
 @click.option("-k", "k", default=4, show_default=True, type=click.IntRange(min=1, max=64),
               help="Transitions kept per clip, exit window and target tag.")
-@click.option("--window", default=1.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+@click.option("--window", default=1.0, show_default=True, type=FiniteFloat(min=0.1, max=60.0),
               metavar="SECONDS", help="Exit window: the k best transitions are kept per this much of each clip.")
 @click.option("--wait", default=None, type=click.FloatRange(min=0.0, max=86400.0), metavar="SECONDS",
               callback=lambda ctx, param, v: _finite(param, v),

@@ -9,6 +9,7 @@ unguarded local run. The names other code imports from here (``run_batch``,
 ``expand_plan``, ``run_job``, ...) stay importable from here.
 """
 
+import contextlib
 import os
 import time
 
@@ -34,13 +35,19 @@ def outputs_exist(job):
     return bool(job["outputs"]) and all(os.path.exists(p) for p in job["outputs"])
 
 
-def _make_folders(job, results):
-    """Create the folders of ``job``'s outputs; where the file system refuses (a name
-    too long, a file in the way, a read-only folder), record the job as failed (one
-    line) and return True: that job does not run, the others do."""
+def _make_folders(job, results, made):
+    """Create the folders of ``job``'s outputs (appending those made to ``made``, so that
+    the ones a failed job leaves empty are removed: ``_remove_empty``); where the file
+    system refuses (a name too long, a file in the way, a read-only folder), record the
+    job as failed (one line) and return True: that job does not run, the others do."""
     for d in sorted({os.path.dirname(p) for p in job["outputs"]}):
+        missing, up = [], d
+        while up and not os.path.isdir(up) and up != os.path.dirname(up):
+            missing.append(up)
+            up = os.path.dirname(up)
         try:
             os.makedirs(d, exist_ok=True)
+            made.extend(missing)
         except OSError as e:
             results[job["index"]] = {"index": job["index"], "id": job["id"], "type": job["type"],
                                      "inputs": job["inputs"], "outputs": job["outputs"], "status": "failed",
@@ -51,14 +58,22 @@ def _make_folders(job, results):
     return False
 
 
+def _remove_empty(folders):
+    """Remove those of ``folders`` (made by this run) that are empty, deepest first."""
+    for d in sorted(set(folders), key=len, reverse=True):
+        with contextlib.suppress(OSError):
+            os.rmdir(d)
+
+
 def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=False, on_result=None,
-              on_plan=None, tasks_per_worker=None):
+              on_plan=None, tasks_per_worker=None, on_jobs=None):
     """Run a plan (a path, "-" or an already loaded dict with ``"_path"``).
 
     jobs: local worker processes (default: the CPU count); scheduler: a Dask scheduler
     address (the local pool when None). on_result(result): called for each job in plan
     order as soon as it and every job before it are done (for streaming JSON lines);
-    on_plan(count): called once the plan is expanded.
+    on_plan(count): called once the plan is expanded; on_jobs(jobs): then, with its jobs,
+    before any runs (``mocapfit batch`` checks its --report against every job's files).
     Returns the batch report: version, options, every job's result, a summary.
     From a script, a local run must be under ``if __name__ == "__main__":`` (its
     workers re-import the script); unguarded, it raises MocapfitError at once.
@@ -74,6 +89,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
     else:
         plan_path, data = str(plan), load_plan(plan)
     todo = expand_plan(data, plan_path)
+    if on_jobs:
+        on_jobs(todo)
     if on_plan:
         on_plan(len(todo))
     processes = jobs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()) or 1
@@ -100,7 +117,8 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
                 on_result(results[emitted])
             emitted += 1
 
-    pending = [j for j in pending if not _make_folders(j, results)]
+    made = []  # output folders this run created
+    pending = [j for j in pending if not _make_folders(j, results, made)]
     flush()
     if pending:
         stream = run_dask(pending, scheduler) if scheduler else run_local(pending, min(processes, len(pending)),
@@ -112,6 +130,7 @@ def run_batch(plan, jobs=None, scheduler=None, skip_existing=False, dry_run=Fals
                     flush()
             finally:
                 stream.close()  # on an interrupt: terminate the workers before returning
+                _remove_empty(made)  # what failed jobs left: a failed job leaves no trace
     seconds = time.perf_counter() - t0
     counts = {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped", "planned")}
     ran = counts["ok"] + counts["failed"]
