@@ -182,7 +182,7 @@ def _click_message(type_, option, text):
     ("render", "camera", "orbit", None),
     ("fit", "levels", True, "expected an integer, got true"),
     ("fit", "levels", [4], "expected an integer, got a list"),
-    ("fit", "levels", None, "null is not a value (leave the key out for the default, 5)"),
+    ("retarget", "levels", None, "null is not a value (leave the key out for the default, 7)"),
     ("fit", "units", "parsecs", "'parsecs' is neither a unit"),
     ("convert", "units", -2, None),
     ("convert", "thumbnail", "t.jpg", "the thumbnail is a PNG; name it .png"),

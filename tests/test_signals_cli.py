@@ -49,5 +49,6 @@ def test_a_signal_during_import_pxr_is_not_swallowed(tmp_path, module, signum):
     code, out, err, sent = signalled_at(module, signum, ["convert", WALK, "out.usda"], tmp_path)
     lines = err.splitlines()
     assert sent and code == 130 and out == "" and lines[-1] == "mocapfit: interrupted", (code, err)
-    assert len(lines) == 2 and lines[0].startswith("units: ")  # the units line, logged before the write
+    # The units guess is said once the outputs are written (cli.common.note): not here.
+    assert len(lines) == 1
     assert list(tmp_path.iterdir()) == []
