@@ -87,23 +87,19 @@ class UnitsType(click.ParamType):
 
 
 class SchedulerAddress(click.ParamType):
-    """``--scheduler``: a Dask scheduler's address, ``[PROTOCOL://]HOST:PORT`` (tcp, tls,
-    ws, wss, ucx; HOST a name, an IPv4 or a bracketed IPv6 address), refused before any
-    connection is tried (distributed takes "nonsense" for a while, then times out)."""
+    """``--scheduler``: a Dask scheduler's address, ``[PROTOCOL://]HOST:PORT``, checked by
+    distributed's own parser before any connection is tried (distributed takes
+    "nonsense" for a while, then times out)."""
 
     name = "address"
-    _ADDRESS = r"(?:(?:tcp|tls|ws|wss|ucx)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9._-]*)(?::\d{1,5})"
 
     def convert(self, value, param, ctx):
-        import re
+        from .executors import scheduler_problem
 
         text = str(value).strip()
-        m = re.fullmatch(self._ADDRESS + "?", text)
-        if m is None or (not re.fullmatch(self._ADDRESS, text) and "://" not in text):
-            self.fail(f"'{text[:200]}' is not a scheduler address such as tcp://farm-head:8786", param, ctx)
-        port = re.search(r":(\d+)$", text)
-        if port and not 0 < int(port.group(1)) < 65536:
-            self.fail(f"'{text[:200]}': port {port.group(1)} is not 1 to 65535", param, ctx)
+        why = scheduler_problem(text)
+        if why:
+            self.fail(f"'{text[:200]}' is not a Dask scheduler address ({why})", param, ctx)
         return text
 
 

@@ -163,9 +163,10 @@ def dask_client(scheduler):
         raise MocapfitError(f"--scheduler {address}: cannot connect ({' '.join(str(e).split())})") from None
 
 
-def scheduler_address(scheduler):
-    """``scheduler`` as a checked Dask address (``[scheme://]host:port``), else one-line
-    MocapfitError; MissingExtraError without ``distributed``."""
+def scheduler_problem(address):
+    """Why ``address`` is not a Dask scheduler address (``[scheme://]host:port``, by
+    distributed's own parser), or None when it is one. MissingExtraError without
+    ``distributed``."""
     try:
         from distributed.comm.addressing import parse_address, parse_host_port
         from distributed.comm.registry import backends
@@ -173,16 +174,25 @@ def scheduler_address(scheduler):
         from mocapfit.errors import MissingExtraError
 
         raise MissingExtraError("--scheduler", "distributed", "distributed") from None
-    address = str(scheduler)
     try:
-        scheme, where = parse_address(address)
+        scheme, where = parse_address(str(address))
         if scheme not in backends:
             raise ValueError(f"unknown scheme '{scheme}://' (known: {', '.join(sorted(backends))})")
         if scheme != "inproc":
-            parse_host_port(where)
+            _, port = parse_host_port(where)
+            if not 0 < int(port) < 65536:
+                return f"port {port} is not 1 to 65535"
     except (ValueError, TypeError) as e:
-        raise MocapfitError(f"--scheduler {address}: not a Dask scheduler address ({' '.join(str(e).split())}; "
-                            "expected e.g. tcp://farm-head:8786)") from None
+        return f"{' '.join(str(e).split())}; expected e.g. tcp://farm-head:8786"
+    return None
+
+
+def scheduler_address(scheduler):
+    """``scheduler`` as a checked Dask address, else one-line MocapfitError."""
+    address = str(scheduler)
+    why = scheduler_problem(address)
+    if why:
+        raise MocapfitError(f"--scheduler {address}: not a Dask scheduler address ({why})")
     return address
 
 

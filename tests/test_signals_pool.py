@@ -107,7 +107,7 @@ def test_a_mistyped_scheduler_is_one_line_before_any_work(tmp_path):
     for address, why in (("nonsense", "missing port number in address 'nonsense'"),
                          ("foo://x:1", "unknown scheme 'foo://' (known: inproc, tcp, tls, ucx, ws, wss)")):
         r = CliRunner().invoke(cli, ["batch", str(plan), "--scheduler", address])
-        assert r.exit_code == 1 and r.stdout == ""
-        assert r.stderr == (f"mocapfit: error: --scheduler {address}: not a Dask scheduler address ({why}; "
-                            "expected e.g. tcp://farm-head:8786)\n")
+        assert r.exit_code == 2 and r.stdout == ""  # a refused option value: a usage error
+        assert r.stderr == (f"mocapfit: error: Invalid value for '--scheduler': '{address}' is not a Dask "
+                            f"scheduler address ({why}; expected e.g. tcp://farm-head:8786)\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.json"]  # not even the output folder

@@ -184,7 +184,7 @@ def test_an_unreadable_or_missing_map_is_bad_input_for_diff(tmp_path):
     (["stitch", WALK, RUN, "-o", "{tmp}/o.bvh", "--blend", "nan"], "--blend", ["not a finite number"]),
     (["render", WALK, "-o", "{tmp}/o.gif", "--fps", "1e9"], "--fps", ["not in the range"]),
     (["index", FIXTURES, "-o", "{tmp}/lib.sqlite", "--window", "nan"], "--window", ["not a finite number"]),
-    (["batch", "{tmp}/plan.json", "--scheduler", "nonsense"], "--scheduler", ["not a scheduler address"]),
+    (["batch", "{tmp}/plan.json", "--scheduler", "nonsense"], "--scheduler", ["not a Dask scheduler address"]),
     (["index", FIXTURES, "-o", "{tmp}/lib.sqlite", "--scheduler", "tcp://head:99999"], "--scheduler",
      ["port 99999 is not 1 to 65535"]),
     (["stitch", "--library", "{tmp}/lib.sqlite", "--sequence", "walk\x07", "--dry-run"], "--sequence",
@@ -225,7 +225,7 @@ def test_a_stitch_of_two_skeletons_is_refused_before_its_units_line(tmp_path):
 
 
 @pytest.mark.parametrize("address", ["tcp://farm-head:8786", "farm-head:8786", "tls://10.0.0.1:8786",
-                                     "tcp://[::1]:8786", "ws://h"])
+                                     "tcp://[::1]:8786", "ws://h:80"])
 def test_a_scheduler_address_is_taken_as_given(address):
     from mocapfit.cli.common import SchedulerAddress
 
