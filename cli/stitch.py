@@ -1,7 +1,7 @@
 """``mocapfit stitch``: natural transitions between clips (the main job).
 
     mocapfit stitch A.bvh B.bvh [C.bvh …] -o OUT.bvh [-o OUT.usda] [--report R.json]
-        [--at A_FRAME:B_FRAME …] [--blend SECONDS] [--method warp|crossfade]
+        [--at A_FRAME:B_FRAME …] [--blend SECONDS] [--method warp|crossfade|inertialize|dead-blend]
         [--trim-start N] [--fps F] [--units U] [--levels N] [--tolerance T]
         [--thumbnail T.png] [--json]
     mocapfit stitch --library LIB.sqlite --sequence "walk:3s, run:2s, turn-left, walk" -o OUT.bvh
@@ -117,9 +117,11 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
                    "blend starts with B's B_FRAME. Repeat per junction; 'auto' searches. Default: search.")
 @click.option("--blend", default=0.25, show_default=True, type=FiniteFloat(min=0.0), metavar="SECONDS",
               help="Length of the blend window at each junction (0: a cut).")
-@click.option("--method", type=click.Choice(["warp", "crossfade"]), default="warp", show_default=True,
-              help="warp: crossfade corrected by the multilevel warp holding the foot plants; "
-                   "crossfade: the plain aligned slerp blend.")
+@click.option("--method", type=click.Choice(["warp", "crossfade", "inertialize", "dead-blend"]), default="warp",
+              show_default=True,
+              help="warp: crossfade corrected by the multilevel warp holding the foot plants; the blends on "
+                   "the same cut, for comparison: crossfade (aligned slerp), inertialize (Bollo's quintic "
+                   "offset decay), dead-blend (Holden's extrapolate-and-crossfade).")
 @click.option("--trim-start", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Drop the first N frames of every clip (CMU files start with a T-pose frame: use 1).")
 @click.option("--fps", default=None, type=FiniteFloat(min=0.0, min_open=True),

@@ -2,7 +2,8 @@
 are in ``metrics``: accelerations, foot sliding).
 
 Stitch: ``motion_metrics`` (sliding, peak acceleration over the changed frames, constraint
-error), ``stitch_metrics`` (the output beside the crossfade and the naive cut) and
+error), ``stitch_metrics`` (the output beside the blends of ``baselines`` and the naive
+cut) and
 ``constraint_rows``. Retarget: ``retarget_report`` with its bone-direction, sliding, floor
 and stride figures. Every constraint error is ``constraints.ConstraintSet.errors``. Positions and
 errors are in file units, frames 0-based with exclusive ends.
@@ -61,6 +62,15 @@ def _measured_frames(F, windows, margin, changed):
     return win, blend
 
 
+def _changed_frames(blend, changed):
+    """The frame indices of the blend windows' mask ``blend (F,)`` bool and of
+    ``changed`` [lo, hi) (None: none) together."""
+    touched = blend.copy()
+    if changed is not None:
+        touched[max(0, changed[0]):max(0, changed[1])] = True
+    return np.flatnonzero(touched)
+
+
 def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
                    constraints=None, margin=None, changed=None):
     """Quality of a stitched motion.
@@ -69,9 +79,10 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     windows: [(out_start, out_end)] transitions; source_peak: the largest peak joint
     acceleration of the (prepared) source clips (file units/s²); height: body height
     (file units); frame_time: seconds; margin: frames (default 0.1 s); changed: [lo, hi)
-    output frames the warp may have changed (``StitchResult.changed_frames``). Returns
-    sliding in % of body height per second over all plant steps and over the blend
-    windows' frames (a cut: the two frames around it), the peak joint acceleration over
+    output frames that may differ from the sources (``StitchResult.changed_frames``).
+    Returns sliding in % of body height per second over all plant steps, over the blend
+    windows' frames (a cut: the two frames around it) and over every changed frame (the
+    windows and all of ``changed``), the peak joint acceleration over
     every frame that differs from the sources -- the windows widened by ``margin`` frames
     and all of ``changed`` -- relative to ``source_peak``, and the max constraint error
     (file units and % of body height).
@@ -91,6 +102,8 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
         "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
         "foot_sliding_transition_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height,
                                                                  np.flatnonzero(blend)),
+        "foot_sliding_changed_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height,
+                                                              _changed_frames(blend, changed)),
         "peak_acceleration_transition": peak,
         "peak_acceleration_sources": float(source_peak),
         "acceleration_ratio": float(peak / source_peak) if source_peak > 0 else float("inf"),
@@ -105,29 +118,31 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     return out
 
 
-def stitch_metrics(motion, crossfade, cut, cut_joins, mask, feet, windows, source_peak, height, frame_time,
-                   constraints, changed, meters_per_unit=None, compare=True):
-    """The stitch report's metrics: {"output": …, "crossfade": …, "cut": …}
-    (``motion_metrics`` each).
+def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height, frame_time, constraints,
+                   changed, meters_per_unit=None):
+    """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
+    "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
-    motion, crossfade: the output and the initial motion (None: the output is the
-    crossfade); cut: the naive cut on the same frames, ``cut_joins`` its first frame of
-    each next clip; mask (F, K) bool: the output plant mask of ``feet (K,)``; windows,
-    source_peak, height, frame_time, changed: as for ``motion_metrics``; constraints: the
-    plant constraints; meters_per_unit: adds the max constraint error in mm; compare:
-    also the crossfade (over the same frames as the output, so the two compare) and the
-    cut."""
+    motion: the output; blends: {method name: Motion} of ``baselines.METHODS`` on the
+    same cut (reported under the name with "-" as "_"; empty: no comparison); cut: None,
+    or the naive cut on the same frames as (motion, its first frame of each next clip,
+    its sources' plant mask (F_cut, K) bool); mask (F, K) bool: the output plant mask of
+    ``feet (K,)``; windows, source_peak, height, frame_time, changed: as for
+    ``motion_metrics`` (every blend is measured over the output's changed frames, so
+    they compare); constraints: the plant constraints; meters_per_unit: adds the max
+    constraint error in mm."""
     metrics = {"output": motion_metrics(motion, mask, feet, windows, source_peak, height, frame_time,
                                         constraints, changed=changed)}
-    if compare:
-        if crossfade is not None:
-            metrics["crossfade"] = motion_metrics(crossfade, mask, feet, windows, source_peak, height, frame_time,
-                                                  constraints, changed=changed)
-        cut_windows = [(f, f) for f in cut_joins]
-        metrics["cut"] = motion_metrics(cut, np.zeros((cut.num_frames, len(feet)), bool), feet, cut_windows,
-                                        source_peak, height, frame_time)
+    for name, m in blends.items():
+        metrics[name.replace("-", "_")] = motion_metrics(m, mask, feet, windows, source_peak, height, frame_time,
+                                                         constraints, changed=changed)
+    if cut is not None:
+        cut_motion, cut_joins, cut_mask = cut
+        metrics["cut"] = motion_metrics(cut_motion, cut_mask, feet, [(f, f) for f in cut_joins], source_peak,
+                                        height, frame_time)
         metrics["cut"]["note"] = ("the naive cut: the aligned clips joined at the same frames with no blend "
-                                  "(A up to the blend start, then B from its first blended frame)")
+                                  "(A up to the blend start, then B from its first blended frame), with the "
+                                  "sources' own plants")
         metrics["cut"]["cut_frames"] = [int(f) for f in cut_joins]
     if meters_per_unit:
         for v in metrics.values():

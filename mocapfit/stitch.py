@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from . import plants
+from . import baselines, plants
 from .analysis import body_height, up_axis_index
 from .blend import confine, crossfade
 from .bodymodel import body_of
@@ -59,7 +59,8 @@ from .warp import default_coarsest_spacing
 __all__ = ["METHODS", "Junction", "Segment", "StitchResult", "confine", "find_transition", "prepare", "stitch",
            "window_alignment"]
 
-METHODS = ("warp", "crossfade")
+# The warp, and the blends a developer would use instead on the same cut (``baselines``).
+METHODS = ("warp",) + baselines.METHODS
 # --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
 MAX_FPS_DENOMINATOR = 1000000
 # A clip whose bones differ from clip 0's by more than this fraction of the leg length is
@@ -83,8 +84,9 @@ class StitchResult:
         copied (aligned) into the output; transitions: [{"from_clip", "to_clip",
         "out_start", "out_end", "a_frame", "b_frame", ...}] blend windows; constraints:
         [{"joint", "frame", "target", "achieved", "error"}] (file units); levels: the
-        fitter's per-level report (empty for crossfade); metrics: {"output": …,
-        "crossfade": …, "cut": …} (see ``motion_metrics``).
+        fitter's per-level report (empty for the blends); metrics: {"output": …,
+        "crossfade": …, "inertialize": …, "dead_blend": …, "cut": …} (see
+        ``report.stitch_metrics``).
     """
 
     motion: object
@@ -100,7 +102,7 @@ class StitchResult:
     crossfade: object = None  # the crossfade motion on the same cut points
     timings: dict = field(default_factory=dict)
     clips: list = field(default_factory=list)
-    changed_frames: tuple = (0, 0)  # [lo, hi): the output frames the warp may change
+    changed_frames: tuple = (0, 0)  # [lo, hi): the output frames that may differ from the sources
 
     def to_dict(self):
         return {
@@ -177,8 +179,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     blend_seconds: length of each blend window (0: a cut); a searched junction whose
         best pose match is poor (rms above ``poor_match`` of the body height) blends
         longer, up to 4x, and its transition says so (``note``, ``blend_frames``).
-    method: "warp" (crossfade then the multilevel warp fitter holding the plants) or
-        "crossfade" (the plain aligned slerp blend).
+    method: "warp" (crossfade then the multilevel warp fitter holding the plants), or a
+        blend on the same cut and alignment filling the same window: "crossfade" (the
+        plain aligned slerp blend), "inertialize" (Bollo's quintic offset decay) or
+        "dead-blend" (Holden's extrapolate-and-crossfade); see ``baselines``.
     fps: output frame rate (clips are resampled to it; default the first clip's).
     trim_start: leading file frames to drop from each clip (an int, or one per clip;
         CMU files begin with a T-pose calibration frame: 1).
@@ -202,7 +206,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     joint_weights: the fitter's IK weights (default ``{"root_translation": 0.1}``: the
         pelvis moves ten times more freely than the fitter's default, so a held foot is
         kept within the leg's reach by shifting the body, as a person would).
-    compare: also compute the crossfade's and a plain cut's metrics on the same frames.
+    compare: also compute every blend's (``baselines.METHODS``) and a plain cut's metrics
+        on the same frames.
     Clips whose pelvis is not the root (a static root bone at the origin, a root bone
     carrying root motion) are stitched on their bodies (``body.carriage``): alignment,
     plants and metrics use the travelling pelvis, and the output carries the helpers the
@@ -261,11 +266,15 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         if fitter_units:
             units["fitter"] = fitter_units
     else:
-        motion, reach = m0, (0, 0)
+        motion, reach = baselines.blended(m0, [s.aligned for s in segs], junctions, method, ft), (0, 0)
         crows = constraint_rows(motion, cons)
-    cut, joins = _cut_motion([s.aligned for s in segs], junctions) if compare else (None, [])
-    metrics = stitch_metrics(motion, m0 if method != "crossfade" else None, cut, joins, mask, feet, windows,
-                             source_peak, lengths.height, ft, cons, reach, meters_per_unit, compare)
+    reach = _changed_span(reach, windows)
+    blends = {name: motion if name == method else baselines.blended(m0, [s.aligned for s in segs], junctions,
+                                                                     name, ft)
+              for name in (baselines.METHODS if compare else ())}
+    cut = _cut_motion(segs, junctions) if compare else None
+    metrics = stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, lengths.height, ft, cons, reach,
+                             meters_per_unit)
     timings["total_seconds"] = time.perf_counter() - t_start
     if fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
@@ -307,7 +316,7 @@ def _checked(clips, method):
     """``clips`` as a list, refused unless they are two or more on one joint hierarchy
     with legs and ``method`` is known."""
     if method not in METHODS:
-        raise MocapfitError(f"unknown stitch method '{method}' (use {' or '.join(METHODS)})")
+        raise MocapfitError(f"unknown stitch method '{method}' (use {', '.join(METHODS)})")
     clips = list(clips)
     if len(clips) < 2:
         raise MocapfitError("stitch needs at least two clips")
@@ -432,20 +441,32 @@ def _default_spacing(motion):
 
 
 
-def _cut_motion(aligned, junctions):
+def _changed_span(reach, windows):
+    """[lo, hi): the output frames that may differ from the aligned sources, the warp's
+    ``reach`` [lo, hi) and every blend window (out_start, out_end) together."""
+    spans = [tuple(reach)] * (reach[1] > reach[0]) + [w for w in windows if w[1] > w[0]]
+    if not spans:
+        return (0, 0)
+    return (min(a for a, _ in spans), max(b for _, b in spans))
+
+
+def _cut_motion(segs, junctions):
     """The naive cut on the same frames: A up to (not including) its first blend frame,
-    then aligned B from its first blend frame, no blend (``aligned``: the aligned
-    clips). Returns (motion, joins): joins are the cut motion's first frame of each next
-    clip (its timeline is shorter than the blended one by the blend frames)."""
-    parts, joins = [], []
+    then aligned B from its first blend frame, no blend (``segs``: the aligned
+    Segments). Returns (motion, joins, mask): joins are the cut motion's first frame of
+    each next clip (its timeline is shorter than the blended one by the blend frames),
+    mask (F_cut, K) bool the sources' plant masks on those frames."""
+    parts, masks, joins = [], [], []
     s, out = 0, 0
-    for k, m in enumerate(aligned):
+    for k, seg in enumerate(segs):
+        m = seg.aligned
         e = junctions[k].a if k < len(junctions) else m.num_frames
         parts.append(m[s:e])
+        masks.append(seg.mask[s:e])
         out += e - s
         if k < len(junctions):
             joins.append(out)
             s = junctions[k].b
     t = np.concatenate([p.translations for p in parts])
     r = np.concatenate([p.rotations for p in parts])
-    return aligned[0].replace(translations=t, rotations=r, euler_hint=None), joins
+    return segs[0].aligned.replace(translations=t, rotations=r, euler_hint=None), joins, np.concatenate(masks)
