@@ -9,10 +9,11 @@ Clips: the BVH files of ``../shared/corpus/bvh`` (else ``fixtures/``) that are
 locomotion (a body whose pelvis travels at least one body height) and longer than 1 s;
 the CMU jump clip (cmu_01_01) is one of them in the corpus. Pairs, by kind:
 
-* ``pair``: every ordered pair on one joint hierarchy whose body heights agree within
-  20 % (a clip and its copy in metres are not stitched together), at the clips' own
-  rate (120 fps for CMU); a clip of another subject (bones more than 2 % apart) is
-  retargeted onto clip 0's skeleton by the stitch.
+* ``pair``: every ordered pair on one joint tree (B given A's joint names where only
+  names differ, as CMU exports name the fingers) whose body heights agree within 20 %
+  (a clip and its copy in metres are not stitched together), at the clips' own
+  rate (120 fps for CMU): A's last 4 s into B's first 4 s, B retargeted onto A's
+  skeleton first where the bones differ (another subject; as the stitch itself would).
 * ``rate30``: the same pairs resampled to 30 fps.
 * ``layout``: the first ``--layout-pairs`` pairs re-laid as other libraries ship them (tests/relayout.py, applied
   to both clips): a static root bone with the body 20 m away, Z-up in metres, 6 channels,
@@ -91,6 +92,8 @@ IDENTITY = 1e-6
 # A frame farther than this (body heights) from its source changed.
 CHANGED = 1e-6
 OVERLAP_SECONDS = 0.5
+# Pairs join A's last and B's first this many seconds.
+PAIR_SECONDS = 4.0
 LONG_SECONDS = 3.0
 
 
@@ -139,12 +142,13 @@ def cases(clips, kinds, layout_names, max_pairs, layout_pairs):
     transition at A's frame a and B's frame b = a - same is then an identity join).
     max_pairs: only the first pairs (and clips); layout_pairs: re-lay only the first."""
     pairs = [(pa, ma, ha, pb, mb, hb) for pa, ma, ha in clips for pb, mb, hb in clips
-             if pa != pb and ma.skeleton.same_hierarchy(mb.skeleton) and abs(ha / hb - 1) <= 0.2]
+             if pa != pb and named_as(mb, ma) is not None and abs(ha / hb - 1) <= 0.2]
     if max_pairs is not None:
         pairs = pairs[:max_pairs]
     for n, (pa, ma, ha, pb, mb, hb) in enumerate(pairs):
         mpu = guess_meters_per_unit(ha)[0]
         label = f"{pa.stem} -> {pb.stem}"
+        ma, mb = pair_clips(ma, mb)
         if "pair" in kinds:
             yield "pair", label, [ma, mb], {}, mpu, None
         if "rate30" in kinds:
@@ -162,6 +166,33 @@ def cases(clips, kinds, layout_names, max_pairs, layout_pairs):
         d = int(round(OVERLAP_SECONDS / float(m.frame_time)))
         if "overlap" in kinds and m.duration >= LONG_SECONDS:
             yield "overlap", f"{path.stem}[:{k}] -> [{k - d}:]", [m[:k], m[k - d:]], {}, mpu, k - d
+
+
+def pair_clips(a, b):
+    """A's last ``PAIR_SECONDS`` and B's first (after its calibration frames; the
+    transition search looks 1.5 s from the ends), B on A's joint names and, where its
+    bones differ from A's, retargeted onto A's skeleton (what the stitch does itself, done
+    once here for every method and rate)."""
+    b = named_as(b, a)
+    a = a[max(calibration_frames(a), a.num_frames - int(round(PAIR_SECONDS / float(a.frame_time)))):]
+    b = b[calibration_frames(b):]
+    b = b[:int(round(PAIR_SECONDS / float(b.frame_time))) + 1]
+    if not np.array_equal(a.skeleton.offsets, b.skeleton.offsets):
+        b = retarget(b, a).motion.replace(frame_time=b.frame_time, meters_per_unit=b.meters_per_unit,
+                                          up_axis=b.up_axis)
+    return a, b
+
+
+def named_as(m, ref):
+    """``m`` on ``ref``'s joint names when the two trees are the same but for names (CMU
+    exports name the finger joints differently), else None (another skeleton)."""
+    a, b = m.skeleton, ref.skeleton
+    if a.same_hierarchy(b):
+        return m
+    if a.num_joints != b.num_joints or not np.array_equal(a.parents, b.parents) or \
+            not np.array_equal(a.end_site_parents, b.end_site_parents):
+        return None
+    return m.replace(skeleton=a.replace(names=b.names))
 
 
 # -- the sources on the output timeline ------------------------------------------------
@@ -419,7 +450,7 @@ def main(argv=None):
     ap.add_argument("--kinds", default=",".join(KINDS), help=f"cases to build, among {', '.join(KINDS)}")
     ap.add_argument("--layouts", default="all", help="with the layout kind: all, or names separated by commas")
     ap.add_argument("--max-pairs", type=int, default=None, help="only the first N pairs (and N clips)")
-    ap.add_argument("--layout-pairs", type=int, default=5, help="re-lay only the first N pairs (default 5)")
+    ap.add_argument("--layout-pairs", type=int, default=3, help="re-lay only the first N pairs (default 3)")
     ap.add_argument("--methods", default=",".join(METHODS), help="stitch methods, separated by commas")
     ap.add_argument("--markdown", action="store_true", help="print only the summary, as a Markdown table")
     ap.add_argument("--json", default=None, help="also write the rows and the summary as JSON to this file")
