@@ -429,6 +429,7 @@ def summary(rows, methods):
 def print_summary(table, markdown):
     cols = [("method", "method", "{}"), ("pairs", "pairs", "{}"), ("pop", "peak > 1.5x", "{}"),
             ("median_slide", "median slide %h/s", "{:.2f}"), ("max_slide", "max slide %h/s", "{:.2f}"),
+            ("median_src_slide", "sources' median slide %h/s", "{:.2f}"),
             ("median_drift", "median plant drift %h", "{:.3f}"), ("drift", "drift > 0.2 %h", "{}"),
             ("err", "warp's targets > 1 mm", "{}"), ("identity", "identity > 1e-6 h", "{}"),
             ("report", "changed outside changed_frames", "{}"), ("any", "failing any check", "{}"), ("median_seconds", "median s", "{:.2f}")]

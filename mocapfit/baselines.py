@@ -25,6 +25,10 @@ METHODS = ("crossfade", "inertialize", "dead-blend")
 # extrapolated pose has moved 0.54 T · v (undamped: T · v, overshooting a swinging
 # limb; a short half-life freezes A, and the blend drags it).
 DEAD_BLEND_HALF_LIFE_FRACTION = 0.5
+# Dead blending's cap on the extrapolated joint rotation speed (radians per second):
+# Unreal's dead blending node's default (360 degrees/s). A joint that flips in the last
+# source frames (a toe's 20 degrees in one frame at 120 fps) would spin around otherwise.
+DEAD_BLEND_MAX_ANGULAR_SPEED = 2.0 * np.pi
 # An offset (file units or radians) below this is no offset: its direction is noise.
 ZERO_OFFSET = 1e-12
 
@@ -98,23 +102,26 @@ def inertialize(a, i, b, j, beta, frame_time):
     return out.translations, out.rotations
 
 
-def dead_blend(a, i, b, j, beta, frame_time, half_life=None):
+def dead_blend(a, i, b, j, beta, frame_time, half_life=None, max_angular_speed=DEAD_BLEND_MAX_ANGULAR_SPEED):
     """The window's frames by dead blending: A extrapolated past its last shown frame
     with its last velocity decaying exponentially, crossfaded into B with the window's
     C² smootherstep weights ``beta (n,)`` (``blend.crossfade``).
 
     a, b, i, j, frame_time: as for ``inertialize``; half_life: seconds in which A's
     velocity halves (default ``DEAD_BLEND_HALF_LIFE_FRACTION`` of the blend time
-    T = (n + 1) dt; ``inf``: no decay). A's pose at time t is
-    A[i-1] ⊕ v · h/ln2 · (1 − 2^(−t/h)), v = (A[i-1] ⊖ A[i-2]) / dt per slot (the root's
-    translation and each joint's local rotation). Returns (translations (n, J, 3),
-    rotations (n, J, 4))."""
+    T = (n + 1) dt; ``inf``: no decay); max_angular_speed: radians per second, each
+    joint's extrapolated rotation speed is scaled down to it (``inf``: no cap). A's pose
+    at time t is A[i-1] ⊕ v · h/ln2 · (1 − 2^(−t/h)), v = (A[i-1] ⊖ A[i-2]) / dt per slot
+    (the root's translation and each joint's local rotation). Returns (translations
+    (n, J, 3), rotations (n, J, 4))."""
     n = len(beta)
     dt = float(frame_time)
     h = DEAD_BLEND_HALF_LIFE_FRACTION * (n + 1) * dt if half_life is None else float(half_life)
     at, ar = frames_at(a, [i - 2, i - 1])
     last = _pose(a, at, ar)
     v = last[1].ominus(last[0])[0] / dt  # (J+1, 3) per second
+    speed = np.linalg.norm(v[1:], axis=-1)
+    v[1:] *= (max_angular_speed / np.maximum(speed, max_angular_speed))[:, None]
     t = (np.arange(n) + 1.0) * dt
     reach = t if np.isinf(h) else h / np.log(2.0) * (1.0 - np.exp2(-t / h))
     ext = last[[1] * n].oplus(reach[:, None, None] * v[None])

@@ -134,6 +134,22 @@ def test_dead_blend_without_decay_keeps_a_constant_velocity_clip(fps):
     assert same_pose(m[i:i + n].replace(translations=t2, rotations=r2), m[i:i + n]) > 1e-3
 
 
+def test_dead_blend_caps_the_extrapolated_joint_speed():
+    """A joint spinning at 20 rad/s is extrapolated at the cap (2 pi rad/s, Unreal's
+    default), the others at their own speed (weights 0: the output is A extrapolated)."""
+    m = analytic(30)
+    w = np.zeros((m.num_frames, m.num_joints + 1, 3))
+    w[:, 4, 2] = 20.0 * np.arange(m.num_frames) / 30.0  # joint 3 about its z axis
+    spun = m.oplus(w)
+    i, n = 15, 7
+    t, r = dead_blend(spun, i, spun, i, np.zeros(n), spun.frame_time, half_life=np.inf)
+    got = spun[[i - 1] * n].replace(translations=t, rotations=r).ominus(spun[[i - 1] * n])
+    times = (np.arange(n) + 1.0) / 30.0
+    np.testing.assert_allclose(np.linalg.norm(got[:, 4], axis=-1), 2.0 * np.pi * times, rtol=1e-9)
+    own = m[i - 1].ominus(m[i - 2])[0] * 30.0  # the other joints' own velocities (rad/s)
+    np.testing.assert_allclose(got[:, 2], times[:, None] * own[2][None], atol=1e-9)
+
+
 def test_inertialize_constant_offset_decays_to_the_target():
     """A = B ⊕ c at every frame: the window shows B ⊕ c (1-u)^4 (1+4u), u = (p+1)/(n+1)."""
     b = analytic(30, wobble=0.5)
