@@ -16,8 +16,9 @@ the CMU jump clip (cmu_01_01) is one of them in the corpus. Pairs, by kind:
   skeleton first where the bones differ (another subject; as the stitch itself would).
 * ``rate30``: the same pairs resampled to 30 fps.
 * ``layout``: the first ``--layout-pairs`` pairs re-laid as other libraries ship them (tests/relayout.py, applied
-  to both clips): a static root bone with the body 20 m away, Z-up in metres, 6 channels,
-  Blender Rigify names, a T-pose first frame, children in reverse order.
+  to both clips): a static root bone with the body 20 m away, a root bone carrying the
+  root motion, Z-up in metres, 6 channels, Blender Rigify names, a non-zero root offset,
+  a T-pose first frame, children in reverse order.
 * ``identity``: each clip joined to itself at its middle frame (``--at k:k``): the
   output should be the clip.
 * ``overlap``: each clip longer than 3 s cut in two overlapping halves, A = clip[:k],
@@ -107,6 +108,8 @@ def layouts(mpu):
         "z_up_metres": (lambda m: R.z_up_metres(m, mpu), 1.0),
         "six_channels": (R.six_channels, mpu),
         "rigify_names": (lambda m: R.renamed(m, "blender_rigify") if m.num_joints == 31 else m, mpu),
+        "root_motion_bone": (lambda m: R.root_motion_bone(m, up=up_axis_index(m)), mpu),
+        "root_offset": (R.root_offset, mpu),
         "tpose_first": (R.tpose_first, mpu),
         "reordered": (R.reordered, mpu),
     }
