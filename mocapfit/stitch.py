@@ -86,7 +86,8 @@ class StitchResult:
         [{"joint", "frame", "target", "achieved", "error"}] (file units); levels: the
         fitter's per-level report (empty for the blends); metrics: {"output": …,
         "crossfade": …, "inertialize": …, "dead_blend": …, "cut": …} (see
-        ``report.stitch_metrics``).
+        ``report.stitch_metrics``); changed_frames: [lo, hi), the output frames that may
+        differ from the (aligned) sources: the warp's reach and every blend window.
     """
 
     motion: object
@@ -102,7 +103,7 @@ class StitchResult:
     crossfade: object = None  # the crossfade motion on the same cut points
     timings: dict = field(default_factory=dict)
     clips: list = field(default_factory=list)
-    changed_frames: tuple = (0, 0)  # [lo, hi): the output frames that may differ from the sources
+    changed_frames: tuple = (0, 0)  # [lo, hi): the output frames the warp may change
 
     def to_dict(self):
         return {
