@@ -230,14 +230,15 @@ class Timeline:
     ``mask`` (F, K) of the foot points ``feet``, each junction's switch frame (B's first
     dominant frame) and ``switch_steps`` (K,) per junction, the length of B's own step
     into that frame (the dominant source jumps from A's spot to B's there: its own motion
-    over that step is B's). sources: ``prepared_bodies``; up: axis; height: file units."""
+    over that step is B's). sources: ``prepared_bodies``; up: axis."""
 
-    def __init__(self, res, sources, up, height):
+    def __init__(self, res, sources, up):
         F = res.motion.num_frames
         self.feet = foot_points(sources[0][0].skeleton)
         pos = [T.apply_points(m.world_positions(include_end_sites=True))
                for T, (m, _) in zip(transforms(res, up), sources)]
-        masks = [contact_mask(m, self.feet, up, height)[0] for m, _ in sources]
+        # The project's detector with its own defaults (its height, its floor), per source.
+        masks = [contact_mask(m, self.feet, up)[0] for m, _ in sources]
         P = pos[0].shape[1]
         self.a, self.b, self.dom = (np.full((F, P, 3), np.nan) for _ in range(3))
         self.mask = np.zeros((F, len(self.feet)), bool)
@@ -356,7 +357,7 @@ def run_case(kind, label, clips, kw, units, same, methods):
     body = sources[0][0]
     up = up_axis_index(body)
     height = body_height(body, None, up)
-    tl = Timeline(ref, sources, up, height)
+    tl = Timeline(ref, sources, up)
     source_peak = max(float(joint_accelerations(m.world_positions(), ft).max()) for m, _ in sources)
     outs = {m: carriage(r.motion, up)[0].world_positions(include_end_sites=True) for m, r in results.items()}
     devs = {m: tl.deviation(o) for m, o in outs.items()}
