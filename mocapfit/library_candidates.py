@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .align import pairwise_alignment
-from .library_features import FEATURE_RATE, WINDOW_SAMPLES
+from .library_features import FEATURE_RATE, WINDOW_SAMPLES, proportions_match
 from .transitions import MATCH_VELOCITY_SECONDS
 
 PCA_DIMS = 8  # pose vectors are projected on this many principal axes for the tree
@@ -80,6 +80,7 @@ class _Group:
     q_samp: np.ndarray  # (Q,) its first sample
     q_all: np.ndarray  # (Q, PCA_DIMS) its projected pose
     q_ok: np.ndarray  # (Q,) bool: an exit there leaves the blend's frames of A
+    compatible: np.ndarray = None  # (max id + 1, max id + 1) bool: proportions match
 
 
 def _group(features, ids, blend_seconds):
@@ -96,10 +97,17 @@ def _group(features, ids, blend_seconds):
     proj = [(p.astype(float) - mean) @ axes for p in poses]
     q_ok = np.concatenate([np.arange(len(p)) * (1.0 / FEATURE_RATE) + blend_seconds
                            <= (features[c].samples - 1) / FEATURE_RATE for c, p in zip(ids, proj)])
+    # Clips of one signature whose proportions differ beyond the tolerance are different
+    # skeletons (library_features.proportions_match): never joined.
+    compatible = np.zeros((max(ids) + 1, max(ids) + 1), bool)
+    for a in ids:  # clips of one signature, pairwise: a few numbers each
+        for b in ids:
+            pa, pb = features[a].proportions, features[b].proportions
+            compatible[a, b] = pa is None or pb is None or proportions_match(pa, pb)
     return _Group(ids, np.concatenate([features[c].positions for c in ids]),
                   np.concatenate([features[c].velocities for c in ids]), offset, dict(zip(ids, proj)),
                   np.concatenate([np.full(len(p), c) for c, p in zip(ids, proj)]),
-                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok)
+                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok, compatible)
 
 
 def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25, min_piece_seconds=0.6,
@@ -139,7 +147,15 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
             sel = _rank_in_runs(a_clip, a_bin) < k
             out += [Candidate(int(a), int(sa), int(b), int(sb), tag, float(c)) for a, sa, b, sb, c in
                     zip(a_clip[sel], a_samp[sel], b_clip[sel], b_samp[sel], cost[sel])]
-    return out
+    # A junction into a clip with several tags is found by each tag's tree: keep it once
+    # (the first tag's, as sorted).
+    seen, unique = set(), []
+    for c in out:
+        key = (c.from_clip, c.from_sample, c.to_clip, c.to_sample)
+        if key not in seen:
+            seen.add(key)
+            unique.append(c)
+    return unique
 
 
 def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_gap_seconds, query_factor):
@@ -172,6 +188,7 @@ def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_ga
     a_clip, a_samp = g.q_clip[qa], g.q_samp[qa]
     b_clip, b_samp = ent_clip[hb], ent_samp[hb]
     keep = g.q_ok[qa] & ((a_clip != b_clip) | (np.abs(a_samp - b_samp) >= self_gap_seconds * FEATURE_RATE))
+    keep &= g.compatible[a_clip, b_clip]
     a_clip, a_samp, b_clip, b_samp, d = a_clip[keep], a_samp[keep], b_clip[keep], b_samp[keep], d[keep]
     a_bin = np.floor(a_samp / (window_seconds * FEATURE_RATE)).astype(int)
     # The nearest per (A, bin, B), then query_factor*k per (A, bin) by distance.

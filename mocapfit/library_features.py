@@ -16,12 +16,14 @@ import json
 
 import numpy as np
 
-from .analysis import body_height, floor_level, up_axis_index
+from .analysis import body_height, floor_level, guess_meters_per_unit, up_axis_index
 from .body import body_of, calibration_frames
 from .contacts import contact_mask, runs
 from .errors import MocapfitError
+from .library_motion import motion_tracks
 from .motion import Motion
 from .transitions import MATCH_VELOCITY_SECONDS
+from .units import unit_name
 
 FEATURE_RATE = 10  # samples per second
 WINDOW_SAMPLES = 3  # a matched window: 0.2 s at 10 Hz (the stitch's blend is 0.25 s)
@@ -36,20 +38,68 @@ HEADING_EPS = 1e-12  # body heights: a shorter hip-to-hip ground vector has no h
 
 SIGNATURE_ROLES = ("pelvis", "head")
 SIGNATURE_SIDED = ("hip", "knee", "ankle", "toe", "shoulder", "elbow", "wrist")
+# Body proportions: rest lengths of these (from, to) roles over the leg length.
+PROPORTION_SPANS = (("hip", "knee"), ("knee", "ankle"), ("pelvis", "head"), ("shoulder", "elbow"),
+                    ("elbow", "wrist"))
+# Two clips of one signature whose proportions differ by more than this (relative, any
+# span) are different skeletons: the stitch carries a performer of another size onto the
+# first clip's bones (one scale), not a body of other proportions (a retarget's job).
+PROPORTION_TOLERANCE = 0.15
 
 
-def skeleton_signature(skeleton):
+def units_class(skeleton, meters_per_unit=None):
+    """The length unit of a rig: the file's own (``meters_per_unit``, USD) by name, else
+    the library's guess from the rest pose's body height (``analysis.guess_meters_per_unit``:
+    cm, m, in, CMU's unit or mm); "?" for a rig without a body height."""
+    if meters_per_unit:
+        return unit_name(meters_per_unit)
+    h = body_height(Motion.rest(skeleton))
+    return guess_meters_per_unit(h)[1] if h > 0 else "?"
+
+
+def skeleton_signature(skeleton, meters_per_unit=None):
     """What makes clips joinable: the parent of every joint and which joints the body
-    model (:mod:`mocapfit.body`) takes for the pelvis, head, legs and arms, and the rest
-    pose's handedness (:func:`_handedness`), hashed (hex sha1, 16 characters). Names are
-    not in it: a renamed copy of a rig, in any naming convention the body model reads,
-    has the same signature (:func:`conform` renames); nor are bone lengths (the stitch
-    carries another subject onto the first clip's bones)."""
+    model (:mod:`mocapfit.body`) takes for the pelvis, head, legs and arms, the rest
+    pose's handedness (:func:`_handedness`) and the rig's units class
+    (:func:`units_class`: a cm and a metres copy of one rig are two skeletons), hashed
+    (hex sha1, 16 characters). Names are not in it: a renamed copy of a rig, in any
+    naming convention the body model reads, has the same signature (:func:`conform`
+    renames). Bone lengths are compared apart (:func:`proportions`,
+    :func:`proportions_match`): the stitch carries another subject of the same
+    proportions onto the first clip's bones."""
     b = body_of(skeleton)
     roles = {r: b.get(r) for r in SIGNATURE_ROLES}
     roles.update({f"{s}.{r}": b.get(r, s) for r in SIGNATURE_SIDED for s in ("L", "R")})
-    text = json.dumps([skeleton.parents.tolist(), sorted(roles.items()), _handedness(skeleton, b)])
+    text = json.dumps([skeleton.parents.tolist(), sorted(roles.items()), _handedness(skeleton, b),
+                       units_class(skeleton, meters_per_unit)])
     return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def proportions(skeleton):
+    """(len(PROPORTION_SPANS),) rest lengths of the body's spans (both sides averaged)
+    over the leg length; NaN where a role is missing; empty without legs."""
+    b = body_of(skeleton)
+    legs = b.leg_length()
+    if not legs:
+        return np.zeros(0)
+    pos = Motion.rest(skeleton).world_positions(include_end_sites=True)[0]
+    out = []
+    for a, c in PROPORTION_SPANS:
+        pairs = ([(b.get(a), b.get(c))] if a in SIGNATURE_ROLES and c in SIGNATURE_ROLES else
+                 [((b.get(a) if a in SIGNATURE_ROLES else b.get(a, s)), b.get(c, s)) for s in ("L", "R")])
+        d = [np.linalg.norm(pos[i] - pos[j]) for i, j in pairs if i is not None and j is not None]
+        out.append(float(np.mean(d)) / legs if d else float("nan"))
+    return np.asarray(out)
+
+
+def proportions_match(a, b, tolerance=PROPORTION_TOLERANCE):
+    """True if proportions ``a`` and ``b`` (:func:`proportions`) differ by at most
+    ``tolerance`` (relative) in every span both have."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        return False
+    ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
+    return bool(np.all(np.abs(np.log(a[ok] / b[ok])) <= np.log1p(tolerance)))
 
 
 def _handedness(skeleton, body):
@@ -99,6 +149,12 @@ class ClipFeatures:
     velocities: np.ndarray
     pose: np.ndarray
     note: str = None
+    flags: np.ndarray = None  # (S,) int32 motion tag bit masks (library_motion)
+    heading: np.ndarray = None  # (S,) radians, unwrapped, counter-clockwise seen from above
+    travel: np.ndarray = None  # (S,) cumulative pelvis ground path, body heights
+    units: str = "?"  # units class (units_class)
+    proportions: np.ndarray = None  # (len(PROPORTION_SPANS),) over the leg length
+    meters_per_unit: float = None  # the file's (None: unknown, see units)
 
     @property
     def samples(self):
@@ -154,7 +210,9 @@ def _gait_cycle(motion, pos, up, height, body):
 def clip_features(motion, rate=FEATURE_RATE):
     """The :class:`ClipFeatures` of a Motion (vectorised over frames)."""
     skel = motion.skeleton
-    sig = skeleton_signature(skel)
+    sig = skeleton_signature(skel, motion.meters_per_unit)
+    units = units_class(skel, motion.meters_per_unit)
+    props = proportions(skel)
     F, J = motion.num_frames, skel.num_joints
     ft = motion.frame_time
     body = body_of(skel)
@@ -162,7 +220,8 @@ def clip_features(motion, rate=FEATURE_RATE):
 
     def bare(note, height=None, up=1, first=0):
         return ClipFeatures(sig, F, ft, first, height, up, DEFAULT_GAIT_CYCLE, empty, empty,
-                            np.zeros((0, 0), np.float32), note)
+                            np.zeros((0, 0), np.float32), note, np.zeros(0, np.int32), np.zeros(0), np.zeros(0),
+                            units, props, motion.meters_per_unit)
 
     if body.pelvis is None or not body.has("hip", "ankle"):
         return bare("no recognisable pelvis, hips and ankles: listed, never joined")
@@ -190,8 +249,10 @@ def clip_features(motion, rate=FEATURE_RATE):
     pts /= height
     v = np.roll(vel[fr - first], shift, axis=-1) / height
     pose = _pose_vectors(pts, v, body, joints)
+    flags, heading, travel = motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate)
     return ClipFeatures(sig, F, ft, first, float(height), int(up), _gait_cycle(motion, pos, up, height, body),
-                        pts.astype(np.float32), v.astype(np.float32), pose.astype(np.float32))
+                        pts.astype(np.float32), v.astype(np.float32), pose.astype(np.float32), None, flags,
+                        heading, travel, units, props, motion.meters_per_unit)
 
 
 def _pose_vectors(pts, vel, body, joints):

@@ -18,9 +18,10 @@ import numpy as np
 
 from .errors import MocapfitError
 from .library_features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures
-from .library_tags import clip_matches, path_tags
+from .library_motion import tag_seconds
+from .library_tags import clip_matches, known_tags, path_tags
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 HASH_CHUNK = 1 << 20  # bytes read at a time for a file's hash
 
 SCHEMA = """
@@ -62,6 +63,16 @@ CREATE TABLE IF NOT EXISTS features (
     velocities BLOB NOT NULL,     -- float32 (S, P, 3), body heights per second
     pose BLOB NOT NULL            -- float32 (S - WINDOW_SAMPLES + 1, D)
 );
+CREATE TABLE IF NOT EXISTS motion (
+    clip_id INTEGER PRIMARY KEY REFERENCES clips(id) ON DELETE CASCADE,
+    samples INTEGER NOT NULL,     -- S, as features.samples
+    flags BLOB NOT NULL,          -- int32 (S,): per sample, bit i set = library_motion.MOTION_TAGS[i]
+    heading BLOB NOT NULL,        -- float32 (S,): pelvis heading, radians, unwrapped, counter-clockwise from above
+    travel BLOB NOT NULL,         -- float32 (S,): cumulative pelvis ground path, body heights
+    units TEXT NOT NULL,          -- units class: the file's unit or the guess from the body height (cm, m, ...)
+    meters_per_unit REAL,         -- the file's own (null: unknown)
+    proportions TEXT NOT NULL     -- JSON: rest spans over the leg length (library_features.PROPORTION_SPANS)
+);
 CREATE TABLE IF NOT EXISTS transitions (
     id INTEGER PRIMARY KEY,
     from_clip INTEGER NOT NULL REFERENCES clips(id) ON DELETE CASCADE,
@@ -100,6 +111,11 @@ def _blob(a):
 def _array(b, shape):
     """A float32 array of ``shape`` over blob ``b`` (read-only)."""
     return np.frombuffer(b, dtype=np.float32).reshape(shape)
+
+
+def _ints(b, n):
+    """An int32 array (n,) over blob ``b`` (read-only)."""
+    return np.frombuffer(b, dtype=np.int32).reshape(n)
 
 
 class Library:
@@ -172,9 +188,16 @@ class Library:
 
     def clips(self, tag=None, signature=None):
         """Every clip as a dict (id, path, label, hash, signature, fps, frames, duration,
-        tags, ...), by path; only those answering ``tag`` / of ``signature`` if given."""
+        tags (of the path), motion_tags ({tag: seconds} of its frames), units, ...), by
+        path; only those answering ``tag`` / of ``signature`` if given."""
         rows = [self._clip_row(r) for r in
                 self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips ORDER BY path")]
+        motion = {cid: (_ints(fb, S), units) for cid, S, fb, units in
+                  self.db.execute("SELECT clip_id, samples, flags, units FROM motion")}
+        for r in rows:
+            flags, units = motion.get(r["id"], (np.zeros(0, np.int32), "?"))
+            r["motion_tags"] = tag_seconds(flags, FEATURE_RATE)
+            r["units"] = units
         if signature is not None:
             rows = [r for r in rows if r["signature"] == signature]
         if tag is not None:
@@ -201,11 +224,13 @@ class Library:
     def features(self, ids=None):
         """{clip id: ClipFeatures} of the clips ``ids`` (default all)."""
         sql = ("SELECT c.id, c.signature, c.frames, c.frame_time, c.first_frame, c.body_height, c.up_axis, "
-               "c.gait_cycle, c.note, f.samples, f.points, f.dims, f.positions, f.velocities, f.pose "
-               "FROM clips c LEFT JOIN features f ON f.clip_id = c.id")
+               "c.gait_cycle, c.note, f.samples, f.points, f.dims, f.positions, f.velocities, f.pose, "
+               "m.flags, m.heading, m.travel, m.units, m.meters_per_unit, m.proportions "
+               "FROM clips c LEFT JOIN features f ON f.clip_id = c.id LEFT JOIN motion m ON m.clip_id = c.id")
         out = {}
         want = None if ids is None else set(int(i) for i in ids)
-        for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb) in self.db.execute(sql):
+        for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb,
+             mf, mh, mt, units, mpu, props) in self.db.execute(sql):
             if want is not None and cid not in want:
                 continue
             if S:
@@ -214,9 +239,28 @@ class Library:
             else:
                 pos = vel = np.zeros((0, 0, 3), np.float32)
                 pose = np.zeros((0, 0), np.float32)
+            n = S or 0
+            flags = _ints(mf, n) if mf is not None else np.zeros(n, np.int32)
+            heading = _array(mh, n) if mh is not None else np.zeros(n, np.float32)
+            travel = _array(mt, n) if mt is not None else np.zeros(n, np.float32)
             out[cid] = ClipFeatures(sig, frames, Fraction(ft), first, h, "XYZ".index(up) if up else 1,
-                                    gait or DEFAULT_GAIT_CYCLE, pos, vel, pose, note)
+                                    gait or DEFAULT_GAIT_CYCLE, pos, vel, pose, note, flags, heading, travel,
+                                    units or "?", np.asarray(json.loads(props) if props else [], float), mpu)
         return out
+
+    def known_tags(self):
+        """Every tag a query may ask for: the clips' path tags and words, the motion tags
+        their frames carry, "turn" where a frame turns (library_tags.known_tags)."""
+        return known_tags(self.clips())
+
+    def check_tag(self, tag, what):
+        """``tag`` if some clip answers it, else a MocapfitError of one line naming
+        ``what`` (the option) and the closest known tag."""
+        from .library_tags import unknown_tag_message
+
+        if any(clip_matches(c, tag) for c in self.clips()):
+            return tag
+        raise MocapfitError(unknown_tag_message(tag, self.known_tags(), f"{self.path}: {what}"))
 
     def transitions(self, ref=None, to_tag=None, limit=None):
         """Transitions out of clip ``ref`` (all clips when None), cheapest first, as dicts
@@ -230,12 +274,19 @@ class Library:
             cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
             sql += " WHERE t.from_clip = ?"
             args = (cid,)
-        sql += " ORDER BY t.cost"
+        sql += " ORDER BY t.cost, t.from_clip, t.from_frame, t.to_clip, t.to_frame"
         out = []
+        seen = set()
+        answers = None
+        if to_tag is not None:
+            answers = {c["id"] for c in self.clips(tag=to_tag)}
         for a, al, af, at, b, bl, btags, bwords, bf, bt, tag, cost in self.db.execute(sql, args):
-            if to_tag is not None and not clip_matches({"tags": json.loads(btags), "words": json.loads(bwords)},
-                                                       to_tag):
+            if answers is not None and b not in answers:
                 continue
+            key = (a, af, b, bf)  # one junction found by the trees of several of B's tags: once
+            if key in seen:
+                continue
+            seen.add(key)
             out.append({"from_clip": a, "from": al, "from_frame": af, "from_time": at,
                         "to_clip": b, "to": bl, "to_frame": bf, "to_time": bt, "to_tag": tag, "cost": cost})
             if limit is not None and len(out) >= limit:
@@ -247,10 +298,13 @@ class Library:
         clips = self.clips()
         n_tr = self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0]
         costs = [r[0] for r in self.db.execute("SELECT cost FROM transitions")]
-        tags = {}
+        tags, motion_tags = {}, {}
         for c in clips:
             for t in c["tags"]:
                 tags[t] = tags.get(t, 0) + 1
+            for t, sec in c["motion_tags"].items():
+                n, total = motion_tags.get(t, (0, 0.0))
+                motion_tags[t] = (n + 1, total + sec)
         sk = {}
         for c in clips:
             sk[c["signature"]] = sk.get(c["signature"], 0) + 1
@@ -264,6 +318,7 @@ class Library:
             "skeletons": [{"signature": s, "clips": n, "joints": len(names.get(s, [])),
                            "root": (names.get(s) or ["?"])[0]} for s, n in sorted(sk.items())],
             "tags": dict(sorted(tags.items())),
+            "motion_tags": {t: {"clips": n, "seconds": sec} for t, (n, sec) in sorted(motion_tags.items())},
             "transitions": n_tr,
             "transition_cost": ({"min": float(np.min(costs)), "median": float(np.median(costs)),
                                  "max": float(np.max(costs))} if costs else None),
@@ -297,7 +352,24 @@ def store_clip(db, path, label, h, size, mt, feat, names, roles, prev):
                    "VALUES (?,?,?,?,?,?,?)",
                    (cid, feat.samples, feat.positions.shape[1], feat.pose.shape[1], _blob(feat.positions),
                     _blob(feat.velocities), _blob(feat.pose)))
+    _store_motion(db, cid, feat, prev is not None)
     return cid
+
+
+def _store_motion(db, cid, feat, replace):
+    """The clip's ``motion`` row: per-sample motion tags, heading and travel, its units
+    class and proportions (what the planner and the queries read of the motion)."""
+    if replace:
+        db.execute("DELETE FROM motion WHERE clip_id=?", (cid,))
+    n = feat.samples
+    flags = feat.flags if feat.flags is not None and n else np.zeros(n, np.int32)
+    heading = feat.heading if feat.heading is not None and n else np.zeros(n)
+    travel = feat.travel if feat.travel is not None and n else np.zeros(n)
+    props = [] if feat.proportions is None else [float(x) if np.isfinite(x) else None for x in feat.proportions]
+    db.execute("INSERT INTO motion(clip_id, samples, flags, heading, travel, units, meters_per_unit, proportions) "
+               "VALUES (?,?,?,?,?,?,?,?)",
+               (cid, n, np.ascontiguousarray(flags, dtype=np.int32).tobytes(), _blob(heading), _blob(travel),
+                feat.units or "?", feat.meters_per_unit, json.dumps(props)))
 
 
 def store_transitions(db, feats, cands):

@@ -1,17 +1,25 @@
-"""Tags of library clips from their paths (docs/library.md, "Tags").
+"""Tags of library clips from their paths (docs/library.md, "Tags"), and how a clip
+answers a requested tag.
 
 A clip's path below the indexed folder gives its actions (``walk``, ``run`` -- also for
-jog, jogging, sprint --, ``turn``, ``jump``, ...), ``turn-left`` / ``turn-right`` (a turn
-with a side word next to it) and style words (``happy``, ``proud``, ...); every word of
-the path is kept too, so a sequence may ask for any of them.
+jog, jogging, sprint, dash --, ``turn``, ``jump``, ...), ``turn-left`` / ``turn-right`` (a
+turn with a side word next to it) and style words (``happy``, ``proud``, ...); every word
+of the path is kept too, so a sequence may ask for any of them. What the body does
+(walk, run, turn-left, hop, ...) is measured from the motion per frame
+(:mod:`mocapfit.library_motion`): for those tags the frames decide, the path only for a
+clip without measured frames.
 """
 
+import difflib
 import re
+
+from .library_motion import MOTION_TAGS
 
 # canonical tag -> words that mean it.
 ACTIONS = {
     "walk": ("walk", "walks", "walking", "stroll", "strolling", "march", "marching"),
-    "run": ("run", "runs", "running", "jog", "jogs", "jogging", "sprint", "sprinting"),
+    "run": ("run", "runs", "running", "jog", "jogs", "jogging", "sprint", "sprinting", "dash", "dashes",
+            "dashing"),
     "turn": ("turn", "turns", "turning", "pivot"),
     "jump": ("jump", "jumps", "jumping", "leap", "leaping"),
     "hop": ("hop", "hops", "hopping"),
@@ -96,7 +104,47 @@ def canonical_tag(tag):
     return _CANON.get(t, t)
 
 
+MEASURED = frozenset(MOTION_TAGS) | {"turn"}  # tags the frames decide (library_motion)
+SUGGEST_CUTOFF = 0.6  # difflib similarity of the closest known tag worth suggesting
+
+
+def is_measured(tag):
+    """True if ``tag`` (canonical) is decided by the frames, not the path."""
+    return tag in MEASURED
+
+
 def clip_matches(clip, tag):
-    """True if ``clip`` (a row dict with "tags" and "words") answers ``tag``."""
+    """True if ``clip`` (a row dict with "tags", "words" and optionally "motion_tags",
+    {tag: seconds} of its frames) answers ``tag``: a measured tag (walk, run, turn-left,
+    hop, ...) by its frames when it has any, else by its path."""
     t = canonical_tag(tag)
+    motion = clip.get("motion_tags")
+    if motion and is_measured(t):
+        return (t in motion) if t != "turn" else ("turn-left" in motion or "turn-right" in motion)
     return t in clip["tags"] or t in clip["words"] or str(tag).lower() in clip["words"]
+
+
+def clip_styles(clip):
+    """The style words of a clip's path (a sorted tuple; () for a neutral clip)."""
+    return tuple(sorted(t for t in clip["tags"] if t in STYLES))
+
+
+def known_tags(clips):
+    """Sorted tags some clip of ``clips`` (row dicts) answers: path tags and words, the
+    measured tags of their frames ("turn" with a side)."""
+    out = set()
+    for c in clips:
+        out.update(c["tags"])
+        out.update(c["words"])
+        motion = c.get("motion_tags") or {}
+        out.update(motion)
+        if "turn-left" in motion or "turn-right" in motion:
+            out.add("turn")
+    return sorted(out)
+
+
+def unknown_tag_message(tag, known, where):
+    """One line: ``where``: no clip answers ``tag``, with the closest of ``known``."""
+    close = difflib.get_close_matches(canonical_tag(tag), known, n=1, cutoff=SUGGEST_CUTOFF)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    return (f"{where}: no clip is tagged '{tag}'{hint}; the tags are listed by mocapfit library LIB stats")
