@@ -1,9 +1,11 @@
 """``mocapfit library LIB.sqlite list|transitions CLIP|stats``: what an index holds
 (docs/library.md); and the library side of ``mocapfit stitch --library --sequence``.
 
-    mocapfit library LIB.sqlite list [--tag TAG] [--json]
+    mocapfit library LIB.sqlite list [--tag TAG] [--frames] [--json]
     mocapfit library LIB.sqlite transitions CLIP [--to TAG] [--limit N] [--json]
     mocapfit library LIB.sqlite stats [--json]
+
+A tag no clip answers is one error line (exit 1) naming the closest known tag.
 """
 
 import functools
@@ -31,22 +33,35 @@ def library(ctx, lib):
     ctx.obj = {"lib": lib}
 
 
+def _motion_text(c):
+    """A clip's motion tags as "walk 2.8s, turn-left 0.9s" (seconds of its frames)."""
+    return ", ".join(f"{t} {sec:.1f}s" for t, sec in c["motion_tags"].items()) or "-"
+
+
 @library.command("list")
 @click.option("--tag", default=None, help="Only clips answering this tag (walk, run, turn-left, a path word).")
+@click.option("--frames", is_flag=True, help="Also print each motion tag's frame ranges (file frames).")
 @click.option("--json", "as_json", is_flag=True, help="Print the clips as JSON on stdout.")
 @quiet_option
 @click.pass_context
-def list_clips(ctx, tag, as_json):
-    """Clips: id, duration, skeleton, tags and path."""
+def list_clips(ctx, tag, frames, as_json):
+    """Clips: id, duration, skeleton, path tags, motion tags (seconds of frames) and path."""
     with _open(ctx.obj["lib"]) as lib:
+        if tag is not None:
+            lib.check_tag(tag, "--tag")
         clips = lib.clips(tag=tag)
+        runs = {c["id"]: lib.frame_tags(c["id"]) for c in clips} if frames or as_json else {}
     if as_json:
+        for c in clips:
+            c["motion_frames"] = runs[c["id"]]
         emit_json({"library": ctx.obj["lib"], "clips": clips})
         return
     for c in clips:
         note = f"  ({c['note']})" if c["note"] else ""
         click.echo(f"{c['id']:5d}  {c['duration']:7.2f} s  {c['fps']:6.4g} fps  {c['signature']}  "
-                   f"{','.join(c['tags']) or '-':24s}  {c['label']}{note}")
+                   f"{','.join(c['tags']) or '-':24s}  [{_motion_text(c)}]  {c['label']}{note}")
+        for t, rr in runs.get(c["id"], {}).items():
+            click.echo(f"         {t}: " + ", ".join(f"{a}..{b}" for a, b in rr))
 
 
 @library.command("transitions")
@@ -61,6 +76,8 @@ def transitions(ctx, clip, to_tag, limit, as_json):
     junction's pose and velocity mismatch (rms, in body heights)."""
     with _open(ctx.obj["lib"]) as lib:
         c = lib.clip(clip)
+        if to_tag is not None:
+            lib.check_tag(to_tag, "--to")
         rows = lib.transitions(c["id"], to_tag=to_tag, limit=limit)
     if as_json:
         emit_json({"library": ctx.obj["lib"], "clip": c["label"], "transitions": rows})
@@ -85,27 +102,63 @@ def stats(ctx, as_json):
                f"{s['frames']} frames, {s['seconds']:.1f} s, {s['transitions']} transitions")
     for k in s["skeletons"]:
         click.echo(f"  skeleton {k['signature']}: {k['clips']} clips, {k['joints']} joints (root {k['root']})")
-    click.echo("  tags: " + (", ".join(f"{t} {n}" for t, n in s["tags"].items()) or "-"))
+    click.echo("  tags (of paths, clips): " + (", ".join(f"{t} {n}" for t, n in s["tags"].items()) or "-"))
+    click.echo("  motion tags (of frames, clips and seconds): "
+               + (", ".join(f"{t} {v['clips']} ({v['seconds']:.1f} s)" for t, v in s["motion_tags"].items()) or "-"))
     for x in s["skipped"]:
         click.echo(f"  skipped: {x['error']}")
 
 
 # -- stitch --library --sequence ----------------------------------------------------------
 
+UNIT_TEXT = {"s": " s", "deg": "°", "m": " m"}
+
+
 def _plan_lines(plan):
-    for p in plan.pieces:
-        yield (f"piece {plan.pieces.index(p)} [{p['tag']}]: {p['label']} frames {p['start_frame']}..{p['end_frame']} "
-               f"({p['start_time']:.2f}-{p['end_time']:.2f} s, {p['seconds']:.2f} s)")
+    for n, p in enumerate(plan.pieces):
+        yield (f"piece {n} [{p['tag']}]: {p['label']} frames {p['start_frame']}..{p['end_frame']} "
+               f"({p['start_time']:.2f}-{p['end_time']:.2f} s, {p['seconds']:.2f} s, turns {p['turn_deg']:.0f}°)")
     for j in plan.junctions:
+        notes = ([f"style {j['style_change']}"] if j["style_change"] else []) + \
+            (["another performer"] if j["performer_change"] else [])
         yield (f"junction {j['from_piece']}->{j['to_piece']}: frame {j['from_frame']} -> frame {j['to_frame']}, "
-               f"cost {j['cost']:.4f}")
+               f"cost {j['cost']:.4f}" + (f" ({'; '.join(notes)})" if notes else ""))
     for s in plan.segments:
-        asked = f"{s['requested']:g} s" if s["requested"] else "any"
-        yield f"segment '{s['tag']}': {s['planned']:.2f} s planned (asked {asked}, tolerance {s['tolerance']:.2f} s)"
+        name = s["tag"] + (f"/{s['style']}" if s["style"] else "")
+        if s["unit"]:
+            u = UNIT_TEXT[s["unit"]]
+            asked = (f"{s['planned_amount']:.2f}{u} planned (asked {s['amount']:g}{u}, tolerance "
+                     f"{s['tolerance']:.2f}{u})" + (f", units {s['units']}" if s["units"] else ""))
+        else:
+            asked = "asked any length"
+        yield f"segment '{name}': {s['planned']:.2f} s, turns {s['turn_deg']:.0f}°; {asked}"
+    t = plan.terms or {}
+    yield ("plan cost {:.4f} = junctions {:.4f} + per junction {:.4f} + style {:.4f} + performer {:.4f} + "
+           "duration {:.4f} + turn {:.4f}".format(plan.cost, *(t.get(k, 0.0) for k in
+                                                              ("junctions", "junction", "style", "performer",
+                                                               "duration", "turn"))))
+
+
+def parse_weights(text):
+    """``--weights "style=2,turn=0.1"`` -> {name: value}; a bad item is one MocapfitError."""
+    out = {}
+    for item in [x.strip() for x in str(text or "").split(",") if x.strip()]:
+        name, eq, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise MocapfitError(f"--weights: '{item}' is not NAME=NUMBER (e.g. style=2,turn=0.5)") from None
+        if not eq:
+            raise MocapfitError(f"--weights: '{item}' is not NAME=NUMBER (e.g. style=2,turn=0.5)")
+    from mocapfit.library import Weights
+
+    Weights.of(out)  # unknown names and bad numbers: one line here, before any work
+    return out
 
 
 def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method="warp", fps=None, units=None,
-                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1):
+                 levels=5, tolerance=None, thumbnail=None, dry_run=False, refine=0.1, allow_repeat=False,
+                 weights=None):
     """``stitch --library LIB --sequence TEXT``: plan the sequence on the library, then
     (unless ``dry_run``) stitch it and write the outputs as ``run_stitch`` does. Returns
     the report: the stitch's, with "sequence" (plan, pieces, junctions and their
@@ -117,7 +170,8 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
     if not library:
         raise MocapfitError("--sequence needs --library LIB.sqlite (made by mocapfit index)")
-    plan = plan_sequence(library, sequence)
+    plan = plan_sequence(library, sequence, weights=parse_weights(weights) if isinstance(weights, str) else weights,
+                         allow_repeat=allow_repeat)
     for line in _plan_lines(plan):
         log(line)
     if dry_run:

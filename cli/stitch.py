@@ -44,7 +44,7 @@ def parse_at(values, junctions):
 
 def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="warp", trim_start=0,
                fps=None, units=None, levels=5, tolerance=None, thumbnail=None, search=1.5, library=None,
-               sequence=None, dry_run=False):
+               sequence=None, dry_run=False, allow_repeat=False, weights=None):
     """The whole job: load ``inputs`` (paths), stitch, write every output (by extension),
     the JSON report and an optional thumbnail PNG. Returns the report dict.
 
@@ -60,7 +60,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
         from .library import run_sequence
 
         return run_sequence(library, sequence, outputs, report=report, blend=blend, method=method, fps=fps,
-                            units=units, levels=levels, tolerance=tolerance, thumbnail=thumbnail, dry_run=dry_run)
+                            units=units, levels=levels, tolerance=tolerance, thumbnail=thumbnail, dry_run=dry_run,
+                            allow_repeat=allow_repeat, weights=weights)
     if dry_run:
         raise MocapfitError("--dry-run plans a --library --sequence stitch; without them there is nothing to plan")
     from mocapfit.analysis import body_height
@@ -134,12 +135,18 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
 @click.option("--library", default=None, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
               help="Choose the clips and transitions from this library (mocapfit index) by --sequence.")
 @click.option("--sequence", default=None, metavar="TEXT",
-              help="With --library: segments 'TAG[:SECONDS], ...', e.g. 'walk:3s, run:2s, turn-left, walk'.")
+              help="With --library: segments 'TAG[/STYLE][:AMOUNT], ...', e.g. 'walk:3s, turn-left:90deg, "
+                   "walk/happy:10m, run'.")
 @click.option("--dry-run", is_flag=True, help="With --library: print the plan (clips, frames, costs); stitch nothing.")
+@click.option("--allow-repeat", is_flag=True,
+              help="With --library: a plan may play a clip's frames more than once (loops).")
+@click.option("--weights", default=None, metavar="NAME=W,...",
+              help="With --library: the plan cost's weights (junction, style, performer, duration, turn; "
+                   "docs/library.md).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
 @quiet_option
 def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, levels, tolerance, search,
-           thumbnail, library, sequence, dry_run, as_json):
+           thumbnail, library, sequence, dry_run, allow_repeat, weights, as_json):
     """Join clips INPUTS (two or more, same skeleton) into one motion with natural transitions;
     or, with --library and --sequence, clips chosen from a library."""
     if library is not None or sequence is not None:
@@ -149,7 +156,7 @@ def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, l
             raise click.UsageError("Missing option '-o' / '--output' (or give --dry-run).")
         rep = run_stitch((), outputs, report=report, blend=blend, method=method, fps=fps, units=units,
                          levels=levels, tolerance=tolerance, thumbnail=thumbnail, library=library,
-                         sequence=sequence, dry_run=dry_run)
+                         sequence=sequence, dry_run=dry_run, allow_repeat=allow_repeat, weights=weights)
         if as_json:
             emit_json(rep)
         return
@@ -157,8 +164,8 @@ def stitch(inputs, outputs, report, at, blend, method, trim_start, fps, units, l
         raise click.UsageError("give at least two input clips")
     if not outputs:
         raise click.UsageError("Missing option '-o' / '--output'.")
-    if dry_run:
-        raise click.UsageError("--dry-run needs --library and --sequence")
+    if dry_run or allow_repeat or weights is not None:
+        raise click.UsageError("--dry-run, --allow-repeat and --weights need --library and --sequence")
     rep = run_stitch(inputs, outputs, report=report, at=parse_at(at, len(inputs) - 1), blend=blend,
                      method=method, trim_start=trim_start, fps=fps, units=units, levels=levels,
                      tolerance=tolerance, thumbnail=thumbnail, search=search)

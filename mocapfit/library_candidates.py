@@ -17,6 +17,7 @@ import numpy as np
 
 from .align import pairwise_alignment
 from .library_features import FEATURE_RATE, WINDOW_SAMPLES, proportions_match
+from .library_motion import MOTION_TAGS, tag_samples
 from .transitions import MATCH_VELOCITY_SECONDS
 
 PCA_DIMS = 8  # pose vectors are projected on this many principal axes for the tree
@@ -133,7 +134,17 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
         by_tag = {}
         for c in g.ids:
             for t in (tags.get(c) or [""]):
-                by_tag.setdefault(t, []).append(c)
+                by_tag.setdefault(t, {})[c] = None  # every entry window of the clip
+        # Trees of the motion tags too, over the entry windows whose frames carry the tag:
+        # a turning clip among many straight walks has exits into its turn.
+        for c in g.ids:
+            flags = features[c].flags
+            if flags is None or len(flags) != features[c].samples:
+                continue
+            for t in MOTION_TAGS:
+                on = tag_samples(flags, t)
+                if on.any():
+                    by_tag.setdefault(f"motion:{t}", {})[c] = on
         for tag, members in sorted(by_tag.items()):
             near = _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_gap_seconds,
                             query_factor)
@@ -160,16 +171,19 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
 
 def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_gap_seconds, query_factor):
     """The tree's candidates from every window of group ``g`` into the entry windows of
-    clips ``members`` (one tag): (a_clip, a_samp, a_bin, b_clip, b_samp), each (n,),
+    clips ``members`` (one tag: {clip: (S,) bool entry samples carrying it, or None for
+    all}): (a_clip, a_samp, a_bin, b_clip, b_samp), each (n,),
     sorted by A clip and exit bin, at most ``query_factor * k`` per (A clip, bin) and the
     nearest one per target clip there; None when no clip has room for an entry."""
     from scipy.spatial import cKDTree  # scipy stays lazy: `mocapfit library list` needs none of it
 
     ent_clip, ent_samp, ent_vec = [], [], []
-    for c in members:
+    for c, on in members.items():
         f = features[c]
         n = len(f.pose)
         room = (f.samples - 1 - np.arange(n)) / FEATURE_RATE >= min_piece_seconds
+        if on is not None:
+            room &= on[:n]
         idx = np.flatnonzero(room)
         ent_clip.append(np.full(len(idx), c))
         ent_samp.append(idx)

@@ -117,15 +117,19 @@ def _handedness(skeleton, body):
     return 0 if abs(d) <= HANDEDNESS_SLACK * scale else int(np.sign(d))
 
 
-def conform(motion, skeleton):
+def conform(motion, skeleton, meters_per_unit=None):
     """``motion`` with the joint names of ``skeleton`` (same signature and parents: a
-    renamed copy), so that ``stitch`` sees one hierarchy. Its own bones are kept."""
+    renamed copy; ``meters_per_unit``: the skeleton's file's, if it says), so that
+    ``stitch`` sees one hierarchy. Its own bones are kept."""
     skel = motion.skeleton
-    if skel.names == skeleton.names:
+    if skel is skeleton:
         return motion
-    if not np.array_equal(skel.parents, skeleton.parents) or skeleton_signature(skel) != skeleton_signature(skeleton):
+    # Signatures compared even for equal names: a cm and a metres copy of one rig are
+    # two skeletons (never blended raw).
+    if not np.array_equal(skel.parents, skeleton.parents) or \
+            skeleton_signature(skel, motion.meters_per_unit) != skeleton_signature(skeleton, meters_per_unit):
         raise MocapfitError("clips of different skeletons cannot be joined")
-    return motion.replace(skeleton=skel.replace(names=skeleton.names))
+    return motion if skel.names == skeleton.names else motion.replace(skeleton=skel.replace(names=skeleton.names))
 
 
 @dataclass

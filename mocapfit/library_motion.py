@@ -27,8 +27,9 @@ around it) a bit mask of ``MOTION_TAGS``:
 
 Every threshold is relative to the body (heights, leg lengths) or in seconds: a
 child's walk and a giant's are both walks. Along with the mask, per sample: the
-heading (radians, unwrapped, counter-clockwise seen from above) and the pelvis's
-travel on the floor (body heights, cumulative): what the planner turns and measures by.
+heading (radians, unwrapped, counter-clockwise seen from above, averaged over
+``TURN_WINDOW_SECONDS`` so a step's sway cancels) and the pelvis's travel on the floor
+(body heights, cumulative): what the planner turns and measures by.
 """
 
 import numpy as np
@@ -99,6 +100,23 @@ def _centred_change(x, w):
     return x[hi] - x[lo], np.maximum(hi - lo, 1)
 
 
+def _local_line(x, w):
+    """(S,) ``x (S,)`` smoothed by a straight line fitted over samples ``s - w .. s + w``
+    (fewer at the ends) and read at ``s``: a steady turn is kept to its ends, the sway
+    about it averaged out."""
+    S = len(x)
+    if S < 3:
+        return x
+    t = np.arange(S, dtype=float)
+    c = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones(S), t, t * t, x, t * x)]
+    lo = np.maximum(np.arange(S) - w, 0)
+    hi = np.minimum(np.arange(S) + w, S - 1) + 1
+    n, st, stt, sx, stx = ((v[hi] - v[lo]) for v in c)
+    den = n * stt - st * st
+    slope = np.where(den > 0, (n * stx - st * sx) / np.where(den > 0, den, 1.0), 0.0)
+    return sx / n + slope * (t - st / n)
+
+
 def _fill_short(cls, min_len):
     """``cls (S,)`` ints with runs shorter than ``min_len`` samples given the class of the
     run before them (the next one's at the start)."""
@@ -154,7 +172,10 @@ def motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate):
     across = pts[:, col[body.get("hip", "L")], [0, 2]] - pts[:, col[body.get("hip", "R")], [0, 2]]
     # The angle of the hip line about +Y: a left turn (counter-clockwise seen from above
     # in a right-handed Y-up frame) takes +Z towards +X, so atan2(x, z) grows.
-    heading = np.unwrap(np.arctan2(across[:, 0], across[:, 1]).astype(float))
+    raw = np.unwrap(np.arctan2(across[:, 0], across[:, 1]).astype(float))
+    # Averaged over a gait cycle: the hips' sway within a step (±10° in a walk) cancels,
+    # so that what a piece turns is what its path turns.
+    heading = _local_line(raw, max(1, int(round(TURN_WINDOW_SECONDS / 2 * rate))))
     steps = np.linalg.norm(np.diff(g, axis=0), axis=1)
     travel = np.concatenate([[0.0], np.cumsum(steps)])
     flags = np.zeros(S, np.int32)
@@ -195,7 +216,7 @@ def motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate):
         flags[m] |= BIT[t]
     # Turns.
     w = max(1, int(round(TURN_WINDOW_SECONDS / 2 / dt)))
-    dh, span = _centred_change(heading, w)
+    dh, span = _centred_change(raw, w)
     rate_deg = np.degrees(dh) / (span * dt)
     flags[rate_deg >= TURN_RATE_DEG] |= BIT["turn-left"]
     flags[rate_deg <= -TURN_RATE_DEG] |= BIT["turn-right"]

@@ -32,7 +32,8 @@ from .library_tags import canonical_tag, clip_matches, clip_styles, is_measured,
 
 __all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "Segment", "Weights", "parse_sequence", "plan_sequence"]
 
-MIN_TOLERANCE_SECONDS = 0.2  # a duration's default tolerance is a gait cycle, at least this
+TOLERANCE_CYCLES = 0.5  # a duration's default tolerance: half a gait cycle (a step) ...
+MIN_TOLERANCE_SECONDS = 0.2  # ... at least this
 TOLERANCE_FLOOR = 1e-9  # a zero tolerance divides the duration penalty by this
 TURN_TOLERANCE_DEG = 15.0  # a turn's angle is met within this
 DISTANCE_TOLERANCE = 0.1  # a distance is met within this fraction of it ...
@@ -55,7 +56,7 @@ class Weights:
     junction: float = 0.02
     style: float = 1.0
     performer: float = 0.5
-    duration: float = 0.05
+    duration: float = 0.3
     turn: float = 0.5
 
     @classmethod
@@ -104,7 +105,7 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
     path word by the whole clip; walk, run and idle segments never play turning frames
     unless they ask for a turn), of its style if it names one, joined by the index's
-    transitions. Amounts: seconds within ``tolerance`` (default one gait cycle), degrees
+    transitions. Amounts: seconds within ``tolerance`` (default half a gait cycle), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
     file's, else the guess from the body height); the first segment's start and the last's
     end are free; a segment without an amount lasts at least ``min_seconds`` (or half what
@@ -262,8 +263,10 @@ def _run_ends(ok):
 
 def _tolerance(feat, tolerance):
     """A duration's tolerance (seconds) in a segment ending in the clip of ``feat``:
-    ``tolerance`` if given, else its gait cycle (at least MIN_TOLERANCE_SECONDS)."""
-    return float(tolerance) if tolerance is not None else max(feat.gait_cycle, MIN_TOLERANCE_SECONDS)
+    ``tolerance`` if given, else half its gait cycle, one step (at least
+    MIN_TOLERANCE_SECONDS)."""
+    return float(tolerance) if tolerance is not None else max(TOLERANCE_CYCLES * feat.gait_cycle,
+                                                              MIN_TOLERANCE_SECONDS)
 
 
 def _check_material(ctx, path):

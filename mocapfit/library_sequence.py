@@ -2,9 +2,9 @@
 walk/happy:10m, run"`` -> [:class:`Segment`].
 
 An entry is ``TAG[/STYLE][:AMOUNT]``: the amount is a duration (``3s``, ``2.5``,
-``500ms``), an angle for a turn tag (``90deg``, ``90°``, ``1.5turns`` is not taken:
-degrees only) or a distance (``10m``, ``250cm``), which needs the clips' units (the
-file's, else the library's guess from the body height; the plan says which).
+``500ms``), an angle for a turn tag (``90deg``, ``90°``) or a distance (``10m``,
+``250cm``), which needs the clips' units (the file's, else the library's guess from
+the body height; the plan says which).
 """
 
 from dataclasses import dataclass
@@ -65,8 +65,9 @@ def parse_sequence(text):
             raise MocapfitError(f"--sequence: entry {i + 1} is empty")
         name, _, amount = p.partition(":")
         tag, _, style = name.strip().partition("/")
+        slash = "/" in name
         tag, style = tag.strip(), style.strip() or None
-        if not tag or not re.fullmatch(r"[\w][\w\- ]*", tag) or (style is not None and not re.fullmatch(r"\w+", style)):
+        if not tag or not re.fullmatch(r"[\w][\w\- ]*", tag) or (slash and not re.fullmatch(r"\w+", style or "")):
             raise MocapfitError(f"{where}: expected TAG[/STYLE][:AMOUNT] (e.g. walk:3s, walk/happy:10m, "
                                 "turn-left:90deg)")
         seg = Segment(tag, style=style)

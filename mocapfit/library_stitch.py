@@ -39,7 +39,7 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
         raise MocapfitError("a sequence of one piece needs no stitch: ask for two segments or a longer one")
     motions, cuts = _cut_pieces(plan, read, blend_seconds, refine_seconds)
     base = motions[0].skeleton
-    motions = [conform(m, base) for m in motions]
+    motions = [conform(m, base, motions[0].meters_per_unit) for m in motions]
     res = stitch(motions, blend_seconds=blend_seconds, search_seconds=2 * refine_seconds, method=method, fps=fps,
                  meters_per_unit=meters_per_unit, **options)
     out_ft = float(res.motion.frame_time)
@@ -60,7 +60,8 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
     segments = []
     for sg in plan.segments:
         a, b = sg["pieces"][0], sg["pieces"][-1]
-        segments.append({**sg, "output_seconds": (bounds[b + 1] - bounds[a]) * out_ft})
+        segments.append({**sg, "out_start": int(bounds[a]), "out_end": int(bounds[b + 1]),
+                         "output_seconds": (bounds[b + 1] - bounds[a]) * out_ft})
     report = {"plan": plan.to_dict(), "pieces": pieces, "junctions": junctions, "segments": segments,
               "frames": int(F), "seconds": F * out_ft}
     return res, report

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import MocapfitError
 from .library_features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures
-from .library_motion import tag_seconds
+from .library_motion import tag_runs, tag_seconds
 from .library_tags import clip_matches, known_tags, path_tags
 
 SCHEMA_VERSION = 2
@@ -246,6 +246,22 @@ class Library:
             out[cid] = ClipFeatures(sig, frames, Fraction(ft), first, h, "XYZ".index(up) if up else 1,
                                     gait or DEFAULT_GAIT_CYCLE, pos, vel, pose, note, flags, heading, travel,
                                     units or "?", np.asarray(json.loads(props) if props else [], float), mpu)
+        return out
+
+    def frame_tags(self, ref):
+        """{motion tag: [[first file frame, last file frame], ...]} of clip ``ref`` (an id,
+        or as :meth:`clip`): the runs of its 0.1 s windows carrying each tag, each window
+        from half a sample before its frame to half a sample after."""
+        cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
+        f = self.features([cid])[cid]
+        if not f.samples or f.flags is None:
+            return {}
+        half = 0.5 / FEATURE_RATE
+        ft = float(f.frame_time)
+        out = {}
+        for tag, rr in tag_runs(f.flags, FEATURE_RATE).items():
+            out[tag] = [[int(max(0, np.ceil((f.sample_time(a) - half) / ft - 1e-9))),
+                         int(min(f.frames - 1, np.ceil((f.sample_time(b) + half) / ft - 1e-9) - 1))] for a, b in rr]
         return out
 
     def known_tags(self):

@@ -259,3 +259,50 @@ def at_30(motion):
     from mocapfit.resample import resample
 
     return resample(motion, frame_time=Fraction(1, 30))
+
+
+# -- (h) a turning walk ------------------------------------------------------------------
+
+
+def turning(motion, degrees_per_second, up=1, skip=1):
+    """The clip (its first ``skip`` frames dropped) turned progressively about the
+    vertical through the root: at time t the root's rotation and its path from frame 0 on
+    are turned by ``degrees_per_second`` x t (counter-clockwise seen from above, a left
+    turn, for positive rates): a straight walk becomes one along an arc, its pose
+    unchanged."""
+    m = motion[skip:]
+    F = m.num_frames
+    axis = np.zeros(3)
+    axis[up] = 1.0
+    theta = np.radians(degrees_per_second) * np.arange(F) * float(m.frame_time)
+    turn = quat.exp(theta[:, None] * axis)  # (F, 4)
+    t = m.translations.copy()
+    step = np.diff(t[:, 0], axis=0)
+    path = np.concatenate([t[:1, 0], t[0, 0] + np.cumsum(quat.rotate(turn[1:], step), axis=0)])
+    t[:, 0] = path
+    r = m.rotations.copy()
+    r[:, 0] = quat.normalize(quat.mul(turn, r[:, 0]))
+    return m.replace(translations=t, rotations=r, euler_hint=None)
+
+
+def retimed(motion, factor):
+    """The same frames played ``factor`` times slower (frame time x factor)."""
+    return motion.replace(frame_time=motion.frame_time * Fraction(factor).limit_denominator(1000))
+
+
+def noised(motion, degrees=0.5, seed=0):
+    """Every joint's rotation turned by a small random rotation (about ``degrees``), the
+    same for all frames of a joint plus a little per frame: another take of one motion."""
+    rng = np.random.default_rng(seed)
+    F, J = motion.num_frames, motion.num_joints
+    v = np.radians(degrees) * (rng.standard_normal((1, J, 3)) + 0.2 * rng.standard_normal((F, J, 3)))
+    v[:, 0] = 0.0  # the root keeps its path and heading
+    return motion.replace(rotations=quat.normalize(quat.mul(motion.rotations, quat.exp(v))), euler_hint=None)
+
+
+def scaled(motion, factor):
+    """Every length times ``factor`` (the same rig in other units)."""
+    skel = motion.skeleton
+    return motion.replace(skeleton=skel.replace(offsets=skel.offsets * factor,
+                                                end_site_offsets=skel.end_site_offsets * factor),
+                          translations=motion.translations * factor, euler_hint=None, meters_per_unit=None)
