@@ -17,7 +17,7 @@ import numpy as np
 
 from .align import pairwise_alignment
 from .library_features import FEATURE_RATE, WINDOW_SAMPLES, proportions_match
-from .library_motion import MOTION_TAGS, tag_samples
+from .library_motion import MOTION_TAGS, playable_samples
 from .transitions import MATCH_VELOCITY_SECONDS
 
 PCA_DIMS = 8  # pose vectors are projected on this many principal axes for the tree
@@ -142,7 +142,7 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
             if flags is None or len(flags) != features[c].samples:
                 continue
             for t in MOTION_TAGS:
-                on = tag_samples(flags, t)
+                on = playable_samples(flags, t, FEATURE_RATE)
                 if on.any():
                     by_tag.setdefault(f"motion:{t}", {})[c] = on
         for tag, members in sorted(by_tag.items()):

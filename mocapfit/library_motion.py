@@ -60,6 +60,8 @@ RAMP_MAX_SECONDS = 2.0  # and lasts at most this long (likewise a stop)
 MIN_LOCOMOTION_SECONDS = 0.5  # a walk or run shorter than this has no start or stop ramp
 CRAWL_TILT_DEG = 60.0  # trunk (pelvis to head) this far from vertical, low: crawling
 KNEE_FLOOR = 0.15  # leg lengths: a knee this close to the floor, low: kneeling
+EVENT_TAGS = ("hop", "jump")  # brief events: played with their take-off and landing ...
+EVENT_MARGIN_SECONDS = 0.3  # ... this long either side of the flight
 
 
 def tags_of_mask(mask):
@@ -74,6 +76,21 @@ def tag_samples(flags, tag):
     if tag == "turn":
         return (flags & (BIT["turn-left"] | BIT["turn-right"])) != 0
     return (flags & BIT[tag]) != 0
+
+
+def playable_samples(flags, tag, rate):
+    """(S,) bool: the samples a piece playing ``tag`` may use: those carrying it, and for
+    a brief event (hop, jump) EVENT_MARGIN_SECONDS of take-off and landing either side
+    (``rate``: samples per second)."""
+    ok = tag_samples(flags, tag)
+    if tag not in EVENT_TAGS or not len(ok):
+        return ok
+    n = int(round(EVENT_MARGIN_SECONDS * rate))
+    c = np.concatenate([[0], np.cumsum(ok)])
+    S = len(ok)
+    lo = np.maximum(np.arange(S) - n, 0)
+    hi = np.minimum(np.arange(S) + n, S - 1) + 1
+    return (c[hi] - c[lo]) > 0
 
 
 def tag_runs(flags, rate):

@@ -6,7 +6,7 @@ travelled), in one style and by one performer where the library allows.
 Cost (``Weights``): the junctions' mismatch (rms body heights), ``junction`` per
 junction, ``style`` per change of style and ``performer`` per change of performer at a
 junction, ``duration`` x (miss / tolerance) per segment with an amount, ``turn`` x
-(degrees / 90) turned in a segment that asks for no turn. A best-first (A*) search over
+(degrees / 90) turned in a walk, run or idle segment. A best-first (A*) search over
 (segment, clip, entry sample, amount so far); no frame range is played twice unless
 ``allow_repeat``; the search is bounded in states and seconds (one error line past
 them).
@@ -25,8 +25,8 @@ import numpy as np
 from .analysis import guess_meters_per_unit
 from .errors import MocapfitError
 from .library_features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
-from .library_motion import tag_samples
-from .library_sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, TURN_TAGS, Segment, parse_sequence
+from .library_motion import playable_samples, tag_samples
+from .library_sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, Segment, parse_sequence
 from .library_store import Library
 from .library_tags import canonical_tag, clip_matches, clip_styles, is_measured, unknown_tag_message
 
@@ -51,7 +51,8 @@ FREE_STARTS = 200  # a free start is tried at about this many samples of its str
 class Weights:
     """The plan cost's terms (docs/library.md, "Continuity costs"): per junction
     ``junction``, per style change ``style``, per performer change ``performer``, per
-    segment ``duration`` x (miss / tolerance) and ``turn`` x (unasked degrees / 90)."""
+    segment ``duration`` x (miss / tolerance) and, in walk, run and idle segments,
+    ``turn`` x (degrees turned / 90)."""
 
     junction: float = 0.02
     style: float = 1.0
@@ -104,7 +105,8 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     ``sequence`` (text or [Segment]): each segment by pieces of frames carrying its tag
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
     path word by the whole clip; walk, run and idle segments never play turning frames
-    unless they ask for a turn), of its style if it names one, joined by the index's
+    unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of
+    take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
     transitions. Amounts: seconds within ``tolerance`` (default half a gait cycle), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
     file's, else the guess from the body height); the first segment's start and the last's
@@ -162,13 +164,14 @@ def _allowed(seg, clips, feats):
             continue
         measured = f.flags is not None and len(f.flags) == f.samples and bool(np.any(f.flags))
         if is_measured(t) and measured:
-            ok = tag_samples(f.flags, t)
+            ok = playable_samples(f.flags, t, FEATURE_RATE)
         elif clip_matches({"tags": c["tags"], "words": c["words"]}, seg.tag):
             ok = np.ones(f.samples, bool)
         else:
             continue
         if t in STRAIGHT_TAGS and measured:
             ok = ok & ~tag_samples(f.flags, "turn")
+
         if ok.any():
             out[cid] = ok
     return out
@@ -212,7 +215,7 @@ class _Context:
                 self.mpu[c], self.units[c] = None, "unknown"
         sign = {"turn-left": 1.0, "turn-right": -1.0}
         self.turn_sign = [sign.get(canonical_tag(s.tag)) for s in segs]  # None: either way ("turn")
-        self.asks_turn = [canonical_tag(s.tag) in TURN_TAGS for s in segs]
+        self.straight = [canonical_tag(s.tag) in STRAIGHT_TAGS for s in segs]  # turns cost there
 
     def target(self, k):
         return self.segs[k].amount
@@ -382,7 +385,7 @@ class _Search:
         cost = 0.0
         if s.amount is not None:
             cost += ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR)
-        if not ctx.asks_turn[k]:
+        if ctx.straight[k]:
             cost += ctx.w.turn * abs(turned) / 90.0
         return cost
 
@@ -548,7 +551,7 @@ def _plan_of(found, ctx):
         tol = ctx.tol(k, last_clip) if s.amount is not None else None
         miss = abs(planned[s.unit] - s.amount) if s.amount is not None else 0.0
         terms["duration"] += ctx.w.duration * miss / max(tol, TOLERANCE_FLOOR) if tol is not None else 0.0
-        terms["turn"] += 0.0 if ctx.asks_turn[k] else ctx.w.turn * abs(turned) / 90.0
+        terms["turn"] += ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
         segments.append({"tag": s.tag, "style": s.style, "unit": s.unit, "amount": s.amount,
                          "planned_amount": float(planned[s.unit]) if s.unit else None, "tolerance": tol,
                          "requested": s.seconds, "planned": float(planned["s"]),
