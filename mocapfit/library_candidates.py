@@ -81,7 +81,7 @@ class _Group:
     q_samp: np.ndarray  # (Q,) its first sample
     q_all: np.ndarray  # (Q, PCA_DIMS) its projected pose
     q_ok: np.ndarray  # (Q,) bool: an exit there leaves the blend's frames of A
-    compatible: np.ndarray = None  # (max id + 1, max id + 1) bool: proportions match
+    props: np.ndarray = None  # (max id + 1, n) proportions of each clip (library_features.proportions)
 
 
 def _group(features, ids, blend_seconds):
@@ -98,17 +98,17 @@ def _group(features, ids, blend_seconds):
     proj = [(p.astype(float) - mean) @ axes for p in poses]
     q_ok = np.concatenate([np.arange(len(p)) * (1.0 / FEATURE_RATE) + blend_seconds
                            <= (features[c].samples - 1) / FEATURE_RATE for c, p in zip(ids, proj)])
-    # Clips of one signature whose proportions differ beyond the tolerance are different
-    # skeletons (library_features.proportions_match): never joined.
-    compatible = np.zeros((max(ids) + 1, max(ids) + 1), bool)
-    for a in ids:  # clips of one signature, pairwise: a few numbers each
-        for b in ids:
-            pa, pb = features[a].proportions, features[b].proportions
-            compatible[a, b] = pa is None or pb is None or proportions_match(pa, pb)
+    # Per clip its proportions (rows by clip id; NaN: unknown, matches anything).
+    n = max((len(features[c].proportions) for c in ids if features[c].proportions is not None), default=0)
+    props = np.full((max(ids) + 1, n), np.nan)
+    for c in ids:
+        p = features[c].proportions
+        if p is not None and len(p) == n:
+            props[c] = p
     return _Group(ids, np.concatenate([features[c].positions for c in ids]),
                   np.concatenate([features[c].velocities for c in ids]), offset, dict(zip(ids, proj)),
                   np.concatenate([np.full(len(p), c) for c, p in zip(ids, proj)]),
-                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok, compatible)
+                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok, props)
 
 
 def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25, min_piece_seconds=0.6,
@@ -202,7 +202,9 @@ def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_ga
     a_clip, a_samp = g.q_clip[qa], g.q_samp[qa]
     b_clip, b_samp = ent_clip[hb], ent_samp[hb]
     keep = g.q_ok[qa] & ((a_clip != b_clip) | (np.abs(a_samp - b_samp) >= self_gap_seconds * FEATURE_RATE))
-    keep &= g.compatible[a_clip, b_clip]
+    # Clips of one signature whose proportions differ beyond the tolerance are different
+    # skeletons (library_features.proportions_match): never joined.
+    keep &= proportions_match(g.props[a_clip], g.props[b_clip])
     a_clip, a_samp, b_clip, b_samp, d = a_clip[keep], a_samp[keep], b_clip[keep], b_samp[keep], d[keep]
     a_bin = np.floor(a_samp / (window_seconds * FEATURE_RATE)).astype(int)
     # The nearest per (A, bin, B), then query_factor*k per (A, bin) by distance.

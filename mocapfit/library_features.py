@@ -93,13 +93,18 @@ def proportions(skeleton):
 
 
 def proportions_match(a, b, tolerance=PROPORTION_TOLERANCE):
-    """True if proportions ``a`` and ``b`` (:func:`proportions`) differ by at most
-    ``tolerance`` (relative) in every span both have."""
+    """True if proportions ``a`` and ``b`` (:func:`proportions`, ``(..., n)``: rows
+    broadcast) differ by at most ``tolerance`` (relative) in every span both have;
+    ``(...)`` bool for rows. Proportions of other lengths (one rig without legs) never
+    match."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    if a.shape != b.shape:
-        return False
-    ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
-    return bool(np.all(np.abs(np.log(a[ok] / b[ok])) <= np.log1p(tolerance)))
+    if a.shape[-1] != b.shape[-1]:
+        return False if a.ndim == b.ndim == 1 else np.zeros(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), bool)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.abs(np.log(a / b))
+    ok = ~(d > np.log1p(tolerance))  # NaN (a span one rig lacks) does not count
+    out = np.all(ok, axis=-1)
+    return bool(out) if np.ndim(out) == 0 else out
 
 
 def _handedness(skeleton, body):

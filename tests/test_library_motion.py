@@ -264,7 +264,7 @@ def test_a_cm_and_a_metres_copy_of_one_rig_are_never_blended_raw(tmp_path):
         library.conform(cm, m.skeleton)
 
 
-def test_proportions_beyond_the_tolerance_are_another_skeleton():
+def test_proportions_beyond_the_tolerance_are_another_skeleton(tmp_path):
     walk = load_motion(WALK)
     skel = walk.skeleton
     b = body_of(skel)
@@ -275,6 +275,15 @@ def test_proportions_beyond_the_tolerance_are_another_skeleton():
     pa, pb = library.proportions(skel), library.proportions(other)
     assert not library.proportions_match(pa, pb)
     assert library.proportions_match(pa, library.proportions(relayout.scaled(walk, 1.1).skeleton))
+    # In a library: one signature, yet no transition between the two bodies.
+    save_motion(walk[:200], tmp_path / "walk.bvh")
+    save_motion(walk.replace(skeleton=other)[:200], tmp_path / "walk_long_shins.bvh")
+    db = tmp_path / "lib.sqlite"
+    library.build_index(db, [(tmp_path / n, n) for n in ("walk.bvh", "walk_long_shins.bvh")], load_motion)
+    with library.Library(db) as lib:
+        assert len({c["signature"] for c in lib.clips()}) == 1
+        rows = lib.transitions()
+    assert rows and all(t["from_clip"] == t["to_clip"] for t in rows)
 
 
 # -- queries that say what they did ------------------------------------------------------
