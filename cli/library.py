@@ -14,7 +14,7 @@ import click
 
 from mocapfit.errors import MocapfitError
 
-from .common import Progress, emit_json, job_outputs, level_logger, load, log, provenance, quiet_option
+from .common import Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance, quiet_option
 from .stitch_output import finish_stitch, stitch_metres_per_unit
 
 
@@ -171,7 +171,8 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
     if not library:
         raise MocapfitError("--sequence needs --library LIB.sqlite (made by mocapfit index)")
     plan = plan_sequence(library, sequence, weights=parse_weights(weights) if isinstance(weights, str) else weights,
-                         allow_repeat=allow_repeat)
+                         allow_repeat=allow_repeat,
+                         meters_per_unit=parse_units(units) if isinstance(units, str) else units)
     for line in _plan_lines(plan):
         log(line)
     if dry_run:
@@ -203,7 +204,9 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
             log(f"junction {j['from']} frame {j['from_frame']} -> {j['to']} frame {j['to_frame']}: "
                 f"peak acceleration {j['acceleration_ratio']:.2f}x the sources', max plant error "
                 f"{j['max_constraint_error_pct_height']:.4f}% of body height"
-                + ("" if j["plants_held"] else " (plants NOT held)"))
+                + ("" if j["plants_held"] else " (plants NOT held)")
+                + (f"; style {j['style_change']}" if j["style_change"] else "")
+                + ("; another performer" if j["performer_change"] else ""))
         for s in seq["segments"]:
             log(f"segment '{s['tag']}': {s['output_seconds']:.2f} s in the output")
         finish_stitch(res, rep, out, outputs, mpu, thumbnail, report, options)

@@ -100,7 +100,7 @@ class Plan:
 
 
 def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, min_seconds=1.0, weights=None,
-                  allow_repeat=False, max_states=MAX_STATES, max_seconds=MAX_PLAN_SECONDS):
+                  allow_repeat=False, meters_per_unit=None, max_states=MAX_STATES, max_seconds=MAX_PLAN_SECONDS):
     """The cheapest way through ``library`` (a :class:`Library` or path) that plays
     ``sequence`` (text or [Segment]): each segment by pieces of frames carrying its tag
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
@@ -109,7 +109,8 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
     transitions. Amounts: seconds within ``tolerance`` (default half a gait cycle), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
-    file's, else the guess from the body height); the first segment's start and the last's
+    file's, else the guess from the body height; ``meters_per_unit`` for every clip if
+    given); the first segment's start and the last's
     end are free; a segment without an amount lasts at least ``min_seconds`` (or half what
     its clip may play). Every piece lasts at least ``min_piece_seconds``. No frame range
     is played twice unless ``allow_repeat``.
@@ -128,6 +129,9 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
         for i, s in enumerate(segs):
             for t in [s.tag] + ([s.style] if s.style else []):
                 if not any(clip_matches(c, t) for c in clips.values()):
+                    if t in known:
+                        raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
+                                            "cannot be joined (see the notes of mocapfit library LIB list)")
                     raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
         feats = lib.features([cid for cid in clips])
         allowed = [_allowed(s, clips, feats) for s in segs]
@@ -137,7 +141,7 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
                                     "carry it (see mocapfit library LIB list)")
         relevant = set().union(*[set(a) for a in allowed])
         ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), tolerance, min_piece_seconds,
-                       min_seconds, w, allow_repeat)
+                       min_seconds, w, allow_repeat, meters_per_unit)
         _check_material(ctx, lib.path)
         found = _Search(ctx, max_states, max_seconds, t0).run()
         if found is None:
@@ -195,7 +199,7 @@ class _Context:
     prefix counts), progress measures, styles and performers, the exits, the options."""
 
     def __init__(self, segs, allowed, feats, clips, exits, tolerance, min_piece, min_seconds, weights,
-                 allow_repeat):
+                 allow_repeat, meters_per_unit=None):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
         self.tolerance, self.min_seconds, self.w, self.allow_repeat = tolerance, min_seconds, weights, allow_repeat
         self.mp = int(np.ceil(min_piece * FEATURE_RATE - WHOLE_SAMPLE_SLACK))  # samples in the shortest piece
@@ -206,7 +210,9 @@ class _Context:
         self.style = {c: clip_styles(clips[c]) for c in feats}
         self.mpu, self.units = {}, {}
         for c, f in feats.items():
-            if f.meters_per_unit:
+            if meters_per_unit:
+                self.mpu[c], self.units[c] = float(meters_per_unit), f"{meters_per_unit:g} m per unit (as given)"
+            elif f.meters_per_unit:
                 self.mpu[c], self.units[c] = float(f.meters_per_unit), f"{f.units} (the file's)"
             elif f.height:
                 mpu, name = guess_meters_per_unit(f.height)

@@ -122,6 +122,7 @@ def _junction_rows(plan, res, file_frame, meters_per_unit):
             "constraints": len(errs), "max_constraint_error": err,
             "max_constraint_error_pct_height": 100.0 * err / res.body_height,
             "plants_held": bool(err <= tol), "tolerance": tol,
+            "style_change": pj.get("style_change"), "performer_change": pj.get("performer_change", False),
         })
         if t.get("note"):
             junctions[-1]["note"] = t["note"]

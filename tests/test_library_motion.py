@@ -236,6 +236,13 @@ def test_amounts_in_metres_say_their_units(built):
     sg = plan.segments[0]
     assert sg["unit"] == "m" and abs(sg["planned_amount"] - 5) <= sg["tolerance"]
     assert "guessed from the body height" in sg["units"]
+    # The metres are the pelvis's path in the guessed unit (CMU's 1/0.45 in).
+    assert sum(p["metres"] for p in plan.pieces) == pytest.approx(sg["planned_amount"])
+    # Units given: twice the metres per unit, half the seconds.
+    with library.Library(built["db"]) as lib:
+        given = library.plan_sequence(lib, "run:5m", meters_per_unit=2 * 0.0254 / 0.45)
+    assert "as given" in given.segments[0]["units"]
+    assert given.segments[0]["planned"] == pytest.approx(sg["planned"] / 2, abs=0.3)
 
 
 # -- skeletons by geometry and units -----------------------------------------------------
