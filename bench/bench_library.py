@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("MOCAPFIT_CORPUS", ROOT.parent / "shared" / "corpus")) / "bvh"
 RATES = (24, 25, 30, 48, 50, 60, 90, 100, 120)
 SPEEDS = (1.0, 0.9, 1.1, 1.2)
-SEQUENCE = "walk:3s, run:1s, walk:2s, run:1s, walk"
+SEQUENCE = "walk:3s, run:1s, walk:2s, jump, walk"  # a jump: a motion tag of frames
 
 
 def mirrored(motion):

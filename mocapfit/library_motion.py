@@ -211,7 +211,8 @@ def motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate):
     half = 0.5 / rate
     for i, (a, b) in enumerate(flights):  # per flight, a handful per clip
         ta, tb = a * ft, b * ft
-        near = [(c, e) for c, e in flights[:i] + flights[i + 1:]
+        # The flights are in order: a stride's neighbours are the flights just before and after.
+        near = [(c, e) for c, e in flights[max(0, i - 1):i] + flights[i + 1:i + 2]
                 if c * ft - tb <= RUN_STRIDE_SECONDS and ta - e * ft <= RUN_STRIDE_SECONDS]
         win = (t_sample >= ta - half) & (t_sample < tb + half)
         fast = speed[win].mean() >= RUN_FLIGHT_SPEED if win.any() else False

@@ -32,7 +32,7 @@ from .library_tags import canonical_tag, clip_matches, clip_styles, is_measured,
 
 __all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "Segment", "Weights", "parse_sequence", "plan_sequence"]
 
-TOLERANCE_CYCLES = 0.5  # a duration's default tolerance: half a gait cycle (a step) ...
+TOLERANCE_CYCLES = 1.0  # a duration's default tolerance: a gait cycle ...
 MIN_TOLERANCE_SECONDS = 0.2  # ... at least this
 TOLERANCE_FLOOR = 1e-9  # a zero tolerance divides the duration penalty by this
 TURN_TOLERANCE_DEG = 15.0  # a turn's angle is met within this
@@ -107,7 +107,7 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     path word by the whole clip; walk, run and idle segments never play turning frames
     unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of
     take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
-    transitions. Amounts: seconds within ``tolerance`` (default half a gait cycle), degrees
+    transitions. Amounts: seconds within ``tolerance`` (default one gait cycle), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
     file's, else the guess from the body height; ``meters_per_unit`` for every clip if
     given); the first segment's start and the last's
@@ -133,7 +133,11 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
                         raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
                                             "cannot be joined (see the notes of mocapfit library LIB list)")
                     raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
-        feats = lib.features([cid for cid in clips])
+        # Features of the clips some segment may play only (a library's blobs are large).
+        feats = lib.features([cid for cid, c in clips.items()
+                              if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
+                                     for s in segs)])
+        clips = {cid: c for cid, c in clips.items() if cid in feats}
         allowed = [_allowed(s, clips, feats) for s in segs]
         for i, (s, a) in enumerate(zip(segs, allowed)):
             if not a:
@@ -175,7 +179,6 @@ def _allowed(seg, clips, feats):
             continue
         if t in STRAIGHT_TAGS and measured:
             ok = ok & ~tag_samples(f.flags, "turn")
-
         if ok.any():
             out[cid] = ok
     return out
@@ -264,15 +267,14 @@ def _run_ends(ok):
     """(S,) for each sample the last sample of the run of True in ``ok`` holding it (-1
     where ``ok`` is False)."""
     S = len(ok)
-    idx = np.where(ok, np.arange(S), S)
     # The first False at or after each sample, minus one.
-    nxt = np.minimum.accumulate(np.where(~ok, np.arange(S), S)[::-1])[::-1]
-    return np.where(ok, nxt - 1, -1) if S else idx
+    nxt = np.minimum.accumulate(np.where(~ok, np.arange(S), S)[::-1])[::-1] if S else np.zeros(0, int)
+    return np.where(ok, nxt - 1, -1)
 
 
 def _tolerance(feat, tolerance):
     """A duration's tolerance (seconds) in a segment ending in the clip of ``feat``:
-    ``tolerance`` if given, else half its gait cycle, one step (at least
+    ``tolerance`` if given, else TOLERANCE_CYCLES of its gait cycle (at least
     MIN_TOLERANCE_SECONDS)."""
     return float(tolerance) if tolerance is not None else max(TOLERANCE_CYCLES * feat.gait_cycle,
                                                               MIN_TOLERANCE_SECONDS)
