@@ -36,13 +36,12 @@ import numpy as np
 
 from .analysis import STANDING_PELVIS
 from .contacts import DEFAULTS as CONTACT_DEFAULTS
-from .contacts import contact_mask, runs
+from .contacts import contact_mask, min_plant_frames, runs
 
 MOTION_TAGS = ("idle", "walk", "run", "turn-left", "turn-right", "hop", "jump", "start", "stop", "crouch",
                "kneel", "crawl")
 BIT = {t: 1 << i for i, t in enumerate(MOTION_TAGS)}
 SPEED_CLASSES = ("idle", "walk", "run")
-TURN_TAGS = ("turn-left", "turn-right")
 
 IDLE_SPEED = 0.15  # body heights/s (0.25 m/s at 1.7 m): slower is standing, shifting weight
 RUN_SPEED = 1.3  # body heights/s (2.2 m/s at 1.7 m): faster is a run (brisk walks reach ~1.2)
@@ -50,7 +49,7 @@ SPEED_WINDOW_SECONDS = 0.6  # the ground speed is measured over about one step
 MIN_CLASS_SECONDS = 0.3  # a shorter stretch of one speed class takes its neighbour's
 TURN_RATE_DEG = 30.0  # degrees/s: a 90° turn within 3 s; a straight walk's sway stays below 10
 TURN_WINDOW_SECONDS = 1.0  # about one gait cycle, so the sway of the hips cancels
-MIN_FLIGHT_SECONDS = 0.05  # the contact detector's shortest plant: shorter gaps are noise
+MIN_FLIGHT_SECONDS = CONTACT_DEFAULTS["min_duration"]  # the detector's shortest plant: shorter gaps are noise
 FLIGHT_LIFT = 0.05  # body heights the lowest foot point rises in a flight (a run's: 0.06-0.1)
 JUMP_FLIGHT_SECONDS = 0.4  # flights this long or longer are jumps (apex g t²/8 ≈ 0.2 m)
 RUN_STRIDE_SECONDS = 0.8  # flights at most this far apart are the strides of a run (~0.35 s)
@@ -166,7 +165,7 @@ def _flights(motion, first, up, height, body, pos):
     mask, _, _ = contact_mask(motion[first:], feet, up, height, positions=pos[first:])
     low = pos[first:, feet, up].min(axis=1)
     s, e = runs(~mask.any(axis=1))
-    min_len = max(1, int(np.ceil(MIN_FLIGHT_SECONDS / float(motion.frame_time) - 1e-9)))
+    min_len = min_plant_frames(motion.frame_time, min_duration=MIN_FLIGHT_SECONDS)
     out = []
     for a, b in zip(s, e):  # flight runs: a handful per clip
         if b - a >= min_len and (low[a:b].max() - low[a:b].min()) >= FLIGHT_LIFT * height:
