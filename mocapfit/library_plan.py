@@ -33,7 +33,8 @@ from .library_tags import canonical_tag, clip_matches, clip_styles, is_measured,
 __all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "Segment", "Weights", "parse_sequence", "plan_sequence"]
 
 TOLERANCE_CYCLES = 1.0  # a duration's default tolerance: a gait cycle ...
-MIN_TOLERANCE_SECONDS = 0.2  # ... at least this
+DURATION_FRACTION = 0.25  # ... at most this fraction of the duration asked ...
+MIN_TOLERANCE_SECONDS = 0.2  # ... and at least this
 TOLERANCE_FLOOR = 1e-9  # a zero tolerance divides the duration penalty by this
 TURN_TOLERANCE_DEG = 15.0  # a turn's angle is met within this
 DISTANCE_TOLERANCE = 0.1  # a distance is met within this fraction of it ...
@@ -107,7 +108,8 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     path word by the whole clip; walk, run and idle segments never play turning frames
     unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of
     take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
-    transitions. Amounts: seconds within ``tolerance`` (default one gait cycle), degrees
+    transitions. Amounts: seconds within ``tolerance`` (default one gait cycle, at most a
+    quarter of the duration), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
     file's, else the guess from the body height; ``meters_per_unit`` for every clip if
     given); the first segment's start and the last's
@@ -236,7 +238,7 @@ class _Context:
             return TURN_TOLERANCE_DEG
         if s.unit == "m":
             return max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
-        return _tolerance(self.feats[c], self.tolerance)
+        return _tolerance(self.feats[c], self.tolerance, s.amount)
 
     def progress(self, k, c, a, b):
         """What samples ``a`` -> ``b`` (ints or arrays) of clip ``c`` add to segment ``k``:
@@ -272,12 +274,16 @@ def _run_ends(ok):
     return np.where(ok, nxt - 1, -1)
 
 
-def _tolerance(feat, tolerance):
+def _tolerance(feat, tolerance, seconds=None):
     """A duration's tolerance (seconds) in a segment ending in the clip of ``feat``:
-    ``tolerance`` if given, else TOLERANCE_CYCLES of its gait cycle (at least
-    MIN_TOLERANCE_SECONDS)."""
-    return float(tolerance) if tolerance is not None else max(TOLERANCE_CYCLES * feat.gait_cycle,
-                                                              MIN_TOLERANCE_SECONDS)
+    ``tolerance`` if given, else TOLERANCE_CYCLES of its gait cycle, at most
+    DURATION_FRACTION of the duration ``seconds`` asked, at least MIN_TOLERANCE_SECONDS."""
+    if tolerance is not None:
+        return float(tolerance)
+    tol = TOLERANCE_CYCLES * feat.gait_cycle
+    if seconds:
+        tol = min(tol, DURATION_FRACTION * seconds)
+    return max(tol, MIN_TOLERANCE_SECONDS)
 
 
 def _check_material(ctx, path):
@@ -563,7 +569,7 @@ def _plan_of(found, ctx):
         segments.append({"tag": s.tag, "style": s.style, "unit": s.unit, "amount": s.amount,
                          "planned_amount": float(planned[s.unit]) if s.unit else None, "tolerance": tol,
                          "requested": s.seconds, "planned": float(planned["s"]),
-                         "tolerance_seconds": _tolerance(feats[last_clip], ctx.tolerance),
+                         "tolerance_seconds": _tolerance(feats[last_clip], ctx.tolerance, s.seconds),
                          "turn_deg": turned, "metres": float(planned["m"]),
                          "units": ctx.units[last_clip] if s.unit == "m" else None, "pieces": idx})
     return Plan(pieces, junctions, segments, float(cost), states, terms=terms)

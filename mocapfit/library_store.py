@@ -23,6 +23,7 @@ from .library_tags import clip_matches, known_tags, path_tags
 
 SCHEMA_VERSION = 2
 HASH_CHUNK = 1 << 20  # bytes read at a time for a file's hash
+SQL_CHUNK = 500  # ids bound per query (SQLite allows 999 at least)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -228,11 +229,15 @@ class Library:
                "m.flags, m.heading, m.travel, m.units, m.meters_per_unit, m.proportions "
                "FROM clips c LEFT JOIN features f ON f.clip_id = c.id LEFT JOIN motion m ON m.clip_id = c.id")
         out = {}
-        want = None if ids is None else set(int(i) for i in ids)
+        if ids is None:
+            rows = self.db.execute(sql)
+        else:  # only the rows asked for (the blobs are most of a library), in chunks of bound ids
+            want = sorted(set(int(i) for i in ids))
+            rows = (r for k in range(0, len(want), SQL_CHUNK) for r in
+                    self.db.execute(f"{sql} WHERE c.id IN ({','.join('?' * len(want[k:k + SQL_CHUNK]))})",
+                                    want[k:k + SQL_CHUNK]))
         for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb,
-             mf, mh, mt, units, mpu, props) in self.db.execute(sql):
-            if want is not None and cid not in want:
-                continue
+             mf, mh, mt, units, mpu, props) in rows:
             if S:
                 pos, vel = _array(pb, (S, P, 3)), _array(vb, (S, P, 3))
                 pose = _array(qb, (S - WINDOW_SAMPLES + 1, D))
