@@ -60,7 +60,7 @@ def parse_sequence(text):
     if len(parts) > MAX_SEGMENTS:
         raise MocapfitError(f"--sequence: {len(parts)} entries, at most {MAX_SEGMENTS}")
     for i, p in enumerate(parts):
-        where = f"--sequence: entry {i + 1} '{p}'"
+        where = f"--sequence: entry {i + 1} {p!r}"  # repr: a newline in it stays on the line
         if not p:
             raise MocapfitError(f"--sequence: entry {i + 1} is empty")
         name, _, amount = p.partition(":")
@@ -75,7 +75,7 @@ def parse_sequence(text):
             m = _AMOUNT.match(amount)
             unit = _UNITS.get(m["u"].lower()) if m else None
             if unit is None:
-                raise MocapfitError(f"{where}: '{amount.strip()}' is not an amount such as 3s, 500ms, 90deg or 10m")
+                raise MocapfitError(f"{where}: {amount.strip()!r} is not an amount such as 3s, 500ms, 90deg or 10m")
             value = float(m["v"]) * unit[1]
             limit, sym = _LIMITS[unit[0]]
             if not 0 < value <= limit:

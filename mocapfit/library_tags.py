@@ -147,4 +147,4 @@ def unknown_tag_message(tag, known, where):
     """One line: ``where``: no clip answers ``tag``, with the closest of ``known``."""
     close = difflib.get_close_matches(canonical_tag(tag), known, n=1, cutoff=SUGGEST_CUTOFF)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
-    return (f"{where}: no clip is tagged '{tag}'{hint}; the tags are listed by mocapfit library LIB stats")
+    return f"{where}: no clip is tagged {str(tag)!r}{hint}; the tags are listed by mocapfit library LIB stats"

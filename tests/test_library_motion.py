@@ -343,3 +343,19 @@ def test_amounts_parse():
     for bad in ("walk:90deg", "turn-left:90x", "walk/:3s", "walk:4000s", "turn:4000deg"):
         with pytest.raises(MocapfitError):
             library.parse_sequence(bad)
+
+
+def test_sequences_of_random_text_parse_or_are_one_error():
+    rng = np.random.default_rng(23)
+    alphabet = list("walkrun-turnleftright/happy:0123456789.smdeg°c ,;\t\n\x00é") + ["deg", "ms", "cm", "m", "s"]
+    for _ in range(400):
+        text = "".join(rng.choice(alphabet, size=int(rng.integers(0, 30))))
+        try:
+            segs = library.parse_sequence(text)
+        except MocapfitError as e:
+            assert "\n" not in str(e) and str(e).startswith("--sequence")
+            continue
+        for s in segs:  # what parses is within the bounds
+            assert s.tag and (s.amount is None or 0 < s.amount <= 10000)
+            assert s.unit in (None, "s", "deg", "m")
+            assert (s.unit == "deg") <= (library.canonical_tag(s.tag) in ("turn", "turn-left", "turn-right"))
