@@ -160,12 +160,17 @@ def test_list_and_stats_show_the_motion_tags(built):
     r = CliRunner().invoke(_main(), ["library", str(built["db"]), "stats", "--json"])
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
-    assert s["motion_tags"]["hop"]["clips"] == 1 and s["motion_tags"]["run"]["clips"] >= 5
+    assert s["motion_tags"]["run"]["clips"] >= 5  # the run and its four looped variants
     r = CliRunner().invoke(_main(), ["library", str(built["db"]), "list", "--tag", "hop"])
     assert r.exit_code == 0 and "131_03" in r.stdout and "hop 0." in r.stdout
     r = CliRunner().invoke(_main(), ["library", str(built["db"]), "list", "--json"])
     clips = {c["label"]: c for c in json.loads(r.stdout)["clips"]}
     assert clips["cmu/131_03_starthopstop.bvh"]["motion_frames"]["hop"][0][0] > 700
+    # stats counts what list shows, tag by tag.
+    for tag, v in s["motion_tags"].items():
+        having = [c for c in clips.values() if tag in c["motion_tags"]]
+        assert v["clips"] == len(having)
+        assert v["seconds"] == pytest.approx(sum(c["motion_tags"][tag] for c in having))
 
 
 def _main():
