@@ -117,7 +117,8 @@ UNIT_TEXT = {"s": " s", "deg": "°", "m": " m"}
 def _plan_lines(plan):
     for n, p in enumerate(plan.pieces):
         yield (f"piece {n} [{p['tag']}]: {p['label']} frames {p['start_frame']}..{p['end_frame']} "
-               f"({p['start_time']:.2f}-{p['end_time']:.2f} s, {p['seconds']:.2f} s, turns {p['turn_deg']:.0f}°)")
+               f"({p['start_time']:.2f}-{p['end_time']:.2f} s, {p['seconds']:.2f} s, turns {p['turn_deg']:.0f}°)"
+               + (", plays on into the next piece" if p.get("continues") else ""))
     for j in plan.junctions:
         notes = ([f"style {j['style_change']}"] if j["style_change"] else []) + \
             (["another performer"] if j["performer_change"] else [])

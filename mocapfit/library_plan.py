@@ -78,8 +78,9 @@ class Weights:
 class Plan:
     """A planned sequence: ``pieces`` [{"segment", "tag", "clip", "path", "label",
     "start_frame", "end_frame", "start_time", "end_time", "seconds", "turn_deg",
-    "metres", "style", "performer"}] (file frames of each clip; the piece plays from start
-    to end, the next junction's blend starts at end), ``junctions`` [{"from_piece",
+    "metres", "style", "performer", "continues"}] (file frames of each clip; the piece
+    plays from start to end, the next junction's blend starts at end; a piece that
+    ``continues`` is played on by the next piece, same clip, no junction), ``junctions`` [{"from_piece",
     "to_piece", "from_frame", "to_frame", "cost", "style_change", "performer_change"}],
     ``segments`` [{"tag", "style", "unit", "amount", "planned_amount", "tolerance",
     "requested", "planned", "turn_deg", "units", "pieces"}], ``cost`` and its ``terms``."""
@@ -313,8 +314,9 @@ class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
     start); heap entries (f, counter, g, node) with node = (state, amount so far, degrees
     turned so far in the segment, back), back = (node, action) the path so far; an action
-    is ("piece", start, exit sample, to clip, entry sample, junction cost) or ("end",
-    start, end). The goal is any state of segment K."""
+    is ("piece", start, exit sample, to clip, entry sample, junction cost), ("carry",
+    start, sample) (the clip plays on into the next segment) or ("end", start, end). The
+    goal is any state of segment K."""
 
     def __init__(self, ctx, max_states, max_seconds, t0):
         self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
@@ -378,7 +380,8 @@ class _Search:
         while back is not None:
             prev, action = back
             c = prev[0][1]
-            out.setdefault(c, []).append((action[1], action[2]))
+            # A piece the next one carries on from ends a sample before that one begins.
+            out.setdefault(c, []).append((action[1], action[2] - (action[0] == "carry")))
             back = prev[3]
         return out
 
@@ -432,7 +435,8 @@ class _Search:
         state, el, turned, back = node
         k, c, s_in, _, flex = state
         end = self._limit(played, c, s_in, k)
-        if end < s_in + ctx.mp:
+        mp = self._min_len(node)
+        if end < s_in + mp:
             return
         T = ctx.target(k)
         if T is None:
@@ -441,11 +445,11 @@ class _Search:
         else:
             # Every end (and with a free start every start, a few hundred at most): the
             # pair that meets the amount best, the earliest start and shortest piece first.
-            ends = np.arange(s_in + ctx.mp, end + 1)
-            starts = np.arange(s_in, end - ctx.mp + 1)[::max(1, (end - s_in) // FREE_STARTS)] if flex else \
+            ends = np.arange(s_in + mp, end + 1)
+            starts = np.arange(s_in, end - mp + 1)[::max(1, (end - s_in) // FREE_STARTS)] if flex else \
                 np.array([s_in])
             p = ctx.progress(k, c, starts[:, None], ends[None, :])
-            miss_all = np.where(ends[None, :] - starts[:, None] >= ctx.mp, np.abs(el + p - T), np.inf)
+            miss_all = np.where(ends[None, :] - starts[:, None] >= mp, np.abs(el + p - T), np.inf)
             miss_all = np.where(np.isfinite(miss_all), miss_all, np.inf)
             i, j = np.unravel_index(int(np.argmin(miss_all)), miss_all.shape)
             if not miss_all[i, j] <= ctx.tol(k, c):
@@ -455,32 +459,84 @@ class _Search:
         cost = g + self._segment_end_cost(k, c, miss, t)
         self.push(cost, ctx.K - 1, ((ctx.K, c, s_in, 0, False), 0.0, 0.0, (node, ("end", start, stop))))
 
+    def _min_len(self, node):
+        """The shortest piece from ``node``, in samples: ``mp`` (room for a junction's blend
+        and the frames the stitch keeps), or one sample for a piece the one before plays
+        on into (no junction: the clip goes on)."""
+        back = node[3]
+        return 1 if back is not None and back[1][0] == "carry" else self.c.mp
+
+    def _piece(self, node, e, mp):
+        """(start, amount so far after it, degrees turned so far) of a piece from the
+        node's entry to sample ``e`` of its clip, or None (shorter than ``mp`` samples,
+        or no measure there)."""
+        ctx = self.c
+        state, el, turned, _ = node
+        k, c, s_in, _, flex = state
+        start = self._start(k, c, s_in, e, el, flex)
+        if e - start < mp:
+            return None
+        p = float(ctx.progress(k, c, start, e))
+        if not np.isfinite(p):
+            return None
+        return start, el + p, turned + ctx.turned(c, start, e)
+
+    def _done(self, k, c, s_in, start, e, el2):
+        """(ok, miss): whether a segment ``k`` whose last piece plays ``start..e`` of clip
+        ``c`` (entered at ``s_in``), ``el2`` of the amount played, may end there."""
+        ctx = self.c
+        T = ctx.target(k)
+        if T is None:
+            S = ctx.run_end[k][c][s_in] - s_in + 1
+            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), 0.0
+        miss = abs(el2 - T)
+        return miss <= ctx.tol(k, c), miss
+
+    def carry_on(self, g, node, end):
+        """On into the next segment without a junction: the clip plays on where its frames
+        carry the next segment's tag (an idle that starts walking, a walk that stops)."""
+        ctx = self.c
+        (k, c, s_in, _, _), el = node[0], node[1]
+        if k + 1 >= ctx.K or c not in ctx.allowed[k + 1]:
+            return
+        T = ctx.target(k)
+        meet = None
+        if T is not None and ctx.segs[k].unit == "s":
+            meet = s_in + int(round((T - el) * FEATURE_RATE))
+        # The next segment may begin right after this one's stretch ends (idle, then walk).
+        nxt = ctx.allowed[k + 1][c]
+        mp = self._min_len(node)
+        for e in _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet):
+            got = self._piece(node, e, mp)
+            if got is None:
+                continue
+            start, el2, t2 = got
+            ok, miss = self._done(k, c, s_in, start, e, el2)
+            if ok:
+                cost = g + self._segment_end_cost(k, c, miss, t2)
+                self.push(cost, k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0, (node, ("carry", start, e))))
+
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
         segment, or on into the next."""
         ctx = self.c
-        state, el, turned, back = node
-        k, c, s_in, _, flex = state
-        rows = ctx.exits.get(c, ())
-        if not rows:
-            return
+        k, c, s_in, _, _ = node[0]
         end = self._limit(played, c, s_in, k)
-        if end < s_in + ctx.mp:
+        mp = self._min_len(node)
+        if end < s_in + mp:
             return
+        self.carry_on(g, node, end)
+        rows = ctx.exits.get(c, ())
         T = ctx.target(k)
         tol = ctx.tol(k, c)
-        lo = bisect_left(ctx.exit_samples[c], s_in + ctx.mp)
-        hi = bisect_left(ctx.exit_samples[c], end + 1)
+        at = ctx.exit_samples.get(c, ())
+        lo, hi = bisect_left(at, s_in + mp), bisect_left(at, end + 1)
         stay_from = end - STAY_EXIT_SECONDS * FEATURE_RATE
         for sa, b, sb, tc in rows[lo:hi]:
-            start = self._start(k, c, s_in, sa, el, flex)
-            if sa - start < ctx.mp:
+            got = self._piece(node, sa, mp)
+            if got is None:
                 continue
-            p = float(ctx.progress(k, c, start, sa))
-            if not np.isfinite(p):
-                continue
-            el2 = el + p
-            t2 = turned + ctx.turned(c, start, sa)
+            start, el2, t2 = got
             piece = (node, ("piece", start, sa, b, sb, tc))
             # Stay in this segment: from near the end of what this clip may play, into a
             # clip that may play on (a long segment played by several clips).
@@ -490,15 +546,25 @@ class _Search:
             # Or on to the next segment.
             if k + 1 < ctx.K and b in ctx.allowed[k + 1] and ctx.allowed[k + 1][b][sb]:
                 if ctx.allow_repeat or not _inside(played, b, sb, c, start, sa):
-                    if T is None:
-                        S = ctx.run_end[k][c][s_in] - s_in + 1
-                        ok, miss = sa - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), 0.0
-                    else:
-                        miss = abs(el2 - T)
-                        ok = miss <= tol
+                    ok, miss = self._done(k, c, s_in, start, sa, el2)
                     if ok:
                         cost = g + self._junction_cost(k, k + 1, c, b, tc) + self._segment_end_cost(k, c, miss, t2)
                         self.push(cost, k + 1, ((k + 1, b, sb, 0, False), 0.0, 0.0, piece))
+
+
+def _switches(ok_next, lo, hi, meet):
+    """Samples in ``lo..hi`` where a piece may hand over to the next segment in the same
+    clip: where the next segment's playable stretches (``ok_next (S,)`` bool) begin, and
+    ``meet`` (the sample the amount is met at, or None) if playable there."""
+    idx = np.arange(lo, hi + 1)
+    if not len(idx):
+        return []
+    starts = idx[ok_next[idx] & ~ok_next[idx - 1]] if lo > 0 else idx[ok_next[idx] & np.concatenate(
+        [[True], ~ok_next[idx[1:] - 1]])]
+    out = set(int(x) for x in starts)
+    if meet is not None and lo <= meet <= hi and ok_next[meet]:
+        out.add(int(meet))
+    return sorted(out)
 
 
 def _inside(played, b, sb, c, start, sa):
@@ -527,6 +593,7 @@ def _plan_of(found, ctx):
         f = feats[c]
         start, end = action[1], action[2]
         last = action[0] == "end"
+        carry = action[0] == "carry"
         end_frame = int(min(f.sample_frame(end), f.frames - 1))
         if last and end >= f.samples - 1:
             end_frame = int(f.frames - 1)
@@ -535,8 +602,9 @@ def _plan_of(found, ctx):
                        "start_time": float(f.sample_time(start)), "end_time": float(f.sample_time(end)),
                        "seconds": (end - start) / FEATURE_RATE, "turn_deg": ctx.turned(c, start, end),
                        "metres": _metres(ctx, c, start, end), "style": "/".join(ctx.style[c]) or None,
-                       "performer": f"{f.signature}@{f.height:.4g}" if f.height else f.signature})
-        if not last:
+                       "performer": f"{f.signature}@{f.height:.4g}" if f.height else f.signature,
+                       "continues": carry})
+        if not last and not carry:
             _, _, sa, b, sb, tc = action
             k2 = steps[n + 1][0][0]
             sc = ctx.style[c] != ctx.style[b]

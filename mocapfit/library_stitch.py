@@ -1,6 +1,6 @@
 """Stitching a planned sequence (docs/library.md, ``stitch --library --sequence``): the
 pieces of a :class:`~mocapfit.library_plan.Plan` cut from their files with room around
-each planned junction, renamed onto one hierarchy, joined by one ``stitch.stitch`` call
+each planned junction (pieces one plays on into the next, one stretch), renamed onto one hierarchy, joined by one ``stitch.stitch`` call
 (which re-finds each junction near the planned one with its own search), and the
 stitch's measures split per junction.
 
@@ -35,9 +35,10 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
     measures split at the midpoints between junctions: peak acceleration over the
     frames the warp changed near it relative to the sources' peak, the largest plant
     constraint error), and each segment's duration in the output."""
-    if len(plan.pieces) < 2:
-        raise MocapfitError("a sequence of one piece needs no stitch: ask for two segments or a longer one")
-    motions, cuts = _cut_pieces(plan, read, blend_seconds, refine_seconds)
+    groups = _groups(plan)
+    if len(groups) < 2:
+        raise MocapfitError("a sequence played by one clip needs no stitch: ask for two segments or a longer one")
+    motions, cuts = _cut_pieces(plan, groups, read, blend_seconds, refine_seconds)
     base = motions[0].skeleton
     motions = [conform(m, base, motions[0].meters_per_unit) for m in motions]
     res = stitch(motions, blend_seconds=blend_seconds, search_seconds=2 * refine_seconds, method=method, fps=fps,
@@ -49,50 +50,78 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
         return int(round(out_frame * out_ft / src_ft[n])) + cuts[n][0]
 
     F = res.motion.num_frames
-    junctions = _junction_rows(plan, res, file_frame, meters_per_unit)
-    pieces = []
-    for n, (p, s) in enumerate(zip(plan.pieces, res.segments)):
-        pieces.append({**p, "src_start": file_frame(n, s["src_start"]), "src_end": file_frame(n, s["src_end"]),
-                       "out_start": s["out_start"], "out_end": s["out_end"]})
+    group_of = {n: gi for gi, g in enumerate(groups) for n in g}
+    junctions = _junction_rows(plan, res, file_frame, meters_per_unit, group_of)
+    # Output frames of each piece: a group's from the blend into it (frame 0 for the
+    # first) to the start of the blend out of it, split inside at the frames where one
+    # piece plays on into the next.
+    bounds = [0] + [t["out_start"] for t in res.transitions] + [F]
+    begin, finish, pieces = {}, {}, []
+    for gi, (g, s) in enumerate(zip(groups, res.segments)):
+        src0 = file_frame(gi, s["src_start"])
+        ratio = src_ft[gi] / out_ft
+        splits = [int(round(s["out_start"] + (plan.pieces[n]["start_frame"] - src0) * ratio)) for n in g[1:]]
+        for i, n in enumerate(g):
+            begin[n] = bounds[gi] if i == 0 else splits[i - 1]
+            finish[n] = bounds[gi + 1] if i == len(g) - 1 else splits[i]
+            p = plan.pieces[n]
+            pieces.append({**p, "src_start": file_frame(gi, s["src_start"]) if i == 0 else p["start_frame"],
+                           "src_end": file_frame(gi, s["src_end"]) if i == len(g) - 1 else p["end_frame"],
+                           "out_start": s["out_start"] if i == 0 else splits[i - 1],
+                           "out_end": s["out_end"] if i == len(g) - 1 else splits[i]})
     # A segment's output time: from its first piece's start (the blend into it
     # included) to the start of the blend out of its last piece.
-    bounds = [0] + [t["out_start"] for t in res.transitions] + [F]
     segments = []
     for sg in plan.segments:
         a, b = sg["pieces"][0], sg["pieces"][-1]
-        segments.append({**sg, "out_start": int(bounds[a]), "out_end": int(bounds[b + 1]),
-                         "output_seconds": (bounds[b + 1] - bounds[a]) * out_ft})
+        segments.append({**sg, "out_start": int(begin[a]), "out_end": int(finish[b]),
+                         "output_seconds": (finish[b] - begin[a]) * out_ft})
     report = {"plan": plan.to_dict(), "pieces": pieces, "junctions": junctions, "segments": segments,
               "frames": int(F), "seconds": F * out_ft}
     return res, report
 
 
-def _cut_pieces(plan, read, blend_seconds, refine_seconds):
-    """([Motion], [(lo, hi)]): each piece read (once per file) and cut to file frames
-    ``lo..hi`` (inclusive): ``refine_seconds`` of room before it (but the first) and the
+def _groups(plan):
+    """[[piece, ...]]: runs of pieces the plan plays on one into the next (same clip, no
+    junction: ``continues``), each one stretch of a clip for the stitch."""
+    groups = []
+    for n, p in enumerate(plan.pieces):
+        if n and plan.pieces[n - 1].get("continues"):
+            groups[-1].append(n)
+        else:
+            groups.append([n])
+    return groups
+
+
+def _cut_pieces(plan, groups, read, blend_seconds, refine_seconds):
+    """([Motion], [(lo, hi)]): per group of pieces (:func:`_groups`) its clip read (once
+    per file) and cut to file frames ``lo..hi`` (inclusive), from its first piece's start
+    to its last's end: ``refine_seconds`` of room before it (but the first) and the
     stitch's window and that room after it (but the last)."""
     cache = {}
     motions, cuts = [], []
-    for n, p in enumerate(plan.pieces):
-        if p["path"] not in cache:
-            cache[p["path"]] = read(p["path"])
-        m = cache[p["path"]]
+    for gi, g in enumerate(groups):
+        first, last = plan.pieces[g[0]], plan.pieces[g[-1]]
+        if first["path"] not in cache:
+            cache[first["path"]] = read(first["path"])
+        m = cache[first["path"]]
         ft = float(m.frame_time)
         r = int(np.ceil(refine_seconds / ft - WHOLE_FRAME_SLACK))
         # The stitch's matching window: max(blend, plant slack, MIN_WINDOW_FRAMES) frames.
         L = max(int(round(blend_seconds / ft)), int(round(PLANT_SLACK_SECONDS / ft)), MIN_WINDOW_FRAMES)
-        lo = p["start_frame"] - (r if n > 0 else 0)
-        hi = p["end_frame"] + (L + r if n < len(plan.pieces) - 1 else 0)
+        lo = first["start_frame"] - (r if gi > 0 else 0)
+        hi = last["end_frame"] + (L + r if gi < len(groups) - 1 else 0)
         lo, hi = max(lo, 0), min(hi, m.num_frames - 1)
         cuts.append((lo, hi))
         motions.append(m[lo:hi + 1])
     return motions, cuts
 
 
-def _junction_rows(plan, res, file_frame, meters_per_unit):
+def _junction_rows(plan, res, file_frame, meters_per_unit, group_of):
     """Per junction of the StitchResult ``res``: its planned and stitched file frames
-    (``file_frame(piece, output frame)``), pose match and the stitch's measures over its
-    part of the output (split at the midpoints between junctions)."""
+    (``file_frame(group, output frame)``; ``group_of``: piece -> its group), pose match
+    and the stitch's measures over its part of the output (split at the midpoints
+    between junctions)."""
     F = res.motion.num_frames
     J = res.motion.num_joints
     out_ft = float(res.motion.frame_time)
@@ -114,7 +143,8 @@ def _junction_rows(plan, res, file_frame, meters_per_unit):
         junctions.append({
             "from": plan.pieces[a_n]["label"], "to": plan.pieces[b_n]["label"],
             "planned_from_frame": pj["from_frame"], "planned_to_frame": pj["to_frame"], "planned_cost": pj["cost"],
-            "from_frame": file_frame(a_n, t["a_frame"]), "to_frame": file_frame(b_n, t["b_frame"]),
+            "from_frame": file_frame(group_of[a_n], t["a_frame"]),
+            "to_frame": file_frame(group_of[b_n], t["b_frame"]),
             "out_start": t["out_start"], "out_end": t["out_end"],
             "match_rms_pct_height": t["match_rms_pct_height"],
             "peak_acceleration": peak, "peak_acceleration_sources": src_peak,

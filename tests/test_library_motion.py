@@ -235,6 +235,28 @@ def test_a_request_without_a_style_keeps_one_and_a_style_is_played(built):
     assert plain.cost == pytest.approx(sum(plain.terms.values()))
 
 
+def test_a_walk_that_stops_plays_on_in_its_clip(built):
+    sws = built["ids"]["sws"]
+    with library.Library(built["db"]) as lib:
+        plan = library.plan_sequence(lib, "walk:2s, stop")
+        stops = lib.frame_tags(sws)["stop"]
+    walk, stop = plan.pieces
+    # One clip plays on from its walk into its stop: no junction, the frames contiguous.
+    assert walk["clip"] == stop["clip"] == sws and walk["continues"] and not stop["continues"]
+    assert plan.junctions == [] and walk["end_frame"] == stop["start_frame"]
+    assert abs(plan.segments[0]["planned"] - 2) <= plan.segments[0]["tolerance"]
+    assert any(a <= stop["start_frame"] and stop["end_frame"] <= b + 1 for a, b in stops)  # stop frames
+    # Stitched with a third segment from another clip: the two as one stretch, one junction.
+    with library.Library(built["db"]) as lib:
+        plan = library.plan_sequence(lib, "walk:2s, stop, idle")
+    res, rep = library.stitch_plan(plan, load_motion, method="crossfade", compare=False)
+    assert len(rep["junctions"]) == len(plan.junctions) == len(plan.pieces) - 2
+    seg = [(s["out_start"], s["out_end"]) for s in rep["segments"]]
+    assert seg[0][0] == 0 and seg[0][1] == seg[1][0] and seg[-1][1] == res.motion.num_frames
+    ft = float(res.motion.frame_time)
+    assert abs((seg[0][1] - seg[0][0]) * ft - 2.0) < 0.05  # the walk plays its 2 s up to the stop
+
+
 def test_amounts_in_metres_say_their_units(built):
     with library.Library(built["db"]) as lib:
         plan = library.plan_sequence(lib, "run:5m")
