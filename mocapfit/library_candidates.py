@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .align import pairwise_alignment
-from .library_features import FEATURE_RATE, WINDOW_SAMPLES
+from .library_features import FEATURE_RATE, WINDOW_SAMPLES, proportions_match
+from .library_motion import MOTION_TAGS, playable_samples
 from .transitions import MATCH_VELOCITY_SECONDS
 
 PCA_DIMS = 8  # pose vectors are projected on this many principal axes for the tree
@@ -80,6 +81,7 @@ class _Group:
     q_samp: np.ndarray  # (Q,) its first sample
     q_all: np.ndarray  # (Q, PCA_DIMS) its projected pose
     q_ok: np.ndarray  # (Q,) bool: an exit there leaves the blend's frames of A
+    props: np.ndarray = None  # (max id + 1, n) proportions of each clip (library_features.proportions)
 
 
 def _group(features, ids, blend_seconds):
@@ -96,10 +98,17 @@ def _group(features, ids, blend_seconds):
     proj = [(p.astype(float) - mean) @ axes for p in poses]
     q_ok = np.concatenate([np.arange(len(p)) * (1.0 / FEATURE_RATE) + blend_seconds
                            <= (features[c].samples - 1) / FEATURE_RATE for c, p in zip(ids, proj)])
+    # Per clip its proportions (rows by clip id; NaN: unknown, matches anything).
+    n = max((len(features[c].proportions) for c in ids if features[c].proportions is not None), default=0)
+    props = np.full((max(ids) + 1, n), np.nan)
+    for c in ids:
+        p = features[c].proportions
+        if p is not None and len(p) == n:
+            props[c] = p
     return _Group(ids, np.concatenate([features[c].positions for c in ids]),
                   np.concatenate([features[c].velocities for c in ids]), offset, dict(zip(ids, proj)),
                   np.concatenate([np.full(len(p), c) for c, p in zip(ids, proj)]),
-                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok)
+                  np.concatenate([np.arange(len(p)) for p in proj]), np.concatenate(proj), q_ok, props)
 
 
 def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25, min_piece_seconds=0.6,
@@ -125,7 +134,17 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
         by_tag = {}
         for c in g.ids:
             for t in (tags.get(c) or [""]):
-                by_tag.setdefault(t, []).append(c)
+                by_tag.setdefault(t, {})[c] = None  # every entry window of the clip
+        # Trees of the motion tags too, over the entry windows whose frames carry the tag:
+        # a turning clip among many straight walks has exits into its turn.
+        for c in g.ids:
+            flags = features[c].flags
+            if flags is None or len(flags) != features[c].samples:
+                continue
+            for t in MOTION_TAGS:
+                on = playable_samples(flags, t, FEATURE_RATE)
+                if on.any():
+                    by_tag.setdefault(f"motion:{t}", {})[c] = on
         for tag, members in sorted(by_tag.items()):
             near = _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_gap_seconds,
                             query_factor)
@@ -139,21 +158,32 @@ def find_transitions(features, tags, k=4, window_seconds=1.0, blend_seconds=0.25
             sel = _rank_in_runs(a_clip, a_bin) < k
             out += [Candidate(int(a), int(sa), int(b), int(sb), tag, float(c)) for a, sa, b, sb, c in
                     zip(a_clip[sel], a_samp[sel], b_clip[sel], b_samp[sel], cost[sel])]
-    return out
+    # A junction into a clip with several tags is found by each tag's tree: keep it once
+    # (the first tag's, as sorted).
+    seen, unique = set(), []
+    for c in out:
+        key = (c.from_clip, c.from_sample, c.to_clip, c.to_sample)
+        if key not in seen:
+            seen.add(key)
+            unique.append(c)
+    return unique
 
 
 def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_gap_seconds, query_factor):
     """The tree's candidates from every window of group ``g`` into the entry windows of
-    clips ``members`` (one tag): (a_clip, a_samp, a_bin, b_clip, b_samp), each (n,),
+    clips ``members`` (one tag: {clip: (S,) bool entry samples carrying it, or None for
+    all}): (a_clip, a_samp, a_bin, b_clip, b_samp), each (n,),
     sorted by A clip and exit bin, at most ``query_factor * k`` per (A clip, bin) and the
     nearest one per target clip there; None when no clip has room for an entry."""
     from scipy.spatial import cKDTree  # scipy stays lazy: `mocapfit library list` needs none of it
 
     ent_clip, ent_samp, ent_vec = [], [], []
-    for c in members:
+    for c, on in members.items():
         f = features[c]
         n = len(f.pose)
         room = (f.samples - 1 - np.arange(n)) / FEATURE_RATE >= min_piece_seconds
+        if on is not None:
+            room &= on[:n]
         idx = np.flatnonzero(room)
         ent_clip.append(np.full(len(idx), c))
         ent_samp.append(idx)
@@ -172,6 +202,9 @@ def _nearest(features, g, members, k, window_seconds, min_piece_seconds, self_ga
     a_clip, a_samp = g.q_clip[qa], g.q_samp[qa]
     b_clip, b_samp = ent_clip[hb], ent_samp[hb]
     keep = g.q_ok[qa] & ((a_clip != b_clip) | (np.abs(a_samp - b_samp) >= self_gap_seconds * FEATURE_RATE))
+    # Clips of one signature whose proportions differ beyond the tolerance are different
+    # skeletons (library_features.proportions_match): never joined.
+    keep &= proportions_match(g.props[a_clip], g.props[b_clip])
     a_clip, a_samp, b_clip, b_samp, d = a_clip[keep], a_samp[keep], b_clip[keep], b_samp[keep], d[keep]
     a_bin = np.floor(a_samp / (window_seconds * FEATURE_RATE)).astype(int)
     # The nearest per (A, bin, B), then query_factor*k per (A, bin) by distance.
