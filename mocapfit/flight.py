@@ -60,10 +60,10 @@ def ballistic(motion, out_mask, junctions, sides, up):
                 continue
             t = np.arange(s, e)
             fa, fb = jn.a + t - ws, jn.b + t - ws
-            fit_a = _fit_at(A, fa, up)
-            fit_b = _fit_at(B, fb, up)
-            if fit_a is None or fit_b is None:
+            run_a, run_b = _run_at(A, fa), _run_at(B, fb)
+            if run_a is None or run_b is None:
                 continue
+            fit_a, fit_b = _fits(A, B, run_a, run_b, jn.a - jn.b, up)
             beta = np.concatenate([[0.0], jn.beta, [1.0]]) if jn.frames else np.array([0.0, 1.0])
             bt = beta[np.clip(t - ws + 1, 0, len(beta) - 1)]
             Y = (1.0 - bt) * np.polyval(fit_a, fa) + bt * np.polyval(fit_b, fb)
@@ -81,13 +81,27 @@ def ballistic(motion, out_mask, junctions, sides, up):
     return motion.replace(translations=t_root), (lo, min(hi, F))
 
 
-def _fit_at(seg, frames, up):
-    """The parabola (a, b, c) fitted to the segment's root height over its own flight
-    that holds one of ``frames`` (its frames of a flight of the output), or None."""
+def _run_at(seg, frames):
+    """The segment's own flight (start, end) that holds one of ``frames`` (its frames of
+    a flight of the output), or None."""
     F = seg.aligned.num_frames
     for f in frames[(frames >= 0) & (frames < F)]:
         run = _source_flight(seg.mask, int(f))
         if run is not None:
-            s, e = run
-            return _parabola(np.arange(s, e), seg.aligned.translations[s:e, 0, up])
+            return run
     return None
+
+
+def _fits(A, B, run_a, run_b, shift, up):
+    """The parabolas (a, b, c) of A's and B's root heights over their flights
+    ``run_a``/``run_b`` (their own frames), each in its own frame numbering. Where the
+    two flights share enough output frames (A's frame f is B's f - ``shift``) both are
+    fitted on those frames alone, so that two copies of one flight (a clip joined to
+    itself) get the same parabola and nothing changes."""
+    lo, hi = max(run_a[0], run_b[0] + shift), min(run_a[1], run_b[1] + shift)
+    if hi - lo >= MIN_FLIGHT_FRAMES:
+        ta, tb = (lo, hi), (lo - shift, hi - shift)
+    else:
+        ta, tb = run_a, run_b
+    return (_parabola(np.arange(*ta), A.aligned.translations[ta[0]:ta[1], 0, up]),
+            _parabola(np.arange(*tb), B.aligned.translations[tb[0]:tb[1], 0, up]))

@@ -405,21 +405,27 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
     ext_b = _plant_extent(B.mask[:, ks], int(jn.b + c - ws), before=False)
     if ext_a is None or ext_b is None:
         return _foot_pose(A if ext_b is None else B, fa if ext_b is None else fb, pts, J)
-    ca_, cb_ = np.clip(fa, *ext_a), np.clip(fb, *ext_b)
+    ra_, rb_ = jn.a + frames - ws, jn.b + frames - ws  # unclamped: frames before a clip's start are outside
+    ca_, cb_ = np.clip(ra_, *ext_a), np.clip(rb_, *ext_b)
     PA, QA = _foot_pose(A, ca_, pts, J)
     PB, QB = _foot_pose(B, cb_, pts, J)
-    both = (fa == ca_) & (fb == cb_)  # (T,): frames inside both sources' plants
+    both = (ra_ == ca_) & (rb_ == cb_)  # (T,): frames inside both sources' plants
     if both.any():
         xa, xb = PA[both].reshape(-1, 3), PB[both].reshape(-1, 3)
     else:
         # Planted in turn (the gap between them filled): A's last planted pose, B's first.
-        xa, xb = PA[np.argmax(fa >= ext_a[1]) - 1 if (fa >= ext_a[1]).any() else -1], PB[int(np.argmax(fb >= ext_b[0]))]
+        xa, xb = PA[np.argmax(ra_ >= ext_a[1]) - 1 if (ra_ >= ext_a[1]).any() else -1], PB[int(np.argmax(rb_ >= ext_b[0]))]
     theta, ca, cb = _ground_fit(xa, xb, up)
     lam = float(bt.mean())
     common = ca + lam * (cb - ca)
     ra, rb = _yaw(lam * theta, up), _yaw((lam - 1.0) * theta, up)
     pa = quat.rotate(ra, PA - ca) + common
     pb = quat.rotate(rb, PB - cb) + common
+    # Where only one source plants the foot, its path alone (the other's is held at its
+    # plant's end there): two copies of one clip cut at different frames plant the same
+    # frames, and must give the clip back.
+    in_a, in_b = ra_ == ca_, rb_ == cb_
+    bt = np.where(in_a & ~in_b, 0.0, np.where(in_b & ~in_a, 1.0, bt))
     P = pa * (1.0 - bt)[:, None, None] + pb * bt[:, None, None]
     Q = quat.slerp(quat.mul(ra, QA), quat.mul(rb, QB), np.broadcast_to(bt[:, None], QA.shape[:2]))
     return _rigid_chain(P, Q, pts, A.aligned, ca_, B.aligned, cb_, bt), Q

@@ -205,3 +205,21 @@ def test_one_clip_of_a_twisted_rig_is_reframed_not_retargeted():
     assert r1.metrics["output"]["max_constraint_error_mm"] <= 1.0
     dev = np.abs(r1.motion.world_positions(True) - r0.motion.world_positions(True)).max()
     assert dev <= 0.01 * r0.body_height  # the shortest twist of single-bone joints (the arm's)
+
+
+@pytest.mark.parametrize("path", [START_WALK, FIXTURES / "cmu_131_03_starthopstop_max.bvh"])
+def test_a_clip_cut_in_two_overlapping_halves_is_joined_back_unchanged(path):
+    """A = clip[:k], B = clip[k - 0.5 s:], the junction searched as usual: the best match
+    is the same frame of both halves (a pose match of 0), and the output is the clip. The
+    halves plant the frames near their cuts differently (within 0.1 s of a cut), hop
+    flights are cut short, and none of it may change a frame."""
+    m = clip(path)
+    k = m.num_frames // 2
+    d = int(round(0.5 / float(m.frame_time)))
+    res = stitch([m[:k], m[k - d:]])
+    t = res.transitions[0]
+    assert t["a_frame"] == t["b_frame"] + k - d  # the same frame of the clip
+    first = res.segments[0]["src_start"]
+    out = res.motion.world_positions(True)
+    dev = np.linalg.norm(out - m.world_positions(True)[first:first + len(out)], axis=-1)
+    assert len(out) == m.num_frames - first and dev.max() <= 1e-6 * res.body_height
