@@ -270,10 +270,16 @@ def build_motion(skel, values, frame_time):
     return Motion(skel, translations, rotations, frame_time, euler_hint=hint)
 
 
-def channel_values(motion):
+def channel_values(motion, exact_hints=False):
     """(F, C) BVH channel values of a motion (lengths in its units, angles in degrees),
     joints in depth-first file order, Euler triples as ``to_euler`` picks them (nearest
     ``euler_hint`` where there is one).
+
+    exact_hints: where a joint's hint gives its rotation (``from_euler`` of it within
+    1e-13 of the quaternion, as for every motion the BVH reader makes) and is away from
+    gimbal lock, take the hint itself, skipping ``to_euler``, whose triple there lies
+    within 1e-10 degrees of it (the USD writer stores the hint wherever the two agree
+    within 1e-9; a BVH file prints ``to_euler``'s own digits, so its writer keeps them).
 
     Returns the values and the joint indices in the order they are written.
     """
@@ -288,7 +294,7 @@ def channel_values(motion):
         if rot:
             groups.setdefault(rot, []).append(j)
     for rot, joints in groups.items():
-        e = _euler(motion, joints, rot)
+        e = _euler(motion, joints, rot, exact_hints)
         for k, j in enumerate(joints):
             euler[j] = e[:, k]
     for j in order:
@@ -308,22 +314,53 @@ def channel_values(motion):
 _EULER_BLOCK = 8192
 
 
-def _euler(motion, joints, order):
+def _euler(motion, joints, order, exact_hints=False):
     """Euler angles ``(F, len(joints), 3)`` in degrees of ``joints`` (one rotation
     order), as ``to_euler`` chooses them. Where every frame has a hint (a motion
     the reader made), each frame's triple depends on that frame alone, so frames go a
     block at a time and the conversion's temporaries stay a block's (about 5x a
     block's rotations; at once they peaked at 2.6x the whole result); otherwise at
-    once (unhinted frames continue from the frames before them)."""
+    once (unhinted frames continue from the frames before them). ``exact_hints``: see
+    ``channel_values``."""
     F = motion.num_frames
     hint = motion.euler_hint
+    if list(joints) == list(range(joints[0], joints[0] + len(joints))):
+        joints = slice(joints[0], joints[0] + len(joints))  # (views, not copies: e.g. one order for all joints)
     blocks = [(f0, min(f0 + _EULER_BLOCK, F)) for f0 in range(0, F, _EULER_BLOCK)]
     if hint is None or any(np.isnan(hint[f0:f1, joints]).any() for f0, f1 in blocks):
         return to_euler(motion.rotations[:, joints], order, None if hint is None else hint[:, joints])
-    out = np.empty((F, len(joints), 3))
+    out = np.empty((F, motion.rotations[:1, joints].shape[1], 3))
     for f0, f1 in blocks:
-        out[f0:f1] = to_euler(motion.rotations[f0:f1, joints], order, hint[f0:f1, joints])
+        q, h = motion.rotations[f0:f1, joints], hint[f0:f1, joints]
+        if not exact_hints:
+            out[f0:f1] = to_euler(q, order, h)
+            continue
+        given = _hint_gives(q, h, order)
+        out[f0:f1] = h
+        if not given.all():
+            out[f0:f1][~given] = to_euler(q[~given], order, h[~given])
     return out
+
+
+# Away from gimbal lock (|cos| of the middle angle above this), the closed-form Euler
+# angles of a rotation are good to about 1e-16 / cos rad: 6e-12 degrees here.
+_HINT_COS_MIN = 1e-3
+
+
+def _hint_gives(q, hint, order):
+    """``(...)`` bool: whether the Euler triple ``hint (..., 3)`` (degrees) gives the unit
+    quaternion ``q (..., 4)`` (either sign) within 1e-13 (Euclidean), away from gimbal lock: there
+    ``to_euler(q, order, hint)`` is the hint to within 1e-10 degrees."""
+    if sorted(order.upper()) != ["X", "Y", "Z"]:
+        return np.zeros(q.shape[:-1], dtype=bool)
+    made = from_euler(hint, order)
+    d = made - q
+    # (squared distances by einsum: a reduction over the last axis of 4 costs several times more)
+    near = np.einsum("...i,...i->...", d, d) <= 1e-26
+    if not near.all():  # (the other sign, where the first does not match)
+        d = made[~near] + q[~near]
+        near[~near] = np.einsum("...i,...i->...", d, d) <= 1e-26
+    return near & (np.abs(np.cos(np.radians(hint[..., 1]))) > _HINT_COS_MIN)
 
 
 def dfs_order(skel):

@@ -61,25 +61,40 @@ def _index_order_values(motion):
     """BVH channel values ``(F, C)`` with columns grouped by joint in skeleton index
     order (each joint's channels in its own order), as ``channels.build_motion`` reads them."""
     skel = motion.skeleton
-    values, order = channel_values(motion)
+    values, order = channel_values(motion, exact_hints=True)  # (the hints where they are stored below)
     widths = [len(skel.channels[j]) for j in order]
     starts = dict(zip(order, np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(int)))
     cols = [np.arange(starts[j], starts[j] + len(skel.channels[j])) for j in range(skel.num_joints)]
     cols = np.concatenate(cols).astype(int) if cols else np.zeros(0, int)
-    out = values[:, cols]
+    out = values if np.array_equal(cols, np.arange(values.shape[1])) else values[:, cols]  # (BVH's order: as is)
     if motion.euler_hint is not None:
         # Where the writer followed the source's own angle (within round-off), store
         # the source's number itself: exact, and short in .usda text.
-        hint = np.full_like(out, np.nan)
+        rot_cols, joints, axes = [], [], []
         col = 0
         for j, chans in enumerate(skel.channels):
             rot = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
-            if rot:
-                hint[:, rot] = motion.euler_hint[:, j, : len(rot)]
+            rot_cols += rot
+            joints += [j] * len(rot)
+            axes += range(len(rot))
             col += len(chans)
-        same = np.abs(out - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
-        out = np.where(same, hint, out)
+        hint = motion.euler_hint[:, joints, axes]  # (F, R), NaN where there is none
+        mine = out[:, rot_cols]
+        same = np.abs(mine - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
+        out = out.copy() if out is values else out
+        out[:, rot_cols] = np.where(same, hint, mine)
     return out
+
+
+def _extents(points):
+    """Per frame, the lowest and highest coordinates of ``points (F, N, 3)``: ``(F, 2, 3)``
+    float32. (One point at a time: a reduction over the middle axis costs five times more.)"""
+    lo = points[:, 0].copy()
+    hi = lo.copy()
+    for n in range(1, points.shape[1]):
+        np.minimum(lo, points[:, n], out=lo)
+        np.maximum(hi, points[:, n], out=hi)
+    return np.stack([lo, hi], axis=1).astype(np.float32)
 
 
 def _decimal_integers(values):
@@ -182,9 +197,7 @@ def build_stage(motion, lossless=True):
     rot = quat.make_continuous(quat.normalize(motion.rotations)).astype(np.float32)
     trans = motion.translations.astype(np.float32)
     scales = Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16))
-    world = motion.world_positions()
-    lo, hi = world.min(axis=1), world.max(axis=1)
-    extents = np.stack([lo, hi], axis=1).astype(np.float32)  # (F, 2, 3)
+    extents = _extents(motion.world_positions())  # (F, 2, 3)
 
     t_attr, r_attr, s_attr = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
     ext_attrs = [UsdGeom.Boundable(root).CreateExtentAttr(), UsdGeom.Boundable(usd_skel).CreateExtentAttr()]

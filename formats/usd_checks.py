@@ -14,7 +14,7 @@ from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_
 
 from .channels import CHANNEL_NAMES
 from .usd_layout import CUSTOM_KEY, FORMAT_VERSION, MAX_DECIMALS
-from .usd_pxr import fetch_text, show, show_tc, typed
+from .usd_pxr import fetch_text, show, show_tc, stacked, typed
 
 
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
@@ -81,11 +81,18 @@ def check_rest(usd_skel, tokens, skel_path, path, pxr):
     return rest
 
 
-def check_animation(anim_prim, path, pxr):
+def check_animation(anim_prim, path, pxr, keep_for=None):
     """Every authored sample of the animation's translations, rotations and scales has
-    one entry per joint of its ``joints`` and finite values of bounded size. (UsdSkel
-    itself takes the rest pose for an array of the wrong length, with a warning on
-    stderr, and passes NaN on.)"""
+    one entry per joint of its ``joints`` and finite values of bounded size; an
+    attribute with no value at all (absent, declared without one, or blocked) is
+    refused: UsdSkel would quietly hold every joint at its rest pose. (UsdSkel itself
+    also takes the rest pose for an array of the wrong length, with a warning on
+    stderr, and passes NaN on.)
+
+    keep_for: joint tokens; when the animation lists exactly these, the checked
+    samples are returned, ``{name: (times, array (S, n, 3 or 4))}`` (float32, float16
+    for scales; times as authored, ``[None]`` for a default value only), so that a
+    caller need not read them again. Else returns None."""
     anim = pxr.UsdSkel.Animation(anim_prim)
     where = str(anim_prim.GetPath())
     field = f"{where}.joints"
@@ -93,35 +100,46 @@ def check_animation(anim_prim, path, pxr):
                                or [])]
     check_joint_paths(tokens, f"{where}.joints", path, pxr)
     attrs = [anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()]
-    if not all(a.HasValue() for a in attrs):
-        return  # UsdSkel ignores an animation without all three (documented)
+    for a, name in zip(attrs, ANIMATION_ATTRS):
+        if not (a and a.HasValue()):
+            raise InputError("no value (no time samples, no default): UsdSkel would hold every joint at its "
+                             "rest pose", path, field=f"{where}.{name}")
     n = len(tokens)
+    kept = {} if keep_for is not None and tokens == [str(t) for t in keep_for] else None
     # (rotations: any finite value; USD normalises the quaternion)
     Vt = pxr.Vt
-    for a, bound, vt_type in zip(attrs, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
-                                 (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
-        field = f"{where}.{a.GetName()}"
+    for a, name, bound, vt_type in zip(attrs, ANIMATION_ATTRS, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
+                                       (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
+        field = f"{where}.{name}"
         query = pxr.Usd.AttributeQuery(a)  # (finds where the values come from once, not per sample)
         times = list(a.GetTimeSamples()) or [None]
         # Samples a block at a time (the arrays of a long animation, twice over, were
-        # hundreds of MB); every sample's type and length is checked before any value
-        # (a value out of bounds is reported after them, the first in time order).
+        # hundreds of MB) unless they are kept; every sample's type and length is
+        # checked before any value (a value out of bounds is reported after them, the
+        # first in time order).
         beyond = None
+        blocks = []
         for b0 in range(0, len(times), _SAMPLE_BLOCK):
             block = times[b0:b0 + _SAMPLE_BLOCK]
-            rows = [query.Get() if t is None else query.Get(t) for t in block]
-            for t, v in zip(block, rows):
-                typed(v, vt_type, path, field, t)
-                if v is None:
+            rows = [query.Get()] if block == [None] else [query.Get(t) for t in block]
+            values = stacked(rows, vt_type, n)  # (S, n, 3 or 4), float32 or float16
+            for t, v in zip(block, rows if values is None else ()):
+                if not isinstance(v, vt_type):
+                    typed(v, vt_type, path, field, t)  # (a value of another type: refused there)
                     raise InputError(f"no value at time code {show_tc(t)} (blocked)", path, field=field)
                 if len(v) != n:
                     raise InputError(f"{len(v)} entries at time code {show_tc(t)} for the animation's {n} joints",
                                      path, field=field)
             if not n or beyond is not None:
                 continue
-            values = np.stack([np.asarray(v) for v in rows])  # (S, n, 3 or 4), float32 or float16
+            values = np.array(rows) if values is None else values  # (every row passed the tests above)
+            if kept is not None:
+                blocks.append(values)
             # One pass each for max and min (NaN fails both); where the values are only on failure.
-            if float(values.max()) <= bound and float(values.min()) >= -bound:  # (a float16 bound would overflow)
+            if values.dtype == np.float16 and bound >= _HALF_MAX:
+                if not ((values.view(np.uint16) & 0x7C00) == 0x7C00).any():  # (finite: exponent not all ones)
+                    continue
+            elif float(values.max()) <= bound and float(values.min()) >= -bound:  # (a float16 bound would overflow)
                 continue
             bad = ~(np.abs(values.astype(float)) <= bound)
             s, j, k = np.argwhere(bad)[0]
@@ -130,9 +148,16 @@ def check_animation(anim_prim, path, pxr):
                       f"{show_tc(block[s])} is {what}")
         if beyond is not None:
             raise InputError(beyond, path, field=field)
+        if kept is not None:
+            kept[name] = (times, np.concatenate(blocks) if len(blocks) != 1 else blocks[0]) if blocks else None
+    if kept is None or any(v is None for v in kept.values()):
+        return None
+    return kept
 
 
+ANIMATION_ATTRS = ("translations", "rotations", "scales")
 _SAMPLE_BLOCK = 4096  # animation samples checked at once
+_HALF_MAX = float(np.finfo(np.float16).max)  # (a float16 array within a larger bound need only be finite)
 
 
 def _frame_time(tc_per_frame, tcps, path, field):
@@ -166,11 +191,11 @@ def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     frames than READ_MAX_FRAMES / READ_MAX_JOINT_FRAMES allow (``joints`` per frame).
     """
     UsdGeom = pxr.UsdGeom
-    samples = set(float(t) for t in anim_query.GetJointTransformTimeSamples())
+    samples = set(map(float, anim_query.GetJointTransformTimeSamples()))
     p = prim
     while p and not p.IsPseudoRoot():  # animated transforms above the skeleton count too
         if p.IsA(UsdGeom.Xformable):
-            samples.update(float(t) for t in UsdGeom.Xformable(p).GetTimeSamples())
+            samples.update(map(float, UsdGeom.Xformable(p).GetTimeSamples()))
         p = p.GetParent()
     tcps = float(stage.GetTimeCodesPerSecond())
     fps = float(stage.GetFramesPerSecond())
@@ -188,7 +213,7 @@ def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     d = np.diff(times)
     mean = (times[-1] - times[0]) / (len(times) - 1)
     if np.abs(d - mean).max() <= 1e-6 * mean and mean <= step * (1 + 1e-6):
-        return [float(t) for t in times], _frame_time(mean, tcps, path, where)
+        return times.tolist(), _frame_time(mean, tcps, path, where)
     ft = _frame_time(step, tcps, path, "framesPerSecond")
     with np.errstate(over="ignore", invalid="ignore"):
         n = np.floor((times[-1] - times[0]) / step + 1e-6) + 1

@@ -8,7 +8,11 @@ baked into the root. Local rotations and translations are recovered from the wor
 transforms (the nearest rotation of each world matrix), so joint world positions match
 UsdSkel's exactly even where the animation scales joints. When the file carries our
 ``customData`` and it agrees with the animation (a stage edited elsewhere may not), the
-stored channel values are used and the motion equals the one written.
+stored channel values are used and the motion equals the one written. Where the
+animation's own samples are the joints' whole transforms (what we write: every joint,
+in the skeleton's order, every frame, unit scales, nothing moving the Skeleton prim),
+the agreement is checked on them, read once and in bulk, and UsdSkel's world
+transforms are not computed at all.
 
 Every read ends in a motion that meets ``validate.check_motion`` or in an InputError
 whose one-line message names the file and the prim, attribute or customData key. The
@@ -35,8 +39,8 @@ from mocapfit.validate import check_motion
 from .channels import build_motion
 from .usd_checks import check_animation, check_joint_paths, check_rest, check_transforms, custom_data, frame_times
 from .usd_inspect import select_skeleton, skeleton_table
-from .usd_layout import DEFAULT_METERS_PER_UNIT, VALUES_ATTR
-from .usd_pxr import fetch_text, load_pxr, one_line, open_stage, show, show_tc, typed, usd_messages, usd_quiet
+from .usd_layout import CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, VALUES_ATTR
+from .usd_pxr import fetch_text, load_pxr, one_line, open_stage, show, show_tc, stacked, typed, usd_messages, usd_quiet
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
@@ -95,18 +99,28 @@ def _read(path, skeleton, pxr, diagnostics):
     check_rest(usd_skel, tokens, skel_path, path, pxr)
     anim_query = query.GetAnimQuery()
     times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J)  # (bounds the samples read next)
-    check_animation(anim_query.GetPrim(), path, pxr)
+    # (the animation's samples are kept only where a lossless read may compare with them)
+    samples = check_animation(anim_query.GetPrim(), path, pxr,
+                              keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None)
     names = _names(usd_skel, tokens, path)
     custom = custom_data(usd_skel, tokens, skel_path, path)
     diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
-    world = _world_transforms(query, times, pxr, J)
-    said = diagnostics.take()
-    if said or world is None:
-        # A problem the checks above do not know: USD's first word on it.
-        raise InputError(f"UsdSkel cannot compute the joint transforms: {show(one_line(said[0]) if said else 'no result', 200)}",
-                         path, field=skel_path)
-    check_transforms(world, skel_path, path,
-                      lambda i: f"joint '{show(tokens[i[1]])}' at time code {show_tc(times[i[0]])} (in world space)")
+    own = _own_transforms(samples, times, prim, pxr) if custom is not None else None
+
+    def world_transforms():
+        world = _world_transforms(query, times, pxr, J)
+        said = diagnostics.take()
+        if said or world is None:
+            # A problem the checks above do not know: USD's first word on it.
+            raise InputError("UsdSkel cannot compute the joint transforms: "
+                             f"{show(one_line(said[0]) if said else 'no result', 200)}", path, field=skel_path)
+        check_transforms(world, skel_path, path,
+                          lambda i: f"joint '{show(tokens[i[1]])}' at time code {show_tc(times[i[0]])} (in world space)")
+        return world
+
+    # UsdSkel's world transforms are computed (and checked) first unless the animation's
+    # own samples are the joints' transforms, which a lossless read compares with instead.
+    world = world_transforms() if own is None else None
     up = str(UsdGeom.GetStageUpAxis(stage)).upper()
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
 
@@ -117,8 +131,11 @@ def _read(path, skeleton, pxr, diagnostics):
 
     motion = None
     if custom is not None and (parents[1:] >= 0).all() and parents[0] == -1:
-        motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr, path)
+        motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, pxr, path)
+        if motion is not None and not (_agrees_locally(motion, own) if own is not None else _agrees(motion, world)):
+            motion = _disagree(stacklevel=4)
     if motion is None:
+        world = world_transforms() if world is None else world
         motion = _read_generic(query, names, parents, times, frame_time, world, custom, skel_path, path, pxr)
     if custom is not None and custom["mpu_assumed"] and mpu == DEFAULT_METERS_PER_UNIT:
         mpu = None
@@ -133,8 +150,9 @@ def _size(positions):
     return s if s > 0 else 1.0
 
 
-def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, world, pxr, path="<usd>"):
-    """The motion from our stored channel values, if they agree with the animation."""
+def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, pxr, path="<usd>"):
+    """The motion from our stored channel values (whether they agree with the animation
+    is the caller's to check), or None where the stage holds none usable."""
     anim_query = query.GetAnimQuery()
     attr = anim_query.GetPrim().GetAttribute(VALUES_ATTR) if anim_query else None
     if not attr or not attr.HasAuthoredValue():
@@ -152,30 +170,29 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, w
         return None
     C = sum(len(c) for c in skel.channels)
     query = pxr.Usd.AttributeQuery(attr)
-    values = np.empty((len(times), C))
-    for i, t in enumerate(times):
-        v = typed(query.Get(t if isinstance(t, pxr.Usd.TimeCode) else pxr.Usd.TimeCode(t)), pxr.Vt.DoubleArray,
-                   path, field, t)
-        if v is None or len(v) != C:
+    rows = [query.Get(t) for t in times]  # (a float time or a Usd.TimeCode)
+    values = stacked(rows, pxr.Vt.DoubleArray, C)  # (F, C)
+    for t, v in zip(times, rows if values is None else ()):
+        if not (isinstance(v, pxr.Vt.DoubleArray) and len(v) == C):
+            v = typed(v, pxr.Vt.DoubleArray, path, field, t)
             n = "no values" if v is None else f"{len(v)} values"
             raise InputError(f"{n} at time code {show_tc(t)}, the channels in customData need {C}", path, field=field)
-        values[i] = v
     if not np.isfinite(values).all():
         f, c = np.argwhere(~np.isfinite(values))[0]
         raise InputError(f"{float(values[f, c])!r} in channel {c + 1} at time code {show_tc(times[f])} is not finite",
                          path, field=field)
     if custom["decimals"] is not None:  # whole-number frame differences of value x 10^d
         with np.errstate(over="ignore", invalid="ignore"):
-            values = np.cumsum(values, axis=0) / 10.0 ** custom["decimals"]
+            values = np.cumsum(values, axis=0, out=values)  # (in place: values is this read's own array)
+            values /= 10.0 ** custom["decimals"]
         if not np.isfinite(values).all():
             return _disagree()
-    motion = build_motion(skel, values, frame_time)
-    return motion if _agrees(motion, world) else _disagree()
+    return build_motion(skel, values, frame_time)
 
 
-def _disagree():
+def _disagree(stacklevel=5):
     warnings.warn("mocapfit channel values in the USD file disagree with its animation "
-                  "(edited elsewhere?); reading the animation itself", stacklevel=5)
+                  "(edited elsewhere?); reading the animation itself", stacklevel=stacklevel)
 
 
 def _agrees(motion, world):
@@ -194,6 +211,58 @@ def _agrees(motion, world):
             w = world[f0:f1]
             if not (np.abs(pos - w[..., 3, :3]).max() <= tol
                     and np.abs(rot - np.swapaxes(w[..., :3, :3], -1, -2)).max() <= 1e-4):
+                return False
+    return True
+
+
+_HALF_ONE = np.array(1.0, np.float16).view(np.uint16)
+
+
+def _own_transforms(samples, times, skel_prim, pxr):
+    """The animation's samples as the joints' local transforms, ``(translations (F, J, 3),
+    rotations (F, J, 4))`` float32 at ``times``, where they are exactly what UsdSkel
+    composes (``samples`` from ``check_animation``: the animation lists the skeleton's
+    joints in its order, so no rest transform stands in; each attribute sampled at
+    every one of ``times`` and nowhere else; unit scales; no transform on the Skeleton
+    prim or above it). Else None: only UsdSkel's own world transforms tell."""
+    if samples is None:
+        return None
+    want = [t for t in times if not isinstance(t, pxr.Usd.TimeCode)]  # (a default time: no samples)
+    if any([t for t in samples[name][0] if t is not None] != want for name in samples):
+        return None
+    if not (samples["scales"][1].view(np.uint16) == _HALF_ONE).all():  # (half floats compared as bits: 4x faster)
+        return None
+    p = skel_prim
+    while p and not p.IsPseudoRoot():
+        if p.IsA(pxr.UsdGeom.Xformable) and pxr.UsdGeom.Xformable(p).GetOrderedXformOps():
+            return None
+        p = p.GetParent()
+    return samples["translations"][1], samples["rotations"][1]
+
+
+def _agrees_locally(motion, own):
+    """Whether ``motion``'s local transforms are the animation's own ``(translations,
+    rotations)`` (float32, from ``_own_transforms``): translations within 1e-6 of the
+    largest (16 float32 steps), unit quaternions within 1e-5 element by element up to
+    sign (a rotation of 2e-5 rad; float32 quaternions are good to 1e-7), compared a
+    block of frames at a time, in float32. (Written as "not <=" so that NaN
+    counts as disagreeing.)"""
+    trans, rot = own
+    with np.errstate(over="ignore", invalid="ignore"):
+        tol = 1e-6 * float(max(trans.max(initial=0.0), -trans.min(initial=0.0)))
+        for f0 in range(0, motion.num_frames, CHUNK_FRAMES):
+            f1 = f0 + CHUNK_FRAMES
+            # (in float32: a float64 - float32 difference casts element by element, ten times slower)
+            if not np.abs(motion.translations[f0:f1].astype(np.float32) - trans[f0:f1]).max(initial=0.0) <= tol:
+                return False
+            q = rot[f0:f1]
+            n = np.sqrt(np.einsum("...i,...i->...", q, q))  # (UsdSkel normalises them)
+            # |q / n - s m| <= 1e-5 with s the sign of q.m  <=>  |q - s n m| <= 1e-5 n
+            d = motion.rotations[f0:f1].astype(np.float32)
+            d *= np.copysign(n, np.einsum("...i,...i->...", q, d))[..., None]
+            d -= q
+            np.abs(d, out=d)
+            if not d.max(initial=0.0) <= 1e-5 * n.min(initial=1.0):  # (all at once: n is about 1)
                 return False
     return True
 

@@ -387,9 +387,29 @@ def m_scales(c, rng):
     return f"scales all {v}"
 
 
+def m_absent(c, rng):
+    """One of the animation's three attributes gone: removed, blocked, or declared
+    without a value (UsdSkel would take the rest pose for every joint at every frame)."""
+    name = rng.choice(ANIM_ATTRS)
+    op = rng.choice(["remove", "block", "declared"])
+    _absent(c, name, op)
+    return f"{name} {op}"
+
+
+def _absent(c, name, op):
+    attr = c.attr(name)
+    if op == "block" and attr:
+        attr.Block()
+        return
+    type_name = attr.GetTypeName() if attr else None
+    c.anim.RemoveProperty(name)
+    if op == "declared" and type_name:
+        c.anim.CreateAttribute(name, type_name)
+
+
 STAGE_MUTATIONS = {"length": m_length, "value": m_value, "joints": m_joints, "names": m_names, "rest": m_rest,
                    "custom": m_custom, "source": m_source, "meta": m_meta, "samples": m_samples,
-                   "xform": m_xform, "scales": m_scales}
+                   "xform": m_xform, "scales": m_scales, "absent": m_absent}
 
 
 # ------------------------------------------------------------------- byte mutations
@@ -684,6 +704,12 @@ KNOWN = [
     ("keys 0, 1, 1e6", "sine", _keys_far_apart,
      f"{ANIM} time samples: resampling the keys from time code 0 to 1e+06 at 60 fps makes 1e+06 frames of "
      "4 joints, more than a read makes (1e+06 frames, 2e+07 joint-frames)"),
+    *[(f"{name} {op}", base, lambda c, name=name, op=op: _absent(c, name, op),
+       f"{ANIM if base != 'arm' else '/Model/Skel/Anim'}.{name}: no value (no time samples, no default): "
+       "UsdSkel would hold every joint at its rest pose")
+      for name, op, base in (("translations", "remove", "sine"), ("rotations", "block", "sine"),
+                             ("scales", "declared", "sine"), ("rotations", "remove", "arm"),
+                             ("translations", "block", "schema"))],
     ("empty file", None, b"", "the file is empty, not a USD stage"),
     ("garbage", None, bytes(range(256)) * 2, "USD cannot open the stage: "),
     ("truncated usdc", "binary", lambda data: data[: len(data) // 2], "USD cannot open the stage: Sdf crate file corrupt"),

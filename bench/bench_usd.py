@@ -1,0 +1,126 @@
+"""USD read and write speed against a bare pxr floor that moves the same arrays, in one run.
+
+Run by hand:  python3 bench/bench_usd.py [FILE.bvh] [--rounds R]   (default: the longest
+corpus clip, cmu_01_01, 2752 frames x 31 joints; else the walk fixture, 344 frames).
+
+Contenders, for ``.usdc`` and ``.usda`` each:
+- ``write_usd(motion, path)`` (in process) against the write floor: a stage with a
+  SkelAnimation whose translations, rotations, scales, the two extents and the channel
+  values attribute get, per frame, one ``Sdf.Layer.SetTimeSample`` of a ready numpy array
+  (``Vt.*Array.FromNumpy``), then ``Export``: the same arrays written, no computation.
+- ``read_usd(path)`` against the read floor: ``Usd.Stage.Open`` of our file and, per
+  attribute of the animation (translations, rotations, scales, channel values), one
+  ``Get`` per time sample into one numpy array: the same arrays read, nothing checked
+  or computed.
+CPU seconds (``time.process_time``), best of R interleaved rounds (a burst of load from
+other processes hits contender and floor alike). Prints each time and the ratio to its
+floor; issue 25's target is <= 1.5.
+"""
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CORPUS_CLIP = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmotion.bvh"
+FIXTURE_CLIP = ROOT / "fixtures" / "cmu_02_01_walk_mb_bartekk.bvh"
+ANIM_ATTRS = ("translations", "rotations", "scales")
+
+
+def cpu(fn):
+    t = time.process_time()
+    fn()
+    return time.process_time() - t
+
+
+def floor_write(arrays, path):
+    """The same arrays into a UsdSkel layout, one ``SetTimeSample`` per attribute and frame."""
+    from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+    stage = Usd.Stage.CreateInMemory()
+    root = UsdSkel.Root.Define(stage, "/Character")
+    skel = UsdSkel.Skeleton.Define(stage, "/Character/Skeleton")
+    anim = UsdSkel.Animation.Define(stage, "/Character/Skeleton/Animation")
+    attrs = [(anim.CreateTranslationsAttr(), Vt.Vec3fArray.FromNumpy, arrays["translations"]),
+             (anim.CreateRotationsAttr(), Vt.QuatfArray.FromNumpy, arrays["rotations"]),
+             (anim.CreateScalesAttr(), Vt.Vec3hArray.FromNumpy, arrays["scales"]),
+             (UsdGeom.Boundable(root).CreateExtentAttr(), Vt.Vec3fArray.FromNumpy, arrays["extent"]),
+             (UsdGeom.Boundable(skel).CreateExtentAttr(), Vt.Vec3fArray.FromNumpy, arrays["extent"]),
+             (anim.GetPrim().CreateAttribute("values", Sdf.ValueTypeNames.DoubleArray, custom=True),
+              Vt.DoubleArray.FromNumpy, arrays["values"])]
+    layer = stage.GetRootLayer()
+    with Sdf.ChangeBlock():
+        for attr, make, data in attrs:
+            where = attr.GetPath()
+            for f in range(len(data)):
+                layer.SetTimeSample(where, float(f), make(data[f]))
+    layer.Export(str(path))
+
+
+def floor_read(path):
+    """The animation's arrays of ``path``, one ``Get`` per attribute and time sample."""
+    from pxr import Usd, UsdSkel
+
+    from mocapfit.formats.usd import ANIMATION_PATH, VALUES_ATTR
+
+    stage = Usd.Stage.Open(str(path))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(ANIMATION_PATH))
+    out = {}
+    for name in ANIM_ATTRS + (VALUES_ATTR,):
+        attr = anim.GetPrim().GetAttribute(name)
+        query = Usd.AttributeQuery(attr)
+        out[name] = np.array([np.asarray(query.Get(t)) for t in attr.GetTimeSamples()])
+    return out
+
+
+def floor_arrays(path):
+    """What our file holds, as the numpy arrays the write floor writes."""
+    got = floor_read(path)
+    from mocapfit.formats.usd import VALUES_ATTR
+
+    F = len(got["translations"])
+    return {"translations": got["translations"], "rotations": got["rotations"], "scales": got["scales"],
+            "values": got[VALUES_ATTR], "extent": np.zeros((F, 2, 3), np.float32)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("clip", nargs="?", type=Path, default=CORPUS_CLIP if CORPUS_CLIP.exists() else FIXTURE_CLIP)
+    ap.add_argument("--rounds", type=int, default=7)
+    args = ap.parse_args()
+    import mocapfit.formats.usd_export as usd_export
+    from mocapfit.formats.bvh import read_bvh
+    from mocapfit.formats.usd import read_usd, write_usd
+
+    usd_export.IN_PROCESS_EXPORT_SECONDS = float("inf")  # time the export itself, not a child's start-up
+    motion = read_bvh(args.clip)
+    print(f"clip: {args.clip.name} ({motion.num_frames} frames x {motion.num_joints} joints)")
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        rows = []
+        for ext in (".usdc", ".usda"):
+            ours, floor = d / f"ours{ext}", d / f"floor{ext}"
+            write_usd(motion, ours)
+            arrays = floor_arrays(ours)
+            floor_write(arrays, floor)
+            read_usd(ours)
+            fns = {"write": (lambda: write_usd(motion, ours), lambda: floor_write(arrays, floor)),
+                   "read": (lambda: read_usd(ours), lambda: floor_read(ours))}
+            for what, (mine, base) in fns.items():
+                best = [float("inf"), float("inf")]
+                for _ in range(args.rounds):
+                    best[0] = min(best[0], cpu(mine))
+                    best[1] = min(best[1], cpu(base))
+                rows.append((f"{what} {ext}", best[0], best[1]))
+        print(f"{'':12s} {'mocapfit s':>11s} {'pxr floor s':>12s} {'ratio':>7s}   (CPU, best of {args.rounds})")
+        for name, mine, base in rows:
+            print(f"{name:12s} {mine:11.4f} {base:12.4f} {mine / base:7.2f}")
+        print(f"worst ratio {max(m / b for _, m, b in rows):.2f}  (target <= 1.5)")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
