@@ -1,5 +1,7 @@
 """``mocapfit convert``: BVH and USD in any direction."""
 
+from pathlib import Path
+
 import click
 
 from mocapfit.errors import MocapfitError
@@ -47,5 +49,5 @@ def run_convert(src, dst, units=None, skeleton=None, thumbnail=None, quiet=False
         report = {"input": str(src), "output": str(dst), "frames": motion.num_frames, "joints": motion.num_joints,
                   "fps": motion.nominal_fps, "meters_per_unit": motion.meters_per_unit}
         if thumbnail:
-            report["thumbnail"] = write_thumbnail(thumbnail, [motion], out=out, labels=[str(dst)])["path"]
+            report["thumbnail"] = write_thumbnail(thumbnail, [motion], out=out, labels=[Path(dst).name])["path"]
     return report

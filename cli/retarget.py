@@ -7,6 +7,7 @@
 """
 
 from collections import namedtuple
+from pathlib import Path
 
 import click
 
@@ -107,7 +108,7 @@ def _thumbnail(res, path, to, out):
             held.append(_Plant(point, run[0].frame, run[-1].frame + 1, pos))
             if c is not None:
                 run = [c]
-    return write_thumbnail(path, [res.motion], out=out, labels=[f"retargeted onto {to}"], contacts=held)
+    return write_thumbnail(path, [res.motion], out=out, labels=[f"retargeted onto {Path(to).name}"], contacts=held)
 
 
 @click.command()

@@ -71,16 +71,33 @@ def _unit_sphere():
     return pts, np.asarray(s.faces).reshape(-1, 4)[:, 1:]
 
 
+def drawn_parts(skeleton):
+    """What a picture draws of a skeleton: the bones ``(B, 2)`` (``bone_pairs``) and the
+    points that get a joint sphere, without the helper roots the body model finds
+    above the pelvis (a static ``joint_Root`` at the origin, a root-motion bone on the
+    ground): they are no part of the body, and drawn they make a pole from the hips to
+    wherever the helper stays."""
+    bones = bone_pairs(skeleton)
+    points = np.arange(skeleton.num_joints + len(skeleton.end_site_parents))
+    helpers = np.asarray(body_of(skeleton).helpers, dtype=int)
+    if len(helpers):
+        bones = bones[~np.isin(bones[:, 0], helpers)]
+        points = points[~np.isin(points, helpers)]
+    return bones, points
+
+
 class SkeletonSurface:
     """Tubes and spheres for K poses of one skeleton, with fixed topology.
 
-    bones: (B, 2) point pairs; points: P points per pose. ``arrays(pos)`` turns
-    world positions ``(K, P, 3)`` into surface points and normals, vectorised.
+    bones: (B, 2) point pairs; points: P points per pose; spheres: the points that get
+    a joint sphere (default all). ``arrays(pos)`` turns world positions ``(K, P, 3)``
+    into surface points and normals, vectorised.
     """
 
-    def __init__(self, bones, num_points, poses, bone_radius, joint_radius):
+    def __init__(self, bones, num_points, poses, bone_radius, joint_radius, spheres=None):
         self.bones = np.asarray(bones, dtype=int).reshape(-1, 2)
         self.P = int(num_points)
+        self.spheres = np.arange(self.P) if spheres is None else np.asarray(spheres, dtype=int).reshape(-1)
         self.K = int(poses)
         self.rb = float(bone_radius)
         self.rj = float(joint_radius)
@@ -88,12 +105,13 @@ class SkeletonSurface:
         B, n, m = len(self.bones), TUBE_SIDES, len(self.sphere)
         ang = 2 * np.pi * np.arange(n) / n
         self.cos, self.sin = np.cos(ang), np.sin(ang)
-        # Faces: per pose, B tubes of n quads, then P spheres of their triangles.
-        per_pose = B * 2 * n + self.P * m
+        # Faces: per pose, B tubes of n quads, then the spheres of their triangles.
+        S = len(self.spheres)
+        per_pose = B * 2 * n + S * m
         i = np.arange(n)
         tube = np.stack([i, (i + 1) % n, n + (i + 1) % n, n + i], axis=1)  # (n, 4) in one tube
         tubes = tube[None] + (2 * n * np.arange(B))[:, None, None]  # (B, n, 4)
-        spheres = sphere_tris[None] + (B * 2 * n + m * np.arange(self.P))[:, None, None]
+        spheres = sphere_tris[None] + (B * 2 * n + m * np.arange(S))[:, None, None]
         quads = tubes.reshape(-1, 4)[None] + (per_pose * np.arange(self.K))[:, None, None]
         tris = spheres.reshape(-1, 3)[None] + (per_pose * np.arange(self.K))[:, None, None]
         quads = np.concatenate([np.full(quads.shape[:2] + (1,), 4), quads], axis=2).reshape(-1)
@@ -116,7 +134,7 @@ class SkeletonSurface:
         ring = self.cos[:, None] * v1[..., None, :] + self.sin[:, None] * v2[..., None, :]  # (K,B,n,3)
         tube_pts = np.concatenate([a[..., None, :] + self.rb * ring, b[..., None, :] + self.rb * ring], axis=2)
         tube_nrm = np.concatenate([ring, ring], axis=2)
-        sph_pts = pos[:, :, None, :] + self.rj * self.sphere  # (K, P, m, 3)
+        sph_pts = pos[:, self.spheres, None, :] + self.rj * self.sphere  # (K, S, m, 3)
         sph_nrm = np.broadcast_to(self.sphere, sph_pts.shape)
         K = self.K
         pts = np.concatenate([tube_pts.reshape(K, -1, 3), sph_pts.reshape(K, -1, 3)], axis=1).reshape(-1, 3)
@@ -163,7 +181,7 @@ class Clip:
         self.F, self.P = self.pos.shape[:2]
         if self.F == 0:
             raise MocapfitError("cannot render a motion with no frames")
-        self.bones = bone_pairs(motion.skeleton)
+        self.bones, self.spheres = drawn_parts(motion.skeleton)  # (helper roots are not drawn)
         self.end_sites = motion.num_joints + np.arange(len(motion.skeleton.end_site_parents))
         self.up = up
         # The camera frames the body, not helper bones (a static root at the origin while
@@ -301,7 +319,7 @@ class Stage:
         # Skeletons: one mesh per clip, rewritten in place for each frame.
         self.surfaces, self.meshes, self.actors = [], [], []
         for c in self.clips:
-            surf = SkeletonSurface(c.bones, c.P, 1, BONE_RADIUS * H, JOINT_RADIUS * H)
+            surf = SkeletonSurface(c.bones, c.P, 1, BONE_RADIUS * H, JOINT_RADIUS * H, spheres=c.spheres)
             pts, nrm = surf.arrays(c.pos[:1])
             mesh = pv.PolyData(pts, surf.faces)
             mesh.point_data["Normals"] = nrm
@@ -345,7 +363,16 @@ class Stage:
 
         # Text: the frame number and time, the clips' labels bottom left in their colours.
         # (At the top: feet and ground fill the bottom of a panel, the sky is mostly empty.)
-        self.text = pl.add_text("", position="upper_edge", font_size=9, color=TEXT) if frame_labels else None
+        # A plain text actor at a fixed size: pyvista's corner annotations ("upper_edge")
+        # fit their font to the window on every change of text, 20 ms of a GIF frame's 30.
+        self.text = None
+        if frame_labels:
+            w, h = self.size
+            self.text = pl.add_text("", position=(w / 2, h - 3), color=TEXT)
+            prop = self.text.GetTextProperty()
+            prop.SetFontSize(int(np.clip(h // 30, 10, 18)))
+            prop.SetJustificationToCentered()
+            prop.SetVerticalJustificationToTop()
         self.label_actors = []
         if labels:
             h = self.size[1]

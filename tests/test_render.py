@@ -358,14 +358,20 @@ def test_synthetic_two_joint_motion_renders(tmp_path):
     assert is_colour(iio.imread(tmp_path / "s.png")[..., :3], sc.colour(0)).sum() > 50
 
 
-def test_convert_writes_a_thumbnail_and_checks_its_name_first(tmp_path):
+def test_convert_writes_a_thumbnail_and_checks_its_name_first(tmp_path, monkeypatch):
     from click.testing import CliRunner
 
     from mocapfit.cli.main import cli
+    from mocapfit.render import pictures
 
+    legends = []
+    draw = pictures._draw_labels
+    monkeypatch.setattr(pictures, "_draw_labels", lambda image, labels: (legends.append(list(labels)),
+                                                                          draw(image, labels))[1])
     out, thumb = tmp_path / "run.bvh", tmp_path / "run.png"
-    r = CliRunner().invoke(cli, ["convert", str(RUN), str(out), "--thumbnail", str(thumb)])
+    r = CliRunner().invoke(cli, ["convert", str(RUN), str(out.resolve()), "--thumbnail", str(thumb)])
     assert r.exit_code == 0, r.output
+    assert legends == [["run.bvh"]]  # the output's file name, not its absolute path
     img = iio.imread(thumb)[..., :3]
     assert img.shape == (480, 1280, 3) and is_colour(img, sc.colour(0)).sum() > 2000
     # A wrong thumbnail name is a usage error before anything is written.
@@ -405,3 +411,36 @@ def test_fit_thumbnail_overlays_source_and_fitted_around_the_constraints(tmp_pat
     assert summary["frames"][0] <= 20 and summary["frames"][-1] >= 60
     img = iio.imread(thumb)[..., :3]
     assert is_colour(img, sc.colour(0)).sum() > 2000 and is_colour(img, sc.colour(1)).sum() > 2000
+
+
+# -- helper roots -------------------------------------------------------------------
+@pytest.mark.parametrize("layout", ["static_root", "root_motion_bone"])
+def test_helper_roots_are_never_drawn(walk, layout):
+    """A static root bone at the origin (joint_Root -> Hips) or a root-motion bone on
+    the ground is no part of the body: the skeleton mesh holds no bone from it and no
+    point near it, while every bone of the body is drawn as on the plain walk."""
+    import relayout
+
+    moved = relayout.static_root(walk, away=400.0) if layout == "static_root" else relayout.root_motion_bone(walk)
+    stage = sc.Stage([moved], (160, 120), trajectories=False, frame_labels=False)
+    plain = sc.Stage([walk], (160, 120), trajectories=False, frame_labels=False)
+    try:
+        stage.show(POSE)
+        plain.show(POSE)
+        surf = stage.surfaces[0]
+        body_bones = {(int(p) + 1, int(c) + 1) for p, c in sc.bone_pairs(walk.skeleton)}
+        assert {tuple(map(int, b)) for b in surf.bones} == body_bones  # (joint 0, the helper, in none)
+        assert 0 not in set(surf.spheres.tolist())
+        assert stage.meshes[0].n_points == plain.meshes[0].n_points
+        helper = moved.world_positions()[POSE, 0]
+        pts = np.asarray(stage.meshes[0].points)
+        H = stage.framing.height
+        # Every drawn point is near the body's own points, none between them and the helper.
+        body = moved.world_positions(include_end_sites=True)[POSE, 1:]
+        near_body = np.linalg.norm(pts[:, None] - body[None], axis=-1).min(axis=1)
+        assert near_body.max() < 0.3 * H
+        if np.linalg.norm(body - helper, axis=-1).min() > 0.2 * H:  # (the static root, far from the body)
+            assert np.linalg.norm(pts - helper, axis=-1).min() > 0.2 * H
+    finally:
+        stage.close()
+        plain.close()
