@@ -75,10 +75,10 @@ def main():
         g_cpu, g_wall = best(lambda: animation(clip, gif, fps=25), args.rounds)
         r_cpu, r_wall = best(renders_only, args.rounds)
         s_cpu, s_wall = best(lambda: thumbnail(motion, png), args.rounds)
-        print(f"GIF 640x480, {n} frames:         {1000 * g_cpu / n:6.1f} ms CPU/frame  {1000 * g_wall / n:6.1f} ms wall/frame"
-              f"  (target <= 30 ms CPU)")
-        print(f"  floor, renders only (no GIF):  {1000 * r_cpu / n:6.1f} ms CPU/frame  {1000 * r_wall / n:6.1f} ms wall/frame"
-              f"  ratio {g_cpu / r_cpu:.2f}")
+        print(f"GIF 640x480, {n} frames:         {1000 * g_cpu / n:6.1f} ms CPU/frame  "
+              f"{1000 * g_wall / n:6.1f} ms wall/frame  (target <= 30 ms CPU)")
+        print(f"  floor, renders only (no GIF):  {1000 * r_cpu / n:6.1f} ms CPU/frame  "
+              f"{1000 * r_wall / n:6.1f} ms wall/frame  ratio {g_cpu / r_cpu:.2f}")
         print(f"filmstrip 1280x480, 8 panels of all {motion.num_frames} frames: {s_cpu:.2f} s CPU  {s_wall:.2f} s wall")
         if args.profile:
             pr = cProfile.Profile()

@@ -35,10 +35,11 @@ def _fast_motion_block(data, start, C, frames):
         return None  # old Mac line ends: the checked path splits lines at CR
     values = np.empty((frames, C))
     row, a, N = 0, start, len(data)
+    view = memoryview(data)  # (pieces without copies)
     while a < N:
         b = data.find(b"\n", min(a + _BLOCK_BYTES, N))
         b = N if b < 0 else b + 1
-        piece = data[a:b]
+        piece = view[a:b]
         got = decimal_tokens(piece)
         if got is None:
             return None

@@ -61,7 +61,7 @@ def _decimals16(lo, hi, length):
 
 
 def decimal_tokens(data, start=0):
-    """Floats of the whitespace-separated decimals in ``data[start:]`` (bytes) and each
+    """Floats of the whitespace-separated decimals in ``data[start:]`` (bytes or a memoryview) and each
     token's byte offset from ``start``, bit for bit as float() reads them.
 
     Tokens of the form ``[-]ddd[.ddd]`` go by SWAR; those it does not cover (more than
@@ -119,7 +119,7 @@ def decimal_tokens(data, start=0):
         else:  # a few tokens outside the SWAR form (e.g. one value with 14 decimals)
             for i in bad.tolist():
                 o = start + int(s[i])
-                token = data[o:o + int(length[i])]
+                token = bytes(data[o:o + int(length[i])])  # (data may be a memoryview)
                 try:
                     v[i] = float(token)
                 except ValueError:

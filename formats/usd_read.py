@@ -114,8 +114,8 @@ def _read(path, skeleton, pxr, diagnostics):
             # A problem the checks above do not know: USD's first word on it.
             raise InputError("UsdSkel cannot compute the joint transforms: "
                              f"{show(one_line(said[0]) if said else 'no result', 200)}", path, field=skel_path)
-        check_transforms(world, skel_path, path,
-                          lambda i: f"joint '{show(tokens[i[1]])}' at time code {show_tc(times[i[0]])} (in world space)")
+        check_transforms(world, skel_path, path, lambda i: f"joint '{show(tokens[i[1]])}' at time code "
+                                                           f"{show_tc(times[i[0]])} (in world space)")
         return world
 
     # UsdSkel's world transforms are computed (and checked) first unless the animation's
