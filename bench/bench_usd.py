@@ -5,9 +5,10 @@ corpus clip, cmu_01_01, 2752 frames x 31 joints; else the walk fixture, 344 fram
 
 Contenders, for ``.usdc`` and ``.usda`` each:
 - ``write_usd(motion, path)`` (in process) against the write floor: a stage with a
-  SkelAnimation whose translations, rotations, scales, the two extents and the channel
-  values attribute get, per frame, one ``Sdf.Layer.SetTimeSample`` of a ready numpy array
-  (``Vt.*Array.FromNumpy``), then ``Export``: the same arrays written, no computation.
+  SkelAnimation whose translations, rotations, scales, the channel values attribute and
+  the two extents (one Vt array for both) get, per frame, one ``Sdf.Layer.SetTimeSample``
+  of a ready numpy array (``Vt.*Array.FromNumpy``), then ``Export``: the same arrays
+  written, no computation.
 - ``read_usd(path)`` against the read floor: ``Usd.Stage.Open`` of our file and, per
   attribute of the animation (translations, rotations, scales, channel values), one
   ``Get`` per time sample into one numpy array: the same arrays read, nothing checked
@@ -48,16 +49,20 @@ def floor_write(arrays, path):
     attrs = [(anim.CreateTranslationsAttr(), Vt.Vec3fArray.FromNumpy, arrays["translations"]),
              (anim.CreateRotationsAttr(), Vt.QuatfArray.FromNumpy, arrays["rotations"]),
              (anim.CreateScalesAttr(), Vt.Vec3hArray.FromNumpy, arrays["scales"]),
-             (UsdGeom.Boundable(root).CreateExtentAttr(), Vt.Vec3fArray.FromNumpy, arrays["extent"]),
-             (UsdGeom.Boundable(skel).CreateExtentAttr(), Vt.Vec3fArray.FromNumpy, arrays["extent"]),
              (anim.GetPrim().CreateAttribute("values", Sdf.ValueTypeNames.DoubleArray, custom=True),
               Vt.DoubleArray.FromNumpy, arrays["values"])]
+    extents = [UsdGeom.Boundable(p).CreateExtentAttr().GetPath() for p in (root, skel)]
     layer = stage.GetRootLayer()
+    times = [float(f) for f in range(len(arrays["translations"]))]
     with Sdf.ChangeBlock():
         for attr, make, data in attrs:
             where = attr.GetPath()
-            for f in range(len(data)):
-                layer.SetTimeSample(where, float(f), make(data[f]))
+            for t, row in zip(times, data):
+                layer.SetTimeSample(where, t, make(row))
+        for t, row in zip(times, arrays["extent"]):  # (one array for both prims' extents)
+            box = Vt.Vec3fArray.FromNumpy(row)
+            for where in extents:
+                layer.SetTimeSample(where, t, box)
     layer.Export(str(path))
 
 

@@ -213,15 +213,22 @@ def build_stage(motion, lossless=True):
     layer = stage.GetRootLayer()
     set_sample = layer.SetTimeSample
     columns = [(t_attr, Vt.Vec3fArray.FromNumpy, trans), (r_attr, Vt.QuatfArray.FromNumpy, rot)]
-    columns += [(a, Vt.Vec3fArray.FromNumpy, extents) for a in ext_attrs]
     if v_attr is not None:
         columns.append((v_attr, Vt.DoubleArray.FromNumpy, values))
+    times = [float(f) for f in range(F)]
     with Sdf.ChangeBlock():
         for attr, make, data in columns:
             where = attr.GetPath()
-            for f in range(F):
-                set_sample(where, float(f), make(data[f]))
+            for t, row in zip(times, data):
+                set_sample(where, t, make(row))
+        # (the SkelRoot's and the Skeleton's extents: one Vt array per frame for both)
+        root_ext, skel_ext = (a.GetPath() for a in ext_attrs)
+        make = Vt.Vec3fArray.FromNumpy
+        for t, row in zip(times, extents):
+            box = make(row)
+            set_sample(root_ext, t, box)
+            set_sample(skel_ext, t, box)
         where = s_attr.GetPath()
-        for f in range(F):
-            set_sample(where, float(f), scales)
+        for t in times:
+            set_sample(where, t, scales)
     return stage
