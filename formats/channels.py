@@ -275,11 +275,12 @@ def channel_values(motion, exact_hints=False):
     joints in depth-first file order, Euler triples as ``to_euler`` picks them (nearest
     ``euler_hint`` where there is one).
 
-    exact_hints: where a joint's hint gives its rotation (``from_euler`` of it within
-    1e-13 of the quaternion, as for every motion the BVH reader makes) and is away from
-    gimbal lock, take the hint itself, skipping ``to_euler``, whose triple there lies
-    within 1e-10 degrees of it (the USD writer stores the hint wherever the two agree
-    within 1e-9; a BVH file prints ``to_euler``'s own digits, so its writer keeps them).
+    exact_hints: the source's own numbers where they agree: the hint itself wherever
+    ``to_euler``'s triple lies within 1e-9 (relative) of it, as the USD writer stores
+    them. Where the hint gives the rotation (``from_euler`` of it within 1e-13 of the
+    quaternion, as for every motion the BVH reader makes) away from gimbal lock,
+    ``to_euler``'s triple lies within 1e-10 degrees of it, so the hint is taken without
+    computing it. (A BVH file prints ``to_euler``'s own digits: its writer keeps them.)
 
     Returns the values and the joint indices in the order they are written.
     """
@@ -328,7 +329,11 @@ def _euler(motion, joints, order, exact_hints=False):
         joints = slice(joints[0], joints[0] + len(joints))  # (views, not copies: e.g. one order for all joints)
     blocks = [(f0, min(f0 + _EULER_BLOCK, F)) for f0 in range(0, F, _EULER_BLOCK)]
     if hint is None or any(np.isnan(hint[f0:f1, joints]).any() for f0, f1 in blocks):
-        return to_euler(motion.rotations[:, joints], order, None if hint is None else hint[:, joints])
+        if hint is None:
+            return to_euler(motion.rotations[:, joints], order)
+        h = hint[:, joints]
+        out = to_euler(motion.rotations[:, joints], order, h)
+        return _snapped(out, h) if exact_hints else out
     out = np.empty((F, motion.rotations[:1, joints].shape[1], 3))
     for f0, f1 in blocks:
         q, h = motion.rotations[f0:f1, joints], hint[f0:f1, joints]
@@ -338,8 +343,15 @@ def _euler(motion, joints, order, exact_hints=False):
         given = _hint_gives(q, h, order)
         out[f0:f1] = h
         if not given.all():
-            out[f0:f1][~given] = to_euler(q[~given], order, h[~given])
+            out[f0:f1][~given] = _snapped(to_euler(q[~given], order, h[~given]), h[~given])
     return out
+
+
+def _snapped(euler, hint):
+    """``euler`` with each angle that lies within 1e-9 (relative, at least absolute) of
+    its ``hint`` replaced by the hint (NaN: no hint)."""
+    same = np.abs(euler - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
+    return np.where(same, hint, euler)
 
 
 # Away from gimbal lock (|cos| of the middle angle above this), the closed-form Euler

@@ -61,29 +61,13 @@ def _index_order_values(motion):
     """BVH channel values ``(F, C)`` with columns grouped by joint in skeleton index
     order (each joint's channels in its own order), as ``channels.build_motion`` reads them."""
     skel = motion.skeleton
-    values, order = channel_values(motion, exact_hints=True)  # (the hints where they are stored below)
+    values, order = channel_values(motion, exact_hints=True)
     widths = [len(skel.channels[j]) for j in order]
     starts = dict(zip(order, np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(int)))
     cols = [np.arange(starts[j], starts[j] + len(skel.channels[j])) for j in range(skel.num_joints)]
     cols = np.concatenate(cols).astype(int) if cols else np.zeros(0, int)
-    out = values if np.array_equal(cols, np.arange(values.shape[1])) else values[:, cols]  # (BVH's order: as is)
-    if motion.euler_hint is not None:
-        # Where the writer followed the source's own angle (within round-off), store
-        # the source's number itself: exact, and short in .usda text.
-        rot_cols, joints, axes = [], [], []
-        col = 0
-        for j, chans in enumerate(skel.channels):
-            rot = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
-            rot_cols += rot
-            joints += [j] * len(rot)
-            axes += range(len(rot))
-            col += len(chans)
-        hint = motion.euler_hint[:, joints, axes]  # (F, R), NaN where there is none
-        mine = out[:, rot_cols]
-        same = np.abs(mine - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
-        out = out.copy() if out is values else out
-        out[:, rot_cols] = np.where(same, hint, mine)
-    return out
+    # (the hints where they are, as the source's own numbers: exact, and short in .usda text)
+    return values if np.array_equal(cols, np.arange(values.shape[1])) else values[:, cols]  # (BVH's order: as is)
 
 
 def _extents(points):
