@@ -1,7 +1,9 @@
 """BVH parse and parse+FK speed against the Python peers from PyPI, in one run.
 
 Run by hand:  python3 bench/bench_bvh.py [FILE]   (default: the longest corpus clip,
-cmu_01_01, 2752 frames x 31 joints). Prints best-of-N seconds and ratios to mocapfit.
+cmu_01_01, 2752 frames x 31 joints). Prints best-of-N CPU seconds (``time.process_time``:
+every contender is single-threaded, so on an idle machine this is the wall time, and on
+a loaded one it leaves out the time spent waiting for a core) and ratios to mocapfit.
 The fast contenders (floors, mocapfit, pybvh) are timed in interleaved rounds, so a
 burst of load from other processes hits them alike; slow peers get fewer repeats.
 
@@ -27,9 +29,9 @@ DEFAULT = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmo
 def best_of(fn, repeats):
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(time.process_time() - t)
     return min(times)
 
 
