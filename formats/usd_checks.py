@@ -14,7 +14,7 @@ from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_
 
 from .channels import CHANNEL_NAMES
 from .usd_layout import CUSTOM_KEY, FORMAT_VERSION, MAX_DECIMALS
-from .usd_pxr import fetch_text, show, show_tc, stacked, typed
+from .usd_pxr import fetch_text, show, show_tc, typed
 
 
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
@@ -27,6 +27,20 @@ READ_MAX_FRAMES = 10**6
 READ_MAX_JOINT_FRAMES = 2 * 10**7
 # No rig scales a joint a million times; the bound keeps the rotation fit and FK finite.
 MAX_SCALE = 1e6
+
+
+def stacked(rows, vt_type, length):
+    """``rows`` (pxr ``Get`` results, one per time sample) as one numpy array
+    ``(S, length, ...)``, one copy from the Vt arrays, if every one is a ``vt_type`` of
+    ``length`` entries; else None (the caller finds the row at fault, for its message).
+    (A test of all the rows at once: per row in Python it cost a tenth of a long read.)"""
+    if not rows or set(map(type, rows)) != {vt_type}:
+        return None
+    try:
+        values = np.array(rows)
+    except ValueError:  # (rows of different lengths)
+        return None
+    return values if values.ndim >= 2 and values.shape[1] == length else None
 
 
 def check_joint_paths(tokens, field, path, pxr):

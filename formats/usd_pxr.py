@@ -119,22 +119,6 @@ def typed(value, vt_type, path, field, t=None):
     raise InputError(f"holds a {type(value).__name__}{at}, not a {vt_type.__name__}", path, field=field)
 
 
-def stacked(rows, vt_type, length):
-    """``rows`` (pxr ``Get`` results, one per time sample) as one numpy array
-    ``(S, length, ...)``, one copy from the Vt arrays, if every one is a ``vt_type`` of
-    ``length`` entries; else None (the caller finds the row at fault, for its message).
-    (A test of all the rows at once: per row in Python it cost a tenth of a long read.)"""
-    import numpy as np
-
-    if not rows or set(map(type, rows)) != {vt_type}:
-        return None
-    try:
-        values = np.array(rows)
-    except ValueError:  # (rows of different lengths)
-        return None
-    return values if values.ndim >= 2 and values.shape[1] == length else None
-
-
 def show_tc(t):
     """A time code for a message."""
     return "default" if t is None or (hasattr(t, "IsDefault") and t.IsDefault()) else f"{float(t):g}"

@@ -37,10 +37,11 @@ from mocapfit.skeleton import DEFAULT_CHANNELS, DEFAULT_ROOT_CHANNELS, Skeleton
 from mocapfit.validate import check_motion
 
 from .channels import build_motion
-from .usd_checks import check_animation, check_joint_paths, check_rest, check_transforms, custom_data, frame_times
+from .usd_checks import (check_animation, check_joint_paths, check_rest, check_transforms, custom_data, frame_times,
+                         stacked)
 from .usd_inspect import select_skeleton, skeleton_table
 from .usd_layout import CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, VALUES_ATTR
-from .usd_pxr import fetch_text, load_pxr, one_line, open_stage, show, show_tc, stacked, typed, usd_messages, usd_quiet
+from .usd_pxr import fetch_text, load_pxr, one_line, open_stage, show, show_tc, typed, usd_messages, usd_quiet
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
