@@ -109,6 +109,7 @@ def _read(path, skeleton, pxr, diagnostics):
     own = _own_transforms(samples, times, prim, pxr) if custom is not None else None
 
     def world_transforms():
+        diagnostics.take()  # (only what computing them says counts: not what reading values said before)
         world = _world_transforms(query, times, pxr, J)
         said = diagnostics.take()
         if said or world is None:
