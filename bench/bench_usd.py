@@ -14,8 +14,9 @@ Contenders, for ``.usdc`` and ``.usda`` each:
   ``Get`` per time sample into one numpy array: the same arrays read, nothing checked
   or computed.
 CPU seconds (``time.process_time``), best of R interleaved rounds (a burst of load from
-other processes hits contender and floor alike). Prints each time and the ratio to its
-floor; issue 25's target is <= 1.5.
+other processes hits contender and floor alike). Prints each best time, their ratio and
+the median of the rounds' own ratios (each round times the two back to back: steadier
+on a loaded machine); issue 25's target is <= 1.5.
 """
 
 import argparse
@@ -78,7 +79,7 @@ def floor_read(path):
     for name in ANIM_ATTRS + (VALUES_ATTR,):
         attr = anim.GetPrim().GetAttribute(name)
         query = Usd.AttributeQuery(attr)
-        out[name] = np.array([np.asarray(query.Get(t)) for t in attr.GetTimeSamples()])
+        out[name] = np.array([query.Get(t) for t in attr.GetTimeSamples()])  # (one copy from the Vt arrays)
     return out
 
 
@@ -116,15 +117,14 @@ def main():
             fns = {"write": (lambda: write_usd(motion, ours), lambda: floor_write(arrays, floor)),
                    "read": (lambda: read_usd(ours), lambda: floor_read(ours))}
             for what, (mine, base) in fns.items():
-                best = [float("inf"), float("inf")]
-                for _ in range(args.rounds):
-                    best[0] = min(best[0], cpu(mine))
-                    best[1] = min(best[1], cpu(base))
-                rows.append((f"{what} {ext}", best[0], best[1]))
-        print(f"{'':12s} {'mocapfit s':>11s} {'pxr floor s':>12s} {'ratio':>7s}   (CPU, best of {args.rounds})")
-        for name, mine, base in rows:
-            print(f"{name:12s} {mine:11.4f} {base:12.4f} {mine / base:7.2f}")
-        print(f"worst ratio {max(m / b for _, m, b in rows):.2f}  (target <= 1.5)")
+                pairs = [(cpu(mine), cpu(base)) for _ in range(args.rounds)]
+                rows.append((f"{what} {ext}", min(p[0] for p in pairs), min(p[1] for p in pairs),
+                             float(np.median([a / b for a, b in pairs]))))
+        print(f"{'':12s} {'mocapfit s':>11s} {'pxr floor s':>12s} {'ratio':>7s} {'median':>7s}"
+              f"   (CPU, best of {args.rounds}; median of the rounds' ratios)")
+        for name, mine, base, median in rows:
+            print(f"{name:12s} {mine:11.4f} {base:12.4f} {mine / base:7.2f} {median:7.2f}")
+        print(f"worst ratio {max(m / b for _, m, b, _ in rows):.2f}  (target <= 1.5)")
 
 
 if __name__ == "__main__":

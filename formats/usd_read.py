@@ -229,8 +229,8 @@ def _own_transforms(samples, times, skel_prim, pxr):
     prim or above it). Else None: only UsdSkel's own world transforms tell."""
     if samples is None:
         return None
-    want = [t for t in times if not isinstance(t, pxr.Usd.TimeCode)]  # (a default time: no samples)
-    if any([t for t in samples[name][0] if t is not None] != want for name in samples):
+    want = [] if isinstance(times[0], pxr.Usd.TimeCode) else times  # (a default time: no samples)
+    if any((got if got != [None] else []) != want for got, _ in samples.values()):
         return None
     if not (samples["scales"][1].view(np.uint16) == _HALF_ONE).all():  # (half floats compared as bits: 4x faster)
         return None
