@@ -195,7 +195,7 @@ def _check_frame_count(n, joints, how, path, field):
                          f"({READ_MAX_FRAMES:g} frames, {READ_MAX_JOINT_FRAMES:g} joint-frames)", path, field=field)
 
 
-def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
+def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1, samples=None):
     """Time codes to sample as frames, and the frame time in seconds (Fraction).
 
     Uniform samples at least as dense as the stage's frame rate are read as they are;
@@ -203,9 +203,11 @@ def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1):
     ``framesPerSecond`` from its first to its last sample, with USD's own interpolation.
     InputError for rates that are not positive, frame times out of range and more
     frames than READ_MAX_FRAMES / READ_MAX_JOINT_FRAMES allow (``joints`` per frame).
+    samples: the animation's joint transform time samples where the caller has them
+    (``skeleton_table``: UsdSkel takes a millisecond per thousand to gather them).
     """
     UsdGeom = pxr.UsdGeom
-    samples = set(map(float, anim_query.GetJointTransformTimeSamples()))
+    samples = set(map(float, anim_query.GetJointTransformTimeSamples() if samples is None else samples))
     p = prim
     while p and not p.IsPseudoRoot():  # animated transforms above the skeleton count too
         if p.IsA(UsdGeom.Xformable):

@@ -11,8 +11,8 @@ from .usd_pxr import fetch_text, load_pxr, one_line, open_stage, show, typed, us
 
 
 def skeleton_table(stage, pxr, path="<usd>"):
-    """(cache, [(prim, query, entry dict, why unreadable or None)]) for every Skeleton
-    prim of the stage."""
+    """(cache, [(prim, query, entry dict, why unreadable or None, the bound animation's
+    joint transform time samples)]) for every Skeleton prim of the stage."""
     Usd, UsdSkel = pxr.Usd, pxr.UsdSkel
     predicate = Usd.TraverseInstanceProxies()
     cache = UsdSkel.Cache()
@@ -53,7 +53,7 @@ def skeleton_table(stage, pxr, path="<usd>"):
             why = f"invalid joint hierarchy: {show(one_line(text), 200)}" if not ok else "UsdSkel cannot read it"
         elif not anim_ok:
             why = "no animation bound (skel:animationSource)"
-        table.append((p, query, entry, why))
+        table.append((p, query, entry, why, samples))
     return cache, table
 
 
@@ -72,7 +72,7 @@ def select_skeleton(table, skeleton, path):
             return row
     if not table:
         raise InputError("no UsdSkel Skeleton in the stage, so no motion to read", path)
-    why = "; ".join(f"{e['path']}: {reason}" for _, _, e, reason in table)
+    why = "; ".join(f"{e['path']}: {reason}" for _, _, e, reason, _ in table)
     raise InputError(f"no animated skeleton in the stage ({why})", path)
 
 
@@ -89,7 +89,7 @@ def list_skeletons(path, skeleton=None):
             _, table = skeleton_table(stage, pxr, path)
         except pxr.Tf.ErrorException as e:
             raise InputError(f"USD cannot read the stage: {usd_messages(e)}", path) from None
-    entries = [e for _, _, e, _ in table]
+    entries = [e for _, _, e, _, _ in table]
     try:
         select_skeleton(table, skeleton, path)[2]["selected"] = True
     except MocapfitError:

@@ -86,7 +86,7 @@ def _read(path, skeleton, pxr, diagnostics):
     UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
     stage = open_stage(path, pxr)
     _, table = skeleton_table(stage, pxr, path)
-    prim, query, entry, _ = select_skeleton(table, skeleton, path)
+    prim, query, entry, _, samples = select_skeleton(table, skeleton, path)
     skel_path = entry["path"]
     usd_skel = UsdSkel.Skeleton(prim)
     tokens = [str(t) for t in query.GetJointOrder()]
@@ -99,7 +99,7 @@ def _read(path, skeleton, pxr, diagnostics):
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
     check_rest(usd_skel, tokens, skel_path, path, pxr)
     anim_query = query.GetAnimQuery()
-    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J)  # (bounds the samples read next)
+    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J, samples)  # (bounds the samples read next)
     # (the animation's samples are kept only where a lossless read may compare with them)
     samples = check_animation(anim_query.GetPrim(), path, pxr,
                               keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None)
