@@ -68,7 +68,7 @@ def _half_sincos(angles_deg):
     cx += 1.0
     n += _SPAN
     k = n.astype(np.intp)
-    sn, cn = _SIN_DEG[k], _COS_DEG[k]
+    sn, cn = np.take(_SIN_DEG, k), np.take(_COS_DEG, k)  # (take: a third faster than indexing)
     s = sn * cx
     s += cn * sx
     cx *= cn
@@ -106,8 +106,9 @@ def from_euler(angles_deg, order):
         if sigma < 0:
             xc *= -1.0
         o = out[r0:r0 + step].reshape(-1, 4)
-        o[:, i] = c3 * xa + sigma * s3 * xb
-        o[:, j] = c3 * xb - sigma * s3 * xa
+        ss3 = s3 if sigma > 0 else -s3  # (sigma * s3, exactly: once, not per use)
+        o[:, i] = c3 * xa + ss3 * xb
+        o[:, j] = c3 * xb - ss3 * xa
         o[:, k] = c3 * xc + w0 * s3
         o[:, 3] = w0 * c3 - xc * s3
     return out.reshape(lead + (4,))
@@ -270,10 +271,17 @@ def build_motion(skel, values, frame_time):
     return Motion(skel, translations, rotations, frame_time, euler_hint=hint)
 
 
-def channel_values(motion):
+def channel_values(motion, exact_hints=False):
     """(F, C) BVH channel values of a motion (lengths in its units, angles in degrees),
     joints in depth-first file order, Euler triples as ``to_euler`` picks them (nearest
     ``euler_hint`` where there is one).
+
+    exact_hints: the source's own numbers where they agree: the hint itself wherever
+    ``to_euler``'s triple lies within 1e-9 (relative) of it, as the USD writer stores
+    them. Where the hint gives the rotation (``from_euler`` of it within 1e-13 of the
+    quaternion, as for every motion the BVH reader makes) away from gimbal lock,
+    ``to_euler``'s triple lies within 1e-10 degrees of it, so the hint is taken without
+    computing it. (A BVH file prints ``to_euler``'s own digits: its writer keeps them.)
 
     Returns the values and the joint indices in the order they are written.
     """
@@ -288,7 +296,7 @@ def channel_values(motion):
         if rot:
             groups.setdefault(rot, []).append(j)
     for rot, joints in groups.items():
-        e = _euler(motion, joints, rot)
+        e = _euler(motion, joints, rot, exact_hints)
         for k, j in enumerate(joints):
             euler[j] = e[:, k]
     for j in order:
@@ -308,22 +316,64 @@ def channel_values(motion):
 _EULER_BLOCK = 8192
 
 
-def _euler(motion, joints, order):
+def _euler(motion, joints, order, exact_hints=False):
     """Euler angles ``(F, len(joints), 3)`` in degrees of ``joints`` (one rotation
     order), as ``to_euler`` chooses them. Where every frame has a hint (a motion
     the reader made), each frame's triple depends on that frame alone, so frames go a
     block at a time and the conversion's temporaries stay a block's (about 5x a
     block's rotations; at once they peaked at 2.6x the whole result); otherwise at
-    once (unhinted frames continue from the frames before them)."""
+    once (unhinted frames continue from the frames before them). ``exact_hints``: see
+    ``channel_values``."""
     F = motion.num_frames
     hint = motion.euler_hint
+    if list(joints) == list(range(joints[0], joints[0] + len(joints))):
+        joints = slice(joints[0], joints[0] + len(joints))  # (views, not copies: e.g. one order for all joints)
     blocks = [(f0, min(f0 + _EULER_BLOCK, F)) for f0 in range(0, F, _EULER_BLOCK)]
     if hint is None or any(np.isnan(hint[f0:f1, joints]).any() for f0, f1 in blocks):
-        return to_euler(motion.rotations[:, joints], order, None if hint is None else hint[:, joints])
-    out = np.empty((F, len(joints), 3))
+        if hint is None:
+            return to_euler(motion.rotations[:, joints], order)
+        h = hint[:, joints]
+        out = to_euler(motion.rotations[:, joints], order, h)
+        return _snapped(out, h) if exact_hints else out
+    out = np.empty((F, motion.rotations[:1, joints].shape[1], 3))
     for f0, f1 in blocks:
-        out[f0:f1] = to_euler(motion.rotations[f0:f1, joints], order, hint[f0:f1, joints])
+        q, h = motion.rotations[f0:f1, joints], hint[f0:f1, joints]
+        if not exact_hints:
+            out[f0:f1] = to_euler(q, order, h)
+            continue
+        given = _hint_gives(q, h, order)
+        out[f0:f1] = h
+        if not given.all():
+            out[f0:f1][~given] = _snapped(to_euler(q[~given], order, h[~given]), h[~given])
     return out
+
+
+def _snapped(euler, hint):
+    """``euler`` with each angle that lies within 1e-9 (relative, at least absolute) of
+    its ``hint`` replaced by the hint (NaN: no hint)."""
+    same = np.abs(euler - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
+    return np.where(same, hint, euler)
+
+
+# Away from gimbal lock (|cos| of the middle angle above this), the closed-form Euler
+# angles of a rotation are good to about 1e-16 / cos rad: 6e-12 degrees here.
+_HINT_COS_MIN = 1e-3
+
+
+def _hint_gives(q, hint, order):
+    """``(...)`` bool: whether the Euler triple ``hint (..., 3)`` (degrees) gives the unit
+    quaternion ``q (..., 4)`` (either sign) within 1e-13 (Euclidean), away from gimbal lock: there
+    ``to_euler(q, order, hint)`` is the hint to within 1e-10 degrees."""
+    if sorted(order.upper()) != ["X", "Y", "Z"]:
+        return np.zeros(q.shape[:-1], dtype=bool)
+    made = from_euler(hint, order)
+    d = made - q
+    # (squared distances by einsum: a reduction over the last axis of 4 costs several times more)
+    near = np.einsum("...i,...i->...", d, d) <= 1e-26
+    if not near.all():  # (the other sign, where the first does not match)
+        d = made[~near] + q[~near]
+        near[~near] = np.einsum("...i,...i->...", d, d) <= 1e-26
+    return near & (np.abs(np.cos(np.radians(hint[..., 1]))) > _HINT_COS_MIN)
 
 
 def dfs_order(skel):

@@ -61,25 +61,24 @@ def _index_order_values(motion):
     """BVH channel values ``(F, C)`` with columns grouped by joint in skeleton index
     order (each joint's channels in its own order), as ``channels.build_motion`` reads them."""
     skel = motion.skeleton
-    values, order = channel_values(motion)
+    values, order = channel_values(motion, exact_hints=True)
     widths = [len(skel.channels[j]) for j in order]
     starts = dict(zip(order, np.concatenate([[0], np.cumsum(widths)[:-1]]).astype(int)))
     cols = [np.arange(starts[j], starts[j] + len(skel.channels[j])) for j in range(skel.num_joints)]
     cols = np.concatenate(cols).astype(int) if cols else np.zeros(0, int)
-    out = values[:, cols]
-    if motion.euler_hint is not None:
-        # Where the writer followed the source's own angle (within round-off), store
-        # the source's number itself: exact, and short in .usda text.
-        hint = np.full_like(out, np.nan)
-        col = 0
-        for j, chans in enumerate(skel.channels):
-            rot = [col + i for i, c in enumerate(chans) if c.endswith("rotation")]
-            if rot:
-                hint[:, rot] = motion.euler_hint[:, j, : len(rot)]
-            col += len(chans)
-        same = np.abs(out - hint) <= 1e-9 * np.maximum(1.0, np.abs(hint))  # False where NaN
-        out = np.where(same, hint, out)
-    return out
+    # (the hints where they are, as the source's own numbers: exact, and short in .usda text)
+    return values if np.array_equal(cols, np.arange(values.shape[1])) else values[:, cols]  # (BVH's order: as is)
+
+
+def _extents(points):
+    """Per frame, the lowest and highest coordinates of ``points (F, N, 3)``: ``(F, 2, 3)``
+    float32. (One point at a time: a reduction over the middle axis costs five times more.)"""
+    lo = points[:, 0].copy()
+    hi = lo.copy()
+    for n in range(1, points.shape[1]):
+        np.minimum(lo, points[:, n], out=lo)
+        np.maximum(hi, points[:, n], out=hi)
+    return np.stack([lo, hi], axis=1).astype(np.float32)
 
 
 def _decimal_integers(values):
@@ -182,9 +181,7 @@ def build_stage(motion, lossless=True):
     rot = quat.make_continuous(quat.normalize(motion.rotations)).astype(np.float32)
     trans = motion.translations.astype(np.float32)
     scales = Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16))
-    world = motion.world_positions()
-    lo, hi = world.min(axis=1), world.max(axis=1)
-    extents = np.stack([lo, hi], axis=1).astype(np.float32)  # (F, 2, 3)
+    extents = _extents(motion.world_positions())  # (F, 2, 3)
 
     t_attr, r_attr, s_attr = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
     ext_attrs = [UsdGeom.Boundable(root).CreateExtentAttr(), UsdGeom.Boundable(usd_skel).CreateExtentAttr()]
@@ -200,15 +197,22 @@ def build_stage(motion, lossless=True):
     layer = stage.GetRootLayer()
     set_sample = layer.SetTimeSample
     columns = [(t_attr, Vt.Vec3fArray.FromNumpy, trans), (r_attr, Vt.QuatfArray.FromNumpy, rot)]
-    columns += [(a, Vt.Vec3fArray.FromNumpy, extents) for a in ext_attrs]
     if v_attr is not None:
         columns.append((v_attr, Vt.DoubleArray.FromNumpy, values))
+    times = [float(f) for f in range(F)]
     with Sdf.ChangeBlock():
         for attr, make, data in columns:
             where = attr.GetPath()
-            for f in range(F):
-                set_sample(where, float(f), make(data[f]))
+            for t, row in zip(times, data):
+                set_sample(where, t, make(row))
+        # (the SkelRoot's and the Skeleton's extents: one Vt array per frame for both)
+        root_ext, skel_ext = (a.GetPath() for a in ext_attrs)
+        make = Vt.Vec3fArray.FromNumpy
+        for t, row in zip(times, extents):
+            box = make(row)
+            set_sample(root_ext, t, box)
+            set_sample(skel_ext, t, box)
         where = s_attr.GetPath()
-        for f in range(F):
-            set_sample(where, float(f), scales)
+        for t in times:
+            set_sample(where, t, scales)
     return stage
