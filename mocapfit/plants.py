@@ -26,6 +26,7 @@ import numpy as np
 from . import quat
 from .align import GroundTransform
 from .analysis import body_height
+from .blend import smootherstep
 from .constraints import Constraint
 from .contacts import runs
 from .topology import point_joint, point_offset, point_owner
@@ -116,14 +117,16 @@ def _side_runs(mask, qs, lo, hi, c):
     return a_side, b_side
 
 
-def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=None):
+def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, group=None, release=None):
     """The output plant mask around the junctions, so that every foot has one spot.
 
     mask (F, K) bool: plants from the sources (inside a window: ``window_mask``);
     src_feet (F, K, 3): the shown source's foot positions (file units); windows:
     [(out_start, out_end)] blend windows; beta: per window, B's blend weights ``(n_w,)``;
     gap: frames of slack around a window; merge_distance: file units; group (K,): the
-    foot of each point (``foot_groups``; default: every point on its own).
+    foot of each point (``foot_groups``; default: every point on its own); release: None,
+    or a function of the distance between A's and B's spots (file units) giving the
+    frames a released foot needs to cross it (at least ``gap`` are used).
 
     The decision is made per foot, for all its points (ankle, toe, toe tip) together,
     because the foot is rigid. Where A's plants of a foot and B's meet at a window (runs
@@ -132,7 +135,7 @@ def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, gr
     frame) and its B spot (at its first B frame) within ``merge_distance``: gaps of at
     most ``gap`` frames between a point's A and B runs are filled. Otherwise the foot is
     released: every run of it through the switch is cut for ``gap`` frames around the
-    switch, so the foot steps from A's spot to B's and never holds A's point at one spot
+    switch (or as many as ``release`` says it needs to get across without a jerk), so the foot steps from A's spot to B's and never holds A's point at one spot
     and B's point at another in the same frames (A's other runs end before the switch,
     B's begin at it or later). Returns the new ``(F, K)`` bool mask."""
     F, K = mask.shape
@@ -156,7 +159,8 @@ def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, gr
                 # Only a run through the switch holds A's and B's spots in the same
                 # frames (other A runs end before the switch, B runs start after it).
                 through = [q for q in a_side if a_side[q] == b_side.get(q)]
-                out[max(0, c - gap // 2 - 1):min(F, c + (gap + 1) // 2), through] = False
+                r = gap if release is None else max(gap, int(release(max(d))))
+                out[max(0, c - r // 2 - 1):min(F, c + (r + 1) // 2), through] = False
                 continue
             for q in both:
                 (a0, a1), (b0, b1) = a_side[q], b_side[q]
@@ -241,13 +245,14 @@ def _held_runs(plant_runs, in_win, group):
     return hold
 
 
-def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up):
+def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=None):
     """Constraints for the fitter on the initial motion ``m0``'s timeline.
 
     out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; junctions:
     the stitch's ``Junction`` records (``window``, ``a``, ``b``, ``beta``); sides: per
     junction the (A, B) segments (``aligned``, ``aligned_positions``, ``mask``); pin:
-    frames; up: vertical axis index.
+    frames; up: vertical axis index; release: None, or a function of a distance (file
+    units) giving the frames a foot needs to cover it without a jerk (``_hold_tails``).
 
     Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held, and
     so is every plant of the same foot that overlaps a held one. A held foot follows its
@@ -291,6 +296,11 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up):
             P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up, J)
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
+            tails = [] if release is None else _hold_tails(m0, out_mask, [held[n] for n in comp], ks, pts,
+                                                           junctions[w], *sides[w], release)
+            for t_frames, t_P, t_Q in tails:
+                held_frames[t_frames[:, None], np.asarray(ks)[None]] = True
+                cons += _pose_constraints(t_frames, pts, t_P, t_Q, J)
             for n in comp:
                 q, s, e = held[n]
                 mid = frames.searchsorted((s + e - 1) // 2)
@@ -302,6 +312,63 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up):
     cons.sort(key=lambda c: (c.frame, c.point))
     rows.sort(key=lambda r: (r["start"], r["point"]))
     return cons, rows
+
+
+def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
+    """Constraints that let a foot out of (or into) a hold smoothly where the hold ends (or
+    begins) only because the other clip takes over: A's plant cut at the dominance switch
+    while B's foot is in the air, B's starting there while A's is. There the initial
+    motion's free foot (the blend) is not where the hold's source puts it, and a warp that
+    meets the hold and then lets go would snap the foot in a frame (a knee whipping: 2.2x
+    the sources' peak on the CMU 131 start-walk-stop into the 02 run). On the free side,
+    over the frames ``release(distance)`` says the foot needs to cover the distance
+    between the source's foot and the blend's (up to the foot's next plant in ``out_mask
+    (F, K)``), the targets move from the source's foot (A's before the switch, B's from it
+    on) to the initial motion's own with a C² smootherstep, so the foot's velocity stays
+    continuous. Returns a list of (frames, P (T, C, 3), Q (T, C, 4))."""
+    ws, we = jn.window
+    n = jn.frames
+    c = ws + (int(np.argmax(jn.beta >= DOMINANT)) if n else 0)
+    F, J = m0.num_frames, m0.skeleton.num_joints
+    start, end = min(s for _, s, _ in comp), max(e for _, _, e in comp)
+    out = []
+    for leaving, edge in ((True, end), (False, start)):
+        # Only a hold the other clip's dominance cuts: A's ending at the switch, B's
+        # starting there (a plant that ends or starts as its source lifts or lands has
+        # the source's own, smooth, release; its free side may hold another plant's tail).
+        cut = (edge == c and all(e <= c for _, _, e in comp) and _planted(A, jn.a + c - ws, ks)) if leaving else \
+              (edge == c and all(s >= c for _, s, _ in comp) and _planted(B, jn.b + c - 1 - ws, ks))
+        if not cut or not 0 < edge < F:
+            continue
+        side = out_mask[edge:, ks].any(axis=1) if leaving else out_mask[:edge, ks].any(axis=1)[::-1]
+        limit = int(np.argmax(side)) if side.any() else len(side)
+        if limit < 2:
+            continue
+        frames = np.arange(edge, edge + limit) if leaving else np.arange(edge - limit, edge)
+        seg, base = (A, jn.a) if (edge <= c if leaving else edge < c) else (B, jn.b)
+        src = np.clip(base + frames - ws, 0, seg.aligned.num_frames - 1)
+        P, Q = _foot_pose(seg, src, pts, J)
+        sub = m0[frames]
+        P0 = sub.world_positions(include_end_sites=True)[:, pts]
+        _, wq = sub.fk()
+        Q0 = wq[:, [p if p < J else 0 for p in pts]]
+        Q0[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
+        # As long as the foot needs to cover the most the blend strays from the source.
+        E = int(min(len(frames), max(2, release(float(np.linalg.norm(P0 - P, axis=-1).max())))))
+        rows = slice(0, E) if leaving else slice(len(frames) - E, len(frames))
+        keep, P, Q, P0, Q0 = frames[rows], P[rows], Q[rows], P0[rows], Q0[rows]
+        u = np.arange(1, E + 1) / E if leaving else 1.0 - np.arange(E) / E
+        s = smootherstep(u)  # 0 at the hold, 1 where the foot follows the blend
+        P = P + s[:, None, None] * (P0 - P)
+        Q = quat.slerp(Q, quat.align(Q0, Q), np.broadcast_to(s[:, None], Q.shape[:2]))
+        # The points below the top one from the eased rotations: the bones keep their lengths.
+        out.append((keep, _rigid_chain(P, Q, pts, m0, keep, m0, keep, s), Q))
+    return out
+
+
+def _planted(seg, frame, ks):
+    """True where the segment plants any of the foot columns ``ks`` at its ``frame``."""
+    return 0 <= frame < len(seg.mask) and bool(seg.mask[frame, ks].any())
 
 
 def _pinned_constraints(m0, pinned, feet, group, held_frames):

@@ -71,6 +71,9 @@ RETARGET_BONE_DIFFERENCE = 0.02
 # Plants' slack around a junction (seconds): how far from a window A's and B's plants
 # still meet, and how long a released foot is free around the dominance switch.
 PLANT_SLACK_SECONDS = 0.1
+# A foot released at a junction (A's spot and B's too far apart to merge) gets the time to
+# cross between them from rest to rest at most this acceleration (body heights/s²).
+RELEASE_ACCELERATION = 10.0
 # The fitter's default IK weight of the root translation in a stitch: the pelvis moves
 # ten times more freely than the fitter's own default.
 ROOT_TRANSLATION_WEIGHT = 0.1
@@ -249,13 +252,13 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     windows = [jn.window for jn in junctions]
     merge_distance = merge_fraction * lengths.height
     mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton, lengths.gap, merge_distance,
-                        min_plant_frames(ft, **th))
+                        min_plant_frames(ft, **th), lengths.height, ft)
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = plants.junction_constraints(m0, mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
-                                                 pin, lengths.up)
+                                                 pin, lengths.up, _release_frames(lengths.height, ft))
     names = point_names(base.skeleton)
     for c in contacts:
         c["joint"] = names[c["point"]]
@@ -300,17 +303,27 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                         changed_frames=reach, tolerance=tolerance_used)
 
 
-def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len):
+def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len, height=None, ft=None):
     """The output plant mask ``(F, K)`` bool from the sources' (``_assemble``): A's and
     B's plants of each foot merged or released at every junction, then the slivers that
     composing them can leave (a few frames before a release or after the dominance
     switch) dropped, as the detector drops plants shorter than ``min_len`` frames.
     src_feet (F, K, 3): the shown source's foot positions (file units); gap: frames;
-    merge_distance: file units."""
+    merge_distance: file units. A released foot is free for as long as it needs to cross
+    from A's spot to B's (``_release_frames``, given ``height``, file units, and ``ft``,
+    seconds per frame)."""
     windows = [jn.window for jn in junctions]
+    release = _release_frames(height, ft) if height and ft else None
     mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], gap,
-                                        merge_distance, plants.foot_groups(feet, skeleton))
+                                        merge_distance, plants.foot_groups(feet, skeleton), release)
     return plants.drop_short_runs(mask, windows, min_len, gap)
+
+
+def _release_frames(height, ft):
+    """The frames a foot needs to move a distance ``d`` (file units) from rest to rest at
+    most ``RELEASE_ACCELERATION`` body heights/s² (a quintic's peak acceleration is
+    5.77 d / T²), as a function of d; height: file units; ft: seconds per frame."""
+    return lambda d: int(round(np.sqrt(5.77 * d / (RELEASE_ACCELERATION * height)) / float(ft)))
 
 
 def _warp(m0, cons, spacing, ramp_frames, **fit_args):
