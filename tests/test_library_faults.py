@@ -226,12 +226,18 @@ def test_two_first_index_runs_at_once_leave_one_whole_library(tmp_path, clip_byt
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clips", "lib.sqlite"]  # no temporary, no journal
 
 
-def test_a_library_another_run_is_writing_is_one_line_after_the_wait(tmp_path, clip_bytes):
+@pytest.fixture
+def small_library(tmp_path, clip_bytes):
     root = tmp_path / "clips"
     root.mkdir()
     (root / "walk.bvh").write_bytes(clip_bytes[0])
     db = tmp_path / "lib.sqlite"
     assert invoke("index", root, "-o", db)[0] == 0
+    return root, db
+
+
+def test_a_library_another_run_is_writing_is_one_line_after_the_wait(small_library, clip_bytes):
+    root, db = small_library
     before = db.read_bytes()
     holder = sqlite3.connect(db)
     holder.execute("BEGIN IMMEDIATE")  # another writer, mid-transaction
@@ -284,16 +290,6 @@ def test_a_failed_or_interrupted_first_index_leaves_no_file(tmp_path, clip_bytes
         if busy:
             subprocess.run(["umount", "-l", str(disk)], capture_output=True)
     assert busy == 0  # no file of the library left open
-
-
-@pytest.fixture
-def small_library(tmp_path, clip_bytes):
-    root = tmp_path / "clips"
-    root.mkdir()
-    (root / "walk.bvh").write_bytes(clip_bytes[0])
-    db = tmp_path / "lib.sqlite"
-    assert invoke("index", root, "-o", db)[0] == 0
-    return root, db
 
 
 def test_every_sqlite_error_of_the_library_is_one_line(small_library):

@@ -9,33 +9,17 @@ import json
 import shutil
 
 import pytest
-from click.testing import CliRunner
 
 from mocapfit import textinput
-from mocapfit.cli.main import cli
 from mocapfit.errors import InputError
 
 from conftest import FIXTURES
+from clirun import mocapfit, one_line
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
 CONSTRAINTS = FIXTURES / "fit_walk_constraints.json"
 GOOD = json.loads(CONSTRAINTS.read_text())["constraints"]
-
-
-def mocapfit(*args):
-    r = CliRunner().invoke(cli, [str(a) for a in args])
-    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
-    return r.exit_code, r.stdout, r.stderr
-
-
-def one_line(result, code, *words):
-    got, _, err = result
-    assert got == code, err
-    assert err.count("\n") == 1 and err.startswith("mocapfit: error: ") and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
 
 
 # ----------------------------------------------------------------- the reader

@@ -13,33 +13,16 @@ import shutil
 import subprocess
 
 import pytest
-from click.testing import CliRunner
 
 from mocapfit.cli import common
-from mocapfit.cli.main import cli
 from mocapfit.errors import InputError, MissingFileError
 
 from conftest import FIXTURES
+from clirun import mocapfit, one_line as refused
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
 CONSTRAINTS = FIXTURES / "fit_walk_constraints.json"
-
-
-def mocapfit(*args):
-    r = CliRunner().invoke(cli, [str(a) for a in args])
-    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
-    return r.exit_code, r.stdout, r.stderr
-
-
-def refused(result, code, *words):
-    """One stderr line (no traceback) holding ``words``, exit ``code``."""
-    got, _, err = result
-    assert got == code, err
-    assert err.count("\n") == 1 and err.startswith("mocapfit: error: ") and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
 
 
 def digest(path):
