@@ -159,7 +159,9 @@ def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, gr
                 # Only a run through the switch holds A's and B's spots in the same
                 # frames (other A runs end before the switch, B runs start after it).
                 through = [q for q in a_side if a_side[q] == b_side.get(q)]
-                r = gap if release is None else max(gap, int(release(max(d))))
+                # As long as the foot needs to cross, but inside the window: the plants on
+                # either side must still touch it to be held.
+                r = gap if release is None else max(gap, min(int(release(max(d))), n - 2))
                 out[max(0, c - r // 2 - 1):min(F, c + (r + 1) // 2), through] = False
                 continue
             for q in both:
