@@ -37,13 +37,16 @@ def _source_flight(mask, frame):
     return int(s[k]), int(e[k])
 
 
-def ballistic(motion, out_mask, junctions, sides, up):
+def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
     """``motion`` with its root's height on one parabola over every flight that touches a
     junction's window, and the [lo, hi) output frames it changed (``(0, 0)`` for none).
 
     out_mask (F, K) bool: the output plant mask; junctions: the stitch's ``Junction``
     records; sides: per junction its (A, B) segments (``aligned``, ``mask``); up:
-    vertical axis index. For an output flight [s, e) (no foot planted) overlapping a
+    vertical axis index; constrained: output frames that carry a constraint (a foot let
+    go of a hold is eased out over a few free frames): a flight holding one is left as
+    it is, so every constraint the fit met stays met. For an output flight [s, e) (no
+    foot planted) overlapping a
     window: Y(t) = (1−β) pA(t) + β pB(t) blends the parabolas fitted to A's and B's own
     flights at their frames of output frame t (β: B's weight, 0 before the window, 1
     after); P is the parabola of the two sources' mean curvature through Y(s) and
@@ -51,12 +54,14 @@ def ballistic(motion, out_mask, junctions, sides, up):
     F = motion.num_frames
     flying = ~out_mask.any(axis=1)
     starts, ends = runs(flying)
+    busy = np.zeros(F, dtype=bool)
+    busy[np.asarray(list(constrained), dtype=int)] = True
     t_root = motion.translations
     changed = []
     for jn, (A, B) in zip(junctions, sides):
         ws, we = jn.window
         for s, e in zip(starts, ends):
-            if e - s < MIN_FLIGHT_FRAMES or e < ws or s > we:
+            if e - s < MIN_FLIGHT_FRAMES or e < ws or s > we or busy[s:e].any():
                 continue
             t = np.arange(s, e)
             fa, fb = jn.a + t - ws, jn.b + t - ws

@@ -276,7 +276,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
             **(fit_options or {}))
         sides = [(segs[k], segs[k + 1]) for k in range(len(junctions))]
-        motion, flown = ballistic(motion, mask, junctions, sides, lengths.up)
+        motion, flown = ballistic(motion, mask, junctions, sides, lengths.up, [c.frame for c in cons])
         if flown != (0, 0):
             reach = (min(reach[0], flown[0]), max(reach[1], flown[1])) if reach != (0, 0) else flown
         timings["fit_seconds"] = time.perf_counter() - t0
