@@ -36,6 +36,9 @@ from .topology import point_joint, point_offset, point_owner
 FLOOR_TOLERANCE = 5e-4
 # Inside a blend window the source with at least this weight is the one shown (dominant).
 DOMINANT = 0.5
+# A hold's eased release stops this long (seconds) before the foot's next plant: the
+# warp's time to bring the foot from the blend to where that hold begins.
+BRIDGE_SECONDS = 0.05
 # Guards a division by a scale factor that could be zero.
 _TINY = 1e-12
 
@@ -355,8 +358,14 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
         _, wq = sub.fk()
         Q0 = wq[:, [p if p < J else 0 for p in pts]]
         Q0[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
-        # As long as the foot needs to cover the most the blend strays from the source.
-        E = int(min(len(frames), max(2, release(float(np.linalg.norm(P0 - P, axis=-1).max())))))
+        # As long as the foot needs to cover the most the blend strays from the source;
+        # where another plant of the foot bounds the free frames, leaving the warp
+        # ``BRIDGE_SECONDS`` of them to bring the foot to where that hold begins.
+        bridge = max(2, int(round(BRIDGE_SECONDS / float(m0.frame_time))))
+        room = len(frames) - bridge if (leaving and side.any()) else len(frames)
+        E = int(min(room, max(2, release(float(np.linalg.norm(P0 - P, axis=-1).max())))))
+        if E < 2:
+            continue
         rows = slice(0, E) if leaving else slice(len(frames) - E, len(frames))
         keep, P, Q, P0, Q0 = frames[rows], P[rows], Q[rows], P0[rows], Q0[rows]
         u = np.arange(1, E + 1) / E if leaving else 1.0 - np.arange(E) / E

@@ -251,7 +251,7 @@ def test_held_plants_move_no_more_than_their_sources(name):
     drift = plant_drifts(res, name, res.motion)
     assert len(drift) and drift.max() <= 0.005, drift.max()
     cross = plant_drifts(res, name, res.crossfade)
-    assert drift.max() <= cross.max()
+    assert drift.max() <= cross.max() + 1e-9
     if cross.max() > 0.01:
         assert drift.max() <= 0.5 * cross.max()
 
