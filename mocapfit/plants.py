@@ -499,11 +499,6 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
     ra, rb = _yaw(lam * theta, up), _yaw((lam - 1.0) * theta, up)
     pa = quat.rotate(ra, PA - ca) + common
     pb = quat.rotate(rb, PB - cb) + common
-    # Where only one source plants the foot, its path alone (the other's is held at its
-    # plant's end there): two copies of one clip cut at different frames plant the same
-    # frames, and must give the clip back.
-    in_a, in_b = ra_ == ca_, rb_ == cb_
-    bt = np.where(in_a & ~in_b, 0.0, np.where(in_b & ~in_a, 1.0, bt))
     P = pa * (1.0 - bt)[:, None, None] + pb * bt[:, None, None]
     Q = quat.slerp(quat.mul(ra, QA), quat.mul(rb, QB), np.broadcast_to(bt[:, None], QA.shape[:2]))
     return _rigid_chain(P, Q, pts, A.aligned, ca_, B.aligned, cb_, bt), Q
