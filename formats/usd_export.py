@@ -51,8 +51,14 @@ def write_usd(motion, path, lossless=True, name=None):
                 stamp = time.mktime((2000, 1, 1, 0, 0, 0, 0, 0, -1))
                 os.utime(inner, (stamp, stamp))
                 zw = pxr.Sdf.ZipFileWriter.CreateNew(str(tmp))
-                zw.AddFile(str(inner), inner.name)
-                zw.Save()
+                try:
+                    zw.AddFile(str(inner), inner.name)
+                    zw.Save()
+                except BaseException:
+                    # An unsaved writer saves itself when collected, after atomic_output
+                    # removed the temporary (a SIGTERM here left a 1.6 MB file behind).
+                    zw.Discard()
+                    raise
         else:
             checked = _write_layer(motion, lossless, Path(tmp), path)
             if checked is not None:  # read back by the export child: as the file is now named
