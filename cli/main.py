@@ -167,6 +167,15 @@ def main(argv=None):
     except (KeyboardInterrupt, _Interrupted, click.exceptions.Abort):
         click.echo("mocapfit: interrupted", err=True)
         sys.exit(130)
+    except click.exceptions.UsageError as e:
+        # One line, as every refusal is (an unknown option, a missing argument), with
+        # where to look: click's usage block would make it four.
+        if isinstance(e, OneLineUsageError):
+            e.show()
+        else:
+            where = e.ctx.command_path if e.ctx is not None else "mocapfit"
+            click.echo(f"mocapfit: error: {e.format_message()} (see '{where} --help')", err=True)
+        sys.exit(e.exit_code)
     except click.exceptions.ClickException as e:
         e.show()
         sys.exit(e.exit_code)

@@ -246,3 +246,16 @@ def test_a_toml_plan_is_read_as_strictly_as_json(tmp_path, text, message):
     with pytest.raises(InputError) as e:
         load_plan(path)
     assert str(e.value).startswith(f"{path}: ") and message in str(e.value) and "\n" not in str(e.value), e.value
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["stitch", "--bogus"], "No such option '--bogus'. (see 'mocapfit stitch --help')"),
+    (["nosuchcommand"], "No such command 'nosuchcommand'. (see 'mocapfit --help')"),
+])
+def test_an_unknown_option_or_command_is_one_line_exit_2(capsys, argv, words):
+    from mocapfit.cli.main import main
+
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    out, err = capsys.readouterr()
+    assert e.value.code == 2 and out == "" and err == f"mocapfit: error: {words}\n"
