@@ -235,7 +235,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
     ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(MAX_FPS_DENOMINATOR)
     segs = _prepare_segments(clips, trims, ft, contact_thresholds)
-    lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds)
+    # Each clip's world positions once: its lengths (the first's), plants and source peak.
+    for seg in segs:
+        seg.positions = seg.motion.world_positions(include_end_sites=True)
+    lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds, segs[0].positions)
     if meters_per_unit is None:
         meters_per_unit = base.meters_per_unit
     at = [None] * (len(clips) - 1) if at is None else list(at)
@@ -246,7 +249,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     for seg in segs:
         # The skeleton's height, not the clip's measured one: plants must not depend on
         # where a clip is cut (contacts.contact_mask).
-        seg.mask, _, seg.positions = contact_mask(seg.motion, feet, lengths.up, **th)
+        seg.mask, _, _ = contact_mask(seg.motion, feet, lengths.up, positions=seg.positions, **th)
     junctions = choose_junctions(segs, at, feet, lengths, poor_match)
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
     windows = [jn.window for jn in junctions]
@@ -265,7 +268,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     units = {"meters_per_unit": meters_per_unit,
              "assumed": "given" if meters_per_unit is not None else "unknown"}
     J = base.skeleton.num_joints
-    source_peak = max(float(joint_accelerations(s.aligned.world_positions()[:, :J], ft).max()) for s in segs)
+    source_peak = max(float(joint_accelerations(s.aligned_positions[:, :J], ft).max()) for s in segs)
     timings = {"prepare_seconds": time.perf_counter() - t_start}
     levels, tolerance_used = [], None
     if method == "warp":
@@ -409,10 +412,10 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
     return segs
 
 
-def _lengths(first, ft, up, blend_seconds, search_seconds, min_keep_seconds):
+def _lengths(first, ft, up, blend_seconds, search_seconds, min_keep_seconds, pos0):
     """The stitch's _Lengths at ``ft`` (Fraction, s per frame); ``first``: the first
-    prepared clip, which gives the up axis (unless ``up`` is given) and the body height."""
-    pos0 = first.world_positions(include_end_sites=True)
+    prepared clip, which gives the up axis (unless ``up`` is given) and the body height;
+    pos0 (F, P, 3): its world positions with End Sites (file units)."""
     up = up_axis_index(first, pos0) if up is None else int(up)
     n = int(round(float(blend_seconds) / float(ft)))
     gap = max(1, int(round(PLANT_SLACK_SECONDS / float(ft))))
