@@ -72,14 +72,15 @@ def _changed_frames(blend, changed):
 
 
 def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
-                   constraints=None, margin=None, changed=None):
+                   constraints=None, margin=None, changed=None, positions=None):
     """Quality of a stitched motion.
 
     mask: (F, K) bool output-timeline plant mask of the foot points ``foot_cols (K,)``;
     windows: [(out_start, out_end)] transitions; source_peak: the largest peak joint
     acceleration of the (prepared) source clips (file units/s²); height: body height
     (file units); frame_time: seconds; margin: frames (default 0.1 s); changed: [lo, hi)
-    output frames that may differ from the sources (``StitchResult.changed_frames``).
+    output frames that may differ from the sources (``StitchResult.changed_frames``);
+    positions: ``motion.world_positions(include_end_sites=True)`` when the caller has it.
     Returns sliding in % of body height per second over all plant steps, over the blend
     windows' frames (a cut: the two frames around it) and over every changed frame (the
     windows and all of ``changed``), the peak joint acceleration over
@@ -90,7 +91,7 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     F = motion.num_frames
     if margin is None:
         margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
-    pos = motion.world_positions(include_end_sites=True)
+    pos = motion.world_positions(include_end_sites=True) if positions is None else positions
     acc = joint_accelerations(pos[:, :motion.num_joints], frame_time)  # (F-2, J), row r is frame r+1
     win, blend = _measured_frames(F, windows, margin, changed)
     frames = np.flatnonzero(win)
@@ -119,7 +120,7 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
 
 
 def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height, frame_time, constraints,
-                   changed, meters_per_unit=None):
+                   changed, meters_per_unit=None, base=None):
     """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
     "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
@@ -130,12 +131,24 @@ def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height
     ``feet (K,)``; windows, source_peak, height, frame_time, changed: as for
     ``motion_metrics`` (every blend is measured over the output's changed frames, so
     they compare); constraints: the plant constraints; meters_per_unit: adds the max
-    constraint error in mm."""
+    constraint error in mm. base: None, or (m0, its world positions with End Sites, the
+    frames the blends and the output may differ from it (F,) bool): the motions' positions
+    are then m0's but at those frames (forward kinematics once per frame that changed)."""
+    def positions(m):
+        if base is None:
+            return None
+        m0, pos0, differs = base
+        pos = pos0.copy()
+        rows = np.flatnonzero(differs)
+        if len(rows):
+            pos[rows] = m[rows].world_positions(include_end_sites=True)
+        return pos
+
     metrics = {"output": motion_metrics(motion, mask, feet, windows, source_peak, height, frame_time,
-                                        constraints, changed=changed)}
+                                        constraints, changed=changed, positions=positions(motion))}
     for name, m in blends.items():
         metrics[name.replace("-", "_")] = motion_metrics(m, mask, feet, windows, source_peak, height, frame_time,
-                                                         constraints, changed=changed)
+                                                         constraints, changed=changed, positions=positions(m))
     if cut is not None:
         cut_motion, cut_joins, cut_mask = cut
         metrics["cut"] = motion_metrics(cut_motion, cut_mask, feet, [(f, f) for f in cut_joins], source_peak,

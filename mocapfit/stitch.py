@@ -293,8 +293,12 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                                                                      name, ft)
               for name in (baselines.METHODS if compare else ())}
     cut = _cut_motion(segs, junctions) if compare else None
+    # Every motion measured is m0 but inside the changed span (the warp's reach, the
+    # windows, flights): m0's positions once, the rest per frame that can differ.
+    differs = np.zeros(m0.num_frames, dtype=bool)
+    differs[max(0, reach[0] - 1):reach[1] + 1] = True
     metrics = stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, lengths.height, ft, cons, reach,
-                             meters_per_unit)
+                             meters_per_unit, base=(m0, m0.world_positions(include_end_sites=True), differs))
     timings["total_seconds"] = time.perf_counter() - t_start
     if fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
