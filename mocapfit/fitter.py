@@ -279,18 +279,16 @@ def _exact_pass(current, targets, pe, oe, tol, ori_tol, limit, settings, source_
         jerk = acc > free_allowed
         drags = keep & ~limb_only & np.any([(jerk[k] & free).any(axis=1) for k in near], axis=0)
         if drags.any():
-            # Only the limb joints of each frame's constraints move: one IK batch per set
-            # of held joints (the root translation, slot 0, is held too).
-            by_held = {}
-            for i in np.flatnonzero(drags):
-                by_held.setdefault(tuple(free[i]), []).append(i)
-            for held_joints, rows in by_held.items():
-                held = np.concatenate([[True], held_joints])
-                limb_settings = replace(settings, joint_weights=np.where(held, np.inf, settings.joint_weights))
-                part = sub[np.asarray(rows)]
-                Ti, Ri, _ = ik.solve(part, [cons[i] for i in rows], limb_settings,
-                                     source_rotations=source_rot[todo[rows]], hinges=hinges)
-                disp[rows] = part.replace(translations=Ti, rotations=quat.align(Ri, part.rotations)).ominus(part)
+            # Only the limb joints of each frame's constraints move: one IK batch with
+            # per-frame weights, each frame's free joints and the root translation (slot
+            # 0) held.
+            rows = np.flatnonzero(drags)
+            held = np.concatenate([np.ones((len(rows), 1), dtype=bool), free[rows]], axis=1)
+            limb_settings = replace(settings, joint_weights=np.where(held, np.inf, settings.joint_weights))
+            part = sub[rows]
+            Ti, Ri, _ = ik.solve(part, [cons[i] for i in rows], limb_settings,
+                                 source_rotations=source_rot[todo[rows]], hinges=hinges)
+            disp[rows] = part.replace(translations=Ti, rotations=quat.align(Ri, part.rotations)).ominus(part)
             limb_only[drags] = True
             continue
         if not pop.any():

@@ -120,7 +120,8 @@ class Settings:
     """Solver settings. tolerance: position error (file units) counted as met;
     orientation_tolerance: radians; length: a body length scale (file units) that makes
     orientation residuals comparable to positions and bounds steps; joint_weights:
-    (J+1,) slot 0 root translation, 1+j joint j (larger = moves less, inf = fixed)."""
+    (J+1,) slot 0 root translation, 1+j joint j (larger = moves less, inf = fixed), or
+    (G, J+1) one row per frame of the batch solved (``frames`` gives a batch's rows)."""
 
     tolerance: float
     length: float
@@ -129,6 +130,13 @@ class Settings:
     limits: object = None
     outer_iterations: int = 8
     dls_iterations: int = 6
+
+    def frames(self, rows):
+        """These settings for the frames ``rows`` of the batch (per-frame weights sliced)."""
+        jw = self.joint_weights
+        if jw is None or np.ndim(jw) == 1:
+            return self
+        return replace(self, joint_weights=np.asarray(jw)[rows])
 
 
 def _rows_point(state, k_points, targets, weights, params, root_t, pts, wp, wm, skel, chains):
@@ -160,9 +168,14 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
     skel = state.skel
     G = state.T.shape[0]
     n = 3 * len(params) + (3 if root_t else 0)
-    jw = settings.joint_weights
-    winv = np.concatenate([np.repeat(1.0 / jw[1 + np.asarray(params, dtype=int)], 3) if params else np.zeros(0),
-                           np.repeat(1.0 / jw[0], 3) if root_t else np.zeros(0)])
+    jw = np.asarray(settings.joint_weights)
+    if jw.ndim == 1:
+        winv = np.concatenate([np.repeat(1.0 / jw[1 + np.asarray(params, dtype=int)], 3) if params else np.zeros(0),
+                               np.repeat(1.0 / jw[0], 3) if root_t else np.zeros(0)])
+    else:  # one row of weights per frame
+        winv = np.concatenate([np.repeat(1.0 / jw[:, 1 + np.asarray(params, dtype=int)], 3, axis=1) if params
+                               else np.zeros((G, 0)),
+                               np.repeat(1.0 / jw[:, :1], 3, axis=1) if root_t else np.zeros((G, 0))], axis=1)
     winv = np.broadcast_to(winv, (G, n)) if columns is None else np.where(columns, winv, 0.0)
     runs = np.any(winv > 0, axis=1)
     if frames is not None:
@@ -525,7 +538,8 @@ def solve_batch(skel, translations, rotations, points, targets, orients, weights
             break
         state = _State(skel, T[idx], R[idx])
         src = None if source_rotations is None else source_rotations[idx]
-        _iterate(state, roles.take(idx), filled_t[idx], filled_o[idx], weights[idx], chains, settings, src, hinges)
+        _iterate(state, roles.take(idx), filled_t[idx], filled_o[idx], weights[idx], chains, settings.frames(idx), src,
+                 hinges)
         T[idx], R[idx] = state.T, state.R
         pe, oe = _errors(state, points, targets[idx], orients[idx])
         score = np.maximum(pe.max(axis=1, initial=0), oe.max(axis=1, initial=0) * L)
@@ -572,7 +586,8 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
                 if c.orientation is not None:
                     oq[r, i] = quat.normalize(np.asarray(c.orientation, dtype=float))
         src = None if source_rotations is None else source_rotations[rows]
-        Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], pts, tg, oq, wt, settings, src, limbs, hinges)
+        Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], pts, tg, oq, wt, settings.frames(rows), src, limbs,
+                                     hinges)
         T[rows] = Tg
         R[rows] = Rg
         for r, g in enumerate(rows):

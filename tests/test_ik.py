@@ -240,3 +240,27 @@ def test_a_batch_of_frames_with_different_constraint_sets_gives_each_frame_its_p
         assert np.abs(T[f] - Ta[0]).max() < 1e-8 and np.abs(R[f] - Ra[0]).max() < 1e-8
         assert set(errs[f]) == set(ea[0])
     assert compared >= m.num_frames // 2
+
+
+def test_per_frame_joint_weights_solve_each_frame_as_its_own_weights_would(walk):
+    # The exact pass holds, per frame, the joints outside that frame's constrained limbs:
+    # one batch with a row of weights per frame must give each frame the pose its own
+    # weights give it solved alone (and a held joint must not move).
+    from dataclasses import replace
+
+    m = walk[50:56]
+    s = m.skeleton
+    pts = m.world_positions(True)
+    lf, rh, spine = s.index("LeftFoot"), s.index("RightHand"), s.index("Spine")
+    frame_cs = [[Constraint(lf if f % 2 else rh, f, pts[f, lf if f % 2 else rh] + [0.4, -0.3, 0.2])]
+                for f in range(m.num_frames)]
+    base = _settings(m, limits.default_limits(m), tol=1e-7)
+    W = np.tile(base.joint_weights, (m.num_frames, 1))
+    W[::2, 1 + spine] = np.inf  # even frames hold the spine
+    W[1::2, 0] = np.inf  # odd frames hold the root translation
+    T, R, _ = ik.solve(m, frame_cs, replace(base, joint_weights=W))
+    for f in range(m.num_frames):
+        Ta, Ra, _ = ik.solve(m[f:f + 1], [frame_cs[f]], replace(base, joint_weights=W[f]))
+        assert np.abs(T[f] - Ta[0]).max() < 1e-8 and np.abs(R[f] - Ra[0]).max() < 1e-8
+    assert np.abs(R[::2, spine] - m.rotations[::2, spine]).max() < 1e-12
+    assert np.abs(T[1::2, 0] - m.translations[1::2, 0]).max() < 1e-12
