@@ -25,16 +25,12 @@ def _parabola(t, y):
     return np.polyfit(np.asarray(t, dtype=float), y, 2)
 
 
-def _source_flight(mask, frame):
-    """(start, end) of the run of frames without any plant in ``mask (F, K)`` that holds
-    ``frame``, or None when the source has a plant there (or too short a flight)."""
-    if not 0 <= frame < len(mask) or mask[frame].any():
-        return None
+def _flights(mask):
+    """(starts, ends) of the runs of frames without any plant in ``mask (F, K)`` at least
+    ``MIN_FLIGHT_FRAMES`` long."""
     s, e = runs(~mask.any(axis=1))
-    k = int(np.searchsorted(e, frame, side="right"))
-    if k >= len(s) or not s[k] <= frame < e[k] or e[k] - s[k] < MIN_FLIGHT_FRAMES:
-        return None
-    return int(s[k]), int(e[k])
+    keep = e - s >= MIN_FLIGHT_FRAMES
+    return s[keep], e[keep]
 
 
 def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
@@ -89,12 +85,10 @@ def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
 def _run_at(seg, frames):
     """The segment's own flight (start, end) that holds one of ``frames`` (its frames of
     a flight of the output), or None."""
-    F = seg.aligned.num_frames
-    for f in frames[(frames >= 0) & (frames < F)]:
-        run = _source_flight(seg.mask, int(f))
-        if run is not None:
-            return run
-    return None
+    s, e = _flights(seg.mask)
+    inside = (s[:, None] <= frames[None]) & (frames[None] < e[:, None])  # (flights, frames)
+    hit = np.flatnonzero(inside.any(axis=1))
+    return (int(s[hit[0]]), int(e[hit[0]])) if len(hit) else None
 
 
 def _fits(A, B, run_a, run_b, shift, up):

@@ -19,7 +19,7 @@ from . import quat
 from .blend import smootherstep
 from .constraints import Constraint
 from .contacts import runs
-from .plants import DOMINANT, foot_groups
+from .plants import foot_groups, switch_frame
 from .topology import point_joint, point_offset, point_owner
 
 # A hold's eased release stops this long (seconds) before the foot's next plant: the
@@ -93,7 +93,7 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
         for comp in _overlap_components(members, held):
             frames = np.unique(np.concatenate([np.arange(held[n][1], held[n][2]) for n in comp]))
             w = _nearest_window(windows, frames)
-            P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up, J)
+            P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up)
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
             tails = [] if release is None else _hold_tails(m0, out_mask, [held[n] for n in comp], ks, pts,
@@ -126,10 +126,9 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
     (F, K)``), the targets move from the source's foot (A's before the switch, B's from it
     on) to the initial motion's own with a C² smootherstep, so the foot's velocity stays
     continuous. Returns a list of (frames, P (T, C, 3), Q (T, C, 4))."""
-    ws, we = jn.window
-    n = jn.frames
-    c = ws + (int(np.argmax(jn.beta >= DOMINANT)) if n else 0)
-    F, J = m0.num_frames, m0.skeleton.num_joints
+    ws = jn.window[0]
+    c = switch_frame(ws, jn.beta)
+    F = m0.num_frames
     start, end = min(s for _, s, _ in comp), max(e for _, _, e in comp)
     out = []
     for leaving, edge in ((True, end), (False, start)):
@@ -147,12 +146,8 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
         frames = np.arange(edge, edge + limit) if leaving else np.arange(edge - limit, edge)
         seg, base = (A, jn.a) if (edge <= c if leaving else edge < c) else (B, jn.b)
         src = np.clip(base + frames - ws, 0, seg.aligned.num_frames - 1)
-        P, Q = _foot_pose(seg, src, pts, J)
-        sub = m0[frames]
-        P0 = sub.world_positions(include_end_sites=True)[:, pts]
-        _, wq = sub.fk()
-        Q0 = wq[:, [p if p < J else 0 for p in pts]]
-        Q0[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
+        P, Q = _foot_pose(seg.aligned, src, pts, seg.aligned_positions)
+        P0, Q0 = _foot_pose(m0, frames, pts)
         # As long as the foot needs to cover the most the blend strays from the source;
         # where another plant of the foot bounds the free frames, leaving the warp
         # ``BRIDGE_SECONDS`` of them to bring the foot to where that hold begins.
@@ -247,7 +242,7 @@ def _ground_fit(xa, xb, up):
     return theta, ca, cb
 
 
-def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
+def _source_foot_path(frames, comp, ks, pts, jn, A, B, up):
     """A held foot's path at output ``frames`` (sorted): positions ``(T, C, 3)`` of its
     points ``pts`` (file units) and world rotations ``(T, C, 4)`` (identity for End Sites).
 
@@ -266,28 +261,30 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up, J):
     fa = np.clip(jn.a + frames - ws, 0, A.aligned.num_frames - 1)
     fb = np.clip(jn.b + frames - ws, 0, B.aligned.num_frames - 1)
     bt = beta[np.clip(frames - ws + 1, 0, len(beta) - 1)]
-    c = ws + (int(np.argmax(jn.beta >= DOMINANT)) if n else 0)
+    c = switch_frame(ws, jn.beta)
     if all(e <= c for _, _, e in comp):
-        return _foot_pose(A, fa, pts, J)
+        return _foot_pose(A.aligned, fa, pts, A.aligned_positions)
     if all(s >= c for _, s, _ in comp):
-        return _foot_pose(B, fb, pts, J)
+        return _foot_pose(B.aligned, fb, pts, B.aligned_positions)
     # Each source's own plant of this foot at the switch: its path within it, held at
     # its ends beyond it (A's foot lifts before the plant ends in the output, B's lands
     # after it starts; other plants of the clip, a step later, are another spot).
     ext_a = _plant_extent(A.mask[:, ks], int(jn.a + c - 1 - ws), before=True)
     ext_b = _plant_extent(B.mask[:, ks], int(jn.b + c - ws), before=False)
     if ext_a is None or ext_b is None:
-        return _foot_pose(A if ext_b is None else B, fa if ext_b is None else fb, pts, J)
+        seg, f = (A, fa) if ext_b is None else (B, fb)
+        return _foot_pose(seg.aligned, f, pts, seg.aligned_positions)
     ra_, rb_ = jn.a + frames - ws, jn.b + frames - ws  # unclamped: frames before a clip's start are outside
     ca_, cb_ = np.clip(ra_, *ext_a), np.clip(rb_, *ext_b)
-    PA, QA = _foot_pose(A, ca_, pts, J)
-    PB, QB = _foot_pose(B, cb_, pts, J)
-    both = (ra_ == ca_) & (rb_ == cb_)  # (T,): frames inside both sources' plants
+    PA, QA = _foot_pose(A.aligned, ca_, pts, A.aligned_positions)
+    PB, QB = _foot_pose(B.aligned, cb_, pts, B.aligned_positions)
+    in_a, in_b = ra_ == ca_, rb_ == cb_  # (T,): frames inside each source's own plant
+    both = in_a & in_b
     if both.any():
         xa, xb = PA[both].reshape(-1, 3), PB[both].reshape(-1, 3)
     else:
         # Planted in turn (the gap between them filled): A's last planted pose, B's first.
-        xa, xb = PA[np.argmax(ra_ >= ext_a[1]) - 1 if (ra_ >= ext_a[1]).any() else -1], PB[int(np.argmax(rb_ >= ext_b[0]))]
+        xa, xb = PA[np.flatnonzero(in_a)[-1] if in_a.any() else -1], PB[np.flatnonzero(in_b)[0] if in_b.any() else 0]
     theta, ca, cb = _ground_fit(xa, xb, up)
     lam = float(bt.mean())
     common = ca + lam * (cb - ca)
@@ -349,13 +346,15 @@ def _rigid_chain(P, Q, pts, ma, fa, mb, fb, bt):
     return P
 
 
-def _foot_pose(seg, frames, pts, J):
-    """The aligned segment's foot at its ``frames``: positions ``(T, C, 3)`` of points
-    ``pts`` and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
-    P = seg.aligned_positions[frames][:, pts]
-    _, wq = seg.aligned[frames].fk()
-    joints = [p if p < J else 0 for p in pts]
-    Q = wq[:, joints].copy()
+def _foot_pose(motion, frames, pts, positions=None):
+    """The foot of ``motion`` at its ``frames``: positions ``(T, C, 3)`` of points ``pts``
+    (from ``positions``, its world positions with End Sites, where the caller has them)
+    and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
+    sub = motion[frames]
+    J = motion.skeleton.num_joints
+    P = (sub.world_positions(include_end_sites=True) if positions is None else positions[frames])[:, pts]
+    _, wq = sub.fk()
+    Q = wq[:, [p if p < J else 0 for p in pts]].copy()
     Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q
 

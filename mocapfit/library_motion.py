@@ -63,11 +63,6 @@ EVENT_TAGS = ("hop", "jump")  # brief events: played with their take-off and lan
 EVENT_MARGIN_SECONDS = 0.3  # ... this long either side of the flight
 
 
-def tags_of_mask(mask):
-    """The tag names of one sample's bit mask (an int)."""
-    return [t for t in MOTION_TAGS if int(mask) & BIT[t]]
-
-
 def tag_samples(flags, tag):
     """(S,) bool: the samples of ``flags (S,)`` carrying ``tag`` (a motion tag, or
     "turn" for either side)."""

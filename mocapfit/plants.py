@@ -91,6 +91,12 @@ def _anchor_constraint(a, f, x, rotations):
 
 # -- junctions: masks ------------------------------------------------------------------
 
+def switch_frame(start, beta):
+    """The first output frame of a blend window starting at ``start`` where B dominates
+    (B's weight ``beta (n,)`` at least ``DOMINANT``); ``start`` for a cut."""
+    return start + (int(np.argmax(np.asarray(beta) >= DOMINANT)) if len(beta) else 0)
+
+
 def window_mask(mask_a, mask_b, b_dominant):
     """The plant mask ``(n, K)`` bool inside a blend window from A's and B's ``(n, K)``
     masks there: both's plants, and each one's where it dominates (``b_dominant (n, 1)``
@@ -141,7 +147,7 @@ def merge_junction_plants(mask, src_feet, windows, beta, gap, merge_distance, gr
     out = mask.copy()
     for w, (s, e) in enumerate(windows):
         n = e - s
-        c = s + (int(np.argmax(beta[w] >= DOMINANT)) if n else 0)  # first B-dominant frame
+        c = switch_frame(s, beta[w])
         lo, hi = max(0, s - gap), min(F, e + gap)
         for g in np.unique(group):
             qs = [int(q) for q in np.flatnonzero(group == g)]

@@ -254,14 +254,15 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
     windows = [jn.window for jn in junctions]
     merge_distance = merge_fraction * lengths.height
+    release = _release_frames(lengths.height, ft)
     mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton, lengths.gap, merge_distance,
-                        min_plant_frames(ft, **th), lengths.height, ft)
+                        min_plant_frames(ft, **th), release)
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = holds.junction_constraints(m0, mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
-                                                 pin, lengths.up, _release_frames(lengths.height, ft))
+                                                 pin, lengths.up, release)
     names = point_names(base.skeleton)
     for c in contacts:
         c["joint"] = names[c["point"]]
@@ -310,17 +311,15 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
                         changed_frames=reach, tolerance=tolerance_used)
 
 
-def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len, height=None, ft=None):
+def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len, release):
     """The output plant mask ``(F, K)`` bool from the sources' (``_assemble``): A's and
     B's plants of each foot merged or released at every junction, then the slivers that
     composing them can leave (a few frames before a release or after the dominance
     switch) dropped, as the detector drops plants shorter than ``min_len`` frames.
     src_feet (F, K, 3): the shown source's foot positions (file units); gap: frames;
-    merge_distance: file units. A released foot is free for as long as it needs to cross
-    from A's spot to B's (``_release_frames``, given ``height``, file units, and ``ft``,
-    seconds per frame)."""
+    merge_distance: file units; release: ``_release_frames``, how long a released foot
+    is free to cross from A's spot to B's."""
     windows = [jn.window for jn in junctions]
-    release = _release_frames(height, ft) if height and ft else None
     mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], gap,
                                         merge_distance, plants.foot_groups(feet, skeleton), release)
     return plants.drop_short_runs(mask, windows, min_len, gap)

@@ -26,7 +26,7 @@ from mocapfit import limits as L
 from mocapfit.cli import diff as diff_cli
 from mocapfit.cli.jobs import expand_plan, load_plan
 from mocapfit.cli.main import cli
-from mocapfit.errors import InputError, MocapfitError
+from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion
 from mocapfit.library_plan import parse_sequence
 from mocapfit.mapping import check_essential, load_map_file
