@@ -278,32 +278,29 @@ def indexed_reader(library, read):
     return read_indexed
 
 
+def _guard(connection, method, *args):
+    """``method(*args)`` with its SQLite error made one MocapfitError naming the library of
+    ``connection`` (a ``_Connection``)."""
+    try:
+        return method(*args)
+    except sqlite3.Error as e:
+        raise library_error(connection.path, e, connection.timeout) from None
+
+
 class _Cursor(sqlite3.Cursor):
     """A cursor whose SQLite errors are one-line MocapfitErrors naming the library."""
 
     def execute(self, *args):
-        try:
-            return super().execute(*args)
-        except sqlite3.Error as e:
-            raise library_error(self.connection.path, e, self.connection.timeout) from None
+        return _guard(self.connection, super().execute, *args)
 
     def __next__(self):
-        try:
-            return super().__next__()
-        except sqlite3.Error as e:
-            raise library_error(self.connection.path, e, self.connection.timeout) from None
+        return _guard(self.connection, super().__next__)
 
     def fetchone(self):
-        try:
-            return super().fetchone()
-        except sqlite3.Error as e:
-            raise library_error(self.connection.path, e, self.connection.timeout) from None
+        return _guard(self.connection, super().fetchone)
 
     def fetchall(self):
-        try:
-            return super().fetchall()
-        except sqlite3.Error as e:
-            raise library_error(self.connection.path, e, self.connection.timeout) from None
+        return _guard(self.connection, super().fetchall)
 
 
 class _Connection(sqlite3.Connection):
@@ -317,26 +314,20 @@ class _Connection(sqlite3.Connection):
     def cursor(self, factory=_Cursor):
         return super().cursor(factory)
 
-    def _guard(self, method, *args):
-        try:
-            return method(*args)
-        except sqlite3.Error as e:
-            raise library_error(self.path, e, self.timeout) from None
-
     def execute(self, *args):
-        return self._guard(self.cursor().execute, *args)
+        return _guard(self, self.cursor().execute, *args)
 
     def executemany(self, *args):
-        return self._guard(super().executemany, *args)
+        return _guard(self, super().executemany, *args)
 
     def executescript(self, *args):
-        return self._guard(super().executescript, *args)
+        return _guard(self, super().executescript, *args)
 
     def commit(self):
-        return self._guard(super().commit)
+        return _guard(self, super().commit)
 
     def rollback(self):
-        return self._guard(super().rollback)
+        return _guard(self, super().rollback)
 
 
 def library_error(path, e, timeout=LOCK_TIMEOUT):
