@@ -48,7 +48,8 @@ weight >= 1/2, for plants). Measures, all over the pelvis's subtree:
   the largest (``-``: no such plant);
 * ``slide``: mean speed of planted foot points (the sources' plants) over the judged
   frames, % of body height per second, and ``src`` the sources' own over the same
-  frames;
+  frames (the summary's "slide added" is the median over pairs of slide minus src: what
+  the method added to the captures' own creep);
 * ``ident``: identity joins only, the largest distance of any output frame from the
   clip's, body heights;
 * ``outside``: the largest distance from the sources outside the report's
@@ -404,7 +405,8 @@ def print_row(r):
 
 
 def summary(rows, methods):
-    """Per method: {pairs, pop, median/max slide, median drift, drift fails, err fails,
+    """Per method: {pairs, pop, median/max slide, the sources' median slide, the median
+    of each pair's slide minus its sources' (what the method added), median drift, drift fails, err fails,
     identity fails, any fail, median seconds}."""
     out = []
     for m in methods:
@@ -418,6 +420,7 @@ def summary(rows, methods):
             "pop": sum("pop" in r["fails"] for r in rs),
             "median_slide": float(np.median(slides)), "max_slide": float(np.max(slides)),
             "median_src_slide": float(np.median([r["src_slide"] for r in rs])),
+            "median_added_slide": float(np.median([r["slide"] - r["src_slide"] for r in rs])),
             "median_drift": float(np.median(drifts)) if drifts else None, "drift_pairs": len(drifts),
             "drift": sum("drift" in r["fails"] for r in rs),
             "err": sum("err" in r["fails"] for r in rs) if m == "warp" else None,
@@ -434,6 +437,7 @@ def print_summary(table, markdown):
     cols = [("method", "method", "{}"), ("pairs", "pairs", "{}"), ("pop", "peak > 1.5x", "{}"),
             ("median_slide", "median slide %h/s", "{:.2f}"), ("max_slide", "max slide %h/s", "{:.2f}"),
             ("median_src_slide", "sources' median slide %h/s", "{:.2f}"),
+            ("median_added_slide", "median slide added %h/s", "{:.2f}"),
             ("median_drift", "median plant drift %h", "{:.3f}"), ("drift", "drift > 0.2 %h", "{}"),
             ("err", "warp's targets > 1 mm", "{}"), ("identity", "identity > 1e-6 h", "{}"),
             ("report", "changed outside changed_frames", "{}"), ("any", "failing any check", "{}"), ("median_seconds", "median s", "{:.2f}")]

@@ -176,7 +176,7 @@ def prepare(motion, trim_start=0, frame_time=None):
 def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_start=0,
            up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
            max_levels=None, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
-           contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.04,
+           contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.08,
            ramp_frames=None, fit_options=None, poor_match=0.25):
     """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
 
@@ -210,8 +210,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     contact_thresholds: overrides of ``contacts.DEFAULTS``.
     merge_fraction: A's and B's plants of a foot meeting at a junction become one held
         plant when the spots of every point planted in both are within this fraction
-        of body height; farther apart, the foot is released for 0.1 s around the switch
-        (all its points together) so it can step across.
+        of body height (default 8 %, about 14 cm on a 1.75 m body: what a knee and hip
+        absorb without lurching the body); farther apart, the foot is released around
+        the switch (all its points together) for as long as it needs to cross
+        (``_release_frames``).
     joint_weights: the fitter's IK weights (default ``{"root_translation": 0.1}``: the
         pelvis moves ten times more freely than the fitter's default, so a held foot is
         kept within the leg's reach by shifting the body, as a person would).
