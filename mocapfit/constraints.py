@@ -31,6 +31,7 @@ import numpy as np
 
 from . import quat, textinput
 from .errors import InputError, MocapfitError
+from .fk import world_points_and_rotations, world_rotations
 from .topology import point_index, point_name
 from .validate import check_lengths
 
@@ -245,16 +246,28 @@ class ConstraintSet:
         got = points[self.row, self.point]
         return got, np.where(np.isnan(self.pos[:, 0]), 0.0, np.linalg.norm(np.nan_to_num(self.pos) - got, axis=-1))
 
-    def errors(self, motion):
+    def errors(self, motion, points=None, rotations=None):
         """Achieved positions (N, 3) and position errors (N,) in file units (0 without a
         position), orientation errors (N,) in radians (0 without an orientation): forward
-        kinematics of the constrained frames only."""
+        kinematics of the constrained frames only, once (positions and rotations in one
+        pass). points: None, or ``(C, P, 3)`` the positions of every point at ``frames``
+        when the caller has them (then only the world rotations are computed, and only
+        where an orientation is constrained); rotations: None, or ``(C, J, 4)`` the
+        world rotations at ``frames`` (read where an orientation is constrained)."""
         sub = motion[self.frames]
-        got, pe = self.position_errors(sub.world_positions(include_end_sites=True))
-        oe = np.zeros(len(pe))
         has_o = ~np.isnan(self.ori[:, 0])
+        wq = rotations
+        if points is None and has_o.any():
+            points, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
+        elif points is None:
+            points = sub.world_positions(include_end_sites=True)
+        got, pe = self.position_errors(points)
+        oe = np.zeros(len(pe))
         if has_o.any():
-            _, wq = sub.fk()
+            if wq is None:
+                rows = np.unique(self.row[has_o])
+                wq = np.empty(sub.rotations.shape)
+                wq[rows] = world_rotations(sub.skeleton.parents, sub.rotations[rows])
             oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
         return got, pe, oe
 

@@ -132,19 +132,79 @@ def forward_kinematics(skeleton, translations, rotations):
     return world_p, world_q
 
 
+def _points_block(skeleton, translations, rotations, include_end_sites):
+    """World positions ``(f, J, 3)``, or ``(f, J+E, 3)`` with the End Sites appended,
+    of one block of frames."""
+    wp, wm = _chain_block(skeleton.parents, translations, rotations)
+    par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
+    J = wp.shape[0]
+    out = np.empty((wp.shape[2], J + len(par), 3))
+    out[:, :J] = np.transpose(wp, (2, 0, 1))
+    if len(par):
+        m, off = wm[par], skeleton.end_site_offsets[:, None, :, None]  # (E, 3, 3, f), (E, 1, 3, 1)
+        ends = m[:, :, 0] * off[:, :, 0]
+        ends += m[:, :, 1] * off[:, :, 1]
+        ends += m[:, :, 2] * off[:, :, 2]
+        ends += wp[par]
+        out[:, J:] = np.transpose(ends, (2, 0, 1))
+    return out
+
+
 def world_positions(skeleton, translations, rotations, include_end_sites=False):
     """World positions (F, J, 3), or (F, J+E, 3) with the End Sites appended."""
     F, J = translations.shape[:2]
-    par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
-    out = np.empty((F, J + len(par), 3))
+    out = np.empty((F, J + (len(skeleton.end_site_parents) if include_end_sites else 0), 3))
     for f0, f1 in _blocks(F):
-        wp, wm = _chain_block(skeleton.parents, translations[f0:f1], rotations[f0:f1])
-        out[f0:f1, :J] = np.transpose(wp, (2, 0, 1))
-        if len(par):
-            m, off = wm[par], skeleton.end_site_offsets[:, None, :, None]  # (E, 3, 3, f), (E, 1, 3, 1)
-            ends = m[:, :, 0] * off[:, :, 0]
-            ends += m[:, :, 1] * off[:, :, 1]
-            ends += m[:, :, 2] * off[:, :, 2]
-            ends += wp[par]
-            out[f0:f1, J:] = np.transpose(ends, (2, 0, 1))
+        out[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], include_end_sites)
+    return out
+
+
+def world_points_and_rotations(skeleton, translations, rotations):
+    """World positions with the End Sites ``(F, J+E, 3)`` and world rotations
+    ``(F, J, 4)`` in one pass over the frames: ``world_positions(..., True)``'s and
+    ``forward_kinematics``'s arrays, bit for bit."""
+    F, J = translations.shape[:2]
+    points = np.empty((F, J + len(skeleton.end_site_parents), 3))
+    world_q = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    for f0, f1 in _blocks(F):
+        points[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], True)
+        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1])
+    return points, world_q
+
+
+def same_poses(translations, rotations, ref_translations, ref_rotations):
+    """(F,) bool: the frames whose local pose equals ``ref``'s bit for bit (their world
+    transforms are then the same bits too: FK is per frame). Arrays ``(F, J, 3)`` and
+    ``(F, J, 4)`` of the same shapes."""
+    def same(a, b):
+        a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+        return (a.view(np.int64) == b.view(np.int64)).reshape(len(a), -1).all(axis=1)
+    return same(translations, ref_translations) & same(rotations, ref_rotations)
+
+
+def points_reusing(motion, *refs, frames=None):
+    """``motion``'s world positions with End Sites ``(F, J+E, 3)``, forward kinematics
+    only at the frames whose local pose differs from every reference's. Each of ``refs``
+    is (a Motion of the same skeleton, its known positions ``(F', J+E, 3)``) or that and
+    its rows' frames ``(F',)``; ``frames (F,)`` numbers ``motion``'s rows the same way
+    (default 0..F-1 for both). A row takes the points of the first reference row of its
+    frame whose pose is the same bits. The cost follows what changed; the result is the
+    full computation's bit for bit."""
+    F = len(motion.translations)
+    frames = np.arange(F) if frames is None else np.asarray(frames)
+    out = np.empty((F, len(motion.skeleton.parents) + len(motion.skeleton.end_site_parents), 3))
+    todo = np.arange(F)
+    for ref, ref_points, *ref_frames in refs:
+        labels = ref_frames[0] if ref_frames else np.arange(len(ref.translations))
+        order = np.argsort(labels, kind="stable")
+        at = np.clip(np.searchsorted(labels, frames[todo], sorter=order), 0, max(len(labels) - 1, 0))
+        src = order[at] if len(labels) else at
+        found = (labels[src] == frames[todo]) if len(labels) else np.zeros(len(todo), dtype=bool)
+        rows, src = todo[found], src[found]
+        same = same_poses(motion.translations[rows], motion.rotations[rows], ref.translations[src],
+                          ref.rotations[src])
+        out[rows[same]] = ref_points[src[same]]
+        todo = np.setdiff1d(todo, rows[same], assume_unique=True)
+    if len(todo):
+        out[todo] = world_positions(motion.skeleton, motion.translations[todo], motion.rotations[todo], True)
     return out

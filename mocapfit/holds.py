@@ -19,6 +19,7 @@ from . import quat
 from .blend import smootherstep
 from .constraints import Constraint
 from .contacts import runs
+from .fk import world_points_and_rotations, world_rotations
 from .plants import foot_groups, switch_frame
 from .topology import point_joint, point_offset, point_owner
 
@@ -185,8 +186,7 @@ def _pinned_constraints(m0, pinned, feet, group, held_frames):
     if not len(frames):
         return []
     sub = m0[frames]
-    pos = sub.world_positions(include_end_sites=True)
-    _, wq = sub.fk()
+    pos, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
     out = []
     for r, k in zip(*np.nonzero(pin_at[frames])):
         p = int(feet[k])
@@ -352,8 +352,11 @@ def _foot_pose(motion, frames, pts, positions=None):
     and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
     sub = motion[frames]
     J = motion.skeleton.num_joints
-    P = (sub.world_positions(include_end_sites=True) if positions is None else positions[frames])[:, pts]
-    _, wq = sub.fk()
+    if positions is None:
+        P, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
+        P = P[:, pts]
+    else:
+        P, wq = positions[frames][:, pts], world_rotations(motion.skeleton.parents, sub.rotations)
     Q = wq[:, [p if p < J else 0 for p in pts]].copy()
     Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q

@@ -563,7 +563,7 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
     skel = motion.skeleton
     limbs = find_limbs(skel)
     if hinges is None and settings.limits is not None:
-        hinges = {(h.upper, h.mid, h.end): h.axis for h in settings.limits.hinges}
+        hinges = settings.limits.hinge_table()
     T = motion.translations.copy()
     R = motion.rotations.copy()
     errs = [None] * len(frame_constraints)

@@ -53,6 +53,10 @@ class JointLimits:
     def bounded(self):
         return np.flatnonzero(np.isfinite(self.max_angle))
 
+    def hinge_table(self):
+        """{(upper, mid, end): axis (3,)} of the hinges: what the IK's limb solve reads."""
+        return {(h.upper, h.mid, h.end): h.axis for h in self.hinges}
+
 
 def bend_angle(skeleton, rotations, hinge):
     """Signed bend (F,) radians of ``hinge`` for local rotations (F, J, 4): the angle

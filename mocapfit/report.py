@@ -16,6 +16,7 @@ import numpy as np
 from . import quat
 from .analysis import body_height
 from .constraints import ConstraintSet
+from .fk import points_reusing
 from .contacts import foot_points
 from .metrics import foot_sliding, joint_accelerations
 from .motion import Motion
@@ -120,7 +121,7 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
 
 
 def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height, frame_time, constraints,
-                   changed, meters_per_unit=None, base=None):
+                   changed, meters_per_unit=None, known=()):
     """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
     "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
@@ -131,18 +132,12 @@ def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height
     ``feet (K,)``; windows, source_peak, height, frame_time, changed: as for
     ``motion_metrics`` (every blend is measured over the output's changed frames, so
     they compare); constraints: the plant constraints; meters_per_unit: adds the max
-    constraint error in mm. base: None, or (m0, its world positions with End Sites, the
-    frames the blends and the output may differ from it (F,) bool): the motions' positions
-    are then m0's but at those frames (forward kinematics once per frame that changed)."""
+    constraint error in mm. known: pairs (a Motion on the output's frames, its world
+    positions with End Sites), such as the initial motion's: each motion's positions are
+    then theirs where its pose is the same, forward kinematics only of the other frames
+    (``fk.points_reusing``)."""
     def positions(m):
-        if base is None:
-            return None
-        m0, pos0, differs = base
-        pos = pos0.copy()
-        rows = np.flatnonzero(differs)
-        if len(rows):
-            pos[rows] = m[rows].world_positions(include_end_sites=True)
-        return pos
+        return points_reusing(m, *known) if known else None
 
     metrics = {"output": motion_metrics(motion, mask, feet, windows, source_peak, height, frame_time,
                                         constraints, changed=changed, positions=positions(motion))}
@@ -152,7 +147,7 @@ def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height
     if cut is not None:
         cut_motion, cut_joins, cut_mask = cut
         metrics["cut"] = motion_metrics(cut_motion, cut_mask, feet, [(f, f) for f in cut_joins], source_peak,
-                                        height, frame_time)
+                                        height, frame_time, positions=positions(cut_motion))
         metrics["cut"]["note"] = ("the naive cut: the aligned clips joined at the same frames with no blend "
                                   "(A up to the blend start, then B from its first blended frame), with the "
                                   "sources' own plants")

@@ -45,6 +45,7 @@ from .carriage import calibration_frames, carriage
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
 from .fitter import fit
+from .fk import points_reusing
 from .flight import ballistic
 from .metrics import joint_accelerations
 from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
@@ -156,6 +157,13 @@ def prepare(motion, trim_start=0, frame_time=None):
     then any calibration frames still leading it (``body.calibration_frames``).
     Returns (clip, first) where ``first`` is the clip's frame 0 in the file's frame
     numbering at the clip's rate."""
+    clip, first, _ = _prepared(motion, trim_start, frame_time)
+    return clip, first
+
+
+def _prepared(motion, trim_start, frame_time):
+    """``prepare``'s (clip, first) and the clip's world positions with End Sites
+    ``(F, J+E, 3)`` (file units), computed once for the calibration test and kept."""
     src = source_frame_time(motion)
     if frame_time is not None and Fraction(frame_time) != src:
         m = resample(motion, frame_time=frame_time)
@@ -167,8 +175,9 @@ def prepare(motion, trim_start=0, frame_time=None):
         raise MocapfitError(f"trimming {trim_start} frames leaves fewer than 2 of {motion.num_frames}")
     # A calibration pose left at the start (a T-pose frame the trim did not remove) is
     # dropped too: its jump into the motion would be the clip's peak acceleration.
-    first += calibration_frames(m[first:])
-    return m[first:], first
+    pos = m[first:].world_positions(include_end_sites=True)
+    calib = calibration_frames(m[first:], pos)
+    return m[first + calib:], first + calib, pos[calib:]
 
 
 # -- the stitch ---------------------------------------------------------------------
@@ -235,9 +244,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
     ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(MAX_FPS_DENOMINATOR)
     segs = _prepare_segments(clips, trims, ft, contact_thresholds)
-    # Each clip's world positions once: its lengths (the first's), plants and source peak.
-    for seg in segs:
-        seg.positions = seg.motion.world_positions(include_end_sites=True)
+    # Each clip's world positions once (``_prepare_segments``): its lengths (the
+    # first's), plants and source peak.
     lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds, segs[0].positions)
     if meters_per_unit is None:
         meters_per_unit = base.meters_per_unit
@@ -252,6 +260,10 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
         seg.mask, _, _ = contact_mask(seg.motion, feet, lengths.up, positions=seg.positions, **th)
     junctions = choose_junctions(segs, at, feet, lengths, poor_match)
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
+    # The initial motion's world positions once: the fitter's source, every motion the
+    # report measures but where it differs from m0.
+    # (Clip 0's frames stay as they were: its positions are reused.)
+    pos0 = points_reusing(m0, (segs[0].motion, segs[0].positions))
     windows = [jn.window for jn in junctions]
     merge_distance = merge_fraction * lengths.height
     release = _release_frames(lengths.height, ft)
@@ -274,8 +286,8 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     levels, tolerance_used = [], None
     if method == "warp":
         t0 = time.perf_counter()
-        motion, reach, levels, crows, fitter_units, tolerance_used = _warp(
-            m0, cons, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
+        motion, reach, levels, crows, fitter_units, tolerance_used, known = _warp(
+            (m0, pos0), cons, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
             coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
             joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
             **(fit_options or {}))
@@ -288,18 +300,16 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
             units["fitter"] = fitter_units
     else:
         motion, reach = baselines.blended(m0, [s.aligned for s in segs], junctions, method, ft), (0, 0)
-        crows = constraint_rows(motion, cons)
+        crows, known = constraint_rows(motion, cons), []
     reach = _changed_span(reach, windows)
     blends = {name: motion if name == method else baselines.blended(m0, [s.aligned for s in segs], junctions,
                                                                      name, ft)
               for name in (baselines.METHODS if compare else ())}
     cut = _cut_motion(segs, junctions) if compare else None
-    # Every motion measured is m0 but inside the changed span (the warp's reach, the
-    # windows, flights): m0's positions once, the rest per frame that can differ.
-    differs = np.zeros(m0.num_frames, dtype=bool)
-    differs[max(0, reach[0] - 1):reach[1] + 1] = True
+    # Every motion measured is m0 but where it differs (the warp's reach, the windows,
+    # flights): m0's positions, the fit's, and forward kinematics of the other frames.
     metrics = stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, lengths.height, ft, cons, reach,
-                             meters_per_unit, base=(m0, m0.world_positions(include_end_sites=True), differs))
+                             meters_per_unit, known=known + [(m0, pos0)])
     timings["total_seconds"] = time.perf_counter() - t_start
     if fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
@@ -332,18 +342,21 @@ def _release_frames(height, ft):
     return lambda d: int(round(np.sqrt(5.77 * d / (RELEASE_ACCELERATION * height)) / float(ft)))
 
 
-def _warp(m0, cons, spacing, ramp_frames, **fit_args):
-    """The warp: ``fitter.fit`` of the initial motion ``m0`` to the constraints
-    (``fit_args``), confined to the constrained stretch with a ramp of ``ramp_frames``
-    (default half the coarsest knot ``spacing``, frames). Returns (motion, changed
-    frames [lo, hi), the fitter's levels, the constraint rows, the fitter's units, its
-    tolerance in file units)."""
-    res = fit(m0, cons, **fit_args)
+def _warp(initial, cons, spacing, ramp_frames, **fit_args):
+    """The warp: ``fitter.fit`` of the initial motion to the constraints (``fit_args``),
+    confined to the constrained stretch with a ramp of ``ramp_frames`` (default half the
+    coarsest knot ``spacing``, frames). initial: (m0, its world positions with End Sites
+    (F, J+E, 3)). Returns (motion, changed frames [lo, hi), the fitter's levels, the
+    constraint rows, the fitter's units, its tolerance in file units, and [(the fitted
+    motion, its positions)] when the fit has them all, else [])."""
+    m0, pos0 = initial
+    res = fit(m0, cons, positions=pos0, **fit_args)
     motion, reach = confine(m0, res.motion, [c.frame for c in cons],
                             int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
     rep = res.to_dict()
     crows = rep.get("constraints") or constraint_rows(motion, cons)
-    return motion, reach, rep.get("levels", []), crows, rep.get("units"), res.tolerance
+    known = [] if res.points is None else [(res.motion, res.points)]
+    return motion, reach, rep.get("levels", []), crows, rep.get("units"), res.tolerance, known
 
 
 def _checked(clips, method):
@@ -396,7 +409,7 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
     base = clips[0]
     segs = []
     for c, tr in zip(clips, trims):
-        m, first = prepare(c, tr, ft)
+        m, first, pos = _prepared(c, tr, ft)
         m = m.replace(frame_time=ft)
         differ = _bone_difference(base.skeleton, c.skeleton)
         retargeted, reframed = None, False
@@ -406,12 +419,13 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
             # blend mixes rotations of one convention; other bones are retargeted.
             m2, residual = reframe(m, base.skeleton)
             if residual <= RETARGET_BONE_DIFFERENCE * _leg_length(base.skeleton):
-                m, differ, reframed = m2, 0.0, True
+                m, differ, reframed, pos = m2, 0.0, True, None
         if differ > RETARGET_BONE_DIFFERENCE:
             m = retarget(m, segs[0].motion, contact_thresholds=contact_thresholds).motion
             m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
-            retargeted = differ
+            retargeted, pos = differ, None
         segs.append(Segment(m, first, source_frame_time(c), retargeted, reframed=reframed))
+        segs[-1].positions = m.world_positions(include_end_sites=True) if pos is None else pos
     return segs
 
 

@@ -1,0 +1,89 @@
+"""Forward kinematics once per pose change (issue 25 item 4): the frames a fixture stitch
+(CMU 02 walk -> run, ``--trim-start 1``) runs through forward kinematics, counted.
+
+What is counted: every call of ``mocapfit.fk``'s public functions (``world_positions``,
+``forward_kinematics``, ``world_rotations``, ``world_transforms``,
+``world_points_and_rotations``) adds its number of frames, wherever the call comes from
+(a module that imported the function by name included), except calls made by
+``mocapfit.ik``: the IK's inner iterations each change the pose they measure. Each frame's
+pose (its local translations and rotations, bit for bit) is recorded too, so that a pose
+computed twice is seen.
+
+Before this test the stitch ran 6688 such frames (12.9x its 518 input frames). Now: each
+clip once (518), the initial motion where it is not clip 0's frames, the constrained
+frames each level changes, the exact pass's region once and its edited frames, the
+report's blend windows: 2322 frames (4.5x). The issue's 3x is not met without giving up
+bit-identical results: the 7 levels' constraint measurements alone are 782 frames (each
+a pose change) and the initial motion's aligned clip-B frames are poses no clip has.
+The only poses computed twice are the foot poses ``holds`` reads (about 120 frames).
+"""
+
+import sys
+
+import numpy as np
+import pytest
+
+from mocapfit import fk
+from mocapfit.formats.bvh import read_bvh
+from mocapfit.stitch import stitch
+
+from conftest import FIXTURES
+
+PUBLIC = ("world_positions", "forward_kinematics", "world_rotations", "world_transforms",
+          "world_points_and_rotations")
+
+
+def _poses(name, args, kwargs):
+    """The frames' poses of one public FK call, as bytes, one per frame (a rotations-only
+    call's marked apart: it computes no positions)."""
+    rot = np.asarray(kwargs.get("rotations", args[1] if name == "world_rotations" else args[2]), dtype=float)
+    if name == "world_rotations":
+        return [b"R" + r.tobytes() for r in rot]
+    tr = np.asarray(kwargs.get("translations", args[1]), dtype=float)
+    return [t.tobytes() + r.tobytes() for t, r in zip(tr, rot)]
+
+
+@pytest.fixture
+def fk_calls(monkeypatch):
+    """A list of (calling function, poses) filled by every public FK call made while the
+    test runs (``mocapfit.ik``'s calls left out; a Motion method's call is its caller's)."""
+    calls = []
+    for name in PUBLIC:
+        orig = getattr(fk, name)
+
+        def counted(*args, _orig=orig, _name=name, **kwargs):
+            f = sys._getframe(1)
+            while f.f_back is not None and f.f_globals.get("__name__") in ("mocapfit.motion", "mocapfit.fk"):
+                f = f.f_back
+            caller = f"{f.f_globals.get('__name__', '')}.{f.f_code.co_name}"
+            if not caller.startswith("mocapfit.ik."):
+                calls.append((caller, _poses(_name, args, kwargs)))
+            return _orig(*args, **kwargs)
+
+        for mod in [m for k, m in list(sys.modules.items()) if k.startswith("mocapfit")]:
+            if getattr(mod, name, None) is orig:
+                monkeypatch.setattr(mod, name, counted)
+    return calls
+
+
+def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    run = read_bvh(FIXTURES / "cmu_02_03_run_mb.bvh")
+    res = stitch([walk, run], trim_start=1, meters_per_unit=0.0564)
+    assert res.levels and res.levels[-1].get("exact_pass_frames")  # the warp ran, its exact pass too
+    inputs = walk.num_frames + run.num_frames
+    by_caller, first, again = {}, {}, {}
+    for caller, poses in fk_calls:
+        by_caller[caller] = by_caller.get(caller, 0) + len(poses)
+        for p in poses:
+            if p in first:
+                pair = (first[p].rsplit(".", 1)[0], caller.rsplit(".", 1)[0])
+                again[pair] = again.get(pair, 0) + 1
+            first.setdefault(p, caller)
+    total = sum(by_caller.values())
+    assert by_caller.get("mocapfit.stitch._prepared") == inputs - 2  # each clip once (less its T-pose frame)
+    assert total <= 4.5 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
+    # Computed twice: only poses the plant holds read (a foot's pose where a source frame
+    # is the initial motion's), and the rest pose both clips' floors are measured on.
+    assert all("mocapfit.holds" in pair or pair == ("mocapfit.analysis",) * 2 for pair in again), again
+    assert sum(again.values()) <= 0.25 * inputs, again
