@@ -21,7 +21,7 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
     options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit import constraints as C
     from mocapfit import limits as L
-    from mocapfit.fitter import fit
+    from mocapfit.fitter import FitOptions, fit
     from mocapfit.violations import fit_violations, source_peak
     from mocapfit.warp import default_levels
 
@@ -38,9 +38,10 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
         with Progress(levels or default_levels(motion.num_frames, motion.fps), "fit") as bar:
             # Only the thumbnail shows the source after the fit: otherwise the result
             # may take over its arrays (no second copy of a long clip in memory).
-            result = fit(motion, cons, max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
-                         coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
-                         on_level=level_logger(quiet, bar), in_place=not thumbnail)
+            settings = FitOptions(max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
+                                  coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
+                                  in_place=not thumbnail)
+            result = fit(motion, cons, settings, on_level=level_logger(quiet, bar))
         if not quiet:
             unmet = sum(not c["satisfied"] for c in result.constraints)
             log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "

@@ -139,8 +139,12 @@ class Settings:
         return replace(self, joint_weights=np.asarray(jw)[rows])
 
 
-def _rows_point(state, k_points, targets, weights, params, root_t, pts, wp, wm, skel, chains):
-    """Residual (G, 3K) and Jacobian (G, 3K, n) of point position constraints."""
+def _rows_point(state, k_points, targets, weights, params, root_t, chains):
+    """Residual (G, 3K) and Jacobian (G, 3K, n) of point position constraints on the
+    points ``k_points`` (K,): targets (G, K, 3), weights (G, K), unknowns the rotations of
+    ``params`` (and the root translation if ``root_t``); chains: {point: joints that move
+    it}."""
+    pts, wp, wm = state.world()
     G = state.T.shape[0]
     K = len(k_points)
     n = 3 * len(params) + (3 if root_t else 0)
@@ -407,10 +411,12 @@ def _roles(skel, points, pos, ori, limbs, chains):
                   torso_columns, secondaries, nested)
 
 
-def _torso_rows(st, roles, targets, orients, weights, chains, settings):
+def _torso_rows(st, roles, goal, settings):
     """Residual (G, m), Jacobian (G, m, n) and real row counts (G,) of the torso DLS:
-    free points' errors, each limb's reach deficit, torso orientations."""
+    free points' errors, each limb's reach deficit, torso orientations (goal: the
+    ``_Filled`` targets)."""
     skel = st.skel
+    targets, orients, weights, chains = goal.targets, goal.orients, goal.weights, goal.chains
     pts, wp, wm = st.world()
     G = st.T.shape[0]
     points, torso, root_t = roles.points, roles.torso, roles.root_t
@@ -419,8 +425,7 @@ def _torso_rows(st, roles, targets, orients, weights, chains, settings):
     rows = np.zeros(G)
     if roles.free:
         w = np.where(roles.pos[:, roles.free], weights[:, roles.free], 0.0)
-        r, Jc = _rows_point(st, [points[i] for i in roles.free], targets[:, roles.free], w,
-                            torso, root_t, pts, wp, wm, skel, chains)
+        r, Jc = _rows_point(st, [points[i] for i in roles.free], targets[:, roles.free], w, torso, root_t, chains)
         blocks_r.append(r)
         blocks_j.append(Jc)
         rows += 3 * roles.pos[:, roles.free].sum(axis=1)
@@ -469,14 +474,16 @@ def _torso_rows(st, roles, targets, orients, weights, chains, settings):
     return np.concatenate(blocks_r, axis=1), np.concatenate(blocks_j, axis=1), rows
 
 
-def _iterate(state, roles, targets, orients, weights, chains, settings, source_rotations, hinges):
+def _iterate(state, roles, goal, settings, source_rotations, hinges):
     """One round of ALGORITHM.md §6 on every frame of ``state``: the torso DLS, each
-    limb's two-bone solve, limb orientations, the secondaries, joint limits."""
+    limb's two-bone solve, limb orientations, the secondaries, joint limits. goal: the
+    batch's ``_Filled`` targets for these frames."""
     skel = state.skel
     points = roles.points
+    targets, orients, weights = goal.targets, goal.orients, goal.weights
     if roles.torso or roles.root_t:
         _dls(state, roles.torso, roles.root_t,
-             lambda st: _torso_rows(st, roles, targets, orients, weights, chains, settings),
+             lambda st: _torso_rows(st, roles, goal, settings),
              settings, source_rotations, columns=roles.torso_columns, frames=roles.torso_columns.any(axis=1))
     order = roles.limb_order()
     for l, frames in order:
@@ -499,7 +506,7 @@ def _iterate(state, roles, targets, orients, weights, chains, settings, source_r
                 w = np.where(roles.pos[:, [i]], weights[:, [i]], 0.0)
                 _dls(state, params, False,
                      lambda st, i=i, params=params, w=w: (*_rows_point(
-                         st, [points[i]], targets[:, [i]], w, params, False, *st.world(), skel, chains),
+                         st, [points[i]], goal.targets[:, [i]], w, params, False, goal.chains),
                          3.0 * roles.pos[:, i]),
                      settings, source_rotations, columns=cols, frames=sec_frames & frames)
     if settings.limits is not None:
@@ -507,24 +514,50 @@ def _iterate(state, roles, targets, orients, weights, chains, settings, source_r
         state.touch()
 
 
-def solve_batch(skel, translations, rotations, points, targets, orients, weights, settings,
-                source_rotations=None, limbs=None, hinges=None):
-    """IK for G frames over the constrained points ``points`` (K,), the union of what
-    the frames constrain: each frame is solved as it would be alone.
+@dataclass(frozen=True)
+class Goal:
+    """What a batch of G frames is asked, over the constrained points ``points`` (K,),
+    the union of what the frames constrain: targets (G, K, 3) world positions (NaN rows:
+    no position), orients (G, K, 4) world quaternions (NaN rows: none), weights (G, K)."""
+
+    points: list
+    targets: np.ndarray
+    orients: np.ndarray
+    weights: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Filled:
+    """A ``Goal``'s arrays as the solver's rounds read them: absent targets filled
+    (zeros, identity quaternions), and the joints that move each point, ``chains``."""
+
+    targets: np.ndarray
+    orients: np.ndarray
+    weights: np.ndarray
+    chains: dict
+
+    def take(self, idx):
+        """The frames ``idx`` only."""
+        return replace(self, targets=self.targets[idx], orients=self.orients[idx], weights=self.weights[idx])
+
+
+def solve_batch(skel, translations, rotations, goal, settings, source_rotations=None, limbs=None, hinges=None):
+    """IK for G frames over the constrained points of ``goal`` (a ``Goal``): each frame
+    is solved as it would be alone.
 
     translations (G, J, 3), rotations (G, J, 4): the current poses (start and
-    reference). targets (G, K, 3) world positions (NaN rows: no position);
-    orients (G, K, 4) world quaternions (NaN rows: none); weights (G, K).
-    Returns (translations, rotations, position errors (G, K), orientation errors (G, K))."""
+    reference). Returns (translations, rotations, position errors (G, K), orientation
+    errors (G, K))."""
     limbs = find_limbs(skel) if limbs is None else limbs
     hinges = {} if hinges is None else hinges
-    points = [int(p) for p in points]
+    points = [int(p) for p in goal.points]
+    targets, orients = goal.targets, goal.orients
     pos = ~np.isnan(targets[:, :, 0])
     ori = ~np.isnan(orients[:, :, 0])
     chains = {p: set(rotation_chain(skel, p)) for p in points}
     roles = _roles(skel, points, pos, ori, limbs, chains)
-    filled_t = np.where(pos[..., None], targets, 0.0)
-    filled_o = np.where(ori[..., None], orients, quat.identity(ori.shape))
+    filled = _Filled(np.where(pos[..., None], targets, 0.0), np.where(ori[..., None], orients, quat.identity(ori.shape)),
+                     goal.weights, chains)
     T = np.array(translations, dtype=float)
     R = np.array(rotations, dtype=float)
     L = settings.length
@@ -538,8 +571,7 @@ def solve_batch(skel, translations, rotations, points, targets, orients, weights
             break
         state = _State(skel, T[idx], R[idx])
         src = None if source_rotations is None else source_rotations[idx]
-        _iterate(state, roles.take(idx), filled_t[idx], filled_o[idx], weights[idx], chains, settings.frames(idx), src,
-                 hinges)
+        _iterate(state, roles.take(idx), filled.take(idx), settings.frames(idx), src, hinges)
         T[idx], R[idx] = state.T, state.R
         pe, oe = _errors(state, points, targets[idx], orients[idx])
         score = np.maximum(pe.max(axis=1, initial=0), oe.max(axis=1, initial=0) * L)
@@ -586,8 +618,8 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
                 if c.orientation is not None:
                     oq[r, i] = quat.normalize(np.asarray(c.orientation, dtype=float))
         src = None if source_rotations is None else source_rotations[rows]
-        Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], pts, tg, oq, wt, settings.frames(rows), src, limbs,
-                                     hinges)
+        Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], Goal(pts, tg, oq, wt), settings.frames(rows), src,
+                                     limbs, hinges)
         T[rows] = Tg
         R[rows] = Rg
         for r, g in enumerate(rows):

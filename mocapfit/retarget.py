@@ -39,7 +39,7 @@ from .carriage import carriage
 from .constraints import Constraint
 from .contacts import detect_contacts, foot_points
 from .errors import MocapfitError
-from .fitter import fit
+from .fitter import FitOptions, fit
 from .mapping import JointMap, build_map
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
@@ -302,5 +302,5 @@ def hand_constraints(jmap, spos, tpos, scale):
 
 def _fit(motion, constraints, max_levels, tolerance, on_level=None):
     """The fitted motion (no Euler hint) and the FitResult."""
-    res = fit(motion, constraints, max_levels=max_levels, tolerance=tolerance, on_level=on_level)
+    res = fit(motion, constraints, FitOptions(max_levels=max_levels, tolerance=tolerance), on_level=on_level)
     return res.motion.replace(euler_hint=None), res

@@ -44,7 +44,7 @@ from .bodymodel import body_of
 from .carriage import calibration_frames, carriage
 from .contacts import contact_mask, foot_points, min_plant_frames
 from .errors import MocapfitError
-from .fitter import fit
+from .fitter import FitOptions, fit
 from .fk import points_reusing
 from .flight import ballistic
 from .metrics import joint_accelerations
@@ -350,7 +350,8 @@ def _warp(initial, cons, spacing, ramp_frames, **fit_args):
     constraint rows, the fitter's units, its tolerance in file units, and [(the fitted
     motion, its positions)] when the fit has them all, else [])."""
     m0, pos0 = initial
-    res = fit(m0, cons, positions=pos0, **fit_args)
+    on_level = fit_args.pop("on_level", None)  # the stitch's fit_options may carry the progress callback
+    res = fit(m0, cons, FitOptions(**fit_args), on_level=on_level, positions=pos0)
     motion, reach = confine(m0, res.motion, [c.frame for c in cons],
                             int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
     rep = res.to_dict()

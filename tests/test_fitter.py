@@ -19,7 +19,7 @@ from mocapfit import constraints as C
 from mocapfit import bspline, metrics, topology
 from mocapfit.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.fitter import MEASURE_FRAMES, default_tolerance, fit
+from mocapfit.fitter import MEASURE_FRAMES, FitOptions, default_tolerance, fit
 from mocapfit.formats import load_motion
 from mocapfit.warp import FrameEdits, WarpLevel
 
@@ -188,6 +188,31 @@ def test_explicit_tolerance_units_and_spacing(walk):
     assert r.levels[0]["max_error"] < 1e-9 and len(r.levels) == 1
     r2 = fit(walk, cons, tolerance=0.5, max_levels=2)
     assert r2.tolerance == 0.5 and r2.satisfied
+
+
+def test_fit_options_record_gives_the_keyword_fit_and_refuses_bad_settings(walk):
+    """``fit(m, cons, FitOptions(...))`` is the keyword call, field for field (keywords
+    override a record's fields), and bad settings are refused in one place, before work."""
+    pts = walk.world_positions(True)
+    rh = walk.skeleton.index("RightHand")
+    cons = [C.Constraint(rh, f, pts[f, rh] + [0.0, 1.0, 0.0]) for f in (150, 151)]
+    by_keywords = fit(walk, cons, max_levels=2, coarsest_frames_per_knot=32, tolerance=0.01)
+    by_record = fit(walk, cons, FitOptions(max_levels=2, coarsest_frames_per_knot=32, tolerance=0.01))
+    overridden = fit(walk, cons, FitOptions(max_levels=5, coarsest_frames_per_knot=32), max_levels=2, tolerance=0.01)
+    for r in (by_record, overridden):
+        assert np.array_equal(r.motion.rotations, by_keywords.motion.rotations)
+        assert np.array_equal(r.motion.translations, by_keywords.motion.translations)
+        assert [c["error"] for c in r.constraints] == [c["error"] for c in by_keywords.constraints]
+    assert len(by_keywords.levels) <= 2 and by_keywords.levels[0]["frames_per_knot"] == 32.0
+    assert FitOptions(**FitOptions(max_levels=3).to_dict()) == FitOptions(max_levels=3)
+    for bad, words in [(dict(method="cubic"), "unknown fit method 'cubic'"),
+                       (dict(tolerance=-1.0), "tolerance must be positive, got -1.0"),
+                       (dict(max_levels=0), "max_levels must be at least 1, got 0"),
+                       (dict(pop_window_seconds=0.0), "pop_window_seconds must be positive, got 0.0")]:
+        with pytest.raises(MocapfitError, match=words):
+            FitOptions(**bad)
+    with pytest.raises(TypeError):
+        fit(walk, cons, max_level=2)  # a misspelt setting is no silent default
 
 
 def test_joint_weights_keep_a_joint_still(walk):
