@@ -7,12 +7,14 @@ The walk and the run fixtures (CMU subject 02) looped to 1200 frames each (10 s 
 fitter's levels and exact pass, metrics). Baseline, measured in the same run in
 interleaved rounds: ``stitch(..., method="crossfade")`` of the same clips (the same
 transition search and report, no fitting). Prints the best of R rounds of each, their
-ratio, and the stitch's max constraint error; ``--profile`` prints the top of a
+ratio, wall clock and CPU time (``time.process_time``: the machine's other load counts
+less), and the stitch's max constraint error; ``--profile`` prints the top of a
 cProfile of one stitch. Issue 16's target: the stitch under 1 s on this 2-core machine.
 """
 
 import argparse
 import cProfile
+import os
 import pstats
 import sys
 import time
@@ -40,20 +42,24 @@ def main():
     walk, run, a, b = clips()
     stitch([walk[:200], run[:100]])  # first-call imports and caches out of the timing
     best = {"warp": None, "crossfade": None}
+    cpu = {"warp": None, "crossfade": None}
     result = None
     for _ in range(args.rounds):
         for method in best:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             res = stitch([a, b]) if method == "warp" else stitch([a, b], method="crossfade")
-            dt = time.perf_counter() - t
+            dt, dc = time.perf_counter() - t, time.process_time() - c
             best[method] = dt if best[method] is None else min(best[method], dt)
+            cpu[method] = dc if cpu[method] is None else min(cpu[method], dc)
             if method == "warp":
                 result = res
     errors = [c["error"] for c in result.constraints]
-    print(f"clips: {a.num_frames} + {b.num_frames} frames at {a.fps:.0f} fps")
+    print(f"clips: {a.num_frames} + {b.num_frames} frames at {a.fps:.0f} fps; load {os.getloadavg()[0]:.1f}")
     print(f"stitch (warp)  {best['warp']:.3f} s   crossfade {best['crossfade']:.3f} s   "
-          f"ratio {best['warp'] / best['crossfade']:.2f}   max constraint error "
-          f"{max(errors, default=float('nan')):.3g} units   (best of {args.rounds})")
+          f"ratio {best['warp'] / best['crossfade']:.2f}   (wall, best of {args.rounds})")
+    print(f"stitch (warp)  {cpu['warp']:.3f} s   crossfade {cpu['crossfade']:.3f} s   "
+          f"ratio {cpu['warp'] / cpu['crossfade']:.2f}   (CPU, best of {args.rounds})   max constraint error "
+          f"{max(errors, default=float('nan')):.3g} units")
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()

@@ -76,14 +76,23 @@ class SourceRows:
 
     def __getitem__(self, frames):
         if self.kept is None:
-            return self.motion[frames]
-        return self.motion[np.searchsorted(self.kept, frames)]
+            return rows_of(self.motion, frames)
+        return rows_of(self.motion, np.searchsorted(self.kept, frames))
 
     def points_at(self, frames):
         """The source's world positions with End Sites at ``frames`` (n, J+E, 3)."""
         if self.points is not None:
-            return self.points[frames]
+            return np.take(self.points, frames, axis=0)
         return self[frames].world_positions(include_end_sites=True)
+
+
+def rows_of(motion, frames):
+    """``motion[frames]`` for sorted distinct ``frames``: a view when they are one run
+    (a region covering the clip is its arrays, not a copy of them)."""
+    frames = np.asarray(frames)
+    if len(frames) and frames[-1] - frames[0] + 1 == len(frames):
+        return motion[int(frames[0]):int(frames[-1]) + 1]
+    return motion[frames]
 
 
 def pop_windows(motion, pop_window_seconds, free_window_seconds=FREE_WINDOW_SECONDS):
@@ -254,7 +263,7 @@ def _judge(current, problem, cand, known):
     known: ``fk.points_reusing`` references of it (rows numbered by clip frame)."""
     w, wf = pop_windows(current, problem.options.pop_window_seconds)
     frames, broken = region(cand.fr, max(w, wf) + 3, current.num_frames)
-    cur_r, src_r = current[frames], problem.source[frames]
+    cur_r, src_r = rows_of(current, frames), problem.source[frames]
     src_points = problem.source.points_at(frames)
     cur_points = points_reusing(cur_r, (src_r, src_points, frames), *known, frames=frames)
     zero = broken | (frames <= problem.calib)  # no acceleration there to judge by (see frame_peaks)

@@ -95,13 +95,31 @@ def world_transforms(skeleton, translations, rotations):
 
 def _world_rotations_into(parents, rotations, out):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
-    Component-major while composing: ``quat.mul`` then works on contiguous runs of
-    frames (2.4x faster than on the (f, 4) rows; the same products, bit for bit)."""
+    Component-major while composing: each joint's product is ``quat.mul``'s formula,
+    term for term (the same bits), on contiguous runs of frames, with no per-joint
+    reshaping (the IK composes small batches, where that overhead was the cost)."""
     q = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))  # (4, J, f)
-    world = np.empty_like(q)
+    world = np.empty_like(q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
+    tmp = np.empty(q.shape[2:], dtype=world.dtype)
+    mul, add, sub = np.multiply, np.add, np.subtract
     for j in range(1, q.shape[1]):
-        world[:, j] = quat.mul(np.moveaxis(world[:, parents[j]], 0, -1), np.moveaxis(q[:, j], 0, -1)).T
+        ax, ay, az, aw = world[:, parents[j]]
+        bx, by, bz, bw = q[:, j]
+        x, y, z, w = world[:, j]
+        # x = aw bx + ax bw + ay bz - az by, summed left to right as quat.mul does.
+        add(mul(aw, bx, out=x), mul(ax, bw, out=tmp), out=x)
+        add(x, mul(ay, bz, out=tmp), out=x)
+        sub(x, mul(az, by, out=tmp), out=x)
+        sub(mul(aw, by, out=y), mul(ax, bz, out=tmp), out=y)
+        add(y, mul(ay, bw, out=tmp), out=y)
+        add(y, mul(az, bx, out=tmp), out=y)
+        add(mul(aw, bz, out=z), mul(ax, by, out=tmp), out=z)
+        sub(z, mul(ay, bx, out=tmp), out=z)
+        add(z, mul(az, bw, out=tmp), out=z)
+        sub(mul(aw, bw, out=w), mul(ax, bx, out=tmp), out=w)
+        sub(w, mul(ay, by, out=tmp), out=w)
+        sub(w, mul(az, bz, out=tmp), out=w)
     out[...] = np.transpose(world, (2, 1, 0))
 
 
@@ -189,22 +207,43 @@ def points_reusing(motion, *refs, frames=None):
     its rows' frames ``(F',)``; ``frames (F,)`` numbers ``motion``'s rows the same way
     (default 0..F-1 for both). A row takes the points of the first reference row of its
     frame whose pose is the same bits. The cost follows what changed; the result is the
-    full computation's bit for bit."""
+    full computation's bit for bit. (Rows are gathered with ``np.take`` into the result
+    or copied under a mask: a fancy-indexed copy of a long clip's points costs more than
+    its forward kinematics.)"""
     F = len(motion.translations)
-    frames = np.arange(F) if frames is None else np.asarray(frames)
     out = np.empty((F, len(motion.skeleton.parents) + len(motion.skeleton.end_site_parents), 3))
-    todo = np.arange(F)
+    done = np.zeros(F, dtype=bool)
     for ref, ref_points, *ref_frames in refs:
-        labels = ref_frames[0] if ref_frames else np.arange(len(ref.translations))
-        order = np.argsort(labels, kind="stable")
-        at = np.clip(np.searchsorted(labels, frames[todo], sorter=order), 0, max(len(labels) - 1, 0))
-        src = order[at] if len(labels) else at
-        found = (labels[src] == frames[todo]) if len(labels) else np.zeros(len(todo), dtype=bool)
-        rows, src = todo[found], src[found]
-        same = same_poses(motion.translations[rows], motion.rotations[rows], ref.translations[src],
-                          ref.rotations[src])
-        out[rows[same]] = ref_points[src[same]]
-        todo = np.setdiff1d(todo, rows[same], assume_unique=True)
-    if len(todo):
-        out[todo] = world_positions(motion.skeleton, motion.translations[todo], motion.rotations[todo], True)
+        if frames is None and not ref_frames:  # row f is frame f in both
+            n = min(F, len(ref.translations))
+            same = same_poses(motion.translations[:n], motion.rotations[:n], ref.translations[:n],
+                              ref.rotations[:n]) & ~done[:n]
+            np.copyto(out[:n], ref_points[:n], where=same[:, None, None])
+            done[:n] |= same
+            continue
+        rows, src = _matching_rows(np.arange(F) if frames is None else np.asarray(frames),
+                                   ref_frames[0] if ref_frames else np.arange(len(ref.translations)), ~done)
+        same = same_poses(np.take(motion.translations, rows, axis=0), np.take(motion.rotations, rows, axis=0),
+                          np.take(ref.translations, src, axis=0), np.take(ref.rotations, src, axis=0))
+        out[rows[same]] = np.take(ref_points, src[same], axis=0)
+        done[rows[same]] = True
+    todo = np.flatnonzero(~done)
+    if len(todo) == F:
+        out[:] = world_positions(motion.skeleton, motion.translations, motion.rotations, True)
+    elif len(todo):
+        out[todo] = world_positions(motion.skeleton, np.take(motion.translations, todo, axis=0),
+                                    np.take(motion.rotations, todo, axis=0), True)
     return out
+
+
+def _matching_rows(frames, ref_frames, wanted):
+    """(rows, src): the rows of ``frames`` (F,) among ``wanted (F,) bool`` whose frame is
+    one of ``ref_frames`` (F',) and, for each, the reference row of that frame."""
+    order = np.argsort(ref_frames, kind="stable")
+    rows = np.flatnonzero(wanted)
+    if not len(ref_frames):
+        return rows[:0], rows[:0]
+    at = np.clip(np.searchsorted(ref_frames, frames[rows], sorter=order), 0, len(ref_frames) - 1)
+    src = order[at]
+    found = ref_frames[src] == frames[rows]
+    return rows[found], src[found]
