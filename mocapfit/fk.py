@@ -46,22 +46,25 @@ def _local_matrices(rotations):
     return m
 
 
-def _chain_block(parents, translations, rotations):
+def _chain_block(parents, translations, rotations, joints=None):
     """World positions ``(J, 3, f)`` and rotation matrices ``(J, 3, 3, f)`` of one block
-    of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``).
+    of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``); joints: None (all),
+    or the sorted joints wanted, closed under parents (the others are left NaN).
 
     Component-major: a joint's 3x3 product is nine multiply-adds over runs of frames
     (numpy's stacked matmul costs about 160 ns per 3x3 product, four times more). Each
     element is the plain left-to-right sum ``a0 b0 + a1 b1 + a2 b2``."""
     local_m = _local_matrices(rotations)
     local_t = np.ascontiguousarray(np.transpose(translations, (1, 2, 0)))
-    world_m = np.empty_like(local_m)
-    world_p = np.empty_like(local_t)
+    if joints is None:
+        world_m, world_p = np.empty_like(local_m), np.empty_like(local_t)
+    else:
+        world_m, world_p = np.full_like(local_m, np.nan), np.full_like(local_t, np.nan)
     world_m[0] = local_m[0]
     world_p[0] = local_t[0]
     tmp_m = np.empty(local_m.shape[1:])
     tmp_p = np.empty(local_t.shape[1:])
-    for j in range(1, len(parents)):
+    for j in (range(1, len(parents)) if joints is None else joints[joints > 0]):
         p = parents[j]
         P, L, W = world_m[p], local_m[j], world_m[j]
         np.multiply(P[:, 0:1], L[0:1], out=W)
@@ -75,35 +78,50 @@ def _chain_block(parents, translations, rotations):
     return world_p, world_m
 
 
-def _chain(parents, translations, rotations):
-    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3)."""
+def _chain(parents, translations, rotations, joints=None):
+    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (of ``joints``
+    only, see ``_chain_block``)."""
     F, J = translations.shape[:2]
     world_p = np.empty((F, J, 3))
     world_m = np.empty((J, F, 3, 3))  # joint-major, returned as a frame-major view
     for f0, f1 in _blocks(F):
-        wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1])
+        wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1], joints)
         world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
         world_m[:, f0:f1] = np.transpose(wm, (0, 3, 1, 2))
     return world_p, np.moveaxis(world_m, 0, 1)
 
 
-def world_transforms(skeleton, translations, rotations):
+def world_transforms(skeleton, translations, rotations, joints=None):
     """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (column
-    vectors: ``p_world = R @ p_local + t``)."""
-    return _chain(skeleton.parents, translations, rotations)
+    vectors: ``p_world = R @ p_local + t``). joints: None, or the joints wanted (sorted,
+    closed under parents, e.g. ``ancestors``): the others are NaN, and the cost is theirs
+    alone (the IK reads only the chains of the points it places)."""
+    return _chain(skeleton.parents, translations, rotations, None if joints is None else np.asarray(joints))
 
 
-def _world_rotations_into(parents, rotations, out):
+def ancestors(parents, joints):
+    """(n,) sorted: ``joints`` and every joint above them (the root included)."""
+    keep = np.zeros(len(parents), dtype=bool)
+    for j in joints:
+        j = int(j)
+        while j >= 0 and not keep[j]:
+            keep[j] = True
+            j = int(parents[j])
+    return np.flatnonzero(keep)
+
+
+def _world_rotations_into(parents, rotations, out, joints=None):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
     Component-major while composing: each joint's product is ``quat.mul``'s formula,
     term for term (the same bits), on contiguous runs of frames, with no per-joint
     reshaping (the IK composes small batches, where that overhead was the cost)."""
     q = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))  # (4, J, f)
-    world = np.empty_like(q, dtype=np.result_type(q, 1.0))
+    world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
+        q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
     tmp = np.empty(q.shape[2:], dtype=world.dtype)
     mul, add, sub = np.multiply, np.add, np.subtract
-    for j in range(1, q.shape[1]):
+    for j in (range(1, q.shape[1]) if joints is None else joints[joints > 0]):
         ax, ay, az, aw = world[:, parents[j]]
         bx, by, bz, bw = q[:, j]
         x, y, z, w = world[:, j]
@@ -123,12 +141,14 @@ def _world_rotations_into(parents, rotations, out):
     out[...] = np.transpose(world, (2, 1, 0))
 
 
-def world_rotations(parents, rotations):
-    """World rotations (F, J, 4): each joint's local rotation composed down its chain."""
+def world_rotations(parents, rotations, joints=None):
+    """World rotations (F, J, 4): each joint's local rotation composed down its chain
+    (joints: as for ``world_transforms``)."""
     rotations = np.asarray(rotations)
     out = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    joints = None if joints is None else np.asarray(joints)
     for f0, f1 in _blocks(len(rotations)):
-        _world_rotations_into(parents, rotations[f0:f1], out[f0:f1])
+        _world_rotations_into(parents, rotations[f0:f1], out[f0:f1], joints)
     return out
 
 

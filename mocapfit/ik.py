@@ -30,7 +30,7 @@ import numpy as np
 
 from . import quat
 from .constraints import merge_duplicates
-from .fk import world_rotations, world_transforms
+from .fk import ancestors, world_rotations, world_transforms
 from .limbs import find_limbs, limb_of_point
 from .limits import enforce
 from .topology import descendants, rotation_chain
@@ -83,23 +83,28 @@ def _arc(u, v):
 
 
 class _State:
-    """Local pose of a batch of G frames and its world transforms (recomputed lazily)."""
+    """Local pose of a batch of G frames and its world transforms (recomputed lazily).
+    joints: None, or the joints whose world transforms the solve reads (``fk.ancestors``
+    of its constrained points): only theirs are computed, the others are NaN."""
 
-    def __init__(self, skel, translations, rotations):
+    def __init__(self, skel, translations, rotations, joints=None):
         self.skel = skel
         self.T = np.array(translations, dtype=float)
         self.R = np.array(rotations, dtype=float)
+        self.joints = joints
         self._world = None
+        self._quats = None
 
     def touch(self):
         """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
         self._world = None
+        self._quats = None
 
     def world(self):
         """``(points (B, P, 3), joint positions (B, J, 3), joint matrices (B, J, 3, 3))``
         in world space (P: joints, then End Sites), cached until ``touch``."""
         if self._world is None:
-            wp, wm = world_transforms(self.skel, self.T, self.R)
+            wp, wm = world_transforms(self.skel, self.T, self.R, self.joints)
             par = self.skel.end_site_parents
             if len(par):
                 ends = wp[:, par] + np.einsum("feab,eb->fea", wm[:, par], self.skel.end_site_offsets)
@@ -110,8 +115,11 @@ class _State:
         return self._world
 
     def world_quats(self):
-        """(B, J, 4) world joint rotations, quaternions (x, y, z, w)."""
-        return world_rotations(self.skel.parents, self.R)
+        """(B, J, 4) world joint rotations, quaternions (x, y, z, w), cached until
+        ``touch``."""
+        if self._quats is None:
+            self._quats = world_rotations(self.skel.parents, self.R, self.joints)
+        return self._quats
 
 
 # -- the problem of one batch ----------------------------------------------------------
@@ -235,7 +243,7 @@ def solve_limb(state, limb, point, target, hinge_axis=None, passes=2, frames=Non
         idx = np.flatnonzero(todo)
         if not len(idx):
             break
-        part = _State(skel, state.T[idx], state.R[idx]) if len(idx) < len(todo) else state
+        part = _State(skel, state.T[idx], state.R[idx], state.joints) if len(idx) < len(todo) else state
         met = _two_bone_pass(part, limb, point, target[idx], hinge_axis)
         if part is not state:
             state.R[idx] = part.R
@@ -561,7 +569,10 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     T = np.array(translations, dtype=float)
     R = np.array(rotations, dtype=float)
     L = settings.length
-    pos_err, ori_err = _errors(_State(skel, T, R), points, targets, orients)
+    # The world transforms the solve reads: the chains of its points (End Sites' joints).
+    joints = ancestors(skel.parents, [p if p < skel.num_joints else skel.end_site_parents[p - skel.num_joints]
+                                      for p in points])
+    pos_err, ori_err = _errors(_State(skel, T, R, joints), points, targets, orients)
     best_score = np.maximum(pos_err.max(axis=1, initial=0), ori_err.max(axis=1, initial=0) * L)
     best = [T.copy(), R.copy(), pos_err, ori_err]
     live = np.ones(len(T), dtype=bool)  # every frame takes at least one round
@@ -569,7 +580,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
         idx = np.flatnonzero(live)
         if not len(idx):
             break
-        state = _State(skel, T[idx], R[idx])
+        state = _State(skel, T[idx], R[idx], joints)
         src = None if source_rotations is None else source_rotations[idx]
         _iterate(state, roles.take(idx), filled.take(idx), settings.frames(idx), src, hinges)
         T[idx], R[idx] = state.T, state.R
