@@ -230,12 +230,19 @@ def _free_joints(skel, cons):
     """(n, J) bool: per candidate frame, the joints outside the limbs its constraints
     ``cons`` (a list per frame) are on."""
     limbs = find_limbs(skel)
+    held = {}  # per point: (J,) bool, the joints its constraint holds to its limb
+
+    def of(p):
+        if p not in held:
+            lb = limb_of_point(skel, p, limbs)
+            held[p] = (descendants(skel, lb[0]) if lb is not None else np.isin(
+                np.arange(skel.num_joints), rotation_chain(skel, p) + [point_joint(skel, p)]))
+        return held[p]
+
     free = np.ones((len(cons), skel.num_joints), dtype=bool)
     for i, cs in enumerate(cons):
         for c in cs:
-            lb = limb_of_point(skel, c.point, limbs)
-            free[i] &= ~(descendants(skel, lb[0]) if lb is not None else np.isin(
-                np.arange(skel.num_joints), rotation_chain(skel, c.point) + [point_joint(skel, c.point)]))
+            free[i] &= ~of(c.point)
     return free
 
 

@@ -120,14 +120,21 @@ def _speaking_channels(targets):
     that move its constrained points. Other channels get no sample there, so that
     constraints on one limb do not pin another."""
     skel = targets.skeleton
-    channels = np.zeros((len(targets.frames), skel.num_joints + 1), dtype=bool)
-    for c, r in zip(targets.list, targets.row):
-        chain = rotation_chain(skel, c.point)
-        if c.position is not None:
-            channels[r, 0] = True
-            channels[r, 1 + np.asarray(chain, dtype=int)] = True
-        if c.orientation is not None:
-            channels[r, 1 + np.asarray(list(chain) + [c.point], dtype=int)] = True
+    J = skel.num_joints
+    moves = {}  # per point: (J+1,) bool, its position's channels (a held foot is hundreds of rows)
+    for p in np.unique(targets.point):
+        moves[int(p)] = np.zeros(J + 1, dtype=bool)
+        moves[int(p)][1 + np.asarray(rotation_chain(skel, int(p)), dtype=int)] = True
+    has_p = ~np.isnan(targets.pos[:, 0])
+    has_o = ~np.isnan(targets.ori[:, 0])
+    per_row = np.array([moves[int(p)] for p in targets.point]).reshape(-1, J + 1)
+    channels = np.zeros((len(targets.frames), J + 1), dtype=bool)
+    np.logical_or.at(channels, targets.row[has_p], per_row[has_p])
+    channels[targets.row[has_p], 0] = True
+    # An orientation moves the chain and the joint itself.
+    own = np.zeros_like(per_row)
+    own[np.flatnonzero(has_o), 1 + targets.point[has_o]] = True
+    np.logical_or.at(channels, targets.row[has_o], per_row[has_o] | own[has_o])
     return channels
 
 
