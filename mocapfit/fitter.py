@@ -127,7 +127,7 @@ def _speaking_channels(targets):
         moves[int(p)][1 + np.asarray(rotation_chain(skel, int(p)), dtype=int)] = True
     has_p = ~np.isnan(targets.pos[:, 0])
     has_o = ~np.isnan(targets.ori[:, 0])
-    per_row = np.array([moves[int(p)] for p in targets.point]).reshape(-1, J + 1)
+    per_row = np.array([moves[int(p)] for p in targets.point], dtype=bool).reshape(-1, J + 1)
     channels = np.zeros((len(targets.frames), J + 1), dtype=bool)
     np.logical_or.at(channels, targets.row[has_p], per_row[has_p])
     channels[targets.row[has_p], 0] = True
