@@ -110,6 +110,15 @@ def ancestors(parents, joints):
     return np.flatnonzero(keep)
 
 
+# quat.mul's terms per component of a * b (x, y, z, w = 0..3): the first product, then
+# (add or subtract, a's component, b's component) in its order.
+_ADD, _SUB = np.add, np.subtract
+_HAMILTON = (((3, 0), (_ADD, 0, 3), (_ADD, 1, 2), (_SUB, 2, 1)),
+             ((3, 1), (_SUB, 0, 2), (_ADD, 1, 3), (_ADD, 2, 0)),
+             ((3, 2), (_ADD, 0, 1), (_SUB, 1, 0), (_ADD, 2, 3)),
+             ((3, 3), (_SUB, 0, 0), (_SUB, 1, 1), (_SUB, 2, 2)))
+
+
 def _world_rotations_into(parents, rotations, out, joints=None):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
     Component-major while composing: each joint's product is ``quat.mul``'s formula,
@@ -120,24 +129,12 @@ def _world_rotations_into(parents, rotations, out, joints=None):
         q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
     tmp = np.empty(q.shape[2:], dtype=world.dtype)
-    mul, add, sub = np.multiply, np.add, np.subtract
     for j in (range(1, q.shape[1]) if joints is None else joints[joints > 0]):
-        ax, ay, az, aw = world[:, parents[j]]
-        bx, by, bz, bw = q[:, j]
-        x, y, z, w = world[:, j]
-        # x = aw bx + ax bw + ay bz - az by, summed left to right as quat.mul does.
-        add(mul(aw, bx, out=x), mul(ax, bw, out=tmp), out=x)
-        add(x, mul(ay, bz, out=tmp), out=x)
-        sub(x, mul(az, by, out=tmp), out=x)
-        sub(mul(aw, by, out=y), mul(ax, bz, out=tmp), out=y)
-        add(y, mul(ay, bw, out=tmp), out=y)
-        add(y, mul(az, bx, out=tmp), out=y)
-        add(mul(aw, bz, out=z), mul(ax, by, out=tmp), out=z)
-        sub(z, mul(ay, bx, out=tmp), out=z)
-        add(z, mul(az, bw, out=tmp), out=z)
-        sub(mul(aw, bw, out=w), mul(ax, bx, out=tmp), out=w)
-        sub(w, mul(ay, by, out=tmp), out=w)
-        sub(w, mul(az, bz, out=tmp), out=w)
+        a, b = tuple(world[:, parents[j]]), tuple(q[:, j])
+        for c, (i0, j0), *rest in zip(world[:, j], *zip(*_HAMILTON)):
+            np.multiply(a[i0], b[j0], out=c)
+            for op, i, m in rest:  # left to right, as quat.mul sums
+                op(c, np.multiply(a[i], b[m], out=tmp), out=c)
     out[...] = np.transpose(world, (2, 1, 0))
 
 
