@@ -242,7 +242,7 @@ def _problem(motion, constraints, options, positions):
           else default_coarsest_spacing(F, motion.fps))
     levels = levels_to_finest(h0) if options.max_levels is None else int(options.max_levels)
     return FitProblem(targets, _speaking_channels(targets), tol, ori_tol, height, settings,
-                      {} if limits is None else limits.hinge_table(), motion.rotations[targets.frames], source,
+                      {} if limits is None else limits.hinge_table(), np.take(motion.rotations, targets.frames, axis=0), source,
                       calib, level_spacings(h0, levels), options)
 
 
@@ -256,7 +256,7 @@ class _Tracked:
         self.rows_o = np.zeros(len(targets.frames), dtype=bool)
         self.rows_o[targets.row[~np.isnan(targets.ori[:, 0])]] = True
         self.sub = self.points = self.rotations = None
-        self.given = None if positions is None else positions[targets.frames]
+        self.given = None if positions is None else np.take(positions, targets.frames, axis=0)
 
     def known(self):
         """The reference of the positions kept (``fk.points_reusing``'s, rows numbered
