@@ -190,7 +190,8 @@ class FitProblem:
     and ``ori_tol`` (radians); the body ``height`` (file units); the IK ``settings`` and
     ``hinges`` table (built once); the source rotations at the constrained frames
     ``source_rot (C, J, 4)`` (limits measured from the source refer to them); the
-    source's rows for the exact pass (``exact.SourceRows``) and its leading
+    source's rows for the exact pass (``exact.SourceRows``, with the source's world
+    positions when they were given or measured: a clip up to ``MEASURE_FRAMES``) and its leading
     calibration frames ``calib``; the knot ``spacings`` of the levels; the options."""
 
     targets: ConstraintSet
@@ -219,6 +220,8 @@ def _problem(motion, constraints, options, positions):
     measured = _measured(motion)
     measured_pos = (positions if positions is not None and measured is motion
                     else measured.world_positions(include_end_sites=True))
+    if positions is None and measured is motion:
+        positions = measured_pos  # the source's positions, for the constrained frames and the exact pass too
     height = analysis.body_height(measured, measured_pos)
     tol = default_tolerance(motion, height, _mpu(motion, options)) if options.tolerance is None else float(options.tolerance)
     if not tol > 0:
@@ -343,7 +346,7 @@ def fit(motion, constraints, options=None, *, on_level=None, positions=None, **s
     t_start = time.perf_counter()
     problem = _problem(motion, constraints, options, positions)
     targets, F = problem.targets, motion.num_frames
-    tracked = _Tracked(targets, positions)
+    tracked = _Tracked(targets, problem.source.points)
     warp, levels = Warp(), []
     current = motion  # until a level changes it; then (unless in place) one copy, changed level by level
     got, pe, oe = tracked.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))

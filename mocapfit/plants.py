@@ -27,6 +27,7 @@ from .align import GroundTransform
 from .analysis import body_height
 from .constraints import Constraint
 from .contacts import runs
+from .fk import world_points_and_rotations
 from .topology import point_joint
 
 # A target foot point deeper below the floor than the source's by more than this fraction
@@ -293,8 +294,7 @@ def floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t,
     (each side's units); scale: target units per source unit; anchors: ``foot_anchors``;
     tolerance: target units (default ``FLOOR_TOLERANCE`` of the body height). Returns
     (constraints, number changed)."""
-    tpos = fitted.world_positions(include_end_sites=True)
-    _, trot = fitted.fk()
+    tpos, trot = world_points_and_rotations(fitted.skeleton, fitted.translations, fitted.rotations)
     allowed = floor_t + scale * np.minimum(spos[:, sfeet, up].min(axis=1) - floor_s, 0.0)  # (F,)
     tol = FLOOR_TOLERANCE * body_height(fitted, tpos, up) if tolerance is None else tolerance
     # Frames where the source itself is below its floor (CMU's T-pose frame 0 stands

@@ -40,6 +40,7 @@ from .constraints import Constraint
 from .contacts import detect_contacts, foot_points
 from .errors import MocapfitError
 from .fitter import FitOptions, fit
+from .fk import world_points_and_rotations
 from .mapping import JointMap, build_map
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
@@ -144,13 +145,15 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
     # Up axes (stated by a file, else from each body): a Z-up source drives a Y-up
     # target standing up in the target's world.
     tup = up_axis_index(tmotion if tmotion is not None else Motion.rest(tskel))
-    sup = up_axis_index(source)
+    spos = source.world_positions(include_end_sites=True)  # once: the up axis, the floor, the plants
+    sup = up_axis_index(source, spos)
     notes = []
     if tup != sup:
         source = turn_up(source, sup, tup)
+        spos = source.world_positions(include_end_sites=True)
         notes.append(f"the source is {'XYZ'[sup]}-up and the target {'XYZ'[tup]}-up: the source was turned "
                      f"to {'XYZ'[tup]}-up first")
-    result, spos, tpos = _initial_result(source, tskel, tmotion, jmap, source_rest, target_rest, align_bones,
+    result, spos, tpos = _initial_result((source, spos), tskel, tmotion, jmap, source_rest, target_rest, align_bones,
                                          contact_thresholds, notes)
     if not fit_plants and not hands:
         return result
@@ -177,20 +180,20 @@ def _retarget_bodies(jmap, source_carriage, target_carriage, options):
     return res
 
 
-def _initial_result(source, tskel, tmotion, jmap, source_rest, target_rest, align_bones, contact_thresholds,
+def _initial_result(posed, tskel, tmotion, jmap, source_rest, target_rest, align_bones, contact_thresholds,
                     notes):
     """Steps 1 and 2 and the plant detection: a RetargetResult whose motion is the
     initial one (rotations transferred, root scaled and lifted), with the source's
     contacts; and the source's and the initial motion's world positions (F, P, 3) (each
-    in its file units)."""
+    in its file units). posed: (the source, its world positions with End Sites)."""
+    source, spos = posed
     source_rest = source_rest or rest_pose(source.skeleton)
     target_rest = target_rest or rest_pose(tskel)
     F = source.num_frames
     rotations = transfer_rotations(source, jmap, source_rest, target_rest, align_bones)
     ess = jmap.essential()
     scale = leg_length(tskel, ess, 1) / leg_length(source.skeleton, ess, 0)
-    up = up_axis_index(source)
-    spos = source.world_positions(include_end_sites=True)
+    up = up_axis_index(source, spos)
     sfeet = foot_points(source.skeleton)
     tfeet = foot_points(tskel)
     if not sfeet or not tfeet:
@@ -205,7 +208,7 @@ def _initial_result(source, tskel, tmotion, jmap, source_rest, target_rest, alig
                      up_axis=source.up_axis)
     tpos = initial.world_positions(include_end_sites=True)
     floor_t = scale * floor_s
-    contacts = detect_contacts(source, points=sfeet, up=up, **(contact_thresholds or {}))
+    contacts = detect_contacts(source, points=sfeet, up=up, positions=spos, **(contact_thresholds or {}))
     shift = np.zeros(3)
     shift[up] = _root_lift(contacts, ess, spos, tpos, source.skeleton, tskel, floor_s, floor_t, scale, up, tfeet)
     if abs(shift[up]) > 0:
@@ -227,7 +230,7 @@ def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, t
     sfeet, tfeet = foot_points(source.skeleton), foot_points(initial.skeleton)
     pmap = point_map(jmap)
     anchors = foot_anchors(initial.skeleton, tfeet + [q for q in pmap.values() if q not in tfeet], jmap.essential())
-    _, trot = initial.fk()
+    ipos, trot = world_points_and_rotations(initial.skeleton, initial.translations, initial.rotations)
     constraints = []
     if fit_plants:
         constraints = source_plant_constraints(result.contacts, pmap, spos, tpos, trot, scale, anchors,
@@ -239,7 +242,7 @@ def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, t
     result.constraints = constraints
     if not constraints:
         return result
-    fitted, fit_result = _fit(initial, constraints, max_levels, tolerance, on_level)
+    fitted, fit_result = _fit((initial, ipos), constraints, max_levels, tolerance, on_level)
     if floor_pass and fit_plants:
         more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, result.floor_source,
                                           result.floor_target, scale, up, anchors)
@@ -247,7 +250,7 @@ def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, t
             result.floor_constraints = changed
             constraints = more
             result.constraints = constraints
-            fitted, fit_result = _fit(initial, constraints, max_levels, tolerance, on_level)
+            fitted, fit_result = _fit((initial, ipos), constraints, max_levels, tolerance, on_level)
     result.motion = fitted
     result.fit = fit_result
     return result
@@ -300,7 +303,10 @@ def hand_constraints(jmap, spos, tpos, scale):
     return out
 
 
-def _fit(motion, constraints, max_levels, tolerance, on_level=None):
-    """The fitted motion (no Euler hint) and the FitResult."""
-    res = fit(motion, constraints, FitOptions(max_levels=max_levels, tolerance=tolerance), on_level=on_level)
+def _fit(posed, constraints, max_levels, tolerance, on_level=None):
+    """The fitted motion (no Euler hint) and the FitResult; posed: (the motion, its world
+    positions with End Sites)."""
+    motion, positions = posed
+    res = fit(motion, constraints, FitOptions(max_levels=max_levels, tolerance=tolerance), on_level=on_level,
+              positions=positions)
     return res.motion.replace(euler_hint=None), res
