@@ -23,7 +23,9 @@ import sys
 import numpy as np
 import pytest
 
+from mocapfit import constraints as C
 from mocapfit import fk
+from mocapfit.fitter import fit
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.stitch import stitch
 
@@ -66,20 +68,43 @@ def fk_calls(monkeypatch):
     return calls
 
 
-def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
-    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
-    run = read_bvh(FIXTURES / "cmu_02_03_run_mb.bvh")
-    res = stitch([walk, run], trim_start=1, meters_per_unit=0.0564)
-    assert res.levels and res.levels[-1].get("exact_pass_frames")  # the warp ran, its exact pass too
-    inputs = walk.num_frames + run.num_frames
+def _tally(calls):
+    """{caller: frames} and {(first caller's module, repeating caller's module): poses
+    computed again} of the recorded calls."""
     by_caller, first, again = {}, {}, {}
-    for caller, poses in fk_calls:
+    for caller, poses in calls:
         by_caller[caller] = by_caller.get(caller, 0) + len(poses)
         for p in poses:
             if p in first:
                 pair = (first[p].rsplit(".", 1)[0], caller.rsplit(".", 1)[0])
                 again[pair] = again.get(pair, 0) + 1
             first.setdefault(p, caller)
+    return by_caller, again
+
+
+def test_the_golden_fit_computes_no_pose_twice(fk_calls):
+    """``fit`` of the walk golden (``fixtures/fit_walk_constraints.json``): the source's
+    positions once (the body measured on them; the constrained frames and the exact pass
+    read them), then only the poses each level and the exact pass change (891 frames for
+    a 344-frame clip; 1276 before, the source twice)."""
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    cons = C.from_spec(walk, C.read_spec(FIXTURES / "fit_walk_constraints.json"))
+    fk_calls.clear()  # the constraints' own source positions are the document's reading
+    res = fit(walk, cons)
+    assert res.levels and res.levels[-1].get("exact_pass_frames")
+    by_caller, again = _tally(fk_calls)
+    assert by_caller.get("mocapfit.fitter._problem") == walk.num_frames  # the source, once
+    assert again == {}, again
+    assert sum(by_caller.values()) <= 3 * walk.num_frames, by_caller
+
+
+def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    run = read_bvh(FIXTURES / "cmu_02_03_run_mb.bvh")
+    res = stitch([walk, run], trim_start=1, meters_per_unit=0.0564)
+    assert res.levels and res.levels[-1].get("exact_pass_frames")  # the warp ran, its exact pass too
+    inputs = walk.num_frames + run.num_frames
+    by_caller, again = _tally(fk_calls)
     total = sum(by_caller.values())
     assert by_caller.get("mocapfit.stitch._prepared") == inputs - 2  # each clip once (less its T-pose frame)
     assert total <= 4.5 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
