@@ -193,7 +193,7 @@ def calibration_frames(motion, positions=None, jump_ratio=2.5, min_jump=0.1, sea
     rest = d[k + 1:]
     if not len(rest):
         return 0
-    h = body_height(motion, pos)
-    if d[k] >= min_jump * h and d[k] >= jump_ratio * rest.max():
+    # The body height (a clip-wide measure) only for a jump that stands out.
+    if d[k] >= jump_ratio * rest.max() and d[k] >= min_jump * body_height(motion, pos):
         return k + 1
     return 0
