@@ -46,8 +46,9 @@ def _held_runs(plant_runs, in_win, group):
     return hold
 
 
-def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=None):
-    """Constraints for the fitter on the initial motion ``m0``'s timeline.
+def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, release=None):
+    """Constraints for the fitter on the initial motion ``m0``'s timeline; initial: (m0,
+    its world positions with End Sites (F, P, 3)).
 
     out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; junctions:
     the stitch's ``Junction`` records (``window``, ``a``, ``b``, ``beta``); sides: per
@@ -65,6 +66,7 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
     initial motion's own pose. Every point and joint of a constrained foot is
     constrained together (one rigid foot). Returns (constraints sorted by (frame, point),
     contact report rows {"point", "start", "end", "position", "kind"})."""
+    m0 = initial[0]
     F = m0.num_frames
     skel = m0.skeleton
     windows = [jn.window for jn in junctions]
@@ -97,7 +99,7 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
             P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up)
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
-            tails = [] if release is None else _hold_tails(m0, out_mask, [held[n] for n in comp], ks, pts,
+            tails = [] if release is None else _hold_tails(initial, out_mask, [held[n] for n in comp], ks, pts,
                                                            junctions[w], *sides[w], release)
             for t_frames, t_P, t_Q in tails:
                 held_frames[t_frames[:, None], np.asarray(ks)[None]] = True
@@ -109,13 +111,13 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
                              "position": P[mid, ks.index(q)].tolist(), "kind": "held"})
     for q, s, e in pinned:
         rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
-    cons += _pinned_constraints(m0, pinned, feet, group, held_frames)
+    cons += _pinned_constraints(initial, pinned, feet, group, held_frames)
     cons.sort(key=lambda c: (c.frame, c.point))
     rows.sort(key=lambda r: (r["start"], r["point"]))
     return cons, rows
 
 
-def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
+def _hold_tails(initial, out_mask, comp, ks, pts, jn, A, B, release):
     """Constraints that let a foot out of (or into) a hold smoothly where the hold ends (or
     begins) only because the other clip takes over: A's plant cut at the dominance switch
     while B's foot is in the air, B's starting there while A's is. There the initial
@@ -126,7 +128,9 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
     between the source's foot and the blend's (up to the foot's next plant in ``out_mask
     (F, K)``), the targets move from the source's foot (A's before the switch, B's from it
     on) to the initial motion's own with a C² smootherstep, so the foot's velocity stays
-    continuous. Returns a list of (frames, P (T, C, 3), Q (T, C, 4))."""
+    continuous. initial: (m0, its world positions with End Sites). Returns a list of
+    (frames, P (T, C, 3), Q (T, C, 4))."""
+    m0, pos0 = initial
     ws = jn.window[0]
     c = switch_frame(ws, jn.beta)
     F = m0.num_frames
@@ -148,7 +152,7 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
         seg, base = (A, jn.a) if (edge <= c if leaving else edge < c) else (B, jn.b)
         src = np.clip(base + frames - ws, 0, seg.aligned.num_frames - 1)
         P, Q = _foot_pose(seg.aligned, src, pts, seg.aligned_positions)
-        P0, Q0 = _foot_pose(m0, frames, pts)
+        P0, Q0 = _foot_pose(m0, frames, pts, pos0)
         # As long as the foot needs to cover the most the blend strays from the source;
         # where another plant of the foot bounds the free frames, leaving the warp
         # ``BRIDGE_SECONDS`` of them to bring the foot to where that hold begins.
@@ -173,10 +177,12 @@ def _planted(seg, frame, ks):
     return 0 <= frame < len(seg.mask) and bool(seg.mask[frame, ks].any())
 
 
-def _pinned_constraints(m0, pinned, feet, group, held_frames):
+def _pinned_constraints(initial, pinned, feet, group, held_frames):
     """The initial motion's own pose of every point and joint of a foot at the frames
     where one of its points is pinned (``pinned`` [(k, start, end)]) and none is held
-    (``held_frames (F, K)`` bool): constraints it already meets, so the warp keeps them."""
+    (``held_frames (F, K)`` bool): constraints it already meets, so the warp keeps them.
+    initial: (m0, its world positions with End Sites)."""
+    m0, pos0 = initial
     F, J = m0.num_frames, m0.skeleton.num_joints
     pin_at = np.zeros((F, len(feet)), dtype=bool)
     for q, s, e in pinned:
@@ -185,8 +191,7 @@ def _pinned_constraints(m0, pinned, feet, group, held_frames):
     frames = np.flatnonzero(pin_at.any(axis=1))
     if not len(frames):
         return []
-    sub = m0[frames]
-    pos, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
+    pos, wq = np.take(pos0, frames, axis=0), world_rotations(m0.skeleton.parents, np.take(m0.rotations, frames, axis=0))
     out = []
     for r, k in zip(*np.nonzero(pin_at[frames])):
         p = int(feet[k])

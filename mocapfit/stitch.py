@@ -272,7 +272,7 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = holds.junction_constraints(m0, mask, feet, junctions,
+    cons, contacts = holds.junction_constraints((m0, pos0), mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
                                                  pin, lengths.up, release)
     names = point_names(base.skeleton)
