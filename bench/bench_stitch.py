@@ -9,7 +9,8 @@ interleaved rounds: ``stitch(..., method="crossfade")`` of the same clips (the s
 transition search and report, no fitting). Prints the best of R rounds of each, their
 ratio, wall clock and CPU time (``time.process_time``: the machine's other load counts
 less), and the stitch's max constraint error; ``--profile`` prints the top of a
-cProfile of one stitch. Issue 16's target: the stitch under 1 s on this 2-core machine.
+cProfile of one stitch. Targets (issue 25): the stitch under 1 s and within 1.5x the
+crossfade's CPU on this 2-core machine.
 """
 
 import argparse
@@ -44,6 +45,7 @@ def main():
     best = {"warp": None, "crossfade": None}
     cpu = {"warp": None, "crossfade": None}
     result = None
+    pairs = []  # per round (warp CPU, crossfade CPU): adjacent runs share the machine's load
     for _ in range(args.rounds):
         for method in best:
             t, c = time.perf_counter(), time.process_time()
@@ -53,6 +55,7 @@ def main():
             cpu[method] = dc if cpu[method] is None else min(cpu[method], dc)
             if method == "warp":
                 result = res
+            pairs.append(dc)
     errors = [c["error"] for c in result.constraints]
     print(f"clips: {a.num_frames} + {b.num_frames} frames at {a.fps:.0f} fps; load {os.getloadavg()[0]:.1f}")
     print(f"stitch (warp)  {best['warp']:.3f} s   crossfade {best['crossfade']:.3f} s   "
@@ -60,6 +63,9 @@ def main():
     print(f"stitch (warp)  {cpu['warp']:.3f} s   crossfade {cpu['crossfade']:.3f} s   "
           f"ratio {cpu['warp'] / cpu['crossfade']:.2f}   (CPU, best of {args.rounds})   max constraint error "
           f"{max(errors, default=float('nan')):.3g} units")
+    ratios = sorted(w / c for w, c in zip(pairs[0::2], pairs[1::2]))
+    print(f"median of the rounds' CPU ratios {ratios[len(ratios) // 2]:.2f} "
+          f"(range {ratios[0]:.2f}-{ratios[-1]:.2f})")
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()
