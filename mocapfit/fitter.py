@@ -9,6 +9,12 @@ m_k = m_{k-1} ⊕ w_k. It stops once every constraint holds within the tolerance
 after ``max_levels``. Control points that no sample touches stay zero, so frames more
 than two knot spans of the coarsest level from every constrained frame are left exactly
 as they were.
+
+Here: the loop (``fit``, ``_fit_level``), its settings (``FitOptions``: defaults and
+checks in one place) and the problem fixed before the first level (``FitProblem``:
+targets, tolerances, IK settings and hinge table, source rows). The optional last
+per-frame pass is ``mocapfit.exact``'s. The constrained frames' world positions are kept
+from level to level (``_Tracked``): forward kinematics runs once per pose a level changes.
 """
 
 import time

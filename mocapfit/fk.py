@@ -10,7 +10,6 @@ depend on the block size (bit for bit).
 
 import numpy as np
 
-from . import quat
 
 # Frames per block: 2048 frames x 31 joints of 3x3 doubles is 4.6 MB per scratch array
 # (measured fastest of 1k-16k; a whole 100k-frame clip at once is 1.4x slower per frame).

@@ -422,7 +422,7 @@ def _roles(skel, points, pos, ori, limbs, chains):
 def _torso_rows(st, roles, goal, settings):
     """Residual (G, m), Jacobian (G, m, n) and real row counts (G,) of the torso DLS:
     free points' errors, each limb's reach deficit, torso orientations (goal: the
-    ``_Filled`` targets)."""
+    filled ``Goal``)."""
     skel = st.skel
     targets, orients, weights, chains = goal.targets, goal.orients, goal.weights, goal.chains
     pts, wp, wm = st.world()
@@ -485,7 +485,7 @@ def _torso_rows(st, roles, goal, settings):
 def _iterate(state, roles, goal, settings, source_rotations, hinges):
     """One round of ALGORITHM.md §6 on every frame of ``state``: the torso DLS, each
     limb's two-bone solve, limb orientations, the secondaries, joint limits. goal: the
-    batch's ``_Filled`` targets for these frames."""
+    batch's filled ``Goal`` for these frames."""
     skel = state.skel
     points = roles.points
     targets, orients, weights = goal.targets, goal.orients, goal.weights
@@ -526,23 +526,15 @@ def _iterate(state, roles, goal, settings, source_rotations, hinges):
 class Goal:
     """What a batch of G frames is asked, over the constrained points ``points`` (K,),
     the union of what the frames constrain: targets (G, K, 3) world positions (NaN rows:
-    no position), orients (G, K, 4) world quaternions (NaN rows: none), weights (G, K)."""
+    no position), orients (G, K, 4) world quaternions (NaN rows: none), weights (G, K).
+    The solver's rounds read it filled (absent targets zero, identity quaternions) with
+    ``chains``, the joints that move each point."""
 
     points: list
     targets: np.ndarray
     orients: np.ndarray
     weights: np.ndarray
-
-
-@dataclass(frozen=True)
-class _Filled:
-    """A ``Goal``'s arrays as the solver's rounds read them: absent targets filled
-    (zeros, identity quaternions), and the joints that move each point, ``chains``."""
-
-    targets: np.ndarray
-    orients: np.ndarray
-    weights: np.ndarray
-    chains: dict
+    chains: dict = None
 
     def take(self, idx):
         """The frames ``idx`` only."""
@@ -564,8 +556,8 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     ori = ~np.isnan(orients[:, :, 0])
     chains = {p: set(rotation_chain(skel, p)) for p in points}
     roles = _roles(skel, points, pos, ori, limbs, chains)
-    filled = _Filled(np.where(pos[..., None], targets, 0.0), np.where(ori[..., None], orients, quat.identity(ori.shape)),
-                     goal.weights, chains)
+    filled = replace(goal, targets=np.where(pos[..., None], targets, 0.0),
+                     orients=np.where(ori[..., None], orients, quat.identity(ori.shape)), chains=chains)
     T = np.array(translations, dtype=float)
     R = np.array(rotations, dtype=float)
     L = settings.length
