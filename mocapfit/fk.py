@@ -10,7 +10,6 @@ depend on the block size (bit for bit).
 
 import numpy as np
 
-from . import quat
 
 # Frames per block: 2048 frames x 31 joints of 3x3 doubles is 4.6 MB per scratch array
 # (measured fastest of 1k-16k; a whole 100k-frame clip at once is 1.4x slower per frame).
@@ -46,22 +45,25 @@ def _local_matrices(rotations):
     return m
 
 
-def _chain_block(parents, translations, rotations):
+def _chain_block(parents, translations, rotations, joints=None):
     """World positions ``(J, 3, f)`` and rotation matrices ``(J, 3, 3, f)`` of one block
-    of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``).
+    of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``); joints: None (all),
+    or the sorted joints wanted, closed under parents (the others are left NaN).
 
     Component-major: a joint's 3x3 product is nine multiply-adds over runs of frames
     (numpy's stacked matmul costs about 160 ns per 3x3 product, four times more). Each
     element is the plain left-to-right sum ``a0 b0 + a1 b1 + a2 b2``."""
     local_m = _local_matrices(rotations)
     local_t = np.ascontiguousarray(np.transpose(translations, (1, 2, 0)))
-    world_m = np.empty_like(local_m)
-    world_p = np.empty_like(local_t)
+    if joints is None:
+        world_m, world_p = np.empty_like(local_m), np.empty_like(local_t)
+    else:
+        world_m, world_p = np.full_like(local_m, np.nan), np.full_like(local_t, np.nan)
     world_m[0] = local_m[0]
     world_p[0] = local_t[0]
     tmp_m = np.empty(local_m.shape[1:])
     tmp_p = np.empty(local_t.shape[1:])
-    for j in range(1, len(parents)):
+    for j in (range(1, len(parents)) if joints is None else joints[joints > 0]):
         p = parents[j]
         P, L, W = world_m[p], local_m[j], world_m[j]
         np.multiply(P[:, 0:1], L[0:1], out=W)
@@ -75,42 +77,74 @@ def _chain_block(parents, translations, rotations):
     return world_p, world_m
 
 
-def _chain(parents, translations, rotations):
-    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3)."""
+def _chain(parents, translations, rotations, joints=None):
+    """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (of ``joints``
+    only, see ``_chain_block``)."""
     F, J = translations.shape[:2]
     world_p = np.empty((F, J, 3))
     world_m = np.empty((J, F, 3, 3))  # joint-major, returned as a frame-major view
     for f0, f1 in _blocks(F):
-        wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1])
+        wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1], joints)
         world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
         world_m[:, f0:f1] = np.transpose(wm, (0, 3, 1, 2))
     return world_p, np.moveaxis(world_m, 0, 1)
 
 
-def world_transforms(skeleton, translations, rotations):
+def world_transforms(skeleton, translations, rotations, joints=None):
     """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (column
-    vectors: ``p_world = R @ p_local + t``)."""
-    return _chain(skeleton.parents, translations, rotations)
+    vectors: ``p_world = R @ p_local + t``). joints: None, or the joints wanted (sorted,
+    closed under parents, e.g. ``ancestors``): the others are NaN, and the cost is theirs
+    alone (the IK reads only the chains of the points it places)."""
+    return _chain(skeleton.parents, translations, rotations, None if joints is None else np.asarray(joints))
 
 
-def _world_rotations_into(parents, rotations, out):
+def ancestors(parents, joints):
+    """(n,) sorted: ``joints`` and every joint above them (the root included)."""
+    keep = np.zeros(len(parents), dtype=bool)
+    for j in joints:
+        j = int(j)
+        while j >= 0 and not keep[j]:
+            keep[j] = True
+            j = int(parents[j])
+    return np.flatnonzero(keep)
+
+
+# quat.mul's terms per component of a * b (x, y, z, w = 0..3): the first product, then
+# (add or subtract, a's component, b's component) in its order.
+_ADD, _SUB = np.add, np.subtract
+_HAMILTON = (((3, 0), (_ADD, 0, 3), (_ADD, 1, 2), (_SUB, 2, 1)),
+             ((3, 1), (_SUB, 0, 2), (_ADD, 1, 3), (_ADD, 2, 0)),
+             ((3, 2), (_ADD, 0, 1), (_SUB, 1, 0), (_ADD, 2, 3)),
+             ((3, 3), (_SUB, 0, 0), (_SUB, 1, 1), (_SUB, 2, 2)))
+
+
+def _world_rotations_into(parents, rotations, out, joints=None):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
-    Component-major while composing: ``quat.mul`` then works on contiguous runs of
-    frames (2.4x faster than on the (f, 4) rows; the same products, bit for bit)."""
+    Component-major while composing: each joint's product is ``quat.mul``'s formula,
+    term for term (the same bits), on contiguous runs of frames, with no per-joint
+    reshaping (the IK composes small batches, where that overhead was the cost)."""
     q = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))  # (4, J, f)
-    world = np.empty_like(q)
+    world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
+        q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
-    for j in range(1, q.shape[1]):
-        world[:, j] = quat.mul(np.moveaxis(world[:, parents[j]], 0, -1), np.moveaxis(q[:, j], 0, -1)).T
+    tmp = np.empty(q.shape[2:], dtype=world.dtype)
+    for j in (range(1, q.shape[1]) if joints is None else joints[joints > 0]):
+        a, b = tuple(world[:, parents[j]]), tuple(q[:, j])
+        for c, (i0, j0), *rest in zip(world[:, j], *zip(*_HAMILTON)):
+            np.multiply(a[i0], b[j0], out=c)
+            for op, i, m in rest:  # left to right, as quat.mul sums
+                op(c, np.multiply(a[i], b[m], out=tmp), out=c)
     out[...] = np.transpose(world, (2, 1, 0))
 
 
-def world_rotations(parents, rotations):
-    """World rotations (F, J, 4): each joint's local rotation composed down its chain."""
+def world_rotations(parents, rotations, joints=None):
+    """World rotations (F, J, 4): each joint's local rotation composed down its chain
+    (joints: as for ``world_transforms``)."""
     rotations = np.asarray(rotations)
     out = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    joints = None if joints is None else np.asarray(joints)
     for f0, f1 in _blocks(len(rotations)):
-        _world_rotations_into(parents, rotations[f0:f1], out[f0:f1])
+        _world_rotations_into(parents, rotations[f0:f1], out[f0:f1], joints)
     return out
 
 
@@ -132,19 +166,100 @@ def forward_kinematics(skeleton, translations, rotations):
     return world_p, world_q
 
 
+def _points_block(skeleton, translations, rotations, include_end_sites):
+    """World positions ``(f, J, 3)``, or ``(f, J+E, 3)`` with the End Sites appended,
+    of one block of frames."""
+    wp, wm = _chain_block(skeleton.parents, translations, rotations)
+    par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
+    J = wp.shape[0]
+    out = np.empty((wp.shape[2], J + len(par), 3))
+    out[:, :J] = np.transpose(wp, (2, 0, 1))
+    if len(par):
+        m, off = wm[par], skeleton.end_site_offsets[:, None, :, None]  # (E, 3, 3, f), (E, 1, 3, 1)
+        ends = m[:, :, 0] * off[:, :, 0]
+        ends += m[:, :, 1] * off[:, :, 1]
+        ends += m[:, :, 2] * off[:, :, 2]
+        ends += wp[par]
+        out[:, J:] = np.transpose(ends, (2, 0, 1))
+    return out
+
+
 def world_positions(skeleton, translations, rotations, include_end_sites=False):
     """World positions (F, J, 3), or (F, J+E, 3) with the End Sites appended."""
     F, J = translations.shape[:2]
-    par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
-    out = np.empty((F, J + len(par), 3))
+    out = np.empty((F, J + (len(skeleton.end_site_parents) if include_end_sites else 0), 3))
     for f0, f1 in _blocks(F):
-        wp, wm = _chain_block(skeleton.parents, translations[f0:f1], rotations[f0:f1])
-        out[f0:f1, :J] = np.transpose(wp, (2, 0, 1))
-        if len(par):
-            m, off = wm[par], skeleton.end_site_offsets[:, None, :, None]  # (E, 3, 3, f), (E, 1, 3, 1)
-            ends = m[:, :, 0] * off[:, :, 0]
-            ends += m[:, :, 1] * off[:, :, 1]
-            ends += m[:, :, 2] * off[:, :, 2]
-            ends += wp[par]
-            out[f0:f1, J:] = np.transpose(ends, (2, 0, 1))
+        out[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], include_end_sites)
     return out
+
+
+def world_points_and_rotations(skeleton, translations, rotations):
+    """World positions with the End Sites ``(F, J+E, 3)`` and world rotations
+    ``(F, J, 4)`` in one pass over the frames: ``world_positions(..., True)``'s and
+    ``forward_kinematics``'s arrays, bit for bit."""
+    F, J = translations.shape[:2]
+    points = np.empty((F, J + len(skeleton.end_site_parents), 3))
+    world_q = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
+    for f0, f1 in _blocks(F):
+        points[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], True)
+        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1])
+    return points, world_q
+
+
+def same_poses(translations, rotations, ref_translations, ref_rotations):
+    """(F,) bool: the frames whose local pose equals ``ref``'s bit for bit (their world
+    transforms are then the same bits too: FK is per frame). Arrays ``(F, J, 3)`` and
+    ``(F, J, 4)`` of the same shapes."""
+    def same(a, b):
+        a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+        return (a.view(np.int64) == b.view(np.int64)).reshape(len(a), -1).all(axis=1)
+    return same(translations, ref_translations) & same(rotations, ref_rotations)
+
+
+def points_reusing(motion, *refs, frames=None):
+    """``motion``'s world positions with End Sites ``(F, J+E, 3)``, forward kinematics
+    only at the frames whose local pose differs from every reference's. Each of ``refs``
+    is (a Motion of the same skeleton, its known positions ``(F', J+E, 3)``) or that and
+    its rows' frames ``(F',)``; ``frames (F,)`` numbers ``motion``'s rows the same way
+    (default 0..F-1 for both). A row takes the points of the first reference row of its
+    frame whose pose is the same bits. The cost follows what changed; the result is the
+    full computation's bit for bit. (Rows are gathered with ``np.take`` into the result
+    or copied under a mask: a fancy-indexed copy of a long clip's points costs more than
+    its forward kinematics.)"""
+    F = len(motion.translations)
+    out = np.empty((F, len(motion.skeleton.parents) + len(motion.skeleton.end_site_parents), 3))
+    done = np.zeros(F, dtype=bool)
+    for ref, ref_points, *ref_frames in refs:
+        if frames is None and not ref_frames:  # row f is frame f in both
+            n = min(F, len(ref.translations))
+            same = same_poses(motion.translations[:n], motion.rotations[:n], ref.translations[:n],
+                              ref.rotations[:n]) & ~done[:n]
+            np.copyto(out[:n], ref_points[:n], where=same[:, None, None])
+            done[:n] |= same
+            continue
+        rows, src = _matching_rows(np.arange(F) if frames is None else np.asarray(frames),
+                                   ref_frames[0] if ref_frames else np.arange(len(ref.translations)), ~done)
+        same = same_poses(np.take(motion.translations, rows, axis=0), np.take(motion.rotations, rows, axis=0),
+                          np.take(ref.translations, src, axis=0), np.take(ref.rotations, src, axis=0))
+        out[rows[same]] = np.take(ref_points, src[same], axis=0)
+        done[rows[same]] = True
+    todo = np.flatnonzero(~done)
+    if len(todo) == F:
+        out[:] = world_positions(motion.skeleton, motion.translations, motion.rotations, True)
+    elif len(todo):
+        out[todo] = world_positions(motion.skeleton, np.take(motion.translations, todo, axis=0),
+                                    np.take(motion.rotations, todo, axis=0), True)
+    return out
+
+
+def _matching_rows(frames, ref_frames, wanted):
+    """(rows, src): the rows of ``frames`` (F,) among ``wanted (F,) bool`` whose frame is
+    one of ``ref_frames`` (F',) and, for each, the reference row of that frame."""
+    order = np.argsort(ref_frames, kind="stable")
+    rows = np.flatnonzero(wanted)
+    if not len(ref_frames):
+        return rows[:0], rows[:0]
+    at = np.clip(np.searchsorted(ref_frames, frames[rows], sorter=order), 0, len(ref_frames) - 1)
+    src = order[at]
+    found = ref_frames[src] == frames[rows]
+    return rows[found], src[found]
