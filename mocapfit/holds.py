@@ -20,6 +20,7 @@ from .blend import smootherstep
 from .constraints import Constraint
 from .contacts import runs
 from .plants import foot_groups, switch_frame
+from .steps import step_path
 from .topology import point_joint, point_offset, point_owner
 
 # A hold's eased release stops this long (seconds) before the foot's next plant: the
@@ -61,7 +62,9 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
     common spot and blended, so a still foot stays still, a creeping one creeps as the
     sources do, and where the sources agree the targets are the initial motion itself
     (no warp). Other plants within ``pin`` frames of the held ones are pinned at the
-    initial motion's own pose. Every point and joint of a constrained foot is
+    initial motion's own pose. Between two holds of a foot released at the junction
+    (both sources plant it there, each at its own spot) the foot steps from one to the
+    other (``_released_steps``). Every point and joint of a constrained foot is
     constrained together (one rigid foot). Returns (constraints sorted by (frame, point),
     contact report rows {"point", "start", "end", "position", "kind"})."""
     F = m0.num_frames
@@ -90,12 +93,14 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
         ks = [k for k in range(len(feet)) if group[k] == g]
         pts = [int(feet[k]) for k in ks]
         members = [n for n, (q, s, e) in enumerate(held) if group[q] == g]
+        paths = []
         for comp in _overlap_components(members, held):
             frames = np.unique(np.concatenate([np.arange(held[n][1], held[n][2]) for n in comp]))
             w = _nearest_window(windows, frames)
             P, Q = _source_foot_path(frames, [held[n] for n in comp], ks, pts, junctions[w], *sides[w], up)
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
+            paths.append((frames, P, Q))
             tails = [] if release is None else _hold_tails(m0, out_mask, [held[n] for n in comp], ks, pts,
                                                            junctions[w], *sides[w], release)
             for t_frames, t_P, t_Q in tails:
@@ -106,6 +111,11 @@ def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release=
                 mid = frames.searchsorted((s + e - 1) // 2)
                 rows.append({"point": int(feet[q]), "start": s, "end": e,
                              "position": P[mid, ks.index(q)].tolist(), "kind": "held"})
+        for frames, P, Q in _released_steps(m0, paths, ks, pts, junctions, sides, up, held_frames):
+            held_frames[frames[:, None], np.asarray(ks)[None]] = True
+            cons += _pose_constraints(frames, pts, P, Q, J)
+            rows += [{"point": p, "start": int(frames[0]), "end": int(frames[-1]) + 1, "position": None,
+                      "kind": "step"} for p in pts]
     for q, s, e in pinned:
         rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
     cons += _pinned_constraints(m0, pinned, feet, group, held_frames)
@@ -164,6 +174,33 @@ def _hold_tails(m0, out_mask, comp, ks, pts, jn, A, B, release):
         Q = quat.slerp(Q, quat.align(Q0, Q), np.broadcast_to(s[:, None], Q.shape[:2]))
         # The points below the top one from the eased rotations: the bones keep their lengths.
         out.append((keep, _rigid_chain(P, Q, pts, m0, keep, m0, keep, s), Q))
+    return out
+
+
+def _released_steps(m0, paths, ks, pts, junctions, sides, up, held_frames):
+    """Steps (``steps.step_path``) across the gaps between consecutive holds of one foot
+    where the foot was released at a junction: every gap frame is planted in its
+    dominant source (A's before the switch, B's from it on), each source holding the
+    foot at its own spot, and no other constraint holds it there. paths: the foot's holds
+    [(frames, P, Q)]; the others as in :func:`junction_constraints`. Returns a list of
+    (frames, P (T, C, 3), Q (T, C, 4))."""
+    windows = [jn.window for jn in junctions]
+    out = []
+    paths = sorted(paths, key=lambda p: p[0][0])
+    for (f0, P0, Q0), (f1, P1, Q1) in zip(paths, paths[1:]):
+        gap = np.arange(f0[-1] + 1, f1[0])
+        if not len(gap) or held_frames[gap[:, None], np.asarray(ks)[None]].any():
+            continue
+        w = _nearest_window(windows, gap)
+        jn, (A, B) = junctions[w], sides[w]
+        ws, c = jn.window[0], switch_frame(jn.window[0], jn.beta)
+        if not all(_planted(A, jn.a + t - ws, ks) if t < c else _planted(B, jn.b + t - ws, ks) for t in gap.tolist()):
+            continue  # the foot swings in its source: the source's own step
+
+        def rigid(P, Q, s, gap=gap):
+            return _rigid_chain(P, Q, pts, m0, gap, m0, gap, s)
+
+        out.append((gap,) + step_path(P0[-1], Q0[-1], P1[0], Q1[0], gap, up, rigid))
     return out
 
 

@@ -223,3 +223,33 @@ def test_a_clip_cut_in_two_overlapping_halves_is_joined_back_unchanged(path):
     out = res.motion.world_positions(True)
     dev = np.linalg.norm(out - m.world_positions(True)[first:first + len(out)], axis=-1)
     assert len(out) == m.num_frames - first and dev.max() <= 1e-6 * res.body_height
+
+
+def test_a_foot_released_between_two_holds_steps_instead_of_sliding():
+    # The CMU 131 hop-stop into the start-walk-stop at 30 fps: the right foot's A and B
+    # spots differ by more than the merge distance (its toe tip turns 12 % of body height),
+    # so the foot is released for three frames between two holds. The crossfade drags it
+    # along the floor there; the warp lifts it and sets it down where B's hold begins.
+    from mocapfit.analysis import body_height, up_axis_index
+    from mocapfit.carriage import calibration_frames
+    from mocapfit.steps import STEP_LIFT
+
+    a = load_motion(FIXTURES / "cmu_131_03_starthopstop_max.bvh")
+    b = load_motion(FIXTURES / "cmu_131_01_startwalkstop_max.bvh")
+    n = int(round(4 / float(a.frame_time)))
+    a, b = a[max(calibration_frames(a), a.num_frames - n):], b[calibration_frames(b):][:n + 1]
+    res = stitch([a, b], fps=30, meters_per_unit=0.0564)
+    blend = stitch([a, b], fps=30, meters_per_unit=0.0564, method="crossfade")
+    steps = [c for c in res.contacts if c["kind"] == "step"]
+    assert steps and res.metrics["output"]["acceleration_ratio"] <= 1.5
+    h, up = body_height(res.motion), up_axis_index(res.motion)
+    P, Pc = (r.motion.world_positions(include_end_sites=True) for r in (res, blend))
+    ankle = min(steps, key=lambda c: c["point"])
+    s, e, p = ankle["start"], ankle["end"], ankle["point"]
+    ends = max(P[s - 1, p, up], P[e, p, up])
+    # it rises between the holds (the blend's foot does not) ...
+    assert P[s:e, p, up].max() - ends > 0.5 * STEP_LIFT * 0.01 * h
+    assert Pc[s:e, p, up].max() <= max(Pc[s - 1, p, up], Pc[e, p, up]) + 1e-9
+    # ... and meets every target of the step, as of the holds on both sides
+    rows = [c for c in res.constraints if s - 1 <= c["frame"] <= e and c["joint"] is not None]
+    assert rows and max(c["error"] for c in rows) <= res.tolerance
