@@ -11,9 +11,11 @@
 import click
 
 from mocapfit.errors import InputError, MocapfitError
+from mocapfit.stitch_options import METHODS, StitchOptions
 
 from .common import (
-    FiniteFloat, OptionText, Progress, check_extras, emit_json, fps_type, job_outputs, level_logger, load, log, quiet_option,
+    FiniteFloat, OptionText, Progress, check_extras, emit_json, fps_type, job_outputs, level_logger, load, log,
+    quiet_option,
     units_option,
 )
 from .render import thumbnail_option
@@ -46,8 +48,12 @@ def parse_at(values, junctions):
     return out
 
 
-def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="warp", trim_start=0,
-               fps=None, units=None, levels=None, tolerance=None, thumbnail=None, search=1.5, library=None,
+DEFAULTS = StitchOptions()
+
+
+def run_stitch(inputs, outputs=(), report=None, at=None, blend=DEFAULTS.blend_seconds, method=DEFAULTS.method,
+               trim_start=0, fps=None, units=None, levels=None, tolerance=None, thumbnail=None,
+               search=DEFAULTS.search_seconds, library=None,
                sequence=None, dry_run=False, strict=False, allow_repeat=False, weights=None):
     """The whole job: load ``inputs`` (paths), stitch, write every output (by extension),
     the JSON report and an optional thumbnail PNG. Returns the report dict.
@@ -88,9 +94,10 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
             f"{'given' if tolerance is not None else '1 mm'}")
         total = levels or default_levels(clips[0].num_frames, fps or clips[0].fps)
         with Progress(total if method == "warp" else 1, "stitch: fitting") as bar:
-            res = stitch(clips, at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
-                         meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
-                         fit_options={"on_level": level_logger(bar=bar)})
+            opts = StitchOptions(at=at, blend_seconds=blend, method=method, fps=fps, trim_start=trim_start,
+                                 meters_per_unit=mpu, max_levels=levels, tolerance=tolerance, search_seconds=search,
+                                 fit_options={"on_level": level_logger(bar=bar)})
+            res = stitch(clips, opts)
         rep = res.to_dict()
         rep["inputs"] = [str(p) for p in inputs]
         rep["units"]["assumed"] = how
@@ -124,9 +131,10 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
 @click.option("--at", "at", multiple=True, metavar="A_FRAME:B_FRAME",
               help="Transition frames per junction (file frames, 0-based): A plays to A_FRAME where the "
                    "blend starts with B's B_FRAME. Repeat per junction; 'auto' searches. Default: search.")
-@click.option("--blend", default=0.25, show_default=True, type=FiniteFloat(min=0.0), metavar="SECONDS",
+@click.option("--blend", default=DEFAULTS.blend_seconds, show_default=True, type=FiniteFloat(min=0.0),
+              metavar="SECONDS",
               help="Length of the blend window at each junction (0: a cut).")
-@click.option("--method", type=click.Choice(["warp", "crossfade", "inertialize", "dead-blend"]), default="warp",
+@click.option("--method", type=click.Choice(METHODS), default=DEFAULTS.method,
               show_default=True,
               help="warp: crossfade corrected by the multilevel warp holding the foot plants; the blends on "
                    "the same cut, for comparison: crossfade (aligned slerp), inertialize (Bollo's quintic "
@@ -140,7 +148,8 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=0.25, method="war
               help="Maximum fitter levels [default: down to one frame per knot: 5 at 30 fps, 7 at 120 fps].")
 @click.option("--tolerance", default=None, type=FiniteFloat(min=0.0, min_open=True),
               help="Constraint tolerance in file units (default 1 mm).")
-@click.option("--search", default=1.5, show_default=True, type=FiniteFloat(min=0.0, min_open=True),
+@click.option("--search", default=DEFAULTS.search_seconds, show_default=True,
+              type=FiniteFloat(min=0.0, min_open=True),
               metavar="SECONDS", help="How far from A's end and B's start to search for transition frames.")
 @thumbnail_option
 @click.option("--library", default=None, type=click.Path(dir_okay=False), metavar="LIB.sqlite",

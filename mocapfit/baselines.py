@@ -17,9 +17,10 @@ full-angle rotation vector applied on the right, ``q_j · exp(v_j)``.
 import numpy as np
 
 from .blend import crossfade
+from .stitch_options import BLEND_METHODS
 
 # The blend methods besides the warp, as ``stitch(method=)`` names them.
-METHODS = ("crossfade", "inertialize", "dead-blend")
+METHODS = BLEND_METHODS
 # Dead blending's default extrapolation half-life, as a fraction of the blend time T:
 # A's velocities halve by mid-window and are down to a quarter at its end, so by then A's
 # extrapolated pose has moved 0.54 T · v (undamped: T · v, overshooting a swinging

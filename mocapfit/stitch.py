@@ -52,6 +52,7 @@ from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
 from .reframe import reframe
 from .resample import resample, source_frame_time
 from .retarget import retarget
+from .stitch_options import BLEND_METHODS, METHODS, StitchOptions
 from .topology import point_names
 from .transitions import MIN_WINDOW_FRAMES as _MIN_WINDOW, Junction, Segment, choose_junctions, find_transition
 from .transitions import window_alignment
@@ -59,11 +60,9 @@ from .warp import default_coarsest_spacing
 
 # The transition search (find_transition, window_alignment) and the records are
 # transitions.py's, public here too.
-__all__ = ["METHODS", "Junction", "Segment", "StitchResult", "confine", "find_transition", "prepare", "same_rig",
-           "stitch", "window_alignment"]
+__all__ = ["METHODS", "Junction", "Segment", "StitchOptions", "StitchResult", "confine", "find_transition", "prepare",
+           "same_rig", "stitch", "window_alignment"]
 
-# The warp, and the blends a developer would use instead on the same cut (``baselines``).
-METHODS = ("warp",) + baselines.METHODS
 # --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
 MAX_FPS_DENOMINATOR = 1000000
 # A clip whose bones differ from clip 0's by more than this fraction of the leg length is
@@ -182,98 +181,115 @@ def _prepared(motion, trim_start, frame_time):
 
 # -- the stitch ---------------------------------------------------------------------
 
-def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_start=0,
-           up=None, meters_per_unit=None, search_seconds=1.5, min_keep_seconds=0.25,
-           max_levels=None, tolerance=None, coarsest_frames_per_knot=None, pin_seconds=None,
-           contact_thresholds=None, compare=True, joint_weights=None, merge_fraction=0.08,
-           ramp_frames=None, fit_options=None, poor_match=0.25):
-    """Join ``clips`` (two or more Motions on the same joint hierarchy) in order.
+def stitch(clips, options=None, **overrides):
+    """Join ``clips`` (two or more Motions on the same joint hierarchy) in order, as
+    ``options`` say (a :class:`~mocapfit.stitch_options.StitchOptions`, default its
+    defaults; keyword arguments override its fields: ``stitch(clips, fps=30)``).
 
-    at: None (search every junction) or a list with one entry per junction, each None
-        (search) or ``(a_frame, b_frame)`` in file frames of the two clips (0-based, at
-        the file's own rate): A plays up to a_frame, the blend starts there and B's
-        frame b_frame is the first blended B frame.
-    blend_seconds: length of each blend window (0: a cut); a searched junction whose
-        best pose match is poor (rms above ``poor_match`` of the body height) blends
-        longer, up to 4x, and its transition says so (``note``, ``blend_frames``).
-    method: "warp" (crossfade then the multilevel warp fitter holding the plants), or a
-        blend on the same cut and alignment filling the same window: "crossfade" (the
-        plain aligned slerp blend), "inertialize" (Bollo's quintic offset decay) or
-        "dead-blend" (Holden's extrapolate-and-crossfade); see ``baselines``.
-    fps: output frame rate (clips are resampled to it; default the first clip's).
-    trim_start: leading file frames to drop from each clip (an int, or one per clip;
-        CMU files begin with a T-pose calibration frame: 1).
-    up: vertical axis index (default estimated from the first clip).
-    meters_per_unit: length of a file unit (default the clips' own, else unknown; the
-        fitter then uses 0.05 % of body height as its tolerance).
-    search_seconds: how far from A's end / B's start to look for transition frames.
-    min_keep_seconds: at least this much of each clip is kept outside the blends.
-    max_levels, tolerance, coarsest_frames_per_knot: passed to the fitter (max_levels None:
-        down to one frame per knot at any frame rate).
-    pin_seconds: neighbouring plants within this distance of the held ones are pinned
-        at their own positions (default: half a coarsest knot span).
-    ramp_frames: beyond the first and last constrained frames the warp fades out over
-        this many frames (default: half a coarsest knot span) and frames farther away
-        are the (aligned) source frames unchanged (see ``confine``); the report's
-        ``changed_frames`` is the [lo, hi) stretch that may differ.
-    contact_thresholds: overrides of ``contacts.DEFAULTS``.
-    merge_fraction: A's and B's plants of a foot meeting at a junction become one held
-        plant when the spots of every point planted in both are within this fraction
-        of body height (default 8 %, about 14 cm on a 1.75 m body: what a knee and hip
-        absorb without lurching the body); farther apart, the foot is released around
-        the switch (all its points together) for as long as it needs to cross
-        (``_release_frames``).
-    joint_weights: the fitter's IK weights (default ``{"root_translation": 0.1}``: the
-        pelvis moves ten times more freely than the fitter's default, so a held foot is
-        kept within the leg's reach by shifting the body, as a person would).
-    compare: also compute every blend's (``baselines.METHODS``) and a plain cut's metrics
-        on the same frames.
     Clips whose pelvis is not the root (a static root bone at the origin, a root bone
     carrying root motion) are stitched on their bodies (``body.carriage``): alignment,
     plants and metrics use the travelling pelvis, and the output carries the helpers the
-    way clip 0 does.
-    Returns a StitchResult.
+    way clip 0 does. Returns a StitchResult.
     """
-    options = {k: v for k, v in locals().items() if k != "clips"}
+    opts = StitchOptions.of(options, **overrides)
     t_start = time.perf_counter()
-    clips = _checked(clips, method)
-    base = clips[0]
-    carried = [carriage(c, up) for c in clips]
+    clips = _checked(clips)
+    carried = [carriage(c, opts.up) for c in clips]
     if not carried[0][1].identity:
-        return _stitch_bodies(carried, options)
-    trims = list(trim_start) if isinstance(trim_start, (list, tuple)) else [int(trim_start)] * len(clips)
+        return _stitch_bodies(carried, opts)
+    job = _initial(clips, opts)
+    timings = {"prepare_seconds": time.perf_counter() - t_start}
+    t0 = time.perf_counter()
+    motion, reach, levels, crows, known, fitter_units, tolerance_used = _edited(job, opts)
+    if opts.method == "warp":
+        timings["fit_seconds"] = time.perf_counter() - t0
+        if fitter_units:
+            job.units["fitter"] = fitter_units
+    windows = [jn.window for jn in job.junctions]
+    reach = _changed_span(reach, windows)
+    m0, segs, ft = job.m0, job.segs, job.lengths.ft
+    blends = {name: motion if name == opts.method else baselines.blended(m0, [s.aligned for s in segs],
+                                                                         job.junctions, name, ft)
+              for name in (BLEND_METHODS if opts.compare else ())}
+    cut = _cut_motion(segs, job.junctions) if opts.compare else None
+    # Every motion measured is m0 but where it differs (the warp's reach, the windows,
+    # flights): m0's positions, the fit's, and forward kinematics of the other frames.
+    metrics = stitch_metrics(motion, blends, cut, job.mask, job.feet, windows, job.source_peak, job.lengths.height,
+                             ft, job.cons, reach, job.meters_per_unit, known=known + [(m0, job.pos0)])
+    timings["total_seconds"] = time.perf_counter() - t_start
+    base = clips[0]
+    if opts.fps is None and source_frame_time(base) != base.frame_time:
+        # Computed on the exact nominal rate (1/120 s); written with the first clip's own
+        # frame time (".0083333"), as its file said it.
+        motion = motion.replace(frame_time=base.frame_time)
+    return StitchResult(motion=motion, method=opts.method, segments=job.segments, transitions=job.transitions,
+                        constraints=crows, levels=levels, metrics=metrics, body_height=job.lengths.height,
+                        units=job.units, contacts=job.contacts, crossfade=m0, timings=timings,
+                        clips=clip_rows(segs), changed_frames=reach, tolerance=tolerance_used)
+
+
+@dataclass
+class _Job:
+    """A stitch up to its edit: the prepared segments (``segs``), lengths, plant points
+    (``feet``), junctions, the initial motion ``m0`` with its world positions ``pos0``
+    (F, P, 3), the output plant ``mask`` (F, K), the report's segments and transitions,
+    the constraints (``cons``) and contact rows, the coarsest knot ``spacing`` (frames),
+    the units, the sources' peak joint acceleration (file units/s²)."""
+
+    segs: list
+    lengths: _Lengths
+    feet: list
+    junctions: list
+    m0: object
+    pos0: np.ndarray
+    mask: np.ndarray
+    segments: list
+    transitions: list
+    cons: list
+    contacts: list
+    spacing: int
+    meters_per_unit: float | None
+    units: dict
+    source_peak: float
+
+
+def _initial(clips, opts):
+    """The stitch's work before the edit: the clips prepared at the output rate, their
+    plants, the junctions chosen, the initial motion (the aligned crossfade) and the
+    constraints of the plants at the junctions. Returns a :class:`_Job`."""
+    base = clips[0]
+    trim = opts.trim_start
+    trims = list(trim) if isinstance(trim, (list, tuple)) else [int(trim)] * len(clips)
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
-    ft = source_frame_time(base) if fps is None else 1 / Fraction(fps).limit_denominator(MAX_FPS_DENOMINATOR)
-    segs = _prepare_segments(clips, trims, ft, contact_thresholds)
+    ft = source_frame_time(base) if opts.fps is None else 1 / Fraction(opts.fps).limit_denominator(MAX_FPS_DENOMINATOR)
+    segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds)
     # Each clip's world positions once (``_prepare_segments``): its lengths (the
     # first's), plants and source peak.
-    lengths = _lengths(segs[0].motion, ft, up, blend_seconds, search_seconds, min_keep_seconds, segs[0].positions)
-    if meters_per_unit is None:
-        meters_per_unit = base.meters_per_unit
-    at = [None] * (len(clips) - 1) if at is None else list(at)
+    lengths = _lengths(segs[0].motion, ft, opts.up, opts.blend_seconds, opts.search_seconds, opts.min_keep_seconds,
+                       segs[0].positions)
+    meters_per_unit = base.meters_per_unit if opts.meters_per_unit is None else opts.meters_per_unit
+    at = [None] * (len(clips) - 1) if opts.at is None else list(opts.at)
     if len(at) != len(clips) - 1:
         raise MocapfitError(f"--at needs one A:B pair per junction ({len(clips) - 1}), got {len(at)}")
     feet = foot_points(base.skeleton)
-    th = dict(contact_thresholds or {})
+    th = dict(opts.contact_thresholds or {})
     for seg in segs:
         # The skeleton's height, not the clip's measured one: plants must not depend on
         # where a clip is cut (contacts.contact_mask).
         seg.mask, _, _ = contact_mask(seg.motion, feet, lengths.up, positions=seg.positions, **th)
-    junctions = choose_junctions(segs, at, feet, lengths, poor_match)
+    junctions = choose_junctions(segs, at, feet, lengths, opts.poor_match)
     m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
     # The initial motion's world positions once: the fitter's source, every motion the
     # report measures but where it differs from m0.
     # (Clip 0's frames stay as they were: its positions are reused.)
     pos0 = points_reusing(m0, (segs[0].motion, segs[0].positions))
-    windows = [jn.window for jn in junctions]
-    merge_distance = merge_fraction * lengths.height
     release = _release_frames(lengths.height, ft)
-    mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton, lengths.gap, merge_distance,
-                        min_plant_frames(ft, **th), release)
+    mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton,
+                        (lengths.gap, opts.merge_fraction * lengths.height, min_plant_frames(ft, **th)), release)
     # Constraints: plants at the junctions held at one point, neighbours pinned.
-    spacing = coarsest_frames_per_knot or _default_spacing(m0)
-    pin = int(round(pin_seconds / float(ft))) if pin_seconds is not None else int(round(spacing / 2))
+    spacing = opts.coarsest_frames_per_knot or _default_spacing(m0)
+    pin = int(round(opts.pin_seconds / float(ft))) if opts.pin_seconds is not None else int(round(spacing / 2))
     cons, contacts = holds.junction_constraints((m0, pos0), mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
                                                  pin, lengths.up, release)
@@ -284,53 +300,41 @@ def stitch(clips, *, at=None, blend_seconds=0.25, method="warp", fps=None, trim_
              "assumed": "given" if meters_per_unit is not None else "unknown"}
     J = base.skeleton.num_joints
     source_peak = max(float(joint_accelerations(s.aligned_positions[:, :J], ft).max()) for s in segs)
-    timings = {"prepare_seconds": time.perf_counter() - t_start}
-    levels, tolerance_used = [], None
-    if method == "warp":
-        t0 = time.perf_counter()
-        motion, reach, levels, crows, fitter_units, tolerance_used, known = _warp(
-            (m0, pos0), cons, spacing, ramp_frames, max_levels=max_levels, tolerance=tolerance,
-            coarsest_frames_per_knot=spacing, meters_per_unit=meters_per_unit,
-            joint_weights={"root_translation": ROOT_TRANSLATION_WEIGHT} if joint_weights is None else joint_weights,
-            **(fit_options or {}))
-        sides = [(segs[k], segs[k + 1]) for k in range(len(junctions))]
-        motion, flown = ballistic(motion, mask, junctions, sides, lengths.up, [c.frame for c in cons])
-        if flown != (0, 0):
-            reach = (min(reach[0], flown[0]), max(reach[1], flown[1])) if reach != (0, 0) else flown
-        timings["fit_seconds"] = time.perf_counter() - t0
-        if fitter_units:
-            units["fitter"] = fitter_units
-    else:
-        motion, reach = baselines.blended(m0, [s.aligned for s in segs], junctions, method, ft), (0, 0)
-        crows, known = constraint_rows(motion, cons), []
-    reach = _changed_span(reach, windows)
-    blends = {name: motion if name == method else baselines.blended(m0, [s.aligned for s in segs], junctions,
-                                                                     name, ft)
-              for name in (baselines.METHODS if compare else ())}
-    cut = _cut_motion(segs, junctions) if compare else None
-    # Every motion measured is m0 but where it differs (the warp's reach, the windows,
-    # flights): m0's positions, the fit's, and forward kinematics of the other frames.
-    metrics = stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, lengths.height, ft, cons, reach,
-                             meters_per_unit, known=known + [(m0, pos0)])
-    timings["total_seconds"] = time.perf_counter() - t_start
-    if fps is None and source_frame_time(base) != base.frame_time:
-        # Computed on the exact nominal rate (1/120 s); written with the first clip's own
-        # frame time (".0083333"), as its file said it.
-        motion = motion.replace(frame_time=base.frame_time)
-    return StitchResult(motion=motion, method=method, segments=segments, transitions=transitions,
-                        constraints=crows, levels=levels, metrics=metrics, body_height=lengths.height,
-                        units=units, contacts=contacts, crossfade=m0, timings=timings, clips=clip_rows(segs),
-                        changed_frames=reach, tolerance=tolerance_used)
+    return _Job(segs, lengths, feet, junctions, m0, pos0, mask, segments, transitions, cons, contacts, spacing,
+                meters_per_unit, units, source_peak)
 
 
-def _output_mask(mask, src_feet, junctions, feet, skeleton, gap, merge_distance, min_len, release):
+def _edited(job, opts):
+    """The edit of the initial motion: the warp (the fit to the constraints, confined,
+    then flights made ballistic) or a blend on the same cut. Returns (motion, reach
+    (lo, hi) frames it changed, the fitter's levels, constraint rows, motions with their
+    known positions [(motion, (F, P, 3))], the fitter's units note or None, the fitter's
+    tolerance or None)."""
+    m0, segs, ft = job.m0, job.segs, job.lengths.ft
+    if opts.method != "warp":
+        motion = baselines.blended(m0, [s.aligned for s in segs], job.junctions, opts.method, ft)
+        return motion, (0, 0), [], constraint_rows(motion, job.cons), [], None, None
+    weights = {"root_translation": ROOT_TRANSLATION_WEIGHT} if opts.joint_weights is None else opts.joint_weights
+    motion, reach, levels, crows, fitter_units, tolerance_used, known = _warp(
+        (m0, job.pos0), job.cons, job.spacing, opts.ramp_frames, max_levels=opts.max_levels,
+        tolerance=opts.tolerance, coarsest_frames_per_knot=job.spacing, meters_per_unit=job.meters_per_unit,
+        joint_weights=weights, **(opts.fit_options or {}))
+    sides = [(segs[k], segs[k + 1]) for k in range(len(job.junctions))]
+    motion, flown = ballistic(motion, job.mask, job.junctions, sides, job.lengths.up, [c.frame for c in job.cons])
+    if flown != (0, 0):
+        reach = (min(reach[0], flown[0]), max(reach[1], flown[1])) if reach != (0, 0) else flown
+    return motion, reach, levels, crows, known, fitter_units, tolerance_used
+
+
+def _output_mask(mask, src_feet, junctions, feet, skeleton, lengths, release):
     """The output plant mask ``(F, K)`` bool from the sources' (``_assemble``): A's and
     B's plants of each foot merged or released at every junction, then the slivers that
     composing them can leave (a few frames before a release or after the dominance
     switch) dropped, as the detector drops plants shorter than ``min_len`` frames.
-    src_feet (F, K, 3): the shown source's foot positions (file units); gap: frames;
-    merge_distance: file units; release: ``_release_frames``, how long a released foot
-    is free to cross from A's spot to B's."""
+    src_feet (F, K, 3): the shown source's foot positions (file units); lengths: (gap
+    frames, merge_distance file units, min_len frames); release: ``_release_frames``, how
+    long a released foot is free to cross from A's spot to B's."""
+    gap, merge_distance, min_len = lengths
     windows = [jn.window for jn in junctions]
     mask = plants.merge_junction_plants(mask, src_feet, windows, [jn.beta for jn in junctions], gap,
                                         merge_distance, plants.foot_groups(feet, skeleton), release)
@@ -362,11 +366,9 @@ def _warp(initial, cons, spacing, ramp_frames, **fit_args):
     return motion, reach, rep.get("levels", []), crows, rep.get("units"), res.tolerance, known
 
 
-def _checked(clips, method):
+def _checked(clips):
     """``clips`` as a list, refused unless they are two or more on one joint hierarchy
-    with legs and ``method`` is known."""
-    if method not in METHODS:
-        raise MocapfitError(f"unknown stitch method '{method}' (use {', '.join(METHODS)})")
+    with legs (the method is the options record's to check)."""
     clips = list(clips)
     if len(clips) < 2:
         raise MocapfitError("stitch needs at least two clips")
@@ -394,8 +396,8 @@ def same_rig(a, b):
 def _stitch_bodies(carried, options):
     """``stitch`` of clips whose pelvis is not the root: the bodies (``carriage``'s pairs
     (body motion, Carriage) per clip) stitched, then the output carrying the helpers the
-    way clip 0 does. ``options``: stitch's keyword arguments."""
-    res = stitch([b for b, _ in carried], **options)
+    way clip 0 does. ``options``: the StitchOptions."""
+    res = stitch([b for b, _ in carried], options)
     carry = carried[0][1]
     res.motion = carry.restore(res.motion)
     res.crossfade = carry.restore(res.crossfade)

@@ -492,3 +492,27 @@ def test_report_and_plants_need_neither_the_fitter_nor_the_stitch():
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_stitch_options_record_gives_the_keyword_stitch_and_refuses_bad_options():
+    from mocapfit.errors import MocapfitError
+    from mocapfit.stitch_options import METHODS, StitchOptions
+
+    a = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")[1:120]
+    b = read_bvh(FIXTURES / "cmu_02_03_run_mb.bvh")[1:100]
+    opts = StitchOptions(blend_seconds=0.2, method="crossfade", compare=False)
+    by_record, by_keywords = stitch([a, b], opts), stitch([a, b], blend_seconds=0.2, method="crossfade", compare=False)
+    assert np.array_equal(by_record.motion.rotations, by_keywords.motion.rotations)
+    assert by_record.transitions == by_keywords.transitions
+    # keywords override the record's fields; the record itself does not change
+    assert stitch([a, b], opts, method="inertialize").method == "inertialize" and opts.method == "crossfade"
+    assert METHODS == ("warp", "crossfade", "inertialize", "dead-blend") and StitchOptions().merge_fraction == 0.08
+    for bad, message in (({"method": "blend"}, "unknown stitch method 'blend'"),
+                         ({"blend_seconds": -1.0}, "blend_seconds must be a finite number >= 0"),
+                         ({"search_seconds": 0.0}, "search_seconds must be a finite number > 0"),
+                         ({"max_levels": 0}, "max_levels must be a whole number >= 1"),
+                         ({"trim_start": [1, -2]}, "trim_start must be whole numbers >= 0"),
+                         ({"blend": 0.2}, "unknown stitch option: blend")):
+        with pytest.raises(MocapfitError, match=message):
+            StitchOptions.of(**bad)
+    assert StitchOptions(at=[(1, 2)]).at == ((1, 2),)
