@@ -55,6 +55,7 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     from mocapfit.mapping import build_map
     from mocapfit.report import retarget_report as make_report
     from mocapfit.retarget import retarget
+    from mocapfit.retarget_options import RetargetOptions
     from mocapfit.violations import retarget_violations
 
     if not show_map and not outputs:
@@ -71,9 +72,9 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
         srest = _rest(source.skeleton, "source", source_rest_frame, source_rest, source, src)
         trest = _rest(target.skeleton, "target", target_rest_frame, target_rest, target, to)
         with Progress(levels, "retarget: fitting plants") as bar:
-            res = retarget(source, target, jmap, source_rest=srest, target_rest=trest, align_bones=align,
-                           fit_plants=plants, max_levels=levels, tolerance=tolerance, hands=hands,
-                           on_level=level_logger(bar=bar))
+            opts = RetargetOptions(source_rest=srest, target_rest=trest, align_bones=align, fit_plants=plants,
+                                   max_levels=levels, tolerance=tolerance, hands=hands, on_level=level_logger(bar=bar))
+            res = retarget(source, target, jmap, opts)
         for note in res.notes:
             log(f"note: {note}")
         mpu = parse_units(units) if isinstance(units, str) else units

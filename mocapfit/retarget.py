@@ -44,6 +44,7 @@ from .fk import world_points_and_rotations
 from .mapping import JointMap, build_map
 from .motion import Motion
 from .plants import floor_constraints, foot_anchors, source_plant_constraints
+from .retarget_options import RetargetOptions
 from .topology import subtree_points
 from .transfer import RestPose, leg_length, point_map, rest_pose, transfer_rotations
 
@@ -112,36 +113,26 @@ def _body_rest(rest, carry):
     return RestPose(local, rest.world[keep], pts - pts[0], rest.source)
 
 
-def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, align_bones=True,
-             fit_plants=True, max_levels=7, tolerance=None, contact_thresholds=None, floor_pass=True,
-             map_path=None, hands=False, on_level=None):
+def retarget(source, target, jmap=None, options=None, **overrides):
     """Retarget ``source`` (Motion) onto ``target`` (a Skeleton, or a Motion whose
-    skeleton defines the character). Returns a :class:`RetargetResult`.
-
-    jmap: a JointMap (default: :func:`mapping.build_map`, with ``map_path`` applied);
-    source_rest/target_rest: RestPose (default: each skeleton's offsets);
-    fit_plants: enforce the source's foot plants with the multilevel fitter;
-    max_levels, tolerance: passed to the fitter; contact_thresholds: overrides for
-    :func:`contacts.detect_contacts`; floor_pass: refit with extra constraints where a
-    target foot point sinks below the floor more than the source's did;
-    hands: also constrain both hands (wrists) at every frame to the source's hand
-    positions relative to the hips, scaled (for contact with props or the body; arms
-    of other proportions then bend to reach).
-    on_level: passed to the fitter (each level's record as it finishes).
+    skeleton defines the character) as ``options`` say (a
+    :class:`~mocapfit.retarget_options.RetargetOptions`; keyword arguments override its
+    fields). jmap: a JointMap (default: :func:`mapping.build_map`, with the options'
+    ``map_path`` applied). Returns a :class:`RetargetResult`.
     """
-    options = {k: v for k, v in locals().items() if k not in ("source", "target", "jmap", "map_path")}
+    opts = RetargetOptions.of(options, **overrides)
     tmotion = target if isinstance(target, Motion) else None
     tskel = target.skeleton if tmotion is not None else target
     # The source's legs carry the plants and the scale: one line naming what is missing.
     body_of(source.skeleton).require(("pelvis", "hip", "knee", "ankle"), "retarget: source")
     if jmap is None:
-        jmap = build_map(source.skeleton, tskel, map_path)
+        jmap = build_map(source.skeleton, tskel, opts.map_path)
     # A root bone above the pelvis on either side: retarget the bodies, then write the
     # target's helpers the way the target rig carries them (body.carriage).
     sb, sc = carriage(source)
     tb, tc = carriage(tmotion if tmotion is not None else Motion.rest(tskel, frame_time=source.frame_time))
     if not (sc.identity and tc.identity):
-        return _retarget_bodies(jmap, (sb, sc), (tb if tmotion is not None else tb.skeleton, tc), options)
+        return _retarget_bodies(jmap, (sb, sc), (tb if tmotion is not None else tb.skeleton, tc), opts)
     # Up axes (stated by a file, else from each body): a Z-up source drives a Y-up
     # target standing up in the target's world.
     tup = up_axis_index(tmotion if tmotion is not None else Motion.rest(tskel))
@@ -153,26 +144,25 @@ def retarget(source, target, jmap=None, *, source_rest=None, target_rest=None, a
         spos = source.world_positions(include_end_sites=True)
         notes.append(f"the source is {'XYZ'[sup]}-up and the target {'XYZ'[tup]}-up: the source was turned "
                      f"to {'XYZ'[tup]}-up first")
-    result, spos, tpos = _initial_result((source, spos), tskel, tmotion, jmap, source_rest, target_rest, align_bones,
-                                         contact_thresholds, notes)
-    if not fit_plants and not hands:
+    result, spos, tpos = _initial_result((source, spos), (tskel, tmotion), jmap, opts, notes)
+    if not opts.fit_plants and not opts.hands:
         return result
-    return _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, tolerance, on_level)
+    return _fit_plants(result, spos, tpos, opts)
 
 
 def _retarget_bodies(jmap, source_carriage, target_carriage, options):
     """``retarget`` of rigs with helpers above the pelvis: the source body ``sb`` onto the
     target body (``carriage``'s pairs (body, Carriage) of each side; the target body as
     a Motion or a Skeleton), then the target's helpers written the way its rig carries
-    them. ``options``: retarget's keyword arguments."""
+    them. ``options``: the RetargetOptions."""
     (sb, sc), (tb, tc) = source_carriage, target_carriage
     tbs = tb.skeleton if isinstance(tb, Motion) else tb
     bmap = JointMap(sb.skeleton, tbs,
                     np.array([-1 if jmap.source_of[t] < 0 or sc.body_point(int(jmap.source_of[t])) is None
                               else sc.body_point(int(jmap.source_of[t])) for t in tc.keep]),
                     tuple(joint_roles(tbs)))
-    res = retarget(sb, tb, bmap, **{**options, "source_rest": _body_rest(options["source_rest"], sc),
-                                    "target_rest": _body_rest(options["target_rest"], tc)})
+    res = retarget(sb, tb, bmap, replace(options, source_rest=_body_rest(options.source_rest, sc),
+                                         target_rest=_body_rest(options.target_rest, tc), map_path=None))
     res.body = (sb, res.motion, res.initial, bmap, list(res.contacts), list(res.constraints))
     res.motion, res.initial, res.jmap = tc.restore(res.motion), tc.restore(res.initial), jmap
     res.contacts = [replace(c, point=sc.full_point(c.point)) for c in res.contacts]
@@ -180,17 +170,18 @@ def _retarget_bodies(jmap, source_carriage, target_carriage, options):
     return res
 
 
-def _initial_result(posed, tskel, tmotion, jmap, source_rest, target_rest, align_bones, contact_thresholds,
-                    notes):
+def _initial_result(posed, target, jmap, opts, notes):
     """Steps 1 and 2 and the plant detection: a RetargetResult whose motion is the
     initial one (rotations transferred, root scaled and lifted), with the source's
     contacts; and the source's and the initial motion's world positions (F, P, 3) (each
-    in its file units). posed: (the source, its world positions with End Sites)."""
+    in its file units). posed: (the source, its world positions with End Sites); target:
+    (its skeleton, its Motion or None); opts: the RetargetOptions."""
     source, spos = posed
-    source_rest = source_rest or rest_pose(source.skeleton)
-    target_rest = target_rest or rest_pose(tskel)
+    tskel, tmotion = target
+    source_rest = opts.source_rest or rest_pose(source.skeleton)
+    target_rest = opts.target_rest or rest_pose(tskel)
     F = source.num_frames
-    rotations = transfer_rotations(source, jmap, source_rest, target_rest, align_bones)
+    rotations = transfer_rotations(source, jmap, source_rest, target_rest, opts.align_bones)
     ess = jmap.essential()
     scale = leg_length(tskel, ess, 1) / leg_length(source.skeleton, ess, 0)
     up = up_axis_index(source, spos)
@@ -208,9 +199,9 @@ def _initial_result(posed, tskel, tmotion, jmap, source_rest, target_rest, align
                      up_axis=source.up_axis)
     tpos = initial.world_positions(include_end_sites=True)
     floor_t = scale * floor_s
-    contacts = detect_contacts(source, points=sfeet, up=up, positions=spos, **(contact_thresholds or {}))
+    contacts = detect_contacts(source, points=sfeet, up=up, positions=spos, **(opts.contact_thresholds or {}))
     shift = np.zeros(3)
-    shift[up] = _root_lift(contacts, ess, spos, tpos, source.skeleton, tskel, floor_s, floor_t, scale, up, tfeet)
+    shift[up] = _root_lift(contacts, ess, (spos, tpos), (source.skeleton, tskel), (floor_s, floor_t), scale, up, tfeet)
     if abs(shift[up]) > 0:
         translations[:, 0] += shift
         initial = initial.replace(translations=translations)
@@ -221,10 +212,11 @@ def _initial_result(posed, tskel, tmotion, jmap, source_rest, target_rest, align
     return result, spos, tpos
 
 
-def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, tolerance, on_level):
+def _fit_plants(result, spos, tpos, opts):
     """Step 3: ``result`` (from ``_initial_result``; positions ``spos``, ``tpos`` (F, P, 3)
     of its source and initial motion) with the plant (and hand) constraints fitted, and
-    refitted with floor constraints where a foot still sinks."""
+    refitted with floor constraints where a foot still sinks, as the RetargetOptions
+    ``opts`` say."""
     source, initial, jmap = result.source_used, result.initial, result.jmap
     scale, up = result.scale, result.up
     sfeet, tfeet = foot_points(source.skeleton), foot_points(initial.skeleton)
@@ -232,38 +224,40 @@ def _fit_plants(result, spos, tpos, fit_plants, hands, floor_pass, max_levels, t
     anchors = foot_anchors(initial.skeleton, tfeet + [q for q in pmap.values() if q not in tfeet], jmap.essential())
     ipos, trot = world_points_and_rotations(initial.skeleton, initial.translations, initial.rotations)
     constraints = []
-    if fit_plants:
+    if opts.fit_plants:
         constraints = source_plant_constraints(result.contacts, pmap, spos, tpos, trot, scale, anchors,
                                                source.skeleton)
         if not constraints:
             result.notes.append("no foot plants found in the source: nothing to fit")
-    if hands:
+    if opts.hands:
         constraints = constraints + hand_constraints(jmap, spos, tpos, scale)
     result.constraints = constraints
     if not constraints:
         return result
-    fitted, fit_result = _fit((initial, ipos), constraints, max_levels, tolerance, on_level)
-    if floor_pass and fit_plants:
+    fitted, fit_result = _fit((initial, ipos), constraints, opts)
+    if opts.floor_pass and opts.fit_plants:
         more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, result.floor_source,
                                           result.floor_target, scale, up, anchors)
         if changed:
             result.floor_constraints = changed
             constraints = more
             result.constraints = constraints
-            fitted, fit_result = _fit((initial, ipos), constraints, max_levels, tolerance, on_level)
+            fitted, fit_result = _fit((initial, ipos), constraints, opts)
     result.motion = fitted
     result.fit = fit_result
     return result
 
 
-def _root_lift(contacts, ess, spos, tpos, sskel, tskel, floor_s, floor_t, scale, up, tfeet):
+def _root_lift(contacts, ess, positions, skeletons, floors, scale, up, tfeet):
     """Vertical root offset (target units) after scaling: during the source's ankle
     plants the target's ankles stand as high above their own soles (the ankle's height
     over the lowest point of its foot in those frames) as the source's did over theirs,
-    scaled. spos (F, Ps, 3), tpos (F, Pt, 3): source and target world positions (each
-    side's file units); ess: ``JointMap.essential()``.
+    scaled. positions: (spos (F, Ps, 3), tpos (F, Pt, 3)), source and target world
+    positions (each side's file units); skeletons: (source, target); floors: (source's,
+    target's) floor levels; ess: ``JointMap.essential()``.
     A clip on its own skeleton gets 0. Without ankle plants: the target's lowest foot
     level is put on the scaled floor."""
+    (spos, tpos), (sskel, tskel), (floor_s, floor_t) = positions, skeletons, floors
     feet = {ess[(side, "ankle")][0]: ess[(side, "ankle")][1] for side in ("L", "R")}
     frames_s, frames_t = [], []
     hs, ht = [], []
@@ -303,10 +297,10 @@ def hand_constraints(jmap, spos, tpos, scale):
     return out
 
 
-def _fit(posed, constraints, max_levels, tolerance, on_level=None):
+def _fit(posed, constraints, opts):
     """The fitted motion (no Euler hint) and the FitResult; posed: (the motion, its world
-    positions with End Sites)."""
+    positions with End Sites); opts: the RetargetOptions (levels, tolerance, on_level)."""
     motion, positions = posed
-    res = fit(motion, constraints, FitOptions(max_levels=max_levels, tolerance=tolerance), on_level=on_level,
-              positions=positions)
+    res = fit(motion, constraints, FitOptions(max_levels=opts.max_levels, tolerance=opts.tolerance),
+              on_level=opts.on_level, positions=positions)
     return res.motion.replace(euler_hint=None), res

@@ -329,3 +329,21 @@ def test_cli_rest_errors_name_the_file(tmp_path):
                                  "--target-rest", str(other)])
     assert r.exit_code == 1
     assert f"{other}: --target-rest: the rest pose has no joint 'LeftHip'" in r.stderr
+
+
+def test_retarget_options_record_gives_the_keyword_retarget_and_refuses_bad_options():
+    from mocapfit.errors import MocapfitError
+    from mocapfit.formats import load_motion
+    from mocapfit.retarget import retarget
+    from mocapfit.retarget_options import RetargetOptions
+
+    src = load_motion(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")[1:60]
+    tgt = load_motion(FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh")
+    a = retarget(src, tgt, None, RetargetOptions(max_levels=3, floor_pass=False))
+    b = retarget(src, tgt, max_levels=3, floor_pass=False)
+    assert np.array_equal(a.motion.rotations, b.motion.rotations) and a.scale == b.scale
+    for bad, message in (({"max_levels": 0}, "max_levels must be a whole number >= 1"),
+                         ({"tolerance": -1.0}, "tolerance must be a number > 0"),
+                         ({"levels": 3}, "unknown retarget option: levels")):
+        with pytest.raises(MocapfitError, match=message):
+            RetargetOptions.of(**bad)
