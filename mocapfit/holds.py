@@ -104,8 +104,8 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
             paths.append((frames, P, Q))
-            tails = [] if release is None else _hold_tails(initial, out_mask, [held[n] for n in comp], ks, pts,
-                                                           junctions[w], *sides[w], release)
+            tails = [] if release is None else _hold_tails(initial, out_mask, [held[n] for n in comp], (ks, pts),
+                                                           (junctions[w], *sides[w]), release)
             for t_frames, t_P, t_Q in tails:
                 held_frames[t_frames[:, None], np.asarray(ks)[None]] = True
                 cons += _pose_constraints(t_frames, pts, t_P, t_Q, J)
@@ -127,7 +127,7 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
     return cons, rows
 
 
-def _hold_tails(initial, out_mask, comp, ks, pts, jn, A, B, release):
+def _hold_tails(initial, out_mask, comp, foot, junction, release):
     """Constraints that let a foot out of (or into) a hold smoothly where the hold ends (or
     begins) only because the other clip takes over: A's plant cut at the dominance switch
     while B's foot is in the air, B's starting there while A's is. There the initial
@@ -138,9 +138,12 @@ def _hold_tails(initial, out_mask, comp, ks, pts, jn, A, B, release):
     between the source's foot and the blend's (up to the foot's next plant in ``out_mask
     (F, K)``), the targets move from the source's foot (A's before the switch, B's from it
     on) to the initial motion's own with a C² smootherstep, so the foot's velocity stays
-    continuous. initial: (m0, its world positions with End Sites). Returns a list of
+    continuous. initial: (m0, its world positions with End Sites); foot: (ks, pts), the
+    feet indices and points of the foot; junction: (jn, A, B), the junction and its two
+    segments. Returns a list of
     (frames, P (T, C, 3), Q (T, C, 4))."""
     m0, pos0 = initial
+    (ks, pts), (jn, A, B) = foot, junction
     ws = jn.window[0]
     c = switch_frame(ws, jn.beta)
     F = m0.num_frames

@@ -192,19 +192,21 @@ def drop_short_runs(mask, windows, min_len, gap):
     return out
 
 
-def nudge_for_plants(T, TA, i, j, n, mask_a, mask_b, pos_a, pos_b, feet, up, gap=0):
-    """B's ground transform ``T`` shifted so that feet planted at the junction in both
-    clips land on the same spot.
+def nudge_for_plants(transforms, frames, masks, positions, feet, up, gap=0):
+    """B's ground transform shifted so that feet planted at the junction in both clips
+    land on the same spot.
 
-    TA: A's ground transform; i, j: A's and B's first blend frames; n: blend frames;
-    mask_a (Fa, K), mask_b (Fb, K): the clips' plant masks of the points ``feet (K,)``;
-    pos_a (Fa, P, 3), pos_b (Fb, P, 3): the clips' own world positions (file units).
+    transforms: (T, TA), B's ground transform and A's; frames: (i, j, n), A's and B's
+    first blend frames and the blend frames; masks: (mask_a (Fa, K), mask_b (Fb, K)), the
+    clips' plant masks of the points ``feet (K,)``; positions: (pos_a (Fa, P, 3), pos_b
+    (Fb, P, 3)), the clips' own world positions (file units).
     Where feet are planted in both clips at the same frames of the junction (A's frame
     ``i + p`` and B's ``j + p`` for p in ``[-gap, n + gap)``), B moves on the floor by the
     mean difference of those planted points (so a clip joined to itself at the same frame
     is not moved). Otherwise, for every foot point with a plant of A touching A's blend
     frames (within ``gap`` frames) and a plant of B touching B's, the difference of the
     two plants' mean positions, averaged. Returns a GroundTransform."""
+    (T, TA), (i, j, n), (mask_a, mask_b), (pos_a, pos_b) = transforms, frames, masks, positions
     p = np.arange(-gap, max(n, 1) + gap)
     p = p[(i + p >= 0) & (i + p < len(mask_a)) & (j + p >= 0) & (j + p < len(mask_b))]
     both = mask_a[i + p] & mask_b[j + p]  # (len(p), K)
@@ -283,20 +285,20 @@ def source_plant_constraints(contacts, pmap, spos, tpos, trot, scale, anchors, s
             for (a, f), (_, x) in sorted(goals.items(), key=lambda kv: (kv[0][1], kv[0][0]))]
 
 
-def floor_constraints(fitted, constraints, spos, sfeet, tfeet, floor_s, floor_t, scale, up, anchors,
-                      tolerance=None):
+def floor_constraints(fitted, constraints, spos, feet, floors, scale, up, anchors):
     """``constraints`` with the ankles lifted (new constraints, or raised existing ones)
     wherever a target foot point sinks below the floor more than the source's lowest
-    foot point does at that frame (scaled).
+    foot point does at that frame (scaled), by more than ``FLOOR_TOLERANCE`` of the body
+    height.
 
     fitted: the fitted target motion; spos (F, Ps, 3): source world positions (source
-    units); sfeet, tfeet: foot point columns of each; floor_s, floor_t: floor levels
-    (each side's units); scale: target units per source unit; anchors: ``foot_anchors``;
-    tolerance: target units (default ``FLOOR_TOLERANCE`` of the body height). Returns
-    (constraints, number changed)."""
+    units); feet: (sfeet, tfeet), the foot point columns of each; floors: (floor_s,
+    floor_t), the floor levels (each side's units); scale: target units per source unit;
+    anchors: ``foot_anchors``. Returns (constraints, number changed)."""
+    (sfeet, tfeet), (floor_s, floor_t) = feet, floors
     tpos, trot = world_points_and_rotations(fitted.skeleton, fitted.translations, fitted.rotations)
     allowed = floor_t + scale * np.minimum(spos[:, sfeet, up].min(axis=1) - floor_s, 0.0)  # (F,)
-    tol = FLOOR_TOLERANCE * body_height(fitted, tpos, up) if tolerance is None else tolerance
+    tol = FLOOR_TOLERANCE * body_height(fitted, tpos, up)
     # Frames where the source itself is below its floor (CMU's T-pose frame 0 stands
     # on straight legs at the walk's hip height) are the source's business: no lift.
     on_floor = spos[:, sfeet, up].min(axis=1) >= floor_s - tol / max(scale, _TINY)

@@ -9,7 +9,7 @@ and stride figures. Every constraint error is ``constraints.ConstraintSet.errors
 errors are in file units, frames 0-based with exclusive ends.
 """
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -72,23 +72,39 @@ def _changed_frames(blend, changed):
     return np.flatnonzero(touched)
 
 
-def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_time,
-                   constraints=None, margin=None, changed=None, positions=None):
+@dataclass(frozen=True)
+class Measure:
+    """What every motion of one stitch is measured against.
+
+    feet (K,): the plant points; windows: [(out_start, out_end)] transitions (a cut: the
+    two frames around it); source_peak: the largest peak joint acceleration of the
+    (prepared) source clips (file units/s²); height: body height (file units);
+    frame_time: seconds; changed: None, or [lo, hi) output frames that may differ from
+    the sources (``StitchResult.changed_frames``); margin: frames (default 0.1 s)."""
+
+    feet: list
+    windows: list
+    source_peak: float
+    height: float
+    frame_time: object
+    changed: tuple | None = None
+    margin: int | None = None
+
+
+def motion_metrics(motion, mask, measure, constraints=None, positions=None):
     """Quality of a stitched motion.
 
-    mask: (F, K) bool output-timeline plant mask of the foot points ``foot_cols (K,)``;
-    windows: [(out_start, out_end)] transitions; source_peak: the largest peak joint
-    acceleration of the (prepared) source clips (file units/s²); height: body height
-    (file units); frame_time: seconds; margin: frames (default 0.1 s); changed: [lo, hi)
-    output frames that may differ from the sources (``StitchResult.changed_frames``);
-    positions: ``motion.world_positions(include_end_sites=True)`` when the caller has it.
-    Returns sliding in % of body height per second over all plant steps, over the blend
-    windows' frames (a cut: the two frames around it) and over every changed frame (the
-    windows and all of ``changed``), the peak joint acceleration over
-    every frame that differs from the sources -- the windows widened by ``margin`` frames
-    and all of ``changed`` -- relative to ``source_peak``, and the max constraint error
-    (file units and % of body height).
+    mask: (F, K) bool output-timeline plant mask of the points ``measure.feet (K,)``;
+    measure: a :class:`Measure`; positions: ``motion.world_positions(include_end_sites=
+    True)`` when the caller has it. Returns sliding in % of body height per second over
+    all plant steps, over the blend windows' frames (a cut: the two frames around it) and
+    over every changed frame (the windows and all of ``changed``), the peak joint
+    acceleration over every frame that differs from the sources -- the windows widened
+    by ``margin`` frames and all of ``changed`` -- relative to ``source_peak``, and the
+    max constraint error (file units and % of body height).
     """
+    foot_cols, windows, source_peak = measure.feet, measure.windows, measure.source_peak
+    height, frame_time, changed, margin = measure.height, measure.frame_time, measure.changed, measure.margin
     F = motion.num_frames
     if margin is None:
         margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
@@ -120,8 +136,7 @@ def motion_metrics(motion, mask, foot_cols, windows, source_peak, height, frame_
     return out
 
 
-def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height, frame_time, constraints,
-                   changed, meters_per_unit=None, known=()):
+def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_unit=None, known=()):
     """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
     "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
@@ -129,25 +144,22 @@ def stitch_metrics(motion, blends, cut, mask, feet, windows, source_peak, height
     same cut (reported under the name with "-" as "_"; empty: no comparison); cut: None,
     or the naive cut on the same frames as (motion, its first frame of each next clip,
     its sources' plant mask (F_cut, K) bool); mask (F, K) bool: the output plant mask of
-    ``feet (K,)``; windows, source_peak, height, frame_time, changed: as for
-    ``motion_metrics`` (every blend is measured over the output's changed frames, so
-    they compare); constraints: the plant constraints; meters_per_unit: adds the max
-    constraint error in mm. known: pairs (a Motion on the output's frames, its world
-    positions with End Sites), such as the initial motion's: each motion's positions are
-    then theirs where its pose is the same, forward kinematics only of the other frames
-    (``fk.points_reusing``)."""
+    ``measure.feet (K,)``; measure: a :class:`Measure` (every blend is measured over the
+    output's changed frames, so they compare); constraints: the plant constraints;
+    meters_per_unit: adds the max constraint error in mm. known: pairs (a Motion on the
+    output's frames, its world positions with End Sites), such as the initial motion's:
+    each motion's positions are then theirs where its pose is the same, forward
+    kinematics only of the other frames (``fk.points_reusing``)."""
     def positions(m):
         return points_reusing(m, *known) if known else None
 
-    metrics = {"output": motion_metrics(motion, mask, feet, windows, source_peak, height, frame_time,
-                                        constraints, changed=changed, positions=positions(motion))}
+    metrics = {"output": motion_metrics(motion, mask, measure, constraints, positions=positions(motion))}
     for name, m in blends.items():
-        metrics[name.replace("-", "_")] = motion_metrics(m, mask, feet, windows, source_peak, height, frame_time,
-                                                         constraints, changed=changed, positions=positions(m))
+        metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
     if cut is not None:
         cut_motion, cut_joins, cut_mask = cut
-        metrics["cut"] = motion_metrics(cut_motion, cut_mask, feet, [(f, f) for f in cut_joins], source_peak,
-                                        height, frame_time, positions=positions(cut_motion))
+        at_cut = replace(measure, windows=[(f, f) for f in cut_joins], changed=None)
+        metrics["cut"] = motion_metrics(cut_motion, cut_mask, at_cut, positions=positions(cut_motion))
         metrics["cut"]["note"] = ("the naive cut: the aligned clips joined at the same frames with no blend "
                                   "(A up to the blend start, then B from its first blended frame), with the "
                                   "sources' own plants")

@@ -236,8 +236,8 @@ def _fit_plants(result, spos, tpos, opts):
         return result
     fitted, fit_result = _fit((initial, ipos), constraints, opts)
     if opts.floor_pass and opts.fit_plants:
-        more, changed = floor_constraints(fitted, constraints, spos, sfeet, tfeet, result.floor_source,
-                                          result.floor_target, scale, up, anchors)
+        more, changed = floor_constraints(fitted, constraints, spos, (sfeet, tfeet),
+                                          (result.floor_source, result.floor_target), scale, up, anchors)
         if changed:
             result.floor_constraints = changed
             constraints = more

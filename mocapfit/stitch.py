@@ -48,7 +48,7 @@ from .fitter import FitOptions, fit
 from .fk import points_reusing
 from .flight import ballistic
 from .metrics import joint_accelerations
-from .report import clip_rows, constraint_rows, stitch_metrics, transition_row
+from .report import Measure, clip_rows, constraint_rows, stitch_metrics, transition_row
 from .reframe import reframe
 from .resample import resample, source_frame_time
 from .retarget import retarget
@@ -214,8 +214,9 @@ def stitch(clips, options=None, **overrides):
     cut = _cut_motion(segs, job.junctions) if opts.compare else None
     # Every motion measured is m0 but where it differs (the warp's reach, the windows,
     # flights): m0's positions, the fit's, and forward kinematics of the other frames.
-    metrics = stitch_metrics(motion, blends, cut, job.mask, job.feet, windows, job.source_peak, job.lengths.height,
-                             ft, job.cons, reach, job.meters_per_unit, known=known + [(m0, job.pos0)])
+    measure = Measure(job.feet, windows, job.source_peak, job.lengths.height, ft, changed=reach)
+    metrics = stitch_metrics(motion, blends, cut, job.mask, measure, job.cons, job.meters_per_unit,
+                             known=known + [(m0, job.pos0)])
     timings["total_seconds"] = time.perf_counter() - t_start
     base = clips[0]
     if opts.fps is None and source_frame_time(base) != base.frame_time:

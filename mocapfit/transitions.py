@@ -90,16 +90,18 @@ def _window_features(pos, starts, length, samples, frame_time):
             vel[rows].reshape(len(starts), len(offs) * P, 3))
 
 
-def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samples=MATCH_SAMPLES,
+def find_transition(positions, up, frame_time, length, ranges, samples=MATCH_SAMPLES,
                     velocity_seconds=MATCH_VELOCITY_SECONDS):
     """Best transition pair: A frame ``i`` in ``a_range`` and B frame ``j`` in ``b_range``
-    (inclusive (lo, hi) pairs) whose windows ``[i, i+length)`` and ``[j, j+length)`` of
-    joint positions ``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)`` match best after ground
-    alignment, with velocities weighted by ``velocity_seconds`` squared.
+    (``ranges``: the two inclusive (lo, hi) pairs) whose windows ``[i, i+length)`` and
+    ``[j, j+length)`` of joint positions (``positions``: pos_a (Fa, P, 3), pos_b (Fb, P,
+    3)) match best after ground alignment, with velocities weighted by
+    ``velocity_seconds`` squared.
 
     Returns ``(i, j, rms, GroundTransform)``; rms is the matched window's root mean
     square point distance (file units, velocity term included).
     """
+    (pos_a, pos_b), (a_range, b_range) = positions, ranges
     ia = np.arange(a_range[0], a_range[1] + 1)
     jb = np.arange(b_range[0], b_range[1] + 1)
     if len(ia) == 0 or len(jb) == 0:
@@ -113,12 +115,12 @@ def find_transition(pos_a, pos_b, up, frame_time, length, a_range, b_range, samp
     return int(ia[a]), int(jb[b]), float(np.sqrt(cost[a, b])), transform_from(theta[a, b], shift[a, b], up)
 
 
-def window_alignment(pos_a, pos_b, up, frame_time, i, j, length, samples=MATCH_SAMPLES,
+def window_alignment(positions, up, frame_time, frames, length, samples=MATCH_SAMPLES,
                      velocity_seconds=MATCH_VELOCITY_SECONDS):
     """The rms (file units) and the ground transform of B's window at ``j`` onto A's at
-    ``i`` (``pos_a (Fa, P, 3)``, ``pos_b (Fb, P, 3)``, as for ``find_transition``)."""
-    i2, j2, rms, T = find_transition(pos_a, pos_b, up, frame_time, length, (i, i), (j, j), samples,
-                                     velocity_seconds)
+    ``i`` (``frames``: (i, j); ``positions`` as for ``find_transition``)."""
+    i, j = frames
+    i2, j2, rms, T = find_transition(positions, up, frame_time, length, ((i, i), (j, j)), samples, velocity_seconds)
     return rms, T
 
 
@@ -138,12 +140,12 @@ def choose_junctions(segs, at, feet, lengths, poor_match):
         posB = B.positions[:, :J]
         later = k + 1 < len(segs) - 1  # B must leave room for the next junction
         if at[k] is not None:
-            jn = _given_junction(k, A, B, posA, posB, at[k], cur_start, lengths)
+            jn = _given_junction(k, (A, B), (posA, posB), at[k], cur_start, lengths)
         else:
-            jn = _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match)
+            jn = _searched_junction(k, (A, B), (posA, posB), (cur_start, later), lengths, poor_match)
         # The match maps B's frame onto A's aligned world: A's transform is composed in.
-        jn.alignment = nudge_for_plants(jn.alignment, A.transform, jn.a, jn.b, jn.frames, A.mask, B.mask,
-                                               A.positions, B.positions, feet, up, gap=lengths.gap)
+        jn.alignment = nudge_for_plants((jn.alignment, A.transform), (jn.a, jn.b, jn.frames), (A.mask, B.mask),
+                                        (A.positions, B.positions), feet, up, gap=lengths.gap)
         B.transform = jn.alignment
         junctions.append(jn)
         cur_start = jn.b + jn.frames
@@ -153,9 +155,11 @@ def choose_junctions(segs, at, feet, lengths, poor_match):
     return junctions
 
 
-def _given_junction(k, A, B, posA, posB, at, cur_start, lengths):
-    """Junction ``k`` at the file frames ``at = (a_frame, b_frame)``; posA (Fa, J, 3),
-    posB (Fb, J, 3): the clips' joint positions (A's aligned, file units)."""
+def _given_junction(k, sides, positions, at, cur_start, lengths):
+    """Junction ``k`` between the segments ``sides`` (A, B) at the file frames ``at =
+    (a_frame, b_frame)``; positions: (posA (Fa, J, 3), posB (Fb, J, 3)), the clips' joint
+    positions (A's aligned, file units); cur_start: A's first frame still free."""
+    A, B = sides
     n, L, ft = lengths.n, lengths.window, lengths.ft
     Fa, Fb = A.motion.num_frames, B.motion.num_frames
     a_file, b_file = at
@@ -167,14 +171,16 @@ def _given_junction(k, A, B, posA, posB, at, cur_start, lengths):
             f"(clip {k} has frames {A.first + cur_start + 1}..{A.first + Fa - max(n, 1)} usable at the "
             f"output rate, clip {k + 1} {B.first}..{B.first + Fb - max(n, 1) - 1})")
     ii, jj = min(i, Fa - L), min(j, Fb - L)
-    rms, T = window_alignment(posA, posB, lengths.up, ft, ii, jj, L)
+    rms, T = window_alignment(positions, lengths.up, ft, (ii, jj), L)
     return Junction(i, j, n, rms, T)
 
 
-def _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_match):
-    """Junction ``k`` at the best pose match near A's end and B's start (``later``: B must
-    leave room for the next junction); a poor match (rms above ``poor_match`` of the body
-    height) blends longer. posA, posB as for ``_given_junction``."""
+def _searched_junction(k, sides, positions, room, lengths, poor_match):
+    """Junction ``k`` at the best pose match near A's end and B's start (room: (cur_start,
+    later): A's first frame still free, and whether B must leave room for the next
+    junction); a poor match (rms above ``poor_match`` of the body height) blends longer.
+    sides, positions as for ``_given_junction``."""
+    (A, B), (cur_start, later) = sides, room
     n, ft, height = lengths.n, lengths.ft, lengths.height
     Fa, Fb = A.motion.num_frames, B.motion.num_frames
     room_b = lengths.keep * (2 if later else 1)
@@ -184,7 +190,7 @@ def _searched_junction(k, A, B, posA, posB, cur_start, later, lengths, poor_matc
     hi_b = min(lengths.search, Fb - max(n, Lk) - room_b)
     if hi_a < lo_a or hi_b < 0:
         raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
-    i, j, rms, T = find_transition(posA, posB, lengths.up, ft, Lk, (lo_a, hi_a), (0, hi_b))
+    i, j, rms, T = find_transition(positions, lengths.up, ft, Lk, ((lo_a, hi_a), (0, hi_b)))
     nk, note = n, None
     if n > 0 and rms > poor_match * height:
         # No pose of B is near A's: a short blend would be a visible jump. Blend the same
