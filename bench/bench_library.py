@@ -33,8 +33,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("MOCAPFIT_CORPUS", ROOT.parent / "shared" / "corpus")) / "bvh"
-RATES = (24, 25, 30, 48, 50, 60, 90, 100, 120)
-SPEEDS = (1.0, 0.9, 1.1, 1.2)
+FPS = 30  # the generated clips' rate
+CLIP_SECONDS = 5.0  # and length (a shorter source gives its whole re-timed self)
+MIN_SOURCE_SECONDS = 1.0  # corpus clips shorter than this (rest poses, 2-frame tests) are not used
+SPEEDS = (1.0, 0.85, 1.15, 1.3)
+NOISE_RADIANS = 0.01  # per joint and frame, rotation noise (about 0.6 degrees)
 SEQUENCE = "walk:3s, run:1s, walk:2s, jump, walk"  # a jump: a motion tag of frames
 
 
@@ -48,37 +51,74 @@ def mirrored(motion):
                           euler_hint=None)
 
 
-def make_library_files(out, count):
+def _sources():
+    """[(stem, Motion)] of the corpus clips with at least MIN_SOURCE_SECONDS of motion."""
     from mocapfit.errors import MocapfitError
-    from mocapfit.formats import load_motion, save_motion
-    from mocapfit.resample import resample
+    from mocapfit.formats import load_motion
 
-    sources = []
+    out = []
     for p in sorted(CORPUS.glob("*.bvh")):
         try:
-            sources.append((Path(p).stem, load_motion(p)))
+            m = load_motion(p)
+        except MocapfitError:
+            continue
+        if m.duration >= MIN_SOURCE_SECONDS:
+            out.append((Path(p).stem, m))
+    return out
+
+
+def variation(m, i, cache):
+    """Variation ``i`` of corpus motion ``m``: re-timed (SPEEDS), resampled to FPS, a
+    CLIP_SECONDS piece cut at a seeded offset, mirrored (one in two of each source's
+    rounds: another handedness, so another skeleton), rotations noised (NOISE_RADIANS,
+    seeded by ``i``) and, one in three, joints renamed with a prefix the body model reads
+    (the same signature)."""
+    from mocapfit import quat
+    from mocapfit.errors import MocapfitError
+    from mocapfit.resample import resample
+
+    rnd = i // len(cache["sources"])
+    speed = SPEEDS[rnd % len(SPEEDS)]
+    key = (id(m), speed)
+    if key not in cache:
+        src = m.replace(frame_time=m.frame_time / Fraction(speed).limit_denominator(100), euler_hint=None)
+        try:
+            src = resample(src, frame_time=Fraction(1, FPS))
         except MocapfitError:
             pass
+        cache[key] = src
+    src = cache[key]
+    rng = np.random.default_rng(i)
+    n = int(round(CLIP_SECONDS * FPS)) + 1
+    start = int(rng.integers(0, max(1, src.num_frames - n + 1)))
+    src = src[start:start + n]
+    noise = quat.exp(rng.normal(0.0, NOISE_RADIANS, src.rotations.shape[:-1] + (3,)))
+    src = src.replace(rotations=quat.normalize(quat.mul(src.rotations, noise)), euler_hint=None)
+    if (rnd // len(SPEEDS)) % 2:
+        src = mirrored(src)
+    if i % 3 == 2:
+        skel = src.skeleton
+        src = src.replace(skeleton=skel.replace(names=[f"Character{rnd}_{nm}" for nm in skel.names]))
+    return src, speed
+
+
+def make_library_files(out, count):
+    """``count`` BVH files under ``out`` (one folder per corpus source), variations of the
+    corpus (:func:`variation`); files already there are kept."""
+    from mocapfit.formats import save_motion
+
+    sources = _sources()
+    cache = {"sources": sources}
     made = []
-    for speed in SPEEDS:
-        for mirror in (False, True):
-            for rate in RATES:
-                for stem, m in sources:
-                    if len(made) >= count:
-                        return made
-                    d = out / stem
-                    d.mkdir(parents=True, exist_ok=True)
-                    path = d / f"{stem}_{rate}fps_x{speed:g}{'_mirror' if mirror else ''}.bvh"
-                    made.append(path)
-                    if path.exists():
-                        continue
-                    src = m.replace(frame_time=m.frame_time / Fraction(speed).limit_denominator(100), euler_hint=None)
-                    if src.num_frames > 1:
-                        try:
-                            src = resample(src, frame_time=Fraction(1, rate))
-                        except MocapfitError:
-                            pass
-                    save_motion(mirrored(src) if mirror else src, path)
+    for i in range(count):
+        stem, m = sources[i % len(sources)]
+        d = out / stem
+        d.mkdir(parents=True, exist_ok=True)
+        path = d / f"{stem}_v{i:05d}.bvh"
+        made.append(path)
+        if not path.exists():
+            motion, _ = variation(m, i, cache)
+            save_motion(motion, path)
     return made
 
 

@@ -132,7 +132,7 @@ def _pool_map(processes):
     state = {"done": False}
 
     def run(fn, items):
-        yield from pool.imap_unordered(fn, items, chunksize=1)
+        yield from pool.imap(fn, items, chunksize=1)  # in input order: ids as a local run's
         state["done"] = True
 
     def close():
@@ -151,11 +151,10 @@ def _dask_map(scheduler):
     from .executors import dask_client
 
     client, _ = dask_client(scheduler)
-    from distributed import as_completed
 
     def run(fn, items):
         futures = client.map(fn, items, pure=False)
-        for fut in as_completed(futures, loop=client.loop):
+        for fut in futures:  # in input order: the clips get the ids of a local run
             yield fut.result()
             fut.release()
 
@@ -204,8 +203,9 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
                 bar.advance(what=os.path.basename(path))
 
         try:
-            rep = _build(output, files, map=run_map, on_file=on_file, k=k, window_seconds=window,
-                         lock_timeout=LOCK_TIMEOUT if wait is None else wait)
+            opts = library.IndexOptions(k=k, window_seconds=window, jobs=jobs or 1,
+                                        lock_timeout=LOCK_TIMEOUT if wait is None else wait)
+            rep = _build(output, files, map=run_map, on_file=on_file, options=opts)
         finally:
             close()
     out = rep.to_dict()

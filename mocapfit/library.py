@@ -19,10 +19,11 @@ database, not a motion file format: the core still reads no mocap files itself):
   (:func:`proportions`, :func:`proportions_match`);
 - ``library_candidates``: per signature and per tag, a ``scipy.spatial.cKDTree`` over
   the entry windows finds each window's nearest entries, scored with the stitch's own
-  cost (:func:`find_transitions`, :func:`window_costs`);
+  cost (:func:`search_transitions`: columns, in chunks, :class:`SearchOptions`;
+  :func:`find_transitions`, :func:`window_costs`);
 - ``library_store``: the SQLite file, ``SCHEMA`` (its documentation) and
   ``SCHEMA_VERSION``, and :class:`Library`, its reader;
-- ``library_index``: :func:`build_index`, incremental, one transaction; reading files
+- ``library_index``: :func:`build_index` (:class:`IndexOptions`), incremental, one transaction; reading files
   is the caller's (``read(path) -> Motion``, run by the caller's ``map``);
 - ``library_sequence``: "walk:3s, turn-left:90deg, walk/happy:10m" -> [Segment]
   (:func:`parse_sequence`);
@@ -37,11 +38,12 @@ Times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 """
 
 from .errors import MocapfitError
-from .library_candidates import PCA_DIMS, TREE_EPS, Candidate, find_transitions, window_costs
+from .library_candidates import (PCA_DIMS, TREE_EPS, Candidate, Kept, SearchOptions, find_transitions,
+                                 search_transitions, window_costs)
 from .library_features import (FEATURE_RATE, PROPORTION_TOLERANCE, SIGNATURE_ROLES, SIGNATURE_SIDED,
                                VELOCITY_SECONDS, WINDOW_SAMPLES, ClipFeatures, clip_features, conform, proportions,
                                proportions_match, skeleton_signature, units_class)
-from .library_index import IndexReport, build_index, read_clip
+from .library_index import IndexOptions, IndexReport, build_index, read_clip
 from .library_motion import MOTION_TAGS, motion_tracks, tag_runs, tag_samples
 from .library_plan import Plan, Weights, plan_sequence
 from .library_sequence import Segment, parse_sequence
@@ -51,11 +53,11 @@ from .library_tags import (ACTIONS, DIRECTIONS, STYLES, canonical_tag, clip_matc
 
 __all__ = ["ACTIONS", "DIRECTIONS", "FEATURE_RATE", "MOTION_TAGS", "PCA_DIMS", "PROPORTION_TOLERANCE", "SCHEMA",
            "SCHEMA_VERSION", "SIGNATURE_ROLES", "SIGNATURE_SIDED", "STYLES", "TREE_EPS", "VELOCITY_SECONDS",
-           "WINDOW_SAMPLES", "Candidate", "ClipFeatures", "IndexReport", "Library", "MocapfitError", "Plan",
-           "Segment", "Weights", "build_index", "canonical_tag", "clip_features", "clip_matches", "clip_styles",
+           "WINDOW_SAMPLES", "Candidate", "ClipFeatures", "IndexOptions", "IndexReport", "Kept", "Library",
+           "MocapfitError", "Plan", "SearchOptions", "Segment", "Weights", "build_index", "canonical_tag", "clip_features", "clip_matches", "clip_styles",
            "conform", "file_hash", "find_transitions", "known_tags", "motion_tracks", "parse_sequence", "path_tags",
-           "path_words", "plan_sequence", "proportions", "proportions_match", "read_clip", "skeleton_signature",
-           "stitch_plan", "tag_runs", "tag_samples", "units_class", "window_costs"]
+           "path_words", "plan_sequence", "proportions", "proportions_match", "read_clip", "search_transitions",
+           "skeleton_signature", "stitch_plan", "tag_runs", "tag_samples", "units_class", "window_costs"]
 
 
 def __getattr__(name):

@@ -216,12 +216,44 @@ def _gait_cycle(motion, pos, up, height, body):
     return float(np.median(np.diff(starts)) * float(motion.frame_time))
 
 
+SKELETON_MEMO = 64  # rigs remembered per process (a library holds a few rigs, many takes each)
+_SKELETONS = {}  # content key -> (Skeleton, {meters_per_unit: (signature, units class, proportions)})
+
+
+def _content_key(skel):
+    return (tuple(skel.names), skel.parents.tobytes(), np.asarray(skel.offsets, float).tobytes(),
+            np.asarray(skel.end_site_parents).tobytes(), np.asarray(skel.end_site_offsets, float).tobytes(),
+            tuple(map(tuple, skel.channels)))
+
+
+def canonical_skeleton(skeleton):
+    """The first Skeleton seen in this process with the same contents as ``skeleton``
+    (names, parents, offsets, End Sites, channels), else ``skeleton`` itself: each take of
+    a rig read again is one object, so the body model's per-object cache
+    (``bodymodel.body_of``) and :func:`_skeleton_facts` answer at once."""
+    key = _content_key(skeleton)
+    hit = _SKELETONS.get(key)
+    if hit is None:
+        if len(_SKELETONS) >= SKELETON_MEMO:
+            _SKELETONS.pop(next(iter(_SKELETONS)))
+        hit = _SKELETONS[key] = (skeleton, {})
+    return hit[0]
+
+
+def _skeleton_facts(skeleton, meters_per_unit):
+    """(signature, units class, proportions) of a rig, computed once per rig and unit."""
+    facts = _SKELETONS.get(_content_key(skeleton), (None, {}))[1]
+    if meters_per_unit not in facts:
+        facts[meters_per_unit] = (skeleton_signature(skeleton, meters_per_unit),
+                                  units_class(skeleton, meters_per_unit), proportions(skeleton))
+    return facts[meters_per_unit]
+
+
 def clip_features(motion, rate=FEATURE_RATE):
     """The :class:`ClipFeatures` of a Motion (vectorised over frames)."""
+    motion = motion.replace(skeleton=canonical_skeleton(motion.skeleton))
     skel = motion.skeleton
-    sig = skeleton_signature(skel, motion.meters_per_unit)
-    units = units_class(skel, motion.meters_per_unit)
-    props = proportions(skel)
+    sig, units, props = _skeleton_facts(skel, motion.meters_per_unit)
     F, J = motion.num_frames, skel.num_joints
     ft = motion.frame_time
     body = body_of(skel)

@@ -15,8 +15,8 @@ import time
 
 from .body import joint_roles
 from .errors import MocapfitError
-from .library_candidates import find_transitions
-from .library_features import clip_features
+from .library_candidates import SearchOptions, search_transitions
+from .library_features import canonical_skeleton, clip_features
 from .library_store import (LOCK_TIMEOUT, MAX_FILE_BYTES, FileUnreadable, Library, parse_snapshot, snapshot,
                             stamp_of, store_clip, store_transitions)
 from .library_tags import path_tags
@@ -37,6 +37,7 @@ def read_clip(item):
         data, stamp = snapshot(path, max_bytes)
         motion = parse_snapshot(path, read, data, stamp)
         del data
+        motion = motion.replace(skeleton=canonical_skeleton(motion.skeleton))  # one body model per rig
         feat = clip_features(motion)
         roles = [None if r is None else list(r) for r in joint_roles(motion.skeleton)]
         return "ok", path, (feat, list(motion.skeleton.names), roles), stamp
@@ -83,15 +84,30 @@ class _Run:
     touched: set = field(default_factory=set)  # signatures whose transitions are searched again
 
 
-def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seconds=1.0,
-                max_bytes=MAX_FILE_BYTES, lock_timeout=LOCK_TIMEOUT):
+@dataclass(frozen=True)
+class IndexOptions:
+    """``k`` transitions kept per clip, exit window of ``window_seconds`` and target tag;
+    only regular files of at most ``max_bytes`` are read; ``lock_timeout`` seconds to
+    wait for another index writing the library; ``jobs`` threads search the transitions
+    (``library_candidates.SearchOptions``)."""
+
+    k: int = 4
+    window_seconds: float = 1.0
+    max_bytes: int = MAX_FILE_BYTES
+    lock_timeout: float = LOCK_TIMEOUT
+    jobs: int = 1
+
+
+def build_index(db_path, files, read, *, map=map, on_file=None, options=IndexOptions()):
     """Index ``files`` (a list of ``(path, label)``: the tags come from the label) into
-    the library ``db_path`` (made if absent). ``read(path, data) -> Motion`` parses one
-    file's bytes as read and hashed (or ``read(path) -> Motion`` reads it again, checked
-    unchanged after); picklable when ``map`` runs in other processes. Only regular files
-    of at most ``max_bytes`` are read. ``map(fn, items)`` yields
-    ``fn(item)`` for each (any order; default the built-in). ``on_file(status, path,
-    message)`` is called per file: "read", "unchanged", "skipped", "removed".
+    the library ``db_path`` (made if absent) with :class:`IndexOptions` ``options``.
+    ``read(path, data) -> Motion`` parses one file's bytes as read and hashed (or
+    ``read(path) -> Motion`` reads it again, checked unchanged after); picklable when
+    ``map`` runs in other processes. ``map(fn, items)`` yields ``fn(item)`` for each
+    (default the built-in): new clips get their ids in the order it yields them, so a
+    map in input order (the CLI's pool and Dask maps) makes the same library whatever
+    runs it. ``on_file(status, path, message)`` is called per file: "read",
+    "unchanged", "skipped", "removed".
 
     Incremental: a file whose size and modification time (else content hash) are as
     indexed is not read again; clips no longer among ``files`` are removed; a file that
@@ -103,7 +119,8 @@ def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seco
     leaves the library as it was. Returns an :class:`IndexReport`."""
     t0 = time.perf_counter()
     rep = IndexReport()
-    lib = Library(db_path, create=True, timeout=lock_timeout)
+    k, window_seconds, max_bytes = options.k, options.window_seconds, options.max_bytes
+    lib = Library(db_path, create=True, timeout=options.lock_timeout)
     db = lib.db
     try:
         db.execute("BEGIN IMMEDIATE")  # the write lock first: two runs never read the same old rows
@@ -119,8 +136,9 @@ def build_index(db_path, files, read, *, map=map, on_file=None, k=4, window_seco
         t1 = time.perf_counter()
         _read_files(run, to_read, read, map, max_bytes)
         t2 = time.perf_counter()
+        search = SearchOptions(k=k, window_seconds=window_seconds, jobs=options.jobs)
         for sig in sorted(run.touched):
-            _search_signature(lib, sig, k, window_seconds)
+            _search_signature(lib, sig, search)
         rep.signatures_updated = sorted(run.touched)
         db.execute("DELETE FROM skeletons WHERE signature NOT IN (SELECT signature FROM clips)")
         lib.set_meta(updated=time.time(), k=k, window_seconds=window_seconds)
@@ -261,7 +279,7 @@ def _read_files(run, to_read, read, map, max_bytes):
         run.note("read", path, None)
 
 
-def _search_signature(lib, sig, k, window_seconds):
+def _search_signature(lib, sig, search):
     """Search again the transitions out of the clips of signature ``sig`` from their
     stored features (or drop the skeleton when it has no clip left)."""
     db = lib.db
@@ -272,4 +290,4 @@ def _search_signature(lib, sig, k, window_seconds):
         return
     feats = lib.features(ids)
     tags = {cid: json.loads(t) for cid, t in db.execute("SELECT id, tags FROM clips WHERE signature=?", (sig,))}
-    store_transitions(db, feats, find_transitions(feats, tags, k=k, window_seconds=window_seconds))
+    store_transitions(db, feats, search_transitions(feats, tags, search))

@@ -647,13 +647,28 @@ def _store_motion(db, cid, feat, replace):
                 feat.units or "?", feat.meters_per_unit, json.dumps(props)))
 
 
-def store_transitions(db, feats, cands):
-    """Insert the Candidates ``cands`` among the clips of ``feats`` ({clip id:
-    ClipFeatures}) as ``transitions`` rows (file frames and seconds of both clips)."""
+def store_transitions(db, feats, kept):
+    """Insert the kept transitions ``kept`` (``library_candidates.Kept``) among the clips
+    of ``feats`` ({clip id: ClipFeatures}) as ``transitions`` rows, in their order (file
+    frames and seconds of both clips, as ``ClipFeatures.sample_frame``/``sample_time``)."""
+    if not len(kept):
+        return
+    ids = np.fromiter(feats, int, len(feats))
+    size = int(ids.max()) + 1
+    first, step, frames = np.zeros(size), np.ones(size), np.zeros(size, int)
+    first[ids] = [feats[c].first for c in ids]
+    step[ids] = [float(feats[c].frame_time) for c in ids]
+    frames[ids] = [feats[c].frames for c in ids]
+
+    def at(clip, sample):
+        t = first[clip] * step[clip] + sample / FEATURE_RATE
+        return np.minimum(np.rint(t / step[clip]).astype(int), frames[clip] - 1), t
+
+    fa, ta = at(kept.from_clip, kept.from_sample)
+    fb, tb = at(kept.to_clip, kept.to_sample)
+    tags = np.asarray(kept.tags, dtype=object)[kept.tag]
     db.executemany(
         "INSERT INTO transitions(from_clip, from_frame, from_time, to_clip, to_frame, to_time, to_tag, "
         "cost) VALUES (?,?,?,?,?,?,?,?)",
-        [(c.from_clip, int(feats[c.from_clip].sample_frame(c.from_sample)),
-          float(feats[c.from_clip].sample_time(c.from_sample)), c.to_clip,
-          int(feats[c.to_clip].sample_frame(c.to_sample)), float(feats[c.to_clip].sample_time(c.to_sample)),
-          c.to_tag, c.cost) for c in cands])
+        zip(kept.from_clip.tolist(), fa.tolist(), ta.tolist(), kept.to_clip.tolist(), fb.tolist(), tb.tolist(),
+            tags.tolist(), kept.cost.tolist()))

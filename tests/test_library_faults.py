@@ -204,7 +204,7 @@ def test_fifo_device_link_oversize_and_non_utf8_names_are_one_skipped_line_each(
     (root / "big.bvh").write_bytes(clip_bytes[1])
     cap = len(clip_bytes[1]) - 1
     rep = library.build_index(db, [(str(root / n), n) for n in ("walk.bvh", "big.bvh")], read_motion_bytes,
-                              max_bytes=cap)
+                              options=library.IndexOptions(max_bytes=cap))
     assert [s["error"] for s in rep.skipped] == [
         f"{root}/big.bvh: {cap + 1} bytes, more than the {cap} a library clip may have"]
 

@@ -76,7 +76,7 @@ def built(tmp_path_factory):
     root = tmp_path_factory.mktemp("clips")
     paths = make_clips(root)
     db = tmp_path_factory.mktemp("lib") / "lib.sqlite"
-    library.build_index(db, motion_files([root]), load_motion, k=K)
+    library.build_index(db, motion_files([root]), load_motion, options=library.IndexOptions(k=K))
     with library.Library(db) as lib:
         ids = {k: lib.clip(str(p))["id"] for k, p in paths.items()}
     return {"db": db, "paths": paths, "ids": ids}
