@@ -1,24 +1,22 @@
 """Library index and queries at scale (run by hand; not part of the tests).
 
-    python bench/bench_library.py [--clips 1000] [--jobs 2] [--workdir DIR]
+    python bench/bench_library.py [--clips 3000] [--jobs 2] [--workdir DIR] [--scaling]
+        [--no-dask] [--stitch]
 
-Makes a library of ``--clips`` BVH files from ../shared/corpus/bvh by resampling (24 to
-120 fps), changing speed (0.9x to 1.2x) and mirroring (a reflection through the
-sagittal plane), then measures, each index in a fresh process (peak RSS from
-getrusage):
-
-* index throughput: frames/s read (parse + features) and clips/s overall, at 1/8, 1/4,
-  1/2 and all of the clips, one worker; the exponent of index time against the number
-  of clips (a least-squares line through log-log points: 1 is linear); and the full
-  library with ``--jobs`` workers;
-* a re-index of the unchanged library (nothing read);
-* query latency: ``Library.transitions(clip)`` (median over 50 clips, in process) and
-  a whole ``mocapfit library LIB transitions CLIP`` process; ``plan_sequence`` of a
-  5-segment sequence (median of 5), and the stitch of that plan once.
+Makes ``--clips`` BVH files of about 5 s at 30 fps, variations of the corpus clips of
+../shared/corpus/bvh (:func:`variation`: re-timed 0.85x to 1.3x, a 5 s piece cut at a
+seeded offset, rotations noised, mirrored without swapping names (another skeleton), one
+in three renamed), then measures, each index in a fresh process: wall and CPU seconds
+(this process, its pool workers), clips per second and per CPU second, peak RSS (this
+process and the largest worker, VmHWM), the library file's size, for one worker,
+``--jobs`` workers (the ratio) and a Dask LocalCluster of ``--jobs`` worker processes
+(each library's digest against one worker's: the same library); a re-index of the
+unchanged files; ``Library.transitions`` latency (median over 50 clips), the whole
+``mocapfit library LIB transitions CLIP`` command and ``plan_sequence`` of a 5-segment
+sequence (median of 5). The machine's load average is printed between runs.
 """
 
 import argparse
-import glob
 import json
 import os
 import resource
@@ -122,114 +120,181 @@ def make_library_files(out, count):
     return made
 
 
-def one_index(files, db, jobs):
-    """In this (fresh) process: index ``files`` into ``db``; print a JSON line."""
+def _descendants_usage():
+    """(CPU seconds, largest peak RSS MB) of this process's live descendants (pool
+    workers: children of the forkserver, not waited for by us), from /proc."""
+    import psutil
+
+    cpu, peak = 0.0, 0.0
+    for child in psutil.Process().children(recursive=True):
+        try:
+            t = child.cpu_times()
+            cpu += t.user + t.system
+            with open(f"/proc/{child.pid}/status") as f:
+                hwm = [line for line in f if line.startswith("VmHWM:")]
+            peak = max(peak, int(hwm[0].split()[1]) / 1024 if hwm else 0.0)
+        except (psutil.Error, OSError):
+            pass
+    return cpu, peak
+
+
+def one_index(files, db, jobs, scheduler=None):
+    """In this (fresh) process: index ``files`` into ``db`` with ``jobs`` workers (or on a
+    Dask LocalCluster of ``jobs`` worker processes when ``scheduler`` is "local"); print a
+    JSON line: seconds, CPU seconds (this process, its children and the pool's workers),
+    peak RSS of this process and of the largest worker, the library's digest and size."""
     import scipy.spatial  # noqa: F401 - imported before the clock starts (a constant 0.5-1.5 s)
 
     from mocapfit import align, library  # noqa: F401
-    from mocapfit.cli.index import _pool_map
-    from mocapfit.formats import load_motion
+    from mocapfit.cli.index import _dask_map, _pool_map, read_motion_bytes
 
     items = [(str(p), os.path.relpath(p, os.path.dirname(os.path.dirname(p)))) for p in files]
-    run_map, close = _pool_map(jobs) if jobs > 1 else (map, lambda: None)
-    t = time.perf_counter()
+    cluster = None
+    if scheduler == "local":
+        from distributed import LocalCluster
+
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0")
+        run_map, close = _dask_map(cluster.scheduler_address)
+    else:
+        run_map, close = _pool_map(jobs) if jobs > 1 else (map, lambda: None)
+    kw = {"options": library.IndexOptions(jobs=jobs)} if hasattr(library, "IndexOptions") else {}
+    t, c = time.perf_counter(), time.process_time()
     try:
-        rep = library.build_index(db, items, load_motion, map=run_map)
+        rep = library.build_index(db, items, read_motion_bytes, map=run_map, **kw)
+        total, cpu = time.perf_counter() - t, time.process_time() - c
+        worker_cpu, worker_peak = _descendants_usage() if cluster is None else (float("nan"), float("nan"))
     finally:
         close()
-    total = time.perf_counter() - t
+        if cluster is not None:
+            cluster.close()
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    with library.Library(db) as lib:
+        digest = lib.digest() if hasattr(lib, "digest") else None
     print(json.dumps({"clips": len(files), "read": len(rep.read), "frames": rep.frames_read, "seconds": total,
-                      "phases": rep.seconds, "transitions": rep.transitions, "peak_rss_mb": own,
-                      "worker_peak_rss_mb": kids}))
+                      "cpu": cpu + worker_cpu, "phases": rep.seconds, "transitions": rep.transitions,
+                      "peak_rss_mb": own, "worker_peak_rss_mb": worker_peak, "digest": digest,
+                      "size_mb": os.path.getsize(db) / 1e6}))
 
 
-def run_index(files, db, jobs):
+def run_index(files, db, jobs, scheduler=None):
+    if Path(db).exists():
+        Path(db).unlink()
     listing = Path(db).with_suffix(".files")
     listing.write_text("\n".join(map(str, files)))
-    r = subprocess.run([sys.executable, __file__, "--one", str(listing), "--db", str(db), "--jobs", str(jobs)],
-                       capture_output=True, text=True, check=True)
+    cmd = [sys.executable, __file__, "--one", str(listing), "--db", str(db), "--jobs", str(jobs)]
+    r = subprocess.run(cmd + (["--scheduler", scheduler] if scheduler else []), capture_output=True, text=True)
+    if r.returncode:
+        sys.exit(r.stderr)
     return json.loads(r.stdout.splitlines()[-1])
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--clips", type=int, default=1000)
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--workdir", default=None)
-    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--db", default=None, help=argparse.SUPPRESS)
-    a = ap.parse_args()
-    if a.one:
-        one_index(Path(a.one).read_text().splitlines(), a.db, a.jobs)
-        return
-    if not CORPUS.is_dir():
-        sys.exit(f"needs the corpus at {CORPUS}")
-    work = Path(a.workdir or tempfile.mkdtemp(prefix="mocapfit_bench_library_"))
-    t = time.perf_counter()
-    files = make_library_files(work / "clips", a.clips)
-    print(f"library files: {len(files)} in {work / 'clips'} ({time.perf_counter() - t:.1f} s to make or find)")
-    rows = []
-    for frac in (8, 4, 2, 1):
-        n = len(files) // frac
-        db = work / f"lib_{n}.sqlite"
-        if db.exists():
-            db.unlink()
-        step = max(1, len(files) // n)
-        r = run_index(files[::step][:n], db, 1)
-        rows.append(r)
-        print(f"index {n:5d} clips, 1 worker: {r['seconds']:.2f} s ({r['phases']['read']:.2f} read, "
-              f"{r['phases']['transitions']:.2f} transitions): {r['frames'] / r['phases']['read']:.0f} frames/s read, "
-              f"{r['clips'] / r['seconds']:.1f} clips/s, {r['transitions']} transitions, peak RSS "
-              f"{r['peak_rss_mb']:.0f} MB")
-    ns = np.log([r["clips"] for r in rows])
-    exponent = np.polyfit(ns, np.log([r["seconds"] for r in rows]), 1)[0]
-    exp_tr = np.polyfit(ns, np.log([r["phases"]["transitions"] for r in rows]), 1)[0]
-    print(f"index time ~ clips^{exponent:.2f} (transition search alone ~ clips^{exp_tr:.2f})")
-    full = work / f"lib_{len(files)}.sqlite"
-    par = work / "lib_parallel.sqlite"
-    if par.exists():
-        par.unlink()
-    r = run_index(files, par, a.jobs)
-    print(f"index {len(files)} clips, {a.jobs} workers: {r['seconds']:.2f} s, {r['clips'] / r['seconds']:.1f} clips/s, "
-          f"peak RSS of the main process {r['peak_rss_mb']:.0f} MB (the forkserver's workers are not measured)")
-    r = run_index(files, full, 1)
-    print(f"re-index unchanged: {r['seconds']:.2f} s ({r['read']} read)")
+def load():
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + f" on {os.cpu_count()} cores"
 
+
+def _row(what, r, base=None):
+    rate = r["clips"] / r["seconds"]
+    per_core = r["clips"] / r["cpu"] if r["cpu"] == r["cpu"] else float("nan")
+    ratio = f", {base['seconds'] / r['seconds']:.2f}x one worker" if base else ""
+    print(f"index {r['clips']} clips, {what}: {r['seconds']:.1f} s ({r['phases']['read']:.1f} read, "
+          f"{r['phases']['transitions']:.1f} transitions), {rate:.1f} clips/s{ratio}; {per_core:.1f} clips per "
+          f"CPU second; peak RSS {r['peak_rss_mb']:.0f} MB (largest worker {r['worker_peak_rss_mb']:.0f} MB); "
+          f"{r['transitions']} transitions; {r['size_mb']:.1f} MB file", flush=True)
+
+
+def bench_queries(db):
+    """Query latencies on the library ``db``: Library.transitions, the whole command, a plan."""
     from mocapfit import library
-    from mocapfit.formats import load_motion
 
-    with library.Library(full) as lib:
+    with library.Library(db) as lib:
         ids = [c["id"] for c in lib.clips() if not c["note"]]
-        lat = []
+        lat, lat_tag = [], []
         for cid in ids[:: max(1, len(ids) // 50)][:50]:
             t = time.perf_counter()
             lib.transitions(cid, limit=20)
             lat.append(time.perf_counter() - t)
-        print(f"Library.transitions(clip): median {1000 * np.median(lat):.1f} ms over {len(lat)} clips")
+            t = time.perf_counter()
+            lib.transitions(cid, to_tag="run", limit=20)
+            lat_tag.append(time.perf_counter() - t)
         name = os.path.basename(lib.clip(ids[0])["path"])
+    print(f"Library.transitions(clip, limit=20): median {1000 * np.median(lat):.1f} ms, with to_tag='run' "
+          f"{1000 * np.median(lat_tag):.1f} ms (over {len(lat)} clips, in process)")
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "mocapfit", "library", str(full), "transitions", name],
+    subprocess.run([sys.executable, "-m", "mocapfit", "library", str(db), "transitions", name, "--limit", "20"],
                    capture_output=True, check=True)
     print(f"mocapfit library LIB transitions CLIP (whole process): {time.perf_counter() - t:.2f} s")
     plans = []
     for _ in range(5):
         t = time.perf_counter()
-        plan = library.plan_sequence(full, SEQUENCE)
+        plan = library.plan_sequence(db, SEQUENCE)
         plans.append(time.perf_counter() - t)
     print(f"plan_sequence('{SEQUENCE}'): median {1000 * np.median(plans):.0f} ms, {plan.searched_states} states, "
           f"{len(plan.pieces)} pieces, cost {plan.cost:.3f}")
+    return plan
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clips", type=int, default=3000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--workdir", default=None)
+    ap.add_argument("--scaling", action="store_true", help="also index 1/8, 1/4 and 1/2 of the clips")
+    ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster run")
+    ap.add_argument("--stitch", action="store_true", help="also stitch the planned sequence once")
+    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--db", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--scheduler", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one:
+        one_index(Path(a.one).read_text().splitlines(), a.db, a.jobs, a.scheduler)
+        return
+    if not CORPUS.is_dir():
+        sys.exit(f"needs the corpus at {CORPUS}")
+    print(load())
+    work = Path(a.workdir or tempfile.mkdtemp(prefix="mocapfit_bench_library_"))
     t = time.perf_counter()
-    res, rep = library.stitch_plan(plan, load_motion)
-    worst = max(j["acceleration_ratio"] for j in rep["junctions"])
-    print(f"stitch_plan: {time.perf_counter() - t:.2f} s, {res.motion.num_frames} frames, worst junction "
-          f"acceleration {worst:.2f}x the sources', plants held: {all(j['plants_held'] for j in rep['junctions'])}")
-    for p in plan.pieces:
-        print(f"  piece {p['label']} {p['start_frame']}..{p['end_frame']}")
-    for j in rep["junctions"]:
-        print(f"  junction {j['from']} -> {j['to']}: acceleration {j['acceleration_ratio']:.2f}x, max plant error "
-              f"{j['max_constraint_error_pct_height']:.4f} % of body height, held {j['plants_held']}")
+    files = make_library_files(work / "clips", a.clips)
+    print(f"library files: {len(files)} in {work / 'clips'} ({time.perf_counter() - t:.1f} s to make or find)")
+    if a.scaling:
+        rows = []
+        for frac in (8, 4, 2):
+            n = len(files) // frac
+            rows.append(run_index(files[:: frac][:n], work / f"lib_{n}.sqlite", 1))
+            _row("1 worker", rows[-1])
+    full = work / "lib.sqlite"
+    one = run_index(files, full, 1)
+    _row("1 worker", one)
+    print(load())
+    if a.scaling:
+        rows.append(one)
+        ns = np.log([r["clips"] for r in rows])
+        print(f"index time ~ clips^{np.polyfit(ns, np.log([r['seconds'] for r in rows]), 1)[0]:.2f}")
+    par = run_index(files, work / "lib_jobs.sqlite", a.jobs)
+    _row(f"--jobs {a.jobs}", par, one)
+    print(f"same library as one worker: {par['digest'] == one['digest']}; {load()}")
+    if not a.no_dask:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("Dask LocalCluster: skipped (no dask.distributed)")
+        else:
+            r = run_index(files, work / "lib_dask.sqlite", a.jobs, scheduler="local")
+            _row(f"Dask LocalCluster of {a.jobs} worker processes", r, one)
+            print(f"same library as one worker: {r['digest'] == one['digest']}; {load()}")
+    again = subprocess.run([sys.executable, "-m", "mocapfit", "index", str(work / "clips"), "-o", str(full),
+                            "--json", "-q"], capture_output=True, text=True, check=True)
+    rep = json.loads(again.stdout)
+    print(f"re-index unchanged (whole command): {rep['seconds']['total']:.2f} s, {len(rep['read'])} read")
+    plan = bench_queries(full)
+    if a.stitch:
+        from mocapfit import library
+        from mocapfit.formats import load_motion
+
+        t = time.perf_counter()
+        res, srep = library.stitch_plan(plan, load_motion)
+        print(f"stitch_plan: {time.perf_counter() - t:.2f} s, {res.motion.num_frames} frames, junctions held: "
+              f"{all(j['plants_held'] for j in srep['junctions'])}")
+    print(load())
 
 
 if __name__ == "__main__":

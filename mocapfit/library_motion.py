@@ -100,7 +100,9 @@ def tag_runs(flags, rate):
 
 def tag_seconds(flags, rate):
     """{tag: seconds} of the motion tags present in ``flags (S,)``."""
-    return {t: float(tag_samples(flags, t).sum() / rate) for t in MOTION_TAGS if tag_samples(flags, t).any()}
+    flags = np.asarray(flags, np.int64)
+    counts = ((flags[:, None] >> np.arange(len(MOTION_TAGS))) & 1).sum(axis=0)  # samples carrying each bit
+    return {t: float(n / rate) for t, n in zip(MOTION_TAGS, counts) if n}
 
 
 def _centred_change(x, w):

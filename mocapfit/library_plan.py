@@ -190,14 +190,29 @@ def _allowed(seg, clips, feats):
 def _exits(lib, relevant, feats):
     """{clip: [(exit sample, to clip, entry sample, cost)] sorted} of the index's
     transitions among the clips ``relevant`` (features ``feats``)."""
-    exits = {}
-    for a, at, b, bt, cost in lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions"):
-        if a in relevant and b in relevant:
-            fa, fb = feats[a], feats[b]
-            sa = int(round((at - fa.sample_time(0)) * FEATURE_RATE))
-            sb = int(round((bt - fb.sample_time(0)) * FEATURE_RATE))
-            exits.setdefault(a, set()).add((sa, b, sb, float(cost)))
-    return {a: sorted(rows) for a, rows in exits.items()}
+    rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
+    if not rows or not relevant:
+        return {}
+    a, at, b, bt, cost = (np.array(col) for col in zip(*rows))
+    a, b = a.astype(int), b.astype(int)
+    size = max(int(a.max()), int(b.max()), max(relevant)) + 1
+    start = np.full(size, np.nan)  # each relevant clip's sample 0 time
+    start[list(relevant)] = [float(feats[c].sample_time(0)) for c in relevant]
+    keep = ~np.isnan(start[a]) & ~np.isnan(start[b])
+    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep].astype(float)
+    # np.rint and round() both round half to even: the samples the times were stored from.
+    sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
+    sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
+    order = np.lexsort((cost, sb, b, sa, a))
+    a, sa, b, sb, cost = a[order], sa[order], b[order], sb[order], cost[order]
+    new = np.ones(len(a), bool)
+    new[1:] = (np.diff(a) != 0) | (np.diff(sa) != 0) | (np.diff(b) != 0) | (np.diff(sb) != 0) | (np.diff(cost) != 0)
+    a, sa, b, sb, cost = a[new], sa[new], b[new], sb[new], cost[new]
+    cuts = np.flatnonzero(np.diff(a)) + 1
+    out = {}
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(a)]):
+        out[int(a[lo])] = list(zip(sa[lo:hi].tolist(), b[lo:hi].tolist(), sb[lo:hi].tolist(), cost[lo:hi].tolist()))
+    return out
 
 
 class _Context:
@@ -532,8 +547,10 @@ class _Search:
         at = ctx.exit_samples.get(c, ())
         lo, hi = bisect_left(at, s_in + mp), bisect_left(at, end + 1)
         stay_from = end - STAY_EXIT_SECONDS * FEATURE_RATE
+        last = (None, None)  # rows come by exit sample: one piece per exit sample
         for sa, b, sb, tc in rows[lo:hi]:
-            got = self._piece(node, sa, mp)
+            got = last[1] if last[0] == sa else self._piece(node, sa, mp)
+            last = (sa, got)
             if got is None:
                 continue
             start, el2, t2 = got

@@ -445,36 +445,46 @@ class Library:
         """Every clip as a dict (id, path, label, hash, signature, fps, frames, duration,
         tags (of the path), motion_tags ({tag: seconds} of its frames), units, ...), by
         path; only those answering ``tag`` / of ``signature`` if given."""
-        rows = [self._clip_row(r) for r in
-                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips ORDER BY path")]
-        motion = {cid: (_ints(fb, S), units) for cid, S, fb, units in
-                  self.db.execute("SELECT clip_id, samples, flags, units FROM motion")}
-        for r in rows:
-            flags, units = motion.get(r["id"], (np.zeros(0, np.int32), "?"))
-            r["motion_tags"] = tag_seconds(flags, FEATURE_RATE)
-            r["units"] = units
+        rows = self._clip_rows()
         if signature is not None:
             rows = [r for r in rows if r["signature"] == signature]
         if tag is not None:
             rows = [r for r in rows if clip_matches(r, tag)]
         return rows
 
+    def _clip_rows(self, ids=None):
+        """The :meth:`clips` dicts of every clip, or of the clip ids ``ids`` only, by path."""
+        where, args = "", ()
+        if ids is not None:
+            ids = sorted(set(int(i) for i in ids))  # at most SQL_CHUNK: callers ask for a few
+            where, args = f" WHERE id IN ({','.join('?' * len(ids))})", tuple(ids)
+        rows = [self._clip_row(r) for r in
+                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips{where} ORDER BY path", args)]
+        motion = {cid: (_ints(fb, S), units) for cid, S, fb, units in
+                  self.db.execute(f"SELECT clip_id, samples, flags, units FROM motion{where.replace('id', 'clip_id')}",
+                                  args)}
+        for r in rows:
+            flags, units = motion.get(r["id"], (np.zeros(0, np.int32), "?"))
+            r["motion_tags"] = tag_seconds(flags, FEATURE_RATE)
+            r["units"] = units
+        return rows
+
     def clip(self, ref):
         """One clip by id, path, label, file name or stem (unique), else MocapfitError."""
-        rows = self.clips()
+        names = self.db.execute("SELECT id, path, label FROM clips ORDER BY path").fetchall()
         if isinstance(ref, int) or (isinstance(ref, str) and ref.isdigit()):
-            hit = [r for r in rows if r["id"] == int(ref)]
+            hit = [r for r in names if r[0] == int(ref)]
         else:
             full = os.path.abspath(str(ref))
-            hit = [r for r in rows if r["path"] == full or r["label"] == ref]
+            hit = [r for r in names if r[1] == full or r[2] == ref]
             if not hit:
-                hit = [r for r in rows if os.path.basename(r["path"]) == ref]
+                hit = [r for r in names if os.path.basename(r[1]) == ref]
             if not hit:
-                hit = [r for r in rows if os.path.splitext(os.path.basename(r["path"]))[0] == ref]
+                hit = [r for r in names if os.path.splitext(os.path.basename(r[1]))[0] == ref]
         if len(hit) != 1:
-            what = "no clip" if not hit else f"{len(hit)} clips ({', '.join(r['label'] for r in hit[:4])})"
+            what = "no clip" if not hit else f"{len(hit)} clips ({', '.join(r[2] for r in hit[:4])})"
             raise MocapfitError(f"{self.path}: {what} named '{ref}' (see mocapfit library LIB list)")
-        return hit[0]
+        return self._clip_rows([hit[0][0]])[0]
 
     def features(self, ids=None):
         """{clip id: ClipFeatures} of the clips ``ids`` (default all)."""
@@ -552,10 +562,16 @@ class Library:
         sql += " ORDER BY t.cost, t.from_clip, t.from_frame, t.to_clip, t.to_frame"
         out = []
         seen = set()
+        rows = self.db.execute(sql, args)
         answers = None
         if to_tag is not None:
-            answers = {c["id"] for c in self.clips(tag=to_tag)}
-        for a, al, af, at, b, bl, btags, bwords, bf, bt, tag, cost in self.db.execute(sql, args):
+            rows = rows.fetchall()
+            # The target clips of these rows only: a clip's rows are a few hundred of a
+            # library's million.
+            targets = {r[4] for r in rows}
+            answers = ({c["id"] for c in self.clips(tag=to_tag)} if len(targets) > SQL_CHUNK else
+                       {c["id"] for c in self._clip_rows(targets) if clip_matches(c, to_tag)})
+        for a, al, af, at, b, bl, btags, bwords, bf, bt, tag, cost in rows:
             if answers is not None and b not in answers:
                 continue
             key = (a, af, b, bf)  # one junction found by the trees of several of B's tags: once
@@ -567,6 +583,22 @@ class Library:
             if limit is not None and len(out) >= limit:
                 break
         return out
+
+    RUN_TIMES = {"meta": "key NOT IN ('created', 'updated')"}  # rows a run stamps with its clock
+
+    def digest(self):
+        """sha256 hex of the library's contents: every table's rows in id order, without
+        the times a run writes (``meta`` created/updated, ``clips.indexed_at``). Two indexes
+        of the same files give the same digest, whichever executor read them."""
+        h = hashlib.sha256()
+        tables = [t for (t,) in self.db.execute("SELECT name FROM sqlite_master WHERE type='table' ORDER BY name")]
+        for t in tables:
+            cols = [c for _, c, *_ in self.db.execute(f"PRAGMA table_info({t})") if c != "indexed_at"]
+            where = f" WHERE {self.RUN_TIMES[t]}" if t in self.RUN_TIMES else ""
+            h.update(f"{t}({','.join(cols)})".encode())
+            for row in self.db.execute(f"SELECT {', '.join(cols)} FROM {t}{where} ORDER BY rowid"):
+                h.update(repr(row).encode())
+        return h.hexdigest()
 
     def stats(self):
         """Counts: clips, frames, seconds, skeletons, tags, transitions, skipped files."""
