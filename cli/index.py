@@ -145,6 +145,14 @@ def _pool_map(processes):
     return run, close
 
 
+DASK_BATCH = 8  # files per Dask task: a task costs the scheduler a few ms, a file ~10 ms
+
+
+def _apply(fn, items):
+    """A Dask task: ``fn`` of each of ``items``, in order."""
+    return [fn(item) for item in items]
+
+
 def _dask_map(scheduler):
     """A ``map`` over a Dask cluster (``mocapfit[distributed]``; the files must be
     visible to its workers), and its closer."""
@@ -153,9 +161,11 @@ def _dask_map(scheduler):
     client, _ = dask_client(scheduler)
 
     def run(fn, items):
-        futures = client.map(fn, items, pure=False)
+        items = list(items)
+        batches = [items[i:i + DASK_BATCH] for i in range(0, len(items), DASK_BATCH)]
+        futures = client.map(_apply, [fn] * len(batches), batches, pure=False)
         for fut in futures:  # in input order: the clips get the ids of a local run
-            yield fut.result()
+            yield from fut.result()
             fut.release()
 
     return run, client.close

@@ -25,6 +25,7 @@ PCA_SAMPLES = 20000  # at most about this many pose vectors estimate the axes
 TREE_EPS = 0.5  # approximate neighbours (within 1.5x the nearest): they are re-scored exactly
 EXTRA_NEIGHBOURS = 4  # asked of the tree beyond query_factor * k (some fall to the filters)
 CANONICAL_UP = 1  # features have Y up
+OWN_TERMS_ROWS = 8192  # samples converted to float64 at a time for the windows' own terms
 
 
 @dataclass
@@ -352,11 +353,13 @@ def _own_terms(pos, vel, starts_ok):
     spread, heights and velocities, lam-weighted) and its complex ground sum; rows where
     ``starts_ok (N,)`` is False are 0."""
     lam = MATCH_VELOCITY_SECONDS ** 2
-    up, x, z = CANONICAL_UP, (CANONICAL_UP + 1) % 3, (CANONICAL_UP + 2) % 3
-    p, v = pos.astype(float), vel.astype(float)
-    sq = (p ** 2).sum(axis=(1, 2)) + lam * (v ** 2).sum(axis=(1, 2))  # per sample, every axis
-    zs = p[..., x].sum(1) + 1j * p[..., z].sum(1)
+    x, z = (CANONICAL_UP + 1) % 3, (CANONICAL_UP + 2) % 3
     W, N = WINDOW_SAMPLES, len(pos)
+    sq, zs = np.empty(N), np.empty(N, complex)
+    for lo in range(0, N, OWN_TERMS_ROWS):  # float64 a block at a time: the group stays float32
+        p, v = pos[lo:lo + OWN_TERMS_ROWS].astype(float), vel[lo:lo + OWN_TERMS_ROWS].astype(float)
+        sq[lo:lo + len(p)] = (p ** 2).sum(axis=(1, 2)) + lam * (v ** 2).sum(axis=(1, 2))  # per sample, every axis
+        zs[lo:lo + len(p)] = p[..., x].sum(1) + 1j * p[..., z].sum(1)
     rows = np.minimum(np.arange(N)[:, None] + np.arange(W), N - 1)
     win_sq, win_s = sq[rows].sum(1), zs[rows].sum(1)
     points = W * pos.shape[1]

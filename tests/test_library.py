@@ -271,3 +271,62 @@ def test_the_library_api_loads_the_stitch_only_for_stitch_plan():
     assert library.Library is library_store.Library and library.plan_sequence is library_plan.plan_sequence
     assert library.find_transitions is library_candidates.find_transitions
     assert set(library.__all__) <= set(dir(library)) | {"stitch_plan"}
+
+
+def _signature_features(db):
+    """({clip id: ClipFeatures}, {clip id: tags}) of the library's largest signature."""
+    with library.Library(db) as lib:
+        clips = lib.clips()
+        sigs = [c["signature"] for c in clips if not c["note"]]
+        sig = max(set(sigs), key=sigs.count)
+        ids = [c["id"] for c in clips if c["signature"] == sig]
+        return lib.features(ids), {c["id"]: c["tags"] for c in clips if c["id"] in ids}
+
+
+def test_kept_costs_are_the_stitch_cost_of_each_pair(built):
+    # The search re-scores its candidates per pair (pair_costs); each kept cost must be
+    # what align.pairwise_alignment gives that pair alone (window_costs).
+    feats, tags = _signature_features(built["db"])
+    kept = library.search_transitions(feats, tags)
+    assert len(kept) > 20
+    alone = [library.window_costs(feats[a], [sa], feats[b], [sb])[0, 0]
+             for a, sa, b, sb in zip(kept.from_clip, kept.from_sample, kept.to_clip, kept.to_sample)]
+    np.testing.assert_allclose(kept.cost, alone, rtol=1e-9, atol=1e-12)
+    # At most k per (clip, 1 s exit bin, tag), cheapest first.
+    groups = {}
+    for a, sa, t, c in zip(kept.from_clip, kept.from_sample, kept.tag, kept.cost):
+        groups.setdefault((a, sa // library.FEATURE_RATE, t), []).append(c)
+    assert max(len(g) for g in groups.values()) <= 4 and all(g == sorted(g) for g in groups.values())
+
+
+def test_the_search_is_the_same_in_chunks_and_threads(built):
+    # Chunks are cut between clips and each clip's bins are ranked whole: small chunks
+    # searched by two threads keep exactly the rows of one chunk in one thread.
+    feats, tags = _signature_features(built["db"])
+    one = library.search_transitions(feats, tags)
+    many = library.search_transitions(feats, tags, library.SearchOptions(jobs=2, chunk_windows=16))
+    assert one.tags == many.tags and len(one) == len(many)
+    for col in ("from_clip", "from_sample", "to_clip", "to_sample", "tag"):
+        np.testing.assert_array_equal(getattr(one, col), getattr(many, col))
+    np.testing.assert_allclose(one.cost, many.cost, rtol=1e-12)
+    assert [(c.from_clip, c.to_clip, c.cost) for c in library.find_transitions(feats, tags)] == \
+        [(int(a), int(b), float(c)) for a, b, c in zip(one.from_clip, one.to_clip, one.cost)]
+
+
+def test_a_pool_and_a_dask_cluster_make_the_library_of_a_local_run(tmp_path):
+    # Clips get their ids in input order whatever reads them: the same library (its
+    # digest: every row but the run's times) from one process, a pool of two, Dask.
+    from mocapfit.cli.index import run_index
+
+    files = [WALK, RUN, OTHER]
+    digests = {}
+    for name, kw in (("local", {}), ("pool", {"jobs": 2})):
+        run_index(files, tmp_path / f"{name}.sqlite", **kw)
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as c:
+        run_index(files, tmp_path / "dask.sqlite", scheduler=c.scheduler_address)
+    for name in ("local", "pool", "dask"):
+        with library.Library(tmp_path / f"{name}.sqlite") as lib:
+            digests[name] = lib.digest()
+            assert lib.stats()["transitions"] > 0
+    assert digests["pool"] == digests["local"] and digests["dask"] == digests["local"]
