@@ -244,7 +244,7 @@ def _finite(param, value):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
               help="The library file (made if absent, else updated: only new or changed files are read).")
 @click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Worker processes reading files.")
+              help="Worker processes reading files (and threads searching the transitions).")
 @click.option("--scheduler", default=None, metavar="ADDRESS", type=SchedulerAddress(),
               help="Read the files on a Dask cluster (e.g. tcp://farm-head:8786) instead; needs "
                    "mocapfit[distributed] and the files visible to the workers.")

@@ -8,6 +8,11 @@ clip, its nearest entries; each candidate is then scored with the stitch's own c
 squared, as ``transitions.find_transition``), as an rms in body heights, and the ``k``
 best per (clip, ``window_seconds`` bin of exit times, target tag) are kept.
 
+At scale (:func:`search_transitions`): the queries run in chunks of whole clips (in
+threads with ``SearchOptions.jobs``), each chunk's candidates are re-scored in one
+vectorised pass (:func:`pair_costs`) and only the kept rows are held, as columns
+(:class:`Kept`).
+
 Samples are feature samples (``FEATURE_RATE`` per second from a clip's first frame).
 """
 
