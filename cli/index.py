@@ -132,7 +132,7 @@ def _pool_map(processes):
     state = {"done": False}
 
     def run(fn, items):
-        yield from pool.imap_unordered(fn, items, chunksize=1)
+        yield from pool.imap(fn, items, chunksize=1)  # in input order: ids as a local run's
         state["done"] = True
 
     def close():
@@ -145,18 +145,27 @@ def _pool_map(processes):
     return run, close
 
 
+DASK_BATCH = 8  # files per Dask task: a task costs the scheduler a few ms, a file ~10 ms
+
+
+def _apply(fn, items):
+    """A Dask task: ``fn`` of each of ``items``, in order."""
+    return [fn(item) for item in items]
+
+
 def _dask_map(scheduler):
     """A ``map`` over a Dask cluster (``mocapfit[distributed]``; the files must be
     visible to its workers), and its closer."""
     from .executors import dask_client
 
     client, _ = dask_client(scheduler)
-    from distributed import as_completed
 
     def run(fn, items):
-        futures = client.map(fn, items, pure=False)
-        for fut in as_completed(futures, loop=client.loop):
-            yield fut.result()
+        items = list(items)
+        batches = [items[i:i + DASK_BATCH] for i in range(0, len(items), DASK_BATCH)]
+        futures = client.map(_apply, [fn] * len(batches), batches, pure=False)
+        for fut in futures:  # in input order: the clips get the ids of a local run
+            yield from fut.result()
             fut.release()
 
     return run, client.close
@@ -204,8 +213,9 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
                 bar.advance(what=os.path.basename(path))
 
         try:
-            rep = _build(output, files, map=run_map, on_file=on_file, k=k, window_seconds=window,
-                         lock_timeout=LOCK_TIMEOUT if wait is None else wait)
+            opts = library.IndexOptions(k=k, window_seconds=window, jobs=jobs or 1,
+                                        lock_timeout=LOCK_TIMEOUT if wait is None else wait)
+            rep = _build(output, files, map=run_map, on_file=on_file, options=opts)
         finally:
             close()
     out = rep.to_dict()
@@ -234,7 +244,7 @@ def _finite(param, value):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), metavar="LIB.sqlite",
               help="The library file (made if absent, else updated: only new or changed files are read).")
 @click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Worker processes reading files.")
+              help="Worker processes reading files (and threads searching the transitions).")
 @click.option("--scheduler", default=None, metavar="ADDRESS", type=SchedulerAddress(),
               help="Read the files on a Dask cluster (e.g. tcp://farm-head:8786) instead; needs "
                    "mocapfit[distributed] and the files visible to the workers.")
