@@ -290,7 +290,7 @@ def clip_features(motion, rate=FEATURE_RATE):
     pts /= height
     v = np.roll(vel[fr - first], shift, axis=-1) / height
     pose = _pose_vectors(pts, v, body, joints)
-    flags, heading, travel = motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate)
+    flags, heading, travel = motion_tracks((motion, pos), up, height, body, (first, fr, pts, joints, rate))
     return ClipFeatures(sig, F, ft, first, float(height), int(up), _gait_cycle(motion, pos, up, height, body),
                         pts.astype(np.float32), v.astype(np.float32), pose.astype(np.float32), None, flags,
                         heading, travel, units, props, motion.meters_per_unit)

@@ -270,7 +270,7 @@ def _read_files(run, to_read, read, map, max_bytes):
             continue
         feat, names, roles = payload
         db.execute("DELETE FROM skipped WHERE path=?", (path,))
-        store_clip(db, path, run.labels[path], h, size, mt, feat, names, roles, run.known.get(path))
+        store_clip(db, (path, run.labels[path], h, size, mt), feat, (names, roles), run.known.get(path))
         run.touched.add(feat.signature)
         if path in run.known:
             run.touched.add(run.known[path][4])

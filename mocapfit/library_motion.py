@@ -170,15 +170,17 @@ def _flights(motion, first, up, height, body, pos):
     return out
 
 
-def motion_tracks(motion, pos, up, height, body, first, fr, pts, joints, rate):
+def motion_tracks(posed, up, height, body, samples):
     """Per feature sample: (flags (S,) int32 bit masks of MOTION_TAGS, heading (S,)
     radians unwrapped (counter-clockwise seen from above), travel (S,) cumulative pelvis
     ground path in body heights).
 
-    ``pos (F, J+E, 3)``: world points (file units); ``up``, ``height`` (file units),
-    ``body``: the motion's; ``first``: calibration frames skipped; ``fr (S,)``: each
-    sample's file frame; ``pts (S, P, 3)``: the canonical body points ``joints (P,)``
-    (Y up, floor 0, body heights) at the samples; ``rate``: samples per second."""
+    posed: (the motion, ``pos (F, J+E, 3)`` its world points, file units); ``up``,
+    ``height`` (file units), ``body``: the motion's; samples: (first, fr, pts, joints,
+    rate): the calibration frames skipped, ``fr (S,)`` each sample's file frame, ``pts
+    (S, P, 3)`` the canonical body points ``joints (P,)`` (Y up, floor 0, body heights)
+    at the samples, samples per second."""
+    (motion, pos), (first, fr, pts, joints, rate) = posed, samples
     col = {j: i for i, j in enumerate(joints)}
     S = len(fr)
     g = pts[:, col[body.pelvis], [0, 2]].astype(float)  # (S, 2) pelvis on the floor

@@ -16,7 +16,7 @@ times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 """
 
 from bisect import bisect_left
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 import heapq
 import time
 
@@ -74,6 +74,40 @@ class Weights:
         return cls(**{k: float(v) for k, v in values.items()})
 
 
+@dataclass(frozen=True)
+class PlanOptions:
+    """How :func:`plan_sequence` plans (seconds unless named otherwise): ``tolerance``
+    of a segment's amount (default one gait cycle, at most a quarter of the duration),
+    ``min_piece_seconds`` of every piece, ``min_seconds`` of a segment without an amount,
+    the cost's ``weights`` (a :class:`Weights` or a dict of its fields),
+    ``allow_repeat`` (a frame range may play twice), ``meters_per_unit`` for every clip
+    (default each clip's own, else the guess from its body height), and the search's
+    bounds ``max_states`` and ``max_seconds``."""
+
+    tolerance: float | None = None
+    min_piece_seconds: float = 0.6
+    min_seconds: float = 1.0
+    weights: object = None
+    allow_repeat: bool = False
+    meters_per_unit: float | None = None
+    max_states: int = MAX_STATES
+    max_seconds: float = MAX_PLAN_SECONDS
+
+    def __post_init__(self):
+        if not isinstance(self.weights, Weights):
+            object.__setattr__(self, "weights", Weights.of(self.weights))
+
+    @classmethod
+    def of(cls, options=None, **overrides):
+        """``options`` (or the defaults) with ``overrides`` (field names; an unknown name
+        is refused in one line)."""
+        base = cls() if options is None else options
+        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if unknown:
+            raise MocapfitError(f"unknown plan option{'s' if len(unknown) > 1 else ''}: {', '.join(unknown)}")
+        return replace(base, **overrides) if overrides else base
+
+
 @dataclass
 class Plan:
     """A planned sequence: ``pieces`` [{"segment", "tag", "clip", "path", "label",
@@ -101,8 +135,7 @@ class Plan:
                 "searched_states": self.searched_states, "seconds": self.seconds}
 
 
-def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, min_seconds=1.0, weights=None,
-                  allow_repeat=False, meters_per_unit=None, max_states=MAX_STATES, max_seconds=MAX_PLAN_SECONDS):
+def plan_sequence(library, sequence, options=None, **overrides):
     """The cheapest way through ``library`` (a :class:`Library` or path) that plays
     ``sequence`` (text or [Segment]): each segment by pieces of frames carrying its tag
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
@@ -118,11 +151,12 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
     its clip may play). Every piece lasts at least ``min_piece_seconds``. No frame range
     is played twice unless ``allow_repeat``.
 
-    Cost: :class:`Weights` (``weights``: a Weights or a dict). Returns a :class:`Plan`;
+    options: a :class:`PlanOptions` (keyword arguments override its fields). Cost:
+    :class:`Weights` (``weights``: a Weights or a dict). Returns a :class:`Plan`;
     MocapfitError (one line) for an unknown tag (with the closest known one), when no
     path exists, or when the search passes ``max_states`` or ``max_seconds``."""
     t0 = time.perf_counter()
-    w = weights if isinstance(weights, Weights) else Weights.of(weights)
+    opts = PlanOptions.of(options, **overrides)
     own = not isinstance(library, Library)
     lib = Library(library) if own else library
     try:
@@ -147,18 +181,17 @@ def plan_sequence(library, sequence, *, tolerance=None, min_piece_seconds=0.6, m
                 raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
                                     "carry it (see mocapfit library LIB list)")
         relevant = set().union(*[set(a) for a in allowed])
-        ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), tolerance, min_piece_seconds,
-                       min_seconds, w, allow_repeat, meters_per_unit)
+        ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), opts)
         _check_material(ctx, lib.path)
-        found = _Search(ctx, max_states, max_seconds, t0).run()
+        found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
         if found is None:
             raise MocapfitError(f"sequence: no path through {lib.path} plays "
                                 f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
                                 "tags, or too little material for the amounts"
-                                + ("" if allow_repeat else " without playing frames twice: --allow-repeat") + ")")
+                                + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
         out = _plan_of(found, ctx)
         out.seconds = time.perf_counter() - t0
-        out.weights, out.allow_repeat = asdict(w), bool(allow_repeat)
+        out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
         return out
     finally:
         if own:
@@ -219,11 +252,13 @@ class _Context:
     """What the search reads: segments, per clip the samples each may play (and their
     prefix counts), progress measures, styles and performers, the exits, the options."""
 
-    def __init__(self, segs, allowed, feats, clips, exits, tolerance, min_piece, min_seconds, weights,
-                 allow_repeat, meters_per_unit=None):
+    def __init__(self, segs, allowed, feats, clips, exits, options):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
-        self.tolerance, self.min_seconds, self.w, self.allow_repeat = tolerance, min_seconds, weights, allow_repeat
-        self.mp = int(np.ceil(min_piece * FEATURE_RATE - WHOLE_SAMPLE_SLACK))  # samples in the shortest piece
+        self.tolerance, self.min_seconds = options.tolerance, options.min_seconds
+        self.w, self.allow_repeat = options.weights, options.allow_repeat
+        meters_per_unit = options.meters_per_unit
+        # samples in the shortest piece
+        self.mp = int(np.ceil(options.min_piece_seconds * FEATURE_RATE - WHOLE_SAMPLE_SLACK))
         self.K = len(segs)
         self.exit_samples = {c: [r[0] for r in rows] for c, rows in exits.items()}
         # run_end[k][c][s]: the last sample of the run of playable samples holding s.

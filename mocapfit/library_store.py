@@ -633,12 +633,13 @@ class Library:
         }
 
 
-def store_clip(db, path, label, h, size, mt, feat, names, roles, prev):
-    """Write one clip read from ``path`` (``label``: the path its tags come from; ``h``:
-    sha256; ``size``, ``mt``: bytes and mtime in ns) with its ClipFeatures ``feat``, its
-    skeleton's joint ``names`` and body ``roles``; ``prev``: the clip's row (id first)
-    when it was indexed before (its id is kept, its transitions and features dropped).
-    Returns the clip id."""
+def store_clip(db, file, feat, rig, prev):
+    """Write one clip read from a file (``file``: (path, label, h, size, mt): the path,
+    the path its tags come from, its sha256, bytes and mtime in ns) with its ClipFeatures
+    ``feat`` and its rig (``rig``: the skeleton's joint names and body roles); ``prev``:
+    the clip's row (id first) when it was indexed before (its id is kept, its
+    transitions and features dropped). Returns the clip id."""
+    (path, label, h, size, mt), (names, roles) = file, rig
     tags, words = path_tags(label)
     db.execute("INSERT OR IGNORE INTO skeletons(signature, joints, names, roles) VALUES (?,?,?,?)",
                (feat.signature, len(names), json.dumps(names), json.dumps(roles)))
