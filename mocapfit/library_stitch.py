@@ -16,8 +16,7 @@ from .fitter import default_tolerance
 from .library_features import conform
 from .metrics import joint_accelerations
 from .report import TRANSITION_MARGIN_SECONDS
-from .stitch import PLANT_SLACK_SECONDS, stitch
-from .transitions import MIN_WINDOW_FRAMES
+from .stitch import match_window_frames, stitch
 
 
 def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="warp", fps=None,
@@ -107,8 +106,7 @@ def _cut_pieces(plan, groups, read, blend_seconds, refine_seconds):
         m = cache[first["path"]]
         ft = float(m.frame_time)
         r = int(np.ceil(refine_seconds / ft - WHOLE_FRAME_SLACK))
-        # The stitch's matching window: max(blend, plant slack, MIN_WINDOW_FRAMES) frames.
-        L = max(int(round(blend_seconds / ft)), int(round(PLANT_SLACK_SECONDS / ft)), MIN_WINDOW_FRAMES)
+        L = match_window_frames(blend_seconds, ft)
         lo = first["start_frame"] - (r if gi > 0 else 0)
         hi = last["end_frame"] + (L + r if gi < len(groups) - 1 else 0)
         lo, hi = max(lo, 0), min(hi, m.num_frames - 1)
@@ -128,7 +126,9 @@ def _junction_rows(plan, res, file_frame, meters_per_unit, group_of):
     acc = joint_accelerations(res.motion.world_positions()[:, :J], res.motion.frame_time)  # (F-2, J)
     src_peak = res.metrics["output"]["peak_acceleration_sources"]
     mpu = meters_per_unit or res.units.get("meters_per_unit")
-    tol = default_tolerance(res.motion, res.body_height, mpu)
+    # The warp's own tolerance; a blend, which aims at no target, is judged by the one a
+    # warp would have used.
+    tol = res.tolerance if res.tolerance is not None else default_tolerance(res.motion, res.body_height, mpu)
     margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / out_ft)))
     mids = [0] + [(a["out_end"] + b["out_start"]) // 2 for a, b in zip(res.transitions, res.transitions[1:])] + [F]
     junctions = []

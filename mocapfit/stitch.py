@@ -440,12 +440,26 @@ def _lengths(first, ft, up, blend_seconds, search_seconds, min_keep_seconds, pos
     prepared clip, which gives the up axis (unless ``up`` is given) and the body height;
     pos0 (F, P, 3): its world positions with End Sites (file units)."""
     up = up_axis_index(first, pos0) if up is None else int(up)
-    n = int(round(float(blend_seconds) / float(ft)))
-    gap = max(1, int(round(PLANT_SLACK_SECONDS / float(ft))))
-    return _Lengths(ft=ft, n=n, gap=gap, window=max(n, gap, _MIN_WINDOW),
+    n, gap, window = _window_frames(blend_seconds, ft)
+    return _Lengths(ft=ft, n=n, gap=gap, window=window,
                     search=max(int(round(search_seconds / float(ft))), 1),
                     keep=max(int(round(min_keep_seconds / float(ft))), 1),
                     up=up, height=body_height(first, pos0, up))
+
+
+def _window_frames(blend_seconds, ft):
+    """(blend frames, plants' slack frames, matching window frames) at ``ft`` s/frame."""
+    n = int(round(float(blend_seconds) / float(ft)))
+    gap = max(1, int(round(PLANT_SLACK_SECONDS / float(ft))))
+    return n, gap, max(n, gap, _MIN_WINDOW)
+
+
+def match_window_frames(blend_seconds, frame_time):
+    """The frames of the window a junction's poses are matched over (and that B must
+    have beyond its transition frame), for a blend of ``blend_seconds`` at
+    ``frame_time`` seconds per frame: the longest of the blend, the plants' slack and
+    ``transitions.MIN_WINDOW_FRAMES``."""
+    return _window_frames(blend_seconds, frame_time)[2]
 
 
 def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
