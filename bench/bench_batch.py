@@ -105,7 +105,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from mocapfit import __version__
-    from mocapfit.cli.jobs import run_batch
+    from mocapfit.cli.batch.jobs import run_batch
 
     have_usd = importlib.util.find_spec("pxr") is not None
     formats = args.formats.split(",") if args.formats else (["bvh", "usda"] if have_usd else ["bvh"])

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapfit import constraints as C
-from mocapfit import fitter
+from mocapfit.fitting import constraints as C
+from mocapfit.fitting import fitter
 from mocapfit.formats import load_motion
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
 """Benchmark: the hierarchical fit against one global least-squares (spacetime-style) solve.
 
-The paper's largest case (ALGORITHM.md §7, Table 1, run→walk): a 187-frame clip at
+The paper's largest case (docs/algorithm.md §7, Table 1, run→walk): a 187-frame clip at
 30 fps with 764 position constraints, fitted over 5 levels (32 16 8 4 2 frames per
 knot). Here: the long CMU jumps clip resampled to 30 fps (every 4th frame), both feet's
 ankles and toes constrained at every frame (planted strictly where the capture stands,
@@ -26,10 +26,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
-from mocapfit import analysis, bspline, constraints as C, topology
-from mocapfit.fitter import fit
+from mocapfit.body import analysis, topology
+from mocapfit.fitting import bspline
+from mocapfit.fitting import constraints as C
+from mocapfit.fitting.fitter import fit
+from mocapfit.fitting.metrics import peak_acceleration
 from mocapfit.formats import load_motion
-from mocapfit.metrics import peak_acceleration
 
 ROOT = Path(__file__).resolve().parents[1]
 JUMPS = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmotion.bvh"

@@ -145,8 +145,9 @@ def one_index(files, db, jobs, scheduler=None):
     peak RSS of this process and of the largest worker, the library's digest and size."""
     import scipy.spatial  # noqa: F401 - imported before the clock starts (a constant 0.5-1.5 s)
 
-    from mocapfit import align, library  # noqa: F401
+    from mocapfit import library
     from mocapfit.cli.index import _dask_map, _pool_map, read_motion_bytes
+    from mocapfit.ground import align
 
     items = [(str(p), os.path.relpath(p, os.path.dirname(os.path.dirname(p)))) for p in files]
     cluster = None

@@ -137,16 +137,16 @@ def child(op, bvh, work):
             write_bvh(m, work / "out.bvh")
             out["seconds"] = time.perf_counter() - t
         elif op == "usdc_write":
-            from mocapfit.formats.usd import write_usd
-
             import pxr.Usd  # noqa: F401
+
+            from mocapfit.formats.usd import write_usd
             before = _current_rss_mb()
             t = time.perf_counter()
             write_usd(m.replace(meters_per_unit=0.0254 / 0.45), work / "out.usdc")
             out["seconds"] = time.perf_counter() - t
             out["file_mb"] = (work / "out.usdc").stat().st_size / 2**20
         elif op in ("fit", "fit_in_place"):
-            from mocapfit import constraints, fitter
+            from mocapfit.fitting import constraints, fitter
 
             before = _current_rss_mb()
             t = time.perf_counter()

@@ -25,8 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import relayout  # noqa: E402  (the tests' re-layout helpers: looping a clip)
+
 from mocapfit.formats import load_motion  # noqa: E402
-from mocapfit.stitch import stitch  # noqa: E402
+from mocapfit.stitch.stitcher import stitch  # noqa: E402
 
 
 def clips():

@@ -98,7 +98,7 @@ def main():
     ap.add_argument("clip", nargs="?", type=Path, default=CORPUS_CLIP if CORPUS_CLIP.exists() else FIXTURE_CLIP)
     ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
-    import mocapfit.formats.usd_export as usd_export
+    import mocapfit.formats.usd.export as usd_export
     from mocapfit.formats.bvh import read_bvh
     from mocapfit.formats.usd import read_usd, write_usd
 

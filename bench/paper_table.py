@@ -1,4 +1,4 @@
-"""The paper's Table 1 (ALGORITHM.md §7) on real CMU data, resampled to 30 fps like the paper.
+"""The paper's Table 1 (docs/algorithm.md §7) on real CMU data, resampled to 30 fps like the paper.
 
 Run by hand:  python3 bench/paper_table.py [--fps 30] [--levels 5]
 
@@ -28,10 +28,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 FIX = ROOT / "fixtures"
 
-from mocapfit.analysis import body_height, guess_meters_per_unit, up_axis_index  # noqa: E402
+from mocapfit.body.analysis import body_height, guess_meters_per_unit, up_axis_index  # noqa: E402
 from mocapfit.formats import load_motion  # noqa: E402
 from mocapfit.resample import resample  # noqa: E402
-from mocapfit.stitch import stitch  # noqa: E402
+from mocapfit.stitch.stitcher import stitch  # noqa: E402
 
 # Table 1: frames, type-2 constraints, frames/knot per level, CPU s per level (R4400),
 # max error % per level.

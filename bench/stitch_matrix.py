@@ -71,18 +71,18 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mocapfit.align import GroundTransform  # noqa: E402
-from mocapfit.analysis import body_height, guess_meters_per_unit, up_axis_index  # noqa: E402
-from mocapfit.blend import smootherstep  # noqa: E402
 from mocapfit.body import body_of, calibration_frames, carriage  # noqa: E402
-from mocapfit.contacts import contact_mask, foot_points, runs  # noqa: E402
+from mocapfit.body.analysis import body_height, guess_meters_per_unit, up_axis_index  # noqa: E402
+from mocapfit.body.topology import point_names  # noqa: E402
 from mocapfit.errors import MocapfitError  # noqa: E402
+from mocapfit.fitting.blend import smootherstep  # noqa: E402
+from mocapfit.fitting.metrics import joint_accelerations  # noqa: E402
 from mocapfit.formats import load_motion  # noqa: E402
-from mocapfit.metrics import joint_accelerations  # noqa: E402
+from mocapfit.ground.align import GroundTransform  # noqa: E402
+from mocapfit.ground.contacts import contact_mask, foot_points, runs  # noqa: E402
 from mocapfit.resample import source_frame_time  # noqa: E402
-from mocapfit.retarget import retarget  # noqa: E402
-from mocapfit.stitch import METHODS, prepare, stitch  # noqa: E402
-from mocapfit.topology import point_names  # noqa: E402
+from mocapfit.retarget.retargeter import retarget  # noqa: E402
+from mocapfit.stitch.stitcher import METHODS, prepare, stitch  # noqa: E402
 
 CORPUS = ROOT.parent / "shared" / "corpus" / "bvh"
 KINDS = ("pair", "rate30", "layout", "identity", "overlap")

@@ -13,6 +13,7 @@ import click
 from mocapfit.errors import MocapfitError
 from mocapfit.units import UNITS
 
+
 def parse_units(text):
     """Metres per file unit from a name in UNITS or a number; None for None."""
     if text is None:
@@ -94,7 +95,7 @@ class SchedulerAddress(click.ParamType):
     name = "address"
 
     def convert(self, value, param, ctx):
-        from .executors import scheduler_problem
+        from mocapfit.cli.batch import scheduler_problem
 
         text = str(value).strip()
         why = scheduler_problem(text)
@@ -141,13 +142,13 @@ def with_units(motion, metres_per_unit):
 def ensure_units(motion, paths, quiet=False):
     """The motion with ``meters_per_unit`` set when any of ``paths`` is USD (a guess
     from the body height, logged unless ``quiet``)."""
-    from mocapfit import analysis
+    from mocapfit.body import body_height, guess_meters_per_unit
     from mocapfit.formats import USD_EXTENSIONS
 
     if motion.meters_per_unit is not None or not any(str(p).lower().endswith(USD_EXTENSIONS) for p in paths):
         return motion
-    height = analysis.body_height(motion)
-    mpu, name = analysis.guess_meters_per_unit(height)
+    height = body_height(motion)
+    mpu, name = guess_meters_per_unit(height)
     if not quiet:
         note(f"units: the input states none; assuming 1 unit = {mpu:g} m ({name}), which makes the body "
             f"{height * mpu:.2f} m tall; pass --units to set it")

@@ -50,7 +50,7 @@ def _read_map(path):
     retarget map file, ``{"map": {"a": "b"}}``; read strictly (``textinput.load_json``)."""
     if path is None:
         return None
-    from mocapfit.mapping import MAP_KEYS
+    from mocapfit.body import MAP_KEYS
     from mocapfit.textinput import check_keys, load_json
 
     data = load_json(path, "map file")

@@ -3,11 +3,22 @@
 import click
 
 from .common import (
-    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance,
-    quiet_option, save_outputs, units_option, with_units,
+    FiniteFloat,
+    Progress,
+    emit_json,
+    job_outputs,
+    level_logger,
+    load,
+    log,
+    parse_units,
+    provenance,
+    quiet_option,
+    save_outputs,
+    units_option,
+    with_units,
 )
+from .finish import check_limits, strict_option
 from .render import thumbnail_option, write_thumbnail
-from .strict import check_limits, strict_option
 
 
 def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=None, units=None,
@@ -19,18 +30,23 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
     file unit (float) or a unit name, or None. The fit's limits (``violations``) are
     warnings and the report's ``ok``/``violations``; ``strict`` fails the job instead."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
-    from mocapfit import constraints as C
-    from mocapfit import limits as L
-    from mocapfit.fitter import FitOptions, fit
-    from mocapfit.violations import fit_violations, source_peak
-    from mocapfit.warp import default_levels
+    from mocapfit.fitting import (
+        FitOptions,
+        constraints_from_spec,
+        default_levels,
+        fit,
+        fit_violations,
+        limits_from_spec,
+        read_spec,
+        source_peak,
+    )
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
         mpu = parse_units(units) if isinstance(units, str) else units
-        spec = C.read_spec(constraints)  # a few bytes of text, refused before the clip is read
+        spec = read_spec(constraints)  # a few bytes of text, refused before the clip is read
         motion = with_units(load(input, **({"skeleton": skeleton} if skeleton else {})), mpu)
-        cons = C.from_spec(motion, spec, source=constraints)
-        lim = L.from_spec(motion, spec, source=constraints)
+        cons = constraints_from_spec(motion, spec, source=constraints)
+        lim = limits_from_spec(motion, spec, source=constraints)
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
         # Before the fit, which in place overwrites the source.

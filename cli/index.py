@@ -122,7 +122,7 @@ def _pool_map(processes):
     left to the parent), and its closer."""
     import multiprocessing as mp
 
-    from .executors import stop_pool, worker_init
+    from mocapfit.cli.batch import stop_pool, worker_init
 
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
@@ -156,7 +156,7 @@ def _apply(fn, items):
 def _dask_map(scheduler):
     """A ``map`` over a Dask cluster (``mocapfit[distributed]``; the files must be
     visible to its workers), and its closer."""
-    from .executors import dask_client
+    from mocapfit.cli.batch import dask_client
 
     client, _ = dask_client(scheduler)
 
@@ -195,7 +195,7 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
     report dict (``library.IndexReport.to_dict`` plus the library's stats). ``wait``:
     seconds to wait for another index writing ``output`` (default LOCK_TIMEOUT)."""
     from mocapfit import library
-    from mocapfit.library_store import LOCK_TIMEOUT
+    from mocapfit.library import LOCK_TIMEOUT
 
     files = motion_files(sources)
     _check_output(output, files)

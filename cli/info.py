@@ -2,7 +2,8 @@
 
 import click
 
-from mocapfit import analysis
+from mocapfit.body import body_height as analysis_body_height
+from mocapfit.body import up_axis_index
 from mocapfit.formats import USD_EXTENSIONS
 
 from .common import emit_json, load, quiet_option
@@ -12,8 +13,8 @@ def describe(motion, path):
     """A JSON-ready summary of a motion."""
     skel = motion.skeleton
     pos = motion.world_positions(include_end_sites=True)
-    up = analysis.up_axis_index(motion, pos)
-    height = analysis.body_height(motion, pos, up)
+    up = up_axis_index(motion, pos)
+    height = analysis_body_height(motion, pos, up)
     return {
         "file": str(path),
         "frames": motion.num_frames,

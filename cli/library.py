@@ -15,7 +15,7 @@ import click
 from mocapfit.errors import MocapfitError
 
 from .common import Progress, emit_json, job_outputs, level_logger, log, parse_units, provenance, quiet_option
-from .stitch_output import finish_stitch, stitch_metres_per_unit
+from .finish import finish_stitch, stitch_metres_per_unit
 
 
 def _open(path):
@@ -165,8 +165,8 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
     the report: the stitch's, with "sequence" (plan, pieces, junctions and their
     metrics, segments) and "library"."""
     options = dict(locals())
+    from mocapfit.fitting import default_levels
     from mocapfit.library import plan_sequence, stitch_plan  # numpy: not for --help
-    from mocapfit.warp import default_levels
 
     if not sequence:
         raise MocapfitError("--library needs --sequence (e.g. 'walk:3s, run:2s, turn-left, walk')")
@@ -187,7 +187,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         raise MocapfitError("give -o OUT for the stitched motion (or --dry-run to print the plan)")
     inputs = sorted({p["path"] for p in plan.pieces}) + [str(library)]
     with job_outputs(outputs, report, thumbnail, inputs=inputs) as out:
-        from mocapfit.library_store import indexed_reader
+        from mocapfit.library import indexed_reader
 
         from .index import read_motion_bytes
 
@@ -196,7 +196,7 @@ def run_sequence(library, sequence, outputs=(), report=None, blend=0.25, method=
         for path in inputs[:-1]:  # every clip checked before any work
             read(path)
         first = read(plan.pieces[0]["path"])
-        from mocapfit.analysis import body_height
+        from mocapfit.body import body_height
 
         mpu, how = stitch_metres_per_unit(first, units, body_height(first))
         log(f"units: 1 file unit = {mpu:.6g} m ({how})")

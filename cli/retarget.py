@@ -14,11 +14,21 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 
 from .common import (
-    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance,
-    quiet_option, save_outputs, units_option,
+    FiniteFloat,
+    Progress,
+    emit_json,
+    job_outputs,
+    level_logger,
+    load,
+    log,
+    parse_units,
+    provenance,
+    quiet_option,
+    save_outputs,
+    units_option,
 )
+from .finish import check_limits, strict_option
 from .render import thumbnail_option
-from .strict import check_limits, strict_option
 
 _Plant = namedtuple("_Plant", "point start end position")
 
@@ -52,11 +62,10 @@ def run_retarget(src, to, outputs=(), *, map_path=None, report=None, thumbnail=N
     (``violations``) are warnings and the report's ``ok``/``violations``; ``strict``
     fails the job instead."""
     options = dict(locals())
-    from mocapfit.mapping import build_map
-    from mocapfit.report import retarget_report as make_report
-    from mocapfit.retarget import retarget
-    from mocapfit.retarget_options import RetargetOptions
-    from mocapfit.violations import retarget_violations
+    from mocapfit.body import build_map
+    from mocapfit.fitting import retarget_violations
+    from mocapfit.retarget import RetargetOptions, retarget
+    from mocapfit.retarget import retarget_report as make_report
 
     if not show_map and not outputs:
         raise MocapfitError("give -o/--output (or --show-map to see the joint map only)")

@@ -11,16 +11,24 @@
 import click
 
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.stitch_options import METHODS, StitchOptions
+from mocapfit.stitch import METHODS, StitchOptions
 
 from .common import (
-    FiniteFloat, OptionText, Progress, check_extras, emit_json, fps_type, job_outputs, level_logger, load, log,
+    FiniteFloat,
+    OptionText,
+    Progress,
+    check_extras,
+    emit_json,
+    fps_type,
+    job_outputs,
+    level_logger,
+    load,
+    log,
     quiet_option,
     units_option,
 )
+from .finish import finish_stitch, stitch_metres_per_unit, strict_option
 from .render import thumbnail_option
-from .stitch_output import finish_stitch, stitch_metres_per_unit
-from .strict import strict_option
 
 
 def parse_at(values, junctions):
@@ -76,9 +84,9 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=DEFAULTS.blend_se
                             strict=strict, allow_repeat=allow_repeat, weights=weights)
     if dry_run:
         raise MocapfitError("--dry-run plans a --library --sequence stitch; without them there is nothing to plan")
-    from mocapfit.analysis import body_height
+    from mocapfit.body import body_height
+    from mocapfit.fitting import default_levels
     from mocapfit.stitch import same_rig, stitch
-    from mocapfit.warp import default_levels
 
     if len(inputs) < 2:
         raise MocapfitError("stitch needs at least two input clips")

@@ -4,9 +4,8 @@ import os
 from pathlib import Path
 
 from mocapfit.errors import InputError, MissingFileError
-
-from .bvh import read_bvh, write_bvh
-from .usd import check_written, read_usd, write_usd
+from mocapfit.formats.bvh import read_bvh, write_bvh
+from mocapfit.formats.usd import check_written, read_usd, write_usd
 
 BVH_EXTENSIONS = (".bvh",)
 USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")

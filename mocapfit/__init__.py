@@ -9,7 +9,7 @@ Conventions, stated once for the whole project
   ``from_rotvec``).
 * A displacement (warp) of a motion with J joints is an array ``(F, J+1, 3)``:
   slot 0 is the root translation offset, slot ``1 + j`` the rotation vector applied
-  on the right of joint j's local rotation: ``q_j * exp(v_j)`` (ALGORITHM.md §1).
+  on the right of joint j's local rotation: ``q_j * exp(v_j)`` (docs/algorithm.md §1).
 * Positions are in the file's own units unless a name says otherwise; times are
   frame indices (0-based) unless a name says seconds.
 """

@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import analysis
+from mocapfit.body import body_height as analysis_body_height
+from mocapfit.body import point_names
+
 from .errors import MocapfitError
-from .topology import point_names
 
 
 def _normal(name):
@@ -76,7 +77,7 @@ def default_tolerance(motion, height=None):
     (about 1 mm for a person), in file units; the fitter's default too."""
     if motion.meters_per_unit:
         return 0.001 / motion.meters_per_unit
-    h = analysis.body_height(motion) if height is None else height
+    h = analysis_body_height(motion) if height is None else height
     return 0.0005 * h
 
 
@@ -158,7 +159,7 @@ def compare_motions(a, b, tolerance=None, tolerance_pct=None, mapping=None,
     ia, ib, how = match_points(a.skeleton, b.skeleton, mapping)
     pa = a.world_positions(include_end_sites=True)
     pb = b.world_positions(include_end_sites=True)
-    height = analysis.body_height(a, pa)
+    height = analysis_body_height(a, pa)
     scale = 1.0
     if a.meters_per_unit and b.meters_per_unit and a.meters_per_unit != b.meters_per_unit:
         scale = b.meters_per_unit / a.meters_per_unit

@@ -103,7 +103,7 @@ class Motion:
         return replace(self, translations=self.translations[frames],
                        rotations=self.rotations[frames], euler_hint=hint)
 
-    # -- displacements (ALGORITHM.md section 1) ---------------------------------------
+    # -- displacements (docs/algorithm.md §1) ---------------------------------------
     def oplus(self, displacement):
         """m ⊕ w: ``displacement (F, J+1, 3)``, slot 0 added to the root translation,
         slot 1+j applied as ``q_j · exp(v_j)``."""

@@ -8,8 +8,7 @@ computed in numpy for all bones and joints of a pose at once.
 
 import numpy as np
 
-from mocapfit.analysis import body_height, floor_level, up_axis_index
-from mocapfit.body import body_of
+from mocapfit.body import body_height, body_of, floor_level, up_axis_index
 from mocapfit.errors import MocapfitError
 
 from ._backend import new_plotter, pyvista, snapshot

@@ -13,8 +13,8 @@ from fractions import Fraction
 import numpy as np
 
 from mocapfit import Skeleton, quat
+from mocapfit.body.topology import point_names  # noqa: F401  (tests use relayout.point_names)
 from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS
-from mocapfit.topology import point_names  # noqa: F401  (tests use relayout.point_names)
 
 # -- (a) a static root bone at the origin ------------------------------------------------
 

@@ -1,5 +1,5 @@
 """The docs stay true to the disk: docs/architecture.md names every module by its path from
-the top folder (``mocapfit/fitter.py``, ``cli/stitch_output.py``; in a subpackage
+the top folder (``mocapfit/fitting/fitter.py``, ``cli/finish.py``; in a subpackage
 ``mocapfit/<package>/<module>.py``) and names none that is gone, and every section of
 docs/algorithm.md that the source or the docs cite exists. Text only: nothing imported."""
 
@@ -37,22 +37,22 @@ def sections():
 def test_every_module_on_disk_is_named_by_its_path():
     named = set(PATH.findall(ARCHITECTURE.read_text(encoding="utf-8")))
     on_disk = modules_on_disk()
-    assert len(on_disk) > 80 and "cli/stitch_output.py" in on_disk  # the walk found the folders
+    assert len(on_disk) > 80 and "cli/finish.py" in on_disk  # the walk found the folders
     missing = [m for m in on_disk if m not in named]
     assert not missing, f"docs/architecture.md does not name: {', '.join(missing)}"
 
 
 def test_every_module_named_exists():
     named = set(PATH.findall(ARCHITECTURE.read_text(encoding="utf-8")))
-    assert "mocapfit/fitter.py" in named
+    assert "mocapfit/fitting/fitter.py" in named
     gone = sorted(m for m in named if not (ROOT / m).is_file())
     assert not gone, f"docs/architecture.md names modules that are not on disk: {', '.join(gone)}"
 
 
 def test_the_path_pattern_reads_the_map_as_written():
-    found = PATH.findall("`cli/stitch_output.py` and `formats/io.py:load_motion`, `mocapfit/library/index.py`; "
+    found = PATH.findall("`cli/finish.py` and `formats/io.py:load_motion`, `mocapfit/library/index.py`; "
                          "not tests/cli/x.py, cli/a.pyc or cli/<package>/<module>.py")
-    assert found == ["cli/stitch_output.py", "formats/io.py", "mocapfit/library/index.py"]
+    assert found == ["cli/finish.py", "formats/io.py", "mocapfit/library/index.py"]
 
 
 def test_algorithm_sections_are_numbered_as_the_source_cites_them():

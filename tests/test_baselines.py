@@ -1,4 +1,4 @@
-"""The blends beside the warp (``mocapfit.baselines``; ``stitch --method``): the quintic
+"""The blends beside the warp (``mocapfit.stitch.baselines``; ``stitch --method``): the quintic
 decay's known values, identity joins, continuity at both ends of the window on smooth
 analytic motions as the frame rate rises, and the stitch's report for every method.
 
@@ -11,15 +11,15 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
-from mocapfit import baselines, quat
-from mocapfit.baselines import dead_blend, frames_at, inertialize, quintic_decay
-from mocapfit.blend import smootherstep
+from mocapfit import quat
+from mocapfit.fitting.blend import smootherstep
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.motion import Motion
-from mocapfit.stitch import METHODS, stitch
-
-from conftest import FIXTURES
+from mocapfit.stitch import baselines
+from mocapfit.stitch.baselines import dead_blend, frames_at, inertialize, quintic_decay
+from mocapfit.stitch.stitcher import METHODS, stitch
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"

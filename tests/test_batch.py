@@ -11,12 +11,11 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from conftest import FIXTURES
 
 from mocapfit import __version__
 from mocapfit.cli.main import cli
 from mocapfit.testing import assert_motion_close
-
-from conftest import FIXTURES
 
 CLIPS = ["cmu_02_01_walk_mb_bartekk.bvh", "cmu_02_03_run_mb.bvh", "eyesjapan_sample_6ch_all_joints.bvh",
          "fairmotion_sinusoidal.bvh", "bartekk_example_wisc_classic.bvh"]
@@ -278,9 +277,10 @@ def test_diff_jobs_check_outputs_against_references(tmp_path):
     # A regression plan: outputs of a first batch checked against references by a
     # second. A check beyond its tolerance fails its job (one line naming both files
     # and the worst joint) and the batch; the others pass.
+    import numpy as np
+
     from mocapfit import quat
     from mocapfit.formats import load_motion, save_motion
-    import numpy as np
 
     names = CLIPS[:3]
     code, _, _ = batch(write_plan(tmp_path, [{"type": "convert", "input": [str(FIXTURES / c) for c in names],
@@ -309,7 +309,7 @@ def test_an_interrupted_local_pool_stops_its_workers(tmp_path):
     # busy or idle in the task queue, and returns: no orphans, no wait for ever.
     import multiprocessing as mp
 
-    from mocapfit.cli.jobs import expand_plan, run_local
+    from mocapfit.cli.batch.jobs import expand_plan, run_local
 
     clip = str(FIXTURES / "cmu_131_03_starthopstop_max.bvh")
     plan = {"jobs": [{"type": "convert", "input": [clip] * 6, "output": "out/h{index}.usda" if HAVE_USD
@@ -334,7 +334,7 @@ def test_an_interrupted_local_pool_stops_its_workers(tmp_path):
 
 
 UNGUARDED_SCRIPT = '''\
-from mocapfit.cli.jobs import run_batch
+from mocapfit.cli.batch.jobs import run_batch
 
 plan = {{"_path": "plan.json",
         "jobs": [{{"type": "convert", "input": {clip!r}, "output": "out/{{stem}}.bvh"}}]}}

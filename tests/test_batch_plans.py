@@ -11,13 +11,12 @@ import threading
 from pathlib import Path
 
 import pytest
-
-from mocapfit.cli.jobs import API_ONLY, JOB_TYPES, expand_plan, load_plan, run_job
-from mocapfit.cli.plan_options import JobKind
-from mocapfit.errors import InputError
-
 from conftest import FIXTURES
 from test_batch import batch, json_lines, stray_files, write_plan
+
+from mocapfit.cli.batch.jobs import API_ONLY, JOB_TYPES, expand_plan, load_plan, run_job
+from mocapfit.cli.batch.plan_options import JobKind
+from mocapfit.errors import InputError
 
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
 HAVE_PYVISTA = importlib.util.find_spec("pyvista") is not None

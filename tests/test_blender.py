@@ -6,11 +6,10 @@ import subprocess
 
 import numpy as np
 import pytest
-
-from mocapfit import analysis
-from mocapfit.formats.bvh import read_bvh, write_bvh
-
 from conftest import FIXTURES
+
+from mocapfit.body import analysis
+from mocapfit.formats.bvh import read_bvh, write_bvh
 
 # Runs inside Blender: import each BVH with no axis conversion, sample pose-bone heads.
 BLENDER_SCRIPT = r"""

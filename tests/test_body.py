@@ -1,19 +1,18 @@
 """mocapfit.body: what each joint is, on the bundled rigs and on the CMU skeleton renamed
 into every naming convention of relayout.NAMING; up axis, height and floor from the body
-(mocapfit.analysis); helper roots; the one-line error for a skeleton without legs."""
+(mocapfit.body.analysis); helper roots; the one-line error for a skeleton without legs."""
 
 import numpy as np
 import pytest
-
-from mocapfit import Motion, Skeleton, analysis, quat
-from mocapfit.body import body_of, joint_roles
-from mocapfit.naming import name_roles
-from mocapfit.topology import point_name
-from mocapfit.errors import MocapfitError
-from mocapfit.formats import load_motion
-
 import relayout as R
 from conftest import FIXTURES
+
+from mocapfit import Motion, Skeleton, quat
+from mocapfit.body import analysis, body_of, joint_roles
+from mocapfit.body.naming import name_roles
+from mocapfit.body.topology import point_name
+from mocapfit.errors import MocapfitError
+from mocapfit.formats import load_motion
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 MAX = FIXTURES / "cmu_131_01_startwalkstop_max.bvh"
@@ -83,8 +82,10 @@ def test_names_alone_before_the_structure(walk):
 
 
 def test_body_is_the_public_face_of_its_modules():
-    from mocapfit import bodymodel, carriage, naming, topology
     import mocapfit.body as body
+    from mocapfit.body import carriers as carriage
+    from mocapfit.body import model as bodymodel
+    from mocapfit.body import naming, topology
 
     assert body.body_of is bodymodel.body_of and body.joint_roles is bodymodel.joint_roles
     assert body.Body is bodymodel.Body and body.Carriage is carriage.Carriage

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from mocapfit import bspline as B
 from mocapfit import quat
+from mocapfit.fitting import bspline as B
+from mocapfit.fitting.warp import Warp, WarpLevel, default_coarsest_spacing, level_spacings
 from mocapfit.formats import load_motion
-from mocapfit.warp import Warp, WarpLevel, default_coarsest_spacing, level_spacings
 
 WALK = "cmu_02_01_walk_mb_bartekk.bvh"
 

@@ -4,15 +4,14 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-
-from mocapfit import analysis
-from mocapfit.errors import InputError
-from mocapfit.formats.bvh import decimal_tokens, fixed6_lines, format_bvh, parse_bvh, read_bvh, write_bvh
-from mocapfit.formats.channels import channel_values
-
 from bvh_refusals import assert_refused_at
 from conftest import FIXTURES, corpus_files, need_corpus
 from rawbvh import raw_fk, read_raw
+
+from mocapfit.body import analysis
+from mocapfit.errors import InputError
+from mocapfit.formats.bvh import decimal_tokens, fixed6_lines, format_bvh, parse_bvh, read_bvh, write_bvh
+from mocapfit.formats.channels import channel_values
 
 CORPUS_BVH = corpus_files("bvh", "*.bvh")
 
@@ -128,7 +127,7 @@ def test_motion_block_in_pieces_equals_whole(monkeypatch):
     array: pieces of a few lines read every file exactly as one piece does, and a fault
     in any piece (a short line, a word, too many or too few lines) is still named at its
     line by the checked path."""
-    import mocapfit.formats.bvh_block as bvh_block
+    import mocapfit.formats.bvh.block as bvh_block
 
     # The fixtures (real files of every layout the corpus has, 1 to ~1000 frames): piece
     # boundaries fall everywhere in them; the corpus' long clips would only repeat that.
@@ -165,7 +164,7 @@ def test_writer_in_blocks_gives_the_same_text(monkeypatch, tmp_path):
     """The writer converts hinted frames to Euler angles and formats the MOTION block a
     block of frames at a time, and streams it to the file: blocks of a few frames give
     the very text of one block, with a hint on every frame, none, or some missing."""
-    import mocapfit.formats.bvh_write as bvh_write
+    import mocapfit.formats.bvh.write as bvh_write
     import mocapfit.formats.channels as channels
 
     motions = []

@@ -5,11 +5,11 @@ import sys
 
 import numpy as np
 import pytest
-
-from mocapfit import __version__, analysis
-from mocapfit.formats.bvh import read_bvh
-
 from conftest import FIXTURES
+
+from mocapfit import __version__
+from mocapfit.body import analysis
+from mocapfit.formats.bvh import read_bvh
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 

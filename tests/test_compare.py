@@ -7,9 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocapfit import quat
-from mocapfit.analysis import body_height
+from mocapfit.body.analysis import body_height
+from mocapfit.body.topology import point_names
 from mocapfit.compare import compare_motions, default_tolerance, match_points
-from mocapfit.topology import point_names
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion
 from mocapfit.testing import assert_motion_close

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
-from mocapfit import constraints as C
 from mocapfit import quat
 from mocapfit.errors import InputError
+from mocapfit.fitting import constraints as C
 from mocapfit.formats.bvh import read_bvh
-
-from conftest import FIXTURES
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,12 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
 from mocapfit import Motion, Skeleton, quat
-from mocapfit.contacts import DEFAULTS, contact_mask, detect_contacts, foot_points
 from mocapfit.formats import load_motion
+from mocapfit.ground.contacts import DEFAULTS, contact_mask, detect_contacts, foot_points
 from mocapfit.resample import resample
-
-from conftest import FIXTURES
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -123,7 +122,7 @@ def test_cmu_walk_plants_alternate_and_agree_across_frame_rates():
     assert all(48 <= c.end - c.start <= 72 for c in ankles)
     # During every plant the point is slow and low (independent check of the mask).
     pos = walk.world_positions(include_end_sites=True)
-    from mocapfit.analysis import body_height
+    from mocapfit.body.analysis import body_height
 
     h = body_height(walk)
     for c in cs:
@@ -154,7 +153,7 @@ def test_cmu_run_has_flight_phases():
 
 def test_runs_of_true():
     """``runs``: starts and exclusive ends, at the edges too; ``column_runs`` per column."""
-    from mocapfit.contacts import column_runs, runs
+    from mocapfit.ground.contacts import column_runs, runs
 
     s, e = runs([True, True, False, True, False, False, True])
     assert s.tolist() == [0, 3, 6] and e.tolist() == [2, 4, 7]
@@ -167,7 +166,7 @@ def test_runs_of_true():
 def test_foot_groups_and_anchors_on_cmu():
     """Every CMU foot point (ankle, toe, toe-tip End Site) is grouped under its side's
     ankle and anchored to it (``plants``)."""
-    from mocapfit.plants import foot_anchors, foot_groups, joints_above
+    from mocapfit.ground.plants import foot_anchors, foot_groups, joints_above
 
     skel = load_motion(WALK).skeleton
     feet = foot_points(skel)

@@ -76,7 +76,7 @@ def test_frame_count_and_bad_input(fixture_path, tmp_path):
     assert code == 2
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mocapfit.formats.usd") is None, reason="formats/usd.py not there yet")
+@pytest.mark.skipif(importlib.util.find_spec("mocapfit.formats.usd") is None, reason="formats/usd/__init__.py not there yet")
 def test_bvh_and_its_usd_conversion_exit_0(fixture_path, tmp_path):
     usd = tmp_path / "walk.usda"
     code, _ = run("convert", fixture_path(WALK), usd, "--units", "cmu")
@@ -87,12 +87,12 @@ def test_bvh_and_its_usd_conversion_exit_0(fixture_path, tmp_path):
     assert d["max_diff"] < 1e-4 and d["frames"] == [344, 344]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mocapfit.fitter") is None, reason="mocapfit/fitter.py not there yet")
+@pytest.mark.skipif(importlib.util.find_spec("mocapfit.fitting.fitter") is None, reason="mocapfit/fitting/fitter.py not there yet")
 def test_fitted_vs_unfitted_exit_1_names_the_constrained_joint(fixture_path, tmp_path):
     # A hand moved by 6 % of body height at one frame. The fit spreads that over the arm
     # (and a little over the body) through smooth displacement splines, so the right hand
     # chain is what differs most, and a point of it is the worst one named.
-    from mocapfit.analysis import body_height
+    from mocapfit.body.analysis import body_height
     from mocapfit.cli.fit import run_fit
 
     m = load_motion(fixture_path(WALK))

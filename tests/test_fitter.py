@@ -11,17 +11,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
-
 import relayout
+from click.testing import CliRunner
 from conftest import CORPUS, need_corpus
-from mocapfit import constraints as C
-from mocapfit import bspline, metrics, topology
-from mocapfit.analysis import body_height
+
+from mocapfit.body import topology
+from mocapfit.body.analysis import body_height
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.fitter import MEASURE_FRAMES, FitOptions, default_tolerance, fit
+from mocapfit.fitting import bspline, metrics
+from mocapfit.fitting import constraints as C
+from mocapfit.fitting.fitter import MEASURE_FRAMES, FitOptions, default_tolerance, fit
+from mocapfit.fitting.warp import FrameEdits, WarpLevel
 from mocapfit.formats import load_motion
-from mocapfit.warp import FrameEdits, WarpLevel
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures"
 WALK = FIX / "cmu_02_01_walk_mb_bartekk.bvh"

@@ -5,7 +5,7 @@ What is counted: every call of ``mocapfit.fk``'s public functions (``world_posit
 ``forward_kinematics``, ``world_rotations``, ``world_transforms``,
 ``world_points_and_rotations``) adds its number of frames, wherever the call comes from
 (a module that imported the function by name included), except calls made by
-``mocapfit.ik``: the IK's inner iterations each change the pose they measure. Each frame's
+``mocapfit.fitting.ik``: the IK's inner iterations each change the pose they measure. Each frame's
 pose (its local translations and rotations, bit for bit) is recorded too, so that a pose
 computed twice is seen.
 
@@ -22,14 +22,13 @@ import sys
 
 import numpy as np
 import pytest
-
-from mocapfit import constraints as C
-from mocapfit import fk
-from mocapfit.fitter import fit
-from mocapfit.formats.bvh import read_bvh
-from mocapfit.stitch import stitch
-
 from conftest import FIXTURES
+
+from mocapfit import fk
+from mocapfit.fitting import constraints as C
+from mocapfit.fitting.fitter import fit
+from mocapfit.formats.bvh import read_bvh
+from mocapfit.stitch.stitcher import stitch
 
 PUBLIC = ("world_positions", "forward_kinematics", "world_rotations", "world_transforms",
           "world_points_and_rotations")
@@ -48,7 +47,7 @@ def _poses(name, args, kwargs):
 @pytest.fixture
 def fk_calls(monkeypatch):
     """A list of (calling function, poses) filled by every public FK call made while the
-    test runs (``mocapfit.ik``'s calls left out; a Motion method's call is its caller's)."""
+    test runs (``mocapfit.fitting.ik``'s calls left out; a Motion method's call is its caller's)."""
     calls = []
     for name in PUBLIC:
         orig = getattr(fk, name)
@@ -58,7 +57,7 @@ def fk_calls(monkeypatch):
             while f.f_back is not None and f.f_globals.get("__name__") in ("mocapfit.motion", "mocapfit.fk"):
                 f = f.f_back
             caller = f"{f.f_globals.get('__name__', '')}.{f.f_code.co_name}"
-            if not caller.startswith("mocapfit.ik."):
+            if not caller.startswith("mocapfit.fitting.ik."):
                 calls.append((caller, _poses(_name, args, kwargs)))
             return _orig(*args, **kwargs)
 
@@ -93,7 +92,7 @@ def test_the_golden_fit_computes_no_pose_twice(fk_calls):
     res = fit(walk, cons)
     assert res.levels and res.levels[-1].get("exact_pass_frames")
     by_caller, again = _tally(fk_calls)
-    assert by_caller.get("mocapfit.fitter._problem") == walk.num_frames  # the source, once
+    assert by_caller.get("mocapfit.fitting.fitter._problem") == walk.num_frames  # the source, once
     assert again == {}, again
     assert sum(by_caller.values()) <= 3 * walk.num_frames, by_caller
 
@@ -106,9 +105,9 @@ def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
     inputs = walk.num_frames + run.num_frames
     by_caller, again = _tally(fk_calls)
     total = sum(by_caller.values())
-    assert by_caller.get("mocapfit.stitch._prepared") == inputs - 2  # each clip once (less its T-pose frame)
+    assert by_caller.get("mocapfit.stitch.stitcher._prepared") == inputs - 2  # each clip once (less its T-pose frame)
     assert total <= 4.5 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
     # Computed twice: only poses the plant holds read (a foot's pose where a source frame
     # is the initial motion's), and the rest pose both clips' floors are measured on.
-    assert all("mocapfit.holds" in pair or pair == ("mocapfit.analysis",) * 2 for pair in again), again
+    assert all("mocapfit.stitch.holds" in pair or pair == ("mocapfit.body.analysis",) * 2 for pair in again), again
     assert sum(again.values()) <= 0.25 * inputs, again

@@ -20,19 +20,18 @@ import shutil
 
 import pytest
 from click.testing import CliRunner
+from conftest import FIXTURES, time_limit
 
-from mocapfit import constraints as C
-from mocapfit import limits as L
+from mocapfit.body.mapping import check_essential, load_map_file
 from mocapfit.cli import diff as diff_cli
-from mocapfit.cli.jobs import expand_plan, load_plan
+from mocapfit.cli.batch.jobs import expand_plan, load_plan
 from mocapfit.cli.main import cli
 from mocapfit.errors import MocapfitError
+from mocapfit.fitting import constraints as C
+from mocapfit.fitting import limits as L
 from mocapfit.formats import load_motion
-from mocapfit.library_plan import parse_sequence
-from mocapfit.mapping import check_essential, load_map_file
+from mocapfit.library.plan import parse_sequence
 from mocapfit.textinput import check_option_text
-
-from conftest import FIXTURES, time_limit
 
 SEED = 2207
 CASES = {"constraints": 160, "map": 100, "diffmap": 60, "plan": 100, "sequence": 140}

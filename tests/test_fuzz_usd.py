@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 pxr = pytest.importorskip("pxr")
+from conftest import FIXTURES, ROOT, time_limit  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
 from mocapfit import quat  # noqa: E402
@@ -35,10 +36,8 @@ from mocapfit.cli.info import describe  # noqa: E402
 from mocapfit.errors import InputError  # noqa: E402
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
-from mocapfit.formats.usd_pxr import Diagnostics  # noqa: E402
 from mocapfit.formats.bvh import read_bvh  # noqa: E402
-
-from conftest import FIXTURES, ROOT, time_limit  # noqa: E402
+from mocapfit.formats.usd.pxr import Diagnostics  # noqa: E402
 
 SEED = 12_15
 N_STAGE = 260  # cases mutating a stage through pxr

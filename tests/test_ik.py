@@ -5,10 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocapfit import ik, limbs, limits, quat, topology
-from mocapfit.analysis import body_height
-from mocapfit.constraints import Constraint
-from mocapfit.fitter import _joint_weights
+from mocapfit import quat
+from mocapfit.body import limbs, topology
+from mocapfit.body.analysis import body_height
+from mocapfit.fitting import ik, limits
+from mocapfit.fitting.constraints import Constraint
+from mocapfit.fitting.fitter import _joint_weights
 from mocapfit.formats import load_motion
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures"

@@ -1,5 +1,13 @@
-"""The core's boundaries: it needs no formats, CLI or pictures, and its modules import
-one another without circles."""
+"""The house's boundaries, read from the source (no module is run but the first test's):
+
+* the core (``mocapfit/``) needs no formats, CLI or pictures;
+* modules import one another without circles, and no private name crosses modules;
+* a family package (``mocapfit/body/``, ``formats/usd/``, ``cli/batch/``, …) is imported
+  from outside only through its face (its ``__init__``), never a module of it, and its
+  own modules never import that face;
+* no folder holds more than 12 modules; no core function is longer than 80 lines or takes
+  more than 8 parameters (options records instead).
+"""
 
 import ast
 import subprocess
@@ -7,40 +15,73 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = sorted(p.stem for p in (ROOT / "mocapfit").glob("*.py") if p.stem != "__main__")
+# Source folders and the package each is installed as.
+TOPS = {"mocapfit": "mocapfit", "formats": "mocapfit.formats", "cli": "mocapfit.cli", "render": "mocapfit.render"}
+MAX_MODULES_PER_FOLDER = 12
+MAX_FUNCTION_LINES = 80
+MAX_PARAMETERS = 8
 
 
-def test_every_core_module_imports_with_formats_cli_and_render_blocked():
-    code = f"""
-import importlib, importlib.abc, sys
-class Block(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[:2] in (["mocapfit", "formats"], ["mocapfit", "cli"], ["mocapfit", "render"]):
-            raise ImportError("the core imported " + name)
-        return None
-sys.meta_path.insert(0, Block())
-for m in {CORE!r}:
-    importlib.import_module("mocapfit." + m if m != "__init__" else "mocapfit")
-print("ok")
-"""
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "ok"
-    assert len(CORE) > 20  # the glob found the package
+def _modules():
+    """Dotted module name -> path for every module under the source folders (a package
+    by its ``__init__.py``)."""
+    out = {}
+    for folder, package in TOPS.items():
+        for p in sorted((ROOT / folder).rglob("*.py")):
+            parts = [package] + list(p.relative_to(ROOT / folder).parent.parts)
+            name = ".".join(parts) if p.stem == "__init__" else ".".join(parts + [p.stem])
+            out[name] = p
+    return out
 
 
-def _core_imports(name):
-    """Core modules that ``mocapfit/<name>.py`` imports at its top level (not inside a
-    function, where an optional dependency is kept lazy)."""
-    tree = ast.parse((ROOT / "mocapfit" / f"{name}.py").read_text())
-    out = set()
-    for node in tree.body:
-        if isinstance(node, ast.ImportFrom) and node.level == 1:
-            if node.module:
-                out.add(node.module.split(".")[0])
-            else:
-                out.update(a.name for a in node.names)
-    return out & set(CORE)
+MODULES = _modules()
+PACKAGES = {n for n, p in MODULES.items() if p.name == "__init__.py"}
+# Family packages: the packages below the four source folders' own.
+FAMILIES = sorted(PACKAGES - set(TOPS.values()))
+
+
+def is_core(name):
+    return name == "mocapfit" or name.split(".")[1] not in ("formats", "cli", "render")
+
+
+def family_of(name):
+    return next((f for f in FAMILIES if name == f or name.startswith(f + ".")), None)
+
+
+def _walk_imports(tree):
+    """``(node, top_level)`` for every import statement; top level means run when the
+    module is imported (not inside a function)."""
+    stack = [(n, True) for n in tree.body]
+    while stack:
+        node, top = stack.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node, top
+        inner = top and not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+        stack.extend((c, inner) for c in ast.iter_child_nodes(node))
+
+
+def _imports(name):
+    """``[(line, top_level, module, imported name or None)]`` of module ``name``: each
+    project module it imports from (``module``), and the name taken from it (None for
+    ``import module``; a submodule taken by name is reported as that module, name None)."""
+    path = MODULES[name]
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    out = []
+    for node, top in _walk_imports(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, top, a.name, None) for a in node.names if a.name in MODULES]
+            continue
+        if node.level:
+            base = package.split(".")[:len(package.split(".")) - node.level + 1]
+            source = ".".join(base + ([node.module] if node.module else []))
+        else:
+            source = node.module or ""
+        if source not in MODULES:
+            continue
+        for a in node.names:
+            sub = f"{source}.{a.name}"
+            out.append((node.lineno, top, sub, None) if sub in MODULES else (node.lineno, top, source, a.name))
+    return out
 
 
 def _assert_no_circle(graph):
@@ -60,124 +101,109 @@ def _assert_no_circle(graph):
         visit(m, [])
 
 
-def test_core_modules_import_one_another_without_circles():
-    graph = {m: _core_imports(m) for m in CORE if m != "__init__"}
-    _assert_no_circle(graph)
-    assert graph["ik"] >= {"topology", "limits"} and "ik" not in graph["limits"]
+def test_the_modules_were_found():
+    assert {"mocapfit.quat", "mocapfit.body", "mocapfit.fitting.fitter", "mocapfit.stitch.stitcher",
+            "mocapfit.library.store", "mocapfit.formats.bvh.read", "mocapfit.formats.usd.read",
+            "mocapfit.cli.batch.plans", "mocapfit.render.scene"} <= set(MODULES)
+    assert len(FAMILIES) >= 9
 
 
-# ------------------------------------------------------- formats, cli and render
-OUTER = ("formats", "cli", "render")  # folders installed as mocapfit.<name>
-
-
-def _outer_modules():
-    """``"formats.bvh"`` -> its path, for every module of the outer packages
-    (``"formats"`` for ``formats/__init__.py``)."""
-    out = {}
-    for pkg in OUTER:
-        for p in sorted((ROOT / pkg).glob("*.py")):
-            out[pkg if p.stem == "__init__" else f"{pkg}.{p.stem}"] = p
-    return out
-
-
-def _resolve(module_name, pkg, node):
-    """The dotted name (``"formats.bvh"``, ``"quat"`` for the core's ``mocapfit.quat``)
-    an ``ImportFrom`` in package ``pkg`` reads from; None for another library."""
-    if node.level:
-        base = [pkg] + (node.module.split(".") if node.module else [])
-        return ".".join(base) if node.level == 1 else None
-    parts = (node.module or "").split(".")
-    if parts[0] != "mocapfit":
+def test_every_core_module_imports_with_formats_cli_and_render_blocked():
+    core = sorted(n for n in MODULES if is_core(n))
+    code = f"""
+import importlib, importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[:2] in (["mocapfit", "formats"], ["mocapfit", "cli"], ["mocapfit", "render"]):
+            raise ImportError("the core imported " + name)
         return None
-    return ".".join(parts[1:]) or "mocapfit"
+sys.meta_path.insert(0, Block())
+for m in {[m for m in core if not m.endswith("__main__")]!r}:
+    importlib.import_module(m)
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "ok"
+    assert len(core) > 40
 
 
-def _walk_imports(tree):
-    """``(node, top_level)`` for every import statement; top level means run when the
-    module is imported (not inside a function)."""
-    stack = [(n, True) for n in tree.body]
-    while stack:
-        node, top = stack.pop()
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            yield node, top
-        inner = top and not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
-        stack.extend((c, inner) for c in ast.iter_child_nodes(node))
-
-
-def _outer_graph():
-    """Top-level import edges between outer modules, and every private name one module
-    takes from another: ``(graph, [(module, line, what)])``."""
-    modules = _outer_modules()
-    graph, private = {}, []
-    for name, path in modules.items():
-        pkg = name.split(".")[0]
-        tree = ast.parse(path.read_text(), str(path))
-        edges, aliases = set(), {}
-        for node, top in _walk_imports(tree):
-            if isinstance(node, ast.Import):
-                for a in node.names:
-                    parts = a.name.split(".")
-                    if parts[0] == "mocapfit" and len(parts) > 1:
-                        target = ".".join(parts[1:])
-                        if a.asname:
-                            aliases[a.asname] = target
-                        if top and target in modules:
-                            edges.add(target)
-                continue
-            source = _resolve(name, pkg, node)
-            if source is None:
-                continue
-            for a in node.names:
-                sub = f"{source}.{a.name}" if source != "mocapfit" else a.name
-                if sub in modules or sub.split(".")[-1] in CORE:
-                    aliases[a.asname or a.name] = sub  # a module bound to a name
-                    target = sub
-                else:
-                    target = source
-                    if a.name.startswith("_") and not a.name.startswith("__"):
-                        private.append((name, node.lineno, f"{a.name} from {source}"))
-                if top and target in modules and target != name:
-                    edges.add(target)
-        for node in ast.walk(tree):  # module._private through a module bound by an import
-            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
-                    and node.value.id in aliases and node.attr.startswith("_")
-                    and not node.attr.startswith("__")):
-                private.append((name, node.lineno, f"{node.value.id}.{node.attr}"))
-        graph[name] = edges
-    return graph, private
-
-
-def test_formats_cli_and_render_have_no_import_circle_and_share_no_private_name():
-    graph, private = _outer_graph()
-    assert {"formats.bvh", "formats.usd", "formats.io", "formats.channels", "formats.atomic", "cli.common",
-            "render.pictures"} <= set(graph)
+def test_modules_import_one_another_without_circles():
+    graph = {n: {m for _, top, m, _ in _imports(n) if top and m != n} for n in MODULES}
     _assert_no_circle(graph)
-    assert private == [], "private names imported across modules: " + "; ".join(
-        f"{m}:{line} {what}" for m, line, what in private)
-    # The edges this test exists for: the readers share channels.py, nothing imports back.
-    # BVH and USD support are each a public face (formats/bvh.py, formats/usd.py) over
-    # modules of one job each (formats/bvh_*.py, formats/usd_*.py): each as one group.
-    bvh = {m for m in graph if m == "formats.bvh" or m.startswith("formats.bvh_")}
-    assert {"formats.bvh_read", "formats.bvh_block", "formats.bvh_decimals", "formats.bvh_syntax",
-            "formats.bvh_write"} <= bvh
-    usd = {m for m in graph if m == "formats.usd" or m.startswith("formats.usd_")}
-    assert {"formats.usd_build", "formats.usd_export", "formats.usd_read", "formats.usd_checks",
-            "formats.usd_inspect", "formats.usd_pxr", "formats.usd_layout"} <= usd
-    bvh_imports = set().union(*(graph[m] for m in bvh)) - bvh
-    usd_imports = set().union(*(graph[m] for m in usd)) - usd
-    assert {"formats.channels", "formats.atomic"} <= bvh_imports & usd_imports
-    assert graph["formats.atomic"] == set() and "formats.io" not in bvh_imports | usd_imports
-    # Each face only gathers: no module of its group imports it back, and the rest of the
-    # package imports the group through it (the BVH face also passes on channel_values);
-    # the pxr boundary, the shared layout, the BVH syntax and decimals import no format module.
-    for group, face, also in ((bvh, "formats.bvh", {"formats.channels"}), (usd, "formats.usd", set())):
-        assert graph[face] <= group | also and not any(face in graph[m] for m in group)
-        assert all(graph[m] & group <= {face} for m in set(graph) - group)
-    assert graph["formats.usd_pxr"] == graph["formats.usd_layout"] == set()
-    assert graph["formats.bvh_syntax"] == graph["formats.bvh_decimals"] == set()
-    # The writer does not depend on the reader's modules (nor they on it).
-    assert graph["formats.bvh_write"] & bvh == {"formats.bvh_syntax"}
-    assert not any("formats.bvh_write" in graph[m] for m in bvh - {"formats.bvh"})
+    assert "mocapfit.fitting" in graph["mocapfit.stitch.stitcher"] and not graph["mocapfit.quat"]
+
+
+def test_no_private_name_crosses_modules():
+    private = []
+    for n in MODULES:
+        for line, _, m, name in _imports(n):
+            if name and name.startswith("_") and not name.startswith("__") and m != n:
+                private.append(f"{n}:{line} {name} from {m}")
+    assert private == [], "private names imported across modules: " + "; ".join(private)
+
+
+def test_outsiders_import_a_family_only_through_its_face():
+    wrong = []
+    for n in MODULES:
+        mine = family_of(n)
+        for line, _, m, name in _imports(n):
+            fam = family_of(m)
+            if fam is None:
+                continue
+            if fam == mine:
+                if m == fam and n != fam:  # a member through its own face: a circle in waiting
+                    wrong.append(f"{n}:{line} imports its own face {fam}")
+            elif m != fam:
+                wrong.append(f"{n}:{line} imports {m}{'' if name is None else ' ' + name} (not {fam}'s face)")
+    assert wrong == [], "; ".join(wrong)
+
+
+def test_no_folder_holds_more_than_12_modules():
+    folders = {}
+    for p in MODULES.values():
+        if p.stem not in ("__init__", "__main__"):
+            folders.setdefault(p.parent.relative_to(ROOT).as_posix(), []).append(p.stem)
+    over = {f: len(ms) for f, ms in folders.items() if len(ms) > MAX_MODULES_PER_FOLDER}
+    assert over == {}
+
+
+def _functions(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            a = node.args
+            params = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs)
+            if a.args and a.args[0].arg in ("self", "cls"):
+                params -= 1
+            yield node.name, node.lineno, node.end_lineno - node.lineno + 1, params
+
+
+def test_no_core_function_is_over_80_lines_or_8_parameters():
+    over = []
+    for n, p in MODULES.items():
+        if not is_core(n):
+            continue
+        for fn, line, length, params in _functions(p):
+            if length > MAX_FUNCTION_LINES or params > MAX_PARAMETERS:
+                over.append(f"{p.relative_to(ROOT)}:{line} {fn} ({length} lines, {params} parameters)")
+    assert over == [], "\n".join(over)
+
+
+def test_formats_groups_gather_through_their_faces():
+    graph = {n: {m for _, top, m, _ in _imports(n) if top} for n in MODULES if n.startswith("mocapfit.formats")}
+    bvh = {m for m in graph if family_of(m) == "mocapfit.formats.bvh"}
+    usd = {m for m in graph if family_of(m) == "mocapfit.formats.usd"}
+    assert {"mocapfit.formats.bvh.read", "mocapfit.formats.bvh.write", "mocapfit.formats.bvh.syntax"} <= bvh
+    assert {"mocapfit.formats.usd.read", "mocapfit.formats.usd.pxr", "mocapfit.formats.usd.layout"} <= usd
+    shared = {"mocapfit.formats.channels", "mocapfit.formats.atomic"}
+    assert shared <= set().union(*(graph[m] for m in bvh)) & set().union(*(graph[m] for m in usd))
+    assert not graph["mocapfit.formats.atomic"] & set(graph)
+    # the pxr boundary and the shared layout, the BVH syntax and decimals import no format module
+    for m in ("usd.pxr", "usd.layout", "bvh.syntax", "bvh.decimals"):
+        assert not graph[f"mocapfit.formats.{m}"] & set(graph), m
+    # the writer does not depend on the reader's modules (nor they on it)
+    assert graph["mocapfit.formats.bvh.write"] & bvh == {"mocapfit.formats.bvh.syntax"}
+    assert not any("mocapfit.formats.bvh.write" in graph[m] for m in bvh - {"mocapfit.formats.bvh"})
 
 
 def test_formats_imports_inside_functions_only_what_stays_lazy():
@@ -185,8 +211,8 @@ def test_formats_imports_inside_functions_only_what_stays_lazy():
     # signal where Linux has one (inside a suppress: not every platform has it).
     lazy = {"pxr", "scipy", "ctypes", "signal"}
     found = set()
-    for name, path in _outer_modules().items():
-        if name.startswith("formats"):
+    for name, path in MODULES.items():
+        if name.startswith("mocapfit.formats"):
             for node, top in _walk_imports(ast.parse(path.read_text())):
                 if not top:
                     mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or "."]

@@ -14,13 +14,12 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+import relayout
+from conftest import FIXTURES
 
 from mocapfit import library
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.resample import resample
-
-from conftest import FIXTURES
-import relayout
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -100,7 +99,7 @@ def test_a_clip_on_another_skeleton_is_never_joined(built):
 
 
 def test_the_index_finds_the_junction_stitch_picks(built):
-    from mocapfit.stitch import stitch
+    from mocapfit.stitch.stitcher import stitch
 
     walk, run = load_motion(WALK), load_motion(RUN)
     # The transition search is the same for either method; crossfade skips the fit.
@@ -261,12 +260,14 @@ def test_the_library_api_loads_the_stitch_only_for_stitch_plan():
     # scipy.sparse) loads on first use, so `mocapfit library list` and the index's
     # workers never import them.
     code = ("import sys; from mocapfit import library; "
-            "print(int('mocapfit.stitch' in sys.modules), int('scipy.sparse' in sys.modules)); "
-            "from mocapfit.library import stitch_plan; from mocapfit import library_stitch; "
-            "print(int(stitch_plan is library_stitch.stitch_plan), int('mocapfit.stitch' in sys.modules))")
+            "print(int('mocapfit.stitch.stitcher' in sys.modules), int('scipy.sparse' in sys.modules)); "
+            "from mocapfit.library import stitch_plan; import mocapfit.library.stitch as library_stitch; "
+            "print(int(stitch_plan is library_stitch.stitch_plan), int('mocapfit.stitch.stitcher' in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.split() == ["0", "0", "1", "1"]
-    from mocapfit import library_store, library_plan, library_candidates
+    from mocapfit.library import candidates as library_candidates
+    from mocapfit.library import plan as library_plan
+    from mocapfit.library import store as library_store
 
     assert library.Library is library_store.Library and library.plan_sequence is library_plan.plan_sequence
     assert library.find_transitions is library_candidates.find_transitions

@@ -14,18 +14,17 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+import relayout
 from click.testing import CliRunner
+from conftest import FIXTURES
 
 from mocapfit import library
-from mocapfit.analysis import body_height, up_axis_index
 from mocapfit.body import body_of
-from mocapfit.contacts import contact_mask, runs
+from mocapfit.body.analysis import body_height, up_axis_index
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion, save_motion
+from mocapfit.ground.contacts import contact_mask, runs
 from mocapfit.resample import resample
-
-from conftest import FIXTURES
-import relayout
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"

@@ -1,17 +1,16 @@
-"""Joint mapping across naming schemes (mocapfit.mapping), on the bundled fixtures and
+"""Joint mapping across naming schemes (mocapfit.body.mapping), on the bundled fixtures and
 on copies of the CMU skeleton renamed into other schemes."""
 
 import json
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
+from mocapfit.body.mapping import apply_map, auto_map, build_map, check_essential, load_map_file
+from mocapfit.body.naming import parse_name
 from mocapfit.errors import InputError, MocapfitError
 from mocapfit.formats import load_motion
-from mocapfit.mapping import apply_map, auto_map, build_map, check_essential, load_map_file
-from mocapfit.naming import parse_name
-
-from conftest import FIXTURES
 
 CMU = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 MAX = FIXTURES / "cmu_131_01_startwalkstop_max.bvh"

@@ -19,17 +19,16 @@ import json
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
-
-from mocapfit import Motion, Skeleton, analysis, quat
-from mocapfit.body import body_of
-from mocapfit.topology import point_name
-from mocapfit.formats import load_motion, save_motion
-from mocapfit.retarget import retarget
-from mocapfit.stitch import stitch
-
 import relayout as R
+from click.testing import CliRunner
 from conftest import FIXTURES
+
+from mocapfit import Motion, Skeleton, quat
+from mocapfit.body import analysis, body_of
+from mocapfit.body.topology import point_name
+from mocapfit.formats import load_motion, save_motion
+from mocapfit.retarget.retargeter import retarget
+from mocapfit.stitch.stitcher import stitch
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -203,8 +202,8 @@ def test_one_frame_tpose_file_reports_up_y(tmp_path):
 def test_fit_keeps_helpers_and_meets_the_same_constraints():
     """The fit golden's constraints on the walk with a static root bone 20 m off: the
     same errors level by level, the bone untouched."""
-    from mocapfit import constraints as C
-    from mocapfit.fitter import fit
+    from mocapfit.fitting import constraints as C
+    from mocapfit.fitting.fitter import fit
 
     walk = load_motion(WALK)[:120]
     spec = {"constraints": [{"joint": "LeftFoot", "frames": [20, 40], "hold": True},
@@ -289,8 +288,8 @@ def test_fit_in_place_on_re_laid_clips_is_the_same_fit(layout):
     """``fit(..., in_place=True)`` (what ``mocapfit fit`` runs) on the walk as other
     studios ship it: bit for bit the fit that copies, and level by level the errors of
     the original's fit (in metres for the Z-up re-layout)."""
-    from mocapfit import constraints as C
-    from mocapfit.fitter import fit
+    from mocapfit.fitting import constraints as C
+    from mocapfit.fitting.fitter import fit
 
     walk = load_motion(WALK)[:150]
     fn, mpu, _ = LAYOUTS[layout]

@@ -16,11 +16,11 @@ from mocapfit.formats import load_motion
 pv = pytest.importorskip("pyvista")
 iio = pytest.importorskip("imageio.v3")
 
+from conftest import FIXTURES, ROOT, corpus_files, need_corpus  # noqa: E402
+
 from mocapfit.render import animation, plot_curves, plot_levels, strip_frames, thumbnail  # noqa: E402
 from mocapfit.render import scene as sc  # noqa: E402
 from mocapfit.render._backend import world_to_pixel  # noqa: E402
-
-from conftest import FIXTURES, ROOT, corpus_files, need_corpus  # noqa: E402
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -326,7 +326,7 @@ def test_bad_requests_are_clear_errors(walk, tmp_path):
 
 
 def test_core_never_imports_render_and_pyvista_loads_lazily():
-    code = ("import sys, mocapfit, mocapfit.fk, mocapfit.analysis, mocapfit.metrics, mocapfit.formats;"
+    code = ("import sys, mocapfit, mocapfit.fk, mocapfit.body.analysis, mocapfit.fitting.metrics, mocapfit.formats;"
             "assert not any(m.startswith('mocapfit.render') for m in sys.modules), 'core imported render';"
             "from mocapfit.render import thumbnail, animation, plot_levels, plot_curves;"
             "import mocapfit.cli.render;"

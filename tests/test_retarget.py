@@ -1,4 +1,4 @@
-"""Retargeting (mocapfit.retarget, ``mocapfit retarget``): the CMU 02 walk onto (a) the
+"""Retargeting (mocapfit.retarget.retargeter, ``mocapfit retarget``): the CMU 02 walk onto (a) the
 Eyes Japan skeleton, (b) the CMU 3ds Max naming skeleton, (c) its own skeleton with
 legs 20 % shorter and arms 10 % longer; identity; rest poses; the CLI."""
 
@@ -7,20 +7,19 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import FIXTURES
+from test_mapping import remove_joint
 
 from mocapfit import quat
-from mocapfit.analysis import body_height
+from mocapfit.body.analysis import body_height
 from mocapfit.cli.main import cli
 from mocapfit.errors import MocapfitError
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.motion import Motion
-from mocapfit.report import (bone_direction_errors, bone_table, floor_excess, plant_sliding,
-                             retarget_report as report, stride_lengths)
-from mocapfit.retarget import retarget
-from mocapfit.transfer import point_map, rest_pose, transfer_rotations
-
-from conftest import FIXTURES
-from test_mapping import remove_joint
+from mocapfit.retarget.report import bone_direction_errors, bone_table, floor_excess, plant_sliding, stride_lengths
+from mocapfit.retarget.report import retarget_report as report
+from mocapfit.retarget.retargeter import retarget
+from mocapfit.retarget.transfer import point_map, rest_pose, transfer_rotations
 
 SRC = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 EJ = FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh"
@@ -148,7 +147,7 @@ def test_no_foot_below_the_floor(results, source, case):
     excess = floor_excess(source, res.motion, res.floor_source, res.floor_target, res.scale, res.up, ht)
     # Frame 0 is CMU's T-pose calibration frame: straight legs at the walk's hip height,
     # the source's own feet 2.2 % of its height below the floor; it is not a stance.
-    from mocapfit.contacts import foot_points
+    from mocapfit.ground.contacts import foot_points
 
     low = source.world_positions(include_end_sites=True)[:, foot_points(source.skeleton), res.up].min(axis=1)
     assert low[0] < res.floor_source - 0.02 * body_height(source)
@@ -234,7 +233,7 @@ def test_rest_from_frame_and_from_file(tmp_path, source):
     path = tmp_path / "ej_rest.bvh"
     save_motion(ej[0], path)
     trest_file = rest_pose(ej.skeleton, load_motion(path), 0)
-    from mocapfit.mapping import build_map
+    from mocapfit.body.mapping import build_map
 
     jm = build_map(source.skeleton, ej.skeleton)
     a = transfer_rotations(source, jm, srest, trest)
@@ -334,8 +333,8 @@ def test_cli_rest_errors_name_the_file(tmp_path):
 def test_retarget_options_record_gives_the_keyword_retarget_and_refuses_bad_options():
     from mocapfit.errors import MocapfitError
     from mocapfit.formats import load_motion
-    from mocapfit.retarget import retarget
-    from mocapfit.retarget_options import RetargetOptions
+    from mocapfit.retarget.options import RetargetOptions
+    from mocapfit.retarget.retargeter import retarget
 
     src = load_motion(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")[1:60]
     tgt = load_motion(FIXTURES / "eyesjapan_sample_6ch_all_joints.bvh")

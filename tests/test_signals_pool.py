@@ -1,5 +1,5 @@
 """Pool workers die with their parent: after SIGKILL of ``batch -j 2`` no job goes on to
-write an output (cli/executors.py: a watchdog thread waiting on a pidfd of the batch
+write an output (cli/batch/executors.py: a watchdog thread waiting on a pidfd of the batch
 process, PR_SET_PDEATHSIG where the pool's parent is the batch itself). Every wait is
 for an event: a FIFO opened, a worker process's exit (pidfd)."""
 
@@ -12,7 +12,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import FIXTURES, time_limit
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "pidfd_open") or not os.path.isdir("/proc"),

@@ -20,22 +20,21 @@ Every stitch is computed once per module (about half a second each).
 """
 
 import json
-from pathlib import Path
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 
 from mocapfit import quat
-from mocapfit.align import GroundTransform
-from mocapfit.analysis import body_height, guess_meters_per_unit, up_axis_index
-from mocapfit.topology import num_points, point_name
+from mocapfit.body.analysis import body_height, guess_meters_per_unit, up_axis_index
+from mocapfit.body.topology import num_points, point_name
+from mocapfit.fitting.metrics import foot_sliding, joint_accelerations
 from mocapfit.formats.bvh import read_bvh
-from mocapfit.metrics import foot_sliding, joint_accelerations
+from mocapfit.ground.align import GroundTransform
 from mocapfit.resample import resample, source_frame_time
-from mocapfit.stitch import stitch
-
-from conftest import FIXTURES
+from mocapfit.stitch.stitcher import stitch
 
 WALK02, RUN02 = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh", FIXTURES / "cmu_02_03_run_mb.bvh"
 WALK131, HOP131 = FIXTURES / "cmu_131_01_startwalkstop_max.bvh", FIXTURES / "cmu_131_03_starthopstop_max.bvh"
@@ -349,8 +348,8 @@ def test_junction_plants_decide_per_foot():
     the ankles stay apart, holding A's ankle and B's toe spot in the same frames; per
     foot the disagreement releases the toe too, for 0.1 s (``gap`` frames) around the
     switch. When the ankles agree, the foot merges and the ankle's gap is filled."""
-    from mocapfit.blend import smootherstep
-    from mocapfit.plants import merge_junction_plants
+    from mocapfit.fitting.blend import smootherstep
+    from mocapfit.ground.plants import merge_junction_plants
 
     F, n, s, gap = 20, 8, 8, 3
     beta = smootherstep((np.arange(n) + 1.0) / (n + 1.0))
@@ -469,7 +468,7 @@ def test_another_body_on_the_same_hierarchy_is_retargeted_first(z_up):
 def test_smootherstep_is_a_c2_ramp():
     """``blend.smootherstep``: 0 and 1 at the ends (clipped beyond), 1/2 at the middle,
     symmetric, and zero first and second differences at both ends (to the step's order)."""
-    from mocapfit.blend import smootherstep
+    from mocapfit.fitting.blend import smootherstep
 
     assert smootherstep(np.array([-1.0, 0.0, 0.5, 1.0, 2.0])).tolist() == [0.0, 0.0, 0.5, 1.0, 1.0]
     x = np.linspace(0, 1, 101)
@@ -487,8 +486,8 @@ def test_report_and_plants_need_neither_the_fitter_nor_the_stitch():
     import subprocess
     import sys
 
-    code = ("import sys, mocapfit.report, mocapfit.plants, mocapfit.blend; "
-            "print(sorted(m for m in ('mocapfit.fitter', 'mocapfit.retarget', 'mocapfit.stitch') "
+    code = ("import sys, mocapfit.retarget.report, mocapfit.ground.plants, mocapfit.fitting.blend; "
+            "print(sorted(m for m in ('mocapfit.fitting.fitter', 'mocapfit.retarget.retargeter', 'mocapfit.stitch.stitcher') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
@@ -496,7 +495,7 @@ def test_report_and_plants_need_neither_the_fitter_nor_the_stitch():
 
 def test_stitch_options_record_gives_the_keyword_stitch_and_refuses_bad_options():
     from mocapfit.errors import MocapfitError
-    from mocapfit.stitch_options import METHODS, StitchOptions
+    from mocapfit.stitch.options import METHODS, StitchOptions
 
     a = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")[1:120]
     b = read_bvh(FIXTURES / "cmu_02_03_run_mb.bvh")[1:100]

@@ -19,14 +19,14 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-
 import relayout as R
-from conftest import FIXTURES, need_corpus, CORPUS
-from mocapfit.contacts import contact_mask, runs
+from conftest import CORPUS, FIXTURES, need_corpus
+
 from mocapfit.body import body_of
 from mocapfit.formats import load_motion
+from mocapfit.ground.contacts import contact_mask, runs
 from mocapfit.resample import resample
-from mocapfit.stitch import stitch
+from mocapfit.stitch.stitcher import stitch
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -46,7 +46,7 @@ def clip(path):
 def creeping(motion, speed=0.03):
     """The clip with its whole body, planted feet included, drifting along the floor at
     ``speed`` body heights per second (a capture whose stance feet creep)."""
-    from mocapfit.analysis import body_height
+    from mocapfit.body.analysis import body_height
 
     t = motion.translations.copy()
     seconds = np.arange(motion.num_frames) * float(motion.frame_time)
@@ -174,7 +174,7 @@ def test_reframe_re_expresses_a_twisted_rig_in_the_other_rigs_frames():
     frames: the same world positions, the untwisted offsets, and the original local
     rotations on every joint whose frame the offsets fix (two or more bones: the hips,
     the spine's, the shoulders'); single-bone joints may differ by a twist about it."""
-    from mocapfit.reframe import reframe
+    from mocapfit.stitch.reframe import reframe
 
     a = clip(WALK)
     t = R.twisted(a, ["Spine", "LeftArm", "Spine1"])
@@ -230,9 +230,9 @@ def test_a_foot_released_between_two_holds_steps_instead_of_sliding():
     # spots differ by more than the merge distance (its toe tip turns 12 % of body height),
     # so the foot is released for three frames between two holds. The crossfade drags it
     # along the floor there; the warp lifts it and sets it down where B's hold begins.
-    from mocapfit.analysis import body_height, up_axis_index
-    from mocapfit.carriage import calibration_frames
-    from mocapfit.steps import STEP_LIFT
+    from mocapfit.body.analysis import body_height, up_axis_index
+    from mocapfit.body.carriers import calibration_frames
+    from mocapfit.stitch.steps import STEP_LIFT
 
     a = load_motion(FIXTURES / "cmu_131_03_starthopstop_max.bvh")
     b = load_motion(FIXTURES / "cmu_131_01_startwalkstop_max.bvh")

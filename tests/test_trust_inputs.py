@@ -9,12 +9,11 @@ import json
 import shutil
 
 import pytest
+from clirun import mocapfit, one_line
+from conftest import FIXTURES
 
 from mocapfit import textinput
 from mocapfit.errors import InputError
-
-from conftest import FIXTURES
-from clirun import mocapfit, one_line
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -104,7 +103,7 @@ def walk():
      " constraints[0].position[1]:", "1e999 is too large to be a finite number"),
 ])
 def test_a_bad_constraints_file_is_one_line_and_nothing_is_written(tmp_path, walk, text, where, message):
-    from mocapfit import constraints as C
+    from mocapfit.fitting import constraints as C
 
     path = tmp_path / "c.json"
     path.write_text(text)
@@ -117,7 +116,7 @@ def test_a_bad_constraints_file_is_one_line_and_nothing_is_written(tmp_path, wal
 
 
 def test_a_constraints_file_with_notes_limits_and_hinges_is_read(walk, tmp_path):
-    from mocapfit import constraints as C
+    from mocapfit.fitting import constraints as C
 
     path = tmp_path / "c.json"
     path.write_text(json.dumps({"comment": "pinned feet", "name": "take 3", "constraints": GOOD,
@@ -184,7 +183,7 @@ def test_a_refused_option_value_is_one_line_exit_2_before_any_work(tmp_path, arg
 
 
 def test_a_plan_option_is_refused_by_the_same_type(tmp_path):
-    from mocapfit.cli.jobs import expand_plan
+    from mocapfit.cli.batch.jobs import expand_plan
 
     plan = {"jobs": [{"type": "diff", "input": str(WALK), "b": str(WALK), "tolerance": "1e309"}]}
     with pytest.raises(InputError, match=r"plan\.json: jobs\[0\]\.tolerance: '1e309' is not a finite number"):
@@ -239,7 +238,7 @@ def test_click_s_own_refusals_are_one_line_too(tmp_path, args, message):
     ("a = " + "[" * 70 + "]" * 70 + "\n", "nested too deeply to be a plan (more than 64 levels)"),
 ])
 def test_a_toml_plan_is_read_as_strictly_as_json(tmp_path, text, message):
-    from mocapfit.cli.jobs import load_plan
+    from mocapfit.cli.batch.jobs import load_plan
 
     path = tmp_path / "plan.toml"
     path.write_text(text)

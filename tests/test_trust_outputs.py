@@ -13,12 +13,12 @@ import shutil
 import subprocess
 
 import pytest
+from clirun import mocapfit
+from clirun import one_line as refused
+from conftest import FIXTURES
 
 from mocapfit.cli import common
 from mocapfit.errors import InputError, MissingFileError
-
-from conftest import FIXTURES
-from clirun import mocapfit, one_line as refused
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -230,7 +230,7 @@ def test_have_module_finds_without_importing():
 # ----------------------------------------------------------------- 4. FileNotFoundError
 def test_a_missing_input_is_a_file_not_found_error_from_python_and_one_line_from_the_cli(tmp_path):
     from mocapfit.cli.fit import run_fit
-    from mocapfit.constraints import read_spec
+    from mocapfit.fitting.constraints import read_spec
     from mocapfit.formats import load_motion
 
     for call in (lambda: load_motion(tmp_path / "nope.bvh"), lambda: load_motion(tmp_path / "nope.usda"),

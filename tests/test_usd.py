@@ -1,4 +1,4 @@
-"""UsdSkel in and out (formats/usd.py), checked against UsdSkel's own computations.
+"""UsdSkel in and out (formats/usd/__init__.py), checked against UsdSkel's own computations.
 
 Precisions measured on the corpus (and asserted below):
 * BVH -> USD -> BVH (default, lossless): every channel value within 1e-6 (the BVH
@@ -22,19 +22,22 @@ import numpy as np
 import pytest
 
 pxr = pytest.importorskip("pxr")
+from conftest import FIXTURES, corpus_files, need_corpus  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
-from mocapfit import analysis, quat  # noqa: E402
+from mocapfit import quat
+from mocapfit.body import analysis
 from mocapfit.errors import InputError, MissingExtraError, MocapfitError  # noqa: E402
 from mocapfit.formats import load_motion, save_motion  # noqa: E402
 from mocapfit.formats import usd as U  # noqa: E402
-from mocapfit.formats import usd_build, usd_checks, usd_export  # noqa: E402
 from mocapfit.formats.bvh import read_bvh, write_bvh  # noqa: E402
 from mocapfit.formats.channels import channel_values, from_euler  # noqa: E402
+from mocapfit.formats.usd import build as usd_build
+from mocapfit.formats.usd import checks as usd_checks
+from mocapfit.formats.usd import export as usd_export
 from mocapfit.motion import Motion  # noqa: E402
-from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS as DEFAULT_ROOT, Skeleton  # noqa: E402
-
-from conftest import FIXTURES, corpus_files, need_corpus  # noqa: E402
+from mocapfit.skeleton import DEFAULT_ROOT_CHANNELS as DEFAULT_ROOT  # noqa: E402
+from mocapfit.skeleton import Skeleton
 
 FIXTURE_BVH = sorted(FIXTURES.glob("*.bvh"))
 CORPUS_BVH = corpus_files("bvh", "*.bvh")

@@ -1,5 +1,5 @@
 """Say when it failed: ``fit``, ``stitch`` and ``retarget`` compare their result with
-their own limits (``mocapfit.violations``): one warning line per violation, ``ok`` and
+their own limits (``mocapfit.fitting.violations``): one warning line per violation, ``ok`` and
 ``violations`` in the report, and ``--strict`` fails the job with nothing written."""
 
 import json
@@ -8,15 +8,14 @@ from fractions import Fraction
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import FIXTURES
 
 from mocapfit import quat
 from mocapfit.cli.main import cli
+from mocapfit.fitting.violations import ACCELERATION_FACTOR, acceleration_violations, peak_joint_acceleration
 from mocapfit.formats import load_motion
 from mocapfit.motion import Motion
 from mocapfit.skeleton import Skeleton
-from mocapfit.violations import ACCELERATION_FACTOR, acceleration_violations, peak_joint_acceleration
-
-from conftest import FIXTURES
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"

@@ -1,0 +1,705 @@
+"""Sequences planned on a library (docs/library.md, ``stitch --sequence``): "walk:3s,
+turn-left:90deg, walk" -> a lowest-cost path through the index whose segments play
+frames carrying their tag, for their amount (seconds, degrees turned, metres
+travelled), in one style and by one performer where the library allows.
+
+Cost (``Weights``): the junctions' mismatch (rms body heights), ``junction`` per
+junction, ``style`` per change of style and ``performer`` per change of performer at a
+junction, ``duration`` x (miss / tolerance) per segment with an amount, ``turn`` x
+(degrees / 90) turned in a walk, run or idle segment. A best-first (A*) search over
+(segment, clip, entry sample, amount so far); no frame range is played twice unless
+``allow_repeat``; the search is bounded in states and seconds (one error line past
+them).
+
+Samples are feature samples (``FEATURE_RATE`` per second from a clip's first frame);
+times are seconds; "file frames" are 0-based frames of a clip at its own rate.
+"""
+
+import heapq
+import time
+from bisect import bisect_left
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+
+from mocapfit.body import guess_meters_per_unit
+from mocapfit.errors import MocapfitError
+
+from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
+from .motion import playable_samples, tag_samples
+from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, Segment, parse_sequence
+from .store import Library
+from .tags import canonical_tag, clip_matches, clip_styles, is_measured, unknown_tag_message
+
+__all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "Segment", "Weights", "parse_sequence", "plan_sequence"]
+
+TOLERANCE_CYCLES = 1.0  # a duration's default tolerance: a gait cycle ...
+DURATION_FRACTION = 0.25  # ... at most this fraction of the duration asked ...
+MIN_TOLERANCE_SECONDS = 0.2  # ... and at least this
+TOLERANCE_FLOOR = 1e-9  # a zero tolerance divides the duration penalty by this
+TURN_TOLERANCE_DEG = 15.0  # a turn's angle is met within this
+DISTANCE_TOLERANCE = 0.1  # a distance is met within this fraction of it ...
+MIN_DISTANCE_TOLERANCE = 0.5  # ... and at least this many metres
+PERFORMER_HEIGHT_TOLERANCE = 0.02  # relative: body heights further apart are two performers
+STAY_EXIT_SECONDS = 1.0  # within a segment, a piece leaves its clip this near the end of what it may play
+STRAIGHT_TAGS = ("walk", "run", "idle")  # segments of these never play turning frames unless asked
+MAX_STATES = 200_000  # states the search may expand ...
+MAX_PLAN_SECONDS = 30.0  # ... and seconds it may take: past either, one error line
+TIME_CHECK_STATES = 1000  # the clock is read every this many states
+FREE_STARTS = 200  # a free start is tried at about this many samples of its stretch
+
+
+@dataclass
+class Weights:
+    """The plan cost's terms (docs/library.md, "Continuity costs"): per junction
+    ``junction``, per style change ``style``, per performer change ``performer``, per
+    segment ``duration`` x (miss / tolerance) and, in walk, run and idle segments,
+    ``turn`` x (degrees turned / 90)."""
+
+    junction: float = 0.02
+    style: float = 1.0
+    performer: float = 0.5
+    duration: float = 0.3
+    turn: float = 0.5
+
+    @classmethod
+    def of(cls, values):
+        """Weights from a dict (unknown names: one MocapfitError with the known ones)."""
+        values = dict(values or {})
+        bad = sorted(set(values) - set(cls.__dataclass_fields__))
+        if bad:
+            raise MocapfitError(f"plan weight '{bad[0]}': unknown (use {', '.join(cls.__dataclass_fields__)})")
+        for k, v in values.items():
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise MocapfitError(f"plan weight '{k}': {v!r} is not a finite number >= 0")
+        return cls(**{k: float(v) for k, v in values.items()})
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """How :func:`plan_sequence` plans (seconds unless named otherwise): ``tolerance``
+    of a segment's amount (default one gait cycle, at most a quarter of the duration),
+    ``min_piece_seconds`` of every piece, ``min_seconds`` of a segment without an amount,
+    the cost's ``weights`` (a :class:`Weights` or a dict of its fields),
+    ``allow_repeat`` (a frame range may play twice), ``meters_per_unit`` for every clip
+    (default each clip's own, else the guess from its body height), and the search's
+    bounds ``max_states`` and ``max_seconds``."""
+
+    tolerance: float | None = None
+    min_piece_seconds: float = 0.6
+    min_seconds: float = 1.0
+    weights: object = None
+    allow_repeat: bool = False
+    meters_per_unit: float | None = None
+    max_states: int = MAX_STATES
+    max_seconds: float = MAX_PLAN_SECONDS
+
+    def __post_init__(self):
+        if not isinstance(self.weights, Weights):
+            object.__setattr__(self, "weights", Weights.of(self.weights))
+
+    @classmethod
+    def of(cls, options=None, **overrides):
+        """``options`` (or the defaults) with ``overrides`` (field names; an unknown name
+        is refused in one line)."""
+        base = cls() if options is None else options
+        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if unknown:
+            raise MocapfitError(f"unknown plan option{'s' if len(unknown) > 1 else ''}: {', '.join(unknown)}")
+        return replace(base, **overrides) if overrides else base
+
+
+@dataclass
+class Plan:
+    """A planned sequence: ``pieces`` [{"segment", "tag", "clip", "path", "label",
+    "start_frame", "end_frame", "start_time", "end_time", "seconds", "turn_deg",
+    "metres", "style", "performer", "continues"}] (file frames of each clip; the piece
+    plays from start to end, the next junction's blend starts at end; a piece that
+    ``continues`` is played on by the next piece, same clip, no junction), ``junctions`` [{"from_piece",
+    "to_piece", "from_frame", "to_frame", "cost", "style_change", "performer_change"}],
+    ``segments`` [{"tag", "style", "unit", "amount", "planned_amount", "tolerance",
+    "requested", "planned", "turn_deg", "units", "pieces"}], ``cost`` and its ``terms``."""
+
+    pieces: list
+    junctions: list
+    segments: list
+    cost: float
+    searched_states: int = 0
+    seconds: float = 0.0
+    terms: dict = None
+    weights: dict = None
+    allow_repeat: bool = False
+
+    def to_dict(self):
+        return {"pieces": self.pieces, "junctions": self.junctions, "segments": self.segments,
+                "cost": self.cost, "terms": self.terms, "weights": self.weights, "allow_repeat": self.allow_repeat,
+                "searched_states": self.searched_states, "seconds": self.seconds}
+
+
+def plan_sequence(library, sequence, options=None, **overrides):
+    """The cheapest way through ``library`` (a :class:`Library` or path) that plays
+    ``sequence`` (text or [Segment]): each segment by pieces of frames carrying its tag
+    (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
+    path word by the whole clip; walk, run and idle segments never play turning frames
+    unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of
+    take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
+    transitions. Amounts: seconds within ``tolerance`` (default one gait cycle, at most a
+    quarter of the duration), degrees
+    within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the
+    file's, else the guess from the body height; ``meters_per_unit`` for every clip if
+    given); the first segment's start and the last's
+    end are free; a segment without an amount lasts at least ``min_seconds`` (or half what
+    its clip may play). Every piece lasts at least ``min_piece_seconds``. No frame range
+    is played twice unless ``allow_repeat``.
+
+    options: a :class:`PlanOptions` (keyword arguments override its fields). Cost:
+    :class:`Weights` (``weights``: a Weights or a dict). Returns a :class:`Plan`;
+    MocapfitError (one line) for an unknown tag (with the closest known one), when no
+    path exists, or when the search passes ``max_states`` or ``max_seconds``."""
+    t0 = time.perf_counter()
+    opts = PlanOptions.of(options, **overrides)
+    own = not isinstance(library, Library)
+    lib = Library(library) if own else library
+    try:
+        segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
+        clips = {c["id"]: c for c in lib.clips() if not c["note"]}
+        known = lib.known_tags()
+        for i, s in enumerate(segs):
+            for t in [s.tag] + ([s.style] if s.style else []):
+                if not any(clip_matches(c, t) for c in clips.values()):
+                    if t in known:
+                        raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
+                                            "cannot be joined (see the notes of mocapfit library LIB list)")
+                    raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
+        # Features of the clips some segment may play only (a library's blobs are large).
+        feats = lib.features([cid for cid, c in clips.items()
+                              if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
+                                     for s in segs)])
+        clips = {cid: c for cid, c in clips.items() if cid in feats}
+        allowed = [_allowed(s, clips, feats) for s in segs]
+        for i, (s, a) in enumerate(zip(segs, allowed)):
+            if not a:
+                raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
+                                    "carry it (see mocapfit library LIB list)")
+        relevant = set().union(*[set(a) for a in allowed])
+        ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), opts)
+        _check_material(ctx, lib.path)
+        found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
+        if found is None:
+            raise MocapfitError(f"sequence: no path through {lib.path} plays "
+                                f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
+                                "tags, or too little material for the amounts"
+                                + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
+        out = _plan_of(found, ctx)
+        out.seconds = time.perf_counter() - t0
+        out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
+        return out
+    finally:
+        if own:
+            lib.close()
+
+
+def _allowed(seg, clips, feats):
+    """{clip: (S,) bool} the samples of each clip that may play segment ``seg``."""
+    t = canonical_tag(seg.tag)
+    out = {}
+    for cid, c in clips.items():
+        f = feats[cid]
+        if not f.samples or (seg.style and seg.style.lower() not in clip_styles(c)):
+            continue
+        measured = f.flags is not None and len(f.flags) == f.samples and bool(np.any(f.flags))
+        if is_measured(t) and measured:
+            ok = playable_samples(f.flags, t, FEATURE_RATE)
+        elif clip_matches({"tags": c["tags"], "words": c["words"]}, seg.tag):
+            ok = np.ones(f.samples, bool)
+        else:
+            continue
+        if t in STRAIGHT_TAGS and measured:
+            ok = ok & ~tag_samples(f.flags, "turn")
+        if ok.any():
+            out[cid] = ok
+    return out
+
+
+def _exits(lib, relevant, feats):
+    """{clip: [(exit sample, to clip, entry sample, cost)] sorted} of the index's
+    transitions among the clips ``relevant`` (features ``feats``)."""
+    rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
+    if not rows or not relevant:
+        return {}
+    a, at, b, bt, cost = (np.array(col) for col in zip(*rows))
+    a, b = a.astype(int), b.astype(int)
+    size = max(int(a.max()), int(b.max()), max(relevant)) + 1
+    start = np.full(size, np.nan)  # each relevant clip's sample 0 time
+    start[list(relevant)] = [float(feats[c].sample_time(0)) for c in relevant]
+    keep = ~np.isnan(start[a]) & ~np.isnan(start[b])
+    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep].astype(float)
+    # np.rint and round() both round half to even: the samples the times were stored from.
+    sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
+    sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
+    order = np.lexsort((cost, sb, b, sa, a))
+    a, sa, b, sb, cost = a[order], sa[order], b[order], sb[order], cost[order]
+    new = np.ones(len(a), bool)
+    new[1:] = (np.diff(a) != 0) | (np.diff(sa) != 0) | (np.diff(b) != 0) | (np.diff(sb) != 0) | (np.diff(cost) != 0)
+    a, sa, b, sb, cost = a[new], sa[new], b[new], sb[new], cost[new]
+    cuts = np.flatnonzero(np.diff(a)) + 1
+    out = {}
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(a)]):
+        out[int(a[lo])] = list(zip(sa[lo:hi].tolist(), b[lo:hi].tolist(), sb[lo:hi].tolist(), cost[lo:hi].tolist()))
+    return out
+
+
+class _Context:
+    """What the search reads: segments, per clip the samples each may play (and their
+    prefix counts), progress measures, styles and performers, the exits, the options."""
+
+    def __init__(self, segs, allowed, feats, clips, exits, options):
+        self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
+        self.tolerance, self.min_seconds = options.tolerance, options.min_seconds
+        self.w, self.allow_repeat = options.weights, options.allow_repeat
+        meters_per_unit = options.meters_per_unit
+        # samples in the shortest piece
+        self.mp = int(np.ceil(options.min_piece_seconds * FEATURE_RATE - WHOLE_SAMPLE_SLACK))
+        self.K = len(segs)
+        self.exit_samples = {c: [r[0] for r in rows] for c, rows in exits.items()}
+        # run_end[k][c][s]: the last sample of the run of playable samples holding s.
+        self.run_end = [{c: _run_ends(a) for c, a in al.items()} for al in allowed]
+        self.style = {c: clip_styles(clips[c]) for c in feats}
+        self.mpu, self.units = {}, {}
+        for c, f in feats.items():
+            if meters_per_unit:
+                self.mpu[c], self.units[c] = float(meters_per_unit), f"{meters_per_unit:g} m per unit (as given)"
+            elif f.meters_per_unit:
+                self.mpu[c], self.units[c] = float(f.meters_per_unit), f"{f.units} (the file's)"
+            elif f.height:
+                mpu, name = guess_meters_per_unit(f.height)
+                self.mpu[c], self.units[c] = mpu, f"{name} (guessed from the body height)"
+            else:
+                self.mpu[c], self.units[c] = None, "unknown"
+        sign = {"turn-left": 1.0, "turn-right": -1.0}
+        self.turn_sign = [sign.get(canonical_tag(s.tag)) for s in segs]  # None: either way ("turn")
+        self.straight = [canonical_tag(s.tag) in STRAIGHT_TAGS for s in segs]  # turns cost there
+
+    def target(self, k):
+        return self.segs[k].amount
+
+    def tol(self, k, c):
+        """Segment ``k``'s tolerance in its unit, in a segment ending in clip ``c``."""
+        s = self.segs[k]
+        if s.unit == "deg":
+            return TURN_TOLERANCE_DEG
+        if s.unit == "m":
+            return max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
+        return _tolerance(self.feats[c], self.tolerance, s.amount)
+
+    def progress(self, k, c, a, b):
+        """What samples ``a`` -> ``b`` (ints or arrays) of clip ``c`` add to segment ``k``:
+        seconds, degrees turned (signed by the tag's side) or metres travelled."""
+        unit = self.segs[k].unit
+        f = self.feats[c]
+        if unit == "deg":
+            d = np.degrees(f.heading[b].astype(float) - f.heading[a])
+            sign = self.turn_sign[k]
+            return d * sign if sign is not None else np.abs(d)
+        if unit == "m":
+            return (f.travel[b].astype(float) - f.travel[a]) * f.height * (self.mpu[c] or np.nan)
+        return (np.asarray(b) - np.asarray(a)) / FEATURE_RATE
+
+    def turned(self, c, a, b):
+        """Degrees the pelvis heading turns from sample ``a`` to ``b`` of clip ``c``."""
+        f = self.feats[c]
+        return float(np.degrees(f.heading[b] - f.heading[a])) if f.heading is not None and len(f.heading) else 0.0
+
+    def same_performer(self, a, b):
+        fa, fb = self.feats[a], self.feats[b]
+        if fa.signature != fb.signature or not (fa.height and fb.height):
+            return fa.signature == fb.signature
+        return abs(fa.height / fb.height - 1.0) <= PERFORMER_HEIGHT_TOLERANCE
+
+
+def _run_ends(ok):
+    """(S,) for each sample the last sample of the run of True in ``ok`` holding it (-1
+    where ``ok`` is False)."""
+    S = len(ok)
+    # The first False at or after each sample, minus one.
+    nxt = np.minimum.accumulate(np.where(~ok, np.arange(S), S)[::-1])[::-1] if S else np.zeros(0, int)
+    return np.where(ok, nxt - 1, -1)
+
+
+def _tolerance(feat, tolerance, seconds=None):
+    """A duration's tolerance (seconds) in a segment ending in the clip of ``feat``:
+    ``tolerance`` if given, else TOLERANCE_CYCLES of its gait cycle, at most
+    DURATION_FRACTION of the duration ``seconds`` asked, at least MIN_TOLERANCE_SECONDS."""
+    if tolerance is not None:
+        return float(tolerance)
+    tol = TOLERANCE_CYCLES * feat.gait_cycle
+    if seconds:
+        tol = min(tol, DURATION_FRACTION * seconds)
+    return max(tol, MIN_TOLERANCE_SECONDS)
+
+
+def _check_material(ctx, path):
+    """One line when a segment's amount cannot be met without playing frames twice: the
+    library holds less of it than asked (the search would only wander)."""
+    if ctx.allow_repeat:
+        return
+    for k, s in enumerate(ctx.segs):
+        if s.amount is None or s.unit == "deg":
+            continue
+        have = 0.0
+        for c, ok in ctx.allowed[k].items():
+            idx = np.flatnonzero(ok)
+            if s.unit == "s":
+                have += len(idx) / FEATURE_RATE
+            else:
+                have += float(np.nansum(np.where(ok[1:] & ok[:-1], ctx.progress(k, c, np.arange(len(ok) - 1),
+                                                                               np.arange(1, len(ok))), 0.0)))
+        need = s.amount - max(ctx.tol(k, c) for c in ctx.allowed[k])
+        if have < need:
+            unit = "s" if s.unit == "s" else " m"
+            raise MocapfitError(f"sequence: segment {k + 1} '{s.text()}': {path} holds {have:.1f}{unit} of frames "
+                                f"for it, {s.amount:g}{unit} asked (no frame is played twice unless --allow-repeat)")
+
+
+class _Search:
+    """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
+    start); heap entries (f, counter, g, node) with node = (state, amount so far, degrees
+    turned so far in the segment, back), back = (node, action) the path so far; an action
+    is ("piece", start, exit sample, to clip, entry sample, junction cost), ("carry",
+    start, sample) (the clip plays on into the next segment) or ("end", start, end). The
+    goal is any state of segment K."""
+
+    def __init__(self, ctx, max_states, max_seconds, t0):
+        self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
+        self.heap, self.counter = [], 0
+        # The longest stretch any clip may play per segment: a lower bound on its pieces.
+        self.longest = [max((int(np.max(re - np.arange(len(re)))) + 1 for re in ends.values()), default=1)
+                        for ends in ctx.run_end]
+
+    def h(self, k, el):
+        """A lower bound of the cost left from segment ``k`` with ``el`` of its amount
+        played: a junction into every later segment, and within a timed segment one per
+        longest stretch still needed."""
+        ctx = self.c
+        n = ctx.K - 1 - k
+        s = ctx.segs[k]
+        if s.unit == "s":
+            left = s.amount * FEATURE_RATE - el * FEATURE_RATE
+            n += max(0, int(np.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK)) - 1)
+        return ctx.w.junction * max(n, 0)
+
+    def push(self, g, k, node):
+        heapq.heappush(self.heap, (g + self.h(k, node[1]), self.counter, g, node))
+        self.counter += 1
+
+    def run(self):
+        """(cost, goal node, states searched) of the cheapest path found, or None."""
+        ctx = self.c
+        for cid, ok in sorted(ctx.allowed[0].items()):
+            for s in np.flatnonzero(ok & np.concatenate([[True], ~ok[:-1]])):  # each stretch's first sample
+                self.push(0.0, 0, ((0, cid, int(s), 0, True), 0.0, 0.0, None))
+        seen = set()
+        states = 0
+        while self.heap:
+            _, _, g, node = heapq.heappop(self.heap)
+            state, el, turned, back = node
+            if state[0] == ctx.K:
+                return g, node, states
+            key = (state[0], state[1], state[2], round(el, 1), state[4])
+            if key in seen:
+                continue
+            seen.add(key)
+            states += 1
+            if states > self.max_states or (states % TIME_CHECK_STATES == 0 and
+                                            time.perf_counter() - self.t0 > self.max_seconds):
+                raise MocapfitError(
+                    f"sequence: no plan within {states - 1} states and {time.perf_counter() - self.t0:.1f} s "
+                    "(the segments are too long or too many for this library: ask for less)")
+            played = self._played(node)
+            if state[0] == ctx.K - 1:
+                self.finish(g, node, played)
+            self.expand(g, node, played)
+        return None
+
+    def _played(self, node):
+        """{clip: [(start, end)]} samples the path to ``node`` played (empty with
+        allow_repeat)."""
+        out = {}
+        if self.c.allow_repeat:
+            return out
+        back = node[3]
+        while back is not None:
+            prev, action = back
+            c = prev[0][1]
+            # A piece the next one carries on from ends a sample before that one begins.
+            out.setdefault(c, []).append((action[1], action[2] - (action[0] == "carry")))
+            back = prev[3]
+        return out
+
+    def _limit(self, played, c, s_in, k):
+        """The last sample clip ``c`` may play from ``s_in`` in segment ``k``: its
+        playable stretch, stopped before a range already played."""
+        end = int(self.c.run_end[k][c][s_in])
+        for a, b in played.get(c, ()):
+            if b >= s_in and a <= end:
+                if a <= s_in:
+                    return -1  # s_in itself was played
+                end = min(end, a - 1)
+        return end
+
+    def _segment_end_cost(self, k, c, miss, turned):
+        ctx = self.c
+        s = ctx.segs[k]
+        cost = 0.0
+        if s.amount is not None:
+            cost += ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR)
+        if ctx.straight[k]:
+            cost += ctx.w.turn * abs(turned) / 90.0
+        return cost
+
+    def _junction_cost(self, k, k2, a, b, tc):
+        ctx = self.c
+        cost = tc + ctx.w.junction
+        styled = ctx.segs[k].style or ctx.segs[k2].style
+        if ctx.style[a] != ctx.style[b] and not styled:
+            cost += ctx.w.style
+        if not ctx.same_performer(a, b):
+            cost += ctx.w.performer
+        return cost
+
+    def _start(self, k, c, s_in, sa, el, flex):
+        """The piece's first sample: ``s_in``, or with a free start the one after which
+        ``sa`` meets segment ``k``'s amount best."""
+        ctx = self.c
+        T = ctx.target(k)
+        if not flex or T is None or sa - s_in <= ctx.mp:
+            return s_in
+        cand = np.arange(s_in, sa - ctx.mp + 1)
+        p = ctx.progress(k, c, cand, np.full(len(cand), sa))
+        miss = np.abs(el + p - T)
+        best = np.flatnonzero(miss <= np.nanmin(miss) + 1e-9)
+        return int(cand[best[-1]])  # the latest of the best: the shortest piece
+
+    def finish(self, g, node, played):
+        """The last segment: play on to the end of the stretch, or until the amount is met."""
+        ctx = self.c
+        state, el, turned, back = node
+        k, c, s_in, _, flex = state
+        end = self._limit(played, c, s_in, k)
+        mp = self._min_len(node)
+        if end < s_in + mp:
+            return
+        T = ctx.target(k)
+        if T is None:
+            start, stop = s_in, end
+            miss = 0.0
+        else:
+            # Every end (and with a free start every start, a few hundred at most): the
+            # pair that meets the amount best, the earliest start and shortest piece first.
+            ends = np.arange(s_in + mp, end + 1)
+            starts = np.arange(s_in, end - mp + 1)[::max(1, (end - s_in) // FREE_STARTS)] if flex else \
+                np.array([s_in])
+            p = ctx.progress(k, c, starts[:, None], ends[None, :])
+            miss_all = np.where(ends[None, :] - starts[:, None] >= mp, np.abs(el + p - T), np.inf)
+            miss_all = np.where(np.isfinite(miss_all), miss_all, np.inf)
+            i, j = np.unravel_index(int(np.argmin(miss_all)), miss_all.shape)
+            if not miss_all[i, j] <= ctx.tol(k, c):
+                return
+            start, stop, miss = int(starts[i]), int(ends[j]), float(miss_all[i, j])
+        t = turned + ctx.turned(c, start, stop)
+        cost = g + self._segment_end_cost(k, c, miss, t)
+        self.push(cost, ctx.K - 1, ((ctx.K, c, s_in, 0, False), 0.0, 0.0, (node, ("end", start, stop))))
+
+    def _min_len(self, node):
+        """The shortest piece from ``node``, in samples: ``mp`` (room for a junction's blend
+        and the frames the stitch keeps), or one sample for a piece the one before plays
+        on into (no junction: the clip goes on)."""
+        back = node[3]
+        return 1 if back is not None and back[1][0] == "carry" else self.c.mp
+
+    def _piece(self, node, e, mp):
+        """(start, amount so far after it, degrees turned so far) of a piece from the
+        node's entry to sample ``e`` of its clip, or None (shorter than ``mp`` samples,
+        or no measure there)."""
+        ctx = self.c
+        state, el, turned, _ = node
+        k, c, s_in, _, flex = state
+        start = self._start(k, c, s_in, e, el, flex)
+        if e - start < mp:
+            return None
+        p = float(ctx.progress(k, c, start, e))
+        if not np.isfinite(p):
+            return None
+        return start, el + p, turned + ctx.turned(c, start, e)
+
+    def _done(self, k, c, s_in, start, e, el2):
+        """(ok, miss): whether a segment ``k`` whose last piece plays ``start..e`` of clip
+        ``c`` (entered at ``s_in``), ``el2`` of the amount played, may end there."""
+        ctx = self.c
+        T = ctx.target(k)
+        if T is None:
+            S = ctx.run_end[k][c][s_in] - s_in + 1
+            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), 0.0
+        miss = abs(el2 - T)
+        return miss <= ctx.tol(k, c), miss
+
+    def carry_on(self, g, node, end):
+        """On into the next segment without a junction: the clip plays on where its frames
+        carry the next segment's tag (an idle that starts walking, a walk that stops)."""
+        ctx = self.c
+        (k, c, s_in, _, _), el = node[0], node[1]
+        if k + 1 >= ctx.K or c not in ctx.allowed[k + 1]:
+            return
+        T = ctx.target(k)
+        meet = None
+        if T is not None and ctx.segs[k].unit == "s":
+            meet = s_in + int(round((T - el) * FEATURE_RATE))
+        # The next segment may begin right after this one's stretch ends (idle, then walk).
+        nxt = ctx.allowed[k + 1][c]
+        mp = self._min_len(node)
+        for e in _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet):
+            got = self._piece(node, e, mp)
+            if got is None:
+                continue
+            start, el2, t2 = got
+            ok, miss = self._done(k, c, s_in, start, e, el2)
+            if ok:
+                cost = g + self._segment_end_cost(k, c, miss, t2)
+                self.push(cost, k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0, (node, ("carry", start, e))))
+
+    def expand(self, g, node, played):
+        """Every transition out of the node's clip a piece's length on: staying in the
+        segment, or on into the next."""
+        ctx = self.c
+        k, c, s_in, _, _ = node[0]
+        end = self._limit(played, c, s_in, k)
+        mp = self._min_len(node)
+        if end < s_in + mp:
+            return
+        self.carry_on(g, node, end)
+        rows = ctx.exits.get(c, ())
+        T = ctx.target(k)
+        tol = ctx.tol(k, c)
+        at = ctx.exit_samples.get(c, ())
+        lo, hi = bisect_left(at, s_in + mp), bisect_left(at, end + 1)
+        stay_from = end - STAY_EXIT_SECONDS * FEATURE_RATE
+        last = (None, None)  # rows come by exit sample: one piece per exit sample
+        for sa, b, sb, tc in rows[lo:hi]:
+            got = last[1] if last[0] == sa else self._piece(node, sa, mp)
+            last = (sa, got)
+            if got is None:
+                continue
+            start, el2, t2 = got
+            piece = (node, ("piece", start, sa, b, sb, tc))
+            # Stay in this segment: from near the end of what this clip may play, into a
+            # clip that may play on (a long segment played by several clips).
+            if (T is not None and el2 < T - tol and sa >= stay_from and b in ctx.allowed[k]
+                    and ctx.allowed[k][b][sb] and (ctx.allow_repeat or not _inside(played, b, sb, c, start, sa))):
+                self.push(g + self._junction_cost(k, k, c, b, tc), k, ((k, b, sb, 0, False), el2, t2, piece))
+            # Or on to the next segment.
+            if k + 1 < ctx.K and b in ctx.allowed[k + 1] and ctx.allowed[k + 1][b][sb]:
+                if ctx.allow_repeat or not _inside(played, b, sb, c, start, sa):
+                    ok, miss = self._done(k, c, s_in, start, sa, el2)
+                    if ok:
+                        cost = g + self._junction_cost(k, k + 1, c, b, tc) + self._segment_end_cost(k, c, miss, t2)
+                        self.push(cost, k + 1, ((k + 1, b, sb, 0, False), 0.0, 0.0, piece))
+
+
+def _switches(ok_next, lo, hi, meet):
+    """Samples in ``lo..hi`` where a piece may hand over to the next segment in the same
+    clip: where the next segment's playable stretches (``ok_next (S,)`` bool) begin, and
+    ``meet`` (the sample the amount is met at, or None) if playable there."""
+    idx = np.arange(lo, hi + 1)
+    if not len(idx):
+        return []
+    starts = idx[ok_next[idx] & ~ok_next[idx - 1]] if lo > 0 else idx[ok_next[idx] & np.concatenate(
+        [[True], ~ok_next[idx[1:] - 1]])]
+    out = set(int(x) for x in starts)
+    if meet is not None and lo <= meet <= hi and ok_next[meet]:
+        out.add(int(meet))
+    return sorted(out)
+
+
+def _inside(played, b, sb, c, start, sa):
+    """True if entry sample ``sb`` of clip ``b`` lies in a range already played (those of
+    ``played`` or the piece ``start..sa`` of clip ``c`` about to be)."""
+    if b == c and start <= sb <= sa:
+        return True
+    return any(a <= sb <= e for a, e in played.get(b, ()))
+
+
+def _plan_of(found, ctx):
+    """The :class:`Plan` of the search's result ``found`` (cost, goal node, states)."""
+    cost, goal, states = found
+    steps = []  # (state, action) from first to last
+    back = goal[3]
+    while back is not None:
+        prev, action = back
+        steps.append((prev[0], action))
+        back = prev[3]
+    steps.reverse()
+    feats, clips, segs = ctx.feats, ctx.clips, ctx.segs
+    pieces, junctions = [], []
+    terms = {"junctions": 0.0, "junction": 0.0, "style": 0.0, "performer": 0.0, "duration": 0.0, "turn": 0.0}
+    for n, (state, action) in enumerate(steps):
+        k, c, s_in, _, _ = state
+        f = feats[c]
+        start, end = action[1], action[2]
+        last = action[0] == "end"
+        carry = action[0] == "carry"
+        end_frame = int(min(f.sample_frame(end), f.frames - 1))
+        if last and end >= f.samples - 1:
+            end_frame = int(f.frames - 1)
+        pieces.append({"segment": k, "tag": segs[k].tag, "clip": c, "path": clips[c]["path"],
+                       "label": clips[c]["label"], "start_frame": int(f.sample_frame(start)), "end_frame": end_frame,
+                       "start_time": float(f.sample_time(start)), "end_time": float(f.sample_time(end)),
+                       "seconds": (end - start) / FEATURE_RATE, "turn_deg": ctx.turned(c, start, end),
+                       "metres": _metres(ctx, c, start, end), "style": "/".join(ctx.style[c]) or None,
+                       "performer": f"{f.signature}@{f.height:.4g}" if f.height else f.signature,
+                       "continues": carry})
+        if not last and not carry:
+            _, _, sa, b, sb, tc = action
+            k2 = steps[n + 1][0][0]
+            sc = ctx.style[c] != ctx.style[b]
+            pc = not ctx.same_performer(c, b)
+            junctions.append({"from_piece": n, "to_piece": n + 1, "from_clip": c, "from_frame": int(f.sample_frame(sa)),
+                              "to_clip": b, "to_frame": int(feats[b].sample_frame(sb)), "cost": float(tc),
+                              "style_change": (f"{'/'.join(ctx.style[c]) or 'neutral'} -> "
+                                               f"{'/'.join(ctx.style[b]) or 'neutral'}") if sc else None,
+                              "performer_change": bool(pc)})
+            terms["junctions"] += float(tc)
+            terms["junction"] += ctx.w.junction
+            if sc and not (segs[k].style or segs[k2].style):
+                terms["style"] += ctx.w.style
+            if pc:
+                terms["performer"] += ctx.w.performer
+    segments = []
+    for k, s in enumerate(segs):
+        idx = [i for i, p in enumerate(pieces) if p["segment"] == k]
+        ps = [pieces[i] for i in idx]
+        last_clip = ps[-1]["clip"]
+        planned = {"s": sum(p["seconds"] for p in ps), "m": sum(p["metres"] or 0.0 for p in ps),
+                   "deg": sum(p["turn_deg"] for p in ps) * (ctx.turn_sign[k] or 1.0)}
+        if s.unit == "deg" and ctx.turn_sign[k] is None:
+            planned["deg"] = abs(sum(p["turn_deg"] for p in ps))
+        turned = float(sum(p["turn_deg"] for p in ps))
+        tol = ctx.tol(k, last_clip) if s.amount is not None else None
+        miss = abs(planned[s.unit] - s.amount) if s.amount is not None else 0.0
+        terms["duration"] += ctx.w.duration * miss / max(tol, TOLERANCE_FLOOR) if tol is not None else 0.0
+        terms["turn"] += ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
+        segments.append({"tag": s.tag, "style": s.style, "unit": s.unit, "amount": s.amount,
+                         "planned_amount": float(planned[s.unit]) if s.unit else None, "tolerance": tol,
+                         "requested": s.seconds, "planned": float(planned["s"]),
+                         "tolerance_seconds": _tolerance(feats[last_clip], ctx.tolerance, s.seconds),
+                         "turn_deg": turned, "metres": float(planned["m"]),
+                         "units": ctx.units[last_clip] if s.unit == "m" else None, "pieces": idx})
+    return Plan(pieces, junctions, segments, float(cost), states, terms=terms)
+
+
+def _metres(ctx, c, a, b):
+    """Metres the pelvis travels on the floor from sample ``a`` to ``b`` of clip ``c``
+    (None without units)."""
+    f = ctx.feats[c]
+    if ctx.mpu.get(c) is None or f.travel is None or not len(f.travel):
+        return None
+    return float((f.travel[b] - f.travel[a]) * f.height * ctx.mpu[c])

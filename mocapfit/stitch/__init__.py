@@ -1,0 +1,15 @@
+"""mocapfit.stitch.stitcher: TODO one line."""
+
+from mocapfit.faces import lazy_names
+
+# The names other packages import from this one, each loaded from its module when first
+# asked for (so importing one module of the family does not import the rest).
+__getattr__ = lazy_names(__name__, {
+    "MATCH_VELOCITY_SECONDS": "transitions",
+    "METHODS": "options",
+    "StitchOptions": "options",
+    "StitchResult": "stitcher",
+    "match_window_frames": "stitcher",
+    "same_rig": "stitcher",
+    "stitch": "stitcher",
+})
