@@ -77,3 +77,12 @@ def test_the_citation_pattern_reads_ranges_and_lists():
     text = "(docs/algorithm.md §2–§3) algorithm.md's §5.3; algorithm.md §7.5, §9 and §10; §4 alone"
     assert [re.findall(r"§(\d+(?:\.\d+)*)", m.group(1)) for m in CITATION.finditer(text)] == \
         [["2", "3"], ["5.3"], ["7.5", "9", "10"]]
+
+
+def test_no_file_cites_the_method_outside_the_repository():
+    # A user's clone has no ../shared: the method's text is docs/algorithm.md.
+    cited = [str(p.relative_to(ROOT)) for p in [*ROOT.glob("*.md"), *(ROOT / "docs").glob("*.md"),
+                                                 *(p for d in ("mocapfit", "formats", "cli", "render", "bench")
+                                                   for p in (ROOT / d).rglob("*.py"))]
+             if "ALGORITHM.md" in p.read_text(encoding="utf-8")]
+    assert cited == []
