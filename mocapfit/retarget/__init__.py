@@ -1,4 +1,6 @@
-"""mocapfit.retarget.retargeter: TODO one line."""
+"""Carrying a motion onto a differently built and named skeleton (the rotation
+transfer, proportions, plants via the fitter), its options, and the reports of
+stitched and retargeted motions (docs/algorithm.md §9-§10)."""
 
 from mocapfit.faces import lazy_names
 

@@ -1,4 +1,6 @@
-"""mocapfit.stitch.stitcher: TODO one line."""
+"""Transitions between clips: the stitch (the search, the alignment, the crossfade,
+the holds and steps of the plants at the junctions, flights, the other blends) and
+its options (docs/algorithm.md §7)."""
 
 from mocapfit.faces import lazy_names
 
