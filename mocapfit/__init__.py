@@ -18,19 +18,28 @@ __version__ = "0.1.0"
 
 from .errors import InputError, MocapfitError  # noqa: E402
 
-# Skeleton and Motion load numpy; they are resolved on first access (PEP 562) so that
-# `mocapfit --help`, the CLI's signal handler and `__version__` cost no numpy import.
-_LAZY = {"Skeleton": "skeleton", "Motion": "motion"}
 
+def lazy_names(package, public):
+    """A module ``__getattr__`` (PEP 562) for the package named ``package`` that loads
+    each name of ``public`` ({public name: "module" or "module:attribute"}, modules
+    relative to the package) from that submodule when it is first asked for: the faces
+    of the family packages (``mocapfit.stitch``, ``mocapfit.body``, ...) name their
+    public names this way, so importing one name imports its module and not the family."""
 
-def __getattr__(name):
-    if name in _LAZY:
+    def __getattr__(name):
+        if name not in public:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
         import importlib
 
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        module, _, attr = public[name].partition(":")
+        return getattr(importlib.import_module(f".{module}", package), attr or name)
+
+    return __getattr__
 
 
-__all__ = ["MocapfitError", "InputError", "Skeleton", "Motion", "__version__"]
+# Skeleton and Motion load numpy; they are resolved on first access so that
+# `mocapfit --help`, the CLI's signal handler and `__version__` cost no numpy import.
+__getattr__ = lazy_names(__name__, {"Skeleton": "skeleton", "Motion": "motion"})
+
+
+__all__ = ["MocapfitError", "InputError", "Skeleton", "Motion", "__version__", "lazy_names"]

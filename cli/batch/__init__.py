@@ -123,7 +123,7 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
     ctx.exit(1 if s["failed"] else 0)
 
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

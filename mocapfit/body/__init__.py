@@ -49,7 +49,7 @@ __all__ = ["Body", "Carriage", "body_of", "calibration_frames", "carriage", "joi
            "subtree_points"]
 
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

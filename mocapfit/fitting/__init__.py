@@ -3,7 +3,7 @@ needs at the constrained frames (Lee & Shin 1999; docs/algorithm.md §2-§6), th
 constraints and limits it meets, the blend weights, the measures, and the limits a
 result is checked against."""
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

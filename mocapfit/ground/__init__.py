@@ -2,7 +2,7 @@
 constraints (a stitch's junctions, a retarget's carried plants and floor), and the
 ground-plane alignment of two poses (docs/algorithm.md §7.3, §7.5, §8)."""
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

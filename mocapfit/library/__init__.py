@@ -90,7 +90,7 @@ __all__ = ["ACTIONS", "DIRECTIONS", "FEATURE_RATE", "MOTION_TAGS", "PCA_DIMS", "
            "skeleton_signature", "stitch_plan", "tag_runs", "tag_samples", "units_class", "window_costs"]
 
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

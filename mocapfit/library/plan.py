@@ -18,12 +18,13 @@ times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 import heapq
 import time
 from bisect import bisect_left
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from mocapfit.body import guess_meters_per_unit
 from mocapfit.errors import MocapfitError
+from mocapfit.records import OptionsRecord
 
 from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
 from .motion import playable_samples, tag_samples
@@ -76,7 +77,7 @@ class Weights:
 
 
 @dataclass(frozen=True)
-class PlanOptions:
+class PlanOptions(OptionsRecord):
     """How :func:`plan_sequence` plans (seconds unless named otherwise): ``tolerance``
     of a segment's amount (default one gait cycle, at most a quarter of the duration),
     ``min_piece_seconds`` of every piece, ``min_seconds`` of a segment without an amount,
@@ -84,6 +85,8 @@ class PlanOptions:
     ``allow_repeat`` (a frame range may play twice), ``meters_per_unit`` for every clip
     (default each clip's own, else the guess from its body height), and the search's
     bounds ``max_states`` and ``max_seconds``."""
+
+    KIND = "plan option"
 
     tolerance: float | None = None
     min_piece_seconds: float = 0.6
@@ -97,17 +100,6 @@ class PlanOptions:
     def __post_init__(self):
         if not isinstance(self.weights, Weights):
             object.__setattr__(self, "weights", Weights.of(self.weights))
-
-    @classmethod
-    def of(cls, options=None, **overrides):
-        """``options`` (or the defaults) with ``overrides`` (field names; an unknown name
-        is refused in one line)."""
-        base = cls() if options is None else options
-        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
-        if unknown:
-            raise MocapfitError(f"unknown plan option{'s' if len(unknown) > 1 else ''}: {', '.join(unknown)}")
-        return replace(base, **overrides) if overrides else base
-
 
 @dataclass
 class Plan:

@@ -2,7 +2,7 @@
 transfer, proportions, plants via the fitter), its options, and the reports of
 stitched and retargeted motions (docs/algorithm.md §9-§10)."""
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

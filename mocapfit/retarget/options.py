@@ -1,15 +1,16 @@
 """A retarget's options: one frozen record with the defaults and the checks, read by
-:func:`mocapfit.retarget.retargeter.retarget` and the ``mocapfit retarget`` command alike (no numpy
-here)."""
+:func:`mocapfit.retarget.retargeter.retarget` and the ``mocapfit retarget`` command
+alike (no numpy here)."""
 
 import numbers
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 from mocapfit.errors import MocapfitError
+from mocapfit.records import OptionsRecord
 
 
 @dataclass(frozen=True)
-class RetargetOptions:
+class RetargetOptions(OptionsRecord):
     """How :func:`mocapfit.retarget.retargeter.retarget` carries a motion onto another skeleton.
 
     source_rest, target_rest: ``transfer.RestPose`` (default: each skeleton's offsets);
@@ -25,6 +26,8 @@ class RetargetOptions:
         of other proportions then bend to reach);
     on_level: passed to the fitter (each level's record as it finishes).
     """
+
+    KIND = "retarget option"
 
     source_rest: object = None
     target_rest: object = None
@@ -43,13 +46,3 @@ class RetargetOptions:
             raise MocapfitError(f"retarget option max_levels must be a whole number >= 1, got {self.max_levels!r}")
         if self.tolerance is not None and not (isinstance(self.tolerance, numbers.Real) and self.tolerance > 0):
             raise MocapfitError(f"retarget option tolerance must be a number > 0, got {self.tolerance!r}")
-
-    @classmethod
-    def of(cls, options=None, **overrides):
-        """``options`` (a RetargetOptions, or None for the defaults) with ``overrides``
-        (field names); an unknown name is refused in one line."""
-        base = cls() if options is None else options
-        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
-        if unknown:
-            raise MocapfitError(f"unknown retarget option{'s' if len(unknown) > 1 else ''}: {', '.join(unknown)}")
-        return replace(base, **overrides) if overrides else base

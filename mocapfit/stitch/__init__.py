@@ -2,7 +2,7 @@
 the holds and steps of the plants at the junctions, flights, the other blends) and
 its options (docs/algorithm.md §7)."""
 
-from mocapfit.faces import lazy_names
+from mocapfit import lazy_names
 
 # The names other packages import from this one, each loaded from its module when first
 # asked for (so importing one module of the family does not import the rest).

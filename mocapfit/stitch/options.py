@@ -4,9 +4,10 @@ command line can read its defaults without loading the core)."""
 
 import math
 import numbers
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
 from mocapfit.errors import MocapfitError
+from mocapfit.records import OptionsRecord
 
 # The blends a game or animation developer would use instead of the warp (``baselines``).
 BLEND_METHODS = ("crossfade", "inertialize", "dead-blend")
@@ -14,7 +15,7 @@ METHODS = ("warp",) + BLEND_METHODS
 
 
 @dataclass(frozen=True)
-class StitchOptions:
+class StitchOptions(OptionsRecord):
     """How :func:`mocapfit.stitch.stitcher.stitch` joins its clips (lengths in seconds unless
     named otherwise; file units where a length is not in seconds).
 
@@ -59,6 +60,8 @@ class StitchOptions:
     fit_options: more keyword arguments of the fitter (``FitOptions`` fields).
     poor_match: see ``blend_seconds``.
     """
+
+    KIND = "stitch option"
 
     at: tuple | None = None
     blend_seconds: float = 0.25
@@ -105,17 +108,3 @@ class StitchOptions:
             value = getattr(self, name)
             if isinstance(value, list):
                 object.__setattr__(self, name, tuple(value))
-
-    @classmethod
-    def of(cls, options=None, **overrides):
-        """``options`` (a StitchOptions, or None for the defaults) with ``overrides``
-        (field names); an unknown name is refused in one line."""
-        base = cls() if options is None else options
-        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
-        if unknown:
-            raise MocapfitError(f"unknown stitch option{'s' if len(unknown) > 1 else ''}: {', '.join(unknown)}")
-        return replace(base, **overrides) if overrides else base
-
-    def to_dict(self):
-        """The options as plain values (the report's ``options``)."""
-        return asdict(self)
