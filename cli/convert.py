@@ -8,15 +8,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.formats import save_motion
 
 from .common import (
-    emit_json,
-    ensure_units,
-    job_outputs,
-    load,
-    log,
-    parse_units,
-    quiet_option,
-    units_option,
-    with_units,
+    emit_json, ensure_units, job_outputs, load, log, parse_units, quiet_option, units_option, with_units
 )
 from .render import thumbnail_option, write_thumbnail
 

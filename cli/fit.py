@@ -3,19 +3,8 @@
 import click
 
 from .common import (
-    FiniteFloat,
-    Progress,
-    emit_json,
-    job_outputs,
-    level_logger,
-    load,
-    log,
-    parse_units,
-    provenance,
-    quiet_option,
-    save_outputs,
-    units_option,
-    with_units,
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance, quiet_option,
+    save_outputs, units_option, with_units
 )
 from .finish import check_limits, strict_option
 from .render import thumbnail_option, write_thumbnail
@@ -31,14 +20,8 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
     warnings and the report's ``ok``/``violations``; ``strict`` fails the job instead."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit.fitting import (
-        FitOptions,
-        constraints_from_spec,
-        default_levels,
-        fit,
-        fit_violations,
-        limits_from_spec,
-        read_spec,
-        source_peak,
+        FitOptions, constraints_from_spec, default_levels, fit, fit_violations, limits_from_spec, read_spec,
+        source_peak
     )
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:

@@ -14,18 +14,8 @@ import click
 from mocapfit.errors import InputError, MocapfitError
 
 from .common import (
-    FiniteFloat,
-    Progress,
-    emit_json,
-    job_outputs,
-    level_logger,
-    load,
-    log,
-    parse_units,
-    provenance,
-    quiet_option,
-    save_outputs,
-    units_option,
+    FiniteFloat, Progress, emit_json, job_outputs, level_logger, load, log, parse_units, provenance, quiet_option,
+    save_outputs, units_option
 )
 from .finish import check_limits, strict_option
 from .render import thumbnail_option

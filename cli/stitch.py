@@ -14,18 +14,8 @@ from mocapfit.errors import InputError, MocapfitError
 from mocapfit.stitch import METHODS, StitchOptions
 
 from .common import (
-    FiniteFloat,
-    OptionText,
-    Progress,
-    check_extras,
-    emit_json,
-    fps_type,
-    job_outputs,
-    level_logger,
-    load,
-    log,
-    quiet_option,
-    units_option,
+    FiniteFloat, OptionText, Progress, check_extras, emit_json, fps_type, job_outputs, level_logger, load, log,
+    quiet_option, units_option
 )
 from .finish import finish_stitch, stitch_metres_per_unit, strict_option
 from .render import thumbnail_option

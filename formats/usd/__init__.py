@@ -30,14 +30,8 @@ from .checks import MAX_SCALE, READ_MAX_FRAMES, READ_MAX_JOINT_FRAMES
 from .export import EXPORT_STARTED_FIFO_ENV, check_written, write_usd
 from .inspect import list_skeletons, validate_usd
 from .layout import (
-    ANIMATION_PATH,
-    CUSTOM_KEY,
-    DEFAULT_METERS_PER_UNIT,
-    FORMAT_VERSION,
-    MAX_DECIMALS,
-    ROOT_PATH,
-    SKELETON_PATH,
-    VALUES_ATTR,
+    ANIMATION_PATH, CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, FORMAT_VERSION, MAX_DECIMALS, ROOT_PATH, SKELETON_PATH,
+    VALUES_ATTR
 )
 from .read import ORTHONORMAL_TOL, POSITION_CHANNELS, read_usd
 

@@ -30,14 +30,8 @@ from mocapfit.formats.channels import channel_values
 from mocapfit.motion import Motion
 
 from .layout import (
-    ANIMATION_PATH,
-    CUSTOM_KEY,
-    DEFAULT_METERS_PER_UNIT,
-    FORMAT_VERSION,
-    MAX_DECIMALS,
-    ROOT_PATH,
-    SKELETON_PATH,
-    VALUES_ATTR,
+    ANIMATION_PATH, CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, FORMAT_VERSION, MAX_DECIMALS, ROOT_PATH, SKELETON_PATH,
+    VALUES_ATTR
 )
 from .pxr import load_pxr
 

@@ -19,15 +19,8 @@ from mocapfit.errors import MocapfitError
 from .candidates import SearchOptions, search_transitions
 from .features import canonical_skeleton, clip_features
 from .store import (
-    LOCK_TIMEOUT,
-    MAX_FILE_BYTES,
-    FileUnreadable,
-    Library,
-    parse_snapshot,
-    snapshot,
-    stamp_of,
-    store_clip,
-    store_transitions,
+    LOCK_TIMEOUT, MAX_FILE_BYTES, FileUnreadable, Library, parse_snapshot, snapshot, stamp_of, store_clip,
+    store_transitions
 )
 from .tags import path_tags
 

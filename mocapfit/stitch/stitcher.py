@@ -42,14 +42,8 @@ from mocapfit.errors import MocapfitError
 from mocapfit.fitting import FitOptions, confine, crossfade, default_coarsest_spacing, fit, joint_accelerations
 from mocapfit.fk import points_reusing
 from mocapfit.ground import (
-    DOMINANT,
-    contact_mask,
-    drop_short_runs,
-    foot_groups,
-    foot_points,
-    merge_junction_plants,
-    min_plant_frames,
-    window_mask,
+    DOMINANT, contact_mask, drop_short_runs, foot_groups, foot_points, merge_junction_plants, min_plant_frames,
+    window_mask
 )
 from mocapfit.resample import resample, source_frame_time
 from mocapfit.retarget import Measure, clip_rows, constraint_rows, retarget, stitch_metrics, transition_row
