@@ -42,12 +42,16 @@ def confine(initial, fitted, frames, ramp):
     t = np.arange(F)
     dist = np.maximum(c_lo - t, t - c_hi).clip(min=0)
     w = smootherstep(1.0 - dist / max(ramp, 1)) if ramp > 0 else (dist == 0).astype(float)
-    d = fitted.ominus(initial) * w[:, None, None]
-    out = initial.oplus(d)
-    tr, rot = out.translations, out.rotations
+    # The displacement is faded only on the ramps' frames (it is per frame): the others
+    # are copies of one motion or the other.
+    tr = initial.translations.copy()
+    rot = np.array(initial.rotations, dtype=np.result_type(initial.rotations, 1.0))
     full = w >= 1.0
     tr[full], rot[full] = fitted.translations[full], fitted.rotations[full]
-    none = w <= 0.0
-    tr[none], rot[none] = initial.translations[none], initial.rotations[none]
+    fade = np.flatnonzero((w > 0.0) & ~full)
+    if len(fade):
+        part = initial[fade]
+        out = part.oplus(fitted[fade].ominus(part) * w[fade, None, None])
+        tr[fade], rot[fade] = out.translations, out.rotations
     lo, hi = max(0, c_lo - ramp), min(F, c_hi + ramp + 1)
-    return out.replace(translations=tr, rotations=rot), (lo, hi)
+    return initial.replace(translations=tr, rotations=rot), (lo, hi)

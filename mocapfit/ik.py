@@ -612,14 +612,17 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
         oq = np.full((len(rows), K, 4), np.nan)
         wt = np.ones((len(rows), K))
         slot = {p: i for i, p in enumerate(pts)}
-        for r, g in enumerate(rows):
-            for c in frame_constraints[g]:
-                i = slot[c.point]
-                wt[r, i] = c.weight
-                if c.position is not None:
-                    tg[r, i] = c.position
-                if c.orientation is not None:
-                    oq[r, i] = quat.normalize(np.asarray(c.orientation, dtype=float))
+        # One fancy-indexed write per field (one constraint per point and frame here).
+        cs = [(r, slot[c.point], c) for r, g in enumerate(rows) for c in frame_constraints[g]]
+        if cs:
+            wt[[r for r, _, _ in cs], [i for _, i, _ in cs]] = [c.weight for _, _, c in cs]
+        at = [(r, i, c.position) for r, i, c in cs if c.position is not None]
+        if at:
+            tg[[r for r, _, _ in at], [i for _, i, _ in at]] = np.array([p for _, _, p in at], dtype=float)
+        at = [(r, i, c.orientation) for r, i, c in cs if c.orientation is not None]
+        if at:
+            oq[[r for r, _, _ in at], [i for _, i, _ in at]] = quat.normalize(
+                np.array([q for _, _, q in at], dtype=float))
         src = None if source_rotations is None else source_rotations[rows]
         Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], Goal(pts, tg, oq, wt), settings.frames(rows), src,
                                      limbs, hinges)
