@@ -8,6 +8,8 @@ Each block runs the same numpy operations the whole clip would, so results do no
 depend on the block size (bit for bit).
 """
 
+import functools
+
 import numpy as np
 
 
@@ -45,6 +47,39 @@ def _local_matrices(rotations):
     return m
 
 
+# A block of at most this many frames composes a whole depth level of joints per numpy
+# call (gathered, then scattered): on the IK's batches of a few tens of frames the cost
+# is the calls, not the arithmetic; longer blocks compose joint by joint in place.
+LEVEL_FRAMES = 128
+
+
+@functools.lru_cache(maxsize=64)
+def _levels(parents, joints):
+    """((joints (n,), their parents (n,)) per depth below the root, top down) of the
+    joints ``joints`` (a tuple, closed under parents; None: all) of ``parents`` (a tuple)."""
+    depth = {}
+    for j in range(len(parents)) if joints is None else joints:
+        depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
+    out = []
+    for d in range(1, max(depth.values(), default=0) + 1):
+        js = np.array([j for j in depth if depth[j] == d], dtype=np.intp)
+        out.append((js, np.asarray(parents, dtype=np.intp)[js]))
+    return tuple(out)
+
+
+def _levels_of(parents, joints):
+    """``_levels`` of arrays (looked up by their bytes)."""
+    key = (np.asarray(parents).tobytes(), None if joints is None else np.asarray(joints).tobytes())
+    got = _LEVELS.get(key)
+    if got is None:
+        got = _LEVELS[key] = _levels(tuple(int(p) for p in parents),
+                                     None if joints is None else tuple(int(j) for j in joints))
+    return got
+
+
+_LEVELS = {}
+
+
 def _chain_block(parents, translations, rotations, joints=None):
     """World positions ``(J, 3, f)`` and rotation matrices ``(J, 3, 3, f)`` of one block
     of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``); joints: None (all),
@@ -61,6 +96,20 @@ def _chain_block(parents, translations, rotations, joints=None):
         world_m, world_p = np.full_like(local_m, np.nan), np.full_like(local_t, np.nan)
     world_m[0] = local_m[0]
     world_p[0] = local_t[0]
+    if local_m.shape[-1] <= LEVEL_FRAMES:
+        # The same products and sums per element as the joint loop below (same bits).
+        for js, ps in _levels_of(parents, joints):
+            P, L, T = world_m[ps], local_m[js], local_t[js]
+            W = P[:, :, 0:1] * L[:, 0:1]
+            W += P[:, :, 1:2] * L[:, 1:2]
+            W += P[:, :, 2:3] * L[:, 2:3]
+            world_m[js] = W
+            out = P[:, :, 0] * T[:, 0:1]
+            out += P[:, :, 1] * T[:, 1:2]
+            out += P[:, :, 2] * T[:, 2:3]
+            out += world_p[ps]
+            world_p[js] = out
+        return world_p, world_m
     tmp_m = np.empty(local_m.shape[1:])
     tmp_p = np.empty(local_t.shape[1:])
     for j in (range(1, len(parents)) if joints is None else joints[joints > 0]):
@@ -118,6 +167,15 @@ _HAMILTON = (((3, 0), (_ADD, 0, 3), (_ADD, 1, 2), (_SUB, 2, 1)),
              ((3, 3), (_SUB, 0, 0), (_SUB, 1, 1), (_SUB, 2, 2)))
 
 
+# _HAMILTON by term position over the four components: a's and b's components of the
+# first products, then (a's, b's, signs (4, 1, 1)) of each further term.
+_H_FIRST_A = np.array([t[0][0] for t in _HAMILTON])
+_H_FIRST_B = np.array([t[0][1] for t in _HAMILTON])
+_H_TERMS = tuple((np.array([t[r][1] for t in _HAMILTON]), np.array([t[r][2] for t in _HAMILTON]),
+                  np.array([1.0 if t[r][0] is _ADD else -1.0 for t in _HAMILTON])[:, None, None])
+                 for r in range(1, 4))
+
+
 def _world_rotations_into(parents, rotations, out, joints=None):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
     Component-major while composing: each joint's product is ``quat.mul``'s formula,
@@ -127,6 +185,19 @@ def _world_rotations_into(parents, rotations, out, joints=None):
     world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
         q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
+    if q.shape[2] <= LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
+        # All four components at once: a term subtracted is its negation added (the
+        # same bits in IEEE arithmetic).
+        for js, ps in _levels_of(parents, joints):
+            a, b = world[:, ps], q[:, js]
+            c = a[_H_FIRST_A] * b[_H_FIRST_B]
+            for ia, ib, sign in _H_TERMS:
+                t = a[ia] * b[ib]
+                t *= sign
+                c += t
+            world[:, js] = c
+        out[...] = np.transpose(world, (2, 1, 0))
+        return
     tmp = np.empty(q.shape[2:], dtype=world.dtype)
     for j in (range(1, q.shape[1]) if joints is None else joints[joints > 0]):
         a, b = tuple(world[:, parents[j]]), tuple(q[:, j])
@@ -244,9 +315,9 @@ def points_reusing(motion, *refs, frames=None):
         out[rows[same]] = np.take(ref_points, src[same], axis=0)
         done[rows[same]] = True
     todo = np.flatnonzero(~done)
-    if len(todo) == F:
-        out[:] = world_positions(motion.skeleton, motion.translations, motion.rotations, True)
-    elif len(todo):
+    if len(todo) == F:  # nothing reused: the fresh array, not a copy of it (out's pages untouched)
+        return world_positions(motion.skeleton, motion.translations, motion.rotations, True)
+    if len(todo):
         out[todo] = world_positions(motion.skeleton, np.take(motion.translations, todo, axis=0),
                                     np.take(motion.rotations, todo, axis=0), True)
     return out
