@@ -63,7 +63,7 @@ def _skew_apply(v, m):
 def _unit(v, eps=1e-12):
     """``(v / |v|, |v|)`` for vectors ``v (..., 3)``: unit vectors (..., 3) and lengths (...,);
     a vector shorter than ``eps`` is divided by ``eps``, not by zero."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = quat.norm(v, keepdims=True)
     return v / np.maximum(n, eps), n[..., 0]
 
 
@@ -72,12 +72,12 @@ def _arc(u, v):
     u, _ = _unit(u)
     v, _ = _unit(v)
     c = np.sum(u * v, axis=-1)
-    axis = np.cross(u, v)
+    axis = quat.cross(u, v)
     # Antiparallel: any axis across u.
-    alt = np.cross(u, np.where(np.abs(u[..., :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    axis = np.where((np.linalg.norm(axis, axis=-1) < 1e-9)[..., None] & (c < 0)[..., None], alt, axis)
+    alt = quat.cross(u, np.where(np.abs(u[..., :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    axis = np.where((quat.norm(axis) < 1e-9)[..., None] & (c < 0)[..., None], alt, axis)
     axis, s = _unit(axis)
-    ang = np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), c)
+    ang = np.arctan2(quat.norm(quat.cross(u, v)), c)
     ang = np.where(s < 1e-12, np.where(c < 0, np.pi, 0.0), ang)
     return quat.exp(axis * ang[..., None])
 
@@ -194,11 +194,11 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         runs &= frames
     if n == 0 or not runs.any():
         r, _, _ = build(state)
-        return np.linalg.norm(r, axis=-1)
+        return quat.norm(r)
     best = None
     for _ in range(settings.dls_iterations):
         r, Jc, rows = build(state)
-        res = np.linalg.norm(r.reshape(r.shape[0], -1, 3), axis=-1).max(axis=-1) if r.shape[1] else np.zeros(len(r))
+        res = quat.norm(r.reshape(r.shape[0], -1, 3)).max(axis=-1) if r.shape[1] else np.zeros(len(r))
         best = res
         active = runs & (res > DLS_DONE_FRACTION * settings.tolerance)
         if not active.any():
@@ -213,9 +213,9 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         delta[~active] = 0.0
         # Bound each step (MAX_ROTATION_STEP, MAX_ROOT_STEP_OF_LENGTH): big steps overshoot.
         rot = delta[:, :3 * len(params)].reshape(len(delta), -1, 3)
-        big = np.max(np.linalg.norm(rot, axis=-1), axis=-1, initial=0.0) / MAX_ROTATION_STEP
+        big = np.max(quat.norm(rot), axis=-1, initial=0.0) / MAX_ROTATION_STEP
         if root_t:
-            big = np.maximum(big, np.linalg.norm(delta[:, -3:], axis=-1) / (MAX_ROOT_STEP_OF_LENGTH * settings.length))
+            big = np.maximum(big, quat.norm(delta[:, -3:]) / (MAX_ROOT_STEP_OF_LENGTH * settings.length))
         delta *= (1.0 / np.maximum(big, 1.0))[:, None]
         for col, j in enumerate(params):
             state.R[active, j] = quat.normalize(quat.mul(state.R[active, j], quat.exp(delta[active, 3 * col:3 * col + 3])))
@@ -264,24 +264,24 @@ def _two_bone_pass(state, limb, point, t, hinge_axis):
     a, b, c = wp[:, u], wp[:, m], pts[:, point]
     u1, L1 = _unit(b - a)
     u2, L2 = _unit(c - b)
-    D = np.linalg.norm(t - a, axis=-1)
+    D = quat.norm(t - a)
     lo = np.abs(L1 - L2)
     d = np.clip(D, lo, L1 + L2)
     cos_beta = np.clip((L1 ** 2 + L2 ** 2 - d ** 2) / np.maximum(2 * L1 * L2, 1e-300), -1.0, 1.0)
     phi_target = np.pi - np.arccos(cos_beta)
-    n_cur, s = _unit(np.cross(u1, u2))
+    n_cur, s = _unit(quat.cross(u1, u2))
     if hinge_axis is not None:
         n_ref = quat.rotate(Wq[:, u], np.asarray(hinge_axis, dtype=float))
     else:
         # Any axis across the upper bone for a straight limb with no known hinge.
-        n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
+        n_ref = quat.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
     n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
     n_ref, _ = _unit(n_ref)
     use_cur = s > STRAIGHT_SINE
     if hinge_axis is not None:
         use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
     n = np.where(use_cur[:, None], n_cur, n_ref)
-    phi_cur = np.arctan2(np.sum(np.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
+    phi_cur = np.arctan2(np.sum(quat.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
     knee = quat.exp((phi_target - phi_cur)[:, None] * n)
     c1 = b + quat.rotate(knee, c - b)
     swing = _arc(c1 - a, t - a)
@@ -290,8 +290,8 @@ def _two_bone_pass(state, limb, point, t, hinge_axis):
     b1 = quat.rotate(swing, b - a)
     p1 = b1 - np.sum(b1 * k, axis=-1, keepdims=True) * k
     p0 = (b - a) - np.sum((b - a) * k, axis=-1, keepdims=True) * k
-    ok = (np.linalg.norm(p1, axis=-1) > 1e-9 * (L1 + 1e-300)) & (np.linalg.norm(p0, axis=-1) > 1e-9 * (L1 + 1e-300))
-    psi = np.where(ok, np.arctan2(np.sum(k * np.cross(p1, p0), axis=-1), np.sum(p1 * p0, axis=-1)), 0.0)
+    ok = (quat.norm(p1) > 1e-9 * (L1 + 1e-300)) & (quat.norm(p0) > 1e-9 * (L1 + 1e-300))
+    psi = np.where(ok, np.arctan2(np.sum(k * quat.cross(p1, p0), axis=-1), np.sum(p1 * p0, axis=-1)), 0.0)
     turn = quat.mul(quat.exp(psi[:, None] * k), swing)
     Wm_new = quat.mul(knee, Wq[:, m])
     Wu_new = quat.mul(turn, Wq[:, u])
@@ -304,13 +304,13 @@ def _two_bone_pass(state, limb, point, t, hinge_axis):
     state.R[:, u] = quat.normalize(quat.mul(quat.conj(par_q), Wu_new))
     state.touch()
     pts, _, _ = state.world()
-    return np.linalg.norm(pts[:, point] - t, axis=-1) <= 1e-12 * (L1 + L2 + 1.0) + np.maximum(D - (L1 + L2), 0)
+    return quat.norm(pts[:, point] - t) <= 1e-12 * (L1 + L2 + 1.0) + np.maximum(D - (L1 + L2), 0)
 
 
 def _errors(state, points, targets, orients, chains=None):
     """Position errors (G, K) (0 where no position) and orientation errors (G, K) radians."""
     pts, _, _ = state.world()
-    pos_err = np.where(np.isnan(targets[..., 0]), 0.0, np.linalg.norm(np.nan_to_num(targets) - pts[:, points], axis=-1))
+    pos_err = np.where(np.isnan(targets[..., 0]), 0.0, quat.norm(np.nan_to_num(targets) - pts[:, points]))
     ori_err = np.zeros_like(pos_err)
     if not np.all(np.isnan(orients)):
         Wq = state.world_quats()
@@ -444,7 +444,7 @@ def _torso_rows(st, roles, goal, settings):
         col = np.maximum(col, 0)
         a = wp[:, u]
         end = pts[g, np.asarray(points)[col]]
-        reach = (np.linalg.norm(wp[:, m] - a, axis=-1) + np.linalg.norm(end - wp[:, m], axis=-1)) * (1 - REACH_SLACK)
+        reach = (quat.norm(wp[:, m] - a) + quat.norm(end - wp[:, m])) * (1 - REACH_SLACK)
         dvec = targets[g, col] - a
         uhat, dist = _unit(dvec)
         over = on & (dist > reach)

@@ -8,6 +8,27 @@ Euler angles (BVH channels) are format code: ``mocapfit.formats.channels``.
 import numpy as np
 
 
+def norm(v, keepdims=False):
+    """Euclidean lengths of ``v (..., n)`` over the last axis, ``(...)`` (or ``(..., 1)``
+    with keepdims): ``np.linalg.norm(v, axis=-1)``'s arithmetic, bit for bit, without its
+    per-call overhead (the IK calls it thousands of times on arrays of a few frames)."""
+    v = np.asarray(v)
+    return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=keepdims))
+
+
+def cross(a, b):
+    """Cross products ``a x b`` of vectors ``(..., 3)``, broadcasting leading shapes:
+    ``np.cross``'s products and differences, bit for bit, without its per-call overhead."""
+    a, b = np.asarray(a), np.asarray(b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
 def identity(shape=()):
     """Identity quaternions of the given leading shape, ``shape + (4,)``."""
     q = np.zeros(tuple(np.atleast_1d(shape)) + (4,) if shape != () else (4,))
@@ -17,7 +38,7 @@ def identity(shape=()):
 
 def normalize(q):
     """``q (..., 4)`` scaled to unit length (x, y, z, w)."""
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q / norm(q, keepdims=True)
 
 
 def conj(q):
@@ -48,14 +69,14 @@ def rotate(q, v):
     """Rotate vectors ``v (..., 3)`` by quaternions ``q (..., 4)``."""
     u = q[..., :3]
     w = q[..., 3:4]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def exp(v):
     """Rotation vectors ``(..., 3)`` (radians, full angle) -> unit quaternions."""
     v = np.asarray(v, dtype=float)
-    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = norm(v, keepdims=True)
     half = 0.5 * angle
     # sin(a/2)/a -> 1/2 - a^2/48 for small a
     small = angle < 1e-6
@@ -68,7 +89,7 @@ def log(q):
     q = np.asarray(q, dtype=float)
     q = np.where(q[..., 3:4] < 0, -q, q)
     u = q[..., :3]
-    s = np.linalg.norm(u, axis=-1, keepdims=True)
+    s = norm(u, keepdims=True)
     w = q[..., 3:4]
     angle = 2.0 * np.arctan2(s, w)
     small = s < 1e-9
