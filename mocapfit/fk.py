@@ -310,6 +310,15 @@ def points_reusing(motion, *refs, frames=None):
             continue
         rows, src = _matching_rows(np.arange(F) if frames is None else np.asarray(frames),
                                    ref_frames[0] if ref_frames else np.arange(len(ref.translations)), ~done)
+        n = len(rows)
+        if n and rows[-1] - rows[0] == n - 1 and (n == 1 or (np.diff(src) == 1).all()):
+            # One run of rows matching one run of reference rows: views, not gathered copies.
+            (r0, r1), (s0, s1) = (rows[0], rows[0] + n), (src[0], src[0] + n)
+            same = same_poses(motion.translations[r0:r1], motion.rotations[r0:r1], ref.translations[s0:s1],
+                              ref.rotations[s0:s1])
+            np.copyto(out[r0:r1], ref_points[s0:s1], where=same[:, None, None])
+            done[r0:r1] |= same
+            continue
         same = same_poses(np.take(motion.translations, rows, axis=0), np.take(motion.rotations, rows, axis=0),
                           np.take(ref.translations, src, axis=0), np.take(ref.rotations, src, axis=0))
         out[rows[same]] = np.take(ref_points, src[same], axis=0)
