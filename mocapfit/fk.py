@@ -51,6 +51,10 @@ def _local_matrices(rotations):
 # call (gathered, then scattered): on the IK's batches of a few tens of frames the cost
 # is the calls, not the arithmetic; longer blocks compose joint by joint in place.
 LEVEL_FRAMES = 128
+# The same for world rotations (four rows per joint, not twelve): a level per call stays
+# the faster up to about this many frames (measured on a 31-joint skeleton: 0.75x the
+# joint loop's time at 256 frames, about equal at 512, 1.5x at 2048).
+ROTATION_LEVEL_FRAMES = 256
 
 
 @functools.lru_cache(maxsize=64)
@@ -185,7 +189,7 @@ def _world_rotations_into(parents, rotations, out, joints=None):
     world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
         q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
-    if q.shape[2] <= LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
+    if q.shape[2] <= ROTATION_LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
         # All four components at once: a term subtracted is its negation added (the
         # same bits in IEEE arithmetic).
         for js, ps in _levels_of(parents, joints):
