@@ -29,12 +29,13 @@ def _blocks(frames, chunk=None):
     return [(f0, min(f0 + chunk, frames)) for f0 in range(0, frames, chunk)] or [(0, 0)]
 
 
-def _local_matrices(rotations):
+def _local_matrices(rotations, m=None):
     """Rotation matrices ``(J, 3, 3, f)`` (joint, row, column, frame) of quaternions
     ``(f, J, 4)``: ``quat.to_matrix``'s formula, element for element, laid out so that
-    each element of a joint is one contiguous run over frames."""
+    each element of a joint is one contiguous run over frames (written into ``m`` when
+    given)."""
     x, y, z, w = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))
-    m = np.empty(x.shape[:1] + (3, 3) + x.shape[1:])
+    m = np.empty(x.shape[:1] + (3, 3) + x.shape[1:]) if m is None else m
     m[:, 0, 0] = 1 - 2 * (y * y + z * z)
     m[:, 0, 1] = 2 * (x * y - z * w)
     m[:, 0, 2] = 2 * (x * z + y * w)
@@ -92,6 +93,8 @@ def _chain_block(parents, translations, rotations, joints=None):
     Component-major: a joint's 3x3 product is nine multiply-adds over runs of frames
     (numpy's stacked matmul costs about 160 ns per 3x3 product, four times more). Each
     element is the plain left-to-right sum ``a0 b0 + a1 b1 + a2 b2``."""
+    if rotations.shape[0] <= LEVEL_FRAMES:
+        return _chain_levels(parents, translations, rotations, joints)
     local_m = _local_matrices(rotations)
     local_t = np.ascontiguousarray(np.transpose(translations, (1, 2, 0)))
     if joints is None:
@@ -100,20 +103,6 @@ def _chain_block(parents, translations, rotations, joints=None):
         world_m, world_p = np.full_like(local_m, np.nan), np.full_like(local_t, np.nan)
     world_m[0] = local_m[0]
     world_p[0] = local_t[0]
-    if local_m.shape[-1] <= LEVEL_FRAMES:
-        # The same products and sums per element as the joint loop below (same bits).
-        for js, ps in _levels_of(parents, joints):
-            P, L, T = world_m[ps], local_m[js], local_t[js]
-            W = P[:, :, 0:1] * L[:, 0:1]
-            W += P[:, :, 1:2] * L[:, 1:2]
-            W += P[:, :, 2:3] * L[:, 2:3]
-            world_m[js] = W
-            out = P[:, :, 0] * T[:, 0:1]
-            out += P[:, :, 1] * T[:, 1:2]
-            out += P[:, :, 2] * T[:, 2:3]
-            out += world_p[ps]
-            world_p[js] = out
-        return world_p, world_m
     tmp_m = np.empty(local_m.shape[1:])
     tmp_p = np.empty(local_t.shape[1:])
     for j in (range(1, len(parents)) if joints is None else joints[joints > 0]):
@@ -128,6 +117,28 @@ def _chain_block(parents, translations, rotations, joints=None):
         out += np.multiply(P[:, 2], T[2], out=tmp_p)
         out += world_p[p]
     return world_p, world_m
+
+
+def _chain_levels(parents, translations, rotations, joints=None):
+    """``_chain_block`` a depth level of joints per numpy call, on 3x4 affine blocks
+    ``[rotation | position]`` (J, 3, 4, f): a joint's world block is its parent's
+    rotation times its local block, the parent's position added to the last column. The
+    same products and sums per element as the joint loop (same bits); returns views of
+    the blocks."""
+    f, J = rotations.shape[:2]
+    local = np.empty((J, 3, 4, f))
+    _local_matrices(rotations, local[:, :, :3])
+    local[:, :, 3] = np.transpose(translations, (1, 2, 0))
+    world = np.empty_like(local) if joints is None else np.full_like(local, np.nan)
+    world[0] = local[0]
+    for js, ps in _levels_of(parents, joints):
+        P, L = world[ps], local[js]
+        W = P[:, :, 0:1] * L[:, 0:1]
+        W += P[:, :, 1:2] * L[:, 1:2]
+        W += P[:, :, 2:3] * L[:, 2:3]
+        W[:, :, 3] += P[:, :, 3]
+        world[js] = W
+    return world[:, :, 3], world[:, :, :3]
 
 
 def _chain(parents, translations, rotations, joints=None):
