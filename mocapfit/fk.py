@@ -51,11 +51,9 @@ def _local_matrices(rotations, m=None):
 # A block of at most this many frames composes a whole depth level of joints per numpy
 # call (gathered, then scattered): on the IK's batches of a few tens of frames the cost
 # is the calls, not the arithmetic; longer blocks compose joint by joint in place.
+# (Measured on a 31-joint skeleton: 0.5x the joint loop's time at 40 frames, 0.65x at
+# 128, slower from about 256.)
 LEVEL_FRAMES = 128
-# The same for world rotations (four rows per joint, not twelve): a level per call stays
-# the faster up to about this many frames (measured on a 31-joint skeleton: 0.75x the
-# joint loop's time at 256 frames, about equal at 512, 1.5x at 2048).
-ROTATION_LEVEL_FRAMES = 256
 
 
 @functools.lru_cache(maxsize=64)
@@ -182,13 +180,11 @@ _HAMILTON = (((3, 0), (_ADD, 0, 3), (_ADD, 1, 2), (_SUB, 2, 1)),
              ((3, 3), (_SUB, 0, 0), (_SUB, 1, 1), (_SUB, 2, 2)))
 
 
-# _HAMILTON by term position over the four components: a's and b's components of the
-# first products, then (a's, b's, signs (4, 1, 1)) of each further term.
-_H_FIRST_A = np.array([t[0][0] for t in _HAMILTON])
-_H_FIRST_B = np.array([t[0][1] for t in _HAMILTON])
-_H_TERMS = tuple((np.array([t[r][1] for t in _HAMILTON]), np.array([t[r][2] for t in _HAMILTON]),
-                  np.array([1.0 if t[r][0] is _ADD else -1.0 for t in _HAMILTON])[:, None, None])
-                 for r in range(1, 4))
+# _HAMILTON's 16 products term-major (term r of component k at 4 r + k): a's and b's
+# components and the signs (16, 1, 1) they are summed with.
+_H_A = np.array([t[r][0] if r == 0 else t[r][1] for r in range(4) for t in _HAMILTON])
+_H_B = np.array([t[r][1] if r == 0 else t[r][2] for r in range(4) for t in _HAMILTON])
+_H_SIGN = np.array([1.0 if r == 0 or t[r][0] is _ADD else -1.0 for r in range(4) for t in _HAMILTON])[:, None, None]
 
 
 def _world_rotations_into(parents, rotations, out, joints=None):
@@ -200,16 +196,15 @@ def _world_rotations_into(parents, rotations, out, joints=None):
     world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
         q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
-    if q.shape[2] <= ROTATION_LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
+    if q.shape[2] <= LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
         # All four components at once: a term subtracted is its negation added (the
         # same bits in IEEE arithmetic).
         for js, ps in _levels_of(parents, joints):
-            a, b = world[:, ps], q[:, js]
-            c = a[_H_FIRST_A] * b[_H_FIRST_B]
-            for ia, ib, sign in _H_TERMS:
-                t = a[ia] * b[ib]
-                t *= sign
-                c += t
+            t = world[:, ps][_H_A] * q[:, js][_H_B]  # (16, n, f): term-major, then component
+            t *= _H_SIGN
+            c = t[0:4] + t[4:8]
+            c += t[8:12]
+            c += t[12:16]
             world[:, js] = c
         out[...] = np.transpose(world, (2, 1, 0))
         return
