@@ -39,7 +39,7 @@ import numpy as np
 
 from . import ik, quat
 from .blend import smootherstep
-from .fk import points_reusing
+from .fk import points_reusing, world_positions
 from .limbs import find_limbs, limb_of_point
 from .metrics import joint_accelerations
 from .topology import descendants, point_joint, rotation_chain
@@ -209,8 +209,8 @@ class _Judge:
     """What the candidates are judged on, the frames near them only (the cost follows
     the constrained stretch, not the clip): ``frames (n,)`` clip frames, ``broken``
     and ``zero (n,)`` bool (no central difference; no acceleration to judge by),
-    ``current`` the spline result there and ``points`` its world positions with End
-    Sites, ``allowed (n,)`` the pop test's peak, ``free_allowed (n, J)`` the free joints'
+    ``current`` the spline result there, ``points`` its world positions with End
+    Sites and ``acc (n, J)`` its ``joint_acc``, ``allowed (n,)`` the pop test's peak, ``free_allowed (n, J)`` the free joints'
     allowance, ``at (c,)`` the candidates' places and ``near`` theirs and their
     neighbours', ``ramp`` the fade in frames."""
 
@@ -219,6 +219,7 @@ class _Judge:
     zero: np.ndarray
     current: object
     points: np.ndarray
+    acc: np.ndarray
     allowed: np.ndarray
     free_allowed: np.ndarray
     at: np.ndarray
@@ -283,7 +284,25 @@ def _judge(current, problem, cand, known):
     at = np.searchsorted(frames, cand.fr)  # the candidates' places in the region
     n = len(frames)
     near = [np.maximum(at - 1, 0), at, np.minimum(at + 1, n - 1)]
-    return _Judge(frames, broken, zero, cur_r, cur_points, allowed, free_allowed, at, near, wf)
+    return _Judge(frames, broken, zero, cur_r, cur_points, acc_cur, allowed, free_allowed, at, near, wf)
+
+
+def _edited(judge, out, rows):
+    """World positions with End Sites (n, J+E, 3) and ``joint_acc`` (n, J) of ``out``, the
+    judged frames with only ``rows`` changed: the judged ones elsewhere, computed at the
+    rows (and, for the accelerations, their neighbours) only: the same arithmetic per
+    frame as on the whole region, so the same bits."""
+    points, acc = judge.points.copy(), judge.acc.copy()
+    if not len(rows):
+        return points, acc
+    points[rows] = world_positions(out.skeleton, out.translations[rows], out.rotations[rows], True)
+    n, J = len(points), out.num_joints
+    near = np.unique(np.clip(rows[:, None] + np.arange(-1, 2), 1, n - 2)) if n > 2 else rows[:0]
+    if len(near):
+        p = points[:, :J]  # each near frame's central difference: a (3, m) stack of its triples
+        acc[near] = joint_accelerations(np.stack([p[near - 1], p[near], p[near + 1]]), out.frame_time)[0]
+        acc[judge.broken] = 0.0
+    return points, acc
 
 
 def _solve_limbs_alone(problem, cand, rows):
@@ -318,8 +337,7 @@ def exact_pass(current, problem, pe, oe, known=()):
     while True:  # each round drops a frame or switches some to their limb pose: this ends
         edits = faded(len(judge.frames), judge.at[keep], cand.disp[keep], judge.ramp)
         out = edits.apply(judge.current)
-        points = points_reusing(out, (judge.current, judge.points))
-        acc = joint_acc(out, judge.broken, points)
+        points, acc = _edited(judge, out, edits.frames)
         over = frame_peaks(acc, judge.zero) > judge.allowed
         # Reverting a frame changes its neighbours' accelerations: judge again.
         pop = keep & (~cand.unseen | limb_only) & (over[near[0]] | over[near[1]] | over[near[2]])
