@@ -69,6 +69,7 @@ class _State:
         self.joints = joints
         self._world = None
         self._quats = None
+        self._quats_of = {}
 
     def rows(self, idx):
         """A state of the frames ``idx`` only (copies of their poses)."""
@@ -78,6 +79,7 @@ class _State:
         """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
         self._world = None
         self._quats = None
+        self._quats_of = {}
 
     def world(self):
         """``(points (B, P, 3), joint positions (B, J, 3), joint matrices (B, J, 3, 3))``
@@ -93,9 +95,15 @@ class _State:
             self._world = (pts, wp, wm)
         return self._world
 
-    def world_quats(self):
+    def world_quats(self, upto=None):
         """(B, J, 4) world joint rotations, quaternions (x, y, z, w), cached until
-        ``touch``."""
+        ``touch``. upto: None, or the joints whose rotations are read: only their chains
+        are composed (the others NaN; the same bits for these), unless all are cached."""
+        if self._quats is None and upto is not None:
+            key = tuple(int(j) for j in upto)
+            if key not in self._quats_of:
+                self._quats_of[key] = world_rotations(self.skel.parents, self.R, ancestors(self.skel.parents, key))
+            return self._quats_of[key]
         if self._quats is None:
             self._quats = world_rotations(self.skel.parents, self.R, self.joints)
         return self._quats
@@ -213,8 +221,8 @@ def _errors(state, points, targets, orients, chains=None):
     pos_err = np.where(np.isnan(targets[..., 0]), 0.0, quat.norm(np.nan_to_num(targets) - pts[:, points]))
     ori_err = np.zeros_like(pos_err)
     if not np.all(np.isnan(orients)):
-        Wq = state.world_quats()
         J = state.skel.num_joints
+        Wq = state.world_quats([p for p in points if p < J])
         for i, p in enumerate(points):
             if p < J and not np.all(np.isnan(orients[:, i, 0])):
                 ori_err[:, i] = np.nan_to_num(quat.angle_between(Wq[:, p], orients[:, i]))
@@ -365,7 +373,7 @@ def _torso_rows(st, roles, goal, settings):
         rows += 3 * on
     ori_cols = [i for i in range(len(points)) if roles.ori_torso[:, i].any()]
     if ori_cols:
-        Wq = st.world_quats()
+        Wq = st.world_quats([points[i] for i in ori_cols])
         for i in ori_cols:
             p = points[i]
             w = np.where(roles.ori_torso[:, i], weights[:, i], 0.0)[:, None] * settings.length
@@ -404,7 +412,7 @@ def _iterate(state, roles, goal, settings, source_rotations, hinges):
         on = roles.ori_limb[:, i]
         p = points[i]
         par = skel.parents[p]
-        Wq = state.world_quats()
+        Wq = state.world_quats([max(par, 0)])
         pq = quat.identity((len(Wq),)) if par < 0 else Wq[:, par]
         state.R[on, p] = quat.normalize(quat.mul(quat.conj(pq[on]), orients[on, i]))
         state.touch()

@@ -67,7 +67,7 @@ def _two_bone_pass(state, limb, point, t, hinge_axis):
     u, m, _ = limb
     pu, pm = skel.parents[u], skel.parents[m]
     pts, wp, _ = state.world()
-    Wq = state.world_quats()
+    Wq = state.world_quats([m])  # the chain down to the mid joint: u, pm, pu are on it
     a, b, c = wp[:, u], wp[:, m], pts[:, point]
     u1, L1 = unit(b - a)
     u2, L2 = unit(c - b)
