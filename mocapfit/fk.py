@@ -149,7 +149,7 @@ def _chain(parents, translations, rotations, joints=None):
         wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1], joints)
         world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
         world_m[:, f0:f1] = np.transpose(wm, (0, 3, 1, 2))
-    return world_p, np.moveaxis(world_m, 0, 1)
+    return world_p, world_m.transpose(1, 0, 2, 3)  # np.moveaxis(world_m, 0, 1)
 
 
 def world_transforms(skeleton, translations, rotations, joints=None):

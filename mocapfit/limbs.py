@@ -3,6 +3,7 @@ form: from the body model where it knows both legs and both arms, else from name
 structure; and which limb can place a given point."""
 
 import re
+import weakref
 
 import numpy as np
 
@@ -21,8 +22,22 @@ def find_limbs(skel):
     From :mod:`mocapfit.body` where it knows both legs and both arms: per limb the knee
     (elbow) as ``mid``, its parent as ``upper`` and the first joint below it at a
     distinct position as ``end``. Otherwise (a partial body, a tail, a chain of
-    anonymous joints) ``_limbs_from_hierarchy``."""
+    anonymous joints) ``_limbs_from_hierarchy``. Cached per skeleton and its body (the
+    IK asks once per batch)."""
     body = body_of(skel)
+    hit = _LIMBS.get(skel)
+    if hit is not None and hit[0] is body:
+        return list(hit[1])
+    limbs = _find_limbs(skel, body)
+    _LIMBS[skel] = (body, tuple(limbs))
+    return list(limbs)
+
+
+_LIMBS = weakref.WeakKeyDictionary()
+
+
+def _find_limbs(skel, body):
+    """``find_limbs`` computed, with ``body = body_of(skel)``."""
     zero = np.linalg.norm(skel.offsets, axis=1) < 1e-9
     found = []
     for side in ("L", "R"):
