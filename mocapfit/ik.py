@@ -52,8 +52,10 @@ def _skew_apply(v, m):
     """Columns ``(m e_k) x v`` for k=0..2 as a (..., 3, 3) matrix: d(point)/d(rotvec)."""
     # (m e_k) x v = -v x (m e_k) = -skew(v) m
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    z = np.zeros_like(vx)
-    sk = np.stack([np.stack([z, -vz, vy], -1), np.stack([vz, z, -vx], -1), np.stack([-vy, vx, z], -1)], -2)
+    sk = np.zeros(v.shape + (3,), dtype=v.dtype)
+    sk[..., 0, 1], sk[..., 0, 2] = -vz, vy
+    sk[..., 1, 0], sk[..., 1, 2] = vz, -vx
+    sk[..., 2, 0], sk[..., 2, 1] = -vy, vx
     return -sk @ m
 
 
