@@ -11,6 +11,10 @@ ratio, wall clock and CPU time (``time.process_time``: the machine's other load 
 less), and the stitch's max constraint error; ``--profile`` prints the top of a
 cProfile of one stitch. Targets (issue 25): the stitch under 1 s and within 1.5x the
 crossfade's CPU on this 2-core machine.
+
+CPU time counts OpenBLAS's worker threads too (runs here have shown the warp's CPU at
+1.6x its wall clock); ``OPENBLAS_NUM_THREADS=1 python3 bench/bench_stitch.py`` measures
+the single-threaded cost (CPU = wall), which varies less with the machine's load.
 """
 
 import argparse
