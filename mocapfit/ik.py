@@ -74,8 +74,15 @@ class _State:
         self._quats_of = {}
 
     def rows(self, idx):
-        """A state of the frames ``idx`` only (copies of their poses)."""
-        return _State(self.skel, self.T[idx], self.R[idx], self.joints)
+        """A state of the frames ``idx`` only (copies of their poses), with the rows of
+        the world transforms cached so far (FK is per frame: the same bits)."""
+        st = _State(self.skel, self.T[idx], self.R[idx], self.joints)
+        if self._world is not None:
+            st._world = tuple(a[idx] for a in self._world)
+        if self._quats is not None:
+            st._quats = self._quats[idx]
+        st._quats_of = {k: q[idx] for k, q in self._quats_of.items()}
+        return st
 
     def touch(self):
         """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
@@ -474,7 +481,9 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     # The world transforms the solve reads: the chains of its points (End Sites' joints).
     joints = ancestors(skel.parents, [p if p < skel.num_joints else skel.end_site_parents[p - skel.num_joints]
                                       for p in points])
-    pos_err, ori_err = _errors(_State(skel, T, R, joints), points, targets, orients)
+    prev = _State(skel, T, R, joints)  # the last state solved and its frames (its FK reused)
+    prev_idx = np.arange(len(T))
+    pos_err, ori_err = _errors(prev, points, targets, orients)
     best_score = np.maximum(pos_err.max(axis=1, initial=0), ori_err.max(axis=1, initial=0) * L)
     best = [T.copy(), R.copy(), pos_err, ori_err]
     live = np.ones(len(T), dtype=bool)  # every frame takes at least one round
@@ -482,7 +491,9 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
         idx = np.flatnonzero(live)
         if not len(idx):
             break
-        state = _State(skel, T[idx], R[idx], joints)
+        at = np.minimum(np.searchsorted(prev_idx, idx), len(prev_idx) - 1)
+        # The frames still live are some of the last round's, at their poses there.
+        state = prev.rows(at) if (prev_idx[at] == idx).all() else _State(skel, T[idx], R[idx], joints)
         src = None if source_rotations is None else source_rotations[idx]
         _iterate(state, roles.take(idx), filled.take(idx), settings.frames(idx), src, hinges)
         T[idx], R[idx] = state.T, state.R
@@ -493,6 +504,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
             b[idx[better]] = new[better]
         best_score[idx] = np.minimum(score, best_score[idx])
         live[idx] = ~((best[2][idx] <= settings.tolerance) & (best[3][idx] <= settings.orientation_tolerance)).all(axis=1)
+        prev, prev_idx = state, idx
     return tuple(best)
 
 
