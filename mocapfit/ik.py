@@ -84,6 +84,17 @@ class _State:
         st._quats_of = {k: q[idx] for k, q in self._quats_of.items()}
         return st
 
+    def touch_rows(self, idx, part):
+        """Frames ``idx`` changed to the poses of ``part`` (a ``rows(idx)`` state): their
+        world transforms taken from ``part``'s cache where both have one (the others'
+        stay), else all forgotten."""
+        world = self._world
+        self.touch()
+        if world is not None and part._world is not None:
+            for a, b in zip(world, part._world):
+                a[idx] = b
+            self._world = world
+
     def touch(self):
         """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
         self._world = None

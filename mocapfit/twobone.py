@@ -3,7 +3,7 @@ IK's step 2): the mid joint's angle by the law of cosines, bending the way the l
 already bends (or its hinge's way), then the shortest swing of the upper bone and the
 swivel about the root->target axis that keeps the mid joint nearest where it was.
 ``state`` is the IK's batch state (``ik``'s: ``T``, ``R``, ``world()``, ``world_quats()``,
-``touch()``, ``rows(idx)``)."""
+``touch()``, ``rows(idx)``, ``touch_rows(idx, part)``)."""
 
 import numpy as np
 
@@ -54,7 +54,7 @@ def solve_limb(state, limb, point, target, hinge_axis=None, passes=2, frames=Non
         met = _two_bone_pass(part, limb, point, target[idx], hinge_axis)
         if part is not state:
             state.R[idx] = part.R
-            state.touch()
+            state.touch_rows(idx, part)
         todo[idx[met]] = False
     return state
 
