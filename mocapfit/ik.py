@@ -120,10 +120,13 @@ class _State:
         ``touch``. upto: None, or the joints whose rotations are read: only their chains
         are composed (the others NaN; the same bits for these), unless all are cached."""
         if self._quats is None and upto is not None:
-            key = tuple(int(j) for j in upto)
-            if key not in self._quats_of:
-                self._quats_of[key] = world_rotations(self.skel.parents, self.R, ancestors(self.skel.parents, key))
-            return self._quats_of[key]
+            want = {int(j) for j in upto}
+            for chains, q in self._quats_of.items():  # any composed so far that has them
+                if want <= chains:
+                    return q
+            anc = ancestors(self.skel.parents, sorted(want))
+            q = self._quats_of[frozenset(int(j) for j in anc)] = world_rotations(self.skel.parents, self.R, anc)
+            return q
         if self._quats is None:
             self._quats = world_rotations(self.skel.parents, self.R, self.joints)
         return self._quats
