@@ -8,6 +8,8 @@ Each block runs the same numpy operations the whole clip would, so results do no
 depend on the block size (bit for bit).
 """
 
+import functools
+
 import numpy as np
 
 
@@ -27,12 +29,13 @@ def _blocks(frames, chunk=None):
     return [(f0, min(f0 + chunk, frames)) for f0 in range(0, frames, chunk)] or [(0, 0)]
 
 
-def _local_matrices(rotations):
+def _local_matrices(rotations, m=None):
     """Rotation matrices ``(J, 3, 3, f)`` (joint, row, column, frame) of quaternions
     ``(f, J, 4)``: ``quat.to_matrix``'s formula, element for element, laid out so that
-    each element of a joint is one contiguous run over frames."""
+    each element of a joint is one contiguous run over frames (written into ``m`` when
+    given)."""
     x, y, z, w = np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)))
-    m = np.empty(x.shape[:1] + (3, 3) + x.shape[1:])
+    m = np.empty(x.shape[:1] + (3, 3) + x.shape[1:]) if m is None else m
     m[:, 0, 0] = 1 - 2 * (y * y + z * z)
     m[:, 0, 1] = 2 * (x * y - z * w)
     m[:, 0, 2] = 2 * (x * z + y * w)
@@ -45,6 +48,41 @@ def _local_matrices(rotations):
     return m
 
 
+# A block of at most this many frames composes a whole depth level of joints per numpy
+# call (gathered, then scattered): on the IK's batches of a few tens of frames the cost
+# is the calls, not the arithmetic; longer blocks compose joint by joint in place.
+# (Measured on a 31-joint skeleton: 0.5x the joint loop's time at 40 frames, 0.65x at
+# 128, slower from about 256.)
+LEVEL_FRAMES = 128
+
+
+@functools.lru_cache(maxsize=64)
+def _levels(parents, joints):
+    """((joints (n,), their parents (n,)) per depth below the root, top down) of the
+    joints ``joints`` (a tuple, closed under parents; None: all) of ``parents`` (a tuple)."""
+    depth = {}
+    for j in range(len(parents)) if joints is None else joints:
+        depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
+    out = []
+    for d in range(1, max(depth.values(), default=0) + 1):
+        js = np.array([j for j in depth if depth[j] == d], dtype=np.intp)
+        out.append((js, np.asarray(parents, dtype=np.intp)[js]))
+    return tuple(out)
+
+
+def _levels_of(parents, joints):
+    """``_levels`` of arrays (looked up by their bytes)."""
+    key = (np.asarray(parents).tobytes(), None if joints is None else np.asarray(joints).tobytes())
+    got = _LEVELS.get(key)
+    if got is None:
+        got = _LEVELS[key] = _levels(tuple(int(p) for p in parents),
+                                     None if joints is None else tuple(int(j) for j in joints))
+    return got
+
+
+_LEVELS = {}
+
+
 def _chain_block(parents, translations, rotations, joints=None):
     """World positions ``(J, 3, f)`` and rotation matrices ``(J, 3, 3, f)`` of one block
     of frames (``translations (f, J, 3)``, ``rotations (f, J, 4)``); joints: None (all),
@@ -53,6 +91,8 @@ def _chain_block(parents, translations, rotations, joints=None):
     Component-major: a joint's 3x3 product is nine multiply-adds over runs of frames
     (numpy's stacked matmul costs about 160 ns per 3x3 product, four times more). Each
     element is the plain left-to-right sum ``a0 b0 + a1 b1 + a2 b2``."""
+    if rotations.shape[0] <= LEVEL_FRAMES:
+        return _chain_levels(parents, translations, rotations, joints)
     local_m = _local_matrices(rotations)
     local_t = np.ascontiguousarray(np.transpose(translations, (1, 2, 0)))
     if joints is None:
@@ -77,6 +117,28 @@ def _chain_block(parents, translations, rotations, joints=None):
     return world_p, world_m
 
 
+def _chain_levels(parents, translations, rotations, joints=None):
+    """``_chain_block`` a depth level of joints per numpy call, on 3x4 affine blocks
+    ``[rotation | position]`` (J, 3, 4, f): a joint's world block is its parent's
+    rotation times its local block, the parent's position added to the last column. The
+    same products and sums per element as the joint loop (same bits); returns views of
+    the blocks."""
+    f, J = rotations.shape[:2]
+    local = np.empty((J, 3, 4, f))
+    _local_matrices(rotations, local[:, :, :3])
+    local[:, :, 3] = np.transpose(translations, (1, 2, 0))
+    world = np.empty_like(local) if joints is None else np.full_like(local, np.nan)
+    world[0] = local[0]
+    for js, ps in _levels_of(parents, joints):
+        P, L = world[ps], local[js]
+        W = P[:, :, 0:1] * L[:, 0:1]
+        W += P[:, :, 1:2] * L[:, 1:2]
+        W += P[:, :, 2:3] * L[:, 2:3]
+        W[:, :, 3] += P[:, :, 3]
+        world[js] = W
+    return world[:, :, 3], world[:, :, :3]
+
+
 def _chain(parents, translations, rotations, joints=None):
     """World positions (F, J, 3) and world rotation matrices (F, J, 3, 3) (of ``joints``
     only, see ``_chain_block``)."""
@@ -87,7 +149,7 @@ def _chain(parents, translations, rotations, joints=None):
         wp, wm = _chain_block(parents, translations[f0:f1], rotations[f0:f1], joints)
         world_p[f0:f1] = np.transpose(wp, (2, 0, 1))
         world_m[:, f0:f1] = np.transpose(wm, (0, 3, 1, 2))
-    return world_p, np.moveaxis(world_m, 0, 1)
+    return world_p, world_m.transpose(1, 0, 2, 3)  # np.moveaxis(world_m, 0, 1)
 
 
 def world_transforms(skeleton, translations, rotations, joints=None):
@@ -118,6 +180,13 @@ _HAMILTON = (((3, 0), (_ADD, 0, 3), (_ADD, 1, 2), (_SUB, 2, 1)),
              ((3, 3), (_SUB, 0, 0), (_SUB, 1, 1), (_SUB, 2, 2)))
 
 
+# _HAMILTON's 16 products term-major (term r of component k at 4 r + k): a's and b's
+# components and the signs (16, 1, 1) they are summed with.
+_H_A = np.array([t[r][0] if r == 0 else t[r][1] for r in range(4) for t in _HAMILTON])
+_H_B = np.array([t[r][1] if r == 0 else t[r][2] for r in range(4) for t in _HAMILTON])
+_H_SIGN = np.array([1.0 if r == 0 or t[r][0] is _ADD else -1.0 for r in range(4) for t in _HAMILTON])[:, None, None]
+
+
 def _world_rotations_into(parents, rotations, out, joints=None):
     """World rotations of one block ``rotations (f, J, 4)`` into ``out (f, J, 4)``.
     Component-major while composing: each joint's product is ``quat.mul``'s formula,
@@ -127,6 +196,18 @@ def _world_rotations_into(parents, rotations, out, joints=None):
     world = (np.empty_like if joints is None else lambda a, dtype: np.full_like(a, np.nan, dtype=dtype))(
         q, dtype=np.result_type(q, 1.0))
     world[:, 0] = q[:, 0]
+    if q.shape[2] <= LEVEL_FRAMES:  # a depth level per call, the same terms (see _chain_block)
+        # All four components at once: a term subtracted is its negation added (the
+        # same bits in IEEE arithmetic).
+        for js, ps in _levels_of(parents, joints):
+            t = world[:, ps][_H_A] * q[:, js][_H_B]  # (16, n, f): term-major, then component
+            t *= _H_SIGN
+            c = t[0:4] + t[4:8]
+            c += t[8:12]
+            c += t[12:16]
+            world[:, js] = c
+        out[...] = np.transpose(world, (2, 1, 0))
+        return
     tmp = np.empty(q.shape[2:], dtype=world.dtype)
     for j in (range(1, q.shape[1]) if joints is None else joints[joints > 0]):
         a, b = tuple(world[:, parents[j]]), tuple(q[:, j])
@@ -239,14 +320,23 @@ def points_reusing(motion, *refs, frames=None):
             continue
         rows, src = _matching_rows(np.arange(F) if frames is None else np.asarray(frames),
                                    ref_frames[0] if ref_frames else np.arange(len(ref.translations)), ~done)
+        n = len(rows)
+        if n and rows[-1] - rows[0] == n - 1 and (n == 1 or (np.diff(src) == 1).all()):
+            # One run of rows matching one run of reference rows: views, not gathered copies.
+            (r0, r1), (s0, s1) = (rows[0], rows[0] + n), (src[0], src[0] + n)
+            same = same_poses(motion.translations[r0:r1], motion.rotations[r0:r1], ref.translations[s0:s1],
+                              ref.rotations[s0:s1])
+            np.copyto(out[r0:r1], ref_points[s0:s1], where=same[:, None, None])
+            done[r0:r1] |= same
+            continue
         same = same_poses(np.take(motion.translations, rows, axis=0), np.take(motion.rotations, rows, axis=0),
                           np.take(ref.translations, src, axis=0), np.take(ref.rotations, src, axis=0))
         out[rows[same]] = np.take(ref_points, src[same], axis=0)
         done[rows[same]] = True
     todo = np.flatnonzero(~done)
-    if len(todo) == F:
-        out[:] = world_positions(motion.skeleton, motion.translations, motion.rotations, True)
-    elif len(todo):
+    if len(todo) == F:  # nothing reused: the fresh array, not a copy of it (out's pages untouched)
+        return world_positions(motion.skeleton, motion.translations, motion.rotations, True)
+    if len(todo):
         out[todo] = world_positions(motion.skeleton, np.take(motion.translations, todo, axis=0),
                                     np.take(motion.rotations, todo, axis=0), True)
     return out

@@ -34,6 +34,7 @@ from mocapfit.fk import ancestors, world_rotations, world_transforms
 
 from .constraints import merge_duplicates
 from .limits import enforce
+from .twobone import solve_limb, unit
 
 # A limb's reach counts as this fraction short of its length: the torso then brings a
 # target into reach with a margin the two-bone solve needs at full stretch.
@@ -44,10 +45,6 @@ DLS_DONE_FRACTION = 0.25
 # the body length.
 MAX_ROTATION_STEP = 0.5
 MAX_ROOT_STEP_OF_LENGTH = 0.25
-# A limb bent by less than this (sine of the angle) counts as straight: its bend plane
-# comes from the hinge axis instead.
-STRAIGHT_SINE = 1e-3
-# Frames solved in one batch: bounds the (G, 3K, n) Jacobians of long constrained stretches.
 BATCH_FRAMES = 2048
 
 # -- small batched helpers -------------------------------------------------------------
@@ -55,31 +52,11 @@ def _skew_apply(v, m):
     """Columns ``(m e_k) x v`` for k=0..2 as a (..., 3, 3) matrix: d(point)/d(rotvec)."""
     # (m e_k) x v = -v x (m e_k) = -skew(v) m
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    z = np.zeros_like(vx)
-    sk = np.stack([np.stack([z, -vz, vy], -1), np.stack([vz, z, -vx], -1), np.stack([-vy, vx, z], -1)], -2)
+    sk = np.zeros(v.shape + (3,), dtype=v.dtype)
+    sk[..., 0, 1], sk[..., 0, 2] = -vz, vy
+    sk[..., 1, 0], sk[..., 1, 2] = vz, -vx
+    sk[..., 2, 0], sk[..., 2, 1] = -vy, vx
     return -sk @ m
-
-
-def _unit(v, eps=1e-12):
-    """``(v / |v|, |v|)`` for vectors ``v (..., 3)``: unit vectors (..., 3) and lengths (...,);
-    a vector shorter than ``eps`` is divided by ``eps``, not by zero."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(n, eps), n[..., 0]
-
-
-def _arc(u, v):
-    """Shortest-arc quaternions (..., 4) turning directions u to v (unit or not)."""
-    u, _ = _unit(u)
-    v, _ = _unit(v)
-    c = np.sum(u * v, axis=-1)
-    axis = np.cross(u, v)
-    # Antiparallel: any axis across u.
-    alt = np.cross(u, np.where(np.abs(u[..., :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    axis = np.where((np.linalg.norm(axis, axis=-1) < 1e-9)[..., None] & (c < 0)[..., None], alt, axis)
-    axis, s = _unit(axis)
-    ang = np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), c)
-    ang = np.where(s < 1e-12, np.where(c < 0, np.pi, 0.0), ang)
-    return quat.exp(axis * ang[..., None])
 
 
 class _State:
@@ -94,11 +71,35 @@ class _State:
         self.joints = joints
         self._world = None
         self._quats = None
+        self._quats_of = {}
+
+    def rows(self, idx):
+        """A state of the frames ``idx`` only (copies of their poses), with the rows of
+        the world transforms cached so far (FK is per frame: the same bits)."""
+        st = _State(self.skel, self.T[idx], self.R[idx], self.joints)
+        if self._world is not None:
+            st._world = tuple(a[idx] for a in self._world)
+        if self._quats is not None:
+            st._quats = self._quats[idx]
+        st._quats_of = {k: q[idx] for k, q in self._quats_of.items()}
+        return st
+
+    def touch_rows(self, idx, part):
+        """Frames ``idx`` changed to the poses of ``part`` (a ``rows(idx)`` state): their
+        world transforms taken from ``part``'s cache where both have one (the others'
+        stay), else all forgotten."""
+        world = self._world
+        self.touch()
+        if world is not None and part._world is not None:
+            for a, b in zip(world, part._world):
+                a[idx] = b
+            self._world = world
 
     def touch(self):
         """Forget the cached world transforms (after ``T`` or ``R`` changed)."""
         self._world = None
         self._quats = None
+        self._quats_of = {}
 
     def world(self):
         """``(points (B, P, 3), joint positions (B, J, 3), joint matrices (B, J, 3, 3))``
@@ -114,9 +115,18 @@ class _State:
             self._world = (pts, wp, wm)
         return self._world
 
-    def world_quats(self):
+    def world_quats(self, upto=None):
         """(B, J, 4) world joint rotations, quaternions (x, y, z, w), cached until
-        ``touch``."""
+        ``touch``. upto: None, or the joints whose rotations are read: only their chains
+        are composed (the others NaN; the same bits for these), unless all are cached."""
+        if self._quats is None and upto is not None:
+            want = {int(j) for j in upto}
+            for chains, q in self._quats_of.items():  # any composed so far that has them
+                if want <= chains:
+                    return q
+            anc = ancestors(self.skel.parents, sorted(want))
+            q = self._quats_of[frozenset(int(j) for j in anc)] = world_rotations(self.skel.parents, self.R, anc)
+            return q
         if self._quats is None:
             self._quats = world_rotations(self.skel.parents, self.R, self.joints)
         return self._quats
@@ -194,11 +204,11 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         runs &= frames
     if n == 0 or not runs.any():
         r, _, _ = build(state)
-        return np.linalg.norm(r, axis=-1)
+        return quat.norm(r)
     best = None
     for _ in range(settings.dls_iterations):
         r, Jc, rows = build(state)
-        res = np.linalg.norm(r.reshape(r.shape[0], -1, 3), axis=-1).max(axis=-1) if r.shape[1] else np.zeros(len(r))
+        res = quat.norm(r.reshape(r.shape[0], -1, 3)).max(axis=-1) if r.shape[1] else np.zeros(len(r))
         best = res
         active = runs & (res > DLS_DONE_FRACTION * settings.tolerance)
         if not active.any():
@@ -213,9 +223,9 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
         delta[~active] = 0.0
         # Bound each step (MAX_ROTATION_STEP, MAX_ROOT_STEP_OF_LENGTH): big steps overshoot.
         rot = delta[:, :3 * len(params)].reshape(len(delta), -1, 3)
-        big = np.max(np.linalg.norm(rot, axis=-1), axis=-1, initial=0.0) / MAX_ROTATION_STEP
+        big = np.max(quat.norm(rot), axis=-1, initial=0.0) / MAX_ROTATION_STEP
         if root_t:
-            big = np.maximum(big, np.linalg.norm(delta[:, -3:], axis=-1) / (MAX_ROOT_STEP_OF_LENGTH * settings.length))
+            big = np.maximum(big, quat.norm(delta[:, -3:]) / (MAX_ROOT_STEP_OF_LENGTH * settings.length))
         delta *= (1.0 / np.maximum(big, 1.0))[:, None]
         for col, j in enumerate(params):
             state.R[active, j] = quat.normalize(quat.mul(state.R[active, j], quat.exp(delta[active, 3 * col:3 * col + 3])))
@@ -228,93 +238,14 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
     return best
 
 
-def solve_limb(state, limb, point, target, hinge_axis=None, passes=2, frames=None):
-    """Closed-form two-bone IK of ``limb = (upper, mid, end)`` placing ``point`` at
-    ``target (G, 3)`` in every frame of ``state`` (modified in place), or only in the
-    frames where ``frames (G,) bool`` is set.
-
-    hinge_axis: (3,) the bend axis in ``upper``'s frame (see ``limits.Hinge``), which
-    fixes the bending side where the current limb is straight or bent backwards.
-    Unreachable targets leave the limb straight and pointing at the target."""
-    skel = state.skel
-    todo = np.ones(state.T.shape[0], dtype=bool) if frames is None else np.asarray(frames, dtype=bool).copy()
-    target = np.asarray(target, dtype=float)
-    for _ in range(passes):  # a second pass only for frames the first left off target
-        idx = np.flatnonzero(todo)
-        if not len(idx):
-            break
-        part = _State(skel, state.T[idx], state.R[idx], state.joints) if len(idx) < len(todo) else state
-        met = _two_bone_pass(part, limb, point, target[idx], hinge_axis)
-        if part is not state:
-            state.R[idx] = part.R
-            state.touch()
-        todo[idx[met]] = False
-    return state
-
-
-def _two_bone_pass(state, limb, point, t, hinge_axis):
-    """One closed-form pass of ``solve_limb`` over every frame of ``state``, targets
-    ``t (G, 3)``; returns (G,) bool, the frames whose point is now on target (or as near
-    as the limb reaches)."""
-    skel = state.skel
-    u, m, _ = limb
-    pu, pm = skel.parents[u], skel.parents[m]
-    pts, wp, _ = state.world()
-    Wq = state.world_quats()
-    a, b, c = wp[:, u], wp[:, m], pts[:, point]
-    u1, L1 = _unit(b - a)
-    u2, L2 = _unit(c - b)
-    D = np.linalg.norm(t - a, axis=-1)
-    lo = np.abs(L1 - L2)
-    d = np.clip(D, lo, L1 + L2)
-    cos_beta = np.clip((L1 ** 2 + L2 ** 2 - d ** 2) / np.maximum(2 * L1 * L2, 1e-300), -1.0, 1.0)
-    phi_target = np.pi - np.arccos(cos_beta)
-    n_cur, s = _unit(np.cross(u1, u2))
-    if hinge_axis is not None:
-        n_ref = quat.rotate(Wq[:, u], np.asarray(hinge_axis, dtype=float))
-    else:
-        # Any axis across the upper bone for a straight limb with no known hinge.
-        n_ref = np.cross(u1, np.where(np.abs(u1[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]]))
-    n_ref = n_ref - np.sum(n_ref * u1, axis=-1, keepdims=True) * u1
-    n_ref, _ = _unit(n_ref)
-    use_cur = s > STRAIGHT_SINE
-    if hinge_axis is not None:
-        use_cur &= np.sum(n_cur * n_ref, axis=-1) > 0
-    n = np.where(use_cur[:, None], n_cur, n_ref)
-    phi_cur = np.arctan2(np.sum(np.cross(u1, u2) * n, axis=-1), np.sum(u1 * u2, axis=-1))
-    knee = quat.exp((phi_target - phi_cur)[:, None] * n)
-    c1 = b + quat.rotate(knee, c - b)
-    swing = _arc(c1 - a, t - a)
-    # Swivel about the root->target axis: keep the knee nearest its current place.
-    k, _ = _unit(t - a)
-    b1 = quat.rotate(swing, b - a)
-    p1 = b1 - np.sum(b1 * k, axis=-1, keepdims=True) * k
-    p0 = (b - a) - np.sum((b - a) * k, axis=-1, keepdims=True) * k
-    ok = (np.linalg.norm(p1, axis=-1) > 1e-9 * (L1 + 1e-300)) & (np.linalg.norm(p0, axis=-1) > 1e-9 * (L1 + 1e-300))
-    psi = np.where(ok, np.arctan2(np.sum(k * np.cross(p1, p0), axis=-1), np.sum(p1 * p0, axis=-1)), 0.0)
-    turn = quat.mul(quat.exp(psi[:, None] * k), swing)
-    Wm_new = quat.mul(knee, Wq[:, m])
-    Wu_new = quat.mul(turn, Wq[:, u])
-    # Local rotations: mid's parent frame turns with the upper joint when pm == u.
-    if pm == u:
-        state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, u]), Wm_new))
-    else:
-        state.R[:, m] = quat.normalize(quat.mul(quat.conj(Wq[:, pm]), Wm_new))
-    par_q = quat.identity((len(a),)) if pu < 0 else Wq[:, pu]
-    state.R[:, u] = quat.normalize(quat.mul(quat.conj(par_q), Wu_new))
-    state.touch()
-    pts, _, _ = state.world()
-    return np.linalg.norm(pts[:, point] - t, axis=-1) <= 1e-12 * (L1 + L2 + 1.0) + np.maximum(D - (L1 + L2), 0)
-
-
 def _errors(state, points, targets, orients, chains=None):
     """Position errors (G, K) (0 where no position) and orientation errors (G, K) radians."""
     pts, _, _ = state.world()
-    pos_err = np.where(np.isnan(targets[..., 0]), 0.0, np.linalg.norm(np.nan_to_num(targets) - pts[:, points], axis=-1))
+    pos_err = np.where(np.isnan(targets[..., 0]), 0.0, quat.norm(np.nan_to_num(targets) - pts[:, points]))
     ori_err = np.zeros_like(pos_err)
     if not np.all(np.isnan(orients)):
-        Wq = state.world_quats()
         J = state.skel.num_joints
+        Wq = state.world_quats([p for p in points if p < J])
         for i, p in enumerate(points):
             if p < J and not np.all(np.isnan(orients[:, i, 0])):
                 ori_err[:, i] = np.nan_to_num(quat.angle_between(Wq[:, p], orients[:, i]))
@@ -444,9 +375,9 @@ def _torso_rows(st, roles, goal, settings):
         col = np.maximum(col, 0)
         a = wp[:, u]
         end = pts[g, np.asarray(points)[col]]
-        reach = (np.linalg.norm(wp[:, m] - a, axis=-1) + np.linalg.norm(end - wp[:, m], axis=-1)) * (1 - REACH_SLACK)
+        reach = (quat.norm(wp[:, m] - a) + quat.norm(end - wp[:, m])) * (1 - REACH_SLACK)
         dvec = targets[g, col] - a
-        uhat, dist = _unit(dvec)
+        uhat, dist = unit(dvec)
         over = on & (dist > reach)
         ratio = np.where(over, reach / np.maximum(dist, 1e-300), 1.0)
         w = np.where(on, weights[g, col], 0.0)[:, None]
@@ -465,7 +396,7 @@ def _torso_rows(st, roles, goal, settings):
         rows += 3 * on
     ori_cols = [i for i in range(len(points)) if roles.ori_torso[:, i].any()]
     if ori_cols:
-        Wq = st.world_quats()
+        Wq = st.world_quats([points[i] for i in ori_cols])
         for i in ori_cols:
             p = points[i]
             w = np.where(roles.ori_torso[:, i], weights[:, i], 0.0)[:, None] * settings.length
@@ -504,7 +435,7 @@ def _iterate(state, roles, goal, settings, source_rotations, hinges):
         on = roles.ori_limb[:, i]
         p = points[i]
         par = skel.parents[p]
-        Wq = state.world_quats()
+        Wq = state.world_quats([max(par, 0)])
         pq = quat.identity((len(Wq),)) if par < 0 else Wq[:, par]
         state.R[on, p] = quat.normalize(quat.mul(quat.conj(pq[on]), orients[on, i]))
         state.touch()
@@ -564,7 +495,9 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     # The world transforms the solve reads: the chains of its points (End Sites' joints).
     joints = ancestors(skel.parents, [p if p < skel.num_joints else skel.end_site_parents[p - skel.num_joints]
                                       for p in points])
-    pos_err, ori_err = _errors(_State(skel, T, R, joints), points, targets, orients)
+    prev = _State(skel, T, R, joints)  # the last state solved and its frames (its FK reused)
+    prev_idx = np.arange(len(T))
+    pos_err, ori_err = _errors(prev, points, targets, orients)
     best_score = np.maximum(pos_err.max(axis=1, initial=0), ori_err.max(axis=1, initial=0) * L)
     best = [T.copy(), R.copy(), pos_err, ori_err]
     live = np.ones(len(T), dtype=bool)  # every frame takes at least one round
@@ -572,7 +505,9 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
         idx = np.flatnonzero(live)
         if not len(idx):
             break
-        state = _State(skel, T[idx], R[idx], joints)
+        at = np.minimum(np.searchsorted(prev_idx, idx), len(prev_idx) - 1)
+        # The frames still live are some of the last round's, at their poses there.
+        state = prev.rows(at) if (prev_idx[at] == idx).all() else _State(skel, T[idx], R[idx], joints)
         src = None if source_rotations is None else source_rotations[idx]
         _iterate(state, roles.take(idx), filled.take(idx), settings.frames(idx), src, hinges)
         T[idx], R[idx] = state.T, state.R
@@ -583,6 +518,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
             b[idx[better]] = new[better]
         best_score[idx] = np.minimum(score, best_score[idx])
         live[idx] = ~((best[2][idx] <= settings.tolerance) & (best[3][idx] <= settings.orientation_tolerance)).all(axis=1)
+        prev, prev_idx = state, idx
     return tuple(best)
 
 
@@ -612,14 +548,17 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
         oq = np.full((len(rows), K, 4), np.nan)
         wt = np.ones((len(rows), K))
         slot = {p: i for i, p in enumerate(pts)}
-        for r, g in enumerate(rows):
-            for c in frame_constraints[g]:
-                i = slot[c.point]
-                wt[r, i] = c.weight
-                if c.position is not None:
-                    tg[r, i] = c.position
-                if c.orientation is not None:
-                    oq[r, i] = quat.normalize(np.asarray(c.orientation, dtype=float))
+        # One fancy-indexed write per field (one constraint per point and frame here).
+        cs = [(r, slot[c.point], c) for r, g in enumerate(rows) for c in frame_constraints[g]]
+        if cs:
+            wt[[r for r, _, _ in cs], [i for _, i, _ in cs]] = [c.weight for _, _, c in cs]
+        at = [(r, i, c.position) for r, i, c in cs if c.position is not None]
+        if at:
+            tg[[r for r, _, _ in at], [i for _, i, _ in at]] = np.array([p for _, _, p in at], dtype=float)
+        at = [(r, i, c.orientation) for r, i, c in cs if c.orientation is not None]
+        if at:
+            oq[[r for r, _, _ in at], [i for _, i, _ in at]] = quat.normalize(
+                np.array([q for _, _, q in at], dtype=float))
         src = None if source_rotations is None else source_rotations[rows]
         Tg, Rg, pe, oe = solve_batch(skel, T[rows], R[rows], Goal(pts, tg, oq, wt), settings.frames(rows), src,
                                      limbs, hinges)
