@@ -218,3 +218,11 @@ def test_formats_imports_inside_functions_only_what_stays_lazy():
                     mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or "."]
                     found.update((name, m.split(".")[0] if m[0] != "." else m) for m in mods)
     assert {m for _, m in found} <= lazy, sorted(found)
+
+
+def test_every_package_is_installed():
+    # A plain (non-editable) install ships only the packages pyproject.toml lists.
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    assert listed == PACKAGES
