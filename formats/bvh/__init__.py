@@ -5,19 +5,19 @@ modules of one job each, so that a change to reading cannot disturb the bytes wr
 and the numeric fast path can be changed without touching the grammar. Where each part
 lives:
 
-- ``bvh_read``: ``read_bvh`` and ``parse_bvh``, the HIERARCHY and the MOTION header,
+- ``bvh.read``: ``read_bvh`` and ``parse_bvh``, the HIERARCHY and the MOTION header,
   the Motion built from them (what a read accepts: its module doc).
-- ``bvh_block``: the MOTION block's values, by the fast paths or, for a fault, the
+- ``bvh.block``: the MOTION block's values, by the fast paths or, for a fault, the
   checked path that names its line; the value bounds.
-- ``bvh_decimals``: ``decimal_tokens``, plain decimals to floats by SWAR arithmetic.
-- ``bvh_syntax``: what reader and writer agree a BVH text is (tokens, what a joint name
+- ``bvh.decimals``: ``decimal_tokens``, plain decimals to floats by SWAR arithmetic.
+- ``bvh.syntax``: what reader and writer agree a BVH text is (tokens, what a joint name
   may not hold, the words that end the header, ``MAX_ANGLE``) and the header's tokens.
-- ``bvh_write``: ``write_bvh``, ``format_bvh``, ``format_frame_time`` and
+- ``bvh.write``: ``write_bvh``, ``format_bvh``, ``format_frame_time`` and
   ``fixed6_lines`` (what is written and refused: its module doc).
 
 ``channel_values`` (``formats.channels``) is here too, as it always was. A setting is
 read where it lives, so a test that changes one (``_BLOCK_BYTES``, ``_TEXT_ROWS``) sets
-it on ``bvh_block`` or ``bvh_write``.
+it on ``bvh.block`` or ``bvh.write``.
 """
 
 from mocapfit.formats.channels import channel_values

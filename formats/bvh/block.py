@@ -1,5 +1,5 @@
 """The MOTION block's channel values, after the header: converted to floats by
-vectorised numpy (plain decimals by ``bvh_decimals.decimal_tokens``, anything else by
+vectorised numpy (plain decimals by ``bvh.decimals.decimal_tokens``, anything else by
 loadtxt) and checked for shape with byte-level array operations, never a Python loop
 per line. Only when the fast paths decline does the checked path look line by line
 for the fault, to name its line."""

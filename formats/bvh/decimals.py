@@ -7,7 +7,7 @@ as in simdjson's parse_eight_digits), vectorised over tokens: the mantissa is an
 integer below 10^15 and the divisor an exact power of ten, so one IEEE division gives
 the correctly rounded double, bit for bit what float() gives. Longer decimals go by
 float() one by one; anything else (exponents, '+', 'nan') returns None and numpy's
-loadtxt takes over (``bvh_block``). (numpy defines a shift by 64 or more as giving 0,
+loadtxt takes over (``bvh.block``). (numpy defines a shift by 64 or more as giving 0,
 which the alignment shifts below rely on for empty digit runs.)
 """
 

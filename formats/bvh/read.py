@@ -5,8 +5,8 @@ Any file either becomes a Motion meeting ``validate.check_motion`` (at least one
 frame time 1e-4..10 s, lengths within ±1e9 units, Euler angles within ±1e6 degrees,
 names without control characters, joints nested at most MAX_DEPTH levels) or raises one ``InputError``
 naming the file and line. The header's tokens (keywords case-insensitive, any
-whitespace, line endings CR/LF/CRLF/mixed) come from ``bvh_syntax``, the MOTION block's
-values from ``bvh_block``. Position channels on a joint replace its OFFSET for that
+whitespace, line endings CR/LF/CRLF/mixed) come from ``bvh.syntax``, the MOTION block's
+values from ``bvh.block``. Position channels on a joint replace its OFFSET for that
 frame, as Blender reads them (``channels.build_motion``).
 """
 

@@ -4,7 +4,7 @@ Each joint keeps its channel order and End Sites; numbers get six decimals (half
 millionth of a unit at most); Euler triples follow ``Motion.euler_hint`` where the
 reader left one, else stay continuous over frames. Output is deterministic, and a
 motion whose text would not read back (non-finite or out-of-bound values, no frames,
-names that do not tokenise back: the rules of ``bvh_syntax``) is refused with a
+names that do not tokenise back: the rules of ``bvh.syntax``) is refused with a
 MocapfitError before any file is made. The MOTION text is made a block of frames at a
 time and streamed to the file, so the whole of it is never in memory.
 """

@@ -4,24 +4,24 @@ The public face of USD support: callers import from here, and the work is done i
 modules of one job each, so that a change to reading cannot disturb the bytes written
 and the export child's protocol sits in one place. Where each part lives:
 
-- ``usd_layout``: the prim paths, customData key, channel-values attribute and format
+- ``usd.layout``: the prim paths, customData key, channel-values attribute and format
   version that the writer and the reader share.
-- ``usd_build``: ``build_stage`` (the stage written, described in its module doc) and
+- ``usd.build``: ``build_stage`` (the stage written, described in its module doc) and
   ``joint_paths``.
-- ``usd_export``: ``write_usd``, the export in this process or by a child process
+- ``usd.export``: ``write_usd``, the export in this process or by a child process
   (``_call_in_child`` / ``_child_main``, stoppable by SIGTERM and Ctrl-C) and
   ``check_written``.
-- ``usd_inspect``: ``list_skeletons`` (and the skeleton table a read selects from),
+- ``usd.inspect``: ``list_skeletons`` (and the skeleton table a read selects from),
   ``validate_usd``.
-- ``usd_read``: ``read_usd``, the lossless and generic readings, local transforms from
+- ``usd.read``: ``read_usd``, the lossless and generic readings, local transforms from
   UsdSkel's world transforms (what a read accepts: its module doc).
-- ``usd_checks``: the checks of what a stage holds before it is used, the frame times
+- ``usd.checks``: the checks of what a stage holds before it is used, the frame times
   and the read bounds (``READ_MAX_FRAMES``, ``READ_MAX_JOINT_FRAMES``), our customData.
-- ``usd_pxr``: the lazy pxr import, opening a stage, USD's diagnostics kept off the
+- ``usd.pxr``: the lazy pxr import, opening a stage, USD's diagnostics kept off the
   terminal, values from a file as message text.
 
 The constants below are the same objects as in their modules, for reading. The export
-child's tunables (``usd_export.IN_PROCESS_EXPORT_SECONDS``) are not re-exported: a
+child's tunables (``usd.export.IN_PROCESS_EXPORT_SECONDS``) are not re-exported: a
 setting is read where it lives, and a copy here would take a change without effect.
 """
 

@@ -18,7 +18,7 @@ are stored exactly as whole numbers, frame 0's value x 10^d and then each frame'
 change from the one before (customData ``channelDecimals`` = d), which ``.usdc``
 compresses: cmu_01_01 is 3.26 MB against 4.81 MB with the doubles themselves.
 
-Kept apart from the export (``formats.usd_export``) because the export child process
+Kept apart from the export (``formats.usd.export``) because the export child process
 builds the same stage: one function makes the bytes, wherever it runs.
 """
 

@@ -1,6 +1,6 @@
 """What a stage holds, without reading a motion from it: its Skeleton prims (which one
 ``read_usd`` takes, and why the others are unreadable) and what USD's own validators
-say. ``formats.usd_read`` selects from the same table, so the listing and the read
+say. ``formats.usd.read`` selects from the same table, so the listing and the read
 agree on which skeleton is read."""
 
 from pathlib import Path

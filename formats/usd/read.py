@@ -20,8 +20,8 @@ raw data is checked before UsdSkel computes with it (UsdSkel quietly takes the r
 pose for an animation array of the wrong length and passes NaN on), the number of
 frames is bounded before any is made, and what USD itself prints is kept off stderr.
 
-The checks live in ``formats.usd_checks``, the skeleton table in ``formats.usd_inspect``,
-USD's diagnostics in ``formats.usd_pxr``; this module turns checked data into a motion.
+The checks live in ``formats.usd.checks``, the skeleton table in ``formats.usd.inspect``,
+USD's diagnostics in ``formats.usd.pxr``; this module turns checked data into a motion.
 """
 
 import warnings

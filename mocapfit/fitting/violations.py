@@ -135,7 +135,7 @@ def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES):
 
 def source_peak(motion, near=None, reach_seconds=POP_WINDOW_SECONDS):
     """(peak, calibration): a source clip's largest joint acceleration (file units/s²)
-    beyond its leading calibration pose (``carriage.calibration_frames``, looked for in
+    beyond its leading calibration pose (``carriers.calibration_frames``, looked for in
     its first ``fitter.MEASURE_FRAMES`` frames as the fitter does: CMU's T-pose frame 0,
     whose jump into the motion is no measure of what the motion does), and how many
     frames that pose is. near: None (the whole clip), or frames (ints) the peak is

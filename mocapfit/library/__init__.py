@@ -5,32 +5,32 @@ transitions; docs/library.md is the guide. This module is the public API; each j
 its own module, all pure numpy/scipy and the standard library's ``sqlite3`` (a
 database, not a motion file format: the core still reads no mocap files itself):
 
-- ``library_tags``: tags and words of a clip's path (:func:`path_tags`,
+- ``library.tags``: tags and words of a clip's path (:func:`path_tags`,
   :func:`canonical_tag`, :func:`clip_matches`, :func:`known_tags`);
-- ``library_motion``: tags of a clip's frames measured from the body, per 0.1 s window
+- ``library.motion``: tags of a clip's frames measured from the body, per 0.1 s window
   (``MOTION_TAGS``: idle, walk, run, turn-left, turn-right, hop, jump, start, stop,
   crouch, kneel, crawl; :func:`motion_tracks`, :func:`tag_runs`);
-- ``library_features``: per clip, at ``FEATURE_RATE`` (10 Hz) from its first frame after
+- ``library.features``: per clip, at ``FEATURE_RATE`` (10 Hz) from its first frame after
   any calibration pose, the body's joints in a canonical frame (Y up, floor at 0,
   lengths in body heights) with their velocities, and a heading-invariant pose vector
   per window of ``WINDOW_SAMPLES`` samples (:func:`clip_features`); the skeleton
   signature that says which clips are compatible (:func:`skeleton_signature`: structure,
   handedness, units class) and the body proportions compared within it
   (:func:`proportions`, :func:`proportions_match`);
-- ``library_candidates``: per signature and per tag, a ``scipy.spatial.cKDTree`` over
+- ``library.candidates``: per signature and per tag, a ``scipy.spatial.cKDTree`` over
   the entry windows finds each window's nearest entries, scored with the stitch's own
   cost (:func:`search_transitions`: columns, in chunks, :class:`SearchOptions`;
   :func:`find_transitions`, :func:`window_costs`);
-- ``library_store``: the SQLite file, ``SCHEMA`` (its documentation) and
+- ``library.store``: the SQLite file, ``SCHEMA`` (its documentation) and
   ``SCHEMA_VERSION``, and :class:`Library`, its reader;
-- ``library_index``: :func:`build_index` (:class:`IndexOptions`), incremental, one transaction; reading files
+- ``library.index``: :func:`build_index` (:class:`IndexOptions`), incremental, one transaction; reading files
   is the caller's (``read(path) -> Motion``, run by the caller's ``map``);
-- ``library_sequence``: "walk:3s, turn-left:90deg, walk/happy:10m" -> [Segment]
+- ``library.sequence``: "walk:3s, turn-left:90deg, walk/happy:10m" -> [Segment]
   (:func:`parse_sequence`);
-- ``library_plan``: a sequence -> a lowest-cost path through the index, its frames
+- ``library.plan``: a sequence -> a lowest-cost path through the index, its frames
   carrying their tags, in one style and by one performer where possible, no frame
   played twice (:func:`plan_sequence`, :class:`Weights`);
-- ``library_stitch``: one ``stitch.stitch`` call joins the plan's pieces, each junction
+- ``library.stitch``: one ``stitch.stitch`` call joins the plan's pieces, each junction
   re-searched by the stitch within ``refine_seconds`` of the planned frames
   (:func:`stitch_plan`).
 

@@ -33,7 +33,7 @@ def read_clip(item):
     regular file, too large or changed while it was read. Never raises for a bad file
     (even for a reader's internal error on it); KeyboardInterrupt and SystemExit pass.
     ``read`` is ``read(path, data)`` (parses the bytes hashed) or ``read(path)``
-    (``library_store.parse_snapshot``)."""
+    (``library.store.parse_snapshot``)."""
     path, read, max_bytes = (*item, MAX_FILE_BYTES)[:3]
     stamp = None
     try:
@@ -92,7 +92,7 @@ class IndexOptions:
     """``k`` transitions kept per clip, exit window of ``window_seconds`` and target tag;
     only regular files of at most ``max_bytes`` are read; ``lock_timeout`` seconds to
     wait for another index writing the library; ``jobs`` threads search the transitions
-    (``library_candidates.SearchOptions``)."""
+    (``library.candidates.SearchOptions``)."""
 
     k: int = 4
     window_seconds: float = 1.0

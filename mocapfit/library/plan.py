@@ -134,7 +134,7 @@ def plan_sequence(library, sequence, options=None, **overrides):
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
     path word by the whole clip; walk, run and idle segments never play turning frames
     unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of
-    take-off and landing around the flight, ``library_motion.playable_samples``), of its style if it names one, joined by the index's
+    take-off and landing around the flight, ``library.motion.playable_samples``), of its style if it names one, joined by the index's
     transitions. Amounts: seconds within ``tolerance`` (default one gait cycle, at most a
     quarter of the duration), degrees
     within TURN_TOLERANCE_DEG, metres within DISTANCE_TOLERANCE (the clips' units: the

@@ -682,7 +682,7 @@ def _store_motion(db, cid, feat, replace):
 
 
 def store_transitions(db, feats, kept):
-    """Insert the kept transitions ``kept`` (``library_candidates.Kept``) among the clips
+    """Insert the kept transitions ``kept`` (``library.candidates.Kept``) among the clips
     of ``feats`` ({clip id: ClipFeatures}) as ``transitions`` rows, in their order (file
     frames and seconds of both clips, as ``ClipFeatures.sample_frame``/``sample_time``)."""
     if not len(kept):
