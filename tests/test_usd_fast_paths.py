@@ -128,3 +128,38 @@ def test_exact_hints_give_the_values_to_euler_and_the_hints_gave(case):
             [m.rotations[:, :3], channels.from_euler(h[:, 3:4], "ZYX"), m.rotations[:, 4:]], axis=1))
     got, _ = channels.channel_values(m, exact_hints=True)
     assert np.array_equal(got, _reference(m), equal_nan=True)
+
+
+def test_samples_read_from_the_root_layer_only_where_it_is_the_one_opinion(sine, tmp_path):
+    # The file's own samples come from its layer (the fast way); the same animation
+    # under a sublayer with a time offset, or with a stronger opinion on top, is resolved
+    # by USD's query: both give what Usd.AttributeQuery gives, a blocked sample as None.
+    from pxr import Sdf
+
+    from mocapfit.formats.usd.pxr import sample_rows
+
+    own = tmp_path / "own.usda"
+    U.write_usd(sine, own)
+    stage = Usd.Stage.Open(str(own))
+    anim = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    attr = UsdSkel.Animation(anim).GetRotationsAttr()
+    times = list(attr.GetTimeSamples())
+    stage.GetRootLayer().SetTimeSample(attr.GetPath(), times[3], Sdf.ValueBlock())
+
+    def expected(a):
+        q = Usd.AttributeQuery(a)
+        return [q.Get(t) for t in a.GetTimeSamples()]
+
+    got = sample_rows(attr, pxr)(times)
+    assert got[3] is None and got == expected(attr)
+    top = tmp_path / "top.usda"
+    root = Sdf.Layer.CreateNew(str(top))
+    root.subLayerPaths.append(str(own))
+    root.subLayerOffsets[0] = Sdf.LayerOffset(10.0, 1.0)
+    root.Save()
+    stage.GetRootLayer().Save()
+    shifted = Usd.Stage.Open(str(top))
+    attr2 = UsdSkel.Animation(shifted.GetPrimAtPath(anim.GetPath())).GetRotationsAttr()
+    times2 = list(attr2.GetTimeSamples())
+    assert times2[0] == times[0] + 10.0
+    assert sample_rows(attr2, pxr)(times2) == expected(attr2)

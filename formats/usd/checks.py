@@ -14,7 +14,7 @@ from mocapfit.formats.channels import CHANNEL_NAMES
 from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_frame_time, check_lengths
 
 from .layout import CUSTOM_KEY, FORMAT_VERSION, MAX_DECIMALS
-from .pxr import fetch_text, show, show_tc, typed
+from .pxr import fetch_text, sample_rows, show, show_tc, typed
 
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
 # apart (time codes 1, 2 and 1e6) or a huge frame rate would otherwise resample without
@@ -124,7 +124,7 @@ def check_animation(anim_prim, path, pxr, keep_for=None):
     for a, name, bound, vt_type in zip(attrs, ANIMATION_ATTRS, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
                                        (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
         field = f"{where}.{name}"
-        query = pxr.Usd.AttributeQuery(a)  # (finds where the values come from once, not per sample)
+        read_rows = sample_rows(a, pxr)  # (finds where the values come from once, not per sample)
         times = list(a.GetTimeSamples()) or [None]
         # Samples a block at a time (the arrays of a long animation, twice over, were
         # hundreds of MB) unless they are kept; every sample's type and length is
@@ -134,7 +134,7 @@ def check_animation(anim_prim, path, pxr, keep_for=None):
         blocks = []
         for b0 in range(0, len(times), _SAMPLE_BLOCK):
             block = times[b0:b0 + _SAMPLE_BLOCK]
-            rows = [query.Get()] if block == [None] else [query.Get(t) for t in block]
+            rows = read_rows(block)
             values = stacked(rows, vt_type, n)  # (S, n, 3 or 4), float32 or float16
             for t, v in zip(block, rows if values is None else ()):
                 if not isinstance(v, vt_type):

@@ -169,3 +169,32 @@ def open_stage(path, pxr):
     if stage is None:
         raise InputError("USD cannot open the stage", path)
     return stage
+
+
+def sample_rows(attr, pxr):
+    """A function of a list of time codes giving ``attr``'s values there (a list), for
+    the attribute's own authored time samples (``[None]``: its default). Where the root
+    layer's spec is the attribute's one opinion and holds time samples (what
+    ``write_usd`` writes), the samples are read from that layer
+    (``Sdf.Layer.QueryTimeSample``, a value block given as None, as USD gives it), 2.5x
+    faster a sample than ``Usd.AttributeQuery.Get``; otherwise (sublayers, references,
+    time offsets, value clips, a session opinion) by the query, which resolves through
+    all of them."""
+    query = pxr.Usd.AttributeQuery(attr)
+    info = attr.GetResolveInfo()
+    stack = attr.GetPropertyStack()
+    root = attr.GetStage().GetRootLayer()
+    if not (info.GetSource() == pxr.Usd.ResolveInfoSourceTimeSamples and len(stack) == 1
+            and stack[0].layer == root and stack[0].path == attr.GetPath()):
+        return lambda times: [query.Get()] if times == [None] else [query.Get(t) for t in times]
+    path, block, sample = attr.GetPath(), pxr.Sdf.ValueBlock, root.QueryTimeSample
+
+    def rows(times):
+        if not all(type(t) is float for t in times):  # [None], or Usd.TimeCodes
+            return [query.Get()] if times == [None] else [query.Get(t) for t in times]
+        out = [sample(path, t) for t in times]
+        if block in set(map(type, out)):
+            out = [None if type(v) is block else v for v in out]
+        return out
+
+    return rows

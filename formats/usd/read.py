@@ -40,7 +40,9 @@ from mocapfit.validate import check_motion
 from .checks import check_animation, check_joint_paths, check_rest, check_transforms, custom_data, frame_times, stacked
 from .inspect import select_skeleton, skeleton_table
 from .layout import CUSTOM_KEY, DEFAULT_METERS_PER_UNIT, VALUES_ATTR
-from .pxr import fetch_text, load_pxr, one_line, open_stage, show, show_tc, typed, usd_messages, usd_quiet
+from .pxr import (
+    fetch_text, load_pxr, one_line, open_stage, sample_rows, show, show_tc, typed, usd_messages, usd_quiet
+)
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 
@@ -170,8 +172,7 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, p
     except MocapfitError:
         return None
     C = sum(len(c) for c in skel.channels)
-    query = pxr.Usd.AttributeQuery(attr)
-    rows = [query.Get(t) for t in times]  # (a float time or a Usd.TimeCode)
+    rows = sample_rows(attr, pxr)(times)  # (float times or Usd.TimeCodes)
     values = stacked(rows, pxr.Vt.DoubleArray, C)  # (F, C)
     for t, v in zip(times, rows if values is None else ()):
         if not (isinstance(v, pxr.Vt.DoubleArray) and len(v) == C):
