@@ -208,7 +208,7 @@ def prepared_bodies(clips, res, ft):
     for k, c in enumerate(clips):
         m, first = prepare(carriage(c)[0], 0, ft)
         m = m.replace(frame_time=ft)
-        if res.clips[k].get("retargeted"):
+        if res.clips[k].retargeted:
             m = retarget(m, out[0][0]).motion.replace(frame_time=ft, meters_per_unit=c.meters_per_unit,
                                                       up_axis=c.up_axis)
         out.append((m, first))
@@ -216,11 +216,9 @@ def prepared_bodies(clips, res, ft):
 
 
 def transforms(res, up):
-    """Each clip's ground transform onto the output, from the report."""
+    """Each clip's ground transform onto the output (the transitions' alignments)."""
     t = [GroundTransform(0.0, np.zeros(3), up)]
-    for tr in res.transitions:
-        a = tr["alignment"]
-        t.append(GroundTransform(np.radians(a["theta_degrees"]), np.array(a["offset"]), "XYZ".index(a["up_axis"])))
+    t += [tr.alignment.transform() for tr in res.transitions]
     return t
 
 
@@ -245,24 +243,24 @@ class Timeline:
         self.mask = np.zeros((F, len(self.feet)), bool)
         self.switch, self.switch_steps = [], []
         for s in res.segments:
-            k = s["clip"]
-            src = np.arange(s["src_start"], s["src_end"]) - sources[k][1]
-            o = slice(s["out_start"], s["out_end"])
+            k = s.clip
+            src = np.arange(s.src_start, s.src_end) - sources[k][1]
+            o = slice(s.out_start, s.out_end)
             self.a[o] = self.b[o] = self.dom[o] = pos[k][src]
             self.mask[o] = masks[k][src]
         for t in res.transitions:
-            ka, kb = t["from_clip"], t["to_clip"]
-            n = t["out_end"] - t["out_start"]
-            o = slice(t["out_start"], t["out_end"])
-            ia = np.arange(n) + t["a_frame"] - sources[ka][1]
-            ib = np.arange(n) + t["b_frame"] - sources[kb][1]
+            ka, kb = t.from_clip, t.to_clip
+            n = t.out_end - t.out_start
+            o = slice(t.out_start, t.out_end)
+            ia = np.arange(n) + t.a_frame - sources[ka][1]
+            ib = np.arange(n) + t.b_frame - sources[kb][1]
             self.a[o], self.b[o] = pos[ka][ia], pos[kb][ib]
             bdom = smootherstep((np.arange(n) + 1.0) / (n + 1.0)) >= 0.5
             self.dom[o] = np.where(bdom[:, None, None], self.b[o], self.a[o])
             self.mask[o] = np.where(bdom[:, None], masks[kb][ib], masks[ka][ia])
             p = int(np.argmax(bdom)) if bdom.any() else n
-            self.switch.append(t["out_start"] + p)
-            jb = t["b_frame"] - sources[kb][1] + p
+            self.switch.append(t.out_start + p)
+            jb = t.b_frame - sources[kb][1] + p
             step = pos[kb][jb, self.feet] - pos[kb][max(jb - 1, 0), self.feet]
             self.switch_steps.append(np.linalg.norm(step, axis=-1))
 
@@ -364,7 +362,7 @@ def run_case(kind, label, clips, kw, units, same, methods):
     devs = {m: tl.deviation(o) for m, o in outs.items()}
     union = np.flatnonzero(np.any([d > CHANGED * height for d in devs.values()], axis=0))
     t = ref.transitions[0]
-    identity = same is not None and t["a_frame"] == t["b_frame"] + same
+    identity = same is not None and t.a_frame == t.b_frame + same
     rows = []
     for method, res in results.items():
         peak, slide, src_slide, drift, plants = judge(tl, outs[method], union, body.num_joints, source_peak,
@@ -375,7 +373,7 @@ def run_case(kind, label, clips, kw, units, same, methods):
         outside[lo:hi] = False
         row = {
             "kind": kind, "pair": label, "method": method, "fps": res.motion.nominal_fps,
-            "a_frame": t["a_frame"], "b_frame": t["b_frame"], "changed": int(np.count_nonzero(dev > CHANGED * height)),
+            "a_frame": t.a_frame, "b_frame": t.b_frame, "changed": int(np.count_nonzero(dev > CHANGED * height)),
             "judged": int(len(union)), "peak": peak, "err_mm": constraint_error_mm(res, units),
             "drift_pct": drift, "plants": plants, "slide": slide, "src_slide": src_slide,
             "ident": float(dev.max() / height) if identity else None,

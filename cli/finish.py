@@ -75,8 +75,7 @@ def _thumbnail(res, path, out):
     from .render import write_thumbnail
 
     t = res.transitions[0]
-    held = [Contact(c["point"], c["start"], c["end"], np.asarray(c["position"]))
-            for c in res.contacts if c["kind"] == "held"]
-    hi = (t["out_start"], max(t["out_end"], t["out_start"] + 1))
+    held = [Contact(c.point, c.start, c.end, np.asarray(c.position)) for c in res.contacts if c.kind == "held"]
+    hi = (t.out_start, max(t.out_end, t.out_start + 1))
     return write_thumbnail(path, [res.motion], out=out, labels=[f"stitch ({res.method})"], highlight=hi,
                            contacts=held)

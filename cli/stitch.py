@@ -100,13 +100,13 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=DEFAULTS.blend_se
         rep["inputs"] = [str(p) for p in inputs]
         rep["units"]["assumed"] = how
         for c in res.clips:
-            if c.get("retargeted"):
-                log(f"clip {c['clip']} ({inputs[c['clip']]}): {c['retargeted']}")
+            if c.retargeted:
+                log(f"clip {c.clip} ({inputs[c.clip]}): {c.retargeted}")
         for t in res.transitions:
-            log(f"transition clip {t['from_clip']} frame {t['a_frame']} -> clip {t['to_clip']} frame "
-                f"{t['b_frame']}: output frames [{t['out_start']}, {t['out_end']}) "
-                f"(pose match rms {t['match_rms_pct_height']:.2f}% of body height)"
-                + (f"; {t['note']}" if t.get("note") else ""))
+            log(f"transition clip {t.from_clip} frame {t.a_frame} -> clip {t.to_clip} frame "
+                f"{t.b_frame}: output frames [{t.out_start}, {t.out_end}) "
+                f"(pose match rms {t.match_rms_pct_height:.2f}% of body height)"
+                + (f"; {t.note}" if t.note else ""))
         mo = rep["metrics"]["output"]
         line = (f"{method}: {res.motion.num_frames} frames, {len(res.constraints)} constraints, "
                 f"max error {mo.get('max_constraint_error_mm', float('nan')):.3f} mm, "

@@ -7,6 +7,7 @@ every joint turning at its own constant angular velocity, q_j(t) = q_j(0) · exp
 (the displacement convention's right-multiplied rotation vector).
 """
 
+from dataclasses import replace
 from fractions import Fraction
 
 import numpy as np
@@ -115,7 +116,7 @@ def test_identity_join_returns_the_clip(method):
     res = stitch([m, m], trim_start=1, at=[(k, k)], method=method, meters_per_unit=CMU_MPU)
     src = m[1:]
     assert res.motion.num_frames == src.num_frames
-    assert res.transitions[0]["out_end"] - res.transitions[0]["out_start"] == 30
+    assert res.transitions[0].out_end - res.transitions[0].out_start == 30
     np.testing.assert_allclose(res.motion.world_positions(), src.world_positions(), atol=1e-12)
     assert same_pose(res.motion, src) < 1e-12
 
@@ -210,15 +211,21 @@ def _stitched(method):
     return _cache[key]
 
 
+def cut(res):
+    """A stitch's transitions without their measures: where and how it cut."""
+    return [replace(t, measures=None) for t in res.transitions]
+
+
 def test_methods_share_cut_timeline_and_report_shape():
     assert METHODS == ("warp", "crossfade", "inertialize", "dead-blend")
     res = {m: _stitched(m) for m in METHODS}
     ref = res["crossfade"]
     t = ref.transitions[0]
-    s, e = t["out_start"], t["out_end"]
+    s, e = t.out_start, t.out_end
     for m, r in res.items():
         assert r.method == m
-        assert r.segments == ref.segments and r.transitions == ref.transitions
+        # the same cut: the transitions but their own measures, which differ by method
+        assert r.segments == ref.segments and cut(r) == cut(ref)
         assert r.motion.num_frames == ref.motion.num_frames
         assert set(r.metrics) == {"output", "crossfade", "inertialize", "dead_blend", "cut"}
         assert set(r.to_dict()) == set(ref.to_dict())

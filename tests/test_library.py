@@ -106,7 +106,7 @@ def test_the_index_finds_the_junction_stitch_picks(built):
     res = stitch([walk, run], trim_start=1, method="crossfade", compare=False)
     t = res.transitions[0]
     ft = float(walk.frame_time)
-    a_time, b_time = t["a_frame"] * ft, t["b_frame"] * ft
+    a_time, b_time = t.a_frame * ft, t.b_frame * ft
     # Where stitch looked: A's last 1.5 s before the blend, B's first 1.5 s.
     a_lo = (walk.num_frames - 30 - 180) * ft
     with library.Library(built["db"]) as lib:
@@ -115,7 +115,7 @@ def test_the_index_finds_the_junction_stitch_picks(built):
     best = min(rows, key=lambda r: r["cost"])
     assert abs(best["from_time"] - a_time) <= 0.1 and abs(best["to_time"] - b_time) <= 0.1
     # Its cost is the stitch's pose match (rms in body heights) up to the 10 Hz windows.
-    assert abs(best["cost"] - t["match_rms_pct_height"] / 100) < 0.03
+    assert abs(best["cost"] - t.match_rms_pct_height / 100) < 0.03
 
 
 def test_reindex_reads_only_the_changed_file_and_drops_vanished_ones(built, tmp_path):

@@ -29,6 +29,7 @@ from mocapfit.body.topology import point_name
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.retarget.retargeter import retarget
 from mocapfit.stitch.stitcher import stitch
+from test_stitch import transition_measures
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -86,7 +87,7 @@ def retargeted(layout=None):
 def test_stitch_same_as_the_original(layout):
     ref, res = stitched(), stitched(layout)
     t0, t1 = ref.transitions[0], res.transitions[0]
-    assert abs(t1["a_frame"] - t0["a_frame"]) <= 1 and abs(t1["b_frame"] - t0["b_frame"]) <= 1
+    assert abs(t1.a_frame - t0.a_frame) <= 1 and abs(t1.b_frame - t0.b_frame) <= 1
     n0, n1 = len(ref.constraints), len(res.constraints)
     assert abs(n1 - n0) <= 0.05 * n0
     r0, r1 = ref.metrics["output"]["acceleration_ratio"], res.metrics["output"]["acceleration_ratio"]
@@ -127,6 +128,16 @@ def test_helpers_are_carried_through_unchanged():
     pelvis = rm.world_positions()[:, 1]
     assert np.abs(rm.translations[:, 0, [0, 2]] - pelvis[:, [0, 2]]).max() < 1e-9
     assert np.abs(rm.translations[:, 0, 1]).max() < 1e-9
+
+
+def test_carried_stitch_measures_its_transitions_on_the_output_returned():
+    """A rig with helper roots is stitched on its bodies; its transitions' measures are
+    still over the output as returned (helpers included), bit for bit."""
+    res = stitched("a_root_motion_bone")
+    (peak, n, err), = transition_measures(res)
+    m = res.transitions[0].measures
+    assert (m.peak_acceleration, m.constraints, m.max_constraint_error) == (peak, n, err)
+    assert n == len(res.constraints) > 0 and m.plants_held
 
 
 @pytest.mark.parametrize("layout", ["a_static_root_20m", "a_root_motion_bone", "b_z_up_metres",

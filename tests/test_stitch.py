@@ -87,8 +87,7 @@ def at_rate(path, fps):
 def alignment(res, k):
     if k == 0:
         return GroundTransform(0.0, np.zeros(3), int(res.motion.up_axis or 1))
-    a = res.transitions[k - 1]["alignment"]
-    return GroundTransform(np.radians(a["theta_degrees"]), np.array(a["offset"]), "XYZ".index(a["up_axis"]))
+    return res.transitions[k - 1].alignment.transform()
 
 
 def away_range(res):
@@ -118,17 +117,17 @@ def test_sources_unchanged_away_from_transition(name):
     lo, hi = away_range(res)
     assert tuple(res.changed_frames) == (lo, hi)
     segs = res.segments
-    assert [s["clip"] for s in segs] == [0, 1]
-    assert segs[0]["out_start"] == 0 and segs[-1]["out_end"] == res.motion.num_frames
+    assert [s.clip for s in segs] == [0, 1]
+    assert segs[0].out_start == 0 and segs[-1].out_end == res.motion.num_frames
     t = res.transitions[0]
-    assert segs[0]["out_end"] == t["out_start"] and t["out_end"] == segs[1]["out_start"]
+    assert segs[0].out_end == t.out_start and t.out_end == segs[1].out_start
     minimum = int(round(0.25 * res.motion.fps))
-    assert lo - segs[0]["out_start"] >= minimum  # A frames before the warp
-    assert segs[1]["out_end"] - hi >= minimum  # B frames after it
+    assert lo - segs[0].out_start >= minimum  # A frames before the warp
+    assert segs[1].out_end - hi >= minimum  # B frames after it
     for k, (path, seg) in enumerate(zip((a, b), segs)):
-        src = alignment(res, k).apply(at_rate(path, fps)[seg["src_start"]:seg["src_end"]])
-        out = res.motion[seg["out_start"]:seg["out_end"]]
-        f = np.arange(seg["out_start"], seg["out_end"])
+        src = alignment(res, k).apply(at_rate(path, fps)[seg.src_start:seg.src_end])
+        out = res.motion[seg.out_start:seg.out_end]
+        f = np.arange(seg.out_start, seg.out_end)
         keep = (f < lo) | (f >= hi)
         assert keep.sum() >= minimum
         assert rot_deg(out.rotations[keep], src.rotations[keep]).max() <= MAX_DEG
@@ -143,7 +142,7 @@ def test_plant_constraints_within_1mm(name):
     res = case(name)
     mpu = units_of(CASES[name][0])
     assert len(res.constraints) > 50
-    assert any(c["kind"] == "held" for c in res.contacts)
+    assert any(c.kind == "held" for c in res.contacts)
     pos = res.motion.world_positions(include_end_sites=True)
     names = [c["joint"] for c in res.constraints]
     point = point_index(res.motion.skeleton)
@@ -166,8 +165,8 @@ def _naive_cut(res, name):
     blended frame, no blend; and the frame of the cut."""
     a, b, fps, _ = CASES[name]
     s0, t = res.segments[0], res.transitions[0]
-    A = at_rate(a, fps)[s0["src_start"]:s0["src_end"]]
-    B = alignment(res, 1).apply(at_rate(b, fps)[t["b_frame"]:])
+    A = at_rate(a, fps)[s0.src_start:s0.src_end]
+    B = alignment(res, 1).apply(at_rate(b, fps)[t.b_frame:])
     return A.replace(translations=np.concatenate([A.translations, B.translations]),
                      rotations=np.concatenate([A.rotations, B.rotations]), euler_hint=None), A.num_frames
 
@@ -176,7 +175,7 @@ def _naive_cut(res, name):
 def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     res = case(name)
     a, b, fps, _ = CASES[name]
-    src = [at_rate(p, fps)[1 if fps is None else res.clips[k]["first_file_frame_at_output_rate"]:]
+    src = [at_rate(p, fps)[1 if fps is None else res.clips[k].first_file_frame_at_output_rate:]
            for k, p in enumerate((a, b))]
     # The stitch's own timeline: exact 1/120 s for files that say .0083333 (the output
     # file keeps saying .0083333, as its inputs did).
@@ -189,7 +188,7 @@ def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     # central difference) and the blend window widened by 0.1 s: a pop the warp makes
     # away from the window counts too.
     lo, hi = res.changed_frames
-    out_peak = _peak(res.motion, min(t["out_start"] - margin, lo - 1), max(t["out_end"] + margin, hi + 1), ft)
+    out_peak = _peak(res.motion, min(t.out_start - margin, lo - 1), max(t.out_end + margin, hi + 1), ft)
     assert out_peak / source_peak == pytest.approx(res.metrics["output"]["acceleration_ratio"], rel=1e-9)
     assert out_peak <= 1.5 * source_peak
     # the whole output too: the warp's fade-out adds no pop either
@@ -200,6 +199,46 @@ def test_transition_acceleration_no_pop_and_naive_cut_pops(name):
     assert cut_peak / source_peak == pytest.approx(res.metrics["cut"]["acceleration_ratio"], rel=1e-9)
     assert cut_peak > 1.5 * source_peak  # the check fails on a naive cut ...
     assert cut_peak > 2.0 * out_peak  # ... by far
+
+
+def transition_measures(res):
+    """Each transition's measures computed here from the output alone, as the library
+    split them before the stitch gave them (forward kinematics of the whole output again,
+    the output's frame time as written): per part of the output (split at the midpoints
+    between transitions) the peak joint acceleration over the blend widened by 0.1 s and
+    the changed frames of its part, and its constraints' largest error. Returns
+    [(peak, constraints, max error)]."""
+    F, J = res.motion.num_frames, res.motion.num_joints
+    ft = float(res.motion.frame_time)
+    acc = joint_accelerations(res.motion.world_positions()[:, :J], res.motion.frame_time)
+    margin = max(2, int(round(0.1 / ft)))
+    ts = res.transitions
+    mids = [0] + [(a.out_end + b.out_start) // 2 for a, b in zip(ts, ts[1:])] + [F]
+    lo, hi = res.changed_frames
+    out = []
+    for k, t in enumerate(ts):
+        frames = set(range(max(0, t.out_start - margin), min(F, t.out_end + margin)))
+        frames |= set(range(max(mids[k], lo - 1, 0), min(mids[k + 1], hi + 1, F))) if hi > lo else set()
+        rows = [f - 1 for f in frames if 1 <= f <= F - 2]
+        errs = [c["error"] for c in res.constraints if mids[k] <= c["frame"] < mids[k + 1]]
+        out.append((float(acc[rows].max()), len(errs), max(errs, default=0.0)))
+    return out
+
+
+def test_transitions_carry_their_own_measures():
+    """The stitch measures each transition once: the same bits as computing them from the
+    output afterwards, and the report carries them."""
+    for name in ("walk_run", "walk_hop_30"):
+        res = case(name)
+        src = res.metrics["output"]["peak_acceleration_sources"]
+        for t, (peak, n, err) in zip(res.transitions, transition_measures(res)):
+            m = t.measures
+            assert (m.peak_acceleration, m.constraints, m.max_constraint_error) == (peak, n, err)
+            assert m.peak_acceleration_sources == src and m.acceleration_ratio == peak / src
+            assert m.max_constraint_error_pct_height == 100.0 * err / res.body_height
+            assert m.tolerance == res.tolerance and m.plants_held and err <= res.tolerance
+            assert n == len(res.constraints)  # one junction: every constraint is in its part
+            assert t.to_dict()["measures"]["peak_acceleration"] == peak
 
 
 # -- planted feet in the transition ----------------------------------------------------
@@ -229,12 +268,12 @@ def plant_drifts(res, name, motion):
     pos = motion.world_positions(include_end_sites=True)
     out = []
     for c in res.contacts:
-        if c["kind"] != "held":
+        if c.kind != "held":
             continue
-        t = np.arange(c["start"], c["end"])
-        own = max(extent(p[np.clip(t - seg["out_start"] + seg["src_start"], 0, len(p) - 1), c["point"]])
+        t = np.arange(c.start, c.end)
+        own = max(extent(p[np.clip(t - seg.out_start + seg.src_start, 0, len(p) - 1), c.point])
                   for p, seg in sources)
-        out.append((extent(pos[t, c["point"]]) - own) / res.body_height)
+        out.append((extent(pos[t, c.point]) - own) / res.body_height)
     return np.array(out)
 
 
@@ -306,7 +345,9 @@ def test_cli_writes_bvh_and_report(cli_run):
     assert err * data["units"]["meters_per_unit"] <= 0.001
     # same as the API's result
     res = case("walk_run")
-    assert data["segments"] == res.segments
+    assert data["segments"] == [s.to_dict() for s in res.segments]
+    assert data["transitions"] == [t.to_dict() for t in res.transitions]
+    assert data["contacts"] == [c.to_dict() for c in res.contacts] and data["clips"][1]["clip"] == res.clips[1].clip
     assert np.abs(m.world_positions() - res.motion.world_positions()).max() <= 1e-4 * res.body_height
 
 
@@ -399,18 +440,18 @@ def test_hop_to_step_junction_holds_within_1mm():
     assert err.max() * mpu <= 0.001, res.constraints[int(err.argmax())]
     # the left foot's plants around the junction: A's end before B's begin
     t = res.transitions[0]
-    left = [k for k in res.contacts if k["kind"] == "held" and k["joint"].startswith("Left")]
-    before = [k for k in left if k["start"] < t["out_start"]]
-    after = [k for k in left if k["end"] > t["out_end"]]
+    left = [k for k in res.contacts if k.kind == "held" and k.joint.startswith("Left")]
+    before = [k for k in left if k.start < t.out_start]
+    after = [k for k in left if k.end > t.out_end]
     assert before and after
-    assert max(k["end"] for k in before) <= min(k["start"] for k in after)
+    assert max(k.end for k in before) <= min(k.start for k in after)
     # sliding over the blend window, on the held plants' frames
-    feet = sorted({k["point"] for k in res.contacts})
+    feet = sorted({k.point for k in res.contacts})
     col = {p: i for i, p in enumerate(feet)}
     mask = np.zeros((res.motion.num_frames, len(feet)), dtype=bool)
     for k in res.contacts:
-        mask[k["start"]:k["end"], col[k["point"]]] = True
-    frames = np.arange(t["out_start"], t["out_end"])
+        mask[k.start:k.end, col[k.point]] = True
+    frames = np.arange(t.out_start, t.out_end)
     out = foot_sliding(pos[:, feet], mask, source_frame_time(res.motion), res.body_height, frames)
     cross = foot_sliding(res.crossfade.world_positions(include_end_sites=True)[:, feet], mask,
                          source_frame_time(res.motion), res.body_height, frames)
@@ -429,10 +470,10 @@ def test_poor_pose_match_blends_longer_and_says_so():
     short = stitch([walk, back], poor_match=10.0, **kw)  # never poor: the plain 8-frame blend
     long = stitch([walk, back], **kw)
     t0, t1 = short.transitions[0], long.transitions[0]
-    assert t0["blend_frames"] == 8 and "note" not in t0
-    assert t1["match_rms_pct_height"] > 25.0
-    assert (t1["a_frame"], t1["b_frame"]) == (t0["a_frame"], t0["b_frame"])  # the same best pair ...
-    assert t1["blend_frames"] == 16 and "poor pose match" in t1["note"]  # ... blended over 16 frames
+    assert t0.blend_frames == 8 and t0.note is None
+    assert t1.match_rms_pct_height > 25.0
+    assert (t1.a_frame, t1.b_frame) == (t0.a_frame, t0.b_frame)  # the same best pair ...
+    assert t1.blend_frames == 16 and "poor pose match" in t1.note  # ... blended over 16 frames
     assert long.metrics["output"]["acceleration_ratio"] < 0.5 * short.metrics["output"]["acceleration_ratio"]
 
 
@@ -458,8 +499,8 @@ def test_another_body_on_the_same_hierarchy_is_retargeted_first(z_up):
         run, short, mpu = z_up_metres(run, mpu), z_up_metres(short, mpu), 1.0
     res = stitch([run, short], trim_start=1, meters_per_unit=mpu)
     assert up_axis_index(res.motion) == (2 if z_up else 1)
-    assert "retargeted onto clip 0's skeleton" in res.clips[1]["retargeted"]
-    assert "retargeted" not in res.clips[0]
+    assert "retargeted onto clip 0's skeleton" in res.clips[1].retargeted
+    assert res.clips[0].retargeted is None
     assert np.allclose(res.motion.skeleton.offsets, run.skeleton.offsets)
     assert res.metrics["output"]["max_constraint_error"] * mpu <= 1e-3
     assert res.metrics["output"]["acceleration_ratio"] <= 1.5

@@ -105,22 +105,22 @@ def test_a_foot_planted_across_the_junction_is_one_still_plant():
     m = clip(WALK)
     i = 150
     res = stitch([m, m], at=[(i, i + 4)], meters_per_unit=CMU_MPU)
-    s, e = res.transitions[0]["out_start"], res.transitions[0]["out_end"]
+    s, e = res.transitions[0].out_start, res.transitions[0].out_end
     pos = res.motion.world_positions(True)
     src = m.world_positions(True)
-    spanning = [c for c in res.contacts if c["kind"] == "held" and c["start"] < s and c["end"] > e]
+    spanning = [c for c in res.contacts if c.kind == "held" and c.start < s and c.end > e]
     assert spanning, "a foot planted in both clips must be held through the window"
     h = res.body_height
     switch = (s + e) // 2  # B's blend weight passes 1/2 mid-window
     assert res.levels
     for c in spanning:
-        t = np.arange(c["start"], c["end"])
+        t = np.arange(c.start, c.end)
         # The sources' own movement of the point: A's over the plant's frames up to the
         # switch (A is the clip from frame 0, output frame t is A's t), plus B's over the
         # rest (B starts 4 frames later in the same clip: its frame t + 4).
-        own = (_extent(src[t[t < switch], c["point"]])
-               + _extent(src[np.clip(t[t >= switch] + 4, 0, len(src) - 1), c["point"]]))
-        assert _extent(pos[t, c["point"]]) <= own + 0.002 * h, c["joint"]
+        own = (_extent(src[t[t < switch], c.point])
+               + _extent(src[np.clip(t[t >= switch] + 4, 0, len(src) - 1), c.point]))
+        assert _extent(pos[t, c.point]) <= own + 0.002 * h, c.joint
 
 
 def test_reparameterised_local_rotations_give_the_same_world_result():
@@ -131,7 +131,7 @@ def test_reparameterised_local_rotations_give_the_same_world_result():
     assert np.abs(ta.rotations - a.rotations).max() > 0.5  # the local numbers do differ
     r0 = stitch([a, b], meters_per_unit=CMU_MPU)
     r1 = stitch([ta, tb], meters_per_unit=CMU_MPU)
-    assert r1.transitions[0]["a_frame"] == r0.transitions[0]["a_frame"]
+    assert r1.transitions[0].a_frame == r0.transitions[0].a_frame
     dev = np.abs(r1.motion.world_positions(True) - r0.motion.world_positions(True)).max()
     assert dev <= 1e-6 * r0.body_height
 
@@ -157,7 +157,7 @@ def test_flight_across_a_junction_is_ballistic(jumps):
     res = stitch([jumps, jumps], at=[(250, 610)], meters_per_unit=CMU_MPU)
     out = res.motion
     mask, _, pos = contact_mask(out)
-    s, e = res.transitions[0]["out_start"], res.transitions[0]["out_end"]
+    s, e = res.transitions[0].out_start, res.transitions[0].out_end
     flights = [(a, b) for a, b in zip(*runs(~mask.any(axis=1))) if b > s and a < e]
     assert len(flights) == 1
     a, b = flights[0]
@@ -200,7 +200,7 @@ def test_one_clip_of_a_twisted_rig_is_reframed_not_retargeted():
     ta = R.twisted(a, ["Spine", "LeftArm", "RightShoulder"])
     r0 = stitch([a, b], meters_per_unit=CMU_MPU)
     r1 = stitch([ta, b], meters_per_unit=CMU_MPU)
-    assert "reframed" in r1.clips[1] and "retargeted" not in r1.clips[1]
+    assert r1.clips[1].reframed and r1.clips[1].retargeted is None
     assert r1.metrics["output"]["acceleration_ratio"] <= 1.01 * r0.metrics["output"]["acceleration_ratio"]
     assert r1.metrics["output"]["max_constraint_error_mm"] <= 1.0
     dev = np.abs(r1.motion.world_positions(True) - r0.motion.world_positions(True)).max()
@@ -218,8 +218,8 @@ def test_a_clip_cut_in_two_overlapping_halves_is_joined_back_unchanged(path):
     d = int(round(0.5 / float(m.frame_time)))
     res = stitch([m[:k], m[k - d:]])
     t = res.transitions[0]
-    assert t["a_frame"] == t["b_frame"] + k - d  # the same frame of the clip
-    first = res.segments[0]["src_start"]
+    assert t.a_frame == t.b_frame + k - d  # the same frame of the clip
+    first = res.segments[0].src_start
     out = res.motion.world_positions(True)
     dev = np.linalg.norm(out - m.world_positions(True)[first:first + len(out)], axis=-1)
     assert len(out) == m.num_frames - first and dev.max() <= 1e-6 * res.body_height
@@ -240,12 +240,12 @@ def test_a_foot_released_between_two_holds_steps_instead_of_sliding():
     a, b = a[max(calibration_frames(a), a.num_frames - n):], b[calibration_frames(b):][:n + 1]
     res = stitch([a, b], fps=30, meters_per_unit=0.0564)
     blend = stitch([a, b], fps=30, meters_per_unit=0.0564, method="crossfade")
-    steps = [c for c in res.contacts if c["kind"] == "step"]
+    steps = [c for c in res.contacts if c.kind == "step"]
     assert steps and res.metrics["output"]["acceleration_ratio"] <= 1.5
     h, up = body_height(res.motion), up_axis_index(res.motion)
     P, Pc = (r.motion.world_positions(include_end_sites=True) for r in (res, blend))
-    ankle = min(steps, key=lambda c: c["point"])
-    s, e, p = ankle["start"], ankle["end"], ankle["point"]
+    ankle = min(steps, key=lambda c: c.point)
+    s, e, p = ankle.start, ankle.end, ankle.point
     ends = max(P[s - 1, p, up], P[e, p, up])
     # it rises between the holds (the blend's foot does not) ...
     assert P[s:e, p, up].max() - ends > 0.5 * STEP_LIFT * 0.01 * h

@@ -185,32 +185,33 @@ def held_plant_violations(motion, contacts, constraints, tolerance, meters_per_u
     than ``tolerance`` (file units) at some frame of the plant, naming the frame of the
     worst: a foot that slides off its hold.
 
-    contacts: rows ``{"point", "joint", "start", "end", "kind"}`` (a stitch's
-    ``contacts``; ``point`` a column of ``world_positions(include_end_sites=True)``,
-    frames [start, end) of ``motion``); only ``kind == "held"`` rows count. constraints:
+    contacts: records with the fields ``point``, ``joint``, ``start``, ``end``, ``kind``
+    (a stitch's ``contacts``, ``stitch.results.ContactRow``; ``point`` a column of
+    ``world_positions(include_end_sites=True)``, frames [start, end) of ``motion``);
+    only ``kind == "held"`` rows count. constraints:
     the stitch's constraint rows ``{"joint", "frame", "target"}``: a held foot follows
     its sources' own path, so the spot it must be at is the target of its frame."""
     targets = {(c["joint"], int(c["frame"])): c["target"] for c in constraints if c.get("target") is not None}
-    held = [c for c in contacts if c.get("kind") == "held" and c["end"] > c["start"]]
+    held = [c for c in contacts if c.kind == "held" and c.end > c.start]
     if not held:
         return []
-    frames = np.unique(np.concatenate([np.arange(c["start"], c["end"]) for c in held]))
+    frames = np.unique(np.concatenate([np.arange(c.start, c.end) for c in held]))
     pos = motion[frames].world_positions(include_end_sites=True)
     out = []
     for c in held:
-        own = [(f, targets[(c["joint"], f)]) for f in range(c["start"], c["end"]) if (c["joint"], f) in targets]
+        own = [(f, targets[(c.joint, f)]) for f in range(c.start, c.end) if (c.joint, f) in targets]
         if not own:
             continue
         fr = np.array([f for f, _ in own])
-        d = np.linalg.norm(pos[np.searchsorted(frames, fr), int(c["point"])] - np.array([x for _, x in own]), axis=-1)
+        d = np.linalg.norm(pos[np.searchsorted(frames, fr), int(c.point)] - np.array([x for _, x in own]), axis=-1)
         k = int(np.argmax(d))
         if d[k] > tolerance:
             frame = int(fr[k])
-            out.append(_record("plant_held", c["joint"], frame, d[k], tolerance, "file units",
-                               f"{c['joint']} frame {frame}: held plant (frames {c['start']}-{c['end'] - 1}) "
+            out.append(_record("plant_held", c.joint, frame, d[k], tolerance, "file units",
+                               f"{c.joint} frame {frame}: held plant (frames {c.start}-{c.end - 1}) "
                                f"strays {_length(d[k], meters_per_unit, body_height)} from its hold > tolerance "
                                f"{_length(tolerance, meters_per_unit, body_height)}",
-                               frames=[int(c["start"]), int(c["end"])]))
+                               frames=[int(c.start), int(c.end)]))
     return out
 
 
@@ -268,7 +269,7 @@ def stitch_violations(result, tolerance=None):
     lo, hi = result.changed_frames
     changed[lo:hi] = True
     for t in result.transitions:
-        s, e = int(t["out_start"]), int(t["out_end"])
+        s, e = t.out_start, t.out_end
         changed[max(0, s - 1 if e == s else s):max(e, s + 1)] = True  # a cut: the frames around it
     out = acceleration_violations(motion, _dilated(changed), result.metrics["output"]["peak_acceleration_sources"])
     if result.method == "warp":

@@ -25,7 +25,7 @@ database, not a motion file format: the core still reads no mocap files itself):
   ``SCHEMA_VERSION``, and :class:`Library`, its reader;
 - ``library_index``: :func:`build_index` (:class:`IndexOptions`), incremental, one transaction; reading files
   is the caller's (``read(path) -> Motion``, run by the caller's ``map``);
-- ``library_sequence``: "walk:3s, turn-left:90deg, walk/happy:10m" -> [Segment]
+- ``library_sequence``: "walk:3s, turn-left:90deg, walk/happy:10m" -> [SequenceEntry]
   (:func:`parse_sequence`);
 - ``library_plan``: a sequence -> a lowest-cost path through the index, its frames
   carrying their tags, in one style and by one performer where possible, no frame
@@ -67,7 +67,7 @@ from .features import (
 from .index import IndexOptions, IndexReport, build_index, read_clip
 from .motion import MOTION_TAGS, motion_tracks, tag_runs, tag_samples
 from .plan import Plan, Weights, plan_sequence
-from .sequence import Segment, parse_sequence
+from .sequence import SequenceEntry, parse_sequence
 from .store import SCHEMA, SCHEMA_VERSION, Library, file_hash
 from .tags import (
            ACTIONS,
@@ -84,7 +84,7 @@ from .tags import (
 __all__ = ["ACTIONS", "DIRECTIONS", "FEATURE_RATE", "MOTION_TAGS", "PCA_DIMS", "PROPORTION_TOLERANCE", "SCHEMA",
            "SCHEMA_VERSION", "SIGNATURE_ROLES", "SIGNATURE_SIDED", "STYLES", "TREE_EPS", "VELOCITY_SECONDS",
            "WINDOW_SAMPLES", "Candidate", "ClipFeatures", "IndexOptions", "IndexReport", "Kept", "Library",
-           "MocapfitError", "Plan", "SearchOptions", "Segment", "Weights", "build_index", "canonical_tag", "clip_features", "clip_matches", "clip_styles",
+           "MocapfitError", "Plan", "SearchOptions", "SequenceEntry", "Weights", "build_index", "canonical_tag", "clip_features", "clip_matches", "clip_styles",
            "conform", "file_hash", "find_transitions", "known_tags", "motion_tracks", "parse_sequence", "path_tags",
            "path_words", "plan_sequence", "proportions", "proportions_match", "read_clip", "search_transitions",
            "skeleton_signature", "stitch_plan", "tag_runs", "tag_samples", "units_class", "window_costs"]

@@ -28,11 +28,11 @@ from mocapfit.records import OptionsRecord
 
 from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
 from .motion import playable_samples, tag_samples
-from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, Segment, parse_sequence
+from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, SequenceEntry, parse_sequence
 from .store import Library
 from .tags import canonical_tag, clip_matches, clip_styles, is_measured, unknown_tag_message
 
-__all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "Segment", "Weights", "parse_sequence", "plan_sequence"]
+__all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "SequenceEntry", "Weights", "parse_sequence", "plan_sequence"]
 
 TOLERANCE_CYCLES = 1.0  # a duration's default tolerance: a gait cycle ...
 DURATION_FRACTION = 0.25  # ... at most this fraction of the duration asked ...
@@ -130,7 +130,7 @@ class Plan:
 
 def plan_sequence(library, sequence, options=None, **overrides):
     """The cheapest way through ``library`` (a :class:`Library` or path) that plays
-    ``sequence`` (text or [Segment]): each segment by pieces of frames carrying its tag
+    ``sequence`` (text or [SequenceEntry]): each segment by pieces of frames carrying its tag
     (a measured tag -- walk, run, turn-left, hop, ... -- by the frames' motion tags, a
     path word by the whole clip; walk, run and idle segments never play turning frames
     unless they ask for a turn; hop and jump segments play EVENT_MARGIN_SECONDS of

@@ -1,5 +1,5 @@
 """Sequence requests (docs/library.md, "Sequences"): ``"walk:3s, turn-left:90deg,
-walk/happy:10m, run"`` -> [:class:`Segment`].
+walk/happy:10m, run"`` -> [:class:`SequenceEntry`].
 
 An entry is ``TAG[/STYLE][:AMOUNT]``: the amount is a duration (``3s``, ``2.5``,
 ``500ms``), an angle for a turn tag (``90deg``, ``90°``) or a distance (``10m``,
@@ -28,7 +28,7 @@ _LIMITS = {"s": (MAX_SEGMENT_SECONDS, "s"), "deg": (MAX_SEGMENT_DEGREES, "°"), 
 
 
 @dataclass
-class Segment:
+class SequenceEntry:
     """One entry of a sequence: frames answering ``tag`` (and ``style`` if given) for
     ``amount`` ``unit``s ("s", "deg" or "m"; None: the clip's natural length)."""
 
@@ -49,7 +49,7 @@ class Segment:
 
 
 def parse_sequence(text):
-    """``"walk:3s, run:2s, turn-left:90deg, walk/happy:10m"`` -> [Segment]; a bad entry
+    """``"walk:3s, run:2s, turn-left:90deg, walk/happy:10m"`` -> [SequenceEntry]; a bad entry
     is one MocapfitError naming it."""
     from .tags import canonical_tag
 
@@ -70,7 +70,7 @@ def parse_sequence(text):
         if not tag or not re.fullmatch(r"[\w][\w\- ]*", tag) or (slash and not re.fullmatch(r"\w+", style or "")):
             raise MocapfitError(f"{where}: expected TAG[/STYLE][:AMOUNT] (e.g. walk:3s, walk/happy:10m, "
                                 "turn-left:90deg)")
-        seg = Segment(tag, style=style)
+        seg = SequenceEntry(tag, style=style)
         if amount.strip():
             m = _AMOUNT.match(amount)
             unit = _UNITS.get(m["u"].lower()) if m else None

@@ -1,8 +1,8 @@
 """Stitching a planned sequence (docs/library.md, ``stitch --library --sequence``): the
 pieces of a :class:`~mocapfit.library.plan.Plan` cut from their files with room around
 each planned junction (pieces one plays on into the next, one stretch), renamed onto one hierarchy, joined by one ``stitch.stitch`` call
-(which re-finds each junction near the planned one with its own search), and the
-stitch's measures split per junction.
+(which re-finds each junction near the planned one with its own search), and each
+junction's own measures read from the stitch's transitions.
 
 Frames are 0-based; "file frames" are a clip's own, "output frames" the stitched
 motion's; times are seconds.
@@ -11,9 +11,7 @@ motion's; times are seconds.
 import numpy as np
 
 from mocapfit.errors import MocapfitError
-from mocapfit.fitting import default_tolerance, joint_accelerations
 from mocapfit.ground import WHOLE_FRAME_SLACK
-from mocapfit.retarget import TRANSITION_MARGIN_SECONDS
 from mocapfit.stitch import match_window_frames, stitch
 
 from .features import conform
@@ -30,10 +28,11 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
 
     Returns (StitchResult, report): the report has the plan, the pieces as stitched
     ("src_start"/"src_end" in file frames), per junction the stitch's transition (file
-    frames of both clips) and its metrics over its part of the output (the stitch's
-    measures split at the midpoints between junctions: peak acceleration over the
-    frames the warp changed near it relative to the sources' peak, the largest plant
-    constraint error), and each segment's duration in the output."""
+    frames of both clips) and its measures over its part of the output (the stitch's
+    ``Transition.measures``, split at the midpoints between junctions: peak
+    acceleration over the frames the warp changed near it relative to the sources'
+    peak, the largest plant constraint error), and each segment's duration in the
+    output."""
     groups = _groups(plan)
     if len(groups) < 2:
         raise MocapfitError("a sequence played by one clip needs no stitch: ask for two segments or a longer one")
@@ -50,24 +49,24 @@ def stitch_plan(plan, read, *, blend_seconds=0.25, refine_seconds=0.1, method="w
 
     F = res.motion.num_frames
     group_of = {n: gi for gi, g in enumerate(groups) for n in g}
-    junctions = _junction_rows(plan, res, file_frame, meters_per_unit, group_of)
+    junctions = _junction_rows(plan, res, file_frame, group_of)
     # Output frames of each piece: a group's from the blend into it (frame 0 for the
     # first) to the start of the blend out of it, split inside at the frames where one
     # piece plays on into the next.
-    bounds = [0] + [t["out_start"] for t in res.transitions] + [F]
+    bounds = [0] + [t.out_start for t in res.transitions] + [F]
     begin, finish, pieces = {}, {}, []
     for gi, (g, s) in enumerate(zip(groups, res.segments)):
-        src0 = file_frame(gi, s["src_start"])
+        src0 = file_frame(gi, s.src_start)
         ratio = src_ft[gi] / out_ft
-        splits = [int(round(s["out_start"] + (plan.pieces[n]["start_frame"] - src0) * ratio)) for n in g[1:]]
+        splits = [int(round(s.out_start + (plan.pieces[n]["start_frame"] - src0) * ratio)) for n in g[1:]]
         for i, n in enumerate(g):
             begin[n] = bounds[gi] if i == 0 else splits[i - 1]
             finish[n] = bounds[gi + 1] if i == len(g) - 1 else splits[i]
             p = plan.pieces[n]
-            pieces.append({**p, "src_start": file_frame(gi, s["src_start"]) if i == 0 else p["start_frame"],
-                           "src_end": file_frame(gi, s["src_end"]) if i == len(g) - 1 else p["end_frame"],
-                           "out_start": s["out_start"] if i == 0 else splits[i - 1],
-                           "out_end": s["out_end"] if i == len(g) - 1 else splits[i]})
+            pieces.append({**p, "src_start": file_frame(gi, s.src_start) if i == 0 else p["start_frame"],
+                           "src_end": file_frame(gi, s.src_end) if i == len(g) - 1 else p["end_frame"],
+                           "out_start": s.out_start if i == 0 else splits[i - 1],
+                           "out_end": s.out_end if i == len(g) - 1 else splits[i]})
     # A segment's output time: from its first piece's start (the blend into it
     # included) to the start of the blend out of its last piece.
     segments = []
@@ -115,61 +114,23 @@ def _cut_pieces(plan, groups, read, blend_seconds, refine_seconds):
     return motions, cuts
 
 
-def _junction_rows(plan, res, file_frame, meters_per_unit, group_of):
+def _junction_rows(plan, res, file_frame, group_of):
     """Per junction of the StitchResult ``res``: its planned and stitched file frames
     (``file_frame(group, output frame)``; ``group_of``: piece -> its group), pose match
-    and the stitch's measures over its part of the output (split at the midpoints
-    between junctions)."""
-    F = res.motion.num_frames
-    J = res.motion.num_joints
-    out_ft = float(res.motion.frame_time)
-    acc = joint_accelerations(res.motion.world_positions()[:, :J], res.motion.frame_time)  # (F-2, J)
-    src_peak = res.metrics["output"]["peak_acceleration_sources"]
-    mpu = meters_per_unit or res.units.get("meters_per_unit")
-    # The warp's own tolerance; a blend, which aims at no target, is judged by the one a
-    # warp would have used.
-    tol = res.tolerance if res.tolerance is not None else default_tolerance(res.motion, res.body_height, mpu)
-    margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / out_ft)))
-    mids = [0] + [(a["out_end"] + b["out_start"]) // 2 for a, b in zip(res.transitions, res.transitions[1:])] + [F]
+    and the transition's own measures over its part of the output (``Transition.measures``)."""
     junctions = []
-    for k, t in enumerate(res.transitions):
-        part = np.zeros(F, bool)
-        part[mids[k]:mids[k + 1]] = True
-        peak = _peak_near(acc, part, t, margin, res.changed_frames)
-        errs = [c["error"] for c in res.constraints if part[c["frame"]]]
-        err = float(max(errs)) if errs else 0.0
-        pj = plan.junctions[k]
+    for t, pj in zip(res.transitions, plan.junctions):
         a_n, b_n = pj["from_piece"], pj["to_piece"]
         junctions.append({
             "from": plan.pieces[a_n]["label"], "to": plan.pieces[b_n]["label"],
             "planned_from_frame": pj["from_frame"], "planned_to_frame": pj["to_frame"], "planned_cost": pj["cost"],
-            "from_frame": file_frame(group_of[a_n], t["a_frame"]),
-            "to_frame": file_frame(group_of[b_n], t["b_frame"]),
-            "out_start": t["out_start"], "out_end": t["out_end"],
-            "match_rms_pct_height": t["match_rms_pct_height"],
-            "peak_acceleration": peak, "peak_acceleration_sources": src_peak,
-            "acceleration_ratio": peak / src_peak if src_peak > 0 else float("inf"),
-            "constraints": len(errs), "max_constraint_error": err,
-            "max_constraint_error_pct_height": 100.0 * err / res.body_height,
-            "plants_held": bool(err <= tol), "tolerance": tol,
+            "from_frame": file_frame(group_of[a_n], t.a_frame),
+            "to_frame": file_frame(group_of[b_n], t.b_frame),
+            "out_start": t.out_start, "out_end": t.out_end,
+            "match_rms_pct_height": t.match_rms_pct_height,
+            **t.measures.to_dict(),
             "style_change": pj.get("style_change"), "performer_change": pj.get("performer_change", False),
         })
-        if t.get("note"):
-            junctions[-1]["note"] = t["note"]
+        if t.note:
+            junctions[-1]["note"] = t.note
     return junctions
-
-
-def _peak_near(acc, part, t, margin, changed):
-    """The peak joint acceleration (file units/s²; ``acc (F-2, J)``, row r is frame r+1)
-    over transition ``t``'s blend widened by ``margin`` frames and the frames of its part
-    of the output (``part (F,)`` bool) the warp changed (``changed``: [lo, hi) output
-    frames, one frame either side too)."""
-    F = len(part)
-    lo_c, hi_c = changed
-    win = np.zeros(F, bool)
-    win[max(0, t["out_start"] - margin):min(F, t["out_end"] + margin)] = True
-    if hi_c > lo_c:
-        win[max(0, lo_c - 1):min(F, hi_c + 1)] |= part[max(0, lo_c - 1):min(F, hi_c + 1)]
-    rows = np.flatnonzero(win) - 1
-    rows = rows[(rows >= 0) & (rows < len(acc))]
-    return float(acc[rows].max()) if len(rows) else 0.0

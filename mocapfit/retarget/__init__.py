@@ -11,11 +11,9 @@ __getattr__ = lazy_names(__name__, {
     "RetargetOptions": "options",
     "RetargetResult": "retargeter",
     "TRANSITION_MARGIN_SECONDS": "report",
-    "clip_rows": "report",
     "constraint_rows": "report",
     "rest_pose": "retargeter",
     "retarget": "retargeter",
     "retarget_report": "report",
     "stitch_metrics": "report",
-    "transition_row": "report",
 })

@@ -169,35 +169,6 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
     return metrics
 
 
-def transition_row(k, jn, segs, height, out):
-    """The stitch report's transition {"from_clip", …} of junction ``k`` (a
-    ``stitch.Junction`` between ``stitch.Segment``s ``segs[k]`` and ``segs[k + 1]``)
-    starting at output frame ``out``; height: body height (file units)."""
-    row = {
-        "from_clip": k, "to_clip": k + 1, "out_start": int(out), "out_end": int(out + jn.frames),
-        "a_frame": int(jn.a + segs[k].first), "b_frame": int(jn.b + segs[k + 1].first),
-        "match_rms": jn.rms, "match_rms_pct_height": 100.0 * jn.rms / height,
-        "blend_frames": int(jn.frames), "alignment": segs[k + 1].transform.to_dict(),
-    }
-    if jn.note:
-        row["note"] = jn.note
-    return row
-
-
-def clip_rows(segs):
-    """The stitch report's clips [{"clip", "frames", …}], one per ``stitch.Segment``."""
-    out = [{"clip": k, "frames": int(s.motion.num_frames), "first_file_frame_at_output_rate": int(s.first),
-            "source_fps": float(1 / s.source_frame_time)} for k, s in enumerate(segs)]
-    for k, s in enumerate(segs):
-        if s.retargeted is not None:
-            out[k]["retargeted"] = (f"bone lengths differ from clip 0's by up to {100 * s.retargeted:.1f} % of the "
-                                    "leg length: retargeted onto clip 0's skeleton first")
-        if s.reframed:
-            out[k]["reframed"] = ("the same bones in other joint frames than clip 0's: re-expressed in clip 0's "
-                                  "frames (world pose unchanged) before the blend")
-    return out
-
-
 # -- retarget ------------------------------------------------------------------------
 
 def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None):

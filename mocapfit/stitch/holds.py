@@ -16,11 +16,12 @@ frames, 0-based, ends exclusive; positions in file units; quaternions (x, y, z, 
 import numpy as np
 
 from mocapfit import quat
-from mocapfit.body import point_joint, point_offset, point_owner
+from mocapfit.body import point_joint, point_names, point_offset, point_owner
 from mocapfit.fitting import Constraint, smootherstep
 from mocapfit.fk import world_points_and_rotations, world_rotations
 from mocapfit.ground import foot_groups, runs, switch_frame
 
+from .results import ContactRow
 from .steps import step_path
 
 # A hold's eased release stops this long (seconds) before the foot's next plant: the
@@ -67,7 +68,7 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
     (both sources plant it there, each at its own spot) the foot steps from one to the
     other (``_released_steps``). Every point and joint of a constrained foot is
     constrained together (one rigid foot). Returns (constraints sorted by (frame, point),
-    contact report rows {"point", "start", "end", "position", "kind"})."""
+    contact report rows, ``results.ContactRow``s)."""
     m0 = initial[0]
     F = m0.num_frames
     skel = m0.skeleton
@@ -89,6 +90,7 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
         zone_hi = max(e for _, _, e in held) + pin
         pinned = [(q, s, e) for q, s, e in others if e > zone_lo and s < zone_hi]
     J = skel.num_joints
+    names = point_names(skel)
     cons, rows = [], []
     held_frames = np.zeros((F, len(feet)), dtype=bool)
     for g in sorted(set(int(x) for x in group)):
@@ -111,18 +113,17 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
             for n in comp:
                 q, s, e = held[n]
                 mid = frames.searchsorted((s + e - 1) // 2)
-                rows.append({"point": int(feet[q]), "start": s, "end": e,
-                             "position": P[mid, ks.index(q)].tolist(), "kind": "held"})
+                rows.append(ContactRow(int(feet[q]), s, e, tuple(P[mid, ks.index(q)].tolist()), "held",
+                                       names[int(feet[q])]))
         for frames, P, Q in _released_steps(m0, paths, ks, pts, junctions, sides, up, held_frames):
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
-            rows += [{"point": p, "start": int(frames[0]), "end": int(frames[-1]) + 1, "position": None,
-                      "kind": "step"} for p in pts]
+            rows += [ContactRow(p, int(frames[0]), int(frames[-1]) + 1, None, "step", names[p]) for p in pts]
     for q, s, e in pinned:
-        rows.append({"point": int(feet[q]), "start": s, "end": e, "position": None, "kind": "pinned"})
+        rows.append(ContactRow(int(feet[q]), s, e, None, "pinned", names[int(feet[q])]))
     cons += _pinned_constraints(initial, pinned, feet, group, held_frames)
     cons.sort(key=lambda c: (c.frame, c.point))
-    rows.sort(key=lambda r: (r["start"], r["point"]))
+    rows.sort(key=lambda r: (r.start, r.point))
     return cons, rows
 
 

@@ -32,32 +32,35 @@ numbering when no resampling happens). Ends are exclusive.
 """
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 import numpy as np
 
-from mocapfit.body import body_height, body_of, calibration_frames, carriage, point_names, up_axis_index
+from mocapfit.body import body_height, body_of, calibration_frames, carriage, up_axis_index
 from mocapfit.errors import MocapfitError
-from mocapfit.fitting import FitOptions, confine, crossfade, default_coarsest_spacing, fit, joint_accelerations
+from mocapfit.fitting import (
+    FitOptions, confine, crossfade, default_coarsest_spacing, default_tolerance, fit, joint_accelerations
+)
 from mocapfit.fk import points_reusing
 from mocapfit.ground import (
     DOMINANT, contact_mask, drop_short_runs, foot_groups, foot_points, merge_junction_plants, min_plant_frames,
     window_mask
 )
 from mocapfit.resample import resample, source_frame_time
-from mocapfit.retarget import Measure, clip_rows, constraint_rows, retarget, stitch_metrics, transition_row
+from mocapfit.retarget import Measure, constraint_rows, retarget, stitch_metrics
 
 from . import baselines, holds
 from .flight import ballistic
 from .options import BLEND_METHODS, METHODS, StitchOptions
 from .reframe import reframe
+from .results import ClipRow, OutputSegment, Transition, measured
 from .transitions import MIN_WINDOW_FRAMES as _MIN_WINDOW
-from .transitions import Junction, Segment, choose_junctions, find_transition, window_alignment
+from .transitions import ClipSegment, Junction, choose_junctions, find_transition, window_alignment
 
 # The transition search (find_transition, window_alignment) and the records are
 # transitions.py's, public here too.
-__all__ = ["METHODS", "Junction", "Segment", "StitchOptions", "StitchResult", "confine", "find_transition", "prepare",
+__all__ = ["METHODS", "ClipSegment", "Junction", "StitchOptions", "StitchResult", "confine", "find_transition", "prepare",
            "same_rig", "stitch", "window_alignment"]
 
 # --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
@@ -82,10 +85,11 @@ TRIM_SLACK = Fraction(1, 10**9)
 class StitchResult:
     """The stitched motion and its report.
 
-    segments: [{"clip", "src_start", "src_end", "out_start", "out_end"}] source stretches
-        copied (aligned) into the output; transitions: [{"from_clip", "to_clip",
-        "out_start", "out_end", "a_frame", "b_frame", ...}] blend windows; constraints:
-        [{"joint", "frame", "target", "achieved", "error"}] (file units); levels: the
+    segments: [``results.OutputSegment``] source stretches copied (aligned) into the
+        output; transitions: [``results.Transition``] blend windows, each with its own
+        ``measures``; contacts: [``results.ContactRow``]; clips: [``results.ClipRow``];
+        constraints: [{"joint", "frame", "target", "achieved", "error"}] (file units; the
+        fitter's rows, ``constraints.ConstraintSet.rows``); levels: the
         fitter's per-level report (empty for the blends); metrics: {"output": …,
         "crossfade": …, "inertialize": …, "dead_blend": …, "cut": …} (see
         ``report.stitch_metrics``); changed_frames: [lo, hi), the output frames that may
@@ -101,7 +105,7 @@ class StitchResult:
     metrics: dict
     body_height: float
     units: dict
-    contacts: list = field(default_factory=list)  # [{"point", "joint", "start", "end", "position", "kind"}]
+    contacts: list = field(default_factory=list)  # [results.ContactRow]
     crossfade: object = None  # the crossfade motion on the same cut points
     timings: dict = field(default_factory=dict)
     clips: list = field(default_factory=list)
@@ -116,11 +120,11 @@ class StitchResult:
             "fps": self.motion.nominal_fps,
             "body_height": self.body_height,
             "units": self.units,
-            "clips": self.clips,
-            "segments": self.segments,
-            "transitions": self.transitions,
+            "clips": [c.to_dict() for c in self.clips],
+            "segments": [s.to_dict() for s in self.segments],
+            "transitions": [t.to_dict() for t in self.transitions],
             "changed_frames": [int(x) for x in self.changed_frames],
-            "contacts": self.contacts,
+            "contacts": [c.to_dict() for c in self.contacts],
             "constraints": self.constraints,
             "levels": self.levels,
             "metrics": self.metrics,
@@ -212,18 +216,37 @@ def stitch(clips, options=None, **overrides):
     # Every motion measured is m0 but where it differs (the warp's reach, the windows,
     # flights): m0's positions, the fit's, and forward kinematics of the other frames.
     measure = Measure(job.feet, windows, job.source_peak, job.lengths.height, ft, changed=reach)
+    known = known + [(m0, job.pos0)]
+    # The output's world positions once: its metrics and its transitions' own measures.
+    positions = points_reusing(motion, *known)
     metrics = stitch_metrics(motion, blends, cut, job.mask, measure, job.cons, job.meters_per_unit,
-                             known=known + [(m0, job.pos0)])
+                             known=[(motion, positions)] + known)
     timings["total_seconds"] = time.perf_counter() - t_start
     base = clips[0]
     if opts.fps is None and source_frame_time(base) != base.frame_time:
         # Computed on the exact nominal rate (1/120 s); written with the first clip's own
         # frame time (".0083333"), as its file said it.
         motion = motion.replace(frame_time=base.frame_time)
-    return StitchResult(motion=motion, method=opts.method, segments=job.segments, transitions=job.transitions,
-                        constraints=crows, levels=levels, metrics=metrics, body_height=job.lengths.height,
-                        units=job.units, contacts=job.contacts, crossfade=m0, timings=timings,
-                        clips=clip_rows(segs), changed_frames=reach, tolerance=tolerance_used)
+    res = StitchResult(motion=motion, method=opts.method, segments=job.segments, transitions=job.transitions,
+                       constraints=crows, levels=levels, metrics=metrics, body_height=job.lengths.height,
+                       units=job.units, contacts=job.contacts, crossfade=m0, timings=timings,
+                       clips=[ClipRow.of(k, seg) for k, seg in enumerate(segs)], changed_frames=reach,
+                       tolerance=tolerance_used)
+    return _measure_transitions(res, positions)
+
+
+def _measure_transitions(res, positions):
+    """``res`` (a StitchResult) with each transition's ``measures`` over its part of the
+    output (``results.measured``); positions (F, P, 3): the output's world positions (file
+    units, joints first). Accelerations use the output's frame time as written."""
+    tol = res.tolerance
+    if tol is None:
+        # A blend, which aims at no target, is judged by the tolerance a warp would use.
+        tol = default_tolerance(res.motion, res.body_height, res.units.get("meters_per_unit"))
+    res.transitions = measured(res.transitions, positions, res.motion.frame_time,
+                               (res.motion.num_joints, res.changed_frames, res.constraints, tol,
+                                res.metrics["output"]["peak_acceleration_sources"], res.body_height))
+    return res
 
 
 @dataclass
@@ -291,9 +314,6 @@ def _initial(clips, opts):
     cons, contacts = holds.junction_constraints((m0, pos0), mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
                                                  pin, lengths.up, release)
-    names = point_names(base.skeleton)
-    for c in contacts:
-        c["joint"] = names[c["point"]]
     units = {"meters_per_unit": meters_per_unit,
              "assumed": "given" if meters_per_unit is not None else "unknown"}
     J = base.skeleton.num_joints
@@ -399,13 +419,13 @@ def _stitch_bodies(carried, options):
     carry = carried[0][1]
     res.motion = carry.restore(res.motion)
     res.crossfade = carry.restore(res.crossfade)
-    for row in res.contacts:
-        row["point"] = carry.full_point(row["point"])
-    return res
+    res.contacts = [replace(c, point=carry.full_point(c.point)) for c in res.contacts]
+    # The transitions' measures over the output as returned, helpers included.
+    return _measure_transitions(res, res.motion.world_positions())
 
 
 def _prepare_segments(clips, trims, ft, contact_thresholds):
-    """A Segment per clip: ``prepare``d at frame time ``ft`` (Fraction, s) with its trim;
+    """A ClipSegment per clip: ``prepare``d at frame time ``ft`` (Fraction, s) with its trim;
     a clip of another body on the same hierarchy carried onto clip 0's skeleton first
     (clip 0's motion as the target: its up axis and root carriage), so that its feet and
     path fit clip 0's bones."""
@@ -427,7 +447,7 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
             m = retarget(m, segs[0].motion, contact_thresholds=contact_thresholds).motion
             m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
             retargeted, pos = differ, None
-        segs.append(Segment(m, first, source_frame_time(c), retargeted, reframed=reframed))
+        segs.append(ClipSegment(m, first, source_frame_time(c), retargeted, reframed=reframed))
         segs[-1].positions = m.world_positions(include_end_sites=True) if pos is None else pos
     return segs
 
@@ -475,8 +495,8 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
     for k, seg in enumerate(segs):
         m = seg.aligned
         e = junctions[k].a if k < len(junctions) else m.num_frames
-        segments.append({"clip": k, "src_start": int(s + seg.first), "src_end": int(e + seg.first),
-                         "out_start": int(out), "out_end": int(out + e - s)})
+        segments.append(OutputSegment(clip=k, src_start=int(s + seg.first), src_end=int(e + seg.first),
+                                      out_start=int(out), out_end=int(out + e - s)))
         trans.append(m.translations[s:e])
         rots.append(m.rotations[s:e])
         masks.append(seg.mask[s:e])
@@ -502,7 +522,7 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
                             seg.aligned_positions[i:i + n][:, feet]))
         if use_hint:
             hints.append(np.full((n, J, 3), np.nan))
-        transitions.append(transition_row(k, jn, segs, lengths.height, out))
+        transitions.append(Transition.of(k, jn, segs, lengths.height, out))
         jn.window = (out, out + n)
         out += n
         s = j + n

@@ -1,7 +1,7 @@
 """Transitions between two clips (stitch's steps 1 and 2, docs/algorithm.md §7): the best
 transition frames by pose match (Kovar et al.'s motion graphs: joint positions over a
 window, compared after the best ground-plane alignment, plus their velocities), and the
-records a stitch keeps per clip (``Segment``) and per junction (``Junction``): frames,
+records a stitch keeps per clip (``ClipSegment``) and per junction (``Junction``): frames,
 pose match, alignment (nudged so feet planted across the junction coincide) and window.
 
 Positions are world positions ``(F, P, 3)`` in file units; frames are 0-based frames of
@@ -30,7 +30,7 @@ MATCH_VELOCITY_SECONDS = 0.1
 
 
 @dataclass
-class Segment:
+class ClipSegment:
     """One clip as stitched.
 
     motion: the prepared clip (resampled, trimmed) at the output frame rate, F_k frames;
