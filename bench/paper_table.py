@@ -154,7 +154,7 @@ def main(argv=None):
         mc = res.metrics["crossfade"]
         t = res.transitions[0]
         summary.append(
-            f"{ours:<11} cut {t['a_frame']}:{t['b_frame']} warp frames {lo}..{hi - 1} ({hi - lo}), "
+            f"{ours:<11} cut {t.a_frame}:{t.b_frame} warp frames {lo}..{hi - 1} ({hi - lo}), "
             f"max err {mo.get('max_constraint_error_mm', float('nan')):.2f} mm, "
             f"accel {mo['acceleration_ratio']:.2f}x (crossfade {mc['acceleration_ratio']:.2f}x, "
             f"cut {res.metrics['cut']['acceleration_ratio']:.2f}x), transition sliding "
