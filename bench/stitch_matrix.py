@@ -29,7 +29,8 @@ not depend on the method) and judged without the stitch's own metrics: the repor
 gives only the cut (segments, windows, alignments) and the plant targets. The sources
 are the prepared clips (``stitch.prepare``: resampled, calibration frames dropped),
 carried onto their bodies (``body.carriage``), retargeted as the stitch does when the
-report says so, and moved by the report's alignments. Per output frame the source is
+report says so, and moved by the result's alignments (``Transition.alignment``, exact: the
+report's degrees would round the angle). Per output frame the source is
 the segment's clip, and in a blend window A's and B's frames (the dominant one, B's
 weight >= 1/2, for plants). Measures, all over the pelvis's subtree:
 
