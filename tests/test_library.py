@@ -20,6 +20,7 @@ from conftest import FIXTURES
 from mocapfit import library
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.resample import resample
+from test_stitch import transition_measures
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -186,6 +187,12 @@ def test_a_sequence_is_played_in_order_and_every_junction_passes_the_stitch_chec
         assert abs(j["from_frame"] - j["planned_from_frame"]) <= 0.11 * 120 + 1
     assert res.metrics["output"]["acceleration_ratio"] <= 1.5
     assert res.motion.num_frames == rep["frames"]
+    # Each junction's measures are its transition's, split at the midpoints between them:
+    # the same bits as computing them from the output afterwards.
+    for j, t, (peak, n, err) in zip(rep["junctions"], res.transitions, transition_measures(res), strict=True):
+        assert (j["peak_acceleration"], j["constraints"], j["max_constraint_error"]) == (peak, n, err)
+        assert {k: j[k] for k in t.measures.to_dict()} == t.measures.to_dict()
+    assert sum(j["constraints"] for j in rep["junctions"]) == len(res.constraints)
 
 
 def test_stitch_dry_run_prints_the_plan(built):
