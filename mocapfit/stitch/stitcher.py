@@ -24,7 +24,9 @@ Per junction (clip A into clip B):
    junction stays continuous.
 
 Where each step lives: 1-2 and the per-clip and per-junction records in ``transitions``,
-3 here (with ``blend``), the plants of 4 in ``plants``, the report's metrics in ``report``.
+3 here (with ``blend``), the plants of 4 in ``plants``, the report's metrics in ``report``,
+the output's rows (segments, transitions with their own measures, contacts, clips) in
+``results``.
 
 Frames: output frames are 0-based; a clip's "source" frames are 0-based frames of that
 clip at the output frame rate counted from the file's first frame (the file's own
