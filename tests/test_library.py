@@ -20,6 +20,7 @@ from conftest import FIXTURES
 from mocapfit import library
 from mocapfit.formats import load_motion, save_motion
 from mocapfit.resample import resample
+from test_stitch import transition_measures
 
 WALK = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh"
 RUN = FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -106,7 +107,7 @@ def test_the_index_finds_the_junction_stitch_picks(built):
     res = stitch([walk, run], trim_start=1, method="crossfade", compare=False)
     t = res.transitions[0]
     ft = float(walk.frame_time)
-    a_time, b_time = t["a_frame"] * ft, t["b_frame"] * ft
+    a_time, b_time = t.a_frame * ft, t.b_frame * ft
     # Where stitch looked: A's last 1.5 s before the blend, B's first 1.5 s.
     a_lo = (walk.num_frames - 30 - 180) * ft
     with library.Library(built["db"]) as lib:
@@ -115,7 +116,7 @@ def test_the_index_finds_the_junction_stitch_picks(built):
     best = min(rows, key=lambda r: r["cost"])
     assert abs(best["from_time"] - a_time) <= 0.1 and abs(best["to_time"] - b_time) <= 0.1
     # Its cost is the stitch's pose match (rms in body heights) up to the 10 Hz windows.
-    assert abs(best["cost"] - t["match_rms_pct_height"] / 100) < 0.03
+    assert abs(best["cost"] - t.match_rms_pct_height / 100) < 0.03
 
 
 def test_reindex_reads_only_the_changed_file_and_drops_vanished_ones(built, tmp_path):
@@ -186,6 +187,12 @@ def test_a_sequence_is_played_in_order_and_every_junction_passes_the_stitch_chec
         assert abs(j["from_frame"] - j["planned_from_frame"]) <= 0.11 * 120 + 1
     assert res.metrics["output"]["acceleration_ratio"] <= 1.5
     assert res.motion.num_frames == rep["frames"]
+    # Each junction's measures are its transition's, split at the midpoints between them:
+    # the same bits as computing them from the output afterwards.
+    for j, t, (peak, n, err) in zip(rep["junctions"], res.transitions, transition_measures(res), strict=True):
+        assert (j["peak_acceleration"], j["constraints"], j["max_constraint_error"]) == (peak, n, err)
+        assert {k: j[k] for k in t.measures.to_dict()} == t.measures.to_dict()
+    assert sum(j["constraints"] for j in rep["junctions"]) == len(res.constraints)
 
 
 def test_stitch_dry_run_prints_the_plan(built):
