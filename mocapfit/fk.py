@@ -312,11 +312,15 @@ def points_reusing(motion, *refs, frames=None):
     done = np.zeros(F, dtype=bool)
     for ref, ref_points, *ref_frames in refs:
         if frames is None and not ref_frames:  # row f is frame f in both
-            n = min(F, len(ref.translations))
-            same = same_poses(motion.translations[:n], motion.rotations[:n], ref.translations[:n],
-                              ref.rotations[:n]) & ~done[:n]
-            np.copyto(out[:n], ref_points[:n], where=same[:, None, None])
-            done[:n] |= same
+            # Only the span of rows no earlier reference gave (views, no gathered copies).
+            left = np.flatnonzero(~done[:min(F, len(ref.translations))])
+            if not len(left):
+                continue
+            a, b = int(left[0]), int(left[-1]) + 1
+            same = same_poses(motion.translations[a:b], motion.rotations[a:b], ref.translations[a:b],
+                              ref.rotations[a:b]) & ~done[a:b]
+            np.copyto(out[a:b], ref_points[a:b], where=same[:, None, None])
+            done[a:b] |= same
             continue
         rows, src = _matching_rows(np.arange(F) if frames is None else np.asarray(frames),
                                    ref_frames[0] if ref_frames else np.arange(len(ref.translations)), ~done)

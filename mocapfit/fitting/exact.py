@@ -39,7 +39,7 @@ import numpy as np
 
 from mocapfit import quat
 from mocapfit.body import descendants, find_limbs, limb_of_point, point_joint, rotation_chain
-from mocapfit.fk import points_reusing, world_positions
+from mocapfit.fk import points_reusing, same_poses, world_positions
 
 from . import ik
 from .blend import smootherstep
@@ -83,6 +83,9 @@ class SourceRows:
     def points_at(self, frames):
         """The source's world positions with End Sites at ``frames`` (n, J+E, 3)."""
         if self.points is not None:
+            frames = np.asarray(frames)
+            if len(frames) and frames[-1] - frames[0] + 1 == len(frames):  # one run: a view (read only here)
+                return self.points[int(frames[0]):int(frames[-1]) + 1]
             return np.take(self.points, frames, axis=0)
         return self[frames].world_positions(include_end_sites=True)
 
@@ -276,7 +279,10 @@ def _judge(current, problem, cand, known):
     src_points = problem.source.points_at(frames)
     cur_points = points_reusing(cur_r, (src_r, src_points, frames), *known, frames=frames)
     zero = broken | (frames <= problem.calib)  # no acceleration there to judge by (see frame_peaks)
-    acc_cur, acc_src = joint_acc(cur_r, broken, cur_points), joint_acc(src_r, broken, src_points)
+    acc_src = joint_acc(src_r, broken, src_points)
+    # The spline result's accelerations: the source's but near the frames it changed.
+    moved = np.flatnonzero(~same_poses(cur_r.translations, cur_r.rotations, src_r.translations, src_r.rotations))
+    acc_cur = _acc_near(cur_points, acc_src, moved, broken, current.frame_time)
     allowed = POP_FACTOR * window_max(np.maximum(frame_peaks(acc_cur, zero), frame_peaks(acc_src, zero)), w)
     acc_ref = np.maximum(acc_cur, acc_src)
     # The floor: 5 % of the clip's typical large acceleration (99th percentile: a
@@ -293,17 +299,26 @@ def _edited(judge, out, rows):
     judged frames with only ``rows`` changed: the judged ones elsewhere, computed at the
     rows (and, for the accelerations, their neighbours) only: the same arithmetic per
     frame as on the whole region, so the same bits."""
-    points, acc = judge.points.copy(), judge.acc.copy()
+    points = judge.points.copy()
     if not len(rows):
-        return points, acc
+        return points, judge.acc.copy()
     points[rows] = world_positions(out.skeleton, out.translations[rows], out.rotations[rows], True)
-    n, J = len(points), out.num_joints
+    return points, _acc_near(points, judge.acc, rows, judge.broken, out.frame_time)
+
+
+def _acc_near(points, acc, rows, broken, frame_time):
+    """``joint_acc`` (n, J) of the region whose world positions with End Sites are
+    ``points (n, J+E, 3)``, from ``acc`` (n, J), the same region's before only the rows
+    ``rows`` changed: recomputed at them and their neighbours (the same arithmetic per
+    frame, so the same bits); broken (n,) bool as for ``joint_acc``."""
+    acc = acc.copy()
+    n, J = acc.shape
     near = np.unique(np.clip(rows[:, None] + np.arange(-1, 2), 1, n - 2)) if n > 2 else rows[:0]
     if len(near):
         p = points[:, :J]  # each near frame's central difference: a (3, m) stack of its triples
-        acc[near] = joint_accelerations(np.stack([p[near - 1], p[near], p[near + 1]]), out.frame_time)[0]
-        acc[judge.broken] = 0.0
-    return points, acc
+        acc[near] = joint_accelerations(np.stack([p[near - 1], p[near], p[near + 1]]), frame_time)[0]
+        acc[broken] = 0.0
+    return acc
 
 
 def _solve_limbs_alone(problem, cand, rows):

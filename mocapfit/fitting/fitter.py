@@ -367,9 +367,10 @@ def fit(motion, constraints, options=None, *, on_level=None, positions=None, **s
         warp.levels.append(level)
         if current is motion and not options.in_place:
             current = motion.replace(translations=motion.translations.copy(), rotations=motion.rotations.copy())
-        level.apply(current, in_place=True)  # m_k = m_{k-1} ⊕ w_k
+        changed = level.frames_changed(F)
+        level.apply(current, in_place=True, frames=changed)  # m_k = m_{k-1} ⊕ w_k
         got, pe, oe = tracked.errors(current)
-        levels.append(_level_record(k, h, samples, problem, (pe, oe), level.frames_changed(F)))
+        levels.append(_level_record(k, h, samples, problem, (pe, oe), changed))
         if not (options.exact_pass and k == last):  # the last level's record waits for the exact pass
             _done(levels[-1], t0, on_level)
     points = None

@@ -123,9 +123,10 @@ class WarpLevel:
             d = d * locality_window(frame_distance(self.window_frames, frames), self.spacing)[:, None, None]
         return d
 
-    def apply(self, motion, in_place=False):
-        """``motion ⊕ w`` on the frames the level reaches (see ``_apply_rows``)."""
-        frames = self.frames_changed(motion.num_frames)
+    def apply(self, motion, in_place=False, frames=None):
+        """``motion ⊕ w`` on the frames the level reaches (see ``_apply_rows``); frames:
+        its ``frames_changed`` when the caller has them."""
+        frames = self.frames_changed(motion.num_frames) if frames is None else frames
         if len(frames) == 0:
             return motion
         return _apply_rows(motion, frames, self.displacement(motion.num_frames, frames), in_place)
