@@ -276,19 +276,25 @@ class ConstraintSet:
         orientation fields and a weight where set, and ``"satisfied"`` given the position
         ``tol`` in file units and ``ori_tol`` in radians) from ``errors``' arrays."""
         report = []
-        for c, g, e, o in zip(self.list, got, pe, oe):
+        names = {}  # per point (a held foot is hundreds of rows)
+        # Python floats of the same values (tolist), the degrees in one call (the same ufunc per element).
+        achieved, errors, degrees = np.asarray(got).tolist(), np.asarray(pe).tolist(), np.degrees(oe).tolist()
+        met = ((np.asarray(pe) <= tol) & (np.asarray(oe) <= ori_tol)).tolist() if tol is not None else None
+        for i, c in enumerate(self.list):
+            if c.point not in names:
+                names[c.point] = point_name(self.skeleton, c.point)
             d = {
-                "joint": point_name(self.skeleton, c.point),
+                "joint": names[c.point],
                 "frame": int(c.frame),
                 "target": None if c.position is None else [float(x) for x in c.position],
-                "achieved": [float(x) for x in g],
-                "error": float(e),
+                "achieved": achieved[i],
+                "error": errors[i],
             }
-            if tol is not None:
-                d["satisfied"] = bool(e <= tol and o <= ori_tol)
+            if met is not None:
+                d["satisfied"] = met[i]
             if c.orientation is not None:
                 d["target_orientation"] = [float(x) for x in c.orientation]
-                d["orientation_error_deg"] = float(np.degrees(o))
+                d["orientation_error_deg"] = degrees[i]
             if c.weight != 1.0:
                 d["weight"] = float(c.weight)
             report.append(d)

@@ -254,7 +254,8 @@ def _free_joints(skel, cons):
 def _ik_displacement(problem, part, cons, rows, settings):
     """``IK pose ⊖ part`` (len(rows), J+1, 3) of the poses ``part`` at the targets'
     frame ``rows`` with constraints ``cons``."""
-    T, R, _ = ik.solve(part, cons, settings, source_rotations=problem.source_rot[rows], hinges=problem.hinges)
+    T, R, _ = ik.solve(part, cons, settings, source_rotations=problem.source_rot[rows], hinges=problem.hinges,
+                       errors=False)
     return part.replace(translations=T, rotations=quat.align(R, part.rotations)).ominus(part)
 
 

@@ -415,7 +415,7 @@ def _fit_level(current, problem, pe, oe, spacing):
     frames = targets.frames[todo]
     sub = current[frames]
     T, R, _ = ik.solve(sub, [targets.by_frame[r] for r in todo], problem.settings,
-                       source_rotations=problem.source_rot[todo], hinges=problem.hinges)
+                       source_rotations=problem.source_rot[todo], hinges=problem.hinges, errors=False)
     samples = np.zeros((len(targets.frames), current.num_joints + 1, 3))
     samples[todo] = sub.replace(translations=T, rotations=R).ominus(sub)
     F = current.num_frames

@@ -350,6 +350,24 @@ def _roles(skel, points, pos, ori, limbs, chains):
                   torso_columns, secondaries, nested)
 
 
+def _roles_cached(skel, points, pos, ori, limbs, chains):
+    """``_roles``, the last few kept: a fit's levels solve the same frames' constraints
+    again (the record is read, never changed)."""
+    key = (id(skel), tuple(points), pos.shape, pos.tobytes(), ori.tobytes(), tuple(limbs))
+    hit = _ROLES.get(key)
+    if hit is not None and hit[0] is skel:
+        return hit[1]
+    roles = _roles(skel, points, pos, ori, limbs, chains)
+    if len(_ROLES) >= ROLES_KEPT:
+        _ROLES.pop(next(iter(_ROLES)))
+    _ROLES[key] = (skel, roles)
+    return roles
+
+
+ROLES_KEPT = 8
+_ROLES = {}
+
+
 def _torso_rows(st, roles, goal, settings):
     """Residual (G, m), Jacobian (G, m, n) and real row counts (G,) of the torso DLS:
     free points' errors, each limb's reach deficit, torso orientations (goal: the
@@ -486,7 +504,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     pos = ~np.isnan(targets[:, :, 0])
     ori = ~np.isnan(orients[:, :, 0])
     chains = {p: set(rotation_chain(skel, p)) for p in points}
-    roles = _roles(skel, points, pos, ori, limbs, chains)
+    roles = _roles_cached(skel, points, pos, ori, limbs, chains)
     filled = replace(goal, targets=np.where(pos[..., None], targets, 0.0),
                      orients=np.where(ori[..., None], orients, quat.identity(ori.shape)), chains=chains)
     T = np.array(translations, dtype=float)
@@ -522,7 +540,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     return tuple(best)
 
 
-def solve(motion, frame_constraints, settings, source_rotations=None, hinges=None):
+def solve(motion, frame_constraints, settings, source_rotations=None, hinges=None, errors=True):
     """IK for a list of frames.
 
     motion: the current poses, one per entry of ``frame_constraints`` (a list, same
@@ -530,7 +548,8 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
     joint limits measured from the source. The frames are solved together in batches of
     at most ``BATCH_FRAMES`` over the union of their constrained points, each frame as it
     would be alone (``_Roles``). Returns (translations (G, J, 3), rotations (G, J, 4),
-    per-frame dicts {point: (position error, orientation error)})."""
+    per-frame dicts {point: (position error, orientation error)}, or None when not
+    ``errors``)."""
     skel = motion.skeleton
     limbs = find_limbs(skel)
     if hinges is None and settings.limits is not None:
@@ -564,6 +583,7 @@ def solve(motion, frame_constraints, settings, source_rotations=None, hinges=Non
                                      limbs, hinges)
         T[rows] = Tg
         R[rows] = Rg
-        for r, g in enumerate(rows):
-            errs[g] = {c.point: (pe[r, slot[c.point]], oe[r, slot[c.point]]) for c in frame_constraints[g]}
-    return T, R, errs
+        if errors:
+            for r, g in enumerate(rows):
+                errs[g] = {c.point: (pe[r, slot[c.point]], oe[r, slot[c.point]]) for c in frame_constraints[g]}
+    return T, R, errs if errors else None
