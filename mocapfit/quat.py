@@ -13,7 +13,21 @@ def norm(v, keepdims=False):
     with keepdims): ``np.linalg.norm(v, axis=-1)``'s arithmetic, bit for bit, without its
     per-call overhead (the IK calls it thousands of times on arrays of a few frames)."""
     v = np.asarray(v)
+    if v.shape[-1] in (3, 4) and v.size >= NORM_SUM_SIZE:
+        # The same sums in the same order (numpy adds fewer than 8 terms left to right),
+        # component by component: a reduce over an axis of 3 or 4 runs about 10 ns per
+        # element, this a few times faster on a clip's arrays.
+        s = v[..., 0] * v[..., 0]
+        for k in range(1, v.shape[-1]):
+            s += v[..., k] * v[..., k]
+        out = np.sqrt(s)
+        return out[..., None] if keepdims else out
     return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=keepdims))
+
+
+# Arrays of at least this many elements take norm's component sums (below it, its
+# extra calls cost more than the reduce).
+NORM_SUM_SIZE = 512
 
 
 def cross(a, b):

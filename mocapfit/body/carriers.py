@@ -187,8 +187,12 @@ def calibration_frames(motion, positions=None, jump_ratio=2.5, min_jump=0.1, sea
     if b.pelvis is None or F < 8:
         return 0
     pos = motion.world_positions(include_end_sites=True) if positions is None else positions
-    rel = pos[:, b.body_points()] - pos[:, b.pelvis:b.pelvis + 1]
-    d = np.linalg.norm(np.diff(rel, axis=0), axis=-1).max(axis=1)  # (F-1,)
+    rel = np.take(pos, b.body_points(), axis=1) - pos[:, b.pelvis:b.pelvis + 1]
+    # The largest step per frame, (F-1,): np.linalg.norm's sums (x² + y²) + z², in its
+    # order, and the square root of their maximum (the root is monotone: the same bits).
+    step = np.diff(rel, axis=0)
+    sq = step[..., 0] * step[..., 0] + step[..., 1] * step[..., 1] + step[..., 2] * step[..., 2]
+    d = np.sqrt(sq.max(axis=1))
     n = max(1, int(search * F))
     k = int(np.argmax(d[:n]))
     rest = d[k + 1:]
