@@ -338,3 +338,22 @@ def test_a_pool_and_a_dask_cluster_make_the_library_of_a_local_run(tmp_path):
             digests[name] = lib.digest()
             assert lib.stats()["transitions"] > 0
     assert digests["pool"] == digests["local"] and digests["dask"] == digests["local"]
+
+
+def test_two_workers_store_each_signature_as_one_does(tmp_path):
+    # With --jobs 2 the next signature's search runs while the last one's rows are
+    # inserted: the same library as one worker, also when a re-index drops a signature
+    # (Eyes Japan's skeleton loses its only clip) and searches another again.
+    from mocapfit.cli.index import run_index
+
+    for files in ([WALK, RUN, OTHER], [WALK, OTHER], [WALK, RUN]):
+        digests, counts = {}, {}
+        for jobs in (1, 2):
+            db = tmp_path / f"jobs{jobs}.sqlite"
+            run_index(files, db, jobs=jobs)
+            with library.Library(db) as lib:
+                digests[jobs] = lib.digest()
+                stats = lib.stats()
+                counts[jobs] = (len(stats["skeletons"]), stats["transitions"])
+        assert digests[2] == digests[1], files
+        assert counts[2] == counts[1] and counts[1][0] == (2 if OTHER in files else 1) and counts[1][1] > 0

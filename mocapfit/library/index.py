@@ -139,9 +139,8 @@ def build_index(db_path, files, read, *, map=map, on_file=None, options=IndexOpt
         t1 = time.perf_counter()
         _read_files(run, to_read, read, map, max_bytes)
         t2 = time.perf_counter()
-        search = SearchOptions(k=k, window_seconds=window_seconds, jobs=options.jobs)
-        for sig in sorted(run.touched):
-            _search_signature(lib, sig, search)
+        _search_signatures(lib, sorted(run.touched), SearchOptions(k=k, window_seconds=window_seconds,
+                                                                   jobs=options.jobs))
         rep.signatures_updated = sorted(run.touched)
         db.execute("DELETE FROM skeletons WHERE signature NOT IN (SELECT signature FROM clips)")
         lib.set_meta(updated=time.time(), k=k, window_seconds=window_seconds)
@@ -282,15 +281,50 @@ def _read_files(run, to_read, read, map, max_bytes):
         run.note("read", path, None)
 
 
-def _search_signature(lib, sig, search):
-    """Search again the transitions out of the clips of signature ``sig`` from their
-    stored features (or drop the skeleton when it has no clip left)."""
+def _search_signatures(lib, sigs, search):
+    """Search again the transitions out of the clips of each signature of ``sigs`` from
+    their stored features (or drop a skeleton with no clip left), storing each
+    signature's rows in turn. With ``search.jobs`` > 1 a signature's search runs in a
+    thread while the previous one's rows are inserted (the insert is a serial third of
+    the work): the same statements in the same order as one worker."""
+    if search.jobs <= 1:
+        for sig in sigs:
+            _store_signature(lib, sig, *_signature_features(lib, sig, search))
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as ex:
+        pending = None
+        for sig in sigs:
+            feats, kept = _signature_features(lib, sig, search, ex.submit)
+            if pending is not None:
+                _store_signature(lib, *pending)
+            pending = (sig, feats, kept)
+        if pending is not None:
+            _store_signature(lib, *pending)
+
+
+def _signature_features(lib, sig, search, submit=None):
+    """(features, kept) of the clips of ``sig``: the search of their transitions
+    (``library.candidates.Kept``), or a Future of it from ``submit``; (None, None)
+    without clips. Reads only."""
     db = lib.db
     ids = [r[0] for r in db.execute("SELECT id FROM clips WHERE signature=?", (sig,))]
-    db.execute("DELETE FROM transitions WHERE from_clip IN (SELECT id FROM clips WHERE signature=?)", (sig,))
     if not ids:
-        db.execute("DELETE FROM skeletons WHERE signature=?", (sig,))
-        return
+        return None, None
     feats = lib.features(ids)
     tags = {cid: json.loads(t) for cid, t in db.execute("SELECT id, tags FROM clips WHERE signature=?", (sig,))}
-    store_transitions(db, feats, search_transitions(feats, tags, search))
+    if submit is None:
+        return feats, search_transitions(feats, tags, search)
+    return feats, submit(search_transitions, feats, tags, search)
+
+
+def _store_signature(lib, sig, feats, kept):
+    """Replace the transitions out of the clips of ``sig`` by ``kept`` (None: the
+    signature has no clip left, its skeleton goes; a Future: its result)."""
+    db = lib.db
+    db.execute("DELETE FROM transitions WHERE from_clip IN (SELECT id FROM clips WHERE signature=?)", (sig,))
+    if feats is None:
+        db.execute("DELETE FROM skeletons WHERE signature=?", (sig,))
+        return
+    store_transitions(db, feats, kept.result() if hasattr(kept, "result") else kept)
