@@ -357,3 +357,17 @@ def test_two_workers_store_each_signature_as_one_does(tmp_path):
                 counts[jobs] = (len(stats["skeletons"]), stats["transitions"])
         assert digests[2] == digests[1], files
         assert counts[2] == counts[1] and counts[1][0] == (2 if OTHER in files else 1) and counts[1][1] > 0
+
+
+def test_exits_sort_as_a_five_key_lexsort():
+    # The plan reads the index's exits sorted by (clip, sample, to clip, to sample, cost)
+    # through one packed key where it fits, five keys where it does not: the same order.
+    from mocapfit.library.plan import _exit_order
+
+    rng = np.random.default_rng(7)
+    for n_clip, n_samp in ((40, 30), (3_000_000, 2_000_000)):  # the second overflows a packed key
+        a, b = rng.integers(0, n_clip, 5000), rng.integers(0, n_clip, 5000)
+        sa, sb = rng.integers(0, n_samp, 5000), rng.integers(0, n_samp, 5000)
+        cost = rng.integers(0, 4, 5000) / 4.0  # ties on every key but the last
+        a[:50], sa[:50], b[:50], sb[:50] = a[50], sa[50], b[50], sb[50]
+        np.testing.assert_array_equal(_exit_order(a, sa, b, sb, cost), np.lexsort((cost, sb, b, sa, a)))
