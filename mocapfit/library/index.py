@@ -92,7 +92,8 @@ class IndexOptions:
     """``k`` transitions kept per clip, exit window of ``window_seconds`` and target tag;
     only regular files of at most ``max_bytes`` are read; ``lock_timeout`` seconds to
     wait for another index writing the library; ``jobs`` threads search the transitions
-    (``library.candidates.SearchOptions``)."""
+    (``library.candidates.SearchOptions``; with more than one, a skeleton's search
+    overlaps the last one's inserts)."""
 
     k: int = 4
     window_seconds: float = 1.0
