@@ -30,7 +30,7 @@ from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
 from .motion import playable_samples, tag_samples
 from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, SequenceEntry, parse_sequence
 from .store import Library
-from .tags import canonical_tag, clip_matches, clip_styles, is_measured, unknown_tag_message
+from .tags import canonical_tag, clip_matches, clip_styles, is_measured, known_tags, unknown_tag_message
 
 __all__ = ["MAX_SEGMENTS", "MAX_SEGMENT_SECONDS", "Plan", "SequenceEntry", "Weights", "parse_sequence", "plan_sequence"]
 
@@ -154,11 +154,12 @@ def plan_sequence(library, sequence, options=None, **overrides):
     lib = Library(library) if own else library
     try:
         segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
-        clips = {c["id"]: c for c in lib.clips() if not c["note"]}
-        known = lib.known_tags()
+        rows = lib.clips()
+        clips = {c["id"]: c for c in rows if not c["note"]}
         for i, s in enumerate(segs):
             for t in [s.tag] + ([s.style] if s.style else []):
                 if not any(clip_matches(c, t) for c in clips.values()):
+                    known = known_tags(rows)  # only to say what there is
                     if t in known:
                         raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
                                             "cannot be joined (see the notes of mocapfit library LIB list)")
