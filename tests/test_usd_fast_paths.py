@@ -163,3 +163,36 @@ def test_samples_read_from_the_root_layer_only_where_it_is_the_one_opinion(sine,
     times2 = list(attr2.GetTimeSamples())
     assert times2[0] == times[0] + 10.0
     assert sample_rows(attr2, pxr)(times2) == expected(attr2)
+
+
+def test_times_between_the_samples_are_interpolated_as_the_query_does(sine, tmp_path, monkeypatch):
+    # A stage of ours whose framesPerSecond was doubled by hand asks for the samples at
+    # half time codes, where the layer holds none: the fast way gives USD's interpolated
+    # values there, and the whole read is the one the query alone gives.
+    from mocapfit.formats.usd import checks
+    from mocapfit.formats.usd import pxr as P
+    from mocapfit.formats.usd import read as R
+
+    own = tmp_path / "own.usda"
+    U.write_usd(sine, own)
+    stage = Usd.Stage.Open(str(own))
+    anim = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    attr = UsdSkel.Animation(anim).GetRotationsAttr()
+    half = [t + 0.5 for t in list(attr.GetTimeSamples())[:-1]]
+    q = Usd.AttributeQuery(attr)
+    got = P.sample_rows(attr, pxr)(half)
+    assert all(g is not None for g in got) and got == [q.Get(t) for t in half]
+    stage.SetFramesPerSecond(2 * stage.GetFramesPerSecond())
+    stage.GetRootLayer().Save()
+    fast, _ = _read(own)
+
+    def query_only(a, pxr_):
+        query = pxr_.Usd.AttributeQuery(a)
+        return lambda times: [query.Get()] if times == [None] else [query.Get(t) for t in times]
+
+    for module in (P, R, checks):
+        monkeypatch.setattr(module, "sample_rows", query_only)
+    slow, _ = _read(own)
+    assert fast.num_frames == slow.num_frames == 2 * sine.num_frames - 1
+    np.testing.assert_array_equal(fast.rotations, slow.rotations)
+    np.testing.assert_array_equal(fast.translations, slow.translations)

@@ -177,9 +177,10 @@ def sample_rows(attr, pxr):
     layer's spec is the attribute's one opinion and holds time samples (what
     ``write_usd`` writes), the samples are read from that layer
     (``Sdf.Layer.QueryTimeSample``, a value block given as None, as USD gives it), 2.5x
-    faster a sample than ``Usd.AttributeQuery.Get``; otherwise (sublayers, references,
-    time offsets, value clips, a session opinion) by the query, which resolves through
-    all of them."""
+    faster a sample than ``Usd.AttributeQuery.Get``, and a time between the authored
+    samples (a stage whose frame rate was edited) by the query, which interpolates;
+    otherwise (sublayers, references, time offsets, value clips, a session opinion) all
+    by the query, which resolves through all of them."""
     query = pxr.Usd.AttributeQuery(attr)
     info = attr.GetResolveInfo()
     stack = attr.GetPropertyStack()
@@ -193,6 +194,8 @@ def sample_rows(attr, pxr):
         if not all(type(t) is float for t in times):  # [None], or Usd.TimeCodes
             return [query.Get()] if times == [None] else [query.Get(t) for t in times]
         out = [sample(path, t) for t in times]
+        if any(v is None for v in out):  # no sample authored there: the query interpolates
+            out = [query.Get(t) if v is None else v for v, t in zip(out, times)]
         if block in set(map(type, out)):
             out = [None if type(v) is block else v for v in out]
         return out
