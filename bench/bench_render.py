@@ -51,7 +51,12 @@ def main():
     from mocapfit.render import animation, thumbnail
     from mocapfit.render.scene import Stage
 
-    motion = load_motion(args.clip)
+    from mocapfit.errors import MocapfitError
+
+    try:
+        motion = load_motion(args.clip)
+    except MocapfitError as e:
+        sys.exit(f"bench_render: {e}")
     fps = motion.fps or 30.0
     span = min(motion.num_frames, int(round(args.gif_frames * fps / 25.0)))
     clip = motion[:span]

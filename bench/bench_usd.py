@@ -11,8 +11,9 @@ Contenders, for ``.usdc`` and ``.usda`` each:
   written, no computation.
 - ``read_usd(path)`` against the read floor: ``Usd.Stage.Open`` of our file and, per
   attribute of the animation (translations, rotations, scales, channel values), one
-  ``Get`` per time sample into one numpy array: the same arrays read, nothing checked
-  or computed.
+  ``Sdf.Layer.QueryTimeSample`` of the root layer per time sample (pxr's fastest way to
+  a stored sample, the one the reader takes too) into one numpy array: the same arrays
+  read, nothing checked or computed.
 CPU seconds (``time.process_time``), best of R interleaved rounds (a burst of load from
 other processes hits contender and floor alike). Prints each best time, their ratio and
 the median of the rounds' own ratios (each round times the two back to back: steadier
@@ -30,7 +31,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS_CLIP = ROOT.parent / "shared" / "corpus" / "bvh" / "cmu_01_01_jumps_mb_fairmotion.bvh"
 FIXTURE_CLIP = ROOT / "fixtures" / "cmu_02_01_walk_mb_bartekk.bvh"
-ANIM_ATTRS = ("translations", "rotations", "scales")
 
 
 def cpu(fn):
@@ -68,18 +68,21 @@ def floor_write(arrays, path):
 
 
 def floor_read(path):
-    """The animation's arrays of ``path``, one ``Get`` per attribute and time sample."""
+    """The animation's arrays of ``path``, one root-layer ``QueryTimeSample`` per
+    attribute and time sample."""
     from pxr import Usd, UsdSkel
 
     from mocapfit.formats.usd import ANIMATION_PATH, VALUES_ATTR
+    from mocapfit.formats.usd.checks import ANIMATION_ATTRS
 
     stage = Usd.Stage.Open(str(path))
+    layer = stage.GetRootLayer()
     anim = UsdSkel.Animation(stage.GetPrimAtPath(ANIMATION_PATH))
     out = {}
-    for name in ANIM_ATTRS + (VALUES_ATTR,):
-        attr = anim.GetPrim().GetAttribute(name)
-        query = Usd.AttributeQuery(attr)
-        out[name] = np.array([query.Get(t) for t in attr.GetTimeSamples()])  # (one copy from the Vt arrays)
+    for name in ANIMATION_ATTRS + (VALUES_ATTR,):
+        where = anim.GetPrim().GetAttribute(name).GetPath()
+        # (one copy from the Vt arrays)
+        out[name] = np.array([layer.QueryTimeSample(where, t) for t in layer.ListTimeSamplesForPath(where)])
     return out
 
 
@@ -102,8 +105,13 @@ def main():
     from mocapfit.formats.bvh import read_bvh
     from mocapfit.formats.usd import read_usd, write_usd
 
+    from mocapfit.errors import MocapfitError
+
     usd_export.IN_PROCESS_EXPORT_SECONDS = float("inf")  # time the export itself, not a child's start-up
-    motion = read_bvh(args.clip)
+    try:
+        motion = read_bvh(args.clip)
+    except MocapfitError as e:
+        sys.exit(f"bench_usd: {e}")
     print(f"clip: {args.clip.name} ({motion.num_frames} frames x {motion.num_joints} joints)")
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
