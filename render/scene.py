@@ -89,14 +89,14 @@ class SkeletonSurface:
     """Tubes and spheres for K poses of one skeleton, with fixed topology.
 
     bones: (B, 2) point pairs; points: P points per pose; spheres: the points that get
-    a joint sphere (default all). ``arrays(pos)`` turns world positions ``(K, P, 3)``
+    a joint sphere. ``arrays(pos)`` turns world positions ``(K, P, 3)``
     into surface points and normals, vectorised.
     """
 
-    def __init__(self, bones, num_points, poses, bone_radius, joint_radius, spheres=None):
+    def __init__(self, bones, num_points, poses, bone_radius, joint_radius, spheres):
         self.bones = np.asarray(bones, dtype=int).reshape(-1, 2)
         self.P = int(num_points)
-        self.spheres = np.arange(self.P) if spheres is None else np.asarray(spheres, dtype=int).reshape(-1)
+        self.spheres = np.asarray(spheres, dtype=int).reshape(-1)
         self.K = int(poses)
         self.rb = float(bone_radius)
         self.rj = float(joint_radius)
@@ -475,7 +475,7 @@ class Stage:
         if self.text is not None:
             t = f * float(self.motions[0].frame_time)
             label = f"{f}  {t:.2f}s" + note
-            self.text.SetInput(label) if hasattr(self.text, "SetInput") else self.text.set_text("upper_edge", label)
+            self.text.SetInput(label)
         if aim:
             self._aim(f)
 
