@@ -87,6 +87,30 @@ class UnitsType(click.ParamType):
         return value
 
 
+def scheduler_problem(address):
+    """Why ``address`` is not a Dask scheduler address (``[scheme://]host:port``, by
+    distributed's own parser), or None when it is one. MissingExtraError without
+    ``distributed``."""
+    try:
+        from distributed.comm.addressing import parse_address, parse_host_port
+        from distributed.comm.registry import backends
+    except ImportError:
+        from mocapfit.errors import MissingExtraError
+
+        raise MissingExtraError("--scheduler", "distributed", "distributed") from None
+    try:
+        scheme, where = parse_address(str(address))
+        if scheme not in backends:
+            raise ValueError(f"unknown scheme '{scheme}://' (known: {', '.join(sorted(backends))})")
+        if scheme != "inproc":
+            _, port = parse_host_port(where)
+            if not 0 < int(port) < 65536:
+                return f"port {port} is not 1 to 65535"
+    except (ValueError, TypeError) as e:
+        return f"{' '.join(str(e).split())}; expected e.g. tcp://farm-head:8786"
+    return None
+
+
 class SchedulerAddress(click.ParamType):
     """``--scheduler``: a Dask scheduler's address, ``[PROTOCOL://]HOST:PORT``, checked by
     distributed's own parser before any connection is tried (distributed takes
@@ -95,8 +119,6 @@ class SchedulerAddress(click.ParamType):
     name = "address"
 
     def convert(self, value, param, ctx):
-        from mocapfit.cli.batch import scheduler_problem
-
         text = str(value).strip()
         why = scheduler_problem(text)
         if why:

@@ -9,6 +9,7 @@ import click
 from mocapfit.cli.common import Progress, SchedulerAddress, emit_json, json_text, log, quiet_option
 
 from .collisions import check_batch_output
+from .executors import dask_client, stop_pool, worker_init  # (for cli/index.py)
 from .jobs import run_batch
 from .plans import job_reads
 
@@ -121,15 +122,3 @@ def batch(ctx, plan, processes, scheduler, skip_existing, dry_run, as_json, repo
         f"{s['failed']} failed, {s['skipped']} skipped" + (f", {s['planned']} planned" if dry_run else "")
         + f" in {s['seconds']:g} s{rate}")
     ctx.exit(1 if s["failed"] else 0)
-
-
-from mocapfit import lazy_names
-
-# The names other packages import from this one, each loaded from its module when first
-# asked for (so importing one module of the family does not import the rest).
-__getattr__ = lazy_names(__name__, {
-    "dask_client": "executors",
-    "scheduler_problem": "executors",
-    "stop_pool": "executors",
-    "worker_init": "executors",
-})

@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from mocapfit.cli.common import scheduler_problem
 from mocapfit.errors import MocapfitError
 
 from .job_types import JOB_TYPES
@@ -161,30 +162,6 @@ def dask_client(scheduler):
         return Client(address, set_as_default=False), True
     except (OSError, TimeoutError, ValueError) as e:
         raise MocapfitError(f"--scheduler {address}: cannot connect ({' '.join(str(e).split())})") from None
-
-
-def scheduler_problem(address):
-    """Why ``address`` is not a Dask scheduler address (``[scheme://]host:port``, by
-    distributed's own parser), or None when it is one. MissingExtraError without
-    ``distributed``."""
-    try:
-        from distributed.comm.addressing import parse_address, parse_host_port
-        from distributed.comm.registry import backends
-    except ImportError:
-        from mocapfit.errors import MissingExtraError
-
-        raise MissingExtraError("--scheduler", "distributed", "distributed") from None
-    try:
-        scheme, where = parse_address(str(address))
-        if scheme not in backends:
-            raise ValueError(f"unknown scheme '{scheme}://' (known: {', '.join(sorted(backends))})")
-        if scheme != "inproc":
-            _, port = parse_host_port(where)
-            if not 0 < int(port) < 65536:
-                return f"port {port} is not 1 to 65535"
-    except (ValueError, TypeError) as e:
-        return f"{' '.join(str(e).split())}; expected e.g. tcp://farm-head:8786"
-    return None
 
 
 def scheduler_address(scheduler):

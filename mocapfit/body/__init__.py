@@ -51,22 +51,19 @@ __all__ = ["Body", "Carriage", "body_of", "calibration_frames", "carriage", "joi
 
 from mocapfit import lazy_names
 
-# The names other packages import from this one, each loaded from its module when first
-# asked for (so importing one module of the family does not import the rest).
+# The rest of the names other packages import from this one, each loaded from its module
+# when first asked for (limbs and mapping stay unloaded until the IK or a retarget asks;
+# the imports above load the other modules).
 __getattr__ = lazy_names(__name__, {
     "JointMap": "mapping",
     "MAP_KEYS": "mapping",
     "STANDING_PELVIS": "analysis",
     "body_height": "analysis",
-    "body_of": "model",
     "build_map": "mapping",
-    "calibration_frames": "carriers",
-    "carriage": "carriers",
     "descendants": "topology",
     "find_limbs": "limbs",
     "floor_level": "analysis",
     "guess_meters_per_unit": "analysis",
-    "joint_roles": "model",
     "limb_of_point": "limbs",
     "point_index": "topology",
     "point_joint": "topology",
@@ -76,6 +73,5 @@ __getattr__ = lazy_names(__name__, {
     "point_owner": "topology",
     "rest_height": "analysis",
     "rotation_chain": "topology",
-    "subtree_points": "topology",
     "up_axis_index": "analysis",
 })
