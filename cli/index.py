@@ -220,10 +220,9 @@ def run_index(sources, output, jobs=1, scheduler=None, k=4, window=1.0, wait=Non
             close()
     out = rep.to_dict()
     with library.Library(output) as lib:
-        stats = lib.stats()
+        stats = lib.counts()  # what the report keeps of stats(): no costs, no motion flags read
     out["library"] = os.path.abspath(output)
-    out["stats"] = {k_: stats[k_] for k_ in ("clips", "frames", "seconds", "joinable_clips", "skeletons", "tags",
-                                            "transitions")}
+    out["stats"] = stats
     s = rep.seconds
     rate = rep.frames_read / s["read"] if s.get("read") else 0.0
     log(f"index {output}: {rep.clips} clips ({len(rep.read)} read, {rep.unchanged} unchanged, "

@@ -85,6 +85,9 @@ def test_index_holds_clips_tags_and_skeletons(built):
         s = lib.stats()
         assert s["clips"] == 5 and s["schema_version"] == library.SCHEMA_VERSION
         assert [x["path"] for x in s["skipped"]] == [str(paths["corrupt"])]
+        # The index's report reads the counts alone: the same values as stats.
+        counts = lib.counts()
+        assert counts == {k: s[k] for k in counts} and len(counts) == 7
 
 
 def test_a_clip_on_another_skeleton_is_never_joined(built):

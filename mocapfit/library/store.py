@@ -9,6 +9,7 @@ Feature arrays are stored as float32 blobs; times are seconds; "file frames" are
 
 import hashlib
 import inspect
+import itertools
 import json
 import os
 import sqlite3
@@ -601,37 +602,66 @@ class Library:
                 h.update(repr(row).encode())
         return h.hexdigest()
 
-    def stats(self):
-        """Counts: clips, frames, seconds, skeletons, tags, transitions, skipped files."""
-        clips = self.clips()
-        n_tr = self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0]
-        costs = [r[0] for r in self.db.execute("SELECT cost FROM transitions")]
-        tags, motion_tags = {}, {}
+    def counts(self):
+        """What an index run reports of the library: clips, frames, seconds, joinable
+        clips, skeletons, path tag counts and transitions (the keys of :meth:`stats`
+        they share, the same values), from the clip columns and a count: no motion
+        flags, no transition costs."""
+        cols = ("signature", "frames", "duration", "note", "tags")
+        rows = [dict(zip(cols, r)) for r in
+                self.db.execute(f"SELECT {', '.join(cols)} FROM clips ORDER BY path").fetchall()]
+        for r in rows:
+            r["tags"] = json.loads(r["tags"])
+        return self._counts(rows)
+
+    def _counts(self, clips):
+        """:meth:`counts` of ``clips`` (dicts with signature, frames, duration, note and
+        tags, by path: the order the seconds are summed in)."""
+        tags, sk = {}, {}
         for c in clips:
             for t in c["tags"]:
                 tags[t] = tags.get(t, 0) + 1
-            for t, sec in c["motion_tags"].items():
-                n, total = motion_tags.get(t, (0, 0.0))
-                motion_tags[t] = (n + 1, total + sec)
-        sk = {}
-        for c in clips:
             sk[c["signature"]] = sk.get(c["signature"], 0) + 1
         names = {s: json.loads(n) for s, n in self.db.execute("SELECT signature, names FROM skeletons")}
-        skipped = [{"path": p, "error": e} for p, e in self.db.execute("SELECT path, error FROM skipped ORDER BY path")]
         return {
-            "library": self.path, "schema_version": SCHEMA_VERSION,
             "clips": len(clips), "frames": int(sum(c["frames"] for c in clips)),
             "seconds": float(sum(c["duration"] for c in clips)),
             "joinable_clips": sum(1 for c in clips if not c["note"]),
             "skeletons": [{"signature": s, "clips": n, "joints": len(names.get(s, [])),
                            "root": (names.get(s) or ["?"])[0]} for s, n in sorted(sk.items())],
             "tags": dict(sorted(tags.items())),
-            "motion_tags": {t: {"clips": n, "seconds": sec} for t, (n, sec) in sorted(motion_tags.items())},
-            "transitions": n_tr,
-            "transition_cost": ({"min": float(np.min(costs)), "median": float(np.median(costs)),
-                                 "max": float(np.max(costs))} if costs else None),
-            "skipped": skipped, "meta": self.meta(),
+            "transitions": self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0],
         }
+
+    def transition_cost(self):
+        """{"min", "max", "median"} of the transitions' costs (body heights), None
+        without transitions."""
+        # One fetch into numpy: the cursor row by row (each row through _Cursor's guard)
+        # costs twice as much on 400k transitions, np.array of the row tuples a third more.
+        rows = self.db.execute("SELECT cost FROM transitions").fetchall()
+        costs = np.fromiter(itertools.chain.from_iterable(rows), float, len(rows))
+        if not len(costs):
+            return None
+        return {"min": float(np.min(costs)), "median": float(np.median(costs)), "max": float(np.max(costs))}
+
+    def stats(self):
+        """Counts: clips, frames, seconds, skeletons, tags, motion tags, transitions and
+        their costs, skipped files, meta."""
+        clips = self.clips()
+        counts = self._counts(clips)
+        motion_tags = {}
+        for c in clips:
+            for t, sec in c["motion_tags"].items():
+                n, total = motion_tags.get(t, (0, 0.0))
+                motion_tags[t] = (n + 1, total + sec)
+        skipped = [{"path": p, "error": e} for p, e in self.db.execute("SELECT path, error FROM skipped ORDER BY path")]
+        out = {"library": self.path, "schema_version": SCHEMA_VERSION}
+        out.update((k, counts[k]) for k in ("clips", "frames", "seconds", "joinable_clips", "skeletons", "tags"))
+        out["motion_tags"] = {t: {"clips": n, "seconds": sec} for t, (n, sec) in sorted(motion_tags.items())}
+        out["transitions"] = counts["transitions"]
+        out["transition_cost"] = self.transition_cost()
+        out["skipped"], out["meta"] = skipped, self.meta()
+        return out
 
 
 def store_clip(db, file, feat, rig, prev):
