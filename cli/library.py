@@ -47,9 +47,7 @@ def _motion_text(c):
 def list_clips(ctx, tag, frames, as_json):
     """Clips: id, duration, skeleton, path tags, motion tags (seconds of frames) and path."""
     with _open(ctx.obj["lib"]) as lib:
-        if tag is not None:
-            lib.check_tag(tag, "--tag")
-        clips = lib.clips(tag=tag)
+        clips = lib.check_tag(tag, "--tag") if tag is not None else lib.clips()
         runs = {c["id"]: lib.frame_tags(c["id"]) for c in clips} if frames or as_json else {}
     if as_json:
         for c in clips:
@@ -76,9 +74,11 @@ def transitions(ctx, clip, to_tag, limit, as_json):
     junction's pose and velocity mismatch (rms, in body heights)."""
     with _open(ctx.obj["lib"]) as lib:
         c = lib.clip(clip)
-        if to_tag is not None:
-            lib.check_tag(to_tag, "--to")
         rows = lib.transitions(c["id"], to_tag=to_tag, limit=limit)
+        if to_tag is not None and not rows:
+            # A row says some clip answers the tag; the whole library is read only when
+            # none came, to tell an unknown tag (one error line) from no exit into it.
+            lib.check_tag(to_tag, "--to")
     if as_json:
         emit_json({"library": ctx.obj["lib"], "clip": c["label"], "transitions": rows})
         return

@@ -541,12 +541,14 @@ class Library:
         return known_tags(self.clips())
 
     def check_tag(self, tag, what):
-        """``tag`` if some clip answers it, else a MocapfitError of one line naming
-        ``what`` (the option) and the closest known tag."""
+        """The clips answering ``tag`` (as :meth:`clips` gives them), or when none does a
+        MocapfitError of one line naming ``what`` (the option) and the closest known tag."""
         from .tags import unknown_tag_message
 
-        if any(clip_matches(c, tag) for c in self.clips()):
-            return tag
+        hit = self.clips(tag=tag)
+        if hit:
+            return hit
+        # Every clip read again only for the error's closest tag.
         raise MocapfitError(unknown_tag_message(tag, self.known_tags(), f"{self.path}: {what}"))
 
     def transitions(self, ref=None, to_tag=None, limit=None):
