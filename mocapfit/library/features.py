@@ -183,12 +183,19 @@ class ClipFeatures:
 
     def sample_time(self, s):
         """Seconds from the file's frame 0 of sample(s) ``s`` (int or (n,) ints)."""
-        return self.first * float(self.frame_time) + np.asarray(s) / FEATURE_RATE
+        return sample_time_of(self.first, self.frame_time, s)
 
     def sample_frame(self, s):
         """The file frame(s) nearest sample(s) ``s`` (int or (n,) ints)."""
         f = np.rint(self.sample_time(s) / float(self.frame_time)).astype(int)
         return np.minimum(f, self.frames - 1)
+
+
+def sample_time_of(first, frame_time, s):
+    """Seconds from a clip's frame 0 of its feature sample(s) ``s`` (int or (n,) ints):
+    samples at FEATURE_RATE from file frame ``first``, frames ``frame_time`` (Fraction,
+    seconds) apart (``ClipFeatures.sample_time``, for a reader without the features)."""
+    return first * float(frame_time) + np.asarray(s) / FEATURE_RATE
 
 
 def _key_joints(body):

@@ -87,9 +87,9 @@ def playable_samples(flags, tag, rate):
     return (c[hi] - c[lo]) > 0
 
 
-def tag_runs(flags, rate):
+def tag_runs(flags):
     """{tag: [(first sample, last sample), ...]} of every motion tag present in ``flags
-    (S,)`` (samples at ``rate`` per second), runs in order."""
+    (S,)``, runs in order."""
     out = {}
     for t in MOTION_TAGS:
         s, e = runs(tag_samples(flags, t))

@@ -22,7 +22,7 @@ import numpy as np
 
 from mocapfit.errors import MocapfitError
 
-from .features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures
+from .features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures, sample_time_of
 from .motion import tag_runs, tag_seconds
 from .tags import clip_matches, known_tags, path_tags
 
@@ -524,15 +524,22 @@ class Library:
         or as :meth:`clip`): the runs of its 0.1 s windows carrying each tag, each window
         from half a sample before its frame to half a sample after."""
         cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
-        f = self.features([cid])[cid]
-        if not f.samples or f.flags is None:
+        # The clip's columns and its motion flags only: its feature blobs are not needed.
+        row = self.db.execute("SELECT c.first_frame, c.frame_time, c.frames, m.samples, m.flags FROM clips c "
+                              "LEFT JOIN motion m ON m.clip_id = c.id WHERE c.id = ?", (cid,)).fetchone()
+        if row is None:
+            raise MocapfitError(f"{self.path}: no clip of id {cid} (see mocapfit library LIB list)")
+        first, ft_text, frames, S, fb = row
+        if not S:
             return {}
+        frame_time = Fraction(ft_text)
         half = 0.5 / FEATURE_RATE
-        ft = float(f.frame_time)
+        ft = float(frame_time)
         out = {}
-        for tag, rr in tag_runs(f.flags, FEATURE_RATE).items():
-            out[tag] = [[int(max(0, np.ceil((f.sample_time(a) - half) / ft - 1e-9))),
-                         int(min(f.frames - 1, np.ceil((f.sample_time(b) + half) / ft - 1e-9) - 1))] for a, b in rr]
+        for tag, rr in tag_runs(_ints(fb, S)).items():
+            out[tag] = [[int(max(0, np.ceil((sample_time_of(first, frame_time, a) - half) / ft - 1e-9))),
+                         int(min(frames - 1, np.ceil((sample_time_of(first, frame_time, b) + half) / ft - 1e-9) - 1))]
+                        for a, b in rr]
         return out
 
     def known_tags(self):
