@@ -309,12 +309,10 @@ def _signature_features(lib, sig, search, submit=None):
     """(features, kept) of the clips of ``sig``: the search of their transitions
     (``library.candidates.Kept``), or a Future of it from ``submit``; (None, None)
     without clips. Reads only."""
-    db = lib.db
-    ids = [r[0] for r in db.execute("SELECT id FROM clips WHERE signature=?", (sig,))]
-    if not ids:
+    tags = {cid: json.loads(t) for cid, t in lib.db.execute("SELECT id, tags FROM clips WHERE signature=?", (sig,))}
+    if not tags:
         return None, None
-    feats = lib.features(ids)
-    tags = {cid: json.loads(t) for cid, t in db.execute("SELECT id, tags FROM clips WHERE signature=?", (sig,))}
+    feats = lib.features(tags)
     if submit is None:
         return feats, search_transitions(feats, tags, search)
     return feats, submit(search_transitions, feats, tags, search)
