@@ -97,7 +97,7 @@ def variation(m, i, cache):
     if i % 3 == 2:
         skel = src.skeleton
         src = src.replace(skeleton=skel.replace(names=[f"Character{rnd}_{nm}" for nm in skel.names]))
-    return src, speed
+    return src
 
 
 def make_library_files(out, count):
@@ -115,8 +115,7 @@ def make_library_files(out, count):
         path = d / f"{stem}_v{i:05d}.bvh"
         made.append(path)
         if not path.exists():
-            motion, _ = variation(m, i, cache)
-            save_motion(motion, path)
+            save_motion(variation(m, i, cache), path)
     return made
 
 
@@ -158,10 +157,10 @@ def one_index(files, db, jobs, scheduler=None):
         run_map, close = _dask_map(cluster.scheduler_address)
     else:
         run_map, close = _pool_map(jobs) if jobs > 1 else (map, lambda: None)
-    kw = {"options": library.IndexOptions(jobs=jobs)} if hasattr(library, "IndexOptions") else {}
+    opts = library.IndexOptions(jobs=jobs)
     t, c = time.perf_counter(), time.process_time()
     try:
-        rep = library.build_index(db, items, read_motion_bytes, map=run_map, **kw)
+        rep = library.build_index(db, items, read_motion_bytes, map=run_map, options=opts)
         total, cpu = time.perf_counter() - t, time.process_time() - c
         worker_cpu, worker_peak = _descendants_usage() if cluster is None else (float("nan"), float("nan"))
     finally:
@@ -170,7 +169,7 @@ def one_index(files, db, jobs, scheduler=None):
             cluster.close()
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     with library.Library(db) as lib:
-        digest = lib.digest() if hasattr(lib, "digest") else None
+        digest = lib.digest()
     print(json.dumps({"clips": len(files), "read": len(rep.read), "frames": rep.frames_read, "seconds": total,
                       "cpu": cpu + worker_cpu, "phases": rep.seconds, "transitions": rep.transitions,
                       "peak_rss_mb": own, "worker_peak_rss_mb": worker_peak, "digest": digest,
