@@ -203,6 +203,25 @@ def test_a_turn_segment_turns_the_angle_and_walks_stay_straight(built):
         assert abs(h[b - w:b].mean() - h[a:a + w].mean()) < 20
 
 
+def test_a_turn_either_way_costs_the_sum_of_its_terms(tmp_path):
+    # A turn without a side, more than one arc turns: an arc to the left, then one to the
+    # right (the search adds up each piece's turn, whichever way). The plan's terms are
+    # the amounts the search added, so they sum to its cost (they were recomputed, from
+    # the net turn, and summed to 1.18 against a cost of 0.06).
+    from mocapfit.cli.index import motion_files
+
+    walk = load_motion(WALK)
+    for name, rate in (("arc_a", TURN_RATE), ("arc_b", -TURN_RATE)):
+        save_motion(relayout.turning(walk_cycles(walk, 4), rate, skip=0), tmp_path / f"{name}.bvh")
+    db = tmp_path / "arcs.sqlite"
+    library.build_index(db, motion_files([tmp_path]), load_motion, options=library.IndexOptions(k=K))
+    plan = library.plan_sequence(db, "turn:200deg")
+    turns = [p["turn_deg"] for p in plan.pieces]
+    assert len(turns) == 2 and turns[0] * turns[1] < 0, turns  # one piece each way
+    assert plan.cost == pytest.approx(sum(plan.terms.values()), rel=1e-12)
+    assert plan.terms["junctions"] == plan.junctions[0]["cost"] and plan.terms["duration"] > 0
+
+
 def test_a_long_run_is_played_by_several_clips_without_replays(built):
     with library.Library(built["db"]) as lib:
         plan = library.plan_sequence(lib, "run:30s")

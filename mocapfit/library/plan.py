@@ -48,6 +48,12 @@ MAX_STATES = 200_000  # states the search may expand ...
 MAX_PLAN_SECONDS = 30.0  # ... and seconds it may take: past either, one error line
 TIME_CHECK_STATES = 1000  # the clock is read every this many states
 FREE_STARTS = 200  # a free start is tried at about this many samples of its stretch
+# A plan's cost terms (Plan.terms): a junction's, then a segment end's. The search keeps
+# each step's amounts of them on the step, and the plan sums those.
+JUNCTION_TERMS = ("junctions", "junction", "style", "performer")
+END_TERMS = ("duration", "turn")
+TERMS = JUNCTION_TERMS + END_TERMS
+NO_JUNCTION, NO_END = (0.0,) * len(JUNCTION_TERMS), (0.0,) * len(END_TERMS)
 
 
 @dataclass
@@ -370,9 +376,10 @@ class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
     start); heap entries (f, counter, g, node) with node = (state, amount so far, degrees
     turned so far in the segment, back), back = (node, action) the path so far; an action
-    is ("piece", start, exit sample, to clip, entry sample, junction cost), ("carry",
-    start, sample) (the clip plays on into the next segment) or ("end", start, end). The
-    goal is any state of segment K."""
+    is ("piece", start, exit sample, to clip, entry sample, junction cost, terms),
+    ("carry", start, sample, terms) (the clip plays on into the next segment) or ("end",
+    start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost. The goal
+    is any state of segment K."""
 
     def __init__(self, ctx, max_states, max_seconds, t0):
         self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
@@ -452,25 +459,22 @@ class _Search:
                 end = min(end, a - 1)
         return end
 
-    def _segment_end_cost(self, k, c, miss, turned):
+    def _end_terms(self, k, c, miss, turned):
+        """The cost terms (duration, turn) (END_TERMS) of segment ``k`` ending in clip
+        ``c``: ``miss`` of its amount (in its unit), ``turned`` degrees in it."""
         ctx = self.c
-        s = ctx.segs[k]
-        cost = 0.0
-        if s.amount is not None:
-            cost += ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR)
-        if ctx.straight[k]:
-            cost += ctx.w.turn * abs(turned) / 90.0
-        return cost
+        timed = ctx.segs[k].amount is not None
+        duration = ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR) if timed else 0.0
+        return duration, ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
 
-    def _junction_cost(self, k, k2, a, b, tc):
+    def _junction_terms(self, k, k2, a, b, tc):
+        """The cost terms (junctions, junction, style, performer) (JUNCTION_TERMS) of a
+        junction of mismatch ``tc`` from clip ``a`` in segment ``k`` into clip ``b`` in
+        segment ``k2``."""
         ctx = self.c
-        cost = tc + ctx.w.junction
         styled = ctx.segs[k].style or ctx.segs[k2].style
-        if ctx.style[a] != ctx.style[b] and not styled:
-            cost += ctx.w.style
-        if not ctx.same_performer(a, b):
-            cost += ctx.w.performer
-        return cost
+        style = ctx.w.style if ctx.style[a] != ctx.style[b] and not styled else 0.0
+        return tc, ctx.w.junction, style, 0.0 if ctx.same_performer(a, b) else ctx.w.performer
 
     def _start(self, k, c, s_in, sa, el, flex):
         """The piece's first sample: ``s_in``, or with a free start the one after which
@@ -511,9 +515,9 @@ class _Search:
             if not miss_all[i, j] <= ctx.tol(k, c):
                 return
             start, stop, miss = int(starts[i]), int(ends[j]), float(miss_all[i, j])
-        t = turned + ctx.turned(c, start, stop)
-        cost = g + self._segment_end_cost(k, c, miss, t)
-        self.push(cost, ctx.K - 1, ((ctx.K, c, s_in, 0, False), 0.0, 0.0, (node, ("end", start, stop))))
+        end_terms = self._end_terms(k, c, miss, turned + ctx.turned(c, start, stop))
+        self.push(g + sum(end_terms), ctx.K - 1, ((ctx.K, c, s_in, 0, False), 0.0, 0.0,
+                                                  (node, ("end", start, stop, NO_JUNCTION + end_terms))))
 
     def _min_len(self, node):
         """The shortest piece from ``node``, in samples: ``mp`` (room for a junction's blend
@@ -569,8 +573,9 @@ class _Search:
             start, el2, t2 = got
             ok, miss = self._done(k, c, s_in, start, e, el2)
             if ok:
-                cost = g + self._segment_end_cost(k, c, miss, t2)
-                self.push(cost, k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0, (node, ("carry", start, e))))
+                end_terms = self._end_terms(k, c, miss, t2)
+                self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
+                                                      (node, ("carry", start, e, NO_JUNCTION + end_terms))))
 
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
@@ -595,19 +600,23 @@ class _Search:
             if got is None:
                 continue
             start, el2, t2 = got
-            piece = (node, ("piece", start, sa, b, sb, tc))
             # Stay in this segment: from near the end of what this clip may play, into a
             # clip that may play on (a long segment played by several clips).
             if (T is not None and el2 < T - tol and sa >= stay_from and b in ctx.allowed[k]
                     and ctx.allowed[k][b][sb] and (ctx.allow_repeat or not _inside(played, b, sb, c, start, sa))):
-                self.push(g + self._junction_cost(k, k, c, b, tc), k, ((k, b, sb, 0, False), el2, t2, piece))
+                junction = self._junction_terms(k, k, c, b, tc)
+                self.push(g + sum(junction), k, ((k, b, sb, 0, False), el2, t2,
+                                                 (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
             # Or on to the next segment.
             if k + 1 < ctx.K and b in ctx.allowed[k + 1] and ctx.allowed[k + 1][b][sb]:
                 if ctx.allow_repeat or not _inside(played, b, sb, c, start, sa):
                     ok, miss = self._done(k, c, s_in, start, sa, el2)
                     if ok:
-                        cost = g + self._junction_cost(k, k + 1, c, b, tc) + self._segment_end_cost(k, c, miss, t2)
-                        self.push(cost, k + 1, ((k + 1, b, sb, 0, False), 0.0, 0.0, piece))
+                        junction = self._junction_terms(k, k + 1, c, b, tc)
+                        end_terms = self._end_terms(k, c, miss, t2)
+                        action = ("piece", start, sa, b, sb, tc, junction + end_terms)
+                        self.push(g + sum(junction) + sum(end_terms), k + 1,
+                                  ((k + 1, b, sb, 0, False), 0.0, 0.0, (node, action)))
 
 
 def _switches(ok_next, lo, hi, meet):
@@ -645,8 +654,11 @@ def _plan_of(found, ctx):
     steps.reverse()
     feats, clips, segs = ctx.feats, ctx.clips, ctx.segs
     pieces, junctions = [], []
-    terms = {"junctions": 0.0, "junction": 0.0, "style": 0.0, "performer": 0.0, "duration": 0.0, "turn": 0.0}
+    terms = dict.fromkeys(TERMS, 0.0)
     for n, (state, action) in enumerate(steps):
+        # The amounts the search added to the cost at this step: the cost is their sum.
+        for name, amount in zip(TERMS, action[-1]):
+            terms[name] += amount
         k, c, s_in, _, _ = state
         f = feats[c]
         start, end = action[1], action[2]
@@ -663,8 +675,7 @@ def _plan_of(found, ctx):
                        "performer": f"{f.signature}@{f.height:.4g}" if f.height else f.signature,
                        "continues": carry})
         if not last and not carry:
-            _, _, sa, b, sb, tc = action
-            k2 = steps[n + 1][0][0]
+            _, _, sa, b, sb, tc, _ = action
             sc = ctx.style[c] != ctx.style[b]
             pc = not ctx.same_performer(c, b)
             junctions.append({"from_piece": n, "to_piece": n + 1, "from_clip": c, "from_frame": int(f.sample_frame(sa)),
@@ -672,12 +683,6 @@ def _plan_of(found, ctx):
                               "style_change": (f"{'/'.join(ctx.style[c]) or 'neutral'} -> "
                                                f"{'/'.join(ctx.style[b]) or 'neutral'}") if sc else None,
                               "performer_change": bool(pc)})
-            terms["junctions"] += float(tc)
-            terms["junction"] += ctx.w.junction
-            if sc and not (segs[k].style or segs[k2].style):
-                terms["style"] += ctx.w.style
-            if pc:
-                terms["performer"] += ctx.w.performer
     segments = []
     for k, s in enumerate(segs):
         idx = [i for i, p in enumerate(pieces) if p["segment"] == k]
@@ -689,9 +694,6 @@ def _plan_of(found, ctx):
             planned["deg"] = abs(sum(p["turn_deg"] for p in ps))
         turned = float(sum(p["turn_deg"] for p in ps))
         tol = ctx.tol(k, last_clip) if s.amount is not None else None
-        miss = abs(planned[s.unit] - s.amount) if s.amount is not None else 0.0
-        terms["duration"] += ctx.w.duration * miss / max(tol, TOLERANCE_FLOOR) if tol is not None else 0.0
-        terms["turn"] += ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
         segments.append({"tag": s.tag, "style": s.style, "unit": s.unit, "amount": s.amount,
                          "planned_amount": float(planned[s.unit]) if s.unit else None, "tolerance": tol,
                          "requested": s.seconds, "planned": float(planned["s"]),
