@@ -614,13 +614,14 @@ class Library:
     def counts(self):
         """What an index run reports of the library: clips, frames, seconds, joinable
         clips, skeletons, path tag counts and transitions (the keys of :meth:`stats`
-        they share, the same values), from the clip columns and a count: no motion
-        flags, no transition costs."""
-        cols = ("signature", "frames", "duration", "note", "tags")
-        rows = [dict(zip(cols, r)) for r in
-                self.db.execute(f"SELECT {', '.join(cols)} FROM clips ORDER BY path").fetchall()]
+        they share, the same values), from the clips' rows and a count: no motion flags,
+        no transition costs."""
+        # Every column :meth:`clips` reads, though a few are counted: a library missing
+        # one is damaged, and the index run says so in one line (as stats did for it).
+        rows = [dict(zip(self._CLIP_COLS, r)) for r in
+                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips ORDER BY path").fetchall()]
         for r in rows:
-            r["tags"] = json.loads(r["tags"])
+            r["tags"] = json.loads(r["tags"])  # the one JSON column counted
         return self._counts(rows)
 
     def _counts(self, clips):
