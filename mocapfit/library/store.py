@@ -9,6 +9,7 @@ Feature arrays are stored as float32 blobs; times are seconds; "file frames" are
 
 import hashlib
 import inspect
+import itertools
 import json
 import os
 import sqlite3
@@ -21,7 +22,7 @@ import numpy as np
 
 from mocapfit.errors import MocapfitError
 
-from .features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures
+from .features import DEFAULT_GAIT_CYCLE, FEATURE_RATE, WINDOW_SAMPLES, ClipFeatures, sample_time_of
 from .motion import tag_runs, tag_seconds
 from .tags import clip_matches, known_tags, path_tags
 
@@ -523,15 +524,22 @@ class Library:
         or as :meth:`clip`): the runs of its 0.1 s windows carrying each tag, each window
         from half a sample before its frame to half a sample after."""
         cid = int(ref) if isinstance(ref, int) else self.clip(ref)["id"]
-        f = self.features([cid])[cid]
-        if not f.samples or f.flags is None:
+        # The clip's columns and its motion flags only: its feature blobs are not needed.
+        row = self.db.execute("SELECT c.first_frame, c.frame_time, c.frames, m.samples, m.flags FROM clips c "
+                              "LEFT JOIN motion m ON m.clip_id = c.id WHERE c.id = ?", (cid,)).fetchone()
+        if row is None:
+            raise MocapfitError(f"{self.path}: no clip of id {cid} (see mocapfit library LIB list)")
+        first, ft_text, frames, S, fb = row
+        if not S:
             return {}
+        frame_time = Fraction(ft_text)
         half = 0.5 / FEATURE_RATE
-        ft = float(f.frame_time)
+        ft = float(frame_time)
         out = {}
-        for tag, rr in tag_runs(f.flags, FEATURE_RATE).items():
-            out[tag] = [[int(max(0, np.ceil((f.sample_time(a) - half) / ft - 1e-9))),
-                         int(min(f.frames - 1, np.ceil((f.sample_time(b) + half) / ft - 1e-9) - 1))] for a, b in rr]
+        for tag, rr in tag_runs(_ints(fb, S)).items():
+            out[tag] = [[int(max(0, np.ceil((sample_time_of(first, frame_time, a) - half) / ft - 1e-9))),
+                         int(min(frames - 1, np.ceil((sample_time_of(first, frame_time, b) + half) / ft - 1e-9) - 1))]
+                        for a, b in rr]
         return out
 
     def known_tags(self):
@@ -540,12 +548,14 @@ class Library:
         return known_tags(self.clips())
 
     def check_tag(self, tag, what):
-        """``tag`` if some clip answers it, else a MocapfitError of one line naming
-        ``what`` (the option) and the closest known tag."""
+        """The clips answering ``tag`` (as :meth:`clips` gives them), or when none does a
+        MocapfitError of one line naming ``what`` (the option) and the closest known tag."""
         from .tags import unknown_tag_message
 
-        if any(clip_matches(c, tag) for c in self.clips()):
-            return tag
+        hit = self.clips(tag=tag)
+        if hit:
+            return hit
+        # Every clip read again only for the error's closest tag.
         raise MocapfitError(unknown_tag_message(tag, self.known_tags(), f"{self.path}: {what}"))
 
     def transitions(self, ref=None, to_tag=None, limit=None):
@@ -601,37 +611,67 @@ class Library:
                 h.update(repr(row).encode())
         return h.hexdigest()
 
-    def stats(self):
-        """Counts: clips, frames, seconds, skeletons, tags, transitions, skipped files."""
-        clips = self.clips()
-        n_tr = self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0]
-        costs = [r[0] for r in self.db.execute("SELECT cost FROM transitions")]
-        tags, motion_tags = {}, {}
+    def counts(self):
+        """What an index run reports of the library: clips, frames, seconds, joinable
+        clips, skeletons, path tag counts and transitions (the keys of :meth:`stats`
+        they share, the same values), from the clips' rows and a count: no motion flags,
+        no transition costs."""
+        # Every column :meth:`clips` reads, though a few are counted: a library missing
+        # one is damaged, and the index run says so in one line (as stats did for it).
+        rows = [dict(zip(self._CLIP_COLS, r)) for r in
+                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips ORDER BY path").fetchall()]
+        for r in rows:
+            r["tags"] = json.loads(r["tags"])  # the one JSON column counted
+        return self._counts(rows)
+
+    def _counts(self, clips):
+        """:meth:`counts` of ``clips`` (dicts with signature, frames, duration, note and
+        tags, by path: the order the seconds are summed in)."""
+        tags, sk = {}, {}
         for c in clips:
             for t in c["tags"]:
                 tags[t] = tags.get(t, 0) + 1
-            for t, sec in c["motion_tags"].items():
-                n, total = motion_tags.get(t, (0, 0.0))
-                motion_tags[t] = (n + 1, total + sec)
-        sk = {}
-        for c in clips:
             sk[c["signature"]] = sk.get(c["signature"], 0) + 1
         names = {s: json.loads(n) for s, n in self.db.execute("SELECT signature, names FROM skeletons")}
-        skipped = [{"path": p, "error": e} for p, e in self.db.execute("SELECT path, error FROM skipped ORDER BY path")]
         return {
-            "library": self.path, "schema_version": SCHEMA_VERSION,
             "clips": len(clips), "frames": int(sum(c["frames"] for c in clips)),
             "seconds": float(sum(c["duration"] for c in clips)),
             "joinable_clips": sum(1 for c in clips if not c["note"]),
             "skeletons": [{"signature": s, "clips": n, "joints": len(names.get(s, [])),
                            "root": (names.get(s) or ["?"])[0]} for s, n in sorted(sk.items())],
             "tags": dict(sorted(tags.items())),
-            "motion_tags": {t: {"clips": n, "seconds": sec} for t, (n, sec) in sorted(motion_tags.items())},
-            "transitions": n_tr,
-            "transition_cost": ({"min": float(np.min(costs)), "median": float(np.median(costs)),
-                                 "max": float(np.max(costs))} if costs else None),
-            "skipped": skipped, "meta": self.meta(),
+            "transitions": self.db.execute("SELECT COUNT(*) FROM transitions").fetchone()[0],
         }
+
+    def transition_cost(self):
+        """{"min", "max", "median"} of the transitions' costs (body heights), None
+        without transitions."""
+        # One fetch into numpy: the cursor row by row (each row through _Cursor's guard)
+        # costs twice as much on 400k transitions, np.array of the row tuples a third more.
+        rows = self.db.execute("SELECT cost FROM transitions").fetchall()
+        costs = np.fromiter(itertools.chain.from_iterable(rows), float, len(rows))
+        if not len(costs):
+            return None
+        return {"min": float(np.min(costs)), "median": float(np.median(costs)), "max": float(np.max(costs))}
+
+    def stats(self):
+        """Counts: clips, frames, seconds, skeletons, tags, motion tags, transitions and
+        their costs, skipped files, meta."""
+        clips = self.clips()
+        counts = self._counts(clips)
+        motion_tags = {}
+        for c in clips:
+            for t, sec in c["motion_tags"].items():
+                n, total = motion_tags.get(t, (0, 0.0))
+                motion_tags[t] = (n + 1, total + sec)
+        skipped = [{"path": p, "error": e} for p, e in self.db.execute("SELECT path, error FROM skipped ORDER BY path")]
+        out = {"library": self.path, "schema_version": SCHEMA_VERSION}
+        out.update((k, counts[k]) for k in ("clips", "frames", "seconds", "joinable_clips", "skeletons", "tags"))
+        out["motion_tags"] = {t: {"clips": n, "seconds": sec} for t, (n, sec) in sorted(motion_tags.items())}
+        out["transitions"] = counts["transitions"]
+        out["transition_cost"] = self.transition_cost()
+        out["skipped"], out["meta"] = skipped, self.meta()
+        return out
 
 
 def store_clip(db, file, feat, rig, prev):
