@@ -183,10 +183,12 @@ def _searched_junction(k, sides, positions, room, lengths, poor_match):
     n, ft, height = lengths.n, lengths.ft, lengths.height
     Fa, Fb = A.motion.num_frames, B.motion.num_frames
     room_b = lengths.keep * (2 if later else 1)
-    Lk = max(n, lengths.gap, MIN_WINDOW_FRAMES)
-    hi_a = Fa - max(n, Lk)
+    # The matching window (stitcher._window_frames: the longest of the blend, the plants'
+    # slack and MIN_WINDOW_FRAMES), so the blend fits in it too.
+    Lk = lengths.window
+    hi_a = Fa - Lk
     lo_a = max(cur_start + lengths.keep, hi_a - lengths.search)
-    hi_b = min(lengths.search, Fb - max(n, Lk) - room_b)
+    hi_b = min(lengths.search, Fb - Lk - room_b)
     if hi_a < lo_a or hi_b < 0:
         raise MocapfitError(f"clips {k} and {k + 1} are too short for a {n}-frame blend and the search")
     i, j, rms, T = find_transition(positions, lengths.up, ft, Lk, ((lo_a, hi_a), (0, hi_b)))
