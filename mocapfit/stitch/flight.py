@@ -54,6 +54,15 @@ def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
     busy[np.asarray(list(constrained), dtype=int)] = True
     t_root = motion.translations
     changed = []
+    # Each segment's own flights, found once (a middle clip is B of one junction and A of
+    # the next; a junction may touch several output flights): id(segment) -> (starts, ends).
+    own = {}
+
+    def flights_of(seg):
+        if id(seg) not in own:
+            own[id(seg)] = _flights(seg.mask)
+        return own[id(seg)]
+
     for jn, (A, B) in zip(junctions, sides):
         ws, we = jn.window
         for s, e in zip(starts, ends):
@@ -61,7 +70,7 @@ def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
                 continue
             t = np.arange(s, e)
             fa, fb = jn.a + t - ws, jn.b + t - ws
-            run_a, run_b = _run_at(A, fa), _run_at(B, fb)
+            run_a, run_b = _run_at(flights_of(A), fa), _run_at(flights_of(B), fb)
             if run_a is None or run_b is None:
                 continue
             fit_a, fit_b = _fits(A, B, run_a, run_b, jn.a - jn.b, up)
@@ -82,10 +91,11 @@ def ballistic(motion, out_mask, junctions, sides, up, constrained=()):
     return motion.replace(translations=t_root), (lo, min(hi, F))
 
 
-def _run_at(seg, frames):
+def _run_at(flights, frames):
     """The segment's own flight (start, end) that holds one of ``frames`` (its frames of
-    a flight of the output), or None."""
-    s, e = _flights(seg.mask)
+    a flight of the output), or None; flights: the segment's ``_flights`` (starts, ends),
+    each (N,) frames."""
+    s, e = flights
     inside = (s[:, None] <= frames[None]) & (frames[None] < e[:, None])  # (flights, frames)
     hit = np.flatnonzero(inside.any(axis=1))
     return (int(s[hit[0]]), int(e[hit[0]])) if len(hit) else None
