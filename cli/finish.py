@@ -35,7 +35,10 @@ def check_limits(violations, strict=False, quiet=False):
 
 
 def stitch_metres_per_unit(motion, units_text, height):
-    """(metres per unit, how it was decided) for the stitch."""
+    """(metres per unit, how it was decided) for the stitch: ``--units`` when given, else
+    the file's own unit, else guessed from ``height``, the body height (file units): a
+    number, or a function of no arguments that measures it, called only when the unit
+    must be guessed (a body height is forward kinematics of the whole clip)."""
     from mocapfit.body import guess_meters_per_unit
 
     given = parse_units(units_text) if isinstance(units_text, str) else units_text
@@ -43,6 +46,7 @@ def stitch_metres_per_unit(motion, units_text, height):
         return given, f"--units {units_text}"
     if motion.meters_per_unit:
         return motion.meters_per_unit, "from the input file"
+    height = height() if callable(height) else height
     mpu, name = guess_meters_per_unit(height)
     return mpu, f"guessed '{name}' from the body height ({height:.3g} units = {height * mpu:.2f} m)"
 

@@ -85,9 +85,9 @@ def run_stitch(inputs, outputs=(), report=None, at=None, blend=DEFAULTS.blend_se
         for k, (p, c) in enumerate(zip(inputs, clips)):  # refused before the units line is printed
             if k and not same_rig(clips[0].skeleton, c.skeleton):
                 raise InputError("joint hierarchy differs from the first clip's: stitch needs one skeleton", p)
+        # The trimmed first clip's body height, measured only if the unit must be guessed.
         first = clips[0][min(int(trim_start), clips[0].num_frames - 1):]
-        height = body_height(first)
-        mpu, how = stitch_metres_per_unit(clips[0], units, height)
+        mpu, how = stitch_metres_per_unit(clips[0], units, lambda: body_height(first))
         log(f"units: 1 file unit = {mpu:.6g} m ({how}); constraint tolerance "
             f"{'given' if tolerance is not None else '1 mm'}")
         total = levels or default_levels(clips[0].num_frames, fps or clips[0].fps)
