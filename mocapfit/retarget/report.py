@@ -171,18 +171,24 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
 
 # -- retarget ------------------------------------------------------------------------
 
-def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None):
+def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None, positions=(None, None)):
     """Angle in degrees ``(F, B)`` between each mapped target bone's world direction and
     its source bone's (``source``, ``target``: Motions of the same F frames), and the bone
-    list ``[(t, t_end, s, s_end)]`` (``transfer.bone_pairs``)."""
+    list ``[(t, t_end, s, s_end)]`` (``transfer.bone_pairs``). positions: (source's,
+    target's) world positions with End Sites, (F, Ps, 3) and (F, Pt, 3), when the caller
+    has them (either None: computed)."""
     pairs = bone_pairs(jmap, source_rest, target_rest)
-    ps = source.world_positions(include_end_sites=True)
-    pt = target.world_positions(include_end_sites=True)
+    ps, pt = _or_fk(source, positions[0]), _or_fk(target, positions[1])
     t, te, s, se = (np.array(x) for x in zip(*pairs))
     a = unit_vectors(pt[:, te] - pt[:, t])
     b = unit_vectors(ps[:, se] - ps[:, s])
     ang = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
     return ang, pairs
+
+
+def _or_fk(motion, positions):
+    """``positions``, or when None ``motion``'s world positions with End Sites (F, P, 3)."""
+    return motion.world_positions(include_end_sites=True) if positions is None else positions
 
 
 def _rest_angles(source, jmap, source_rest, target_rest, align_bones):
@@ -208,8 +214,9 @@ def _moving_through(source, jmap, source_rest, s, se):
             if np.degrees(quat.angle_between(source.rotations[:, j], source_rest.local[j])).max() > STILL_JOINT_DEG]
 
 
-def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True):
-    """Per mapped bone, how far its world direction is from the source's.
+def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True, positions=(None, None)):
+    """Per mapped bone, how far its world direction is from the source's (positions: as
+    for ``bone_direction_errors``).
 
     Returns a list of dicts: ``bone`` ("Joint->Child" in target names), ``source_bone``,
     ``kind`` and ``max_deg``/``mean_deg`` over frames of the measure that fits it:
@@ -227,7 +234,7 @@ def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_b
     """
     source_rest = source_rest or rest_pose(jmap.source)
     target_rest = target_rest or rest_pose(jmap.target)
-    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest)
+    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest, positions)
     ang_rest = _rest_angles(source, jmap, source_rest, target_rest, align_bones)
     nbones = {}
     for t, *_ in pairs:
@@ -255,13 +262,15 @@ def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_b
     return out
 
 
-def floor_excess(source, target, floor_s, floor_t, scale, up, height_t):
+def floor_excess(source, target, floor_s, floor_t, scale, up, height_t=None, positions=(None, None)):
     """(F,) per frame, how far (target units, >= 0) the target's lowest foot point is
     below the floor beyond what the source's own lowest foot point does at that frame,
     scaled: 0 where the target stays on or above it. floor_s, floor_t: floor levels
-    (each side's units); scale: target units per source unit."""
-    sl = source.world_positions(include_end_sites=True)[:, foot_points(source.skeleton), up].min(axis=1)
-    tl = target.world_positions(include_end_sites=True)[:, foot_points(target.skeleton), up].min(axis=1)
+    (each side's units); scale: target units per source unit; height_t: not used (the
+    tests' calls pass the target's body height); positions: as for
+    ``bone_direction_errors``."""
+    sl = _or_fk(source, positions[0])[:, foot_points(source.skeleton), up].min(axis=1)
+    tl = _or_fk(target, positions[1])[:, foot_points(target.skeleton), up].min(axis=1)
     allowed = floor_t + scale * np.minimum(sl - floor_s, 0.0)
     return np.maximum(allowed - tl, 0.0)
 
@@ -308,13 +317,16 @@ def _retarget_figures(result, source, spos, tpos, hs, ht):
     spos (F, Ps, 3), tpos (F, Pt, 3): source and target world positions, hs, ht: their
     body heights (each side's file units). Returns (the plants used, the figures)."""
     up = result.up
-    bones = bone_table(source, result.motion, result.jmap)
-    ang0, _ = bone_direction_errors(source, result.initial, result.jmap)
+    # The source's and the output's world positions are the report's (one FK each); only
+    # the initial motion's are computed here.
+    bones = bone_table(source, result.motion, result.jmap, positions=(spos, tpos))
+    ang0, _ = bone_direction_errors(source, result.initial, result.jmap, positions=(spos, None))
     pmap = point_map(result.jmap)
     used = [c for c in result.contacts if int(c.point) in pmap]
     slide_s = plant_sliding(spos, used, source.frame_time, hs, up)
     slide_t = plant_sliding(tpos, used, source.frame_time, ht, up, pmap)
-    excess = floor_excess(source, result.motion, result.floor_source, result.floor_target, result.scale, up, ht)
+    excess = floor_excess(source, result.motion, result.floor_source, result.floor_target, result.scale, up,
+                          positions=(spos, tpos))
     stride_s = stride_lengths(spos, used, up)
     stride_t = stride_lengths(tpos, used, up, pmap)
     return used, {
