@@ -34,6 +34,7 @@ from mocapfit.fitting.metrics import foot_sliding, joint_accelerations
 from mocapfit.formats.bvh import read_bvh
 from mocapfit.ground.align import GroundTransform
 from mocapfit.resample import resample, source_frame_time
+from mocapfit.stitch.results import measured
 from mocapfit.stitch.stitcher import stitch
 
 WALK02, RUN02 = FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh", FIXTURES / "cmu_02_03_run_mb.bvh"
@@ -239,6 +240,29 @@ def test_transitions_carry_their_own_measures():
             assert m.tolerance == res.tolerance and m.plants_held and err <= res.tolerance
             assert n == len(res.constraints)  # one junction: every constraint is in its part
             assert t.to_dict()["measures"]["peak_acceleration"] == peak
+
+
+def test_a_cut_transition_measures_the_frames_the_metrics_do():
+    """A cut (no blend frames) is measured by its own measures over the frames the
+    output's metrics measure it over (``report.widened_windows``: the cut's frame widened
+    by 0.1 s either side, both frames around the cut inside): a crossfade, which changes
+    nothing but the window, at 30 fps, so the metrics and the measures share one frame
+    time and one transition owns the whole output."""
+    res = stitch([clip(WALK02), clip(RUN02)], trim_start=1, fps=30, blend_seconds=0, method="crossfade",
+                 meters_per_unit=units_of(WALK02))
+    (t,) = res.transitions
+    assert t.blend_frames == 0 and t.out_start == t.out_end and tuple(res.changed_frames) == (0, 0)
+    out = res.metrics["output"]
+    margin = max(2, int(round(0.1 * 30)))
+    assert out["transition_frames_measured"] == [t.out_start - margin, t.out_start + 1 + margin]
+    assert t.measures.peak_acceleration == out["peak_acceleration_transition"]
+    # Its last frame, after the cut's: an acceleration there alone is the transition's.
+    F, J = res.motion.num_frames, res.motion.num_joints
+    for f, peak in ((t.out_start + margin, 1.0), (t.out_start + margin + 1, 0.0), (t.out_start - margin - 1, 0.0)):
+        acc = np.zeros((F - 2, J))
+        acc[f - 1, 0] = 1.0  # row r is frame r+1
+        (m,) = [x.measures for x in measured(res, acc, res.tolerance or 1.0)]
+        assert m.peak_acceleration == peak, f
 
 
 # -- planted feet in the transition ----------------------------------------------------

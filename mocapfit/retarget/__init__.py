@@ -10,10 +10,12 @@ __getattr__ = lazy_names(__name__, {
     "Measure": "report",
     "RetargetOptions": "options",
     "RetargetResult": "retargeter",
-    "TRANSITION_MARGIN_SECONDS": "report",
     "constraint_rows": "report",
+    "peak_over": "report",
     "rest_pose": "retargeter",
     "retarget": "retargeter",
     "retarget_report": "report",
     "stitch_metrics": "report",
+    "transition_margin": "report",
+    "widened_windows": "report",
 })

@@ -46,14 +46,39 @@ def constraint_rows(motion, constraints):
 
 # -- stitch --------------------------------------------------------------------------
 
+def transition_margin(frame_time):
+    """The frames either side of a transition whose accelerations count as the
+    transition's: ``TRANSITION_MARGIN_SECONDS`` at ``frame_time`` seconds per frame, at
+    least two."""
+    return max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
+
+
+def widened_windows(F, windows, margin):
+    """(F,) bool: the frames of the blend ``windows`` [(out_start, out_end)], each widened
+    by ``margin`` frames either side; a cut (out_end == out_start) counts as its frame
+    out_start, so that both frames around it are inside."""
+    win = np.zeros(F, dtype=bool)
+    for s, e in windows:
+        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
+    return win
+
+
+def peak_over(accelerations, frames):
+    """The peak joint acceleration over the frames of ``frames (F,)`` bool that have a
+    central difference (1 .. F-2): accelerations (F-2, J), ``joint_accelerations``' (row
+    r is frame r+1; file units/s²). 0.0 over none."""
+    rows = np.flatnonzero(frames) - 1
+    rows = rows[(rows >= 0) & (rows < len(accelerations))]
+    return float(accelerations[rows].max()) if len(rows) else 0.0
+
+
 def _measured_frames(F, windows, margin, changed):
     """(win, blend): (F,) bool masks of the frames whose accelerations are measured (each
     window widened by ``margin`` frames, and ``changed`` [lo, hi) with one frame either
     side) and of the blend windows' own frames (a cut: the two frames around it)."""
-    win = np.zeros(F, dtype=bool)
+    win = widened_windows(F, windows, margin)
     blend = np.zeros(F, dtype=bool)
     for s, e in windows:
-        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
         blend[max(0, s - 1 if e == s else s):min(F, e if e > s else s + 1)] = True
     if changed is not None and changed[1] > changed[0]:
         # A frame's acceleration depends on its neighbours: one frame either side too.
@@ -78,7 +103,9 @@ class Measure:
     two frames around it); source_peak: the largest peak joint acceleration of the
     (prepared) source clips (file units/s²); height: body height (file units);
     frame_time: seconds; changed: None, or [lo, hi) output frames that may differ from
-    the sources (``StitchResult.changed_frames``); margin: frames (default 0.1 s)."""
+    the sources (``StitchResult.changed_frames``); margin: frames (default 0.1 s);
+    meters_per_unit: None, or the unit the report adds each max constraint error in mm
+    by (``stitch_metrics``)."""
 
     feet: list
     windows: list
@@ -87,14 +114,16 @@ class Measure:
     frame_time: object
     changed: tuple | None = None
     margin: int | None = None
+    meters_per_unit: float | None = None
 
 
-def motion_metrics(motion, mask, measure, constraints=None, positions=None):
+def motion_metrics(motion, mask, measure, constraints=None, positions=None, accelerations=None):
     """Quality of a stitched motion.
 
     mask: (F, K) bool output-timeline plant mask of the points ``measure.feet (K,)``;
     measure: a :class:`Measure`; positions: ``motion.world_positions(include_end_sites=
-    True)`` when the caller has it. Returns sliding in % of body height per second over
+    True)`` when the caller has it; accelerations (F-2, J): its joints'
+    ``joint_accelerations`` at ``measure.frame_time`` when the caller has them. Returns sliding in % of body height per second over
     all plant steps, over the blend windows' frames (a cut: the two frames around it) and
     over every changed frame (the windows and all of ``changed``), the peak joint
     acceleration over every frame that differs from the sources -- the windows widened
@@ -105,14 +134,12 @@ def motion_metrics(motion, mask, measure, constraints=None, positions=None):
     height, frame_time, changed, margin = measure.height, measure.frame_time, measure.changed, measure.margin
     F = motion.num_frames
     if margin is None:
-        margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
+        margin = transition_margin(frame_time)
     pos = motion.world_positions(include_end_sites=True) if positions is None else positions
-    acc = joint_accelerations(pos[:, :motion.num_joints], frame_time)  # (F-2, J), row r is frame r+1
+    acc = joint_accelerations(pos[:, :motion.num_joints], frame_time) if accelerations is None else accelerations
     win, blend = _measured_frames(F, windows, margin, changed)
     frames = np.flatnonzero(win)
-    rows = frames - 1
-    rows = rows[(rows >= 0) & (rows < len(acc))]
-    peak = float(acc[rows].max()) if len(rows) else 0.0
+    peak = peak_over(acc, win)
     fpos = pos[:, foot_cols]
     out = {
         "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
@@ -134,7 +161,7 @@ def motion_metrics(motion, mask, measure, constraints=None, positions=None):
     return out
 
 
-def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_unit=None, known=()):
+def stitch_metrics(motion, blends, cut, mask, measure, constraints, known=(), accelerations=None):
     """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
     "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
@@ -143,17 +170,27 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
     or the naive cut on the same frames as (motion, its first frame of each next clip,
     its sources' plant mask (F_cut, K) bool); mask (F, K) bool: the output plant mask of
     ``measure.feet (K,)``; measure: a :class:`Measure` (every blend is measured over the
-    output's changed frames, so they compare); constraints: the plant constraints;
-    meters_per_unit: adds the max constraint error in mm. known: pairs (a Motion on the
-    output's frames, its world positions with End Sites), such as the initial motion's:
-    each motion's positions are then theirs where its pose is the same, forward
-    kinematics only of the other frames (``fk.points_reusing``)."""
+    output's changed frames, so they compare; with ``meters_per_unit`` each max
+    constraint error in mm too); constraints: the plant constraints. known: pairs (a
+    Motion on the output's frames, its world positions with End Sites), such as the
+    initial motion's: each motion's positions are then theirs where its pose is the same,
+    forward kinematics only of the other frames (``fk.points_reusing``). accelerations
+    (F-2, J): the output's joint accelerations at ``measure.frame_time`` when the caller
+    has them (the blend that is the output, the method that ran, uses them too)."""
     def positions(m):
         return points_reusing(m, *known) if known else None
 
-    metrics = {"output": motion_metrics(motion, mask, measure, constraints, positions=positions(motion))}
+    out_pos = positions(motion)
+    if out_pos is None:
+        out_pos = motion.world_positions(include_end_sites=True)
+    if accelerations is None:
+        accelerations = joint_accelerations(out_pos[:, :motion.num_joints], measure.frame_time)
+    metrics = {"output": motion_metrics(motion, mask, measure, constraints, out_pos, accelerations)}
     for name, m in blends.items():
-        metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
+        if m is motion:  # the method that ran: the output, measured once
+            metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, out_pos, accelerations)
+        else:
+            metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
     if cut is not None:
         cut_motion, cut_joins, cut_mask = cut
         at_cut = replace(measure, windows=[(f, f) for f in cut_joins], changed=None)
@@ -162,10 +199,10 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
                                   "(A up to the blend start, then B from its first blended frame), with the "
                                   "sources' own plants")
         metrics["cut"]["cut_frames"] = [int(f) for f in cut_joins]
-    if meters_per_unit:
+    if measure.meters_per_unit:
         for v in metrics.values():
             if "max_constraint_error" in v:
-                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * meters_per_unit
+                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * measure.meters_per_unit
     return metrics
 
 

@@ -10,9 +10,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mocapfit.fitting import joint_accelerations
 from mocapfit.ground import GroundTransform
-from mocapfit.retarget import TRANSITION_MARGIN_SECONDS
+from mocapfit.retarget import peak_over, transition_margin, widened_windows
 
 
 @dataclass(frozen=True)
@@ -176,44 +175,41 @@ class ContactRow:
                 "kind": self.kind, "joint": self.joint}
 
 
-def measured(transitions, positions, frame_time, context):
-    """``transitions`` with their :class:`TransitionMeasures`: each over its part of the
-    output, split at the midpoints between transitions. positions (F, P, 3): the output's
-    world positions (file units; the first ``J`` columns its joints); frame_time: seconds
-    per frame of the output as written; context: (J, changed [lo, hi) output frames, the
-    constraint rows {"frame", "error"}, tolerance (file units), the sources' peak joint
-    acceleration (file units/s²), body height (file units))."""
-    J, changed, rows, tol, src_peak, height = context
-    F = len(positions)
-    acc = joint_accelerations(positions[:, :J], frame_time)  # (F-2, J), row r is frame r+1
-    margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
+def measured(res, accelerations, tolerance):
+    """``res.transitions`` (of the StitchResult ``res``) with their
+    :class:`TransitionMeasures`: each over its part of the output, split at the midpoints
+    between transitions; ``res``'s changed frames, constraint rows, the sources' peak (its
+    output metrics') and body height go into them. accelerations (F-2, J): the output's
+    joint accelerations at its frame time as written (file units/s², row r is frame
+    r+1); tolerance: the plants' (file units)."""
+    F = res.motion.num_frames
+    margin = transition_margin(res.motion.frame_time)
+    src_peak, height = res.metrics["output"]["peak_acceleration_sources"], res.body_height
+    transitions = res.transitions
     mids = [0] + [(a.out_end + b.out_start) // 2 for a, b in zip(transitions, transitions[1:])] + [F]
     out = []
     for k, t in enumerate(transitions):
         part = np.zeros(F, bool)
         part[mids[k]:mids[k + 1]] = True
-        peak = _peak_near(acc, part, t, margin, changed)
-        errs = [c["error"] for c in rows if part[c["frame"]]]
+        peak = peak_over(accelerations, _near(part, t, margin, res.changed_frames))
+        errs = [c["error"] for c in res.constraints if part[c["frame"]]]
         err = float(max(errs)) if errs else 0.0
         out.append(replace(t, measures=TransitionMeasures(
             peak_acceleration=peak, peak_acceleration_sources=src_peak,
             acceleration_ratio=peak / src_peak if src_peak > 0 else float("inf"), constraints=len(errs),
             max_constraint_error=err, max_constraint_error_pct_height=100.0 * err / height,
-            plants_held=bool(err <= tol), tolerance=tol)))
+            plants_held=bool(err <= tolerance), tolerance=tolerance)))
     return out
 
 
-def _peak_near(acc, part, t, margin, changed):
-    """The peak joint acceleration (file units/s²; ``acc (F-2, J)``, row r is frame r+1)
-    over transition ``t``'s blend widened by ``margin`` frames and the frames of its part
-    of the output (``part (F,)`` bool) that may differ from the sources (``changed``:
-    [lo, hi) output frames, one frame either side too)."""
+def _near(part, t, margin, changed):
+    """(F,) bool: the frames whose accelerations are transition ``t``'s, its blend widened
+    by ``margin`` frames (as the output's metrics widen it, ``widened_windows``) and the
+    frames of its part of the output (``part (F,)`` bool) that may differ from the
+    sources (``changed``: [lo, hi) output frames, one frame either side too)."""
     F = len(part)
     lo_c, hi_c = changed
-    win = np.zeros(F, bool)
-    win[max(0, t.out_start - margin):min(F, t.out_end + margin)] = True
+    win = widened_windows(F, [(t.out_start, t.out_end)], margin)
     if hi_c > lo_c:
         win[max(0, lo_c - 1):min(F, hi_c + 1)] |= part[max(0, lo_c - 1):min(F, hi_c + 1)]
-    rows = np.flatnonzero(win) - 1
-    rows = rows[(rows >= 0) & (rows < len(acc))]
-    return float(acc[rows].max()) if len(rows) else 0.0
+    return win

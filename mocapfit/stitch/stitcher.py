@@ -194,7 +194,15 @@ def stitch(clips, options=None, **overrides):
     plants and metrics use the travelling pelvis, and the output carries the helpers the
     way clip 0 does. Returns a StitchResult.
     """
-    opts = StitchOptions.of(options, **overrides)
+    res, positions, accelerations = _stitched(clips, StitchOptions.of(options, **overrides))
+    return _measure_transitions(res, positions, accelerations)
+
+
+def _stitched(clips, opts):
+    """``stitch`` but its transitions' measures (taken once, on the output as returned).
+    Returns (the StitchResult, the output's world positions (F, P, 3) joints first (file
+    units), and None or (the frame time, s, and the output's joint accelerations
+    (F-2, J) at it, file units/s²) as its metrics computed them)."""
     t_start = time.perf_counter()
     clips = _checked(clips)
     carried = [carriage(c, opts.up) for c in clips]
@@ -217,12 +225,15 @@ def stitch(clips, options=None, **overrides):
     cut = _cut_motion(segs, job.junctions) if opts.compare else None
     # Every motion measured is m0 but where it differs (the warp's reach, the windows,
     # flights): m0's positions, the fit's, and forward kinematics of the other frames.
-    measure = Measure(job.feet, windows, job.source_peak, job.lengths.height, ft, changed=reach)
+    measure = Measure(job.feet, windows, job.source_peak, job.lengths.height, ft, changed=reach,
+                      meters_per_unit=job.meters_per_unit)
     known = known + [(m0, job.pos0)]
-    # The output's world positions once: its metrics and its transitions' own measures.
+    # The output's world positions and joint accelerations once: its metrics and its
+    # transitions' own measures.
     positions = points_reusing(motion, *known)
-    metrics = stitch_metrics(motion, blends, cut, job.mask, measure, job.cons, job.meters_per_unit,
-                             known=[(motion, positions)] + known)
+    acc = joint_accelerations(positions[:, :motion.num_joints], ft)
+    metrics = stitch_metrics(motion, blends, cut, job.mask, measure, job.cons,
+                             known=[(motion, positions)] + known, accelerations=acc)
     timings["total_seconds"] = time.perf_counter() - t_start
     base = clips[0]
     if opts.fps is None and source_frame_time(base) != base.frame_time:
@@ -234,20 +245,26 @@ def stitch(clips, options=None, **overrides):
                        units=job.units, contacts=job.contacts, crossfade=m0, timings=timings,
                        clips=[ClipRow.of(k, seg) for k, seg in enumerate(segs)], changed_frames=reach,
                        tolerance=tolerance_used)
-    return _measure_transitions(res, positions)
+    return res, positions, (ft, acc)
 
 
-def _measure_transitions(res, positions):
+def _measure_transitions(res, positions, accelerations=None):
     """``res`` (a StitchResult) with each transition's ``measures`` over its part of the
     output (``results.measured``); positions (F, P, 3): the output's world positions (file
-    units, joints first). Accelerations use the output's frame time as written."""
+    units, joints first); accelerations: None, or (frame time, the output's joint
+    accelerations (F-2, J) at it). The measures use the output's frame time as written:
+    the accelerations given when they are at it, else their own."""
     tol = res.tolerance
     if tol is None:
         # A blend, which aims at no target, is judged by the tolerance a warp would use.
         tol = default_tolerance(res.motion, res.body_height, res.units.get("meters_per_unit"))
-    res.transitions = measured(res.transitions, positions, res.motion.frame_time,
-                               (res.motion.num_joints, res.changed_frames, res.constraints, tol,
-                                res.metrics["output"]["peak_acceleration_sources"], res.body_height))
+    ft = res.motion.frame_time
+    if accelerations is not None and float(accelerations[0]) == float(ft):
+        acc = accelerations[1]  # joint_accelerations reads float(frame_time): the same bits
+    else:
+        # The metrics' exact rate (1/120 s) against the file's ".0083333" s as written.
+        acc = joint_accelerations(positions[:, :res.motion.num_joints], ft)
+    res.transitions = measured(res, acc, tol)
     return res
 
 
@@ -414,16 +431,18 @@ def same_rig(a, b):
 
 
 def _stitch_bodies(carried, options):
-    """``stitch`` of clips whose pelvis is not the root: the bodies (``carriage``'s pairs
-    (body motion, Carriage) per clip) stitched, then the output carrying the helpers the
-    way clip 0 does. ``options``: the StitchOptions."""
-    res = stitch([b for b, _ in carried], options)
+    """``_stitched`` of clips whose pelvis is not the root: the bodies (``carriage``'s
+    pairs (body motion, Carriage) per clip) stitched, then the output carrying the
+    helpers the way clip 0 does. ``options``: the StitchOptions. Returns as
+    ``_stitched``, the positions the output's joints' (F, J, 3), no accelerations."""
+    res, _, _ = _stitched([b for b, _ in carried], options)
     carry = carried[0][1]
     res.motion = carry.restore(res.motion)
     res.crossfade = carry.restore(res.crossfade)
     res.contacts = [replace(c, point=carry.full_point(c.point)) for c in res.contacts]
-    # The transitions' measures over the output as returned, helpers included.
-    return _measure_transitions(res, res.motion.world_positions())
+    # The transitions are measured (once, by ``stitch``) over the output as returned,
+    # helpers included: its joints' positions.
+    return res, res.motion.world_positions(), None
 
 
 def _prepare_segments(clips, trims, ft, contact_thresholds):
