@@ -97,23 +97,11 @@ def pairwise_alignment(windows_a, windows_b, up, weights=None, velocities_a=None
     return cost, theta, shift
 
 
-def align_points(points_a, points_b, up, weights=None):
-    """The GroundTransform carrying point cloud ``points_b (N, 3)`` onto ``points_a``
-    in the least-squares sense, and the RMS distance left (file units)."""
-    cost, theta, shift = pairwise_alignment(np.asarray(points_a)[None], np.asarray(points_b)[None], up, weights)
-    return _transform(theta[0, 0], shift[0, 0], up), float(np.sqrt(cost[0, 0]))
-
-
-def _transform(theta, shift, up):
-    """The ``GroundTransform`` turning by ``theta`` radians about axis ``up`` (0-2) and
-    moving by ``shift``, a complex number: (real, imag) along the two ground axes after
-    ``up`` in cyclic order, file units."""
+def transform_from(theta, shift, up):
+    """A GroundTransform from pairwise_alignment's ``theta`` and complex ``shift``:
+    turning by ``theta`` radians about axis ``up`` (0-2) and moving by ``shift``
+    ((real, imag) along the two ground axes after ``up`` in cyclic order, file units)."""
     offset = np.zeros(3)
     offset[(up + 1) % 3] = shift.real
     offset[(up + 2) % 3] = shift.imag
     return GroundTransform(float(theta), offset, int(up))
-
-
-def transform_from(theta, shift, up):
-    """A GroundTransform from pairwise_alignment's ``theta`` and complex ``shift``."""
-    return _transform(theta, shift, up)

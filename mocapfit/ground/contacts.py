@@ -208,13 +208,3 @@ def detect_contacts(motion, points=None, up=None, height=None, floor=None, **thr
     """
     mask, points, pos = contact_mask(motion, points, up, height, floor=floor, **thresholds)
     return contacts_from_mask(mask, points, pos)
-
-
-def contact_positions_mask(contacts, num_frames, points):
-    """The (F, K) bool mask of a list of contacts over ``points`` (inverse of
-    contacts_from_mask's grouping)."""
-    index = {int(p): k for k, p in enumerate(points)}
-    mask = np.zeros((num_frames, len(points)), dtype=bool)
-    for c in contacts:
-        mask[c.start:c.end, index[c.point]] = True
-    return mask

@@ -103,9 +103,9 @@ class Measure:
     two frames around it); source_peak: the largest peak joint acceleration of the
     (prepared) source clips (file units/s²); height: body height (file units);
     frame_time: seconds; changed: None, or [lo, hi) output frames that may differ from
-    the sources (``StitchResult.changed_frames``); margin: frames (default 0.1 s);
-    meters_per_unit: None, or the unit the report adds each max constraint error in mm
-    by (``stitch_metrics``)."""
+    the sources (``StitchResult.changed_frames``); meters_per_unit: None, or metres per
+    file unit, with which ``stitch_metrics`` adds each max constraint error in mm. The
+    accelerations count within ``transition_margin`` frames of each window."""
 
     feet: list
     windows: list
@@ -113,7 +113,6 @@ class Measure:
     height: float
     frame_time: object
     changed: tuple | None = None
-    margin: int | None = None
     meters_per_unit: float | None = None
 
 
@@ -123,18 +122,18 @@ def motion_metrics(motion, mask, measure, constraints=None, positions=None, acce
     mask: (F, K) bool output-timeline plant mask of the points ``measure.feet (K,)``;
     measure: a :class:`Measure`; positions: ``motion.world_positions(include_end_sites=
     True)`` when the caller has it; accelerations (F-2, J): its joints'
-    ``joint_accelerations`` at ``measure.frame_time`` when the caller has them. Returns sliding in % of body height per second over
-    all plant steps, over the blend windows' frames (a cut: the two frames around it) and
-    over every changed frame (the windows and all of ``changed``), the peak joint
-    acceleration over every frame that differs from the sources -- the windows widened
-    by ``margin`` frames and all of ``changed`` -- relative to ``source_peak``, and the
-    max constraint error (file units and % of body height).
+    ``joint_accelerations`` at ``measure.frame_time`` when the caller has them. Returns
+    sliding in % of body height per second over all plant steps, over the blend
+    windows' frames (a cut: the two frames around it) and over every changed frame (the
+    windows and all of ``changed``), the peak joint acceleration over every frame that
+    differs from the sources -- the windows widened by ``transition_margin`` frames and
+    all of ``changed`` -- relative to ``source_peak``, and the max constraint error
+    (file units and % of body height).
     """
     foot_cols, windows, source_peak = measure.feet, measure.windows, measure.source_peak
-    height, frame_time, changed, margin = measure.height, measure.frame_time, measure.changed, measure.margin
+    height, frame_time, changed = measure.height, measure.frame_time, measure.changed
     F = motion.num_frames
-    if margin is None:
-        margin = transition_margin(frame_time)
+    margin = transition_margin(frame_time)
     pos = motion.world_positions(include_end_sites=True) if positions is None else positions
     acc = joint_accelerations(pos[:, :motion.num_joints], frame_time) if accelerations is None else accelerations
     win, blend = _measured_frames(F, windows, margin, changed)

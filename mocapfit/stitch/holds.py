@@ -18,7 +18,7 @@ import numpy as np
 from mocapfit import quat
 from mocapfit.body import point_joint, point_names, point_offset, point_owner
 from mocapfit.fitting import Constraint, smootherstep
-from mocapfit.fk import world_points_and_rotations, world_rotations
+from mocapfit.fk import world_rotations
 from mocapfit.ground import foot_groups, runs, switch_frame
 
 from .results import ContactRow
@@ -47,15 +47,15 @@ def _held_runs(plant_runs, in_win, group):
     return hold
 
 
-def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, release=None):
+def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, release):
     """Constraints for the fitter on the initial motion ``m0``'s timeline; initial: (m0,
     its world positions with End Sites (F, P, 3)).
 
     out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; junctions:
     the stitch's ``Junction`` records (``window``, ``a``, ``b``, ``beta``); sides: per
     junction the (A, B) segments (``aligned``, ``aligned_positions``, ``mask``); pin:
-    frames; up: vertical axis index; release: None, or a function of a distance (file
-    units) giving the frames a foot needs to cover it without a jerk (``_hold_tails``).
+    frames; up: vertical axis index; release: a function of a distance (file units)
+    giving the frames a foot needs to cover it without a jerk (``_hold_tails``).
 
     Plants (runs of ``out_mask``) that touch a transition window (or a cut) are held, and
     so is every plant of the same foot that overlaps a held one. A held foot follows its
@@ -105,8 +105,8 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
             paths.append((frames, P, Q))
-            tails = [] if release is None else _hold_tails(initial, out_mask, [held[n] for n in comp], (ks, pts),
-                                                           (junctions[w], *sides[w]), release)
+            tails = _hold_tails(initial, out_mask, [held[n] for n in comp], (ks, pts), (junctions[w], *sides[w]),
+                                release)
             for t_frames, t_P, t_Q in tails:
                 held_frames[t_frames[:, None], np.asarray(ks)[None]] = True
                 cons += _pose_constraints(t_frames, pts, t_P, t_Q, J)
@@ -391,17 +391,13 @@ def _rigid_chain(P, Q, pts, ma, fa, mb, fb, bt):
     return P
 
 
-def _foot_pose(motion, frames, pts, positions=None):
+def _foot_pose(motion, frames, pts, positions):
     """The foot of ``motion`` at its ``frames``: positions ``(T, C, 3)`` of points ``pts``
-    (from ``positions``, its world positions with End Sites, where the caller has them)
-    and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
+    (from ``positions``, its world positions with End Sites (F, P, 3), file units) and
+    world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
     sub = motion[frames]
     J = motion.skeleton.num_joints
-    if positions is None:
-        P, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
-        P = P[:, pts]
-    else:
-        P, wq = positions[frames][:, pts], world_rotations(motion.skeleton.parents, sub.rotations)
+    P, wq = positions[frames][:, pts], world_rotations(motion.skeleton.parents, sub.rotations)
     Q = wq[:, [p if p < J else 0 for p in pts]].copy()
     Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q

@@ -42,7 +42,7 @@ import numpy as np
 from mocapfit.body import body_height, body_of, calibration_frames, carriage, up_axis_index
 from mocapfit.errors import MocapfitError
 from mocapfit.fitting import (
-    FitOptions, confine, crossfade, default_coarsest_spacing, default_tolerance, fit, joint_accelerations
+    FitOptions, confine, default_coarsest_spacing, default_tolerance, fit, joint_accelerations
 )
 from mocapfit.fk import points_reusing
 from mocapfit.ground import (
@@ -58,12 +58,10 @@ from .options import BLEND_METHODS, METHODS, StitchOptions
 from .reframe import reframe
 from .results import ClipRow, OutputSegment, Transition, measured
 from .transitions import MIN_WINDOW_FRAMES as _MIN_WINDOW
-from .transitions import ClipSegment, Junction, choose_junctions, find_transition, window_alignment
+from .transitions import ClipSegment, choose_junctions
 
-# The transition search (find_transition, window_alignment) and the records are
-# transitions.py's, public here too.
-__all__ = ["METHODS", "ClipSegment", "Junction", "StitchOptions", "StitchResult", "confine", "find_transition", "prepare",
-           "same_rig", "stitch", "window_alignment"]
+# METHODS (options.py's) is public here too: the tests and benches take it with stitch.
+__all__ = ["METHODS", "StitchResult", "prepare", "same_rig", "stitch"]
 
 # --fps is read as a fraction with at most this denominator (1/29.97 s stays exact).
 MAX_FPS_DENOMINATOR = 1000000
@@ -532,9 +530,8 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
             break
         jn, nxt = junctions[k], segs[k + 1]
         i, j, n, beta = jn.a, jn.b, jn.frames, jn.beta
-        B = nxt.aligned
-        t_b, r_b = crossfade(m.translations[i:i + n], m.rotations[i:i + n],
-                          B.translations[j:j + n], B.rotations[j:j + n], beta)
+        # The window by the aligned crossfade, the baselines' own window function.
+        t_b, r_b = baselines.crossfade_window(m, i, nxt.aligned, j, beta, lengths.ft)
         trans.append(t_b)
         rots.append(r_b)
         bdom = (beta >= DOMINANT)[:, None]
