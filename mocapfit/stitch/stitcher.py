@@ -197,10 +197,11 @@ def stitch(clips, options=None, **overrides):
 
 
 def _stitched(clips, opts):
-    """``stitch`` but its transitions' measures (taken once, on the output as returned).
-    Returns (the StitchResult, the output's world positions (F, P, 3) joints first (file
-    units), and None or (the frame time, s, and the output's joint accelerations
-    (F-2, J) at it, file units/s²) as its metrics computed them)."""
+    """``stitch`` without its transitions' measures, which ``stitch`` takes once, on the
+    output as returned. Returns (the StitchResult, the output's world positions
+    (F, P, 3) with its joints first (file units), and None or (the frame time in seconds
+    and the output's joint accelerations (F-2, J) at it, file units/s²) as its metrics
+    computed them)."""
     t_start = time.perf_counter()
     clips = _checked(clips)
     carried = [carriage(c, opts.up) for c in clips]
@@ -432,7 +433,8 @@ def _stitch_bodies(carried, options):
     """``_stitched`` of clips whose pelvis is not the root: the bodies (``carriage``'s
     pairs (body motion, Carriage) per clip) stitched, then the output carrying the
     helpers the way clip 0 does. ``options``: the StitchOptions. Returns as
-    ``_stitched``, the positions the output's joints' (F, J, 3), no accelerations."""
+    ``_stitched`` does: the positions are the output's joints' (F, J, 3), and no
+    accelerations (the bodies' are not the output's)."""
     res, _, _ = _stitched([b for b, _ in carried], options)
     carry = carried[0][1]
     res.motion = carry.restore(res.motion)
