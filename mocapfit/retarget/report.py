@@ -46,14 +46,39 @@ def constraint_rows(motion, constraints):
 
 # -- stitch --------------------------------------------------------------------------
 
+def transition_margin(frame_time):
+    """The frames either side of a transition whose accelerations count as the
+    transition's: ``TRANSITION_MARGIN_SECONDS`` at ``frame_time`` seconds per frame, at
+    least two."""
+    return max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
+
+
+def widened_windows(F, windows, margin):
+    """(F,) bool: the frames of the blend ``windows`` [(out_start, out_end)], each widened
+    by ``margin`` frames either side; a cut (out_end == out_start) counts as its frame
+    out_start, so that both frames around it are inside."""
+    win = np.zeros(F, dtype=bool)
+    for s, e in windows:
+        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
+    return win
+
+
+def peak_over(accelerations, frames):
+    """The peak joint acceleration over the frames of ``frames (F,)`` bool that have a
+    central difference (1 .. F-2): accelerations (F-2, J), ``joint_accelerations``' (row
+    r is frame r+1; file units/s²). 0.0 over none."""
+    rows = np.flatnonzero(frames) - 1
+    rows = rows[(rows >= 0) & (rows < len(accelerations))]
+    return float(accelerations[rows].max()) if len(rows) else 0.0
+
+
 def _measured_frames(F, windows, margin, changed):
     """(win, blend): (F,) bool masks of the frames whose accelerations are measured (each
     window widened by ``margin`` frames, and ``changed`` [lo, hi) with one frame either
     side) and of the blend windows' own frames (a cut: the two frames around it)."""
-    win = np.zeros(F, dtype=bool)
+    win = widened_windows(F, windows, margin)
     blend = np.zeros(F, dtype=bool)
     for s, e in windows:
-        win[max(0, s - margin):min(F, max(e, s + 1) + margin)] = True
         blend[max(0, s - 1 if e == s else s):min(F, e if e > s else s + 1)] = True
     if changed is not None and changed[1] > changed[0]:
         # A frame's acceleration depends on its neighbours: one frame either side too.
@@ -78,7 +103,9 @@ class Measure:
     two frames around it); source_peak: the largest peak joint acceleration of the
     (prepared) source clips (file units/s²); height: body height (file units);
     frame_time: seconds; changed: None, or [lo, hi) output frames that may differ from
-    the sources (``StitchResult.changed_frames``); margin: frames (default 0.1 s)."""
+    the sources (``StitchResult.changed_frames``); meters_per_unit: None, or metres per
+    file unit, with which ``stitch_metrics`` adds each max constraint error in mm. The
+    accelerations count within ``transition_margin`` frames of each window."""
 
     feet: list
     windows: list
@@ -86,33 +113,32 @@ class Measure:
     height: float
     frame_time: object
     changed: tuple | None = None
-    margin: int | None = None
+    meters_per_unit: float | None = None
 
 
-def motion_metrics(motion, mask, measure, constraints=None, positions=None):
+def motion_metrics(motion, mask, measure, constraints=None, positions=None, accelerations=None):
     """Quality of a stitched motion.
 
     mask: (F, K) bool output-timeline plant mask of the points ``measure.feet (K,)``;
     measure: a :class:`Measure`; positions: ``motion.world_positions(include_end_sites=
-    True)`` when the caller has it. Returns sliding in % of body height per second over
-    all plant steps, over the blend windows' frames (a cut: the two frames around it) and
-    over every changed frame (the windows and all of ``changed``), the peak joint
-    acceleration over every frame that differs from the sources -- the windows widened
-    by ``margin`` frames and all of ``changed`` -- relative to ``source_peak``, and the
-    max constraint error (file units and % of body height).
+    True)`` when the caller has it; accelerations (F-2, J): its joints'
+    ``joint_accelerations`` at ``measure.frame_time`` when the caller has them. Returns
+    sliding in % of body height per second over all plant steps, over the blend
+    windows' frames (a cut: the two frames around it) and over every changed frame (the
+    windows and all of ``changed``), the peak joint acceleration over every frame that
+    differs from the sources -- the windows widened by ``transition_margin`` frames and
+    all of ``changed`` -- relative to ``source_peak``, and the max constraint error
+    (file units and % of body height).
     """
     foot_cols, windows, source_peak = measure.feet, measure.windows, measure.source_peak
-    height, frame_time, changed, margin = measure.height, measure.frame_time, measure.changed, measure.margin
+    height, frame_time, changed = measure.height, measure.frame_time, measure.changed
     F = motion.num_frames
-    if margin is None:
-        margin = max(2, int(round(TRANSITION_MARGIN_SECONDS / float(frame_time))))
+    margin = transition_margin(frame_time)
     pos = motion.world_positions(include_end_sites=True) if positions is None else positions
-    acc = joint_accelerations(pos[:, :motion.num_joints], frame_time)  # (F-2, J), row r is frame r+1
+    acc = joint_accelerations(pos[:, :motion.num_joints], frame_time) if accelerations is None else accelerations
     win, blend = _measured_frames(F, windows, margin, changed)
     frames = np.flatnonzero(win)
-    rows = frames - 1
-    rows = rows[(rows >= 0) & (rows < len(acc))]
-    peak = float(acc[rows].max()) if len(rows) else 0.0
+    peak = peak_over(acc, win)
     fpos = pos[:, foot_cols]
     out = {
         "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
@@ -134,7 +160,7 @@ def motion_metrics(motion, mask, measure, constraints=None, positions=None):
     return out
 
 
-def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_unit=None, known=()):
+def stitch_metrics(motion, blends, cut, mask, measure, constraints, known=(), accelerations=None):
     """The stitch report's metrics: {"output": …, "crossfade": …, "inertialize": …,
     "dead_blend": …, "cut": …} (``motion_metrics`` each), all over the same frames.
 
@@ -143,17 +169,27 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
     or the naive cut on the same frames as (motion, its first frame of each next clip,
     its sources' plant mask (F_cut, K) bool); mask (F, K) bool: the output plant mask of
     ``measure.feet (K,)``; measure: a :class:`Measure` (every blend is measured over the
-    output's changed frames, so they compare); constraints: the plant constraints;
-    meters_per_unit: adds the max constraint error in mm. known: pairs (a Motion on the
-    output's frames, its world positions with End Sites), such as the initial motion's:
-    each motion's positions are then theirs where its pose is the same, forward
-    kinematics only of the other frames (``fk.points_reusing``)."""
+    output's changed frames, so they compare; with ``meters_per_unit`` each max
+    constraint error in mm too); constraints: the plant constraints. known: pairs (a
+    Motion on the output's frames, its world positions with End Sites), such as the
+    initial motion's: each motion's positions are then theirs where its pose is the same,
+    forward kinematics only of the other frames (``fk.points_reusing``). accelerations
+    (F-2, J): the output's joint accelerations at ``measure.frame_time`` when the caller
+    has them (the blend that is the output, the method that ran, uses them too)."""
     def positions(m):
         return points_reusing(m, *known) if known else None
 
-    metrics = {"output": motion_metrics(motion, mask, measure, constraints, positions=positions(motion))}
+    out_pos = positions(motion)
+    if out_pos is None:
+        out_pos = motion.world_positions(include_end_sites=True)
+    if accelerations is None:
+        accelerations = joint_accelerations(out_pos[:, :motion.num_joints], measure.frame_time)
+    metrics = {"output": motion_metrics(motion, mask, measure, constraints, out_pos, accelerations)}
     for name, m in blends.items():
-        metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
+        if m is motion:  # the method that ran: the output, measured once
+            metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, out_pos, accelerations)
+        else:
+            metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
     if cut is not None:
         cut_motion, cut_joins, cut_mask = cut
         at_cut = replace(measure, windows=[(f, f) for f in cut_joins], changed=None)
@@ -162,27 +198,33 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, meters_per_u
                                   "(A up to the blend start, then B from its first blended frame), with the "
                                   "sources' own plants")
         metrics["cut"]["cut_frames"] = [int(f) for f in cut_joins]
-    if meters_per_unit:
+    if measure.meters_per_unit:
         for v in metrics.values():
             if "max_constraint_error" in v:
-                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * meters_per_unit
+                v["max_constraint_error_mm"] = 1000.0 * v["max_constraint_error"] * measure.meters_per_unit
     return metrics
 
 
 # -- retarget ------------------------------------------------------------------------
 
-def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None):
+def bone_direction_errors(source, target, jmap, source_rest=None, target_rest=None, positions=(None, None)):
     """Angle in degrees ``(F, B)`` between each mapped target bone's world direction and
     its source bone's (``source``, ``target``: Motions of the same F frames), and the bone
-    list ``[(t, t_end, s, s_end)]`` (``transfer.bone_pairs``)."""
+    list ``[(t, t_end, s, s_end)]`` (``transfer.bone_pairs``). positions: (source's,
+    target's) world positions with End Sites, (F, Ps, 3) and (F, Pt, 3), when the caller
+    has them (either None: computed)."""
     pairs = bone_pairs(jmap, source_rest, target_rest)
-    ps = source.world_positions(include_end_sites=True)
-    pt = target.world_positions(include_end_sites=True)
+    ps, pt = _or_fk(source, positions[0]), _or_fk(target, positions[1])
     t, te, s, se = (np.array(x) for x in zip(*pairs))
     a = unit_vectors(pt[:, te] - pt[:, t])
     b = unit_vectors(ps[:, se] - ps[:, s])
     ang = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
     return ang, pairs
+
+
+def _or_fk(motion, positions):
+    """``positions``, or when None ``motion``'s world positions with End Sites (F, P, 3)."""
+    return motion.world_positions(include_end_sites=True) if positions is None else positions
 
 
 def _rest_angles(source, jmap, source_rest, target_rest, align_bones):
@@ -208,8 +250,9 @@ def _moving_through(source, jmap, source_rest, s, se):
             if np.degrees(quat.angle_between(source.rotations[:, j], source_rest.local[j])).max() > STILL_JOINT_DEG]
 
 
-def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True):
-    """Per mapped bone, how far its world direction is from the source's.
+def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_bones=True, positions=(None, None)):
+    """Per mapped bone, how far its world direction is from the source's (positions: as
+    for ``bone_direction_errors``).
 
     Returns a list of dicts: ``bone`` ("Joint->Child" in target names), ``source_bone``,
     ``kind`` and ``max_deg``/``mean_deg`` over frames of the measure that fits it:
@@ -227,7 +270,7 @@ def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_b
     """
     source_rest = source_rest or rest_pose(jmap.source)
     target_rest = target_rest or rest_pose(jmap.target)
-    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest)
+    ang, pairs = bone_direction_errors(source, target, jmap, source_rest, target_rest, positions)
     ang_rest = _rest_angles(source, jmap, source_rest, target_rest, align_bones)
     nbones = {}
     for t, *_ in pairs:
@@ -255,13 +298,15 @@ def bone_table(source, target, jmap, source_rest=None, target_rest=None, align_b
     return out
 
 
-def floor_excess(source, target, floor_s, floor_t, scale, up, height_t):
+def floor_excess(source, target, floor_s, floor_t, scale, up, height_t=None, positions=(None, None)):
     """(F,) per frame, how far (target units, >= 0) the target's lowest foot point is
     below the floor beyond what the source's own lowest foot point does at that frame,
     scaled: 0 where the target stays on or above it. floor_s, floor_t: floor levels
-    (each side's units); scale: target units per source unit."""
-    sl = source.world_positions(include_end_sites=True)[:, foot_points(source.skeleton), up].min(axis=1)
-    tl = target.world_positions(include_end_sites=True)[:, foot_points(target.skeleton), up].min(axis=1)
+    (each side's units); scale: target units per source unit; height_t: not used (the
+    tests' calls pass the target's body height); positions: as for
+    ``bone_direction_errors``."""
+    sl = _or_fk(source, positions[0])[:, foot_points(source.skeleton), up].min(axis=1)
+    tl = _or_fk(target, positions[1])[:, foot_points(target.skeleton), up].min(axis=1)
     allowed = floor_t + scale * np.minimum(sl - floor_s, 0.0)
     return np.maximum(allowed - tl, 0.0)
 
@@ -308,13 +353,16 @@ def _retarget_figures(result, source, spos, tpos, hs, ht):
     spos (F, Ps, 3), tpos (F, Pt, 3): source and target world positions, hs, ht: their
     body heights (each side's file units). Returns (the plants used, the figures)."""
     up = result.up
-    bones = bone_table(source, result.motion, result.jmap)
-    ang0, _ = bone_direction_errors(source, result.initial, result.jmap)
+    # The source's and the output's world positions are the report's (one FK each); only
+    # the initial motion's are computed here.
+    bones = bone_table(source, result.motion, result.jmap, positions=(spos, tpos))
+    ang0, _ = bone_direction_errors(source, result.initial, result.jmap, positions=(spos, None))
     pmap = point_map(result.jmap)
     used = [c for c in result.contacts if int(c.point) in pmap]
     slide_s = plant_sliding(spos, used, source.frame_time, hs, up)
     slide_t = plant_sliding(tpos, used, source.frame_time, ht, up, pmap)
-    excess = floor_excess(source, result.motion, result.floor_source, result.floor_target, result.scale, up, ht)
+    excess = floor_excess(source, result.motion, result.floor_source, result.floor_target, result.scale, up,
+                          positions=(spos, tpos))
     stride_s = stride_lengths(spos, used, up)
     stride_t = stride_lengths(tpos, used, up, pmap)
     return used, {
