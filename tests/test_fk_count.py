@@ -111,3 +111,29 @@ def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
     # is the initial motion's), and the rest pose both clips' floors are measured on.
     assert all("mocapfit.stitch.holds" in pair or pair == ("mocapfit.body.analysis",) * 2 for pair in again), again
     assert sum(again.values()) <= 0.25 * inputs, again
+
+
+def test_a_long_fit_given_positions_measures_the_source_on_them(fk_calls):
+    """A clip over ``fitter.MEASURE_FRAMES`` frames given its positions (as the stitcher
+    gives them): the body height on the spread frames and the calibration pose on the
+    leading ones are measured on rows of them (before: forward kinematics of 3000 + 3000
+    source frames), and the result is the one without them, bit for bit."""
+    from mocapfit.body import point_index
+    from mocapfit.fitting.fitter import MEASURE_FRAMES
+
+    clip = read_bvh(FIXTURES / "cmu_131_01_startwalkstop_max.bvh")
+    long = clip.replace(translations=np.concatenate([clip.translations] * 4),
+                        rotations=np.concatenate([clip.rotations] * 4), euler_hint=None)
+    assert long.num_frames > MEASURE_FRAMES
+    pos = long.world_positions(include_end_sites=True)
+    foot = point_index(long.skeleton, "LeftAnkle")
+    cons = [C.Constraint(foot, f, pos[3500, foot] + [1.0, 0.0, 0.0]) for f in range(3490, 3510)]
+    fk_calls.clear()
+    res = fit(long, cons, positions=pos)
+    by_caller, _ = _tally(fk_calls)
+    assert "mocapfit.fitting.fitter._problem" not in by_caller and not any("carriers" in c for c in by_caller), by_caller
+    assert sum(by_caller.values()) < 1000, by_caller  # the constrained stretch's, not the clip's
+    ref = fit(long, cons)
+    assert np.array_equal(res.motion.translations, ref.motion.translations)
+    assert np.array_equal(res.motion.rotations, ref.motion.rotations)
+    assert res.body_height == ref.body_height and res.constraints == ref.constraints

@@ -224,11 +224,14 @@ def _problem(motion, constraints, options, positions):
     """The ``FitProblem`` of fitting ``motion`` to ``constraints`` with ``options``;
     positions: None or ``motion``'s world positions with End Sites (F, J+E, 3)."""
     F = motion.num_frames
-    measured = _measured(motion)
-    measured_pos = (positions if positions is not None and measured is motion
-                    else measured.world_positions(include_end_sites=True))
-    if positions is None and measured is motion:
-        positions = measured_pos  # the source's positions, for the constrained frames and the exact pass too
+    idx = _measured_frames(F)
+    measured = motion if idx is None else motion.replace(euler_hint=None)[idx]
+    if positions is None and idx is None:
+        positions = motion.world_positions(include_end_sites=True)  # for the constrained frames and the exact pass too
+    # The measured frames' positions: rows of the given ones where the caller has them
+    # (FK is per frame: the same bits as computing them).
+    measured_pos = (positions if idx is None else measured.world_positions(include_end_sites=True)
+                    if positions is None else np.take(positions, idx, axis=0))
     height = analysis_body_height(measured, measured_pos)
     tol = default_tolerance(motion, height, _mpu(motion, options)) if options.tolerance is None else float(options.tolerance)
     if not tol > 0:
@@ -242,9 +245,11 @@ def _problem(motion, constraints, options, positions):
     source, calib = SourceRows(motion, points=positions), 0
     if options.exact_pass:
         # The calibration pose at the start (the exact pass judges no pop there), found
-        # on the frames measured above where they are the clip.
-        calib = (calibration_frames(measured, measured_pos) if measured is motion
-                 else calibration_frames(motion[:MEASURE_FRAMES]))
+        # on the frames measured above where they are the clip, else on the first
+        # MEASURE_FRAMES (rows of the given positions when there are).
+        calib = (calibration_frames(measured, measured_pos) if idx is None
+                 else calibration_frames(motion[:MEASURE_FRAMES],
+                                         None if positions is None else positions[:MEASURE_FRAMES]))
         if options.in_place:  # what the exact pass compares with: the rows near the constrained frames
             w, wf = pop_windows(motion, options.pop_window_seconds, FREE_WINDOW_SECONDS)
             source = SourceRows(motion, region(targets.frames, max(w, wf) + 3, F)[0], positions)
@@ -448,13 +453,13 @@ def _level_record(k, spacing, samples, problem, errors, changed):
     return record
 
 
-def _measured(motion):
-    """``motion`` itself, or for a clip over ``MEASURE_FRAMES`` that many of its frames
-    evenly spread: what clip-wide measures (the body height) look at."""
-    F = motion.num_frames
-    if F <= MEASURE_FRAMES:
-        return motion
-    return motion.replace(euler_hint=None)[np.unique(np.linspace(0, F - 1, MEASURE_FRAMES).astype(int))]
+def _measured_frames(num_frames):
+    """The frames clip-wide measures (the body height) look at: None (every frame) for
+    a clip of up to ``MEASURE_FRAMES``, else that many of its frames evenly spread
+    ``(MEASURE_FRAMES,)`` (sorted)."""
+    if num_frames <= MEASURE_FRAMES:
+        return None
+    return np.unique(np.linspace(0, num_frames - 1, MEASURE_FRAMES).astype(int))
 
 
 def _fit_body(motion, body_motion, carry, constraints, options, on_level):
