@@ -20,8 +20,8 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
     warnings and the report's ``ok``/``violations``; ``strict`` fails the job instead."""
     options = {k: v for k, v in locals().items() if k != "quiet"}
     from mocapfit.fitting import (
-        FitOptions, constraints_from_spec, default_levels, fit, fit_violations, limits_from_spec, read_spec,
-        source_peak
+        MEASURE_FRAMES, FitOptions, constraints_from_spec, default_levels, fit, fit_violations, limits_from_spec,
+        read_spec, source_peak
     )
 
     with job_outputs(outputs, report, thumbnail, inputs=[input, constraints], quiet=quiet) as out:
@@ -32,15 +32,19 @@ def run_fit(input, constraints, outputs=(), report=None, levels=None, tolerance=
         lim = limits_from_spec(motion, spec, source=constraints)
         if not quiet:
             log(f"fit {input}: {len(cons)} constraints on {len(set(c.frame for c in cons))} frames")
+        # The source's world positions once, for its peak, its calibration pose and the
+        # fit, where the fit would compute them all itself (a clip up to MEASURE_FRAMES;
+        # a longer one's are computed where each looks: the constrained stretch).
+        pos = motion.world_positions(include_end_sites=True) if motion.num_frames <= MEASURE_FRAMES else None
         # Before the fit, which in place overwrites the source.
-        peak = source_peak(motion, near=[c.frame for c in cons])
+        peak = source_peak(motion, near=[c.frame for c in cons], positions=pos)
         with Progress(levels or default_levels(motion.num_frames, motion.fps), "fit") as bar:
             # Only the thumbnail shows the source after the fit: otherwise the result
             # may take over its arrays (no second copy of a long clip in memory).
             settings = FitOptions(max_levels=levels, tolerance=tolerance, meters_per_unit=mpu,
                                   coarsest_frames_per_knot=coarsest_frames_per_knot, limits=lim,
                                   in_place=not thumbnail)
-            result = fit(motion, cons, settings, on_level=level_logger(quiet, bar))
+            result = fit(motion, cons, settings, on_level=level_logger(quiet, bar), positions=pos)
         if not quiet:
             unmet = sum(not c["satisfied"] for c in result.constraints)
             log(f"{'all constraints met' if not unmet else f'{unmet} constraints NOT met (see report)'} "

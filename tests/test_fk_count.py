@@ -137,3 +137,20 @@ def test_a_long_fit_given_positions_measures_the_source_on_them(fk_calls):
     assert np.array_equal(res.motion.translations, ref.motion.translations)
     assert np.array_equal(res.motion.rotations, ref.motion.rotations)
     assert res.body_height == ref.body_height and res.constraints == ref.constraints
+
+
+def test_the_fit_command_computes_the_source_once(fk_calls, tmp_path):
+    """``mocapfit fit`` of the README example: the source's positions once, read by its
+    peak acceleration, its calibration pose and the fit (1924 frames in all before, the
+    source three times: 344 + 343 + 344; now 1237)."""
+    from mocapfit.cli.fit import run_fit
+
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    run_fit(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh", FIXTURES / "fit_walk_constraints.json",
+            [tmp_path / "out.bvh"], quiet=True)
+    by_caller, _ = _tally(fk_calls)
+    assert by_caller.get("mocapfit.cli.fit.run_fit") == walk.num_frames  # the source, once
+    assert not {"mocapfit.fitting.fitter._problem", "mocapfit.body.carriers.calibration_frames"} & set(by_caller)
+    # The one acceleration pass left is the result's (fit_violations).
+    assert by_caller.get("mocapfit.fitting.violations.peak_joint_acceleration", 0) <= walk.num_frames, by_caller
+    assert sum(by_caller.values()) <= 3.6 * walk.num_frames, by_caller  # 5.6x before

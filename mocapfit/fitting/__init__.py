@@ -12,6 +12,7 @@ __getattr__ = lazy_names(__name__, {
     "ConstraintSet": "constraints",
     "FitOptions": "fitter",
     "FitResult": "fitter",
+    "MEASURE_FRAMES": "fitter",
     "confine": "blend",
     "constraints_from_spec": "constraints:from_spec",
     "crossfade": "blend",

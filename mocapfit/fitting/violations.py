@@ -106,13 +106,15 @@ def constraint_violations(rows, tolerance, meters_per_unit=None, body_height=Non
     return out
 
 
-def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES):
+def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES, positions=None):
     """(peak, frame, joint): the largest joint acceleration magnitude of ``motion``
     (file units/s², ``metrics.joint_accelerations`` of the joints' world positions) at
     the frames where ``frames (F,) bool`` is True (None: every frame), with its frame and
     joint index; ``(0.0, -1, -1)`` when none counts. The first and last frames have no
     central difference and never count. Only the blocks of ``block`` frames holding a
-    counted frame are computed."""
+    counted frame are computed. positions: None, or ``motion``'s world positions
+    ``(F, J, 3)`` or with End Sites ``(F, J+E, 3)`` (file units) when the caller has
+    them: read instead of computed (the same bits: FK is per frame)."""
     F = motion.num_frames
     mask = np.ones(F, dtype=bool) if frames is None else np.array(frames, dtype=bool)
     if F < 3:
@@ -124,7 +126,9 @@ def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES):
     while k < len(todo):
         lo = int(todo[k])
         hi = min(lo + block, F - 1)  # frames [lo, hi) measured: positions of lo-1 .. hi
-        acc = joint_accelerations(motion[lo - 1:hi + 1].world_positions(), motion.frame_time)
+        pos = (motion[lo - 1:hi + 1].world_positions() if positions is None
+               else positions[lo - 1:hi + 1, :motion.num_joints])
+        acc = joint_accelerations(pos, motion.frame_time)
         acc[~mask[lo:hi]] = -np.inf
         r, j = np.unravel_index(np.argmax(acc), acc.shape)
         if acc[r, j] > best[0]:
@@ -133,20 +137,23 @@ def peak_joint_acceleration(motion, frames=None, block=BLOCK_FRAMES):
     return best
 
 
-def source_peak(motion, near=None, reach_seconds=POP_WINDOW_SECONDS):
+def source_peak(motion, near=None, reach_seconds=POP_WINDOW_SECONDS, positions=None):
     """(peak, calibration): a source clip's largest joint acceleration (file units/s²)
     beyond its leading calibration pose (``carriers.calibration_frames``, looked for in
     its first ``fitter.MEASURE_FRAMES`` frames as the fitter does: CMU's T-pose frame 0,
     whose jump into the motion is no measure of what the motion does), and how many
     frames that pose is. near: None (the whole clip), or frames (ints) the peak is
     taken within ``reach_seconds`` of, as the fitter judges a pop (the whole of a clip
-    up to twice that long): a long clip then costs its constrained stretch."""
+    up to twice that long): a long clip then costs its constrained stretch. positions:
+    None, or the clip's world positions with End Sites ``(F, J+E, 3)`` (file units) when
+    the caller has them (no forward kinematics then)."""
     F = motion.num_frames
-    calibration = calibration_frames(motion if F <= MEASURE_FRAMES else motion[:MEASURE_FRAMES])
+    calibration = calibration_frames(motion if F <= MEASURE_FRAMES else motion[:MEASURE_FRAMES],
+                                     None if positions is None else positions[:MEASURE_FRAMES])
     counted = _beyond(F, calibration)
     if near is not None:
         counted &= _within(F, np.asarray(near, dtype=int), int(round(reach_seconds / float(motion.frame_time))))
-    return peak_joint_acceleration(motion, counted)[0], calibration
+    return peak_joint_acceleration(motion, counted, positions=positions)[0], calibration
 
 
 def _within(num_frames, frames, reach):
