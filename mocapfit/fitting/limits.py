@@ -64,7 +64,7 @@ def bend_angle(skeleton, rotations, hinge):
     u1 = skeleton.offsets[hinge.mid]
     u2 = quat.rotate(rotations[:, hinge.mid], skeleton.offsets[hinge.end])
     # Both in upper's frame: the mid joint sits at offset u1, its child at u1 + q_mid u2.
-    cr = np.cross(u1, u2)
+    cr = quat.cross(u1, u2)
     return np.arctan2(cr @ hinge.axis, u2 @ u1)
 
 
@@ -149,7 +149,7 @@ def clamp_angles(rotations, limits, source_rotations=None):
         ref[:, src] = source_rotations[:, idx[src]]
     q = quat.align(rotations[:, idx], ref)
     v = quat.log(quat.mul(quat.conj(ref), q))
-    ang = np.linalg.norm(v, axis=-1, keepdims=True)
+    ang = quat.norm(v, keepdims=True)
     over = ang > limits.max_angle[idx][:, None]
     if not over.any():
         return rotations
