@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mocapfit import quat
-from mocapfit.body import descendants, find_limbs, limb_of_point, rotation_chain
+from mocapfit.body import descendants, find_limbs, limb_of_point, point_joint, rotation_chain
 from mocapfit.fk import ancestors, world_rotations, world_transforms
 
 from .constraints import merge_duplicates
@@ -511,8 +511,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     R = np.array(rotations, dtype=float)
     L = settings.length
     # The world transforms the solve reads: the chains of its points (End Sites' joints).
-    joints = ancestors(skel.parents, [p if p < skel.num_joints else skel.end_site_parents[p - skel.num_joints]
-                                      for p in points])
+    joints = ancestors(skel.parents, [point_joint(skel, p) for p in points])
     prev = _State(skel, T, R, joints)  # the last state solved and its frames (its FK reused)
     prev_idx = np.arange(len(T))
     pos_err, ori_err = _errors(prev, points, targets, orients)
@@ -523,9 +522,9 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
         idx = np.flatnonzero(live)
         if not len(idx):
             break
-        at = np.minimum(np.searchsorted(prev_idx, idx), len(prev_idx) - 1)
-        # The frames still live are some of the last round's, at their poses there.
-        state = prev.rows(at) if (prev_idx[at] == idx).all() else _State(skel, T[idx], R[idx], joints)
+        # The frames still live are some of the last round's (``live`` only shrinks), at
+        # their poses there.
+        state = prev.rows(np.searchsorted(prev_idx, idx))
         src = None if source_rotations is None else source_rotations[idx]
         _iterate(state, roles.take(idx), filled.take(idx), settings.frames(idx), src, hinges)
         T[idx], R[idx] = state.T, state.R
