@@ -190,14 +190,9 @@ def _dls(state, params, root_t, build, settings, source_R, columns=None, frames=
     skel = state.skel
     G = state.T.shape[0]
     n = 3 * len(params) + (3 if root_t else 0)
-    jw = np.asarray(settings.joint_weights)
-    if jw.ndim == 1:
-        winv = np.concatenate([np.repeat(1.0 / jw[1 + np.asarray(params, dtype=int)], 3) if params else np.zeros(0),
-                               np.repeat(1.0 / jw[0], 3) if root_t else np.zeros(0)])
-    else:  # one row of weights per frame
-        winv = np.concatenate([np.repeat(1.0 / jw[:, 1 + np.asarray(params, dtype=int)], 3, axis=1) if params
-                               else np.zeros((G, 0)),
-                               np.repeat(1.0 / jw[:, :1], 3, axis=1) if root_t else np.zeros((G, 0))], axis=1)
+    jw = np.atleast_2d(settings.joint_weights)  # (1, J+1): every frame's, or (G, J+1): one row per frame
+    cols = [1 + int(j) for j in params] + ([0] if root_t else [])
+    winv = np.repeat(1.0 / jw[:, cols], 3, axis=1)  # (1 or G, n): each unknown's three components
     winv = np.broadcast_to(winv, (G, n)) if columns is None else np.where(columns, winv, 0.0)
     runs = np.any(winv > 0, axis=1)
     if frames is not None:
