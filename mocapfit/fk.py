@@ -8,8 +8,6 @@ Each block runs the same numpy operations the whole clip would, so results do no
 depend on the block size (bit for bit).
 """
 
-import functools
-
 import numpy as np
 
 
@@ -56,7 +54,6 @@ def _local_matrices(rotations, m=None):
 LEVEL_FRAMES = 128
 
 
-@functools.lru_cache(maxsize=64)
 def _levels(parents, joints):
     """((joints (n,), their parents (n,)) per depth below the root, top down) of the
     joints ``joints`` (a tuple, closed under parents; None: all) of ``parents`` (a tuple)."""
@@ -71,15 +68,19 @@ def _levels(parents, joints):
 
 
 def _levels_of(parents, joints):
-    """``_levels`` of arrays (looked up by their bytes)."""
+    """``_levels`` of arrays, kept by their bytes (the IK asks for the same few joint
+    sets on every small batch it composes); the oldest forgotten beyond ``LEVELS_KEPT``."""
     key = (np.asarray(parents).tobytes(), None if joints is None else np.asarray(joints).tobytes())
     got = _LEVELS.get(key)
     if got is None:
+        if len(_LEVELS) >= LEVELS_KEPT:
+            _LEVELS.pop(next(iter(_LEVELS)))
         got = _LEVELS[key] = _levels(tuple(int(p) for p in parents),
                                      None if joints is None else tuple(int(j) for j in joints))
     return got
 
 
+LEVELS_KEPT = 64
 _LEVELS = {}
 
 
