@@ -70,6 +70,11 @@ def test_constraint_set_errors_and_rows_against_full_clip_kinematics(walk):
     # From positions already at hand (the whole clip's): the same.
     got2, pe2 = targets.position_errors(end[targets.frames])
     assert np.allclose(got2, got, atol=1e-9) and np.allclose(pe2, pe, atol=1e-9)
+    # Given the points (then only the orientation rows' world rotations are computed),
+    # or the points and world rotations: the same bits (FK is per frame).
+    for given in ((end[targets.frames],), (end[targets.frames], rot[targets.frames])):
+        got3, pe3, oe3 = targets.errors(walk, *given)
+        assert np.array_equal(got3, got) and np.array_equal(pe3, pe) and np.array_equal(oe3, oe)
     rows = targets.rows(got, pe, oe, tol=1.0, ori_tol=np.radians(5))
     assert rows[-1]["joint"].endswith("_End") and rows[-1]["weight"] == 2.0 and rows[-1]["satisfied"] is False
     assert all(r["satisfied"] == (r["error"] <= 1.0 and r["orientation_error_deg"] <= 5) for r in rows[:-1])

@@ -207,6 +207,15 @@ def merge_duplicates(constraints):
     return out
 
 
+def world_rotations_at(skeleton, rotations, rows, num_rows):
+    """World rotations ``(num_rows, J, 4)`` computed at the rows ``rows (n,)`` (ints: the
+    constrained frames' rows with an orientation target) only, from their local
+    ``rotations (n, J, 4)``; zeros at the other rows, which no orientation error reads."""
+    out = np.zeros((num_rows,) + np.shape(rotations)[1:])
+    out[rows] = world_rotations(skeleton.parents, rotations)
+    return out
+
+
 class ConstraintSet:
     """Constraints as arrays, for measuring where they stand on a motion, as often as a
     fit needs to: frame (N,), point (N,), pos (N, 3) and ori (N, 4) per constraint (NaN
@@ -254,20 +263,21 @@ class ConstraintSet:
         when the caller has them (then only the world rotations are computed, and only
         where an orientation is constrained); rotations: None, or ``(C, J, 4)`` the
         world rotations at ``frames`` (read where an orientation is constrained)."""
-        sub = motion[self.frames]
         has_o = ~np.isnan(self.ori[:, 0])
         wq = rotations
-        if points is None and has_o.any():
-            points, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
-        elif points is None:
-            points = sub.world_positions(include_end_sites=True)
+        if points is None:
+            sub = motion[self.frames]  # only here: a caller with the points has its own rows
+            if has_o.any():
+                points, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
+            else:
+                points = sub.world_positions(include_end_sites=True)
         got, pe = self.position_errors(points)
         oe = np.zeros(len(pe))
         if has_o.any():
             if wq is None:
                 rows = np.unique(self.row[has_o])
-                wq = np.empty(sub.rotations.shape)
-                wq[rows] = world_rotations(sub.skeleton.parents, sub.rotations[rows])
+                wq = world_rotations_at(motion.skeleton, np.take(motion.rotations, self.frames[rows], axis=0), rows,
+                                        len(self.frames))
             oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
         return got, pe, oe
 

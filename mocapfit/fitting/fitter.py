@@ -25,11 +25,11 @@ import numpy as np
 from mocapfit.body import body_height as analysis_body_height
 from mocapfit.body import calibration_frames, carriage, point_name, rotation_chain
 from mocapfit.errors import MocapfitError
-from mocapfit.fk import points_reusing, same_poses, world_points_and_rotations, world_rotations
+from mocapfit.fk import points_reusing, same_poses, world_points_and_rotations
 from mocapfit.units import unit_name
 
 from . import bspline, ik
-from .constraints import Constraint, ConstraintSet
+from .constraints import Constraint, ConstraintSet, world_rotations_at
 from .exact import FREE_WINDOW_SECONDS, POP_WINDOW_SECONDS, SourceRows, exact_pass, pop_windows, region
 from .limits import Hinge, JointLimits, default_limits
 from .warp import Warp, WarpLevel, default_coarsest_spacing, level_spacings, levels_to_finest
@@ -309,9 +309,7 @@ class _Tracked:
         if not rows_o.any():
             return given, None
         rows = np.flatnonzero(rows_o)
-        rotations = np.zeros(sub.rotations.shape)
-        rotations[rows] = world_rotations(sub.skeleton.parents, sub.rotations[rows])
-        return given, rotations
+        return given, world_rotations_at(sub.skeleton, sub.rotations[rows], rows, len(rows_o))
 
 
 def fit(motion, constraints, options=None, *, on_level=None, positions=None, **settings):
