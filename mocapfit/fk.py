@@ -248,10 +248,11 @@ def forward_kinematics(skeleton, translations, rotations):
     return world_p, world_q
 
 
-def _points_block(skeleton, translations, rotations, include_end_sites):
+def _points_block(skeleton, translations, rotations, include_end_sites, joints=None):
     """World positions ``(f, J, 3)``, or ``(f, J+E, 3)`` with the End Sites appended,
-    of one block of frames."""
-    wp, wm = _chain_block(skeleton.parents, translations, rotations)
+    of one block of frames (of ``joints`` only and the End Sites below them, NaN
+    elsewhere: see ``_chain_block``)."""
+    wp, wm = _chain_block(skeleton.parents, translations, rotations, joints)
     par = skeleton.end_site_parents if include_end_sites else np.zeros(0, dtype=int)
     J = wp.shape[0]
     out = np.empty((wp.shape[2], J + len(par), 3))
@@ -275,16 +276,20 @@ def world_positions(skeleton, translations, rotations, include_end_sites=False):
     return out
 
 
-def world_points_and_rotations(skeleton, translations, rotations):
+def world_points_and_rotations(skeleton, translations, rotations, joints=None):
     """World positions with the End Sites ``(F, J+E, 3)`` and world rotations
     ``(F, J, 4)`` in one pass over the frames: ``world_positions(..., True)``'s and
-    ``forward_kinematics``'s arrays, bit for bit."""
+    ``forward_kinematics``'s arrays, bit for bit. joints: None, or the joints wanted
+    (sorted, closed under parents, e.g. ``ancestors``): the others, and the End Sites
+    below them, are NaN, and the cost is theirs alone (a fit's levels read only the
+    chains of the constrained points)."""
     F, J = translations.shape[:2]
+    joints = None if joints is None else np.asarray(joints)
     points = np.empty((F, J + len(skeleton.end_site_parents), 3))
     world_q = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
     for f0, f1 in _blocks(F):
-        points[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], True)
-        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1])
+        points[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], True, joints)
+        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1], joints)
     return points, world_q
 
 

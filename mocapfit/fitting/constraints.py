@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocapfit import quat, textinput
-from mocapfit.body import point_index, point_name
+from mocapfit.body import point_index, point_joint, point_name
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.fk import world_points_and_rotations, world_rotations
+from mocapfit.fk import ancestors, world_points_and_rotations, world_rotations
 from mocapfit.validate import check_lengths
 
 _NOTES = {"comment", "note", "name"}
@@ -207,12 +207,13 @@ def merge_duplicates(constraints):
     return out
 
 
-def world_rotations_at(skeleton, rotations, rows, num_rows):
+def world_rotations_at(skeleton, rotations, rows, num_rows, joints=None):
     """World rotations ``(num_rows, J, 4)`` computed at the rows ``rows (n,)`` (ints: the
     constrained frames' rows with an orientation target) only, from their local
-    ``rotations (n, J, 4)``; zeros at the other rows, which no orientation error reads."""
+    ``rotations (n, J, 4)``; zeros at the other rows, which no orientation error reads.
+    joints: None, or the joints wanted (``ConstraintSet.joints``): NaN at the others."""
     out = np.zeros((num_rows,) + np.shape(rotations)[1:])
-    out[rows] = world_rotations(skeleton.parents, rotations)
+    out[rows] = world_rotations(skeleton.parents, rotations, joints)
     return out
 
 
@@ -220,7 +221,9 @@ class ConstraintSet:
     """Constraints as arrays, for measuring where they stand on a motion, as often as a
     fit needs to: frame (N,), point (N,), pos (N, 3) and ori (N, 4) per constraint (NaN
     rows: none); frames (C,) the distinct constrained frames (sorted), row (N,) each
-    constraint's row among them and by_frame[r] the constraints of frames[r]."""
+    constraint's row among them and by_frame[r] the constraints of frames[r]; joints
+    (n,) the joints the constraints read (their points' chains up to the root, sorted):
+    their errors need forward kinematics of these alone."""
 
     def __init__(self, constraints, motion):
         F = motion.num_frames
@@ -238,6 +241,7 @@ class ConstraintSet:
         self.ori = np.array([c.orientation if c.orientation is not None else [np.nan] * 4 for c in constraints], float).reshape(-1, 4)
         self.frames = np.unique(self.frame)
         self.row = np.searchsorted(self.frames, self.frame)
+        self.joints = ancestors(motion.skeleton.parents, sorted({point_joint(motion.skeleton, p) for p in self.point}))
         self.by_frame = [[] for _ in self.frames]
         for c, r in zip(self.list, self.row):
             self.by_frame[r].append(c)
@@ -258,8 +262,8 @@ class ConstraintSet:
     def errors(self, motion, points=None, rotations=None):
         """Achieved positions (N, 3) and position errors (N,) in file units (0 without a
         position), orientation errors (N,) in radians (0 without an orientation): forward
-        kinematics of the constrained frames only, once (positions and rotations in one
-        pass). points: None, or ``(C, P, 3)`` the positions of every point at ``frames``
+        kinematics of the constrained frames and the joints they read (``joints``) only,
+        once (positions and rotations in one pass). points: None, or ``(C, P, 3)`` the positions of every point at ``frames``
         when the caller has them (then only the world rotations are computed, and only
         where an orientation is constrained); rotations: None, or ``(C, J, 4)`` the
         world rotations at ``frames`` (read where an orientation is constrained)."""
@@ -267,17 +271,14 @@ class ConstraintSet:
         wq = rotations
         if points is None:
             sub = motion[self.frames]  # only here: a caller with the points has its own rows
-            if has_o.any():
-                points, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
-            else:
-                points = sub.world_positions(include_end_sites=True)
+            points, wq = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations, self.joints)
         got, pe = self.position_errors(points)
         oe = np.zeros(len(pe))
         if has_o.any():
             if wq is None:
                 rows = np.unique(self.row[has_o])
                 wq = world_rotations_at(motion.skeleton, np.take(motion.rotations, self.frames[rows], axis=0), rows,
-                                        len(self.frames))
+                                        len(self.frames), self.joints)
             oe[has_o] = quat.angle_between(wq[self.row[has_o], self.point[has_o]], self.ori[has_o])
         return got, pe, oe
 

@@ -264,52 +264,64 @@ def _problem(motion, constraints, options, positions):
 class _Tracked:
     """The world positions (and rotations) of a fit's constrained frames, kept from one
     measurement to the next: forward kinematics runs only on the frames whose pose a
-    level (or the exact pass) changed, bit for bit what a full computation gives."""
+    level (or the exact pass) changed, bit for bit what a full computation gives. A
+    level's measurement computes the joints the constraints read (``targets.joints``)
+    and nothing else; the rows measured whole (the source's given positions, the exact
+    pass's) are the ones offered to others (``known``)."""
 
     def __init__(self, targets, positions=None):
         self.targets = targets
         self.rows_o = np.zeros(len(targets.frames), dtype=bool)
         self.rows_o[targets.row[~np.isnan(targets.ori[:, 0])]] = True
         self.sub = self.points = self.rotations = None
+        self.whole = np.zeros(len(targets.frames), dtype=bool)  # rows whose points are all computed
         self.given = None if positions is None else np.take(positions, targets.frames, axis=0)
 
     def known(self):
         """The reference of the positions kept (``fk.points_reusing``'s, rows numbered
-        by clip frame): the last motion measured at the constrained frames."""
-        return () if self.sub is None else ((self.sub, self.points, self.targets.frames),)
+        by clip frame): the last motion measured at the constrained frames, at the rows
+        measured whole."""
+        if self.sub is None or not self.whole.any():
+            return ()
+        rows = np.flatnonzero(self.whole)
+        return ((self.sub[rows], self.points[rows], self.targets.frames[rows]),)
 
     def errors(self, motion, known=()):
         """``ConstraintSet.errors`` of ``motion`` (the fitted motion, on the targets'
         skeleton); known: ``fk.points_reusing`` references of its positions."""
         sub = motion[self.targets.frames]
         if self.sub is None:
-            self.points, self.rotations = self._measure(sub, self.rows_o, self.given, known)
+            self.points, self.rotations, self.whole[:] = self._measure(sub, self.rows_o, self.given, known)
         else:
             changed = ~same_poses(sub.translations, sub.rotations, self.sub.translations, self.sub.rotations)
             if changed.any():
-                pts, rots = self._measure(sub[changed], self.rows_o[changed], None, known,
-                                          self.targets.frames[changed])
+                pts, rots, whole = self._measure(sub[changed], self.rows_o[changed], None, known,
+                                                 self.targets.frames[changed])
                 self.points[changed] = pts
+                self.whole[changed] = whole
                 if rots is not None:
+                    if self.rotations is None:
+                        self.rotations = np.zeros(self.points.shape[:1] + rots.shape[1:])
                     self.rotations[changed] = rots
         self.sub = sub
         return self.targets.errors(motion, self.points, self.rotations)
 
     def _measure(self, sub, rows_o, given, known, frames=None):
-        """Positions (n, P, 3) and world rotations (n, J, 4) (None: no orientation
-        target) of the poses ``sub`` at clip ``frames``; rows_o (n,) bool: the rows
-        with an orientation target; given: their positions when known, else
-        ``known``'s where they are there."""
+        """Positions (n, P, 3), world rotations (n, J, 4) (None: no orientation target)
+        and whether the positions are whole (else those of ``targets.joints`` alone, NaN
+        elsewhere) of the poses ``sub`` at clip ``frames``; rows_o (n,) bool: the rows
+        with an orientation target; given: their positions when known, else ``known``'s
+        where they are there."""
+        joints = self.targets.joints
         if given is None and not known:
-            if not rows_o.any():
-                return sub.world_positions(include_end_sites=True), None
-            return world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations)
+            points, rotations = world_points_and_rotations(sub.skeleton, sub.translations, sub.rotations, joints)
+            return points, (rotations if rows_o.any() else None), len(joints) == sub.num_joints
         if given is None:
             given = points_reusing(sub, *known, frames=frames)
         if not rows_o.any():
-            return given, None
+            return given, None, True
         rows = np.flatnonzero(rows_o)
-        return given, world_rotations_at(sub.skeleton, sub.rotations[rows], rows, len(rows_o))
+        return given, world_rotations_at(sub.skeleton, sub.rotations[rows], rows, len(rows_o), joints), True
 
 
 def fit(motion, constraints, options=None, *, on_level=None, positions=None, **settings):

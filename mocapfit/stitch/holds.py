@@ -18,7 +18,7 @@ import numpy as np
 from mocapfit import quat
 from mocapfit.body import point_joint, point_names, point_offset, point_owner
 from mocapfit.fitting import Constraint, smootherstep
-from mocapfit.fk import world_rotations
+from mocapfit.fk import ancestors, world_rotations
 from mocapfit.ground import foot_groups, runs, switch_frame
 
 from .results import ContactRow
@@ -231,7 +231,8 @@ def _pinned_constraints(initial, pinned, feet, group, held_frames):
     frames = np.flatnonzero(pin_at.any(axis=1))
     if not len(frames):
         return []
-    pos, wq = np.take(pos0, frames, axis=0), world_rotations(m0.skeleton.parents, np.take(m0.rotations, frames, axis=0))
+    pos = np.take(pos0, frames, axis=0)
+    wq = world_rotations(m0.skeleton.parents, np.take(m0.rotations, frames, axis=0), _chains(m0.skeleton, feet))
     out = []
     for r, k in zip(*np.nonzero(pin_at[frames])):
         p = int(feet[k])
@@ -395,12 +396,18 @@ def _foot_pose(motion, frames, pts, positions):
     """The foot of ``motion`` at its ``frames``: positions ``(T, C, 3)`` of points ``pts``
     (from ``positions``, its world positions with End Sites (F, P, 3), file units) and
     world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
-    sub = motion[frames]
     J = motion.skeleton.num_joints
-    P, wq = positions[frames][:, pts], world_rotations(motion.skeleton.parents, sub.rotations)
+    P = positions[frames][:, pts]
+    wq = world_rotations(motion.skeleton.parents, np.take(motion.rotations, frames, axis=0), _chains(motion.skeleton, pts))
     Q = wq[:, [p if p < J else 0 for p in pts]].copy()
     Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q
+
+
+def _chains(skeleton, points):
+    """(n,) sorted: the joints of ``points`` and every joint above them, the ones whose
+    world rotations a foot's pose reads."""
+    return ancestors(skeleton.parents, sorted({point_joint(skeleton, int(p)) for p in points}))
 
 
 def _pose_constraints(frames, pts, P, Q, J):
