@@ -5,17 +5,22 @@ What is counted: every call of ``mocapfit.fk``'s public functions (``world_posit
 ``forward_kinematics``, ``world_rotations``, ``world_transforms``,
 ``world_points_and_rotations``) adds its number of frames, wherever the call comes from
 (a module that imported the function by name included), except calls made by
-``mocapfit.fitting.ik``: the IK's inner iterations each change the pose they measure. Each frame's
-pose (its local translations and rotations, bit for bit) is recorded too, so that a pose
-computed twice is seen.
+``mocapfit.fitting.ik``: the IK's inner iterations each change the pose they measure. A
+call on some of the joints (``joints=``) adds that share of each frame: its cost is
+theirs alone. Each frame's pose (its local translations and rotations, bit for bit) and
+the joints computed for it are recorded too, so that work done twice on a pose is seen.
 
-Before this test the stitch ran 6688 such frames (12.9x its 518 input frames). Now: each
-clip once (518), the initial motion where it is not clip 0's frames, the constrained
-frames each level changes, the exact pass's region once and its edited frames, the
-report's blend windows: 2322 frames (4.5x). The issue's 3x is not met without giving up
-bit-identical results: the 7 levels' constraint measurements alone are 782 frames (each
-a pose change) and the initial motion's aligned clip-B frames are poses no clip has.
-The only poses computed twice are the foot poses ``holds`` reads (about 120 frames).
+Before this test the stitch ran 6688 such frames (12.9x its 518 input frames); then
+2322 (4.5x), with whole poses at every fitter level and the initial motion's aligned
+clip-B frames computed again. Now 1494 (2.9x): each clip once (516, its world rotations
+from the same pass when the warp will read them), the initial motion's blend window
+(30; its other frames are the aligned clips' positions and rotations, moved rigidly),
+the constrained points' chains at the frames each level changes (190: 536 whole
+frames' worth of poses, the chains 11 of 31 joints), the exact pass's region (389) and
+its edited frames (171), the orientation targets' chains after it (44), the output's
+frames the confining ramps changed (62) and the report's blends in the window (90).
+Work done twice: the exact pass computes whole the constrained frames whose chains the
+levels measured (44 frames' worth), and the rest pose both clips' floors are measured on.
 """
 
 import sys
@@ -32,33 +37,47 @@ from mocapfit.stitch.stitcher import stitch
 
 PUBLIC = ("world_positions", "forward_kinematics", "world_rotations", "world_transforms",
           "world_points_and_rotations")
+# Helpers whose calls are their callers' (the stitcher's one way to a clip's world arrays).
+HELPERS = ("_world",)
+
+
+def _joints_of(name, args, kwargs, num_joints):
+    """(J,) bool: the joints one public FK call computes (its ``joints=``, else all)."""
+    at = {"world_rotations": 2, "world_transforms": 3, "world_points_and_rotations": 3}.get(name)
+    joints = kwargs.get("joints", args[at] if at is not None and len(args) > at else None)
+    mask = np.zeros(num_joints, dtype=bool)
+    mask[slice(None) if joints is None else np.asarray(joints, dtype=int)] = True
+    return mask
 
 
 def _poses(name, args, kwargs):
     """The frames' poses of one public FK call, as bytes, one per frame (a rotations-only
-    call's marked apart: it computes no positions)."""
+    call's marked apart: it computes no positions), and the joints it computes (J,) bool."""
     rot = np.asarray(kwargs.get("rotations", args[1] if name == "world_rotations" else args[2]), dtype=float)
+    joints = _joints_of(name, args, kwargs, rot.shape[1])
     if name == "world_rotations":
-        return [b"R" + r.tobytes() for r in rot]
+        return [b"R" + r.tobytes() for r in rot], joints
     tr = np.asarray(kwargs.get("translations", args[1]), dtype=float)
-    return [t.tobytes() + r.tobytes() for t, r in zip(tr, rot)]
+    return [t.tobytes() + r.tobytes() for t, r in zip(tr, rot)], joints
 
 
 @pytest.fixture
 def fk_calls(monkeypatch):
-    """A list of (calling function, poses) filled by every public FK call made while the
-    test runs (``mocapfit.fitting.ik``'s calls left out; a Motion method's call is its caller's)."""
+    """A list of (calling function, poses, joints computed) filled by every public FK call
+    made while the test runs (``mocapfit.fitting.ik``'s calls left out; a Motion method's
+    call is its caller's)."""
     calls = []
     for name in PUBLIC:
         orig = getattr(fk, name)
 
         def counted(*args, _orig=orig, _name=name, **kwargs):
             f = sys._getframe(1)
-            while f.f_back is not None and f.f_globals.get("__name__") in ("mocapfit.motion", "mocapfit.fk"):
+            while f.f_back is not None and (f.f_globals.get("__name__") in ("mocapfit.motion", "mocapfit.fk")
+                                            or f.f_code.co_name in HELPERS):
                 f = f.f_back
             caller = f"{f.f_globals.get('__name__', '')}.{f.f_code.co_name}"
             if not caller.startswith("mocapfit.fitting.ik."):
-                calls.append((caller, _poses(_name, args, kwargs)))
+                calls.append((caller, *_poses(_name, args, kwargs)))
             return _orig(*args, **kwargs)
 
         for mod in [m for k, m in list(sys.modules.items()) if k.startswith("mocapfit")]:
@@ -69,23 +88,33 @@ def fk_calls(monkeypatch):
 
 def _tally(calls):
     """{caller: frames} and {(first caller's module, repeating caller's module): poses
-    computed again} of the recorded calls."""
-    by_caller, first, again = {}, {}, {}
-    for caller, poses in calls:
-        by_caller[caller] = by_caller.get(caller, 0) + len(poses)
+    computed again} of the recorded calls. A call on some of the joints counts that share
+    of each frame (the joints it computes over all of them), and a pose computed again
+    counts the share of its joints computed before."""
+    by_caller, first, done, again = {}, {}, {}, {}
+    for caller, poses, joints in calls:
+        share = joints.mean()
+        by_caller[caller] = by_caller.get(caller, 0) + len(poses) * share
         for p in poses:
             if p in first:
                 pair = (first[p].rsplit(".", 1)[0], caller.rsplit(".", 1)[0])
-                again[pair] = again.get(pair, 0) + 1
-            first.setdefault(p, caller)
+                repeat = (done[p] & joints).mean()
+                if repeat:
+                    again[pair] = again.get(pair, 0) + repeat
+                done[p] = done[p] | joints
+            else:
+                first[p], done[p] = caller, joints
     return by_caller, again
 
 
 def test_the_golden_fit_computes_no_pose_twice(fk_calls):
     """``fit`` of the walk golden (``fixtures/fit_walk_constraints.json``): the source's
     positions once (the body measured on them; the constrained frames and the exact pass
-    read them), then only the poses each level and the exact pass change (891 frames for
-    a 344-frame clip; 1276 before, the source twice)."""
+    read them), then only the poses each level and the exact pass change, a level's on
+    the constrained points' chains alone (777 frames for a 344-frame clip; 891 with whole
+    poses at every level, 1276 with the source twice). The one work done twice: the
+    exact pass computes whole the constrained frames whose chains the last level they
+    changed at measured."""
     walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
     cons = C.from_spec(walk, C.read_spec(FIXTURES / "fit_walk_constraints.json"))
     fk_calls.clear()  # the constraints' own source positions are the document's reading
@@ -93,8 +122,12 @@ def test_the_golden_fit_computes_no_pose_twice(fk_calls):
     assert res.levels and res.levels[-1].get("exact_pass_frames")
     by_caller, again = _tally(fk_calls)
     assert by_caller.get("mocapfit.fitting.fitter._problem") == walk.num_frames  # the source, once
-    assert again == {}, again
-    assert sum(by_caller.values()) <= 3 * walk.num_frames, by_caller
+    chains = C.ConstraintSet(cons, walk).joints
+    assert 0 < len(chains) < walk.num_joints / 2, chains  # two legs' chains: their share is the levels' cost
+    assert set(again) <= {("mocapfit.fitting.fitter", "mocapfit.fitting.exact")}, again
+    repeated = again.get(("mocapfit.fitting.fitter", "mocapfit.fitting.exact"), 0.0)
+    assert repeated <= len(chains) / walk.num_joints * len({c.frame for c in cons}) + 1e-9, again
+    assert sum(by_caller.values()) <= 2.3 * walk.num_frames, by_caller
 
 
 def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
@@ -106,11 +139,24 @@ def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
     by_caller, again = _tally(fk_calls)
     total = sum(by_caller.values())
     assert by_caller.get("mocapfit.stitch.stitcher._prepared") == inputs - 2  # each clip once (less its T-pose frame)
-    assert total <= 4.5 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
-    # Computed twice: only poses the plant holds read (a foot's pose where a source frame
-    # is the initial motion's), and the rest pose both clips' floors are measured on.
-    assert all("mocapfit.stitch.holds" in pair or pair == ("mocapfit.body.analysis",) * 2 for pair in again), again
-    assert sum(again.values()) <= 0.25 * inputs, again
+    window = res.transitions[0].out_end - res.transitions[0].out_start
+    assert by_caller.get("mocapfit.stitch.stitcher._assemble") == window  # the initial motion: its blend alone
+    assert total <= 3 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
+    # Done twice: the constrained frames' chains (the levels' measure, then the exact
+    # pass's whole poses), and the rest pose both clips' floors are measured on.
+    chains = len(_constraint_chains(res)) / walk.num_joints
+    assert set(again) <= {("mocapfit.fitting.fitter", "mocapfit.fitting.exact"), ("mocapfit.body.analysis",) * 2}, again
+    assert again.get(("mocapfit.fitting.fitter", "mocapfit.fitting.exact"), 0.0) <= \
+        chains * len({c["frame"] for c in res.constraints}) + 1e-9, again
+    assert again.get(("mocapfit.body.analysis",) * 2, 0.0) <= 1, again
+
+
+def _constraint_chains(res):
+    """The joints a stitch's plant constraints read: their points' chains up to the root."""
+    from mocapfit.body import point_index
+    skel = res.motion.skeleton
+    cons = [C.Constraint(point_index(skel, c["joint"]), c["frame"], np.zeros(3)) for c in res.constraints]
+    return C.ConstraintSet(cons, res.motion).joints
 
 
 def test_a_long_fit_given_positions_measures_the_source_on_them(fk_calls):

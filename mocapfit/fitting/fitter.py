@@ -269,13 +269,14 @@ class _Tracked:
     and nothing else; the rows measured whole (the source's given positions, the exact
     pass's) are the ones offered to others (``known``)."""
 
-    def __init__(self, targets, positions=None):
+    def __init__(self, targets, positions=None, rotations=None):
         self.targets = targets
         self.rows_o = np.zeros(len(targets.frames), dtype=bool)
         self.rows_o[targets.row[~np.isnan(targets.ori[:, 0])]] = True
         self.sub = self.points = self.rotations = None
         self.whole = np.zeros(len(targets.frames), dtype=bool)  # rows whose points are all computed
         self.given = None if positions is None else np.take(positions, targets.frames, axis=0)
+        self.given_rotations = None if rotations is None else np.take(rotations, targets.frames, axis=0)
 
     def known(self):
         """The reference of the positions kept (``fk.points_reusing``'s, rows numbered
@@ -291,7 +292,10 @@ class _Tracked:
         skeleton); known: ``fk.points_reusing`` references of its positions."""
         sub = motion[self.targets.frames]
         if self.sub is None:
-            self.points, self.rotations, self.whole[:] = self._measure(sub, self.rows_o, self.given, known)
+            if self.given is not None and self.given_rotations is not None:
+                self.points, self.rotations, self.whole[:] = self.given, self.given_rotations, True
+            else:
+                self.points, self.rotations, self.whole[:] = self._measure(sub, self.rows_o, self.given, known)
         else:
             changed = ~same_poses(sub.translations, sub.rotations, self.sub.translations, self.sub.rotations)
             if changed.any():
@@ -324,7 +328,7 @@ class _Tracked:
         return given, world_rotations_at(sub.skeleton, sub.rotations[rows], rows, len(rows_o), joints), True
 
 
-def fit(motion, constraints, options=None, *, on_level=None, positions=None, **settings):
+def fit(motion, constraints, options=None, *, on_level=None, positions=None, rotations=None, **settings):
     """Fit ``motion`` to ``constraints`` (a list of ``constraints.Constraint``) with
     ``options`` (a ``FitOptions``; keyword ``settings`` override its fields, e.g.
     ``fit(m, cons, max_levels=3)``). Returns a ``FitResult``.
@@ -354,9 +358,9 @@ def fit(motion, constraints, options=None, *, on_level=None, positions=None, **s
     result is the same either way.
 
     on_level: None, or a callable given each level's record (the dict that lands in
-    ``FitResult.levels``) as soon as that level is done, for live progress. positions:
-    None, or ``motion``'s world positions with End Sites (F, J+E, 3) when the caller
-    has them (no forward kinematics of the source is then run again).
+    ``FitResult.levels``) as soon as that level is done, for live progress. positions,
+    rotations: None, or ``motion``'s world positions with End Sites (F, J+E, 3) and world
+    rotations (F, J, 4) when the caller has them (no FK of the source is run again).
 
     A motion whose pelvis is not its root (a static root bone at the origin, a root bone
     carrying root motion) is fitted on its body (``body.carriage``): the helpers keep
@@ -368,7 +372,7 @@ def fit(motion, constraints, options=None, *, on_level=None, positions=None, **s
     t_start = time.perf_counter()
     problem = _problem(motion, constraints, options, positions)
     targets, F = problem.targets, motion.num_frames
-    tracked = _Tracked(targets, problem.source.points)
+    tracked = _Tracked(targets, problem.source.points, rotations)
     warp, levels = Warp(), []
     current = motion  # until a level changes it; then (unless in place) one copy, changed level by level
     got, pe, oe = tracked.errors(current) if len(targets.list) else (np.zeros((0, 3)), np.zeros(0), np.zeros(0))

@@ -33,6 +33,10 @@ class GroundTransform:
         """Transform world points ``(..., 3)``."""
         return quat.rotate(self.rotation(), np.asarray(p, dtype=float)) + self.offset
 
+    def apply_rotations(self, q):
+        """Turn world rotations ``(..., 4)`` (x, y, z, w): ``R q``."""
+        return quat.mul(self.rotation(), np.asarray(q, dtype=float))
+
     def apply(self, motion):
         """The motion moved rigidly on the ground: root translation ``R p + offset`` and
         root rotation ``R q`` (the root's parent is the world), all else unchanged."""

@@ -34,14 +34,17 @@ STILL_JOINT_DEG = 1e-6
 
 # -- constraints ---------------------------------------------------------------------
 
-def constraint_rows(motion, constraints):
+def constraint_rows(motion, constraints, positions=None):
     """The report rows {"joint", "frame", "target", "achieved", "error"} (and the
     orientation fields of constraints with one) of ``constraints`` on ``motion``, as the
-    fitter reports them (file units; ``constraints.ConstraintSet.rows``)."""
+    fitter reports them (file units; ``constraints.ConstraintSet.rows``); positions:
+    None, or ``motion``'s world positions with End Sites (F, J+E, 3) when the caller
+    has them."""
     if not constraints:
         return []
     targets = ConstraintSet(constraints, motion)
-    return targets.rows(*targets.errors(motion))
+    points = None if positions is None else np.take(positions, targets.frames, axis=0)
+    return targets.rows(*targets.errors(motion, points))
 
 
 # -- stitch --------------------------------------------------------------------------

@@ -44,7 +44,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.fitting import (
     FitOptions, confine, default_coarsest_spacing, default_tolerance, fit, joint_accelerations
 )
-from mocapfit.fk import points_reusing
+from mocapfit.fk import points_reusing, world_points_and_rotations
 from mocapfit.ground import (
     DOMINANT, contact_mask, drop_short_runs, foot_groups, foot_points, merge_junction_plants, min_plant_frames,
     window_mask
@@ -157,13 +157,14 @@ def prepare(motion, trim_start=0, frame_time=None):
     then any calibration frames still leading it (``body.calibration_frames``).
     Returns (clip, first) where ``first`` is the clip's frame 0 in the file's frame
     numbering at the clip's rate."""
-    clip, first, _ = _prepared(motion, trim_start, frame_time)
+    clip, first, _, _ = _prepared(motion, trim_start, frame_time)
     return clip, first
 
 
-def _prepared(motion, trim_start, frame_time):
-    """``prepare``'s (clip, first) and the clip's world positions with End Sites
-    ``(F, J+E, 3)`` (file units), computed once for the calibration test and kept."""
+def _prepared(motion, trim_start, frame_time, rotations=False):
+    """``prepare``'s (clip, first), the clip's world positions with End Sites
+    ``(F, J+E, 3)`` (file units), computed once for the calibration test and kept, and
+    with ``rotations`` its world rotations ``(F, J, 4)`` from the same pass (else None)."""
     src = source_frame_time(motion)
     if frame_time is not None and Fraction(frame_time) != src:
         m = resample(motion, frame_time=frame_time)
@@ -175,9 +176,17 @@ def _prepared(motion, trim_start, frame_time):
         raise MocapfitError(f"trimming {trim_start} frames leaves fewer than 2 of {motion.num_frames}")
     # A calibration pose left at the start (a T-pose frame the trim did not remove) is
     # dropped too: its jump into the motion would be the clip's peak acceleration.
-    pos = m[first:].world_positions(include_end_sites=True)
+    pos, rot = _world(m[first:], rotations)
     calib = calibration_frames(m[first:], pos)
-    return m[first + calib:], first + calib, pos[calib:]
+    return m[first + calib:], first + calib, pos[calib:], None if rot is None else rot[calib:]
+
+
+def _world(motion, rotations):
+    """``motion``'s world positions with End Sites (F, J+E, 3), and with ``rotations`` its
+    world rotations (F, J, 4) from the same pass (else None)."""
+    if rotations:
+        return world_points_and_rotations(motion.skeleton, motion.translations, motion.rotations)
+    return motion.world_positions(include_end_sites=True), None
 
 
 # -- the stitch ---------------------------------------------------------------------
@@ -271,7 +280,8 @@ def _measure_transitions(res, positions, accelerations=None):
 class _Job:
     """A stitch up to its edit: the prepared segments (``segs``), lengths, plant points
     (``feet``), junctions, the initial motion ``m0`` with its world positions ``pos0``
-    (F, P, 3), the output plant ``mask`` (F, K), the report's segments and transitions,
+    (F, P, 3) and, for the warp, rotations ``rot0`` (F, J, 4) (else None), the output
+    plant ``mask`` (F, K), the report's segments and transitions,
     the constraints (``cons``) and contact rows, the coarsest knot ``spacing`` (frames),
     the units, the sources' peak joint acceleration (file units/s²)."""
 
@@ -281,6 +291,7 @@ class _Job:
     junctions: list
     m0: object
     pos0: np.ndarray
+    rot0: np.ndarray
     mask: np.ndarray
     segments: list
     transitions: list
@@ -302,7 +313,7 @@ def _initial(clips, opts):
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
     ft = source_frame_time(base) if opts.fps is None else 1 / Fraction(opts.fps).limit_denominator(MAX_FPS_DENOMINATOR)
-    segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds)
+    segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds, rotations=opts.method == "warp")
     # Each clip's world positions once (``_prepare_segments``): its lengths (the
     # first's), plants and source peak.
     lengths = _lengths(segs[0].motion, ft, opts.up, opts.blend_seconds, opts.search_seconds, opts.min_keep_seconds,
@@ -318,25 +329,24 @@ def _initial(clips, opts):
         # where a clip is cut (contacts.contact_mask).
         seg.mask, _, _ = contact_mask(seg.motion, feet, lengths.up, positions=seg.positions, **th)
     junctions = choose_junctions(segs, at, feet, lengths, opts.poor_match)
-    m0, mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base, meters_per_unit)
-    # The initial motion's world positions once: the fitter's source, every motion the
-    # report measures but where it differs from m0.
-    # (Clip 0's frames stay as they were: its positions are reused.)
-    pos0 = points_reusing(m0, (segs[0].motion, segs[0].positions))
+    # The initial motion's world positions (and, for the warp, rotations) once: the
+    # fitter's source, every motion the report measures but where it differs from m0.
+    m0, (pos0, rot0), mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base,
+                                                                        meters_per_unit)
     release = _release_frames(lengths.height, ft)
     mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton,
                         (lengths.gap, opts.merge_fraction * lengths.height, min_plant_frames(ft, **th)), release)
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = opts.coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(opts.pin_seconds / float(ft))) if opts.pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = holds.junction_constraints((m0, pos0), mask, feet, junctions,
+    cons, contacts = holds.junction_constraints((m0, pos0, rot0), mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
                                                  pin, lengths.up, release)
     units = {"meters_per_unit": meters_per_unit,
              "assumed": "given" if meters_per_unit is not None else "unknown"}
     J = base.skeleton.num_joints
     source_peak = max(float(joint_accelerations(s.aligned_positions[:, :J], ft).max()) for s in segs)
-    return _Job(segs, lengths, feet, junctions, m0, pos0, mask, segments, transitions, cons, contacts, spacing,
+    return _Job(segs, lengths, feet, junctions, m0, pos0, rot0, mask, segments, transitions, cons, contacts, spacing,
                 meters_per_unit, units, source_peak)
 
 
@@ -349,10 +359,11 @@ def _edited(job, opts):
     m0, segs, ft = job.m0, job.segs, job.lengths.ft
     if opts.method != "warp":
         motion = baselines.blended(m0, [s.aligned for s in segs], job.junctions, opts.method, ft)
-        return motion, (0, 0), [], constraint_rows(motion, job.cons), [], None, None
+        positions = points_reusing(motion, (m0, job.pos0))
+        return motion, (0, 0), [], constraint_rows(motion, job.cons, positions), [(motion, positions)], None, None
     weights = {"root_translation": ROOT_TRANSLATION_WEIGHT} if opts.joint_weights is None else opts.joint_weights
     motion, reach, levels, crows, fitter_units, tolerance_used, known = _warp(
-        (m0, job.pos0), job.cons, job.spacing, opts.ramp_frames, max_levels=opts.max_levels,
+        (m0, job.pos0, job.rot0), job.cons, job.spacing, opts.ramp_frames, max_levels=opts.max_levels,
         tolerance=opts.tolerance, coarsest_frames_per_knot=job.spacing, meters_per_unit=job.meters_per_unit,
         joint_weights=weights, **(opts.fit_options or {}))
     sides = [(segs[k], segs[k + 1]) for k in range(len(job.junctions))]
@@ -388,12 +399,12 @@ def _warp(initial, cons, spacing, ramp_frames, **fit_args):
     """The warp: ``fitter.fit`` of the initial motion to the constraints (``fit_args``),
     confined to the constrained stretch with a ramp of ``ramp_frames`` (default half the
     coarsest knot ``spacing``, frames). initial: (m0, its world positions with End Sites
-    (F, J+E, 3)). Returns (motion, changed frames [lo, hi), the fitter's levels, the
+    (F, J+E, 3), its world rotations (F, J, 4)). Returns (motion, changed frames [lo, hi), the fitter's levels, the
     constraint rows, the fitter's units, its tolerance in file units, and [(the fitted
     motion, its positions)] when the fit has them all, else [])."""
-    m0, pos0 = initial
+    m0, pos0, rot0 = initial
     on_level = fit_args.pop("on_level", None)  # the stitch's fit_options may carry the progress callback
-    res = fit(m0, cons, FitOptions(**fit_args), on_level=on_level, positions=pos0)
+    res = fit(m0, cons, FitOptions(**fit_args), on_level=on_level, positions=pos0, rotations=rot0)
     motion, reach = confine(m0, res.motion, [c.frame for c in cons],
                             int(round(spacing / 2)) if ramp_frames is None else int(ramp_frames))
     rep = res.to_dict()
@@ -445,15 +456,16 @@ def _stitch_bodies(carried, options):
     return res, res.motion.world_positions(), None
 
 
-def _prepare_segments(clips, trims, ft, contact_thresholds):
+def _prepare_segments(clips, trims, ft, contact_thresholds, rotations=False):
     """A ClipSegment per clip: ``prepare``d at frame time ``ft`` (Fraction, s) with its trim;
     a clip of another body on the same hierarchy carried onto clip 0's skeleton first
     (clip 0's motion as the target: its up axis and root carriage), so that its feet and
-    path fit clip 0's bones."""
+    path fit clip 0's bones. With ``rotations`` each segment keeps its world rotations
+    too (the warp's holds and fit read them)."""
     base = clips[0]
     segs = []
     for c, tr in zip(clips, trims):
-        m, first, pos = _prepared(c, tr, ft)
+        m, first, pos, rot = _prepared(c, tr, ft, rotations)
         m = m.replace(frame_time=ft)
         differ = _bone_difference(base.skeleton, c.skeleton)
         retargeted, reframed = None, False
@@ -469,7 +481,7 @@ def _prepare_segments(clips, trims, ft, contact_thresholds):
             m = m.replace(frame_time=ft, meters_per_unit=c.meters_per_unit, up_axis=c.up_axis)
             retargeted, pos = differ, None
         segs.append(ClipSegment(m, first, source_frame_time(c), retargeted, reframed=reframed))
-        segs[-1].positions = m.world_positions(include_end_sites=True) if pos is None else pos
+        segs[-1].positions, segs[-1].rotations = _world(m, rotations) if pos is None else (pos, rot)
     return segs
 
 
@@ -504,12 +516,16 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
     """The initial motion (the crossfade): each aligned segment's stretch, then the blend
     window of each junction (sets ``Junction.window``).
 
-    Returns (m0, mask (F, K) bool, src_feet (F, K, 3), segments, transitions): the
-    sources' plant mask on the output timeline (inside a window ``window_mask``),
-    the shown source's foot positions (A's or B's, aligned, the dominant one inside a
+    Returns (m0, (its world positions with End Sites (F, P, 3), its world rotations
+    (F, J, 4) or None), mask (F, K) bool, src_feet (F, K, 3), segments, transitions): the
+    world positions and rotations are the aligned segments' (moved rigidly by their
+    transforms) but in the blend windows, where forward kinematics computes them; the
+    sources' plant mask on the output timeline (inside a window ``window_mask``), the
+    shown source's foot positions (A's or B's, aligned, the dominant one inside a
     window; file units) and the report rows."""
     J = base.skeleton.num_joints
     trans, rots, masks, src, hints = [], [], [], [], []
+    points, world_q = [], []  # per stretch: the aligned segment's rows, or a window's (n,)
     segments, transitions = [], []
     use_hint = all(s.motion.euler_hint is not None for s in segs)
     out, s = 0, 0
@@ -522,6 +538,8 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         rots.append(m.rotations[s:e])
         masks.append(seg.mask[s:e])
         src.append(seg.aligned_positions[s:e][:, feet])
+        points.append(seg.aligned_positions[s:e])
+        world_q.append(None if seg.aligned_rotations is None else seg.aligned_rotations[s:e])
         if use_hint:
             h = m.euler_hint[s:e].copy()
             if seg.transform.theta != 0.0:
@@ -536,6 +554,10 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         t_b, r_b = baselines.crossfade_window(m, i, nxt.aligned, j, beta, lengths.ft)
         trans.append(t_b)
         rots.append(r_b)
+        window_points, window_q = _world(seg.aligned.replace(translations=t_b, rotations=r_b, euler_hint=None),
+                                         seg.aligned_rotations is not None)
+        points.append(window_points)
+        world_q.append(window_q)
         bdom = (beta >= DOMINANT)[:, None]
         masks.append(window_mask(seg.mask[i:i + n], nxt.mask[j:j + n], bdom))
         src.append(np.where(bdom[..., None], nxt.aligned_positions[j:j + n][:, feet],
@@ -550,7 +572,8 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         skeleton=base.skeleton, translations=np.concatenate(trans), rotations=np.concatenate(rots),
         frame_time=lengths.ft, euler_hint=np.concatenate(hints) if use_hint else None,
         meters_per_unit=meters_per_unit, up_axis=base.up_axis)
-    return m0, np.concatenate(masks), np.concatenate(src), segments, transitions
+    world = (np.concatenate(points), None if any(q is None for q in world_q) else np.concatenate(world_q))
+    return m0, world, np.concatenate(masks), np.concatenate(src), segments, transitions
 
 
 def _leg_length(skeleton):
