@@ -12,15 +12,18 @@ the joints computed for it are recorded too, so that work done twice on a pose i
 
 Before this test the stitch ran 6688 such frames (12.9x its 518 input frames); then
 2322 (4.5x), with whole poses at every fitter level and the initial motion's aligned
-clip-B frames computed again. Now 1494 (2.9x): each clip once (516, its world rotations
-from the same pass when the warp will read them), the initial motion's blend window
-(30; its other frames are the aligned clips' positions and rotations, moved rigidly),
-the constrained points' chains at the frames each level changes (190: 536 whole
-frames' worth of poses, the chains 11 of 31 joints), the exact pass's region (389) and
-its edited frames (171), the orientation targets' chains after it (44), the output's
-frames the confining ramps changed (62) and the report's blends in the window (90).
+clip-B frames computed again. Now 1540 (2.97x): each clip once (516, its world
+rotations from the same pass when the warp will read them), the initial motion's blend
+window (30; its other frames are the aligned clips' positions and rotations, moved
+rigidly), the plant holds' foot chains (46: the targets by forward kinematics, as
+before, so that they do not move with that rounding), the constrained points' chains
+at the frames each level changes (190: 536 whole frames' worth of poses, the chains 11
+of 31 joints), the exact pass's region (389) and its edited frames (171), the
+orientation targets' chains after it (44), the output's frames the confining ramps
+changed (62) and the report's blends in the window (90).
 Work done twice: the exact pass computes whole the constrained frames whose chains the
-levels measured (44 frames' worth), and the rest pose both clips' floors are measured on.
+levels measured (44 frames' worth), the holds' foot chains where a blend window or
+another hold computed them (17), and the rest pose both clips' floors are measured on.
 """
 
 import sys
@@ -143,11 +146,15 @@ def test_fixture_stitch_runs_fk_once_per_pose(fk_calls):
     assert by_caller.get("mocapfit.stitch.stitcher._assemble") == window  # the initial motion: its blend alone
     assert total <= 3 * inputs, f"{total} FK frames for {inputs} input frames: {by_caller}"
     # Done twice: the constrained frames' chains (the levels' measure, then the exact
-    # pass's whole poses), and the rest pose both clips' floors are measured on.
+    # pass's whole poses), the initial motion's foot chains the holds read where a blend
+    # window or another hold computed them (17 frames' worth), and the rest pose both
+    # clips' floors are measured on.
     chains = len(_constraint_chains(res)) / walk.num_joints
-    assert set(again) <= {("mocapfit.fitting.fitter", "mocapfit.fitting.exact"), ("mocapfit.body.analysis",) * 2}, again
-    assert again.get(("mocapfit.fitting.fitter", "mocapfit.fitting.exact"), 0.0) <= \
-        chains * len({c["frame"] for c in res.constraints}) + 1e-9, again
+    levels_then_exact = ("mocapfit.fitting.fitter", "mocapfit.fitting.exact")
+    holds = {pair: n for pair, n in again.items() if pair[1] == "mocapfit.stitch.holds"}
+    assert set(again) - set(holds) <= {levels_then_exact, ("mocapfit.body.analysis",) * 2}, again
+    assert again.get(levels_then_exact, 0.0) <= chains * len({c["frame"] for c in res.constraints}) + 1e-9, again
+    assert sum(holds.values()) <= 0.05 * inputs, again
     assert again.get(("mocapfit.body.analysis",) * 2, 0.0) <= 1, again
 
 

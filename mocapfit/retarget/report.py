@@ -34,17 +34,14 @@ STILL_JOINT_DEG = 1e-6
 
 # -- constraints ---------------------------------------------------------------------
 
-def constraint_rows(motion, constraints, positions=None):
+def constraint_rows(motion, constraints):
     """The report rows {"joint", "frame", "target", "achieved", "error"} (and the
     orientation fields of constraints with one) of ``constraints`` on ``motion``, as the
-    fitter reports them (file units; ``constraints.ConstraintSet.rows``); positions:
-    None, or ``motion``'s world positions with End Sites (F, J+E, 3) when the caller
-    has them."""
+    fitter reports them (file units; ``constraints.ConstraintSet.rows``)."""
     if not constraints:
         return []
     targets = ConstraintSet(constraints, motion)
-    points = None if positions is None else np.take(positions, targets.frames, axis=0)
-    return targets.rows(*targets.errors(motion, points))
+    return targets.rows(*targets.errors(motion))
 
 
 # -- stitch --------------------------------------------------------------------------

@@ -18,7 +18,7 @@ import numpy as np
 from mocapfit import quat
 from mocapfit.body import point_joint, point_names, point_offset, point_owner
 from mocapfit.fitting import Constraint, smootherstep
-from mocapfit.fk import ancestors, world_rotations
+from mocapfit.fk import ancestors, world_points_and_rotations, world_rotations
 from mocapfit.ground import foot_groups, runs, switch_frame
 
 from .results import ContactRow
@@ -47,14 +47,12 @@ def _held_runs(plant_runs, in_win, group):
     return hold
 
 
-def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, release):
-    """Constraints for the fitter on the initial motion ``m0``'s timeline; initial: (m0,
-    its world positions with End Sites (F, P, 3), its world rotations (F, J, 4) or None).
+def junction_constraints(m0, out_mask, feet, junctions, sides, pin, up, release):
+    """Constraints for the fitter on the initial motion ``m0``'s timeline.
 
     out_mask (F, K) bool: the output plant mask of the points ``feet (K,)``; junctions:
     the stitch's ``Junction`` records (``window``, ``a``, ``b``, ``beta``); sides: per
-    junction the (A, B) segments (``aligned``, ``aligned_positions``,
-    ``aligned_rotations``, ``mask``); pin:
+    junction the (A, B) segments (``aligned``, ``aligned_positions``, ``mask``); pin:
     frames; up: vertical axis index; release: a function of a distance (file units)
     giving the frames a foot needs to cover it without a jerk (``_hold_tails``).
 
@@ -70,7 +68,6 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
     other (``_released_steps``). Every point and joint of a constrained foot is
     constrained together (one rigid foot). Returns (constraints sorted by (frame, point),
     contact report rows, ``results.ContactRow``s)."""
-    m0 = initial[0]
     F = m0.num_frames
     skel = m0.skeleton
     windows = [jn.window for jn in junctions]
@@ -106,7 +103,7 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
             held_frames[frames[:, None], np.asarray(ks)[None]] = True
             cons += _pose_constraints(frames, pts, P, Q, J)
             paths.append((frames, P, Q))
-            tails = _hold_tails(initial, out_mask, [held[n] for n in comp], (ks, pts), (junctions[w], *sides[w]),
+            tails = _hold_tails(m0, out_mask, [held[n] for n in comp], (ks, pts), (junctions[w], *sides[w]),
                                 release)
             for t_frames, t_P, t_Q in tails:
                 held_frames[t_frames[:, None], np.asarray(ks)[None]] = True
@@ -122,13 +119,13 @@ def junction_constraints(initial, out_mask, feet, junctions, sides, pin, up, rel
             rows += [ContactRow(p, int(frames[0]), int(frames[-1]) + 1, None, "step", names[p]) for p in pts]
     for q, s, e in pinned:
         rows.append(ContactRow(int(feet[q]), s, e, None, "pinned", names[int(feet[q])]))
-    cons += _pinned_constraints(initial, pinned, feet, group, held_frames)
+    cons += _pinned_constraints(m0, pinned, feet, group, held_frames)
     cons.sort(key=lambda c: (c.frame, c.point))
     rows.sort(key=lambda r: (r.start, r.point))
     return cons, rows
 
 
-def _hold_tails(initial, out_mask, comp, foot, junction, release):
+def _hold_tails(m0, out_mask, comp, foot, junction, release):
     """Constraints that let a foot out of (or into) a hold smoothly where the hold ends (or
     begins) only because the other clip takes over: A's plant cut at the dominance switch
     while B's foot is in the air, B's starting there while A's is. There the initial
@@ -139,12 +136,10 @@ def _hold_tails(initial, out_mask, comp, foot, junction, release):
     between the source's foot and the blend's (up to the foot's next plant in ``out_mask
     (F, K)``), the targets move from the source's foot (A's before the switch, B's from it
     on) to the initial motion's own with a C² smootherstep, so the foot's velocity stays
-    continuous. initial: (m0, its world positions with End Sites, its world rotations or
-    None); foot: (ks, pts), the
+    continuous. m0: the initial motion; foot: (ks, pts), the
     feet indices and points of the foot; junction: (jn, A, B), the junction and its two
     segments. Returns a list of
     (frames, P (T, C, 3), Q (T, C, 4))."""
-    m0, pos0, rot0 = initial
     (ks, pts), (jn, A, B) = foot, junction
     ws = jn.window[0]
     c = switch_frame(ws, jn.beta)
@@ -166,8 +161,8 @@ def _hold_tails(initial, out_mask, comp, foot, junction, release):
         frames = np.arange(edge, edge + limit) if leaving else np.arange(edge - limit, edge)
         seg, base = (A, jn.a) if (edge <= c if leaving else edge < c) else (B, jn.b)
         src = np.clip(base + frames - ws, 0, seg.aligned.num_frames - 1)
-        P, Q = _foot_pose(seg.aligned, src, pts, seg.aligned_positions, seg.aligned_rotations)
-        P0, Q0 = _foot_pose(m0, frames, pts, pos0, rot0)
+        P, Q = _foot_pose(seg.aligned, src, pts, seg.aligned_positions)
+        P0, Q0 = _foot_pose(m0, frames, pts)
         # As long as the foot needs to cover the most the blend strays from the source;
         # where another plant of the foot bounds the free frames, leaving the warp
         # ``BRIDGE_SECONDS`` of them to bring the foot to where that hold begins.
@@ -219,12 +214,11 @@ def _planted(seg, frame, ks):
     return 0 <= frame < len(seg.mask) and bool(seg.mask[frame, ks].any())
 
 
-def _pinned_constraints(initial, pinned, feet, group, held_frames):
+def _pinned_constraints(m0, pinned, feet, group, held_frames):
     """The initial motion's own pose of every point and joint of a foot at the frames
     where one of its points is pinned (``pinned`` [(k, start, end)]) and none is held
     (``held_frames (F, K)`` bool): constraints it already meets, so the warp keeps them.
-    initial: (m0, its world positions with End Sites, its world rotations or None)."""
-    m0, pos0, rot0 = initial
+    m0: the initial motion."""
     F, J = m0.num_frames, m0.skeleton.num_joints
     pin_at = np.zeros((F, len(feet)), dtype=bool)
     for q, s, e in pinned:
@@ -233,8 +227,7 @@ def _pinned_constraints(initial, pinned, feet, group, held_frames):
     frames = np.flatnonzero(pin_at.any(axis=1))
     if not len(frames):
         return []
-    pos = np.take(pos0, frames, axis=0)
-    wq = _world_rotations(m0, frames, feet, rot0)
+    pos, wq = _world_pose(m0, frames, feet)
     out = []
     for r, k in zip(*np.nonzero(pin_at[frames])):
         p = int(feet[k])
@@ -311,9 +304,9 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up):
     bt = beta[np.clip(frames - ws + 1, 0, len(beta) - 1)]
     c = switch_frame(ws, jn.beta)
     if all(e <= c for _, _, e in comp):
-        return _foot_pose(A.aligned, fa, pts, A.aligned_positions, A.aligned_rotations)
+        return _foot_pose(A.aligned, fa, pts, A.aligned_positions)
     if all(s >= c for _, s, _ in comp):
-        return _foot_pose(B.aligned, fb, pts, B.aligned_positions, B.aligned_rotations)
+        return _foot_pose(B.aligned, fb, pts, B.aligned_positions)
     # Each source's own plant of this foot at the switch: its path within it, held at
     # its ends beyond it (A's foot lifts before the plant ends in the output, B's lands
     # after it starts; other plants of the clip, a step later, are another spot).
@@ -321,11 +314,11 @@ def _source_foot_path(frames, comp, ks, pts, jn, A, B, up):
     ext_b = _plant_extent(B.mask[:, ks], int(jn.b + c - ws), before=False)
     if ext_a is None or ext_b is None:
         seg, f = (A, fa) if ext_b is None else (B, fb)
-        return _foot_pose(seg.aligned, f, pts, seg.aligned_positions, seg.aligned_rotations)
+        return _foot_pose(seg.aligned, f, pts, seg.aligned_positions)
     ra_, rb_ = jn.a + frames - ws, jn.b + frames - ws  # unclamped: frames before a clip's start are outside
     ca_, cb_ = np.clip(ra_, *ext_a), np.clip(rb_, *ext_b)
-    PA, QA = _foot_pose(A.aligned, ca_, pts, A.aligned_positions, A.aligned_rotations)
-    PB, QB = _foot_pose(B.aligned, cb_, pts, B.aligned_positions, B.aligned_rotations)
+    PA, QA = _foot_pose(A.aligned, ca_, pts, A.aligned_positions)
+    PB, QB = _foot_pose(B.aligned, cb_, pts, B.aligned_positions)
     in_a, in_b = ra_ == ca_, rb_ == cb_  # (T,): frames inside each source's own plant
     both = in_a & in_b
     if both.any():
@@ -394,28 +387,29 @@ def _rigid_chain(P, Q, pts, ma, fa, mb, fb, bt):
     return P
 
 
-def _foot_pose(motion, frames, pts, positions, rotations=None):
+def _foot_pose(motion, frames, pts, positions=None):
     """The foot of ``motion`` at its ``frames``: positions ``(T, C, 3)`` of points ``pts``
-    (from ``positions``, its world positions with End Sites (F, P, 3), file units) and
-    world rotations ``(T, C, 4)`` of their joints (identity for End Sites; from
-    ``rotations``, its world rotations (F, J, 4), when given)."""
+    (from ``positions``, its world positions with End Sites (F, P, 3), file units, when
+    given) and world rotations ``(T, C, 4)`` of their joints (identity for End Sites)."""
     J = motion.skeleton.num_joints
-    P = positions[frames][:, pts]
-    wq = _world_rotations(motion, frames, pts, rotations)
+    pos, wq = _world_pose(motion, frames, pts, positions is None)
+    P = (pos if positions is None else positions[frames])[:, pts]
     Q = wq[:, [p if p < J else 0 for p in pts]].copy()
     Q[:, [i for i, p in enumerate(pts) if p >= J]] = quat.identity()
     return P, Q
 
 
-def _world_rotations(motion, frames, points, rotations=None):
-    """World rotations ``(T, J, 4)`` of ``motion`` at ``frames``: rows of ``rotations``
-    (its world rotations (F, J, 4)) when given, else computed for the joints of
-    ``points`` and every joint above them (NaN at the others), which a foot's pose reads."""
-    if rotations is not None:
-        return np.take(rotations, frames, axis=0)
+def _world_pose(motion, frames, points, positions=True):
+    """World positions with End Sites ``(T, P, 3)`` (with ``positions``, else None) and
+    world rotations ``(T, J, 4)`` of ``motion`` at ``frames``, computed for the joints of
+    ``points`` and every joint above them alone (NaN at the others): what a foot's pose
+    reads, forward kinematics of the chains only."""
     skel = motion.skeleton
     chains = ancestors(skel.parents, sorted({point_joint(skel, int(p)) for p in points}))
-    return world_rotations(skel.parents, np.take(motion.rotations, frames, axis=0), chains)
+    sub = np.take(motion.translations, frames, axis=0), np.take(motion.rotations, frames, axis=0)
+    if positions:
+        return world_points_and_rotations(skel, *sub, chains)
+    return None, world_rotations(skel.parents, sub[1], chains)
 
 
 def _pose_constraints(frames, pts, P, Q, J):

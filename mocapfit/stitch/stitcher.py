@@ -339,7 +339,7 @@ def _initial(clips, opts):
     # Constraints: plants at the junctions held at one point, neighbours pinned.
     spacing = opts.coarsest_frames_per_knot or _default_spacing(m0)
     pin = int(round(opts.pin_seconds / float(ft))) if opts.pin_seconds is not None else int(round(spacing / 2))
-    cons, contacts = holds.junction_constraints((m0, pos0, rot0), mask, feet, junctions,
+    cons, contacts = holds.junction_constraints(m0, mask, feet, junctions,
                                                  [(segs[k], segs[k + 1]) for k in range(len(junctions))],
                                                  pin, lengths.up, release)
     units = {"meters_per_unit": meters_per_unit,
@@ -359,8 +359,7 @@ def _edited(job, opts):
     m0, segs, ft = job.m0, job.segs, job.lengths.ft
     if opts.method != "warp":
         motion = baselines.blended(m0, [s.aligned for s in segs], job.junctions, opts.method, ft)
-        positions = points_reusing(motion, (m0, job.pos0))
-        return motion, (0, 0), [], constraint_rows(motion, job.cons, positions), [(motion, positions)], None, None
+        return motion, (0, 0), [], constraint_rows(motion, job.cons), [], None, None
     weights = {"root_translation": ROOT_TRANSLATION_WEIGHT} if opts.joint_weights is None else opts.joint_weights
     motion, reach, levels, crows, fitter_units, tolerance_used, known = _warp(
         (m0, job.pos0, job.rot0), job.cons, job.spacing, opts.ramp_frames, max_levels=opts.max_levels,
