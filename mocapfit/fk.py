@@ -299,7 +299,7 @@ def same_poses(translations, rotations, ref_translations, ref_rotations):
     ``(F, J, 4)`` of the same shapes."""
     def same(a, b):
         a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
-        return (a.view(np.int64) == b.view(np.int64)).reshape(len(a), -1).all(axis=1)
+        return (a.view(np.int64) == b.view(np.int64)).reshape(len(a), a[0].size if len(a) else 0).all(axis=1)
     return same(translations, ref_translations) & same(rotations, ref_rotations)
 
 

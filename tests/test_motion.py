@@ -71,3 +71,40 @@ def test_fk_local_matrices_are_quat_to_matrix():
 
     r = quat.normalize(np.random.default_rng(3).normal(size=(50, 7, 4)))
     assert np.array_equal(fk._local_matrices(r), np.transpose(quat.to_matrix(r), (1, 2, 3, 0)))
+
+
+def test_fk_of_some_joints_is_the_whole_computation_at_them():
+    """``world_points_and_rotations(joints=)`` (a fit's levels, the stitch's foot poses):
+    at the chains asked for, and the End Sites below them, the whole computation's bits;
+    NaN at every other joint. Both block paths (short batches compose a depth level per
+    call, long ones joint by joint)."""
+    from mocapfit import fk
+    from mocapfit.body import point_index
+
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    skel = walk.skeleton
+    feet = [point_index(skel, n) for n in ("LeftToeBase", "RightFoot")]
+    chains = fk.ancestors(skel.parents, feet)
+    assert 0 < len(chains) < skel.num_joints
+    ends = [skel.num_joints + e for e, p in enumerate(skel.end_site_parents) if p in set(chains.tolist())]
+    for frames in (slice(0, 40), slice(0, 300)):
+        T, R = walk.translations[frames], walk.rotations[frames]
+        whole_p, whole_q = fk.world_points_and_rotations(skel, T, R)
+        part_p, part_q = fk.world_points_and_rotations(skel, T, R, chains)
+        keep = np.concatenate([chains, ends]).astype(int)
+        assert np.array_equal(part_p[:, keep], whole_p[:, keep]) and np.array_equal(part_q[:, chains], whole_q[:, chains])
+        others = np.setdiff1d(np.arange(skel.num_joints), chains)
+        assert np.isnan(part_p[:, others]).all() and np.isnan(part_q[:, others]).all()
+
+
+def test_points_reusing_a_reference_of_other_frames_computes_them():
+    """A reference whose frames match none of the motion's rows (the fit's kept rows
+    outside the exact pass's region) gives nothing; the rows are computed."""
+    from mocapfit.fk import points_reusing
+
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
+    sub = walk[10:20]
+    ref = walk[100:110]
+    got = points_reusing(sub, (ref, ref.world_positions(include_end_sites=True), np.arange(100, 110)),
+                         frames=np.arange(10, 20))
+    assert np.array_equal(got, sub.world_positions(include_end_sites=True))
