@@ -276,20 +276,23 @@ def world_positions(skeleton, translations, rotations, include_end_sites=False):
     return out
 
 
-def world_points_and_rotations(skeleton, translations, rotations, joints=None):
+def world_points_and_rotations(skeleton, translations, rotations, joints=None, rotation_joints=None):
     """World positions with the End Sites ``(F, J+E, 3)`` and world rotations
     ``(F, J, 4)`` in one pass over the frames: ``world_positions(..., True)``'s and
     ``forward_kinematics``'s arrays, bit for bit. joints: None, or the joints wanted
     (sorted, closed under parents, e.g. ``ancestors``): the others, and the End Sites
     below them, are NaN, and the cost is theirs alone (a fit's levels read only the
-    chains of the constrained points)."""
+    chains of the constrained points). rotation_joints: the joints whose rotations are
+    wanted, if fewer (the same form; the stitch's clips: every position, the feet's
+    rotations)."""
     F, J = translations.shape[:2]
     joints = None if joints is None else np.asarray(joints)
+    rotation_joints = joints if rotation_joints is None else np.asarray(rotation_joints)
     points = np.empty((F, J + len(skeleton.end_site_parents), 3))
     world_q = np.empty(rotations.shape, dtype=np.result_type(rotations, float))
     for f0, f1 in _blocks(F):
         points[f0:f1] = _points_block(skeleton, translations[f0:f1], rotations[f0:f1], True, joints)
-        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1], joints)
+        _world_rotations_into(skeleton.parents, rotations[f0:f1], world_q[f0:f1], rotation_joints)
     return points, world_q
 
 

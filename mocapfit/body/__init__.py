@@ -66,6 +66,7 @@ __getattr__ = lazy_names(__name__, {
     "guess_meters_per_unit": "analysis",
     "limb_of_point": "limbs",
     "point_index": "topology",
+    "point_chains": "topology",
     "point_joint": "topology",
     "point_name": "topology",
     "point_names": "topology",

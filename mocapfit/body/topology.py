@@ -9,6 +9,7 @@ body model).
 import numpy as np
 
 from mocapfit.errors import MocapfitError
+from mocapfit.fk import ancestors
 
 END_SUFFIX = "_End"
 
@@ -66,6 +67,12 @@ def point_joint(skeleton, index):
     """The joint a point is on: the joint itself, or the joint an End Site hangs from."""
     J = skeleton.num_joints
     return int(index) if index < J else int(skeleton.end_site_parents[index - J])
+
+
+def point_chains(skeleton, points):
+    """(n,) sorted ints: the joints the points ``points`` are on and every joint above
+    them, up to the root: what forward kinematics of those points alone computes."""
+    return ancestors(skeleton.parents, sorted({point_joint(skeleton, int(p)) for p in points}))
 
 
 def point_names(skeleton):

@@ -100,8 +100,8 @@ def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
     lo = int(cols.min())
     r = int(cols.max()) - lo + 1
     cols = cols - lo
-    # Sums over the samples of each control row, in sample order (np.add.at: no sparse
-    # matrix, so the fit needs no scipy import).
+    # Sums over the samples of each control row, in sample order (``_row_sums``: no
+    # sparse matrix, so the fit needs no scipy import).
     phi = (w * w * w / norm2[:, None]).reshape(-1, 1)  # (4S, 1), sample-major
     w2 = (w * w).reshape(-1, 1)
     if weights is None:
@@ -111,14 +111,21 @@ def fit_ba(sample_frames, sample_values, spacing, num_frames, weights=None):
         conf = conf.reshape(conf.shape + (1,) * (values.ndim - conf.ndim))
         conf = np.broadcast_to(conf, values.shape).reshape(S, -1)
         Y = conf * X
-    num = np.zeros((r, X.shape[1]))
-    np.add.at(num, cols, phi * np.repeat(Y, 4, axis=0))
-    den = np.zeros((r, 1 if conf is None else conf.shape[1]))
-    np.add.at(den, cols, w2 if conf is None else w2 * np.repeat(conf, 4, axis=0))
+    num = _row_sums(cols, phi * np.repeat(Y, 4, axis=0), r)
+    den = _row_sums(cols, w2 if conf is None else w2 * np.repeat(conf, 4, axis=0), r)
     good = den > 0
     control = np.zeros((n, X.shape[1]))
     control[lo:lo + r] = np.where(good, num / np.where(good, den, 1.0), 0.0)
     return control.reshape((n,) + trail)
+
+
+def _row_sums(rows, values, num_rows):
+    """(num_rows, D) per row the sum of the rows of ``values (N, D)`` whose index in
+    ``rows (N,)`` it is, added in their order: ``np.add.at``'s sums bit for bit (one
+    ``np.bincount`` over the flattened cells, which is many times faster)."""
+    D = values.shape[1]
+    cells = (np.asarray(rows)[:, None] * D + np.arange(D)).reshape(-1)
+    return np.bincount(cells, weights=np.ascontiguousarray(values).reshape(-1), minlength=num_rows * D).reshape(num_rows, D)
 
 
 def fit_lsq(sample_frames, sample_values, spacing, num_frames, damping=1e-9, weights=None):

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocapfit import quat, textinput
-from mocapfit.body import point_index, point_joint, point_name
+from mocapfit.body import point_chains, point_index, point_name
 from mocapfit.errors import InputError, MocapfitError
-from mocapfit.fk import ancestors, world_points_and_rotations, world_rotations
+from mocapfit.fk import world_points_and_rotations, world_rotations
 from mocapfit.validate import check_lengths
 
 _NOTES = {"comment", "note", "name"}
@@ -241,7 +241,7 @@ class ConstraintSet:
         self.ori = np.array([c.orientation if c.orientation is not None else [np.nan] * 4 for c in constraints], float).reshape(-1, 4)
         self.frames = np.unique(self.frame)
         self.row = np.searchsorted(self.frames, self.frame)
-        self.joints = ancestors(motion.skeleton.parents, sorted({point_joint(motion.skeleton, p) for p in self.point}))
+        self.joints = point_chains(motion.skeleton, self.point)
         self.by_frame = [[] for _ in self.frames]
         for c, r in zip(self.list, self.row):
             self.by_frame[r].append(c)

@@ -16,9 +16,9 @@ frames, 0-based, ends exclusive; positions in file units; quaternions (x, y, z, 
 import numpy as np
 
 from mocapfit import quat
-from mocapfit.body import point_joint, point_names, point_offset, point_owner
+from mocapfit.body import point_chains, point_joint, point_names, point_offset, point_owner
 from mocapfit.fitting import Constraint, smootherstep
-from mocapfit.fk import ancestors, world_points_and_rotations, world_rotations
+from mocapfit.fk import world_points_and_rotations, world_rotations
 from mocapfit.ground import foot_groups, runs, switch_frame
 
 from .results import ContactRow
@@ -405,7 +405,7 @@ def _world_pose(motion, frames, points, positions=True):
     ``points`` and every joint above them alone (NaN at the others): what a foot's pose
     reads, forward kinematics of the chains only."""
     skel = motion.skeleton
-    chains = ancestors(skel.parents, sorted({point_joint(skel, int(p)) for p in points}))
+    chains = point_chains(skel, points)
     sub = np.take(motion.translations, frames, axis=0), np.take(motion.rotations, frames, axis=0)
     if positions:
         return world_points_and_rotations(skel, *sub, chains)

@@ -39,7 +39,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from mocapfit.body import body_height, body_of, calibration_frames, carriage, up_axis_index
+from mocapfit.body import body_height, body_of, calibration_frames, carriage, point_chains, up_axis_index
 from mocapfit.errors import MocapfitError
 from mocapfit.fitting import (
     FitOptions, confine, default_coarsest_spacing, default_tolerance, fit, joint_accelerations
@@ -161,10 +161,11 @@ def prepare(motion, trim_start=0, frame_time=None):
     return clip, first
 
 
-def _prepared(motion, trim_start, frame_time, rotations=False):
+def _prepared(motion, trim_start, frame_time, rotations=None):
     """``prepare``'s (clip, first), the clip's world positions with End Sites
     ``(F, J+E, 3)`` (file units), computed once for the calibration test and kept, and
-    with ``rotations`` its world rotations ``(F, J, 4)`` from the same pass (else None)."""
+    its world rotations ``(F, J, 4)`` of the joints ``rotations`` from the same pass
+    (NaN at the others; None without them)."""
     src = source_frame_time(motion)
     if frame_time is not None and Fraction(frame_time) != src:
         m = resample(motion, frame_time=frame_time)
@@ -182,10 +183,12 @@ def _prepared(motion, trim_start, frame_time, rotations=False):
 
 
 def _world(motion, rotations):
-    """``motion``'s world positions with End Sites (F, J+E, 3), and with ``rotations`` its
-    world rotations (F, J, 4) from the same pass (else None)."""
-    if rotations:
-        return world_points_and_rotations(motion.skeleton, motion.translations, motion.rotations)
+    """``motion``'s world positions with End Sites (F, J+E, 3), and its world rotations
+    (F, J, 4) of the joints ``rotations`` (sorted, closed under parents; NaN at the
+    others) from the same pass, or None without them."""
+    if rotations is not None:
+        return world_points_and_rotations(motion.skeleton, motion.translations, motion.rotations,
+                                          rotation_joints=rotations)
     return motion.world_positions(include_end_sites=True), None
 
 
@@ -313,7 +316,9 @@ def _initial(clips, opts):
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
     ft = source_frame_time(base) if opts.fps is None else 1 / Fraction(opts.fps).limit_denominator(MAX_FPS_DENOMINATOR)
-    segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds, rotations=opts.method == "warp")
+    # The warp's constraints are on the feet: their chains' world rotations, for its fit.
+    chains = point_chains(base.skeleton, foot_points(base.skeleton)) if opts.method == "warp" else None
+    segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds, chains)
     # Each clip's world positions once (``_prepare_segments``): its lengths (the
     # first's), plants and source peak.
     lengths = _lengths(segs[0].motion, ft, opts.up, opts.blend_seconds, opts.search_seconds, opts.min_keep_seconds,
@@ -332,7 +337,7 @@ def _initial(clips, opts):
     # The initial motion's world positions (and, for the warp, rotations) once: the
     # fitter's source, every motion the report measures but where it differs from m0.
     m0, (pos0, rot0), mask, src_feet, segments, transitions = _assemble(segs, junctions, feet, lengths, base,
-                                                                        meters_per_unit)
+                                                                        meters_per_unit, chains)
     release = _release_frames(lengths.height, ft)
     mask = _output_mask(mask, src_feet, junctions, feet, base.skeleton,
                         (lengths.gap, opts.merge_fraction * lengths.height, min_plant_frames(ft, **th)), release)
@@ -455,12 +460,12 @@ def _stitch_bodies(carried, options):
     return res, res.motion.world_positions(), None
 
 
-def _prepare_segments(clips, trims, ft, contact_thresholds, rotations=False):
+def _prepare_segments(clips, trims, ft, contact_thresholds, rotations=None):
     """A ClipSegment per clip: ``prepare``d at frame time ``ft`` (Fraction, s) with its trim;
     a clip of another body on the same hierarchy carried onto clip 0's skeleton first
     (clip 0's motion as the target: its up axis and root carriage), so that its feet and
-    path fit clip 0's bones. With ``rotations`` each segment keeps its world rotations
-    too (the warp's holds and fit read them)."""
+    path fit clip 0's bones. With ``rotations`` (joints) each segment keeps their world
+    rotations too (the warp's fit reads the feet's)."""
     base = clips[0]
     segs = []
     for c, tr in zip(clips, trims):
@@ -511,9 +516,10 @@ def match_window_frames(blend_seconds, frame_time):
     return _window_frames(blend_seconds, frame_time)[2]
 
 
-def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
+def _assemble(segs, junctions, feet, lengths, base, meters_per_unit, rotations=None):
     """The initial motion (the crossfade): each aligned segment's stretch, then the blend
-    window of each junction (sets ``Junction.window``).
+    window of each junction (sets ``Junction.window``). rotations: None, or the joints
+    whose world rotations the segments carry (``aligned_rotations``) and the windows get.
 
     Returns (m0, (its world positions with End Sites (F, P, 3), its world rotations
     (F, J, 4) or None), mask (F, K) bool, src_feet (F, K, 3), segments, transitions): the
@@ -554,7 +560,7 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit):
         trans.append(t_b)
         rots.append(r_b)
         window_points, window_q = _world(seg.aligned.replace(translations=t_b, rotations=r_b, euler_hint=None),
-                                         seg.aligned_rotations is not None)
+                                         rotations)
         points.append(window_points)
         world_q.append(window_q)
         bdom = (beta >= DOMINANT)[:, None]
