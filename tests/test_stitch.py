@@ -580,3 +580,20 @@ def test_stitch_options_record_gives_the_keyword_stitch_and_refuses_bad_options(
         with pytest.raises(MocapfitError, match=message):
             StitchOptions.of(**bad)
     assert StitchOptions(at=[(1, 2)]).at == ((1, 2),)
+
+
+def test_a_motion_measured_without_its_accelerations_peaks_where_the_whole_clip_does():
+    """``motion_metrics`` of a blend computes accelerations at the measured frames alone:
+    the same peak, bit for bit, as from the whole clip's ``joint_accelerations``."""
+    from mocapfit.retarget.report import Measure, motion_metrics
+
+    walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")[1:]
+    pos = walk.world_positions(include_end_sites=True)
+    feet = [num_points(walk.skeleton) - 1]
+    mask = np.zeros((walk.num_frames, 1), dtype=bool)
+    for changed in (None, (40, 130), (0, walk.num_frames)):
+        m = Measure(feet, [(100, 130), (0, 3)], 1.0, 30.0, walk.frame_time, changed=changed)
+        whole = joint_accelerations(pos[:, :walk.num_joints], walk.frame_time)
+        given = motion_metrics(walk, mask, m, positions=pos, accelerations=whole)
+        alone = motion_metrics(walk, mask, m, positions=pos)
+        assert alone["peak_acceleration_transition"] == given["peak_acceleration_transition"] > 0

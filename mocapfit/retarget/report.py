@@ -72,6 +72,16 @@ def peak_over(accelerations, frames):
     return float(accelerations[rows].max()) if len(rows) else 0.0
 
 
+def _peak_at(positions, frame_time, frames):
+    """``peak_over`` of ``joint_accelerations(positions (F, J, 3), frame_time)`` at the
+    output ``frames`` (ints), computed there alone: each frame's central difference, the
+    same arithmetic (and bits) as over the whole clip."""
+    f = frames[(frames >= 1) & (frames <= len(positions) - 2)]
+    if not len(f):
+        return 0.0
+    return float(joint_accelerations(np.stack([positions[f - 1], positions[f], positions[f + 1]]), frame_time).max())
+
+
 def _measured_frames(F, windows, margin, changed):
     """(win, blend): (F,) bool masks of the frames whose accelerations are measured (each
     window widened by ``margin`` frames, and ``changed`` [lo, hi) with one frame either
@@ -135,10 +145,10 @@ def motion_metrics(motion, mask, measure, constraints=None, positions=None, acce
     F = motion.num_frames
     margin = transition_margin(frame_time)
     pos = motion.world_positions(include_end_sites=True) if positions is None else positions
-    acc = joint_accelerations(pos[:, :motion.num_joints], frame_time) if accelerations is None else accelerations
     win, blend = _measured_frames(F, windows, margin, changed)
     frames = np.flatnonzero(win)
-    peak = peak_over(acc, win)
+    peak = peak_over(accelerations, win) if accelerations is not None else \
+        _peak_at(pos[:, :motion.num_joints], frame_time, frames)
     fpos = pos[:, foot_cols]
     out = {
         "foot_sliding_pct_height_per_s": foot_sliding(fpos, mask, frame_time, height),
