@@ -195,7 +195,8 @@ def test_a_long_fit_given_positions_measures_the_source_on_them(fk_calls):
 def test_the_fit_command_computes_the_source_once(fk_calls, tmp_path):
     """``mocapfit fit`` of the README example: the source's positions once, read by its
     peak acceleration, its calibration pose and the fit (1924 frames in all before, the
-    source three times: 344 + 343 + 344; now 1237)."""
+    source three times: 344 + 343 + 344; 1237 with whole poses at every fitter level;
+    now 1123)."""
     from mocapfit.cli.fit import run_fit
 
     walk = read_bvh(FIXTURES / "cmu_02_01_walk_mb_bartekk.bvh")
