@@ -14,7 +14,7 @@ from mocapfit.formats.channels import CHANNEL_NAMES
 from mocapfit.validate import MAX_FRAME_TIME, MAX_LENGTH, MIN_FRAME_TIME, check_frame_time, check_lengths
 
 from .layout import CUSTOM_KEY, FORMAT_VERSION, MAX_DECIMALS
-from .pxr import fetch_text, sample_rows, show, show_tc, typed
+from .pxr import fetch_text, sample_rows, show, show_tc, time_samples, typed
 
 # Bounds on what one read makes, checked before any frame is computed: sparse keys far
 # apart (time codes 1, 2 and 1e6) or a huge frame rate would otherwise resample without
@@ -32,14 +32,13 @@ def stacked(rows, vt_type, length):
     """``rows`` (pxr ``Get`` results, one per time sample) as one numpy array
     ``(S, length, ...)``, one copy from the Vt arrays, if every one is a ``vt_type`` of
     ``length`` entries; else None (the caller finds the row at fault, for its message).
-    (A test of all the rows at once: per row in Python it cost a tenth of a long read.)"""
-    if not rows or set(map(type, rows)) != {vt_type}:
+    (A test of all the rows at once: per row in Python it cost a tenth of a long read.)
+    The rows' buffers are joined as bytes, a quarter of the time ``np.array`` takes to
+    look at each row; the array is writable (the caller's own)."""
+    if not rows or set(map(type, rows)) != {vt_type} or set(map(len, rows)) != {length}:
         return None
-    try:
-        values = np.array(rows)
-    except ValueError:  # (rows of different lengths)
-        return None
-    return values if values.ndim >= 2 and values.shape[1] == length else None
+    row = memoryview(rows[0])  # (every row has this type and length, so this shape)
+    return np.frombuffer(bytearray().join(rows), np.dtype(row.format)).reshape((len(rows),) + row.shape)
 
 
 def check_joint_paths(tokens, field, path, pxr):
@@ -94,7 +93,7 @@ def check_rest(usd_skel, tokens, skel_path, path, pxr):
     return rest
 
 
-def check_animation(anim_prim, path, pxr, keep_for=None):
+def check_animation(anim_prim, path, pxr, keep_for=None, attr_times=None):
     """Every authored sample of the animation's translations, rotations and scales has
     one entry per joint of its ``joints`` and finite values of bounded size; an
     attribute with no value at all (absent, declared without one, or blocked) is
@@ -105,7 +104,9 @@ def check_animation(anim_prim, path, pxr, keep_for=None):
     keep_for: joint tokens; when the animation lists exactly these, the checked
     samples are returned, ``{name: (times, array (S, n, 3 or 4))}`` (float32, float16
     for scales; times as authored, ``[None]`` for a default value only), so that a
-    caller need not read them again. Else returns None."""
+    caller need not read them again. Else returns None.
+    attr_times: the three attributes' time samples where the caller has them
+    (``skeleton_table``), else listed here (``time_samples``)."""
     anim = pxr.UsdSkel.Animation(anim_prim)
     where = str(anim_prim.GetPath())
     field = f"{where}.joints"
@@ -121,11 +122,13 @@ def check_animation(anim_prim, path, pxr, keep_for=None):
     kept = {} if keep_for is not None and tokens == [str(t) for t in keep_for] else None
     # (rotations: any finite value; USD normalises the quaternion)
     Vt = pxr.Vt
-    for a, name, bound, vt_type in zip(attrs, ANIMATION_ATTRS, (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
-                                       (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
+    attr_times = attr_times if attr_times is not None else [time_samples(a, pxr) for a in attrs]
+    for a, own_times, name, bound, vt_type in zip(attrs, attr_times, ANIMATION_ATTRS,
+                                                  (MAX_LENGTH, np.finfo(float).max, MAX_SCALE),
+                                                  (Vt.Vec3fArray, Vt.QuatfArray, Vt.Vec3hArray)):
         field = f"{where}.{name}"
         read_rows = sample_rows(a, pxr)  # (finds where the values come from once, not per sample)
-        times = list(a.GetTimeSamples()) or [None]
+        times = own_times or [None]
         # Samples a block at a time (the arrays of a long animation, twice over, were
         # hundreds of MB) unless they are kept; every sample's type and length is
         # checked before any value (a value out of bounds is reported after them, the
@@ -203,7 +206,7 @@ def frame_times(stage, prim, anim_query, pxr, path="<usd>", joints=1, samples=No
     InputError for rates that are not positive, frame times out of range and more
     frames than READ_MAX_FRAMES / READ_MAX_JOINT_FRAMES allow (``joints`` per frame).
     samples: the animation's joint transform time samples where the caller has them
-    (``skeleton_table``: UsdSkel takes a millisecond per thousand to gather them).
+    (``skeleton_table``, which lists them faster than UsdSkel gathers them).
     """
     UsdGeom = pxr.UsdGeom
     samples = set(map(float, anim_query.GetJointTransformTimeSamples() if samples is None else samples))

@@ -7,12 +7,13 @@ from pathlib import Path
 
 from mocapfit.errors import InputError, MocapfitError
 
-from .pxr import fetch_text, load_pxr, one_line, open_stage, show, typed, usd_messages, usd_quiet
+from .pxr import fetch_text, joint_time_samples, load_pxr, one_line, open_stage, show, typed, usd_messages, usd_quiet
 
 
 def skeleton_table(stage, pxr, path="<usd>"):
     """(cache, [(prim, query, entry dict, why unreadable or None, the bound animation's
-    joint transform time samples)]) for every Skeleton prim of the stage."""
+    joint transform time samples, its translations', rotations' and scales' own)]) for
+    every Skeleton prim of the stage (``joint_time_samples``; no animation: [], None)."""
     Usd, UsdSkel = pxr.Usd, pxr.UsdSkel
     predicate = Usd.TraverseInstanceProxies()
     cache = UsdSkel.Cache()
@@ -30,7 +31,7 @@ def skeleton_table(stage, pxr, path="<usd>"):
         joints = list(typed(fetch_text(skel.GetJointsAttr().Get, path, field), pxr.Vt.TokenArray, path, field) or [])
         anim_q = query.GetAnimQuery() if query else None
         anim_ok = bool(anim_q)
-        samples = list(anim_q.GetJointTransformTimeSamples()) if anim_ok else []
+        own, samples = joint_time_samples(anim_q.GetPrim(), pxr) if anim_ok else (None, [])
         root = UsdSkel.Root.Find(p)
         entry = {
             "path": str(p.GetPath()),
@@ -53,7 +54,7 @@ def skeleton_table(stage, pxr, path="<usd>"):
             why = f"invalid joint hierarchy: {show(one_line(text), 200)}" if not ok else "UsdSkel cannot read it"
         elif not anim_ok:
             why = "no animation bound (skel:animationSource)"
-        table.append((p, query, entry, why, samples))
+        table.append((p, query, entry, why, samples, own))
     return cache, table
 
 
@@ -72,7 +73,7 @@ def select_skeleton(table, skeleton, path):
             return row
     if not table:
         raise InputError("no UsdSkel Skeleton in the stage, so no motion to read", path)
-    why = "; ".join(f"{e['path']}: {reason}" for _, _, e, reason, _ in table)
+    why = "; ".join(f"{e['path']}: {reason}" for _, _, e, reason, _, _ in table)
     raise InputError(f"no animated skeleton in the stage ({why})", path)
 
 
@@ -89,7 +90,7 @@ def list_skeletons(path, skeleton=None):
             _, table = skeleton_table(stage, pxr, path)
         except pxr.Tf.ErrorException as e:
             raise InputError(f"USD cannot read the stage: {usd_messages(e)}", path) from None
-    entries = [e for _, _, e, _, _ in table]
+    entries = [e for _, _, e, _, _, _ in table]
     try:
         select_skeleton(table, skeleton, path)[2]["selected"] = True
     except MocapfitError:

@@ -182,22 +182,56 @@ def sample_rows(attr, pxr):
     otherwise (sublayers, references, time offsets, value clips, a session opinion) all
     by the query, which resolves through all of them."""
     query = pxr.Usd.AttributeQuery(attr)
-    info = attr.GetResolveInfo()
-    stack = attr.GetPropertyStack()
-    root = attr.GetStage().GetRootLayer()
-    if not (info.GetSource() == pxr.Usd.ResolveInfoSourceTimeSamples and len(stack) == 1
-            and stack[0].layer == root and stack[0].path == attr.GetPath()):
+    root = _root_opinion(attr, pxr)
+    if root is None:
         return lambda times: [query.Get()] if times == [None] else [query.Get(t) for t in times]
     path, block, sample = attr.GetPath(), pxr.Sdf.ValueBlock, root.QueryTimeSample
 
     def rows(times):
-        if not all(type(t) is float for t in times):  # [None], or Usd.TimeCodes
+        # (the tests by sets of types: a generator per sample cost a tenth of a read)
+        if set(map(type, times)) != {float}:  # [None], or Usd.TimeCodes
             return [query.Get()] if times == [None] else [query.Get(t) for t in times]
         out = [sample(path, t) for t in times]
-        if any(v is None for v in out):  # no sample authored there: the query interpolates
+        kinds = set(map(type, out))
+        if type(None) in kinds:  # no sample authored there: the query interpolates
             out = [query.Get(t) if v is None else v for v, t in zip(out, times)]
-        if block in set(map(type, out)):
+            kinds = set(map(type, out))
+        if block in kinds:
             out = [None if type(v) is block else v for v in out]
         return out
 
     return rows
+
+
+def _root_opinion(attr, pxr):
+    """The stage's root layer where its spec of ``attr`` is the attribute's one opinion
+    and holds time samples (what ``write_usd`` writes): there the layer's own samples
+    are the attribute's. Else None (sublayers, references, time offsets, value clips, a
+    session opinion: only USD's resolution tells)."""
+    info = attr.GetResolveInfo()
+    stack = attr.GetPropertyStack()
+    root = attr.GetStage().GetRootLayer()
+    if (info.GetSource() == pxr.Usd.ResolveInfoSourceTimeSamples and len(stack) == 1
+            and stack[0].layer == root and stack[0].path == attr.GetPath()):
+        return root
+    return None
+
+
+def time_samples(attr, pxr):
+    """``attr.GetTimeSamples()``, a list of floats in ascending order; listed by the root
+    layer where it holds the attribute's one opinion (``_root_opinion``), in a third of
+    the time USD takes to resolve them."""
+    root = _root_opinion(attr, pxr)
+    return list(attr.GetTimeSamples()) if root is None else root.ListTimeSamplesForPath(attr.GetPath())
+
+
+def joint_time_samples(anim_prim, pxr):
+    """The time samples of a SkelAnimation's translations, rotations and scales: each
+    one's (``time_samples``) and their union, ascending, which is UsdSkel's
+    ``GetJointTransformTimeSamples`` (gathered by USD, it took twice as long as
+    the rest of a listing)."""
+    anim = pxr.UsdSkel.Animation(anim_prim)
+    own = tuple(time_samples(a, pxr) for a in (anim.GetTranslationsAttr(), anim.GetRotationsAttr(),
+                                                 anim.GetScalesAttr()))
+    union = own[0] if own[0] == own[1] == own[2] else sorted(set().union(*own))
+    return own, union

@@ -87,7 +87,7 @@ def _read(path, skeleton, pxr, diagnostics):
     UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
     stage = open_stage(path, pxr)
     _, table = skeleton_table(stage, pxr, path)
-    prim, query, entry, _, samples = select_skeleton(table, skeleton, path)
+    prim, query, entry, _, joint_times, attr_times = select_skeleton(table, skeleton, path)
     skel_path = entry["path"]
     usd_skel = UsdSkel.Skeleton(prim)
     tokens = [str(t) for t in query.GetJointOrder()]
@@ -100,10 +100,11 @@ def _read(path, skeleton, pxr, diagnostics):
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
     check_rest(usd_skel, tokens, skel_path, path, pxr)
     anim_query = query.GetAnimQuery()
-    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J, samples)  # (bounds the samples read next)
+    # (bounds the samples read next)
+    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J, joint_times)
     # (the animation's samples are kept only where a lossless read may compare with them)
     samples = check_animation(anim_query.GetPrim(), path, pxr,
-                              keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None)
+                              keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None, attr_times=attr_times)
     names = _names(usd_skel, tokens, path)
     custom = custom_data(usd_skel, tokens, skel_path, path)
     diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
