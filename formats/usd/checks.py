@@ -101,7 +101,8 @@ def check_animation(anim_prim, path, pxr, keep_for=None, attr_times=None):
     also takes the rest pose for an array of the wrong length, with a warning on
     stderr, and passes NaN on.)
 
-    keep_for: joint tokens; when the animation lists exactly these, the checked
+    keep_for: joint tokens (that passed ``check_joint_paths``: an animation listing the
+    same is not checked again); when the animation lists exactly these, the checked
     samples are returned, ``{name: (times, array (S, n, 3 or 4))}`` (float32, float16
     for scales; times as authored, ``[None]`` for a default value only), so that a
     caller need not read them again. Else returns None.
@@ -112,14 +113,15 @@ def check_animation(anim_prim, path, pxr, keep_for=None, attr_times=None):
     field = f"{where}.joints"
     tokens = [str(t) for t in (typed(fetch_text(anim.GetJointsAttr().Get, path, field), pxr.Vt.TokenArray, path, field)
                                or [])]
-    check_joint_paths(tokens, f"{where}.joints", path, pxr)
+    kept = {} if keep_for is not None and tokens == list(keep_for) else None
+    if kept is None:
+        check_joint_paths(tokens, f"{where}.joints", path, pxr)
     attrs = [anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()]
     for a, name in zip(attrs, ANIMATION_ATTRS):
         if not (a and a.HasValue()):
             raise InputError("no value (no time samples, no default): UsdSkel would hold every joint at its "
                              "rest pose", path, field=f"{where}.{name}")
     n = len(tokens)
-    kept = {} if keep_for is not None and tokens == [str(t) for t in keep_for] else None
     # (rotations: any finite value; USD normalises the quaternion)
     Vt = pxr.Vt
     attr_times = attr_times if attr_times is not None else [time_samples(a, pxr) for a in attrs]

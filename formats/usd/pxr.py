@@ -181,20 +181,24 @@ def sample_rows(attr, pxr):
     samples (a stage whose frame rate was edited) by the query, which interpolates;
     otherwise (sublayers, references, time offsets, value clips, a session opinion) all
     by the query, which resolves through all of them."""
-    query = pxr.Usd.AttributeQuery(attr)
+    def queried(times):  # (the query made only when asked: what write_usd writes never needs it)
+        query = pxr.Usd.AttributeQuery(attr)
+        return [query.Get()] if times == [None] else [query.Get(t) for t in times]
+
     root = _root_opinion(attr, pxr)
     if root is None:
-        return lambda times: [query.Get()] if times == [None] else [query.Get(t) for t in times]
+        return queried
     path, block, sample = attr.GetPath(), pxr.Sdf.ValueBlock, root.QueryTimeSample
 
     def rows(times):
         # (the tests by sets of types: a generator per sample cost a tenth of a read)
         if set(map(type, times)) != {float}:  # [None], or Usd.TimeCodes
-            return [query.Get()] if times == [None] else [query.Get(t) for t in times]
+            return queried(times)
         out = [sample(path, t) for t in times]
         kinds = set(map(type, out))
         if type(None) in kinds:  # no sample authored there: the query interpolates
-            out = [query.Get(t) if v is None else v for v, t in zip(out, times)]
+            between = iter(queried([t for v, t in zip(out, times) if v is None]))
+            out = [next(between) if v is None else v for v in out]
             kinds = set(map(type, out))
         if block in kinds:
             out = [None if type(v) is block else v for v in out]

@@ -256,13 +256,18 @@ def _agrees_locally(motion, own):
         for f0 in range(0, motion.num_frames, CHUNK_FRAMES):
             f1 = f0 + CHUNK_FRAMES
             # (in float32: a float64 - float32 difference casts element by element, ten times slower)
-            if not np.abs(motion.translations[f0:f1].astype(np.float32) - trans[f0:f1]).max(initial=0.0) <= tol:
+            d = motion.translations[f0:f1].astype(np.float32)
+            d -= trans[f0:f1]
+            if not max(d.max(initial=0.0), -d.min(initial=0.0)) <= tol:
                 return False
             q = rot[f0:f1]
-            n = np.sqrt(np.einsum("...i,...i->...", q, q))  # (UsdSkel normalises them)
+            n = quat.norm(q)  # (UsdSkel normalises them)
             # |q / n - s m| <= 1e-5 with s the sign of q.m  <=>  |q - s n m| <= 1e-5 n
             d = motion.rotations[f0:f1].astype(np.float32)
-            d *= np.copysign(n, np.einsum("...i,...i->...", q, d))[..., None]
+            dots = q[..., 0] * d[..., 0]  # (component by component: a third of einsum's time)
+            for k in range(1, 4):
+                dots += q[..., k] * d[..., k]
+            d *= np.copysign(n, dots)[..., None]
             d -= q
             np.abs(d, out=d)
             if not d.max(initial=0.0) <= 1e-5 * n.min(initial=1.0):  # (all at once: n is about 1)
