@@ -323,7 +323,7 @@ def _euler(motion, joints, order, exact_hints=False):
     block at a time and the conversion's temporaries stay a block's (about 5x a
     block's rotations; at once they peaked at 2.6x the whole result); otherwise at
     once (unhinted frames continue from the frames before them). ``exact_hints``: see
-    ``channel_values``."""
+    ``channel_values``; where every hint is taken the result is a view of them."""
     F = motion.num_frames
     hint = motion.euler_hint
     if list(joints) == list(range(joints[0], joints[0] + len(joints))):
@@ -335,17 +335,23 @@ def _euler(motion, joints, order, exact_hints=False):
         h = hint[:, joints]
         out = to_euler(motion.rotations[:, joints], order, h)
         return _snapped(out, h) if exact_hints else out
-    out = np.empty((F, motion.rotations[:1, joints].shape[1], 3))
+    out = None  # (made at the first block whose hints are not all taken: until then they are the result)
     for f0, f1 in blocks:
         q, h = motion.rotations[f0:f1, joints], hint[f0:f1, joints]
-        if not exact_hints:
+        given = _hint_gives(q, h, order) if exact_hints else None
+        if out is None:
+            if given is not None and given.all():
+                continue
+            out = np.empty((F, h.shape[1], 3))
+            out[:f0] = hint[:f0, joints]
+        if given is None:
             out[f0:f1] = to_euler(q, order, h)
             continue
-        given = _hint_gives(q, h, order)
         out[f0:f1] = h
         if not given.all():
             out[f0:f1][~given] = _snapped(to_euler(q[~given], order, h[~given]), h[~given])
-    return out
+    # (the hints themselves, a view, where they give every rotation: the caller copies the columns)
+    return hint[:, joints] if out is None else out
 
 
 def _snapped(euler, hint):
@@ -367,13 +373,22 @@ def _hint_gives(q, hint, order):
     if sorted(order.upper()) != ["X", "Y", "Z"]:
         return np.zeros(q.shape[:-1], dtype=bool)
     made = from_euler(hint, order)
-    d = made - q
-    # (squared distances by einsum: a reduction over the last axis of 4 costs several times more)
-    near = np.einsum("...i,...i->...", d, d) <= 1e-26
-    if not near.all():  # (the other sign, where the first does not match)
-        d = made[~near] + q[~near]
+    # Equal bit for bit (what the reader made): distance 0. Only the others are measured,
+    # so that a clip's worth of differences (a fresh array, page faults) is not made.
+    same = made == q
+    # (a reduction over an axis of 4 costs ten times one over the whole array)
+    near = np.ones(same.shape[:-1], dtype=bool) if same.all() else same.all(axis=-1)
+    for sign in (-1.0, 1.0):  # (distances to q, then to -q for the rows still unmatched)
+        if near.all():
+            break
+        d = made[~near] + sign * q[~near]
+        # (squared distances by einsum: a reduction over the last axis of 4 costs several times more)
         near[~near] = np.einsum("...i,...i->...", d, d) <= 1e-26
-    return near & (np.abs(np.cos(np.radians(hint[..., 1]))) > _HINT_COS_MIN)
+    middle = hint[..., 1]
+    # |cos| of a middle angle within 89.9 degrees is above 1.7e-3: cosines only of the others
+    away = np.abs(middle) < 89.9
+    away[~away] = np.abs(np.cos(np.radians(middle[~away]))) > _HINT_COS_MIN
+    return near & away
 
 
 def dfs_order(skel):

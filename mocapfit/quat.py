@@ -118,14 +118,30 @@ def align(q, ref):
     return np.where(d < 0, -q, q)
 
 
+def continuity_signs(q, axis=0):
+    """1.0 or -1.0 for each quaternion of ``q (..., 4)`` (the shape without the last
+    axis): the sign it takes so that consecutive ones along ``axis`` (frames) share a
+    hemisphere, the first keeping its own. ``make_continuous`` multiplies by them; a
+    product by -1 or 1 is exact, so it may as well follow a cast to float32."""
+    q = np.asarray(q, dtype=float)
+    axis = axis % q.ndim
+    q = np.moveaxis(q, axis, 0)
+    signs = np.ones(q.shape[:-1])
+    if len(q) > 1:
+        # The dot products as np.sum makes them (left to right), component by component:
+        # no temporary of the whole array's size, and the same signs.
+        a, b = q[1:], q[:-1]
+        d = a[..., 0] * b[..., 0]
+        for k in range(1, q.shape[-1]):
+            d += a[..., k] * b[..., k]
+        signs[1:][np.cumsum(d < 0, axis=0) % 2 == 1] = -1.0
+    return np.moveaxis(signs, 0, axis)
+
+
 def make_continuous(q, axis=0):
     """Flip signs along ``axis`` (frames) so consecutive quaternions share a hemisphere."""
-    q = np.moveaxis(np.array(q, dtype=float), axis, 0)
-    if len(q) > 1:
-        d = np.sum(q[1:] * q[:-1], axis=-1) < 0
-        flips = np.cumsum(d, axis=0) % 2 == 1
-        q[1:][flips] *= -1.0
-    return np.moveaxis(q, 0, axis)
+    q = np.asarray(q, dtype=float)
+    return q * continuity_signs(q, axis)[..., None]
 
 
 def angle_between(a, b):

@@ -97,8 +97,9 @@ def _decimal_integers(values):
     for d in range(MAX_DECIMALS + 1):
         scale = 10.0**d
         for part in (sample, values):
-            k = np.rint(part * scale)
-            if not (np.abs(k).max() < 2.0**52 and np.array_equal(k / scale, part)):
+            k = part * scale
+            np.rint(k, out=k)  # (in place: each array of a clip's size costs its page faults)
+            if not (max(k.max(), -k.min()) < 2.0**52 and np.array_equal(k / scale, part)):
                 break
         else:
             return d, k
@@ -160,7 +161,10 @@ def build_stage(motion, lossless=True):
             # array of whole-number doubles as compressed integers (a few bytes each
             # instead of eight), and the changes are small. Exact: every number here is
             # an integer below 2^52, so the differences and their running sums are too.
-            values = np.diff(ints, axis=0, prepend=0.0) + 0.0  # (+0.0: no -0, which .usdc keeps as 0)
+            values = np.empty_like(ints)
+            values[0] = ints[0]
+            np.subtract(ints[1:], ints[:-1], out=values[1:])
+            values += 0.0  # (no -0, which .usdc keeps as 0)
 
     custom = {
         "version": FORMAT_VERSION,
@@ -180,7 +184,9 @@ def build_stage(motion, lossless=True):
 
     # Consecutive quaternions in one hemisphere, so USD's interpolation between
     # samples takes the short way.
-    rot = quat.make_continuous(quat.normalize(motion.rotations)).astype(np.float32)
+    unit = quat.normalize(motion.rotations)
+    rot = unit.astype(np.float32)  # (make_continuous's bits: its flips are exact, after the cast too)
+    rot *= quat.continuity_signs(unit).astype(np.float32)[..., None]
     trans = motion.translations.astype(np.float32)
     scales = Vt.Vec3hArray.FromNumpy(np.ones((J, 3), dtype=np.float16))
     extents = _extents(motion.world_positions())  # (F, 2, 3)
