@@ -150,7 +150,6 @@ def check_animation(anim_prim, path, pxr, keep_for=None, attr_times=None):
                                      path, field=field)
             if not n or beyond is not None:
                 continue
-            values = np.array(rows) if values is None else values  # (every row passed the tests above)
             if kept is not None:
                 blocks.append(values)
             # One pass each for max and min (NaN fails both); where the values are only on failure.
