@@ -53,3 +53,17 @@ def test_from_matrix_is_scipys_quaternion_without_scipy():
     m = np.concatenate([m, [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]])
     assert np.abs(quat.from_matrix(m) - Rotation.from_matrix(m).as_quat()).max() < 1e-15
     assert quat.from_matrix(m.reshape(5004 // 4, 4, 3, 3)).shape == (1251, 4, 4)
+
+
+def test_continuity_signs_are_make_continuous_flips_along_any_frame_axis():
+    q = random_quats(60).reshape(10, 6, 4)
+    q[3:7] *= -1.0
+    for axis in (0, 1, -2):
+        s = quat.continuity_signs(q, axis)
+        assert s.shape == q.shape[:-1] and set(np.unique(s)) <= {-1.0, 1.0}
+        c = quat.make_continuous(q, axis)
+        assert np.array_equal(c, q * s[..., None])
+        ref = np.moveaxis(c, axis, 0)
+        assert np.all(np.sum(ref[1:] * ref[:-1], axis=-1) >= 0)
+        first = np.take(s, 0, axis=axis % q.ndim)  # (the first frame keeps its sign)
+        assert np.array_equal(first, np.ones(first.shape))

@@ -196,3 +196,46 @@ def test_times_between_the_samples_are_interpolated_as_the_query_does(sine, tmp_
     assert fast.num_frames == slow.num_frames == 2 * sine.num_frames - 1
     np.testing.assert_array_equal(fast.rotations, slow.rotations)
     np.testing.assert_array_equal(fast.translations, slow.translations)
+
+
+def test_time_samples_listed_by_the_layer_are_usds_own(sine, tmp_path):
+    # Each attribute's samples and their union as USD gives them (GetTimeSamples,
+    # UsdSkel's GetJointTransformTimeSamples): on our own file (listed by the layer),
+    # with the three attributes sampled at different times, and under a sublayer with a
+    # time offset (listed by USD).
+    from pxr import Sdf
+
+    from mocapfit.formats.usd.pxr import joint_time_samples
+
+    own = tmp_path / "own.usda"
+    U.write_usd(sine, own)
+    stage = Usd.Stage.Open(str(own))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(U.ANIMATION_PATH))
+    attrs = [anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr()]
+
+    def usd_says(st):
+        a = UsdSkel.Animation(st.GetPrimAtPath(U.ANIMATION_PATH))
+        query = UsdSkel.Cache().GetAnimQuery(a)
+        return ([list(x.GetTimeSamples()) for x in (a.GetTranslationsAttr(), a.GetRotationsAttr(),
+                                                     a.GetScalesAttr())],
+                list(query.GetJointTransformTimeSamples()))
+
+    def ours(st):
+        own_times, union = joint_time_samples(st.GetPrimAtPath(U.ANIMATION_PATH), pxr)
+        return [list(t) for t in own_times], list(union)
+
+    assert ours(stage) == usd_says(stage)
+    layer = stage.GetRootLayer()
+    layer.SetTimeSample(attrs[1].GetPath(), 2.5, attrs[1].Get(2))
+    layer.EraseTimeSample(attrs[2].GetPath(), 4.0)
+    got = ours(stage)
+    assert got == usd_says(stage) and 2.5 in got[1] and 4.0 not in got[0][2] and 4.0 in got[1]
+    layer.Save()
+    top = tmp_path / "top.usda"
+    root = Sdf.Layer.CreateNew(str(top))
+    root.subLayerPaths.append(str(own))
+    root.subLayerOffsets[0] = Sdf.LayerOffset(10.0, 1.0)
+    root.Save()
+    shifted = Usd.Stage.Open(str(top))
+    got = ours(shifted)
+    assert got == usd_says(shifted) and got[1][0] == 10.0
