@@ -17,8 +17,9 @@ and the export child's protocol sits in one place. Where each part lives:
   UsdSkel's world transforms (what a read accepts: its module doc).
 - ``usd.checks``: the checks of what a stage holds before it is used, the frame times
   and the read bounds (``READ_MAX_FRAMES``, ``READ_MAX_JOINT_FRAMES``), our customData.
-- ``usd.pxr``: the lazy pxr import, opening a stage, USD's diagnostics kept off the
-  terminal, values from a file as message text.
+- ``usd.pxr``: the lazy pxr import, opening a stage, an attribute's time samples and
+  samples (from the root layer where it holds the one opinion), USD's diagnostics kept
+  off the terminal, values from a file as message text.
 
 The constants below are the same objects as in their modules, for reading. The export
 child's tunables (``usd.export.IN_PROCESS_EXPORT_SECONDS``) are not re-exported: a

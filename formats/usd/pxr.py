@@ -1,7 +1,9 @@
 """The boundary with ``pxr``: importing it lazily (so that BVH-only work and ``--help``
-never load it), opening a stage, and keeping what USD prints off the terminal while
-turning it, and values from the file, into one-line message text. Reading, listing and
-validating stages all go through here, so USD's output is handled in one place."""
+never load it), opening a stage, an attribute's time samples and samples (from the
+root layer where it holds the one opinion: a third of the time USD's resolution takes),
+and keeping what USD prints off the terminal while turning it, and values from the file,
+into one-line message text. Reading, listing and validating stages all go through here,
+so USD's output is handled in one place."""
 
 import contextlib
 import io
