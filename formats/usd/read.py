@@ -87,7 +87,7 @@ def _read(path, skeleton, pxr, diagnostics):
     UsdGeom, UsdSkel = pxr.UsdGeom, pxr.UsdSkel
     stage = open_stage(path, pxr)
     _, table = skeleton_table(stage, pxr, path)
-    prim, query, entry, _, samples = select_skeleton(table, skeleton, path)
+    prim, query, entry, _, joint_times, attr_times = select_skeleton(table, skeleton, path)
     skel_path = entry["path"]
     usd_skel = UsdSkel.Skeleton(prim)
     tokens = [str(t) for t in query.GetJointOrder()]
@@ -100,10 +100,11 @@ def _read(path, skeleton, pxr, diagnostics):
     parents = np.array([topo.GetParent(i) for i in range(J)], dtype=int)
     check_rest(usd_skel, tokens, skel_path, path, pxr)
     anim_query = query.GetAnimQuery()
-    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J, samples)  # (bounds the samples read next)
+    # (bounds the samples read next)
+    times, frame_time = frame_times(stage, prim, anim_query, pxr, path, J, joint_times)
     # (the animation's samples are kept only where a lossless read may compare with them)
     samples = check_animation(anim_query.GetPrim(), path, pxr,
-                              keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None)
+                              keep_for=tokens if prim.HasCustomDataKey(CUSTOM_KEY) else None, attr_times=attr_times)
     names = _names(usd_skel, tokens, path)
     custom = custom_data(usd_skel, tokens, skel_path, path)
     diagnostics.take()  # (skinning queries of meshes warn while the cache is populated)
@@ -255,13 +256,18 @@ def _agrees_locally(motion, own):
         for f0 in range(0, motion.num_frames, CHUNK_FRAMES):
             f1 = f0 + CHUNK_FRAMES
             # (in float32: a float64 - float32 difference casts element by element, ten times slower)
-            if not np.abs(motion.translations[f0:f1].astype(np.float32) - trans[f0:f1]).max(initial=0.0) <= tol:
+            d = motion.translations[f0:f1].astype(np.float32)
+            d -= trans[f0:f1]
+            if not max(d.max(initial=0.0), -d.min(initial=0.0)) <= tol:
                 return False
             q = rot[f0:f1]
-            n = np.sqrt(np.einsum("...i,...i->...", q, q))  # (UsdSkel normalises them)
+            n = quat.norm(q)  # (UsdSkel normalises them)
             # |q / n - s m| <= 1e-5 with s the sign of q.m  <=>  |q - s n m| <= 1e-5 n
             d = motion.rotations[f0:f1].astype(np.float32)
-            d *= np.copysign(n, np.einsum("...i,...i->...", q, d))[..., None]
+            dots = q[..., 0] * d[..., 0]  # (component by component: a third of einsum's time)
+            for k in range(1, 4):
+                dots += q[..., k] * d[..., k]
+            d *= np.copysign(n, dots)[..., None]
             d -= q
             np.abs(d, out=d)
             if not d.max(initial=0.0) <= 1e-5 * n.min(initial=1.0):  # (all at once: n is about 1)
