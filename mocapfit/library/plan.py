@@ -15,9 +15,11 @@ Samples are feature samples (``FEATURE_RATE`` per second from a clip's first fra
 times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 """
 
+import gc
 import heapq
 import time
 from bisect import bisect_left
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -159,43 +161,63 @@ def plan_sequence(library, sequence, options=None, **overrides):
     own = not isinstance(library, Library)
     lib = Library(library) if own else library
     try:
-        segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
-        rows = lib.clips()
-        clips = {c["id"]: c for c in rows if not c["note"]}
-        for i, s in enumerate(segs):
-            for t in [s.tag] + ([s.style] if s.style else []):
-                if not any(clip_matches(c, t) for c in clips.values()):
-                    known = known_tags(rows)  # only to say what there is
-                    if t in known:
-                        raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
-                                            "cannot be joined (see the notes of mocapfit library LIB list)")
-                    raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
-        # Features of the clips some segment may play only (a library's blobs are large).
-        feats = lib.features([cid for cid, c in clips.items()
-                              if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
-                                     for s in segs)])
-        clips = {cid: c for cid, c in clips.items() if cid in feats}
-        allowed = [_allowed(s, clips, feats) for s in segs]
-        for i, (s, a) in enumerate(zip(segs, allowed)):
-            if not a:
-                raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
-                                    "carry it (see mocapfit library LIB list)")
-        relevant = set().union(*[set(a) for a in allowed])
-        ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), opts)
-        _check_material(ctx, lib.path)
-        found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
-        if found is None:
-            raise MocapfitError(f"sequence: no path through {lib.path} plays "
-                                f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
-                                "tags, or too little material for the amounts"
-                                + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
-        out = _plan_of(found, ctx)
-        out.seconds = time.perf_counter() - t0
-        out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
-        return out
+        with _collector_paused():
+            return _plan(lib, sequence, opts, t0)
     finally:
         if own:
             lib.close()
+
+
+def _plan(lib, sequence, opts, t0):
+    """:func:`plan_sequence` on the open :class:`Library` ``lib`` with the :class:`PlanOptions`
+    ``opts``, begun at ``time.perf_counter()`` ``t0``."""
+    segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
+    rows = lib.clips()
+    clips = {c["id"]: c for c in rows if not c["note"]}
+    for i, s in enumerate(segs):
+        for t in [s.tag] + ([s.style] if s.style else []):
+            if not any(clip_matches(c, t) for c in clips.values()):
+                known = known_tags(rows)  # only to say what there is
+                if t in known:
+                    raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
+                                        "cannot be joined (see the notes of mocapfit library LIB list)")
+                raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
+    # Features of the clips some segment may play only (a library's blobs are large).
+    feats = lib.features([cid for cid, c in clips.items()
+                          if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
+                                 for s in segs)])
+    clips = {cid: c for cid, c in clips.items() if cid in feats}
+    allowed = [_allowed(s, clips, feats) for s in segs]
+    for i, (s, a) in enumerate(zip(segs, allowed)):
+        if not a:
+            raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
+                                "carry it (see mocapfit library LIB list)")
+    ctx = _Context(segs, allowed, feats, clips, _exits(lib, allowed, feats), opts)
+    _check_material(ctx, lib.path)
+    found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
+    if found is None:
+        raise MocapfitError(f"sequence: no path through {lib.path} plays "
+                            f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
+                            "tags, or too little material for the amounts"
+                            + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
+    out = _plan_of(found, ctx)
+    out.seconds = time.perf_counter() - t0
+    out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
+    return out
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused (if it ran): a plan makes some 10^5
+    tuples, none in a cycle, that each collection would walk again (40 % of the search's
+    time on the bench library); they are freed by their counts as ever."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _allowed(seg, clips, feats):
@@ -220,32 +242,70 @@ def _allowed(seg, clips, feats):
     return out
 
 
-def _exits(lib, relevant, feats):
-    """{clip: [(exit sample, to clip, entry sample, cost)] sorted} of the index's
-    transitions among the clips ``relevant`` (features ``feats``)."""
+@dataclass
+class _Exits:
+    """The index's transitions a plan may take: (n,) arrays ``a``, ``sa``, ``b``, ``sb``
+    (from clip, exit sample, to clip, entry sample) and ``cost`` (rms body heights),
+    sorted by (a, sa, b, sb, cost), duplicates dropped; ``enter`` (K, n) bool: the entry
+    sample may play segment k; ``rows`` {from clip: (its first row, [its rows' exit
+    samples])} (a list: the search bisects it per state)."""
+
+    a: np.ndarray
+    sa: np.ndarray
+    b: np.ndarray
+    sb: np.ndarray
+    cost: np.ndarray
+    enter: np.ndarray
+    rows: dict
+
+
+def _exits(lib, allowed, feats):
+    """The :class:`_Exits` of the index's transitions that some segment may take: out of
+    a sample segment k plays (``allowed``, [{clip: (S,) bool}] per segment) into one
+    segment k or k + 1 plays (features ``feats``). The others, never taken, are dropped,
+    as are rows outside their clips' samples (none in a library the index wrote)."""
+    relevant = sorted(set().union(*[set(a) for a in allowed]))
     rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
+    K = len(allowed)
     if not rows or not relevant:
-        return {}
+        return _Exits(*(np.zeros(0, int),) * 4, np.zeros(0), np.zeros((K, 0), bool), {})
     a, at, b, bt, cost = np.array(rows, dtype=float).T  # one array: a third of a column-wise build
     a, b = a.astype(int), b.astype(int)
-    size = max(int(a.max()), int(b.max()), max(relevant)) + 1
+    size = max(int(a.max()), int(b.max()), relevant[-1]) + 1
+    # The relevant clips' samples laid end to end: clip c's sample s is first[c] + s.
+    samples = np.zeros(size, int)
+    samples[relevant] = [feats[c].samples for c in relevant]
+    first = np.zeros(size, int)
+    first[relevant] = np.cumsum(samples[relevant]) - samples[relevant]
     start = np.full(size, np.nan)  # each relevant clip's sample 0 time
-    start[list(relevant)] = [float(feats[c].sample_time(0)) for c in relevant]
+    start[relevant] = [float(feats[c].sample_time(0)) for c in relevant]
     keep = ~np.isnan(start[a]) & ~np.isnan(start[b])
-    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep].astype(float)
+    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep]
     # np.rint and round() both round half to even: the samples the times were stored from.
     sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
     sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
+    inside = (sa >= 0) & (sa < samples[a]) & (sb >= 0) & (sb < samples[b])
+    a, sa, b, sb, cost = a[inside], sa[inside], b[inside], sb[inside], cost[inside]
+    plays = np.zeros((K + 1, int(samples.sum())), bool)  # row K: no segment after the last
+    for k, al in enumerate(allowed):
+        for c, ok in al.items():
+            plays[k, first[c]:first[c] + len(ok)] = ok
+    ga, gb = first[a] + sa, first[b] + sb
+    enter = plays[:, gb]
+    taken = np.any(plays[:K, ga] & (enter[:K] | enter[1:]), axis=0)
+    a, sa, b, sb, cost, enter = a[taken], sa[taken], b[taken], sb[taken], cost[taken], enter[:K, taken]
+    if not len(a):
+        return _Exits(a, sa, b, sb, cost, enter, {})
     order = _exit_order(a, sa, b, sb, cost)
-    a, sa, b, sb, cost = a[order], sa[order], b[order], sb[order], cost[order]
+    a, sa, b, sb, cost, enter = a[order], sa[order], b[order], sb[order], cost[order], enter[:, order]
     new = np.ones(len(a), bool)
     new[1:] = (np.diff(a) != 0) | (np.diff(sa) != 0) | (np.diff(b) != 0) | (np.diff(sb) != 0) | (np.diff(cost) != 0)
-    a, sa, b, sb, cost = a[new], sa[new], b[new], sb[new], cost[new]
-    cuts = np.flatnonzero(np.diff(a)) + 1
-    out = {}
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(a)]):
-        out[int(a[lo])] = list(zip(sa[lo:hi].tolist(), b[lo:hi].tolist(), sb[lo:hi].tolist(), cost[lo:hi].tolist()))
-    return out
+    a, sa, b, sb, cost, enter = a[new], sa[new], b[new], sb[new], cost[new], enter[:, new]
+    cuts = np.r_[0, np.flatnonzero(np.diff(a)) + 1, len(a)]
+    at_list = sa.tolist()
+    by_clip = {int(a[lo]): (int(lo), at_list[lo:hi]) for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist())
+               if hi > lo}
+    return _Exits(a, sa, b, sb, cost, enter, by_clip)
 
 
 def _exit_order(a, sa, b, sb, cost):
@@ -272,7 +332,6 @@ class _Context:
         # samples in the shortest piece
         self.mp = int(np.ceil(options.min_piece_seconds * FEATURE_RATE - WHOLE_SAMPLE_SLACK))
         self.K = len(segs)
-        self.exit_samples = {c: [r[0] for r in rows] for c, rows in exits.items()}
         # run_end[k][c][s]: the last sample of the run of playable samples holding s.
         self.run_end = [{c: _run_ends(a) for c, a in al.items()} for al in allowed]
         self.style = {c: clip_styles(clips[c]) for c in feats}
@@ -290,6 +349,18 @@ class _Context:
         sign = {"turn-left": 1.0, "turn-right": -1.0}
         self.turn_sign = [sign.get(canonical_tag(s.tag)) for s in segs]  # None: either way ("turn")
         self.straight = [canonical_tag(s.tag) in STRAIGHT_TAGS for s in segs]  # turns cost there
+        # Per clip id: its style, skeleton (numbered) and body height (0: none), so that
+        # every exit's junction is judged in one pass.
+        size = max(feats) + 1
+        self.style_id, self.skeleton_id, self.height = np.zeros(size, int), np.zeros(size, int), np.zeros(size)
+        styles, skeletons = {}, {}
+        for c, f in feats.items():
+            self.style_id[c] = styles.setdefault(self.style[c], len(styles))
+            self.skeleton_id[c] = skeletons.setdefault(f.signature, len(skeletons))
+            self.height[c] = f.height or 0.0
+        # (n,) bool per exit: its junction changes style / performer.
+        self.style_change = self.style_id[exits.a] != self.style_id[exits.b]
+        self.performer_change = ~self.same_performer(exits.a, exits.b)
 
     def target(self, k):
         return self.segs[k].amount
@@ -317,15 +388,24 @@ class _Context:
         return (np.asarray(b) - np.asarray(a)) / FEATURE_RATE
 
     def turned(self, c, a, b):
-        """Degrees the pelvis heading turns from sample ``a`` to ``b`` of clip ``c``."""
+        """Degrees the pelvis heading turns from sample ``a`` to ``b`` of clip ``c``: a
+        float for ints, float64 (n,) for (n,) arrays."""
         f = self.feats[c]
-        return float(np.degrees(f.heading[b] - f.heading[a])) if f.heading is not None and len(f.heading) else 0.0
+        if f.heading is None or not len(f.heading):
+            d = np.zeros(np.broadcast(a, b).shape)
+        else:
+            d = np.degrees(f.heading[b] - f.heading[a]).astype(float)  # in float32, as stored
+        return float(d) if d.ndim == 0 else d
 
     def same_performer(self, a, b):
-        fa, fb = self.feats[a], self.feats[b]
-        if fa.signature != fb.signature or not (fa.height and fb.height):
-            return fa.signature == fb.signature
-        return abs(fa.height / fb.height - 1.0) <= PERFORMER_HEIGHT_TOLERANCE
+        """Whether clips ``a`` and ``b`` (ids, or (n,) arrays of them) are one performer:
+        one skeleton, body heights within PERFORMER_HEIGHT_TOLERANCE where both have one
+        (bool, or (n,) bool)."""
+        same = self.skeleton_id[a] == self.skeleton_id[b]
+        ha, hb = self.height[a], self.height[b]
+        both = same & (ha != 0) & (hb != 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(both, np.abs(ha / hb - 1.0) <= PERFORMER_HEIGHT_TOLERANCE, same)
 
 
 def _run_ends(ok):
@@ -389,19 +469,23 @@ class _Search:
                         for ends in ctx.run_end]
 
     def h(self, k, el):
-        """A lower bound of the cost left from segment ``k`` with ``el`` of its amount
-        played: a junction into every later segment, and within a timed segment one per
-        longest stretch still needed."""
+        """A lower bound of the cost left from segment ``k`` with ``el`` (a float or (n,)
+        floats) of its amount played: a junction into every later segment, and within a
+        timed segment one per longest stretch still needed."""
         ctx = self.c
-        n = ctx.K - 1 - k
+        n = np.full(np.shape(el), ctx.K - 1 - k)
         s = ctx.segs[k]
         if s.unit == "s":
-            left = s.amount * FEATURE_RATE - el * FEATURE_RATE
-            n += max(0, int(np.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK)) - 1)
-        return ctx.w.junction * max(n, 0)
+            left = s.amount * FEATURE_RATE - np.asarray(el) * FEATURE_RATE
+            n = n + np.maximum(0, np.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK).astype(int) - 1)
+        return ctx.w.junction * np.maximum(n, 0)
 
     def push(self, g, k, node):
-        heapq.heappush(self.heap, (g + self.h(k, node[1]), self.counter, g, node))
+        self.put(g + float(self.h(k, node[1])), g, node)
+
+    def put(self, f, g, node):
+        """Push ``node`` at cost ``g`` so far, ``f`` with the heuristic."""
+        heapq.heappush(self.heap, (f, self.counter, g, node))
         self.counter += 1
 
     def run(self):
@@ -467,27 +551,34 @@ class _Search:
         duration = ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR) if timed else 0.0
         return duration, ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
 
-    def _junction_terms(self, k, k2, a, b, tc):
+    def _junction_terms(self, k, k2, tc, style_change, performer_change):
         """The cost terms (junctions, junction, style, performer) (JUNCTION_TERMS) of a
-        junction of mismatch ``tc`` from clip ``a`` in segment ``k`` into clip ``b`` in
-        segment ``k2``."""
+        junction of mismatch ``tc`` from segment ``k`` into segment ``k2`` that changes
+        style and/or performer (bools: ``_Context.style_change``, ``performer_change``)."""
         ctx = self.c
         styled = ctx.segs[k].style or ctx.segs[k2].style
-        style = ctx.w.style if ctx.style[a] != ctx.style[b] and not styled else 0.0
-        return tc, ctx.w.junction, style, 0.0 if ctx.same_performer(a, b) else ctx.w.performer
+        style = ctx.w.style if style_change and not styled else 0.0
+        return tc, ctx.w.junction, style, ctx.w.performer if performer_change else 0.0
 
-    def _start(self, k, c, s_in, sa, el, flex):
-        """The piece's first sample: ``s_in``, or with a free start the one after which
-        ``sa`` meets segment ``k``'s amount best."""
+    def _starts(self, k, c, s_in, e, el, flex):
+        """The first sample of each piece to ends ``e`` ((n,) ints): ``s_in``, or with a
+        free start the one after which the piece meets segment ``k``'s amount best, the
+        latest of the best (the shortest piece)."""
         ctx = self.c
         T = ctx.target(k)
-        if not flex or T is None or sa - s_in <= ctx.mp:
-            return s_in
-        cand = np.arange(s_in, sa - ctx.mp + 1)
-        p = ctx.progress(k, c, cand, np.full(len(cand), sa))
-        miss = np.abs(el + p - T)
-        best = np.flatnonzero(miss <= np.nanmin(miss) + 1e-9)
-        return int(cand[best[-1]])  # the latest of the best: the shortest piece
+        start = np.full(len(e), s_in)
+        free = e - s_in > ctx.mp
+        if not flex or T is None or not free.any():
+            return start
+        ends = e[free][:, None]
+        cand = np.arange(s_in, int(ends.max()) - ctx.mp + 1)[None, :]  # (1, W): every start of every piece
+        valid = cand <= ends - ctx.mp
+        miss = np.abs(el + ctx.progress(k, c, cand, ends) - T)
+        valid &= ~np.isnan(miss)
+        miss = np.where(valid, miss, np.inf)
+        best = valid & (miss <= miss.min(axis=1, keepdims=True) + 1e-9)
+        start[free] = cand[0, cand.shape[1] - 1 - np.argmax(best[:, ::-1], axis=1)]
+        return start
 
     def finish(self, g, node, played):
         """The last segment: play on to the end of the stretch, or until the amount is met."""
@@ -526,30 +617,27 @@ class _Search:
         back = node[3]
         return 1 if back is not None and back[1][0] == "carry" else self.c.mp
 
-    def _piece(self, node, e, mp):
-        """(start, amount so far after it, degrees turned so far) of a piece from the
-        node's entry to sample ``e`` of its clip, or None (shorter than ``mp`` samples,
-        or no measure there)."""
+    def _pieces(self, node, e, mp):
+        """Pieces from the node's entry to samples ``e`` ((n,) ints) of its clip: (start,
+        amount so far after it, degrees turned so far, ok), (n,) arrays; not ok where the
+        piece is shorter than ``mp`` samples or has no measure."""
         ctx = self.c
         state, el, turned, _ = node
         k, c, s_in, _, flex = state
-        start = self._start(k, c, s_in, e, el, flex)
-        if e - start < mp:
-            return None
-        p = float(ctx.progress(k, c, start, e))
-        if not np.isfinite(p):
-            return None
-        return start, el + p, turned + ctx.turned(c, start, e)
+        start = self._starts(k, c, s_in, e, el, flex)
+        p = ctx.progress(k, c, start, e)
+        return start, el + p, turned + ctx.turned(c, start, e), (e - start >= mp) & np.isfinite(p)
 
     def _done(self, k, c, s_in, start, e, el2):
-        """(ok, miss): whether a segment ``k`` whose last piece plays ``start..e`` of clip
-        ``c`` (entered at ``s_in``), ``el2`` of the amount played, may end there."""
+        """(ok, miss), (n,) arrays: whether a segment ``k`` whose last piece plays
+        ``start..e`` ((n,) ints) of clip ``c`` (entered at ``s_in``), ``el2`` (n,) of the
+        amount played, may end there, and what it misses of its amount by."""
         ctx = self.c
         T = ctx.target(k)
         if T is None:
             S = ctx.run_end[k][c][s_in] - s_in + 1
-            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), 0.0
-        miss = abs(el2 - T)
+            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), np.zeros(len(e))
+        miss = np.abs(el2 - T)
         return miss <= ctx.tol(k, c), miss
 
     def carry_on(self, g, node, end):
@@ -566,80 +654,97 @@ class _Search:
         # The next segment may begin right after this one's stretch ends (idle, then walk).
         nxt = ctx.allowed[k + 1][c]
         mp = self._min_len(node)
-        for e in _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet):
-            got = self._piece(node, e, mp)
-            if got is None:
-                continue
-            start, el2, t2 = got
-            ok, miss = self._done(k, c, s_in, start, e, el2)
-            if ok:
-                end_terms = self._end_terms(k, c, miss, t2)
-                self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
-                                                      (node, ("carry", start, e, NO_JUNCTION + end_terms))))
+        e = _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet)
+        if not len(e):
+            return
+        start, el2, t2, ok = self._pieces(node, e, mp)
+        done, miss = self._done(k, c, s_in, start, e, el2)
+        for e, start, t2, miss in zip(*[x[ok & done].tolist() for x in (e, start, t2, miss)]):
+            end_terms = self._end_terms(k, c, miss, t2)
+            self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
+                                                  (node, ("carry", start, e, NO_JUNCTION + end_terms))))
 
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
-        segment, or on into the next."""
-        ctx = self.c
+        segment, or on into the next. The exits are judged together (numpy), and pushed
+        in their order, staying before going on."""
+        ctx, ex = self.c, self.c.exits
         k, c, s_in, _, _ = node[0]
         end = self._limit(played, c, s_in, k)
         mp = self._min_len(node)
         if end < s_in + mp:
             return
         self.carry_on(g, node, end)
-        rows = ctx.exits.get(c, ())
-        T = ctx.target(k)
-        tol = ctx.tol(k, c)
-        at = ctx.exit_samples.get(c, ())
-        lo, hi = bisect_left(at, s_in + mp), bisect_left(at, end + 1)
-        stay_from = end - STAY_EXIT_SECONDS * FEATURE_RATE
-        last = (None, None)  # rows come by exit sample: one piece per exit sample
-        for sa, b, sb, tc in rows[lo:hi]:
-            got = last[1] if last[0] == sa else self._piece(node, sa, mp)
-            last = (sa, got)
-            if got is None:
-                continue
-            start, el2, t2 = got
-            # Stay in this segment: from near the end of what this clip may play, into a
-            # clip that may play on (a long segment played by several clips).
-            if (T is not None and el2 < T - tol and sa >= stay_from and b in ctx.allowed[k]
-                    and ctx.allowed[k][b][sb] and (ctx.allow_repeat or not _inside(played, b, sb, c, start, sa))):
-                junction = self._junction_terms(k, k, c, b, tc)
-                self.push(g + sum(junction), k, ((k, b, sb, 0, False), el2, t2,
-                                                 (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
-            # Or on to the next segment.
-            if k + 1 < ctx.K and b in ctx.allowed[k + 1] and ctx.allowed[k + 1][b][sb]:
-                if ctx.allow_repeat or not _inside(played, b, sb, c, start, sa):
-                    ok, miss = self._done(k, c, s_in, start, sa, el2)
-                    if ok:
-                        junction = self._junction_terms(k, k + 1, c, b, tc)
-                        end_terms = self._end_terms(k, c, miss, t2)
-                        action = ("piece", start, sa, b, sb, tc, junction + end_terms)
-                        self.push(g + sum(junction) + sum(end_terms), k + 1,
-                                  ((k + 1, b, sb, 0, False), 0.0, 0.0, (node, action)))
+        if c not in ex.rows:
+            return
+        first, at = ex.rows[c]
+        lo, hi = first + bisect_left(at, s_in + mp), first + bisect_left(at, end + 1)
+        if lo >= hi:
+            return
+        sa, b, sb = ex.sa[lo:hi], ex.b[lo:hi], ex.sb[lo:hi]
+        start, el2, t2, ok = self._pieces(node, sa, mp)
+        if not ctx.allow_repeat:
+            ok &= ~_inside(played, b, sb, c, start, sa)
+        T, tol = ctx.target(k), ctx.tol(k, c)
+        # Stay in this segment: from near the end of what this clip may play, into a
+        # clip that may play on (a long segment played by several clips).
+        if T is not None:
+            stay = ok & ex.enter[k, lo:hi] & (sa >= end - STAY_EXIT_SECONDS * FEATURE_RATE) & (el2 < T - tol)
+        else:
+            stay = np.zeros(len(sa), bool)
+        # Or on to the next segment.
+        if k + 1 < ctx.K:
+            done, miss = self._done(k, c, s_in, start, sa, el2)
+            on = ok & ex.enter[k + 1, lo:hi] & done
+        else:
+            on, miss = np.zeros(len(sa), bool), np.zeros(len(sa))
+        pick = np.flatnonzero(stay | on)
+        if not len(pick):
+            return
+        f_stay = self.h(k, el2[pick])
+        f_on = float(self.h(k + 1, 0.0)) if k + 1 < ctx.K else 0.0
+        cols = (start, sa, b, sb, ex.cost[lo:hi], ctx.style_change[lo:hi], ctx.performer_change[lo:hi], el2, t2,
+                miss, stay, on)
+        for fh, (start, sa, b, sb, tc, sc, pc, el2, t2, miss, stay, on) in zip(
+                f_stay.tolist(), zip(*[x[pick].tolist() for x in cols])):
+            if stay:
+                junction = self._junction_terms(k, k, tc, sc, pc)
+                g2 = g + sum(junction)
+                self.put(g2 + fh, g2, ((k, b, sb, 0, False), el2, t2,
+                                       (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
+            if on:
+                junction = self._junction_terms(k, k + 1, tc, sc, pc)
+                end_terms = self._end_terms(k, c, miss, t2)
+                g2 = g + sum(junction) + sum(end_terms)
+                self.put(g2 + f_on, g2, ((k + 1, b, sb, 0, False), 0.0, 0.0,
+                                         (node, ("piece", start, sa, b, sb, tc, junction + end_terms))))
 
 
 def _switches(ok_next, lo, hi, meet):
-    """Samples in ``lo..hi`` where a piece may hand over to the next segment in the same
-    clip: where the next segment's playable stretches (``ok_next (S,)`` bool) begin, and
-    ``meet`` (the sample the amount is met at, or None) if playable there."""
+    """Samples in ``lo..hi`` ((n,) ints, sorted) where a piece may hand over to the next
+    segment in the same clip: where the next segment's playable stretches (``ok_next
+    (S,)`` bool) begin, and ``meet`` (the sample the amount is met at, or None) if
+    playable there."""
     idx = np.arange(lo, hi + 1)
     if not len(idx):
-        return []
+        return idx
     starts = idx[ok_next[idx] & ~ok_next[idx - 1]] if lo > 0 else idx[ok_next[idx] & np.concatenate(
         [[True], ~ok_next[idx[1:] - 1]])]
-    out = set(int(x) for x in starts)
     if meet is not None and lo <= meet <= hi and ok_next[meet]:
-        out.add(int(meet))
-    return sorted(out)
+        starts = np.union1d(starts, [meet])
+    return starts
 
 
 def _inside(played, b, sb, c, start, sa):
-    """True if entry sample ``sb`` of clip ``b`` lies in a range already played (those of
-    ``played`` or the piece ``start..sa`` of clip ``c`` about to be)."""
-    if b == c and start <= sb <= sa:
-        return True
-    return any(a <= sb <= e for a, e in played.get(b, ()))
+    """(n,) bool: entry samples ``sb`` of clips ``b`` ((n,) arrays) that lie in a range
+    already played (those of ``played``, or the pieces ``start..sa`` (n,) of clip ``c``
+    about to be)."""
+    hit = (b == c) & (start <= sb) & (sb <= sa)
+    for pc, ranges in played.items():
+        mine = b == pc
+        for lo, hi in ranges:
+            hit |= mine & (lo <= sb) & (sb <= hi)
+    return hit
 
 
 def _plan_of(found, ctx):
