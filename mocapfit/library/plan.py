@@ -17,6 +17,8 @@ times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 
 import gc
 import heapq
+import itertools
+import math
 import time
 from bisect import bisect_left
 from contextlib import contextmanager
@@ -244,19 +246,21 @@ def _allowed(seg, clips, feats):
 
 @dataclass
 class _Exits:
-    """The index's transitions a plan may take: (n,) arrays ``a``, ``sa``, ``b``, ``sb``
-    (from clip, exit sample, to clip, entry sample) and ``cost`` (rms body heights),
-    sorted by (a, sa, b, sb, cost), duplicates dropped; ``enter`` (K, n) bool: the entry
-    sample may play segment k; ``rows`` {from clip: (its first row, [its rows' exit
-    samples])} (a list: the search bisects it per state)."""
+    """The index's transitions a plan may take: (n,) arrays ``a``, ``b`` (from and to
+    clip), ``sb`` (entry sample) and ``cost`` (rms body heights), sorted by (a, exit
+    sample, b, sb, cost), duplicates dropped; ``enter`` (K, n) bool: the entry sample may
+    play segment k. Rows of one from clip and exit sample form a group: ``exit_sample``
+    (G,), ``first`` [G + 1] each group's first row, ``groups`` {from clip: (its first
+    group, [its groups' exit samples])} (lists: the search bisects and slices them)."""
 
     a: np.ndarray
-    sa: np.ndarray
     b: np.ndarray
     sb: np.ndarray
     cost: np.ndarray
     enter: np.ndarray
-    rows: dict
+    exit_sample: np.ndarray
+    first: list
+    groups: dict
 
 
 def _exits(lib, allowed, feats):
@@ -268,7 +272,7 @@ def _exits(lib, allowed, feats):
     rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
     K = len(allowed)
     if not rows or not relevant:
-        return _Exits(*(np.zeros(0, int),) * 4, np.zeros(0), np.zeros((K, 0), bool), {})
+        return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
     a, at, b, bt, cost = np.array(rows, dtype=float).T  # one array: a third of a column-wise build
     a, b = a.astype(int), b.astype(int)
     size = max(int(a.max()), int(b.max()), relevant[-1]) + 1
@@ -295,17 +299,18 @@ def _exits(lib, allowed, feats):
     taken = np.any(plays[:K, ga] & (enter[:K] | enter[1:]), axis=0)
     a, sa, b, sb, cost, enter = a[taken], sa[taken], b[taken], sb[taken], cost[taken], enter[:K, taken]
     if not len(a):
-        return _Exits(a, sa, b, sb, cost, enter, {})
+        return _Exits(a, b, sb, cost, enter, sa, [0], {})
     order = _exit_order(a, sa, b, sb, cost)
     a, sa, b, sb, cost, enter = a[order], sa[order], b[order], sb[order], cost[order], enter[:, order]
     new = np.ones(len(a), bool)
     new[1:] = (np.diff(a) != 0) | (np.diff(sa) != 0) | (np.diff(b) != 0) | (np.diff(sb) != 0) | (np.diff(cost) != 0)
     a, sa, b, sb, cost, enter = a[new], sa[new], b[new], sb[new], cost[new], enter[:, new]
-    cuts = np.r_[0, np.flatnonzero(np.diff(a)) + 1, len(a)]
-    at_list = sa.tolist()
-    by_clip = {int(a[lo]): (int(lo), at_list[lo:hi]) for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist())
-               if hi > lo}
-    return _Exits(a, sa, b, sb, cost, enter, by_clip)
+    first = np.flatnonzero(np.r_[True, (np.diff(a) != 0) | (np.diff(sa) != 0)])
+    exit_clip, exit_sample = a[first], sa[first]
+    cuts = np.r_[0, np.flatnonzero(np.diff(exit_clip)) + 1, len(first)].tolist()
+    samples_list = exit_sample.tolist()
+    groups = {int(exit_clip[lo]): (lo, samples_list[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:])}
+    return _Exits(a, b, sb, cost, enter, exit_sample, first.tolist() + [len(a)], groups)
 
 
 def _exit_order(a, sa, b, sb, cost):
@@ -358,9 +363,12 @@ class _Context:
             self.style_id[c] = styles.setdefault(self.style[c], len(styles))
             self.skeleton_id[c] = skeletons.setdefault(f.signature, len(skeletons))
             self.height[c] = f.height or 0.0
-        # (n,) bool per exit: its junction changes style / performer.
-        self.style_change = self.style_id[exits.a] != self.style_id[exits.b]
-        self.performer_change = ~self.same_performer(exits.a, exits.b)
+        # Per exit row, as the search reads it: (to clip, entry sample, cost, whether the
+        # junction changes style, performer), and per segment whether the entry plays it.
+        self.junctions = list(zip(exits.b.tolist(), exits.sb.tolist(), exits.cost.tolist(),
+                                  (self.style_id[exits.a] != self.style_id[exits.b]).tolist(),
+                                  (~self.same_performer(exits.a, exits.b)).tolist()))
+        self.entering = exits.enter.tolist()
 
     def target(self, k):
         return self.segs[k].amount
@@ -454,39 +462,62 @@ def _check_material(ctx, path):
 
 class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
-    start); heap entries (f, counter, g, node) with node = (state, amount so far, degrees
+    start); heap entries (f, counter, g, state key, node) with node = (state, amount so far, degrees
     turned so far in the segment, back), back = (node, action) the path so far; an action
     is ("piece", start, exit sample, to clip, entry sample, junction cost, terms),
     ("carry", start, sample, terms) (the clip plays on into the next segment) or ("end",
     start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost. The goal
-    is any state of segment K."""
+    is any state of segment K. A state is expanded once, from the first node of its key
+    (:meth:`key`) popped."""
 
     def __init__(self, ctx, max_states, max_seconds, t0):
         self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
-        self.heap, self.counter = [], 0
+        self.heap, self.counter = [], itertools.count()
+        self.least = {}  # key -> the least f a node of it was pushed at
+        self.buckets = {}  # amount so far -> its key's bucket
         # The longest stretch any clip may play per segment: a lower bound on its pieces.
         self.longest = [max((int(np.max(re - np.arange(len(re)))) + 1 for re in ends.values()), default=1)
                         for ends in ctx.run_end]
+        self.h_entry = [self.h(k, 0.0) for k in range(ctx.K)]  # h on entering segment k
 
     def h(self, k, el):
-        """A lower bound of the cost left from segment ``k`` with ``el`` (a float or (n,)
-        floats) of its amount played: a junction into every later segment, and within a
-        timed segment one per longest stretch still needed."""
+        """A lower bound of the cost left from segment ``k`` with ``el`` of its amount
+        played: a junction into every later segment, and within a timed segment one per
+        longest stretch still needed."""
         ctx = self.c
-        n = np.full(np.shape(el), ctx.K - 1 - k)
+        n = ctx.K - 1 - k
         s = ctx.segs[k]
         if s.unit == "s":
-            left = s.amount * FEATURE_RATE - np.asarray(el) * FEATURE_RATE
-            n = n + np.maximum(0, np.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK).astype(int) - 1)
-        return ctx.w.junction * np.maximum(n, 0)
+            left = s.amount * FEATURE_RATE - el * FEATURE_RATE
+            n += max(0, math.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK) - 1)
+        return ctx.w.junction * max(n, 0)
 
     def push(self, g, k, node):
-        self.put(g + float(self.h(k, node[1])), g, node)
+        """Push ``node``, entering segment ``k`` at cost ``g`` so far (if :meth:`fresh`)."""
+        f, key = g + self.h_entry[k], self.key(node[0], node[1])
+        if self.fresh(key, f):
+            self.put(f, g, key, node)
 
-    def put(self, f, g, node):
-        """Push ``node`` at cost ``g`` so far, ``f`` with the heuristic."""
-        heapq.heappush(self.heap, (f, self.counter, g, node))
-        self.counter += 1
+    def fresh(self, key, f):
+        """Whether a node of ``key`` at ``f`` (cost with the heuristic) is worth pushing:
+        not if one of its key was pushed at ``f`` or less -- that one comes off the heap
+        first (ties go by push order), and this one would be dropped as seen."""
+        if f >= self.least.get(key, np.inf):
+            return False
+        self.least[key] = f
+        return True
+
+    def put(self, f, g, key, node):
+        """Push ``node`` (of ``key``) at cost ``g`` so far, ``f`` with the heuristic."""
+        heapq.heappush(self.heap, (f, next(self.counter), g, key, node))
+
+    def key(self, state, el):
+        """The search state of a node of ``state`` and amount so far ``el``: (segment,
+        clip, entry sample, amount to 0.1, free start)."""
+        bucket = self.buckets.get(el)
+        if bucket is None:  # the amounts recur, and round() is most of a key's cost
+            bucket = self.buckets[el] = round(el, 1)
+        return state[0], state[1], state[2], bucket, state[4]
 
     def run(self):
         """(cost, goal node, states searched) of the cheapest path found, or None."""
@@ -497,11 +528,10 @@ class _Search:
         seen = set()
         states = 0
         while self.heap:
-            _, _, g, node = heapq.heappop(self.heap)
-            state, el, turned, back = node
+            _, _, g, key, node = heapq.heappop(self.heap)
+            state = node[0]
             if state[0] == ctx.K:
                 return g, node, states
-            key = (state[0], state[1], state[2], round(el, 1), state[4])
             if key in seen:
                 continue
             seen.add(key)
@@ -511,6 +541,8 @@ class _Search:
                 raise MocapfitError(
                     f"sequence: no plan within {states - 1} states and {time.perf_counter() - self.t0:.1f} s "
                     "(the segments are too long or too many for this library: ask for less)")
+            if ctx.run_end[state[0]][state[1]][state[2]] < state[2] + self._min_len(node):
+                continue  # too short a stretch for any piece (the played frames only shorten it)
             played = self._played(node)
             if state[0] == ctx.K - 1:
                 self.finish(g, node, played)
@@ -554,7 +586,7 @@ class _Search:
     def _junction_terms(self, k, k2, tc, style_change, performer_change):
         """The cost terms (junctions, junction, style, performer) (JUNCTION_TERMS) of a
         junction of mismatch ``tc`` from segment ``k`` into segment ``k2`` that changes
-        style and/or performer (bools: ``_Context.style_change``, ``performer_change``)."""
+        style and/or performer (bools, ``_Context.junctions``)."""
         ctx = self.c
         styled = ctx.segs[k].style or ctx.segs[k2].style
         style = ctx.w.style if style_change and not styled else 0.0
@@ -666,8 +698,10 @@ class _Search:
 
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
-        segment, or on into the next. The exits are judged together (numpy), and pushed
-        in their order, staying before going on."""
+        segment, or on into the next. The pieces to the clip's exit samples are judged
+        together (numpy); then the exits of each sample that may stay or go on are pushed
+        in their order, staying before going on (a state's ~40 exits are too few for
+        numpy's per-call cost to pay)."""
         ctx, ex = self.c, self.c.exits
         k, c, s_in, _, _ = node[0]
         end = self._limit(played, c, s_in, k)
@@ -675,49 +709,57 @@ class _Search:
         if end < s_in + mp:
             return
         self.carry_on(g, node, end)
-        if c not in ex.rows:
+        if c not in ex.groups:
             return
-        first, at = ex.rows[c]
+        first, at = ex.groups[c]
         lo, hi = first + bisect_left(at, s_in + mp), first + bisect_left(at, end + 1)
         if lo >= hi:
             return
-        sa, b, sb = ex.sa[lo:hi], ex.b[lo:hi], ex.sb[lo:hi]
+        sa = ex.exit_sample[lo:hi]
         start, el2, t2, ok = self._pieces(node, sa, mp)
-        if not ctx.allow_repeat:
-            ok &= ~_inside(played, b, sb, c, start, sa)
-        T, tol = ctx.target(k), ctx.tol(k, c)
+        T = ctx.target(k)
         # Stay in this segment: from near the end of what this clip may play, into a
         # clip that may play on (a long segment played by several clips).
-        if T is not None:
-            stay = ok & ex.enter[k, lo:hi] & (sa >= end - STAY_EXIT_SECONDS * FEATURE_RATE) & (el2 < T - tol)
-        else:
-            stay = np.zeros(len(sa), bool)
+        stay = ok & (sa >= end - STAY_EXIT_SECONDS * FEATURE_RATE) & (el2 < T - ctx.tol(k, c)) if T is not None \
+            else np.zeros(len(sa), bool)
         # Or on to the next segment.
-        if k + 1 < ctx.K:
-            done, miss = self._done(k, c, s_in, start, sa, el2)
-            on = ok & ex.enter[k + 1, lo:hi] & done
-        else:
-            on, miss = np.zeros(len(sa), bool), np.zeros(len(sa))
+        done, miss = self._done(k, c, s_in, start, sa, el2)
+        on = ok & done if k + 1 < ctx.K else np.zeros(len(sa), bool)
         pick = np.flatnonzero(stay | on)
         if not len(pick):
             return
-        f_stay = self.h(k, el2[pick])
-        f_on = float(self.h(k + 1, 0.0)) if k + 1 < ctx.K else 0.0
-        cols = (start, sa, b, sb, ex.cost[lo:hi], ctx.style_change[lo:hi], ctx.performer_change[lo:hi], el2, t2,
-                miss, stay, on)
-        for fh, (start, sa, b, sb, tc, sc, pc, el2, t2, miss, stay, on) in zip(
-                f_stay.tolist(), zip(*[x[pick].tolist() for x in cols])):
+        rows, within = ctx.junctions, ctx.entering[k]
+        across = ctx.entering[k + 1] if k + 1 < ctx.K else None
+        for j, start, sa, el2, t2, miss, stay, on in zip(
+                (pick + lo).tolist(), *[x[pick].tolist() for x in (start, sa, el2, t2, miss, stay, on)]):
             if stay:
-                junction = self._junction_terms(k, k, tc, sc, pc)
-                g2 = g + sum(junction)
-                self.put(g2 + fh, g2, ((k, b, sb, 0, False), el2, t2,
-                                       (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
+                f_stay = self.h(k, el2)
             if on:
-                junction = self._junction_terms(k, k + 1, tc, sc, pc)
                 end_terms = self._end_terms(k, c, miss, t2)
-                g2 = g + sum(junction) + sum(end_terms)
-                self.put(g2 + f_on, g2, ((k + 1, b, sb, 0, False), 0.0, 0.0,
-                                         (node, ("piece", start, sa, b, sb, tc, junction + end_terms))))
+            for r in range(ex.first[j], ex.first[j + 1]):
+                stays, goes_on = stay and within[r], on and across[r]
+                if not (stays or goes_on):
+                    continue
+                b, sb, tc, sc, pc = rows[r]
+                if not ctx.allow_repeat and _inside(played, b, sb, c, start, sa):
+                    continue
+                if stays:
+                    junction = self._junction_terms(k, k, tc, sc, pc)
+                    g2 = g + sum(junction)
+                    state = (k, b, sb, 0, False)
+                    key = self.key(state, el2)
+                    if self.fresh(key, g2 + f_stay):
+                        self.put(g2 + f_stay, g2, key, (state, el2, t2,
+                                                        (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
+                if goes_on:
+                    junction = self._junction_terms(k, k + 1, tc, sc, pc)
+                    g2 = g + sum(junction) + sum(end_terms)
+                    state = (k + 1, b, sb, 0, False)
+                    key = self.key(state, 0.0)
+                    if self.fresh(key, g2 + self.h_entry[k + 1]):
+                        self.put(g2 + self.h_entry[k + 1], g2, key, (state, 0.0, 0.0,
+                                                                     (node, ("piece", start, sa, b, sb, tc,
+                                                                             junction + end_terms))))
 
 
 def _switches(ok_next, lo, hi, meet):
@@ -736,15 +778,11 @@ def _switches(ok_next, lo, hi, meet):
 
 
 def _inside(played, b, sb, c, start, sa):
-    """(n,) bool: entry samples ``sb`` of clips ``b`` ((n,) arrays) that lie in a range
-    already played (those of ``played``, or the pieces ``start..sa`` (n,) of clip ``c``
-    about to be)."""
-    hit = (b == c) & (start <= sb) & (sb <= sa)
-    for pc, ranges in played.items():
-        mine = b == pc
-        for lo, hi in ranges:
-            hit |= mine & (lo <= sb) & (sb <= hi)
-    return hit
+    """True if entry sample ``sb`` of clip ``b`` lies in a range already played (those of
+    ``played`` or the piece ``start..sa`` of clip ``c`` about to be)."""
+    if b == c and start <= sb <= sa:
+        return True
+    return any(a <= sb <= e for a, e in played.get(b, ()))
 
 
 def _plan_of(found, ctx):
