@@ -31,7 +31,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.records import OptionsRecord
 
 from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
-from .motion import playable_samples, tag_samples
+from .motion import EVENT_MARGIN_SECONDS, playable_samples, tag_samples
 from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, SequenceEntry, parse_sequence
 from .store import Library
 from .tags import canonical_tag, clip_matches, clip_styles, is_measured, known_tags, unknown_tag_message
@@ -189,12 +189,14 @@ def _plan(lib, sequence, opts, t0):
                           if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
                                  for s in segs)])
     clips = {cid: c for cid, c in clips.items() if cid in feats}
-    allowed = [_allowed(s, clips, feats) for s in segs]
+    samples = _Samples(feats)
+    plays = np.array([_plays(s, clips, samples) for s in segs])  # (K, N)
+    allowed = [samples.views(p, clips) for p in plays]
     for i, (s, a) in enumerate(zip(segs, allowed)):
         if not a:
             raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
                                 "carry it (see mocapfit library LIB list)")
-    ctx = _Context(segs, allowed, feats, clips, _exits(lib, allowed, feats), opts)
+    ctx = _Context(segs, samples, plays, allowed, feats, clips, _exits(lib, samples, plays, feats), opts)
     _check_material(ctx, lib.path)
     found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
     if found is None:
@@ -222,26 +224,67 @@ def _collector_paused():
             gc.enable()
 
 
-def _allowed(seg, clips, feats):
-    """{clip: (S,) bool} the samples of each clip that may play segment ``seg``."""
+class _Samples:
+    """The samples of the clips ``feats`` laid end to end, each clip followed by a gap of
+    GAP samples of none: clip c's sample s is ``first[c] + s`` of the (N,) layout
+    (``first``, ``count``: (size,) int by clip id, size past the largest; ``laid[c]``: c
+    is laid out). No run of samples crosses a gap, nor an event's margin
+    (``playable_samples``): a segment's playable samples are found for all clips at once.
+    Per sample (N,): ``clip`` its clip, ``origin`` that clip's first, ``gap`` a gap
+    sample, ``flags`` the motion tag bits of a measured clip (0 elsewhere)."""
+
+    GAP = max(1, int(round(EVENT_MARGIN_SECONDS * FEATURE_RATE)))
+
+    def __init__(self, feats):
+        ids = sorted(feats)
+        counts = np.array([feats[c].samples for c in ids], int)
+        starts = np.cumsum(np.r_[0, counts + self.GAP])[:-1]
+        size = (ids[-1] if ids else 0) + 1
+        self.first, self.count, self.laid = np.zeros(size, int), np.zeros(size, int), np.zeros(size, bool)
+        self.first[ids], self.count[ids], self.laid[ids] = starts, counts, True
+        self.clip = np.repeat(np.array(ids, int), counts + self.GAP)
+        self.origin = self.first[self.clip]
+        self.gap = np.arange(len(self.clip)) - self.origin >= self.count[self.clip]
+        # A clip's frames are measured if its flags cover its samples and tag some.
+        self.measured = {c for c in ids if (f := feats[c]).flags is not None and len(f.flags) == f.samples
+                         and f.flags.any()}
+        self.flags = np.zeros(len(self.clip), np.int32)
+        for c in self.measured:
+            self.flags[self.first[c]:self.first[c] + self.count[c]] = feats[c].flags
+
+    def view(self, flat, c):
+        """Clip ``c``'s (S,) part of ``flat`` (N,)."""
+        return flat[self.first[c]:self.first[c] + self.count[c]]
+
+    def views(self, flat, order):
+        """{clip: (S,) view of ``flat`` (N,) bool} for the clips of ``order`` (ids, in that
+        order) with some True sample there."""
+        some = np.zeros(len(self.laid), bool)
+        some[self.laid] = np.logical_or.reduceat(flat, self.first[self.laid])  # each clip and its gap
+        return {c: self.view(flat, c) for c in order if some[c]}
+
+
+def _plays(seg, clips, samples):
+    """(N,) bool over the layout ``samples`` (:class:`_Samples`): the samples that may play
+    segment ``seg``, of the clips of ``clips`` in its style -- by the frames' motion tags
+    (a measured tag, in a measured clip; hop and jump with their take-off and landing,
+    ``playable_samples``), else every sample of a clip whose path answers it; never a
+    turning frame in a walk, run or idle segment."""
     t = canonical_tag(seg.tag)
-    out = {}
+    by_frames, whole = np.zeros(len(samples.laid), bool), np.zeros(len(samples.laid), bool)
     for cid, c in clips.items():
-        f = feats[cid]
-        if not f.samples or (seg.style and seg.style.lower() not in clip_styles(c)):
+        if seg.style and seg.style.lower() not in clip_styles(c):
             continue
-        measured = f.flags is not None and len(f.flags) == f.samples and bool(np.any(f.flags))
-        if is_measured(t) and measured:
-            ok = playable_samples(f.flags, t, FEATURE_RATE)
+        if is_measured(t) and cid in samples.measured:
+            by_frames[cid] = True
         elif clip_matches({"tags": c["tags"], "words": c["words"]}, seg.tag):
-            ok = np.ones(f.samples, bool)
-        else:
-            continue
-        if t in STRAIGHT_TAGS and measured:
-            ok = ok & ~tag_samples(f.flags, "turn")
-        if ok.any():
-            out[cid] = ok
-    return out
+            whole[cid] = True
+    ok = whole[samples.clip]
+    if is_measured(t):
+        ok = ok | (by_frames[samples.clip] & playable_samples(samples.flags, t, FEATURE_RATE))
+    if t in STRAIGHT_TAGS:
+        ok &= ~tag_samples(samples.flags, "turn")  # no bits outside the measured clips
+    return ok & ~samples.gap
 
 
 @dataclass
@@ -263,40 +306,29 @@ class _Exits:
     groups: dict
 
 
-def _exits(lib, allowed, feats):
+def _exits(lib, samples, plays, feats):
     """The :class:`_Exits` of the index's transitions that some segment may take: out of
-    a sample segment k plays (``allowed``, [{clip: (S,) bool}] per segment) into one
+    a sample segment k plays (``plays`` (K, N) bool over the layout ``samples``) into one
     segment k or k + 1 plays (features ``feats``). The others, never taken, are dropped,
     as are rows outside their clips' samples (none in a library the index wrote)."""
-    relevant = sorted(set().union(*[set(a) for a in allowed]))
+    K = len(plays)
     rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
-    K = len(allowed)
-    if not rows or not relevant:
+    if not rows:
         return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
     a, at, b, bt, cost = np.array(rows, dtype=float).T  # one array: a third of a column-wise build
     a, b = a.astype(int), b.astype(int)
-    size = max(int(a.max()), int(b.max()), relevant[-1]) + 1
-    # The relevant clips' samples laid end to end: clip c's sample s is first[c] + s.
-    samples = np.zeros(size, int)
-    samples[relevant] = [feats[c].samples for c in relevant]
-    first = np.zeros(size, int)
-    first[relevant] = np.cumsum(samples[relevant]) - samples[relevant]
-    start = np.full(size, np.nan)  # each relevant clip's sample 0 time
-    start[relevant] = [float(feats[c].sample_time(0)) for c in relevant]
-    keep = ~np.isnan(start[a]) & ~np.isnan(start[b])
+    laid = np.r_[samples.laid, np.zeros(max(int(a.max()), int(b.max())) + 1 - len(samples.laid), bool)]
+    keep = laid[a] & laid[b]
     a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep]
+    start = np.zeros(len(samples.laid))  # each clip's sample 0 time
+    start[samples.laid] = [float(feats[c].sample_time(0)) for c in np.flatnonzero(samples.laid)]
     # np.rint and round() both round half to even: the samples the times were stored from.
     sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
     sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
-    inside = (sa >= 0) & (sa < samples[a]) & (sb >= 0) & (sb < samples[b])
+    inside = (sa >= 0) & (sa < samples.count[a]) & (sb >= 0) & (sb < samples.count[b])
     a, sa, b, sb, cost = a[inside], sa[inside], b[inside], sb[inside], cost[inside]
-    plays = np.zeros((K + 1, int(samples.sum())), bool)  # row K: no segment after the last
-    for k, al in enumerate(allowed):
-        for c, ok in al.items():
-            plays[k, first[c]:first[c] + len(ok)] = ok
-    ga, gb = first[a] + sa, first[b] + sb
-    enter = plays[:, gb]
-    taken = np.any(plays[:K, ga] & (enter[:K] | enter[1:]), axis=0)
+    enter = np.r_[plays, np.zeros((1, plays.shape[1]), bool)][:, samples.first[b] + sb]  # row K: no segment
+    taken = np.any(plays[:, samples.first[a] + sa] & (enter[:K] | enter[1:]), axis=0)
     a, sa, b, sb, cost, enter = a[taken], sa[taken], b[taken], sb[taken], cost[taken], enter[:K, taken]
     if not len(a):
         return _Exits(a, b, sb, cost, enter, sa, [0], {})
@@ -329,7 +361,7 @@ class _Context:
     """What the search reads: segments, per clip the samples each may play (and their
     prefix counts), progress measures, styles and performers, the exits, the options."""
 
-    def __init__(self, segs, allowed, feats, clips, exits, options):
+    def __init__(self, segs, samples, plays, allowed, feats, clips, exits, options):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
         self.tolerance, self.min_seconds = options.tolerance, options.min_seconds
         self.w, self.allow_repeat = options.weights, options.allow_repeat
@@ -337,8 +369,14 @@ class _Context:
         # samples in the shortest piece
         self.mp = int(np.ceil(options.min_piece_seconds * FEATURE_RATE - WHOLE_SAMPLE_SLACK))
         self.K = len(segs)
-        # run_end[k][c][s]: the last sample of the run of playable samples holding s.
-        self.run_end = [{c: _run_ends(a) for c, a in al.items()} for al in allowed]
+        # run_end[k][c][s]: the last sample of the run of playable samples holding s (-1
+        # where not playable); longest[k]: the most samples a run holds.
+        self.run_end, self.longest = [], []
+        for ok, al in zip(plays, allowed):
+            ends = _run_ends(ok)  # in the layout: no run crosses a gap
+            local = np.where(ok, ends - samples.origin, -1)
+            self.run_end.append({c: samples.view(local, c) for c in al})
+            self.longest.append(int(np.max((ends - np.arange(len(ok)))[ok])) + 1)
         self.style = {c: clip_styles(clips[c]) for c in feats}
         self.mpu, self.units = {}, {}
         for c, f in feats.items():
@@ -475,9 +513,6 @@ class _Search:
         self.heap, self.counter = [], itertools.count()
         self.least = {}  # key -> the least f a node of it was pushed at
         self.buckets = {}  # amount so far -> its key's bucket
-        # The longest stretch any clip may play per segment: a lower bound on its pieces.
-        self.longest = [max((int(np.max(re - np.arange(len(re)))) + 1 for re in ends.values()), default=1)
-                        for ends in ctx.run_end]
         self.h_entry = [self.h(k, 0.0) for k in range(ctx.K)]  # h on entering segment k
 
     def h(self, k, el):
@@ -489,7 +524,7 @@ class _Search:
         s = ctx.segs[k]
         if s.unit == "s":
             left = s.amount * FEATURE_RATE - el * FEATURE_RATE
-            n += max(0, math.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK) - 1)
+            n += max(0, math.ceil(left / ctx.longest[k] - WHOLE_SAMPLE_SLACK) - 1)
         return ctx.w.junction * max(n, 0)
 
     def push(self, g, k, node):
