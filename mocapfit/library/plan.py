@@ -52,6 +52,7 @@ MAX_STATES = 200_000  # states the search may expand ...
 MAX_PLAN_SECONDS = 30.0  # ... and seconds it may take: past either, one error line
 TIME_CHECK_STATES = 1000  # the clock is read every this many states
 FREE_STARTS = 200  # a free start is tried at about this many samples of its stretch
+ROWS_CHUNK = 20_000  # transitions read from SQLite at a time
 # A plan's cost terms (Plan.terms): a junction's, then a segment end's. The search keeps
 # each step's amounts of them on the step, and the plan sums those.
 JUNCTION_TERMS = ("junctions", "junction", "style", "performer")
@@ -184,10 +185,10 @@ def _plan(lib, sequence, opts, t0):
                     raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
                                         "cannot be joined (see the notes of mocapfit library LIB list)")
                 raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
-    # Features of the clips some segment may play only (a library's blobs are large).
+    # The motion of the clips some segment may play only: the plan reads no pose.
     feats = lib.features([cid for cid, c in clips.items()
                           if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
-                                 for s in segs)])
+                                 for s in segs)], poses=False)
     clips = {cid: c for cid, c in clips.items() if cid in feats}
     samples = _Samples(feats)
     plays = np.array([_plays(s, clips, samples) for s in segs])  # (K, N)
@@ -312,10 +313,10 @@ def _exits(lib, samples, plays, feats):
     segment k or k + 1 plays (features ``feats``). The others, never taken, are dropped,
     as are rows outside their clips' samples (none in a library the index wrote)."""
     K = len(plays)
-    rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
-    if not rows:
+    a, at, b, bt, cost = _rows(lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions"),
+                               5).T
+    if not len(a):
         return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
-    a, at, b, bt, cost = np.array(rows, dtype=float).T  # one array: a third of a column-wise build
     a, b = a.astype(int), b.astype(int)
     laid = np.r_[samples.laid, np.zeros(max(int(a.max()), int(b.max())) + 1 - len(samples.laid), bool)]
     keep = laid[a] & laid[b]
@@ -343,6 +344,16 @@ def _exits(lib, samples, plays, feats):
     samples_list = exit_sample.tolist()
     groups = {int(exit_clip[lo]): (lo, samples_list[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:])}
     return _Exits(a, b, sb, cost, enter, exit_sample, first.tolist() + [len(a)], groups)
+
+
+def _rows(cursor, width, chunk=ROWS_CHUNK):
+    """(n, ``width``) float64 of the numbers ``cursor`` hands over, ``chunk`` rows at a
+    time: the rows' tuples live only as long as a chunk (a third less time than one
+    array of every row on the bench library's 433,449)."""
+    parts = [np.zeros((0, width))]
+    while rows := cursor.fetchmany(chunk):
+        parts.append(np.fromiter(itertools.chain.from_iterable(rows), float, len(rows) * width).reshape(-1, width))
+    return np.concatenate(parts)
 
 
 def _exit_order(a, sa, b, sb, cost):

@@ -301,6 +301,9 @@ class _Cursor(sqlite3.Cursor):
     def fetchone(self):
         return _guard(self.connection, super().fetchone)
 
+    def fetchmany(self, *args):
+        return _guard(self.connection, super().fetchmany, *args)
+
     def fetchall(self):
         return _guard(self.connection, super().fetchall)
 
@@ -460,11 +463,13 @@ class Library:
         if ids is not None:
             ids = sorted(set(int(i) for i in ids))  # at most SQL_CHUNK: callers ask for a few
             where, args = f" WHERE id IN ({','.join('?' * len(ids))})", tuple(ids)
+        # fetchall: the rows in one call each, not a guarded call per row
         rows = [self._clip_row(r) for r in
-                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips{where} ORDER BY path", args)]
+                self.db.execute(f"SELECT {', '.join(self._CLIP_COLS)} FROM clips{where} ORDER BY path",
+                                args).fetchall()]
         motion = {cid: (_ints(fb, S), units) for cid, S, fb, units in
                   self.db.execute(f"SELECT clip_id, samples, flags, units FROM motion{where.replace('id', 'clip_id')}",
-                                  args)}
+                                  args).fetchall()}
         for r in rows:
             flags, units = motion.get(r["id"], (np.zeros(0, np.int32), "?"))
             r["motion_tags"] = tag_seconds(flags, FEATURE_RATE)
@@ -488,10 +493,14 @@ class Library:
             raise MocapfitError(f"{self.path}: {what} named '{ref}' (see mocapfit library LIB list)")
         return self._clip_rows([hit[0][0]])[0]
 
-    def features(self, ids=None):
-        """{clip id: ClipFeatures} of the clips ``ids`` (default all)."""
+    def features(self, ids=None, poses=True):
+        """{clip id: ClipFeatures} of the clips ``ids`` (default all). Without ``poses``
+        the body's arrays are left unread, most of a library's bytes: positions and
+        velocities (S, 0, 3), pose (S - WINDOW_SAMPLES + 1, 0), for readers of the motion
+        only (the planner)."""
+        body = "f.positions, f.velocities, f.pose" if poses else "NULL, NULL, NULL"
         sql = ("SELECT c.id, c.signature, c.frames, c.frame_time, c.first_frame, c.body_height, c.up_axis, "
-               "c.gait_cycle, c.note, f.samples, f.points, f.dims, f.positions, f.velocities, f.pose, "
+               f"c.gait_cycle, c.note, f.samples, f.points, f.dims, {body}, "
                "m.flags, m.heading, m.travel, m.units, m.meters_per_unit, m.proportions "
                "FROM clips c LEFT JOIN features f ON f.clip_id = c.id LEFT JOIN motion m ON m.clip_id = c.id")
         out = {}
@@ -501,10 +510,13 @@ class Library:
             want = sorted(set(int(i) for i in ids))
             rows = (r for k in range(0, len(want), SQL_CHUNK) for r in
                     self.db.execute(f"{sql} WHERE c.id IN ({','.join('?' * len(want[k:k + SQL_CHUNK]))})",
-                                    want[k:k + SQL_CHUNK]))
+                                    want[k:k + SQL_CHUNK]).fetchall())
         for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb,
              mf, mh, mt, units, mpu, props) in rows:
-            if S:
+            if S and not poses:
+                pos = vel = np.zeros((S, 0, 3), np.float32)
+                pose = np.zeros((S - WINDOW_SAMPLES + 1, 0), np.float32)
+            elif S:
                 pos, vel = _array(pb, (S, P, 3)), _array(vb, (S, P, 3))
                 pose = _array(qb, (S - WINDOW_SAMPLES + 1, D))
             else:
