@@ -375,6 +375,7 @@ class _Context:
     def __init__(self, segs, samples, plays, allowed, feats, clips, exits, options):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
         self.tolerance, self.min_seconds = options.tolerance, options.min_seconds
+        self.tols = {}  # (k, clip) -> tol(k, clip)
         self.w, self.allow_repeat = options.weights, options.allow_repeat
         meters_per_unit = options.meters_per_unit
         # samples in the shortest piece
@@ -424,12 +425,15 @@ class _Context:
 
     def tol(self, k, c):
         """Segment ``k``'s tolerance in its unit, in a segment ending in clip ``c``."""
-        s = self.segs[k]
-        if s.unit == "deg":
-            return TURN_TOLERANCE_DEG
-        if s.unit == "m":
-            return max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
-        return _tolerance(self.feats[c], self.tolerance, s.amount)
+        if (k, c) not in self.tols:  # the search asks for it per exit sample
+            s = self.segs[k]
+            if s.unit == "deg":
+                self.tols[k, c] = TURN_TOLERANCE_DEG
+            elif s.unit == "m":
+                self.tols[k, c] = max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
+            else:
+                self.tols[k, c] = _tolerance(self.feats[c], self.tolerance, s.amount)
+        return self.tols[k, c]
 
     def progress(self, k, c, a, b):
         """What samples ``a`` -> ``b`` (ints or arrays) of clip ``c`` add to segment ``k``:
@@ -645,8 +649,10 @@ class _Search:
         ctx = self.c
         T = ctx.target(k)
         start = np.full(len(e), s_in)
+        if not flex or T is None:
+            return start
         free = e - s_in > ctx.mp
-        if not flex or T is None or not free.any():
+        if not free.any():
             return start
         ends = e[free][:, None]
         cand = np.arange(s_in, int(ends.max()) - ctx.mp + 1)[None, :]  # (1, W): every start of every piece
@@ -707,15 +713,14 @@ class _Search:
         return start, el + p, turned + ctx.turned(c, start, e), (e - start >= mp) & np.isfinite(p)
 
     def _done(self, k, c, s_in, start, e, el2):
-        """(ok, miss), (n,) arrays: whether a segment ``k`` whose last piece plays
-        ``start..e`` ((n,) ints) of clip ``c`` (entered at ``s_in``), ``el2`` (n,) of the
-        amount played, may end there, and what it misses of its amount by."""
+        """(ok, miss): whether a segment ``k`` whose last piece plays ``start..e`` of clip
+        ``c`` (entered at ``s_in``), ``el2`` of the amount played, may end there."""
         ctx = self.c
         T = ctx.target(k)
         if T is None:
             S = ctx.run_end[k][c][s_in] - s_in + 1
-            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), np.zeros(len(e))
-        miss = np.abs(el2 - T)
+            return e - start >= min(ctx.min_seconds * FEATURE_RATE, 0.5 * S), 0.0
+        miss = abs(el2 - T)
         return miss <= ctx.tol(k, c), miss
 
     def carry_on(self, g, node, end):
@@ -735,19 +740,20 @@ class _Search:
         e = _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet)
         if not len(e):
             return
-        start, el2, t2, ok = self._pieces(node, e, mp)
-        done, miss = self._done(k, c, s_in, start, e, el2)
-        for e, start, t2, miss in zip(*[x[ok & done].tolist() for x in (e, start, t2, miss)]):
+        for e, start, el2, t2, ok in zip(e.tolist(), *[x.tolist() for x in self._pieces(node, e, mp)]):
+            done, miss = self._done(k, c, s_in, start, e, el2) if ok else (False, 0.0)
+            if not done:
+                continue
             end_terms = self._end_terms(k, c, miss, t2)
             self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
                                                   (node, ("carry", start, e, NO_JUNCTION + end_terms))))
 
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
-        segment, or on into the next. The pieces to the clip's exit samples are judged
-        together (numpy); then the exits of each sample that may stay or go on are pushed
-        in their order, staying before going on (a state's ~40 exits are too few for
-        numpy's per-call cost to pay)."""
+        segment, or on into the next. The pieces to the clip's exit samples (~5 a state)
+        are measured together (numpy); each sample is judged, and the exits of those
+        that may stay or go on are pushed in their order, in Python: a state's ~40 exits
+        are too few for numpy's per-call cost to pay."""
         ctx, ex = self.c, self.c.exits
         k, c, s_in, _, _ = node[0]
         end = self._limit(played, c, s_in, k)
@@ -761,27 +767,24 @@ class _Search:
         lo, hi = first + bisect_left(at, s_in + mp), first + bisect_left(at, end + 1)
         if lo >= hi:
             return
-        sa = ex.exit_sample[lo:hi]
-        start, el2, t2, ok = self._pieces(node, sa, mp)
+        pieces = zip(range(lo, hi), at[lo - first:hi - first],
+                     *[x.tolist() for x in self._pieces(node, ex.exit_sample[lo:hi], mp)])
         T = ctx.target(k)
-        # Stay in this segment: from near the end of what this clip may play, into a
-        # clip that may play on (a long segment played by several clips).
-        stay = ok & (sa >= end - STAY_EXIT_SECONDS * FEATURE_RATE) & (el2 < T - ctx.tol(k, c)) if T is not None \
-            else np.zeros(len(sa), bool)
-        # Or on to the next segment.
-        done, miss = self._done(k, c, s_in, start, sa, el2)
-        on = ok & done if k + 1 < ctx.K else np.zeros(len(sa), bool)
-        pick = np.flatnonzero(stay | on)
-        if not len(pick):
-            return
+        stay_from, tol = end - STAY_EXIT_SECONDS * FEATURE_RATE, ctx.tol(k, c)
         rows, within = ctx.junctions, ctx.entering[k]
         across = ctx.entering[k + 1] if k + 1 < ctx.K else None
-        for j, start, sa, el2, t2, miss, stay, on in zip(
-                (pick + lo).tolist(), *[x[pick].tolist() for x in (start, sa, el2, t2, miss, stay, on)]):
-            if stay:
-                f_stay = self.h(k, el2)
-            if on:
-                end_terms = self._end_terms(k, c, miss, t2)
+        for j, sa, start, el2, t2, ok in pieces:
+            if not ok:
+                continue
+            # Stay in this segment: from near the end of what this clip may play, into a
+            # clip that may play on (a long segment played by several clips).
+            stay = T is not None and el2 < T - tol and sa >= stay_from
+            # Or on to the next segment.
+            on, miss = self._done(k, c, s_in, start, sa, el2) if across is not None else (False, 0.0)
+            if not (stay or on):
+                continue
+            f_stay = self.h(k, el2) if stay else None
+            end_terms = self._end_terms(k, c, miss, t2) if on else None
             for r in range(ex.first[j], ex.first[j + 1]):
                 stays, goes_on = stay and within[r], on and across[r]
                 if not (stays or goes_on):
