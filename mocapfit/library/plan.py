@@ -413,11 +413,12 @@ class _Context:
             self.style_id[c] = styles.setdefault(self.style[c], len(styles))
             self.skeleton_id[c] = skeletons.setdefault(f.signature, len(skeletons))
             self.height[c] = f.height or 0.0
-        # Per exit row, as the search reads it: (to clip, entry sample, cost, whether the
-        # junction changes style, performer), and per segment whether the entry plays it.
-        self.junctions = list(zip(exits.b.tolist(), exits.sb.tolist(), exits.cost.tolist(),
-                                  (self.style_id[exits.a] != self.style_id[exits.b]).tolist(),
-                                  (~self.same_performer(exits.a, exits.b)).tolist()))
+        # Per exit row, lists as the search reads them one by one: to clip, entry sample,
+        # cost, whether the junction changes style / performer, per segment whether the
+        # entry plays it.
+        self.to_clip, self.to_sample, self.costs = exits.b.tolist(), exits.sb.tolist(), exits.cost.tolist()
+        self.style_change = (self.style_id[exits.a] != self.style_id[exits.b]).tolist()
+        self.performer_change = (~self.same_performer(exits.a, exits.b)).tolist()
         self.entering = exits.enter.tolist()
 
     def target(self, k):
@@ -636,7 +637,7 @@ class _Search:
     def _junction_terms(self, k, k2, tc, style_change, performer_change):
         """The cost terms (junctions, junction, style, performer) (JUNCTION_TERMS) of a
         junction of mismatch ``tc`` from segment ``k`` into segment ``k2`` that changes
-        style and/or performer (bools, ``_Context.junctions``)."""
+        style and/or performer (bools, ``_Context.style_change``, ``performer_change``)."""
         ctx = self.c
         styled = ctx.segs[k].style or ctx.segs[k2].style
         style = ctx.w.style if style_change and not styled else 0.0
@@ -771,7 +772,8 @@ class _Search:
                      *[x.tolist() for x in self._pieces(node, ex.exit_sample[lo:hi], mp)])
         T = ctx.target(k)
         stay_from, tol = end - STAY_EXIT_SECONDS * FEATURE_RATE, ctx.tol(k, c)
-        rows, within = ctx.junctions, ctx.entering[k]
+        to_clip, to_sample, costs = ctx.to_clip, ctx.to_sample, ctx.costs
+        within = ctx.entering[k]
         across = ctx.entering[k + 1] if k + 1 < ctx.K else None
         for j, sa, start, el2, t2, ok in pieces:
             if not ok:
@@ -789,11 +791,11 @@ class _Search:
                 stays, goes_on = stay and within[r], on and across[r]
                 if not (stays or goes_on):
                     continue
-                b, sb, tc, sc, pc = rows[r]
+                b, sb, tc = to_clip[r], to_sample[r], costs[r]
                 if not ctx.allow_repeat and _inside(played, b, sb, c, start, sa):
                     continue
                 if stays:
-                    junction = self._junction_terms(k, k, tc, sc, pc)
+                    junction = self._junction_terms(k, k, tc, ctx.style_change[r], ctx.performer_change[r])
                     g2 = g + sum(junction)
                     state = (k, b, sb, 0, False)
                     key = self.key(state, el2)
@@ -801,7 +803,7 @@ class _Search:
                         self.put(g2 + f_stay, g2, key, (state, el2, t2,
                                                         (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
                 if goes_on:
-                    junction = self._junction_terms(k, k + 1, tc, sc, pc)
+                    junction = self._junction_terms(k, k + 1, tc, ctx.style_change[r], ctx.performer_change[r])
                     g2 = g + sum(junction) + sum(end_terms)
                     state = (k + 1, b, sb, 0, False)
                     key = self.key(state, 0.0)
