@@ -13,7 +13,8 @@ process and the largest worker, VmHWM), the library file's size, for one worker,
 (each library's digest against one worker's: the same library); a re-index of the
 unchanged files; ``Library.transitions`` latency (median over 50 clips), the whole
 ``mocapfit library LIB transitions CLIP`` command and ``plan_sequence`` of a 5-segment
-sequence (median of 5). The machine's load average is printed between runs.
+sequence (wall and CPU, median of 5 after a warm-up). The machine's load average is
+printed between runs.
 """
 
 import argparse
@@ -223,13 +224,16 @@ def bench_queries(db):
     subprocess.run([sys.executable, "-m", "mocapfit", "library", str(db), "transitions", name, "--limit", "20"],
                    capture_output=True, check=True)
     print(f"mocapfit library LIB transitions CLIP (whole process): {time.perf_counter() - t:.2f} s")
-    plans = []
+    library.plan_sequence(db, SEQUENCE)  # warm-up: imports, the file in the page cache
+    walls, cpus = [], []
     for _ in range(5):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         plan = library.plan_sequence(db, SEQUENCE)
-        plans.append(time.perf_counter() - t)
-    print(f"plan_sequence('{SEQUENCE}'): median {1000 * np.median(plans):.0f} ms, {plan.searched_states} states, "
-          f"{len(plan.pieces)} pieces, cost {plan.cost:.3f}")
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    print(f"plan_sequence('{SEQUENCE}'): median of 5 after a warm-up {1000 * np.median(walls):.0f} ms wall, "
+          f"{1000 * np.median(cpus):.0f} ms CPU, {plan.searched_states} states, {len(plan.pieces)} pieces, "
+          f"cost {plan.cost:.3f}; {load()}")
     return plan
 
 

@@ -52,7 +52,7 @@ MAX_STATES = 200_000  # states the search may expand ...
 MAX_PLAN_SECONDS = 30.0  # ... and seconds it may take: past either, one error line
 TIME_CHECK_STATES = 1000  # the clock is read every this many states
 FREE_STARTS = 200  # a free start is tried at about this many samples of its stretch
-ROWS_CHUNK = 20_000  # transitions read from SQLite at a time
+ROWS_CHUNK = 20_000  # transitions' costs read from SQLite at a time
 # A plan's cost terms (Plan.terms): a junction's, then a segment end's. The search keeps
 # each step's amounts of them on the step, and the plan sums those.
 JUNCTION_TERMS = ("junctions", "junction", "style", "performer")
@@ -313,17 +313,15 @@ def _exits(lib, samples, plays, feats):
     segment k or k + 1 plays (features ``feats``). The others, never taken, are dropped,
     as are rows outside their clips' samples (none in a library the index wrote)."""
     K = len(plays)
-    a, at, b, bt, cost = _rows(lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions"),
-                               5).T
+    a, at, b, bt, cost = _transitions(lib.db)
     if not len(a):
         return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
-    a, b = a.astype(int), b.astype(int)
     laid = np.r_[samples.laid, np.zeros(max(int(a.max()), int(b.max())) + 1 - len(samples.laid), bool)]
     keep = laid[a] & laid[b]
     a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep]
     start = np.zeros(len(samples.laid))  # each clip's sample 0 time
     start[samples.laid] = [float(feats[c].sample_time(0)) for c in np.flatnonzero(samples.laid)]
-    # np.rint and round() both round half to even: the samples the times were stored from.
+    # The samples the times were stored from (to a microsecond, 10^-5 samples).
     sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
     sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
     inside = (sa >= 0) & (sa < samples.count[a]) & (sb >= 0) & (sb < samples.count[b])
@@ -346,14 +344,38 @@ def _exits(lib, samples, plays, feats):
     return _Exits(a, b, sb, cost, enter, exit_sample, first.tolist() + [len(a)], groups)
 
 
-def _rows(cursor, width, chunk=ROWS_CHUNK):
-    """(n, ``width``) float64 of the numbers ``cursor`` hands over, ``chunk`` rows at a
-    time: the rows' tuples live only as long as a chunk (a third less time than one
-    array of every row on the bench library's 433,449)."""
-    parts = [np.zeros((0, width))]
-    while rows := cursor.fetchmany(chunk):
-        parts.append(np.fromiter(itertools.chain.from_iterable(rows), float, len(rows) * width).reshape(-1, width))
-    return np.concatenate(parts)
+def _transitions(db):
+    """Every transition of the library connection ``db``, in rowid order: from clip, from
+    time, to clip, to time (seconds, to the microsecond) and cost, (n,) arrays. The
+    integers come as one text a column (SQLite writes them, numpy reads them: no Python
+    object per row), the costs as numbers (exact), ROWS_CHUNK rows at a time: 0.32 s
+    against 0.40 s for the five columns' rows on the bench library's 433,449. Both
+    statements scan the table (NOT INDEXED: a covering index would hand its column over
+    in its own order) in one read transaction."""
+    micro = "CAST(round({} * 1000000) AS INTEGER)"
+    with _snapshot(db):
+        n, *text = db.execute(f"SELECT count(*), group_concat(from_clip), group_concat({micro.format('from_time')}), "
+                              f"group_concat(to_clip), group_concat({micro.format('to_time')}) "
+                              "FROM transitions NOT INDEXED").fetchone()
+        cursor, cost = db.execute("SELECT cost FROM transitions NOT INDEXED"), [np.zeros(0)]
+        while rows := cursor.fetchmany(ROWS_CHUNK):  # the rows' tuples live a chunk long
+            cost.append(np.fromiter(itertools.chain.from_iterable(rows), float, len(rows)))
+    a, at, b, bt = (np.fromstring(t, np.int64, sep=",") if n else np.zeros(0, np.int64) for t in text)
+    return a, at / 1e6, b, bt / 1e6, np.concatenate(cost)
+
+
+@contextmanager
+def _snapshot(db):
+    """A read transaction on ``db`` (unless one is open): its statements read one state
+    of the library, whoever writes to it meanwhile."""
+    if db.in_transaction:
+        yield
+        return
+    db.execute("BEGIN")
+    try:
+        yield
+    finally:
+        db.commit()
 
 
 def _exit_order(a, sa, b, sb, cost):
