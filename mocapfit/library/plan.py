@@ -316,18 +316,20 @@ def _exits(lib, samples, plays, feats):
     a, at, b, bt, cost = _transitions(lib.db)
     if not len(a):
         return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
-    laid = np.r_[samples.laid, np.zeros(max(int(a.max()), int(b.max())) + 1 - len(samples.laid), bool)]
-    keep = laid[a] & laid[b]
-    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep]
-    start = np.zeros(len(samples.laid))  # each clip's sample 0 time
-    start[samples.laid] = [float(feats[c].sample_time(0)) for c in np.flatnonzero(samples.laid)]
+    # Per clip id, past every id of a row: samples (0 for a clip not laid out), first
+    # sample in the layout, sample 0's time.
+    laid = np.flatnonzero(samples.laid)
+    count, first, start = np.zeros((3, max(int(a.max()), int(b.max()), *laid[-1:]) + 1))
+    count[laid], first[laid] = samples.count[laid], samples.first[laid]
+    start[laid] = [float(feats[c].sample_time(0)) for c in laid]
+    count, first = count.astype(int), first.astype(int)
     # The samples the times were stored from (to a microsecond, 10^-5 samples).
     sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
     sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
-    inside = (sa >= 0) & (sa < samples.count[a]) & (sb >= 0) & (sb < samples.count[b])
-    a, sa, b, sb, cost = a[inside], sa[inside], b[inside], sb[inside], cost[inside]
-    enter = np.r_[plays, np.zeros((1, plays.shape[1]), bool)][:, samples.first[b] + sb]  # row K: no segment
-    taken = np.any(plays[:, samples.first[a] + sa] & (enter[:K] | enter[1:]), axis=0)
+    inside = (sa >= 0) & (sa < count[a]) & (sb >= 0) & (sb < count[b])
+    ga, gb = np.where(inside, first[a] + sa, 0), np.where(inside, first[b] + sb, 0)
+    enter = np.r_[plays, np.zeros((1, plays.shape[1]), bool)][:, gb]  # row K: no segment
+    taken = inside & np.any(plays[:, ga] & (enter[:K] | enter[1:]), axis=0)
     a, sa, b, sb, cost, enter = a[taken], sa[taken], b[taken], sb[taken], cost[taken], enter[:K, taken]
     if not len(a):
         return _Exits(a, b, sb, cost, enter, sa, [0], {})

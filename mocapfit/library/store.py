@@ -511,6 +511,7 @@ class Library:
             rows = (r for k in range(0, len(want), SQL_CHUNK) for r in
                     self.db.execute(f"{sql} WHERE c.id IN ({','.join('?' * len(want[k:k + SQL_CHUNK]))})",
                                     want[k:k + SQL_CHUNK]).fetchall())
+        frame_times = {}  # the few frame times' Fractions, parsed once
         for (cid, sig, frames, ft, first, h, up, gait, note, S, P, D, pb, vb, qb,
              mf, mh, mt, units, mpu, props) in rows:
             if S and not poses:
@@ -526,7 +527,9 @@ class Library:
             flags = _ints(mf, n) if mf is not None else np.zeros(n, np.int32)
             heading = _array(mh, n) if mh is not None else np.zeros(n, np.float32)
             travel = _array(mt, n) if mt is not None else np.zeros(n, np.float32)
-            out[cid] = ClipFeatures(sig, frames, Fraction(ft), first, h, "XYZ".index(up) if up else 1,
+            if ft not in frame_times:
+                frame_times[ft] = Fraction(ft)
+            out[cid] = ClipFeatures(sig, frames, frame_times[ft], first, h, "XYZ".index(up) if up else 1,
                                     gait or DEFAULT_GAIT_CYCLE, pos, vel, pose, note, flags, heading, travel,
                                     units or "?", np.asarray(json.loads(props) if props else [], float), mpu)
         return out
