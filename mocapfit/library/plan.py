@@ -540,13 +540,13 @@ def _check_material(ctx, path):
 
 class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
-    start); heap entries (f, counter, g, state key, node) with node = (state, amount so far, degrees
-    turned so far in the segment, back), back = (node, action) the path so far; an action
-    is ("piece", start, exit sample, to clip, entry sample, junction cost, terms),
-    ("carry", start, sample, terms) (the clip plays on into the next segment) or ("end",
-    start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost. The goal
-    is any state of segment K. A state is expanded once, from the first node of its key
-    (:meth:`key`) popped."""
+    start); heap entries (f, counter, g, state key, node) with node = (state, amount so
+    far, degrees turned so far in the segment, back), back = (node, action) the path so
+    far; an action is ("piece", start, exit sample, to clip, entry sample, junction cost,
+    terms), ("carry", start, sample, terms) (the clip plays on into the next segment) or
+    ("end", start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost.
+    The goal is any state of segment K. A state is expanded once, from the first node of
+    its key (:meth:`key`) popped."""
 
     def __init__(self, ctx, max_states, max_seconds, t0):
         self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
