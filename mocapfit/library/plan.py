@@ -15,9 +15,13 @@ Samples are feature samples (``FEATURE_RATE`` per second from a clip's first fra
 times are seconds; "file frames" are 0-based frames of a clip at its own rate.
 """
 
+import gc
 import heapq
+import itertools
+import math
 import time
 from bisect import bisect_left
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -27,7 +31,7 @@ from mocapfit.errors import MocapfitError
 from mocapfit.records import OptionsRecord
 
 from .features import FEATURE_RATE, WHOLE_SAMPLE_SLACK
-from .motion import playable_samples, tag_samples
+from .motion import EVENT_MARGIN_SECONDS, playable_samples, tag_samples
 from .sequence import MAX_SEGMENT_SECONDS, MAX_SEGMENTS, SequenceEntry, parse_sequence
 from .store import Library
 from .tags import canonical_tag, clip_matches, clip_styles, is_measured, known_tags, unknown_tag_message
@@ -48,6 +52,7 @@ MAX_STATES = 200_000  # states the search may expand ...
 MAX_PLAN_SECONDS = 30.0  # ... and seconds it may take: past either, one error line
 TIME_CHECK_STATES = 1000  # the clock is read every this many states
 FREE_STARTS = 200  # a free start is tried at about this many samples of its stretch
+ROWS_CHUNK = 20_000  # transitions' costs read from SQLite at a time
 # A plan's cost terms (Plan.terms): a junction's, then a segment end's. The search keeps
 # each step's amounts of them on the step, and the plan sums those.
 JUNCTION_TERMS = ("junctions", "junction", "style", "performer")
@@ -159,93 +164,220 @@ def plan_sequence(library, sequence, options=None, **overrides):
     own = not isinstance(library, Library)
     lib = Library(library) if own else library
     try:
-        segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
-        rows = lib.clips()
-        clips = {c["id"]: c for c in rows if not c["note"]}
-        for i, s in enumerate(segs):
-            for t in [s.tag] + ([s.style] if s.style else []):
-                if not any(clip_matches(c, t) for c in clips.values()):
-                    known = known_tags(rows)  # only to say what there is
-                    if t in known:
-                        raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
-                                            "cannot be joined (see the notes of mocapfit library LIB list)")
-                    raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
-        # Features of the clips some segment may play only (a library's blobs are large).
-        feats = lib.features([cid for cid, c in clips.items()
-                              if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
-                                     for s in segs)])
-        clips = {cid: c for cid, c in clips.items() if cid in feats}
-        allowed = [_allowed(s, clips, feats) for s in segs]
-        for i, (s, a) in enumerate(zip(segs, allowed)):
-            if not a:
-                raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
-                                    "carry it (see mocapfit library LIB list)")
-        relevant = set().union(*[set(a) for a in allowed])
-        ctx = _Context(segs, allowed, feats, clips, _exits(lib, relevant, feats), opts)
-        _check_material(ctx, lib.path)
-        found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
-        if found is None:
-            raise MocapfitError(f"sequence: no path through {lib.path} plays "
-                                f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
-                                "tags, or too little material for the amounts"
-                                + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
-        out = _plan_of(found, ctx)
-        out.seconds = time.perf_counter() - t0
-        out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
-        return out
+        with _collector_paused():
+            return _plan(lib, sequence, opts, t0)
     finally:
         if own:
             lib.close()
 
 
-def _allowed(seg, clips, feats):
-    """{clip: (S,) bool} the samples of each clip that may play segment ``seg``."""
-    t = canonical_tag(seg.tag)
-    out = {}
-    for cid, c in clips.items():
-        f = feats[cid]
-        if not f.samples or (seg.style and seg.style.lower() not in clip_styles(c)):
-            continue
-        measured = f.flags is not None and len(f.flags) == f.samples and bool(np.any(f.flags))
-        if is_measured(t) and measured:
-            ok = playable_samples(f.flags, t, FEATURE_RATE)
-        elif clip_matches({"tags": c["tags"], "words": c["words"]}, seg.tag):
-            ok = np.ones(f.samples, bool)
-        else:
-            continue
-        if t in STRAIGHT_TAGS and measured:
-            ok = ok & ~tag_samples(f.flags, "turn")
-        if ok.any():
-            out[cid] = ok
+def _plan(lib, sequence, opts, t0):
+    """:func:`plan_sequence` on the open :class:`Library` ``lib`` with the :class:`PlanOptions`
+    ``opts``, begun at ``time.perf_counter()`` ``t0``."""
+    segs = parse_sequence(sequence) if isinstance(sequence, str) else list(sequence)
+    rows = lib.clips()
+    clips = {c["id"]: c for c in rows if not c["note"]}
+    for i, s in enumerate(segs):
+        for t in [s.tag] + ([s.style] if s.style else []):
+            if not any(clip_matches(c, t) for c in clips.values()):
+                known = known_tags(rows)  # only to say what there is
+                if t in known:
+                    raise MocapfitError(f"sequence: segment {i + 1}: the clips tagged '{t}' in {lib.path} "
+                                        "cannot be joined (see the notes of mocapfit library LIB list)")
+                raise MocapfitError(unknown_tag_message(t, known, f"sequence: segment {i + 1}"))
+    # The motion of the clips some segment may play only: the plan reads no pose.
+    feats = lib.features([cid for cid, c in clips.items()
+                          if any(clip_matches(c, s.tag) and (not s.style or clip_matches(c, s.style))
+                                 for s in segs)], poses=False)
+    clips = {cid: c for cid, c in clips.items() if cid in feats}
+    samples = _Samples(feats)
+    plays = np.array([_plays(s, clips, samples) for s in segs])  # (K, N)
+    allowed = [samples.views(p, clips) for p in plays]
+    for i, (s, a) in enumerate(zip(segs, allowed)):
+        if not a:
+            raise MocapfitError(f"sequence: segment {i + 1} '{s.text()}': no joinable frames of {lib.path} "
+                                "carry it (see mocapfit library LIB list)")
+    ctx = _Context(segs, samples, plays, allowed, feats, clips, _exits(lib, samples, plays, feats), opts)
+    _check_material(ctx, lib.path)
+    found = _Search(ctx, opts.max_states, opts.max_seconds, t0).run()
+    if found is None:
+        raise MocapfitError(f"sequence: no path through {lib.path} plays "
+                            f"'{', '.join(s.text() for s in segs)}' (no transitions between clips of those "
+                            "tags, or too little material for the amounts"
+                            + ("" if opts.allow_repeat else " without playing frames twice: --allow-repeat") + ")")
+    out = _plan_of(found, ctx)
+    out.seconds = time.perf_counter() - t0
+    out.weights, out.allow_repeat = asdict(opts.weights), bool(opts.allow_repeat)
     return out
 
 
-def _exits(lib, relevant, feats):
-    """{clip: [(exit sample, to clip, entry sample, cost)] sorted} of the index's
-    transitions among the clips ``relevant`` (features ``feats``)."""
-    rows = lib.db.execute("SELECT from_clip, from_time, to_clip, to_time, cost FROM transitions").fetchall()
-    if not rows or not relevant:
-        return {}
-    a, at, b, bt, cost = np.array(rows, dtype=float).T  # one array: a third of a column-wise build
-    a, b = a.astype(int), b.astype(int)
-    size = max(int(a.max()), int(b.max()), max(relevant)) + 1
-    start = np.full(size, np.nan)  # each relevant clip's sample 0 time
-    start[list(relevant)] = [float(feats[c].sample_time(0)) for c in relevant]
-    keep = ~np.isnan(start[a]) & ~np.isnan(start[b])
-    a, at, b, bt, cost = a[keep], at[keep], b[keep], bt[keep], cost[keep].astype(float)
-    # np.rint and round() both round half to even: the samples the times were stored from.
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused (if it ran): a plan makes some 10^5
+    tuples, none in a cycle, that each collection would walk again (40 % of the search's
+    time on the bench library); they are freed by their counts as ever."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+class _Samples:
+    """The samples of the clips ``feats`` laid end to end, each clip followed by a gap of
+    GAP samples of none: clip c's sample s is ``first[c] + s`` of the (N,) layout
+    (``first``, ``count``: (size,) int by clip id, size past the largest; ``laid[c]``: c
+    is laid out). No run of samples crosses a gap, nor an event's margin
+    (``playable_samples``): a segment's playable samples are found for all clips at once.
+    Per sample (N,): ``clip`` its clip, ``origin`` that clip's first, ``gap`` a gap
+    sample, ``flags`` the motion tag bits of a measured clip (0 elsewhere)."""
+
+    GAP = max(1, int(round(EVENT_MARGIN_SECONDS * FEATURE_RATE)))
+
+    def __init__(self, feats):
+        ids = sorted(feats)
+        counts = np.array([feats[c].samples for c in ids], int)
+        starts = np.cumsum(np.r_[0, counts + self.GAP])[:-1]
+        size = (ids[-1] if ids else 0) + 1
+        self.first, self.count, self.laid = np.zeros(size, int), np.zeros(size, int), np.zeros(size, bool)
+        self.first[ids], self.count[ids], self.laid[ids] = starts, counts, True
+        self.clip = np.repeat(np.array(ids, int), counts + self.GAP)
+        self.origin = self.first[self.clip]
+        self.gap = np.arange(len(self.clip)) - self.origin >= self.count[self.clip]
+        # A clip's frames are measured if its flags cover its samples and tag some.
+        self.measured = {c for c in ids if (f := feats[c]).flags is not None and len(f.flags) == f.samples
+                         and f.flags.any()}
+        self.flags = np.zeros(len(self.clip), np.int32)
+        for c in self.measured:
+            self.flags[self.first[c]:self.first[c] + self.count[c]] = feats[c].flags
+
+    def view(self, flat, c):
+        """Clip ``c``'s (S,) part of ``flat`` (N,)."""
+        return flat[self.first[c]:self.first[c] + self.count[c]]
+
+    def views(self, flat, order):
+        """{clip: (S,) view of ``flat`` (N,) bool} for the clips of ``order`` (ids, in that
+        order) with some True sample there."""
+        some = np.zeros(len(self.laid), bool)
+        some[self.laid] = np.logical_or.reduceat(flat, self.first[self.laid])  # each clip and its gap
+        return {c: self.view(flat, c) for c in order if some[c]}
+
+
+def _plays(seg, clips, samples):
+    """(N,) bool over the layout ``samples`` (:class:`_Samples`): the samples that may play
+    segment ``seg``, of the clips of ``clips`` in its style -- by the frames' motion tags
+    (a measured tag, in a measured clip; hop and jump with their take-off and landing,
+    ``playable_samples``), else every sample of a clip whose path answers it; never a
+    turning frame in a walk, run or idle segment."""
+    t = canonical_tag(seg.tag)
+    by_frames, whole = np.zeros(len(samples.laid), bool), np.zeros(len(samples.laid), bool)
+    for cid, c in clips.items():
+        if seg.style and seg.style.lower() not in clip_styles(c):
+            continue
+        if is_measured(t) and cid in samples.measured:
+            by_frames[cid] = True
+        elif clip_matches({"tags": c["tags"], "words": c["words"]}, seg.tag):
+            whole[cid] = True
+    ok = whole[samples.clip]
+    if is_measured(t):
+        ok = ok | (by_frames[samples.clip] & playable_samples(samples.flags, t, FEATURE_RATE))
+    if t in STRAIGHT_TAGS:
+        ok &= ~tag_samples(samples.flags, "turn")  # no bits outside the measured clips
+    return ok & ~samples.gap
+
+
+@dataclass
+class _Exits:
+    """The index's transitions a plan may take: (n,) arrays ``a``, ``b`` (from and to
+    clip), ``sb`` (entry sample) and ``cost`` (rms body heights), sorted by (a, exit
+    sample, b, sb, cost), duplicates dropped; ``enter`` (K, n) bool: the entry sample may
+    play segment k. Rows of one from clip and exit sample form a group: ``exit_sample``
+    (G,), ``first`` [G + 1] each group's first row, ``groups`` {from clip: (its first
+    group, [its groups' exit samples])} (lists: the search bisects and slices them)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    sb: np.ndarray
+    cost: np.ndarray
+    enter: np.ndarray
+    exit_sample: np.ndarray
+    first: list
+    groups: dict
+
+
+def _exits(lib, samples, plays, feats):
+    """The :class:`_Exits` of the index's transitions that some segment may take: out of
+    a sample segment k plays (``plays`` (K, N) bool over the layout ``samples``) into one
+    segment k or k + 1 plays (features ``feats``). The others, never taken, are dropped,
+    as are rows outside their clips' samples (none in a library the index wrote)."""
+    K = len(plays)
+    a, at, b, bt, cost = _transitions(lib.db)
+    if not len(a):
+        return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
+    # Per clip id, past every id of a row: samples (0 for a clip not laid out), first
+    # sample in the layout, sample 0's time.
+    laid = np.flatnonzero(samples.laid)
+    count, first, start = np.zeros((3, max(int(a.max()), int(b.max()), *laid[-1:]) + 1))
+    count[laid], first[laid] = samples.count[laid], samples.first[laid]
+    start[laid] = [float(feats[c].sample_time(0)) for c in laid]
+    count, first = count.astype(int), first.astype(int)
+    # The samples the times were stored from (to a microsecond, 10^-5 samples).
     sa = np.rint((at - start[a]) * FEATURE_RATE).astype(int)
     sb = np.rint((bt - start[b]) * FEATURE_RATE).astype(int)
+    inside = (sa >= 0) & (sa < count[a]) & (sb >= 0) & (sb < count[b])
+    ga, gb = np.where(inside, first[a] + sa, 0), np.where(inside, first[b] + sb, 0)
+    enter = np.r_[plays, np.zeros((1, plays.shape[1]), bool)][:, gb]  # row K: no segment
+    taken = inside & np.any(plays[:, ga] & (enter[:K] | enter[1:]), axis=0)
+    a, sa, b, sb, cost, enter = a[taken], sa[taken], b[taken], sb[taken], cost[taken], enter[:K, taken]
+    if not len(a):
+        return _Exits(a, b, sb, cost, enter, sa, [0], {})
     order = _exit_order(a, sa, b, sb, cost)
-    a, sa, b, sb, cost = a[order], sa[order], b[order], sb[order], cost[order]
+    a, sa, b, sb, cost, enter = a[order], sa[order], b[order], sb[order], cost[order], enter[:, order]
     new = np.ones(len(a), bool)
     new[1:] = (np.diff(a) != 0) | (np.diff(sa) != 0) | (np.diff(b) != 0) | (np.diff(sb) != 0) | (np.diff(cost) != 0)
-    a, sa, b, sb, cost = a[new], sa[new], b[new], sb[new], cost[new]
-    cuts = np.flatnonzero(np.diff(a)) + 1
-    out = {}
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(a)]):
-        out[int(a[lo])] = list(zip(sa[lo:hi].tolist(), b[lo:hi].tolist(), sb[lo:hi].tolist(), cost[lo:hi].tolist()))
-    return out
+    a, sa, b, sb, cost, enter = a[new], sa[new], b[new], sb[new], cost[new], enter[:, new]
+    first = np.flatnonzero(np.r_[True, (np.diff(a) != 0) | (np.diff(sa) != 0)])
+    exit_clip, exit_sample = a[first], sa[first]
+    cuts = np.r_[0, np.flatnonzero(np.diff(exit_clip)) + 1, len(first)].tolist()
+    samples_list = exit_sample.tolist()
+    groups = {int(exit_clip[lo]): (lo, samples_list[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:])}
+    return _Exits(a, b, sb, cost, enter, exit_sample, first.tolist() + [len(a)], groups)
+
+
+def _transitions(db):
+    """Every transition of the library connection ``db``, in rowid order: from clip, from
+    time, to clip, to time (seconds, to the microsecond) and cost, (n,) arrays. The
+    integers come as one text a column (SQLite writes them, numpy reads them: no Python
+    object per row), the costs as numbers (exact), ROWS_CHUNK rows at a time: 0.32 s
+    against 0.40 s for the five columns' rows on the bench library's 433,449. Both
+    statements scan the table (NOT INDEXED: a covering index would hand its column over
+    in its own order) in one read transaction."""
+    micro = "CAST(round({} * 1000000) AS INTEGER)"
+    with _snapshot(db):
+        n, *text = db.execute(f"SELECT count(*), group_concat(from_clip), group_concat({micro.format('from_time')}), "
+                              f"group_concat(to_clip), group_concat({micro.format('to_time')}) "
+                              "FROM transitions NOT INDEXED").fetchone()
+        cursor, cost = db.execute("SELECT cost FROM transitions NOT INDEXED"), [np.zeros(0)]
+        while rows := cursor.fetchmany(ROWS_CHUNK):  # the rows' tuples live a chunk long
+            cost.append(np.fromiter(itertools.chain.from_iterable(rows), float, len(rows)))
+    a, at, b, bt = (np.fromstring(t, np.int64, sep=",") if n else np.zeros(0, np.int64) for t in text)
+    return a, at / 1e6, b, bt / 1e6, np.concatenate(cost)
+
+
+@contextmanager
+def _snapshot(db):
+    """A read transaction on ``db`` (unless one is open): its statements read one state
+    of the library, whoever writes to it meanwhile."""
+    if db.in_transaction:
+        yield
+        return
+    db.execute("BEGIN")
+    try:
+        yield
+    finally:
+        db.commit()
 
 
 def _exit_order(a, sa, b, sb, cost):
@@ -264,17 +396,23 @@ class _Context:
     """What the search reads: segments, per clip the samples each may play (and their
     prefix counts), progress measures, styles and performers, the exits, the options."""
 
-    def __init__(self, segs, allowed, feats, clips, exits, options):
+    def __init__(self, segs, samples, plays, allowed, feats, clips, exits, options):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
         self.tolerance, self.min_seconds = options.tolerance, options.min_seconds
+        self.tols = {}  # (k, clip) -> tol(k, clip)
         self.w, self.allow_repeat = options.weights, options.allow_repeat
         meters_per_unit = options.meters_per_unit
         # samples in the shortest piece
         self.mp = int(np.ceil(options.min_piece_seconds * FEATURE_RATE - WHOLE_SAMPLE_SLACK))
         self.K = len(segs)
-        self.exit_samples = {c: [r[0] for r in rows] for c, rows in exits.items()}
-        # run_end[k][c][s]: the last sample of the run of playable samples holding s.
-        self.run_end = [{c: _run_ends(a) for c, a in al.items()} for al in allowed]
+        # run_end[k][c][s]: the last sample of the run of playable samples holding s (-1
+        # where not playable); longest[k]: the most samples a run holds.
+        self.run_end, self.longest = [], []
+        for ok, al in zip(plays, allowed):
+            ends = _run_ends(ok)  # in the layout: no run crosses a gap
+            local = np.where(ok, ends - samples.origin, -1)
+            self.run_end.append({c: samples.view(local, c) for c in al})
+            self.longest.append(int(np.max((ends - np.arange(len(ok)))[ok])) + 1)
         self.style = {c: clip_styles(clips[c]) for c in feats}
         self.mpu, self.units = {}, {}
         for c, f in feats.items():
@@ -290,18 +428,37 @@ class _Context:
         sign = {"turn-left": 1.0, "turn-right": -1.0}
         self.turn_sign = [sign.get(canonical_tag(s.tag)) for s in segs]  # None: either way ("turn")
         self.straight = [canonical_tag(s.tag) in STRAIGHT_TAGS for s in segs]  # turns cost there
+        # Per clip id: its style, skeleton (numbered) and body height (0: none), so that
+        # every exit's junction is judged in one pass.
+        size = max(feats) + 1
+        self.style_id, self.skeleton_id, self.height = np.zeros(size, int), np.zeros(size, int), np.zeros(size)
+        styles, skeletons = {}, {}
+        for c, f in feats.items():
+            self.style_id[c] = styles.setdefault(self.style[c], len(styles))
+            self.skeleton_id[c] = skeletons.setdefault(f.signature, len(skeletons))
+            self.height[c] = f.height or 0.0
+        # Per exit row, lists as the search reads them one by one: to clip, entry sample,
+        # cost, whether the junction changes style / performer, per segment whether the
+        # entry plays it.
+        self.to_clip, self.to_sample, self.costs = exits.b.tolist(), exits.sb.tolist(), exits.cost.tolist()
+        self.style_change = (self.style_id[exits.a] != self.style_id[exits.b]).tolist()
+        self.performer_change = (~self.same_performer(exits.a, exits.b)).tolist()
+        self.entering = exits.enter.tolist()
 
     def target(self, k):
         return self.segs[k].amount
 
     def tol(self, k, c):
         """Segment ``k``'s tolerance in its unit, in a segment ending in clip ``c``."""
-        s = self.segs[k]
-        if s.unit == "deg":
-            return TURN_TOLERANCE_DEG
-        if s.unit == "m":
-            return max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
-        return _tolerance(self.feats[c], self.tolerance, s.amount)
+        if (k, c) not in self.tols:  # the search asks for it per exit sample
+            s = self.segs[k]
+            if s.unit == "deg":
+                self.tols[k, c] = TURN_TOLERANCE_DEG
+            elif s.unit == "m":
+                self.tols[k, c] = max(MIN_DISTANCE_TOLERANCE, DISTANCE_TOLERANCE * s.amount)
+            else:
+                self.tols[k, c] = _tolerance(self.feats[c], self.tolerance, s.amount)
+        return self.tols[k, c]
 
     def progress(self, k, c, a, b):
         """What samples ``a`` -> ``b`` (ints or arrays) of clip ``c`` add to segment ``k``:
@@ -317,15 +474,24 @@ class _Context:
         return (np.asarray(b) - np.asarray(a)) / FEATURE_RATE
 
     def turned(self, c, a, b):
-        """Degrees the pelvis heading turns from sample ``a`` to ``b`` of clip ``c``."""
+        """Degrees the pelvis heading turns from sample ``a`` to ``b`` of clip ``c``: a
+        float for ints, float64 (n,) for (n,) arrays."""
         f = self.feats[c]
-        return float(np.degrees(f.heading[b] - f.heading[a])) if f.heading is not None and len(f.heading) else 0.0
+        if f.heading is None or not len(f.heading):
+            d = np.zeros(np.broadcast(a, b).shape)
+        else:
+            d = np.degrees(f.heading[b] - f.heading[a]).astype(float)  # in float32, as stored
+        return float(d) if d.ndim == 0 else d
 
     def same_performer(self, a, b):
-        fa, fb = self.feats[a], self.feats[b]
-        if fa.signature != fb.signature or not (fa.height and fb.height):
-            return fa.signature == fb.signature
-        return abs(fa.height / fb.height - 1.0) <= PERFORMER_HEIGHT_TOLERANCE
+        """Whether clips ``a`` and ``b`` (ids, or (n,) arrays of them) are one performer:
+        one skeleton, body heights within PERFORMER_HEIGHT_TOLERANCE where both have one
+        (bool, or (n,) bool)."""
+        same = self.skeleton_id[a] == self.skeleton_id[b]
+        ha, hb = self.height[a], self.height[b]
+        both = same & (ha != 0) & (hb != 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(both, np.abs(ha / hb - 1.0) <= PERFORMER_HEIGHT_TOLERANCE, same)
 
 
 def _run_ends(ok):
@@ -374,19 +540,20 @@ def _check_material(ctx, path):
 
 class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
-    start); heap entries (f, counter, g, node) with node = (state, amount so far, degrees
-    turned so far in the segment, back), back = (node, action) the path so far; an action
-    is ("piece", start, exit sample, to clip, entry sample, junction cost, terms),
-    ("carry", start, sample, terms) (the clip plays on into the next segment) or ("end",
-    start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost. The goal
-    is any state of segment K."""
+    start); heap entries (f, counter, g, state key, node) with node = (state, amount so
+    far, degrees turned so far in the segment, back), back = (node, action) the path so
+    far; an action is ("piece", start, exit sample, to clip, entry sample, junction cost,
+    terms), ("carry", start, sample, terms) (the clip plays on into the next segment) or
+    ("end", start, end, terms), ``terms`` the amounts (TERMS) the step adds to the cost.
+    The goal is any state of segment K. A state is expanded once, from the first node of
+    its key (:meth:`key`) popped."""
 
     def __init__(self, ctx, max_states, max_seconds, t0):
         self.c, self.max_states, self.max_seconds, self.t0 = ctx, max_states, max_seconds, t0
-        self.heap, self.counter = [], 0
-        # The longest stretch any clip may play per segment: a lower bound on its pieces.
-        self.longest = [max((int(np.max(re - np.arange(len(re)))) + 1 for re in ends.values()), default=1)
-                        for ends in ctx.run_end]
+        self.heap, self.counter = [], itertools.count()
+        self.least = {}  # key -> the least f a node of it was pushed at
+        self.buckets = {}  # amount so far -> its key's bucket
+        self.h_entry = [self.h(k, 0.0) for k in range(ctx.K)]  # h on entering segment k
 
     def h(self, k, el):
         """A lower bound of the cost left from segment ``k`` with ``el`` of its amount
@@ -397,12 +564,35 @@ class _Search:
         s = ctx.segs[k]
         if s.unit == "s":
             left = s.amount * FEATURE_RATE - el * FEATURE_RATE
-            n += max(0, int(np.ceil(left / self.longest[k] - WHOLE_SAMPLE_SLACK)) - 1)
+            n += max(0, math.ceil(left / ctx.longest[k] - WHOLE_SAMPLE_SLACK) - 1)
         return ctx.w.junction * max(n, 0)
 
     def push(self, g, k, node):
-        heapq.heappush(self.heap, (g + self.h(k, node[1]), self.counter, g, node))
-        self.counter += 1
+        """Push ``node``, entering segment ``k`` at cost ``g`` so far (if :meth:`fresh`)."""
+        f, key = g + self.h_entry[k], self.key(node[0], node[1])
+        if self.fresh(key, f):
+            self.put(f, g, key, node)
+
+    def fresh(self, key, f):
+        """Whether a node of ``key`` at ``f`` (cost with the heuristic) is worth pushing:
+        not if one of its key was pushed at ``f`` or less -- that one comes off the heap
+        first (ties go by push order), and this one would be dropped as seen."""
+        if f >= self.least.get(key, np.inf):
+            return False
+        self.least[key] = f
+        return True
+
+    def put(self, f, g, key, node):
+        """Push ``node`` (of ``key``) at cost ``g`` so far, ``f`` with the heuristic."""
+        heapq.heappush(self.heap, (f, next(self.counter), g, key, node))
+
+    def key(self, state, el):
+        """The search state of a node of ``state`` and amount so far ``el``: (segment,
+        clip, entry sample, amount to 0.1, free start)."""
+        bucket = self.buckets.get(el)
+        if bucket is None:  # the amounts recur, and round() is most of a key's cost
+            bucket = self.buckets[el] = round(el, 1)
+        return state[0], state[1], state[2], bucket, state[4]
 
     def run(self):
         """(cost, goal node, states searched) of the cheapest path found, or None."""
@@ -413,11 +603,10 @@ class _Search:
         seen = set()
         states = 0
         while self.heap:
-            _, _, g, node = heapq.heappop(self.heap)
-            state, el, turned, back = node
+            _, _, g, key, node = heapq.heappop(self.heap)
+            state = node[0]
             if state[0] == ctx.K:
                 return g, node, states
-            key = (state[0], state[1], state[2], round(el, 1), state[4])
             if key in seen:
                 continue
             seen.add(key)
@@ -427,6 +616,8 @@ class _Search:
                 raise MocapfitError(
                     f"sequence: no plan within {states - 1} states and {time.perf_counter() - self.t0:.1f} s "
                     "(the segments are too long or too many for this library: ask for less)")
+            if ctx.run_end[state[0]][state[1]][state[2]] < state[2] + self._min_len(node):
+                continue  # too short a stretch for any piece (the played frames only shorten it)
             played = self._played(node)
             if state[0] == ctx.K - 1:
                 self.finish(g, node, played)
@@ -467,27 +658,36 @@ class _Search:
         duration = ctx.w.duration * miss / max(ctx.tol(k, c), TOLERANCE_FLOOR) if timed else 0.0
         return duration, ctx.w.turn * abs(turned) / 90.0 if ctx.straight[k] else 0.0
 
-    def _junction_terms(self, k, k2, a, b, tc):
+    def _junction_terms(self, k, k2, tc, style_change, performer_change):
         """The cost terms (junctions, junction, style, performer) (JUNCTION_TERMS) of a
-        junction of mismatch ``tc`` from clip ``a`` in segment ``k`` into clip ``b`` in
-        segment ``k2``."""
+        junction of mismatch ``tc`` from segment ``k`` into segment ``k2`` that changes
+        style and/or performer (bools, ``_Context.style_change``, ``performer_change``)."""
         ctx = self.c
         styled = ctx.segs[k].style or ctx.segs[k2].style
-        style = ctx.w.style if ctx.style[a] != ctx.style[b] and not styled else 0.0
-        return tc, ctx.w.junction, style, 0.0 if ctx.same_performer(a, b) else ctx.w.performer
+        style = ctx.w.style if style_change and not styled else 0.0
+        return tc, ctx.w.junction, style, ctx.w.performer if performer_change else 0.0
 
-    def _start(self, k, c, s_in, sa, el, flex):
-        """The piece's first sample: ``s_in``, or with a free start the one after which
-        ``sa`` meets segment ``k``'s amount best."""
+    def _starts(self, k, c, s_in, e, el, flex):
+        """The first sample of each piece to ends ``e`` ((n,) ints): ``s_in``, or with a
+        free start the one after which the piece meets segment ``k``'s amount best, the
+        latest of the best (the shortest piece)."""
         ctx = self.c
         T = ctx.target(k)
-        if not flex or T is None or sa - s_in <= ctx.mp:
-            return s_in
-        cand = np.arange(s_in, sa - ctx.mp + 1)
-        p = ctx.progress(k, c, cand, np.full(len(cand), sa))
-        miss = np.abs(el + p - T)
-        best = np.flatnonzero(miss <= np.nanmin(miss) + 1e-9)
-        return int(cand[best[-1]])  # the latest of the best: the shortest piece
+        start = np.full(len(e), s_in)
+        if not flex or T is None:
+            return start
+        free = e - s_in > ctx.mp
+        if not free.any():
+            return start
+        ends = e[free][:, None]
+        cand = np.arange(s_in, int(ends.max()) - ctx.mp + 1)[None, :]  # (1, W): every start of every piece
+        valid = cand <= ends - ctx.mp
+        miss = np.abs(el + ctx.progress(k, c, cand, ends) - T)
+        valid &= ~np.isnan(miss)
+        miss = np.where(valid, miss, np.inf)
+        best = valid & (miss <= miss.min(axis=1, keepdims=True) + 1e-9)
+        start[free] = cand[0, cand.shape[1] - 1 - np.argmax(best[:, ::-1], axis=1)]
+        return start
 
     def finish(self, g, node, played):
         """The last segment: play on to the end of the stretch, or until the amount is met."""
@@ -526,20 +726,16 @@ class _Search:
         back = node[3]
         return 1 if back is not None and back[1][0] == "carry" else self.c.mp
 
-    def _piece(self, node, e, mp):
-        """(start, amount so far after it, degrees turned so far) of a piece from the
-        node's entry to sample ``e`` of its clip, or None (shorter than ``mp`` samples,
-        or no measure there)."""
+    def _pieces(self, node, e, mp):
+        """Pieces from the node's entry to samples ``e`` ((n,) ints) of its clip: (start,
+        amount so far after it, degrees turned so far, ok), (n,) arrays; not ok where the
+        piece is shorter than ``mp`` samples or has no measure."""
         ctx = self.c
         state, el, turned, _ = node
         k, c, s_in, _, flex = state
-        start = self._start(k, c, s_in, e, el, flex)
-        if e - start < mp:
-            return None
-        p = float(ctx.progress(k, c, start, e))
-        if not np.isfinite(p):
-            return None
-        return start, el + p, turned + ctx.turned(c, start, e)
+        start = self._starts(k, c, s_in, e, el, flex)
+        p = ctx.progress(k, c, start, e)
+        return start, el + p, turned + ctx.turned(c, start, e), (e - start >= mp) & np.isfinite(p)
 
     def _done(self, k, c, s_in, start, e, el2):
         """(ok, miss): whether a segment ``k`` whose last piece plays ``start..e`` of clip
@@ -566,72 +762,94 @@ class _Search:
         # The next segment may begin right after this one's stretch ends (idle, then walk).
         nxt = ctx.allowed[k + 1][c]
         mp = self._min_len(node)
-        for e in _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet):
-            got = self._piece(node, e, mp)
-            if got is None:
+        e = _switches(nxt, s_in + mp, min(end + 1, len(nxt) - 1), meet)
+        if not len(e):
+            return
+        for e, start, el2, t2, ok in zip(e.tolist(), *[x.tolist() for x in self._pieces(node, e, mp)]):
+            done, miss = self._done(k, c, s_in, start, e, el2) if ok else (False, 0.0)
+            if not done:
                 continue
-            start, el2, t2 = got
-            ok, miss = self._done(k, c, s_in, start, e, el2)
-            if ok:
-                end_terms = self._end_terms(k, c, miss, t2)
-                self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
-                                                      (node, ("carry", start, e, NO_JUNCTION + end_terms))))
+            end_terms = self._end_terms(k, c, miss, t2)
+            self.push(g + sum(end_terms), k + 1, ((k + 1, c, e, 0, False), 0.0, 0.0,
+                                                  (node, ("carry", start, e, NO_JUNCTION + end_terms))))
 
     def expand(self, g, node, played):
         """Every transition out of the node's clip a piece's length on: staying in the
-        segment, or on into the next."""
-        ctx = self.c
+        segment, or on into the next. The pieces to the clip's exit samples (~5 a state)
+        are measured together (numpy); each sample is judged, and the exits of those
+        that may stay or go on are pushed in their order, in Python: a state's ~40 exits
+        are too few for numpy's per-call cost to pay."""
+        ctx, ex = self.c, self.c.exits
         k, c, s_in, _, _ = node[0]
         end = self._limit(played, c, s_in, k)
         mp = self._min_len(node)
         if end < s_in + mp:
             return
         self.carry_on(g, node, end)
-        rows = ctx.exits.get(c, ())
+        if c not in ex.groups:
+            return
+        first, at = ex.groups[c]
+        lo, hi = first + bisect_left(at, s_in + mp), first + bisect_left(at, end + 1)
+        if lo >= hi:
+            return
+        pieces = zip(range(lo, hi), at[lo - first:hi - first],
+                     *[x.tolist() for x in self._pieces(node, ex.exit_sample[lo:hi], mp)])
         T = ctx.target(k)
-        tol = ctx.tol(k, c)
-        at = ctx.exit_samples.get(c, ())
-        lo, hi = bisect_left(at, s_in + mp), bisect_left(at, end + 1)
-        stay_from = end - STAY_EXIT_SECONDS * FEATURE_RATE
-        last = (None, None)  # rows come by exit sample: one piece per exit sample
-        for sa, b, sb, tc in rows[lo:hi]:
-            got = last[1] if last[0] == sa else self._piece(node, sa, mp)
-            last = (sa, got)
-            if got is None:
+        stay_from, tol = end - STAY_EXIT_SECONDS * FEATURE_RATE, ctx.tol(k, c)
+        to_clip, to_sample, costs = ctx.to_clip, ctx.to_sample, ctx.costs
+        within = ctx.entering[k]
+        across = ctx.entering[k + 1] if k + 1 < ctx.K else None
+        for j, sa, start, el2, t2, ok in pieces:
+            if not ok:
                 continue
-            start, el2, t2 = got
             # Stay in this segment: from near the end of what this clip may play, into a
             # clip that may play on (a long segment played by several clips).
-            if (T is not None and el2 < T - tol and sa >= stay_from and b in ctx.allowed[k]
-                    and ctx.allowed[k][b][sb] and (ctx.allow_repeat or not _inside(played, b, sb, c, start, sa))):
-                junction = self._junction_terms(k, k, c, b, tc)
-                self.push(g + sum(junction), k, ((k, b, sb, 0, False), el2, t2,
-                                                 (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
+            stay = T is not None and el2 < T - tol and sa >= stay_from
             # Or on to the next segment.
-            if k + 1 < ctx.K and b in ctx.allowed[k + 1] and ctx.allowed[k + 1][b][sb]:
-                if ctx.allow_repeat or not _inside(played, b, sb, c, start, sa):
-                    ok, miss = self._done(k, c, s_in, start, sa, el2)
-                    if ok:
-                        junction = self._junction_terms(k, k + 1, c, b, tc)
-                        end_terms = self._end_terms(k, c, miss, t2)
-                        action = ("piece", start, sa, b, sb, tc, junction + end_terms)
-                        self.push(g + sum(junction) + sum(end_terms), k + 1,
-                                  ((k + 1, b, sb, 0, False), 0.0, 0.0, (node, action)))
+            on, miss = self._done(k, c, s_in, start, sa, el2) if across is not None else (False, 0.0)
+            if not (stay or on):
+                continue
+            f_stay = self.h(k, el2) if stay else None
+            end_terms = self._end_terms(k, c, miss, t2) if on else None
+            for r in range(ex.first[j], ex.first[j + 1]):
+                stays, goes_on = stay and within[r], on and across[r]
+                if not (stays or goes_on):
+                    continue
+                b, sb, tc = to_clip[r], to_sample[r], costs[r]
+                if not ctx.allow_repeat and _inside(played, b, sb, c, start, sa):
+                    continue
+                if stays:
+                    junction = self._junction_terms(k, k, tc, ctx.style_change[r], ctx.performer_change[r])
+                    g2 = g + sum(junction)
+                    state = (k, b, sb, 0, False)
+                    key = self.key(state, el2)
+                    if self.fresh(key, g2 + f_stay):
+                        self.put(g2 + f_stay, g2, key, (state, el2, t2,
+                                                        (node, ("piece", start, sa, b, sb, tc, junction + NO_END))))
+                if goes_on:
+                    junction = self._junction_terms(k, k + 1, tc, ctx.style_change[r], ctx.performer_change[r])
+                    g2 = g + sum(junction) + sum(end_terms)
+                    state = (k + 1, b, sb, 0, False)
+                    key = self.key(state, 0.0)
+                    if self.fresh(key, g2 + self.h_entry[k + 1]):
+                        self.put(g2 + self.h_entry[k + 1], g2, key, (state, 0.0, 0.0,
+                                                                     (node, ("piece", start, sa, b, sb, tc,
+                                                                             junction + end_terms))))
 
 
 def _switches(ok_next, lo, hi, meet):
-    """Samples in ``lo..hi`` where a piece may hand over to the next segment in the same
-    clip: where the next segment's playable stretches (``ok_next (S,)`` bool) begin, and
-    ``meet`` (the sample the amount is met at, or None) if playable there."""
+    """Samples in ``lo..hi`` ((n,) ints, sorted) where a piece may hand over to the next
+    segment in the same clip: where the next segment's playable stretches (``ok_next
+    (S,)`` bool) begin, and ``meet`` (the sample the amount is met at, or None) if
+    playable there."""
     idx = np.arange(lo, hi + 1)
     if not len(idx):
-        return []
+        return idx
     starts = idx[ok_next[idx] & ~ok_next[idx - 1]] if lo > 0 else idx[ok_next[idx] & np.concatenate(
         [[True], ~ok_next[idx[1:] - 1]])]
-    out = set(int(x) for x in starts)
     if meet is not None and lo <= meet <= hi and ok_next[meet]:
-        out.add(int(meet))
-    return sorted(out)
+        starts = np.union1d(starts, [meet])
+    return starts
 
 
 def _inside(played, b, sb, c, start, sa):
