@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
 import click
 
@@ -332,6 +333,22 @@ quiet_option = click.option(
     "-q", "--quiet", is_flag=True, expose_value=False, is_eager=True, callback=set_quiet,
     help="Print no log or progress on stderr (errors still are).",
 )
+
+
+def show_warning_line(message, category, filename, lineno, file=None, line=None):
+    """``warnings.showwarning`` for the command line: a Python warning (a reader's note on
+    a file: joints it scales, edited channel values, a newer format) as one ``warning: …``
+    log line, not Python's two naming our source file and line."""
+    log(f"warning: {message}")
+
+
+@contextlib.contextmanager
+def logged_warnings():
+    """Python warnings issued inside shown by ``show_warning_line`` (and Python's own way
+    again after)."""
+    with warnings.catch_warnings():
+        warnings.showwarning = show_warning_line
+        yield
 
 
 def log(message):

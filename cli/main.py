@@ -12,7 +12,7 @@ import click
 from mocapfit import __version__
 from mocapfit.errors import MocapfitError
 
-from .common import OneLineUsageError, quiet_option, sigterm_interrupts
+from .common import OneLineUsageError, logged_warnings, quiet_option, sigterm_interrupts
 
 # name -> ("module:function", one-line help). A command's module is imported only when
 # it runs; `mocapfit --help` lists these lines instead of importing every module (which
@@ -51,7 +51,8 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            with logged_warnings():
+                return super().invoke(ctx)
         except KeyboardInterrupt:
             # Past click's own handler, which would print an empty line first.
             raise _Interrupted from None

@@ -258,3 +258,31 @@ def test_an_unknown_option_or_command_is_one_line_exit_2(capsys, argv, words):
         main(argv)
     out, err = capsys.readouterr()
     assert e.value.code == 2 and out == "" and err == f"mocapfit: error: {words}\n"
+
+
+def test_a_readers_warning_is_one_line_on_the_log(tmp_path):
+    """A reader's note on a file (here: a USD whose stored channel values were edited
+    elsewhere, so the animation is read instead) is one ``warning:`` line naming the
+    file, not Python's two lines naming mocapfit's source; ``-q`` silences it with the
+    rest of the log; the job still succeeds."""
+    import numpy as np
+    from pxr import Usd, Vt
+
+    from mocapfit.formats import usd as U
+    from mocapfit.formats.bvh import read_bvh
+
+    path = tmp_path / "edited.usda"
+    U.write_usd(read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh"), path)
+    stage = Usd.Stage.Open(str(path))
+    attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
+    v = np.array(attr.Get(3))
+    v[4] += 5e5
+    attr.Set(Vt.DoubleArray.FromNumpy(v), 3)
+    stage.GetRootLayer().Save()
+    code, _, err = mocapfit("convert", path, tmp_path / "out.bvh")
+    assert code == 0, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+    assert len(lines) == 1 and str(path) in lines[0] and "disagree" in lines[0], err
+    assert "UserWarning" not in err and ".py:" not in err, err
+    code, _, err = mocapfit("-q", "convert", path, tmp_path / "quiet.bvh")
+    assert code == 0 and err == "", err

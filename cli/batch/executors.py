@@ -12,8 +12,9 @@ import signal
 import sys
 import threading
 import time
+import warnings
 
-from mocapfit.cli.common import scheduler_problem
+from mocapfit.cli.common import scheduler_problem, show_warning_line
 from mocapfit.errors import MocapfitError
 
 from .job_types import JOB_TYPES
@@ -31,6 +32,7 @@ def worker_init(parent_pid=None):
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, _term)
+    warnings.showwarning = show_warning_line  # a job's warnings as the command line shows them
     _die_with_parent(parent_pid or os.getppid())
 
 

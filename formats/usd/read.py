@@ -137,7 +137,7 @@ def _read(path, skeleton, pxr, diagnostics):
     if custom is not None and (parents[1:] >= 0).all() and parents[0] == -1:
         motion = _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, pxr, path)
         if motion is not None and not (_agrees_locally(motion, own) if own is not None else _agrees(motion, world)):
-            motion = _disagree(stacklevel=4)
+            motion = _disagree(path, stacklevel=4)
     if motion is None:
         world = world_transforms() if world is None else world
         motion = _read_generic(query, names, parents, times, frame_time, world, custom, skel_path, path, pxr)
@@ -189,12 +189,12 @@ def _read_lossless(usd_skel, query, custom, names, parents, times, frame_time, p
             values = np.cumsum(values, axis=0, out=values)  # (in place: values is this read's own array)
             values /= 10.0 ** custom["decimals"]
         if not np.isfinite(values).all():
-            return _disagree()
+            return _disagree(path)
     return build_motion(skel, values, frame_time)
 
 
-def _disagree(stacklevel=5):
-    warnings.warn("mocapfit channel values in the USD file disagree with its animation "
+def _disagree(path, stacklevel=5):
+    warnings.warn(f"{path}: mocapfit channel values in the USD file disagree with its animation "
                   "(edited elsewhere?); reading the animation itself", stacklevel=stacklevel)
 
 
