@@ -23,6 +23,7 @@ __getattr__ = lazy_names(__name__, {
     "fit_violations": "violations",
     "foot_sliding": "metrics",
     "joint_accelerations": "metrics",
+    "joint_accelerations_at": "metrics",
     "limits_from_spec": "limits:from_spec",
     "read_spec": "constraints",
     "retarget_violations": "violations",

@@ -43,7 +43,7 @@ from mocapfit.fk import points_reusing, same_poses, world_positions
 
 from . import ik
 from .blend import smootherstep
-from .metrics import joint_accelerations
+from .metrics import joint_accelerations, joint_accelerations_at
 from .warp import FrameEdits
 
 # The pass counts a constrained frame as met (nothing to set) within this fraction of
@@ -316,8 +316,7 @@ def _acc_near(points, acc, rows, broken, frame_time):
     n, J = acc.shape
     near = np.unique(np.clip(rows[:, None] + np.arange(-1, 2), 1, n - 2)) if n > 2 else rows[:0]
     if len(near):
-        p = points[:, :J]  # each near frame's central difference: a (3, m) stack of its triples
-        acc[near] = joint_accelerations(np.stack([p[near - 1], p[near], p[near + 1]]), frame_time)[0]
+        acc[near] = joint_accelerations_at(points[:, :J], near, frame_time)
         acc[broken] = 0.0
     return acc
 

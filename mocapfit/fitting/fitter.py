@@ -303,9 +303,7 @@ class _Tracked:
                                                  self.targets.frames[changed])
                 self.points[changed] = pts
                 self.whole[changed] = whole
-                if rots is not None:
-                    if self.rotations is None:
-                        self.rotations = np.zeros(self.points.shape[:1] + rots.shape[1:])
+                if rots is not None:  # (None: no row has an orientation target, nor had)
                     self.rotations[changed] = rots
         self.sub = sub
         return self.targets.errors(motion, self.points, self.rotations)
@@ -360,7 +358,7 @@ def fit(motion, constraints, options=None, *, on_level=None, positions=None, rot
     on_level: None, or a callable given each level's record (the dict that lands in
     ``FitResult.levels``) as soon as that level is done, for live progress. positions,
     rotations: None, or ``motion``'s world positions with End Sites (F, J+E, 3) and world
-    rotations (F, J, 4) when the caller has them (no FK of the source is run again).
+    rotations (F, J, 4), of the constrained chains at least, as the caller has them.
 
     A motion whose pelvis is not its root (a static root bone at the origin, a root bone
     carrying root motion) is fitted on its body (``body.carriage``): the helpers keep

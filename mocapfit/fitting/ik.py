@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mocapfit import quat
-from mocapfit.body import descendants, find_limbs, limb_of_point, point_joint, rotation_chain
+from mocapfit.body import descendants, find_limbs, limb_of_point, point_chains, rotation_chain
 from mocapfit.fk import ancestors, world_rotations, world_transforms
 
 from .constraints import merge_duplicates
@@ -506,7 +506,7 @@ def solve_batch(skel, translations, rotations, goal, settings, source_rotations=
     R = np.array(rotations, dtype=float)
     L = settings.length
     # The world transforms the solve reads: the chains of its points (End Sites' joints).
-    joints = ancestors(skel.parents, [point_joint(skel, p) for p in points])
+    joints = point_chains(skel, points)
     prev = _State(skel, T, R, joints)  # the last state solved and its frames (its FK reused)
     prev_idx = np.arange(len(T))
     pos_err, ori_err = _errors(prev, points, targets, orients)

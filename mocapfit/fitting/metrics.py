@@ -14,6 +14,14 @@ def joint_accelerations(positions, frame_time):
     return np.linalg.norm(acc, axis=-1)
 
 
+def joint_accelerations_at(positions, frames, frame_time):
+    """``joint_accelerations`` at the given frames alone: (n, P) for ``frames (n,)`` ints,
+    each 1 .. F-2 (it and its two neighbours read). The same arithmetic per frame as over
+    the whole clip, so the same bits."""
+    f = np.asarray(frames)
+    return joint_accelerations(np.stack([positions[f - 1], positions[f], positions[f + 1]]), frame_time)[0]
+
+
 def peak_acceleration(positions, frame_time, frames=None):
     """Largest joint acceleration magnitude, over all frames or the given frame indices
     (frames whose central difference exists: 1 .. F-2)."""

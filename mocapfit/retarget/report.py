@@ -15,7 +15,7 @@ import numpy as np
 
 from mocapfit import quat
 from mocapfit.body import body_height, point_name
-from mocapfit.fitting import ConstraintSet, foot_sliding, joint_accelerations
+from mocapfit.fitting import ConstraintSet, foot_sliding, joint_accelerations, joint_accelerations_at
 from mocapfit.fk import points_reusing
 from mocapfit.ground import FLOOR_TOLERANCE, foot_points
 from mocapfit.motion import Motion
@@ -79,7 +79,7 @@ def _peak_at(positions, frame_time, frames):
     f = frames[(frames >= 1) & (frames <= len(positions) - 2)]
     if not len(f):
         return 0.0
-    return float(joint_accelerations(np.stack([positions[f - 1], positions[f], positions[f + 1]]), frame_time).max())
+    return float(joint_accelerations_at(positions, f, frame_time).max())
 
 
 def _measured_frames(F, windows, margin, changed):
@@ -197,7 +197,7 @@ def stitch_metrics(motion, blends, cut, mask, measure, constraints, known=(), ac
     metrics = {"output": motion_metrics(motion, mask, measure, constraints, out_pos, accelerations)}
     for name, m in blends.items():
         if m is motion:  # the method that ran: the output, measured once
-            metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, out_pos, accelerations)
+            metrics[name.replace("-", "_")] = dict(metrics["output"])
         else:
             metrics[name.replace("-", "_")] = motion_metrics(m, mask, measure, constraints, positions=positions(m))
     if cut is not None:

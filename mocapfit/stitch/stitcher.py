@@ -283,7 +283,8 @@ def _measure_transitions(res, positions, accelerations=None):
 class _Job:
     """A stitch up to its edit: the prepared segments (``segs``), lengths, plant points
     (``feet``), junctions, the initial motion ``m0`` with its world positions ``pos0``
-    (F, P, 3) and, for the warp, rotations ``rot0`` (F, J, 4) (else None), the output
+    (F, P, 3) and, for the warp, world rotations ``rot0`` (F, J, 4) of the feet chains
+    (NaN at the other joints; else None), the output
     plant ``mask`` (F, K), the report's segments and transitions,
     the constraints (``cons``) and contact rows, the coarsest knot ``spacing`` (frames),
     the units, the sources' peak joint acceleration (file units/s²)."""
@@ -316,8 +317,9 @@ def _initial(clips, opts):
     if len(trims) != len(clips):
         raise MocapfitError(f"trim_start has {len(trims)} entries for {len(clips)} clips")
     ft = source_frame_time(base) if opts.fps is None else 1 / Fraction(opts.fps).limit_denominator(MAX_FPS_DENOMINATOR)
+    feet = foot_points(base.skeleton)
     # The warp's constraints are on the feet: their chains' world rotations, for its fit.
-    chains = point_chains(base.skeleton, foot_points(base.skeleton)) if opts.method == "warp" else None
+    chains = point_chains(base.skeleton, feet) if opts.method == "warp" else None
     segs = _prepare_segments(clips, trims, ft, opts.contact_thresholds, chains)
     # Each clip's world positions once (``_prepare_segments``): its lengths (the
     # first's), plants and source peak.
@@ -327,7 +329,6 @@ def _initial(clips, opts):
     at = [None] * (len(clips) - 1) if opts.at is None else list(opts.at)
     if len(at) != len(clips) - 1:
         raise MocapfitError(f"--at needs one A:B pair per junction ({len(clips) - 1}), got {len(at)}")
-    feet = foot_points(base.skeleton)
     th = dict(opts.contact_thresholds or {})
     for seg in segs:
         # The skeleton's height, not the clip's measured one: plants must not depend on
@@ -519,7 +520,8 @@ def match_window_frames(blend_seconds, frame_time):
 def _assemble(segs, junctions, feet, lengths, base, meters_per_unit, rotations=None):
     """The initial motion (the crossfade): each aligned segment's stretch, then the blend
     window of each junction (sets ``Junction.window``). rotations: None, or the joints
-    whose world rotations the segments carry (``aligned_rotations``) and the windows get.
+    whose world rotations the segments carry (``rotations``, NaN at the others) and the
+    windows get.
 
     Returns (m0, (its world positions with End Sites (F, P, 3), its world rotations
     (F, J, 4) or None), mask (F, K) bool, src_feet (F, K, 3), segments, transitions): the
@@ -544,7 +546,7 @@ def _assemble(segs, junctions, feet, lengths, base, meters_per_unit, rotations=N
         masks.append(seg.mask[s:e])
         src.append(seg.aligned_positions[s:e][:, feet])
         points.append(seg.aligned_positions[s:e])
-        world_q.append(None if seg.aligned_rotations is None else seg.aligned_rotations[s:e])
+        world_q.append(None if seg.rotations is None else seg.transform.apply_rotations(seg.rotations[s:e]))
         if use_hint:
             h = m.euler_hint[s:e].copy()
             if seg.transform.theta != 0.0:

@@ -36,12 +36,12 @@ class ClipSegment:
     motion: the prepared clip (resampled, trimmed) at the output frame rate, F_k frames;
     first: its frame 0 in the file's frame numbering at the output rate; source_frame_time:
     the file's own (Fraction, seconds); positions (F_k, P, 3): its own world positions
-    (file units); rotations (F_k, J, 4): its world rotations, or None (a blend reads
-    none); mask (F_k, K) bool: its plant mask of the foot points; transform: its ground
-    alignment onto the output (GroundTransform); aligned, aligned_positions,
-    aligned_rotations: the motion and its world positions and rotations moved by it;
-    retargeted: its bone difference (fraction of leg length) when it was carried onto
-    clip 0's skeleton, else None.
+    (file units); rotations (F_k, J, 4): its world rotations of the feet chains (NaN at
+    the other joints), or None (a blend reads none); mask (F_k, K) bool: its plant mask
+    of the foot points; transform: its ground alignment onto the output
+    (GroundTransform); aligned, aligned_positions: the motion and its world positions
+    moved by it; retargeted: its bone difference (fraction of leg length) when it was
+    carried onto clip 0's skeleton, else None.
     """
 
     motion: object
@@ -54,7 +54,6 @@ class ClipSegment:
     rotations: np.ndarray = None
     aligned: object = None
     aligned_positions: np.ndarray = None
-    aligned_rotations: np.ndarray = None
     reframed: bool = False  # re-expressed in clip 0's joint frames (same bones, other frames)
 
 
@@ -133,8 +132,7 @@ def window_alignment(positions, up, frame_time, frames, length, samples=MATCH_SA
 def choose_junctions(segs, at, feet, lengths, poor_match):
     """A Junction per pair of consecutive segments, in order, each aligned onto the
     output (``at``: per junction None, to search, or (a_frame, b_frame) file frames);
-    sets each segment's ``transform``, ``aligned``, ``aligned_positions`` and
-    ``aligned_rotations``."""
+    sets each segment's ``transform``, ``aligned`` and ``aligned_positions``."""
     up, J = lengths.up, segs[0].motion.num_joints
     segs[0].transform = GroundTransform(0.0, np.zeros(3), up)
     junctions = []
@@ -157,7 +155,6 @@ def choose_junctions(segs, at, feet, lengths, poor_match):
     for s in segs:
         s.aligned = s.transform.apply(s.motion)
         s.aligned_positions = s.transform.apply_points(s.positions)
-        s.aligned_rotations = None if s.rotations is None else s.transform.apply_rotations(s.rotations)
     return junctions
 
 
