@@ -265,20 +265,10 @@ def test_a_readers_warning_is_one_line_on_the_log(tmp_path):
     elsewhere, so the animation is read instead) is one ``warning:`` line naming the
     file, not Python's two lines naming mocapfit's source; ``-q`` silences it with the
     rest of the log; the job still succeeds."""
-    import numpy as np
-    from pxr import Usd, Vt
-
-    from mocapfit.formats import usd as U
-    from mocapfit.formats.bvh import read_bvh
+    from usdedit import edited_channels_usd
 
     path = tmp_path / "edited.usda"
-    U.write_usd(read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh"), path)
-    stage = Usd.Stage.Open(str(path))
-    attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
-    v = np.array(attr.Get(3))
-    v[4] += 5e5
-    attr.Set(Vt.DoubleArray.FromNumpy(v), 3)
-    stage.GetRootLayer().Save()
+    edited_channels_usd(path)
     code, _, err = mocapfit("convert", path, tmp_path / "out.bvh")
     assert code == 0, err
     lines = [ln for ln in err.splitlines() if ln.startswith("warning:")]
@@ -286,3 +276,21 @@ def test_a_readers_warning_is_one_line_on_the_log(tmp_path):
     assert "UserWarning" not in err and ".py:" not in err, err
     code, _, err = mocapfit("-q", "convert", path, tmp_path / "quiet.bvh")
     assert code == 0 and err == "", err
+
+
+def test_a_readers_warning_in_a_batch_job_is_one_line_of_its_log(tmp_path):
+    """The same warning from a batch job (run by a pool worker): one ``warning:`` line of
+    the job's log, as the command line shows it."""
+    import json
+
+    from usdedit import edited_channels_usd
+
+    edited_channels_usd(tmp_path / "e.usda")
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"jobs": [{"type": "convert", "input": "e.usda", "output": "out/e.bvh"}]}))
+    code, out, err = mocapfit("batch", plan, "--json")
+    assert code == 0, err
+    log = [json.loads(ln) for ln in out.splitlines() if ln.startswith("{") and '"log"' in ln][0]["log"]
+    warned = [ln for ln in log if ln.startswith("warning:")]
+    assert len(warned) == 1 and "disagree" in warned[0] and "e.usda" in warned[0], log
+    assert not any("UserWarning" in ln or ".py:" in ln for ln in log), log

@@ -24,6 +24,7 @@ import pytest
 pxr = pytest.importorskip("pxr")
 from conftest import FIXTURES, corpus_files, need_corpus  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
+from usdedit import edited_channels_usd  # noqa: E402
 
 from mocapfit import quat
 from mocapfit.body import analysis
@@ -249,15 +250,8 @@ def test_bad_channel_decimals_is_one_line(value, tmp_path):
 def test_edited_difference_falls_back_to_the_animation(tmp_path):
     """One frame's stored difference changed elsewhere shifts every later frame: the
     values then disagree with the animation, which is read instead."""
-    m = read_bvh(FIXTURES / "fairmotion_sinusoidal.bvh")
     path = tmp_path / "m.usda"
-    U.write_usd(m, path)
-    stage = Usd.Stage.Open(str(path))
-    attr = stage.GetPrimAtPath(U.ANIMATION_PATH).GetAttribute(U.VALUES_ATTR)
-    v = np.array(attr.Get(3))
-    v[4] += 5e5
-    attr.Set(Vt.DoubleArray.FromNumpy(v), 3)
-    stage.GetRootLayer().Save()
+    m = edited_channels_usd(path)
     with pytest.warns(UserWarning, match="disagree"):
         back = U.read_usd(path)
     assert rot_error_deg(back.rotations, m.rotations) <= 1e-4

@@ -32,7 +32,9 @@ def worker_init(parent_pid=None):
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, _term)
-    warnings.showwarning = show_warning_line  # a job's warnings as the command line shows them
+    # A worker's own warnings (an index reading a file) as the command line shows them;
+    # a batch job's are its log's lines (``one_job.run_job``, on every executor).
+    warnings.showwarning = show_warning_line
     _die_with_parent(parent_pid or os.getppid())
 
 

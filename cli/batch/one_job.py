@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 
+from mocapfit.cli.common import logged_warnings
 from mocapfit.errors import MocapfitError
 
 from .job_types import CHECKS, run_function
@@ -131,7 +132,7 @@ def run_job(job):
               "outputs": job["outputs"]}
     if job.get("error"):
         return {**result, "status": "failed", "error": job["error"], "seconds": 0.0}
-    with _captured_stderr() as buf:
+    with _captured_stderr() as buf, logged_warnings():  # a reader's warning: one line of the job's log
         try:
             report = run_function(job["type"])(**job["kwargs"])
             result.update(status="ok", metrics=key_metrics(report))
