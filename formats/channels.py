@@ -323,7 +323,8 @@ def _euler(motion, joints, order, exact_hints=False):
     block at a time and the conversion's temporaries stay a block's (about 5x a
     block's rotations; at once they peaked at 2.6x the whole result); otherwise at
     once (unhinted frames continue from the frames before them). ``exact_hints``: see
-    ``channel_values``; where every hint is taken the result is a view of them."""
+    ``channel_values``; where every hint is taken the result is the hints' columns
+    themselves (a view where the joints are one run of columns, else a copy)."""
     F = motion.num_frames
     hint = motion.euler_hint
     if list(joints) == list(range(joints[0], joints[0] + len(joints))):
@@ -350,7 +351,7 @@ def _euler(motion, joints, order, exact_hints=False):
         out[f0:f1] = h
         if not given.all():
             out[f0:f1][~given] = _snapped(to_euler(q[~given], order, h[~given]), h[~given])
-    # (the hints themselves, a view, where they give every rotation: the caller copies the columns)
+    # (the hints' columns where they give every rotation, maybe a view: the caller copies them)
     return hint[:, joints] if out is None else out
 
 

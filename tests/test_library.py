@@ -374,3 +374,21 @@ def test_exits_sort_as_a_five_key_lexsort():
         cost = rng.integers(0, 4, 5000) / 4.0  # ties on every key but the last
         a[:50], sa[:50], b[:50], sb[:50] = a[50], sa[50], b[50], sb[50]
         np.testing.assert_array_equal(_exit_order(a, sa, b, sb, cost), np.lexsort((cost, sb, b, sa, a)))
+
+
+def test_transitions_read_in_columns_of_unequal_lengths_are_a_damaged_library(built, monkeypatch):
+    """The planner reads the transitions' columns apart and joins them by position: a
+    short column (a read that went wrong) is one line naming the library, not rows
+    shifted onto other transitions."""
+    from mocapfit.library import plan as P
+
+    read = P._transitions
+
+    def short_cost(db):
+        a, at, b, bt, cost = read(db)
+        return a, at, b, bt, cost[:-1]
+
+    monkeypatch.setattr(P, "_transitions", short_cost)
+    with pytest.raises(library.MocapfitError, match=r"transitions table is damaged") as e:
+        library.plan_sequence(built["db"], "walk:2s, run:1s, walk")
+    assert str(built["db"]) in str(e.value) and "\n" not in str(e.value)

@@ -314,6 +314,10 @@ def _exits(lib, samples, plays, feats):
     as are rows outside their clips' samples (none in a library the index wrote)."""
     K = len(plays)
     a, at, b, bt, cost = _transitions(lib.db)
+    if not len(a) == len(at) == len(b) == len(bt) == len(cost):
+        # (The columns are read apart and joined by position: a short one would shift the rest.)
+        raise MocapfitError(f"{lib.path}: the transitions table is damaged (columns of {len(a)}, {len(at)}, "
+                            f"{len(b)}, {len(bt)} and {len(cost)} rows): index the clips again into a new file")
     if not len(a):
         return _Exits(*(np.zeros(0, int),) * 3, np.zeros(0), np.zeros((K, 0), bool), np.zeros(0, int), [0], {})
     # Per clip id, past every id of a row: samples (0 for a clip not laid out), first
@@ -393,8 +397,8 @@ def _exit_order(a, sa, b, sb, cost):
 
 
 class _Context:
-    """What the search reads: segments, per clip the samples each may play (and their
-    prefix counts), progress measures, styles and performers, the exits, the options."""
+    """What the search reads: segments, per clip the samples each may play, progress
+    measures, styles and performers, the exits, the options."""
 
     def __init__(self, segs, samples, plays, allowed, feats, clips, exits, options):
         self.segs, self.allowed, self.feats, self.clips, self.exits = segs, allowed, feats, clips, exits
@@ -540,7 +544,7 @@ def _check_material(ctx, path):
 
 class _Search:
     """Best-first (A*) search over states (k, clip, entry sample, amount bucket, free
-    start); heap entries (f, counter, g, state key, node) with node = (state, amount so
+    start), the bucket ``key``'s (a node's state holds 0 in its place); heap entries (f, counter, g, state key, node) with node = (state, amount so
     far, degrees turned so far in the segment, back), back = (node, action) the path so
     far; an action is ("piece", start, exit sample, to clip, entry sample, junction cost,
     terms), ("carry", start, sample, terms) (the clip plays on into the next segment) or
