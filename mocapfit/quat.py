@@ -17,10 +17,7 @@ def norm(v, keepdims=False):
         # The same sums in the same order (numpy adds fewer than 8 terms left to right),
         # component by component: a reduce over an axis of 3 or 4 runs about 10 ns per
         # element, this a few times faster on a clip's arrays.
-        s = v[..., 0] * v[..., 0]
-        for k in range(1, v.shape[-1]):
-            s += v[..., k] * v[..., k]
-        out = np.sqrt(s)
+        out = np.sqrt(dot(v, v))
         return out[..., None] if keepdims else out
     return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=keepdims))
 
@@ -118,6 +115,16 @@ def align(q, ref):
     return np.where(d < 0, -q, q)
 
 
+def dot(a, b):
+    """Dot products over the last axis of ``a`` and ``b`` (..., n), in their dtype: the
+    terms summed left to right, component by component (``np.sum``'s sums for n < 8, the
+    same bits, with no temporary of the arrays' size)."""
+    s = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        s += a[..., k] * b[..., k]
+    return s
+
+
 def continuity_signs(q, axis=0):
     """1.0 or -1.0 for each quaternion of ``q (..., 4)`` (the shape without the last
     axis): the sign it takes so that consecutive ones along ``axis`` (frames) share a
@@ -130,11 +137,7 @@ def continuity_signs(q, axis=0):
     if len(q) > 1:
         # The dot products as np.sum makes them (left to right), component by component:
         # no temporary of the whole array's size, and the same signs.
-        a, b = q[1:], q[:-1]
-        d = a[..., 0] * b[..., 0]
-        for k in range(1, q.shape[-1]):
-            d += a[..., k] * b[..., k]
-        signs[1:][np.cumsum(d < 0, axis=0) % 2 == 1] = -1.0
+        signs[1:][np.cumsum(dot(q[1:], q[:-1]) < 0, axis=0) % 2 == 1] = -1.0
     return np.moveaxis(signs, 0, axis)
 
 

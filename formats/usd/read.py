@@ -264,10 +264,7 @@ def _agrees_locally(motion, own):
             n = quat.norm(q)  # (UsdSkel normalises them)
             # |q / n - s m| <= 1e-5 with s the sign of q.m  <=>  |q - s n m| <= 1e-5 n
             d = motion.rotations[f0:f1].astype(np.float32)
-            dots = q[..., 0] * d[..., 0]  # (component by component: a third of einsum's time)
-            for k in range(1, 4):
-                dots += q[..., k] * d[..., k]
-            d *= np.copysign(n, dots)[..., None]
+            d *= np.copysign(n, quat.dot(q, d))[..., None]  # (a third of einsum's time)
             d -= q
             np.abs(d, out=d)
             if not d.max(initial=0.0) <= 1e-5 * n.min(initial=1.0):  # (all at once: n is about 1)
